@@ -1,0 +1,48 @@
+"""Command line: argument dispatch only. Each subcommand lives in its own module.
+
+``gcs-tracker [run options]`` runs the real-time service; ``gcs-tracker SUBCOMMAND ...``
+runs one of the tools below. Subcommand modules are imported lazily so that
+``gcs-tracker bench`` does not pay for asyncio/MQTT imports and vice versa.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+# subcommand -> (module, one-line help). Each module defines main(argv: list[str]) -> int.
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "run": ("gcs_tracker.service.run", "run the tracker service (the default)"),
+    "bench": ("gcs_tracker.bench", "benchmark the numeric core"),
+    "simulate": ("gcs_tracker.sim.simulate_cli", "one offline closed-loop session"),
+    "study": ("gcs_tracker.sim.study_cli", "reproduce the paper's trade studies"),
+    "replay": ("gcs_tracker.service.replay", "publish a scenario's target fixes over MQTT"),
+    "score": ("gcs_tracker.service.score", "the paper's metrics from truth logs"),
+    "check-config": ("gcs_tracker.service.check_config", "validate a configuration file"),
+    "demo": ("gcs_tracker.service.demo", "broker + sim-vehicle + replay + tracker, then metrics"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: gcs-tracker [SUBCOMMAND] [options]", "", "subcommands:"]
+    lines += [f"  {name:<13} {text}" for name, (_, text) in SUBCOMMANDS.items()]
+    lines += ["", "Without a subcommand, runs the service: gcs-tracker --link udp:HOST:PORT ..."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] in ("-h", "--help"):
+        print(_usage())
+        return 0
+    if args and args[0] in SUBCOMMANDS:
+        name, rest = args[0], args[1:]
+    else:
+        name, rest = "run", args
+    module = importlib.import_module(SUBCOMMANDS[name][0])
+    code: int = module.main(rest)
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,44 @@
+"""The one place where the paper's frame meets MAVLink's (PAPER-NOTES "Frames and signs").
+
+Paper/core: x east, y north, z up; phi > 0 accelerates +x (east), theta > 0 accelerates
++y (north); thrust T is non-dimensional with gravity removed (0 hovers, [-0.8, 1]).
+MAVLink: NED positions and velocities, aerospace roll/pitch/yaw (yaw 0 = north),
+roll > 0 right wing down (accelerates east with yaw 0), pitch > 0 nose up (accelerates
+south), thrust normalised 0..1. With a thrust-to-weight ratio of 2, thrust01 = (1 + T)/2.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+THRUST_TO_WEIGHT = 2.0
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def paper_to_mavlink_attitude(
+    phi_rad: float, theta_rad: float, thrust: float
+) -> tuple[float, float, float]:
+    """(phi, theta, T) of the paper -> (roll_rad, pitch_rad, thrust01) of MAVLink."""
+    thrust01 = (1.0 + thrust) / THRUST_TO_WEIGHT
+    return float(phi_rad), float(-theta_rad), float(np.clip(thrust01, 0.0, 1.0))
+
+
+def mavlink_to_paper_attitude(
+    roll_rad: float, pitch_rad: float, thrust01: float
+) -> tuple[float, float, float]:
+    """(roll_rad, pitch_rad, thrust01) of MAVLink -> (phi, theta, T) of the paper."""
+    return float(roll_rad), float(-pitch_rad), float(THRUST_TO_WEIGHT * thrust01 - 1.0)
+
+
+def ned_to_enu(ned: npt.ArrayLike) -> FloatArray:
+    """North/east/down -> east/north/up (positions or velocities, shape (..., 3))."""
+    a = np.asarray(ned, dtype=np.float64)
+    return np.stack([a[..., 1], a[..., 0], -a[..., 2]], axis=-1)
+
+
+def enu_to_ned(enu: npt.ArrayLike) -> FloatArray:
+    """East/north/up -> north/east/down (shape (..., 3))."""
+    a = np.asarray(enu, dtype=np.float64)
+    return np.stack([a[..., 1], a[..., 0], -a[..., 2]], axis=-1)
