@@ -2,11 +2,16 @@
 # Set up a fresh machine: Mosquitto (Debian) if missing, a venv in .venv with the project.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-if ! command -v mosquitto >/dev/null 2>&1 && [ ! -x /usr/sbin/mosquitto ]; then
+# Debian packages: the real broker (tests, demo) and docker-compose (to validate compose.yaml).
+missing=()
+{ command -v mosquitto >/dev/null 2>&1 || [ -x /usr/sbin/mosquitto ]; } || missing+=(mosquitto)
+command -v docker-compose >/dev/null 2>&1 || missing+=(docker-compose)
+if [ ${#missing[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
-    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mosquitto >/dev/null
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
   else
-    echo "note: mosquitto not installed; the demo falls back to the embedded broker, tests need it" >&2
+    echo "note: not root, cannot install ${missing[*]}; the demo falls back to the embedded broker" >&2
   fi
 fi
 if [ ! -x .venv/bin/python ]; then
