@@ -19,3 +19,22 @@ class TraceError(InputError):
 
 class LinkError(GcsTrackerError):
     """The vehicle link failed (no heartbeat, command refused, timeout)."""
+
+
+class FixRejectedError(InputError):
+    """A target fix was refused at the input edge.
+
+    ``reason`` is a stable, machine-readable code (``malformed_json``, ``schema``, ``nan``,
+    ``out_of_range``, ``unknown_field``, ``too_large``, ``bad_topic``, ``from_future``,
+    ``from_past``, ``duplicate``, ``out_of_order``, ...; see docs/MQTT.md) that the
+    service counts; the message says what exactly was wrong.
+    """
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(f"{reason}: {message}")
+        self.reason = reason
+        self.detail = message
+
+
+class BrokerError(GcsTrackerError):
+    """The MQTT broker connection failed (refused, lost, or an operation timed out)."""
