@@ -1,0 +1,54 @@
+"""The parallel runner: same ordered results serially, on a local process pool and on Dask."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from gcs_tracker.errors import ConfigError
+from gcs_tracker.sim import runner
+
+ARGS = [7, 3, 11, 0, 5, 2, 9]
+EXPECTED = [math.factorial(a) for a in ARGS]
+
+
+def test_serial_keeps_order() -> None:
+    assert runner.run_tasks(math.factorial, ARGS, workers=1, progress=False) == EXPECTED
+
+
+def test_process_pool_keeps_order() -> None:
+    out = runner.run_tasks(math.factorial, ARGS, weights=[2] * len(ARGS), workers=2, progress=False)
+    assert out == EXPECTED
+
+
+def test_bad_arguments_are_config_errors() -> None:
+    with pytest.raises(ConfigError, match="weights"):
+        runner.run_tasks(math.factorial, ARGS, weights=[1], workers=1)
+    with pytest.raises(ConfigError, match="workers"):
+        runner.run_tasks(math.factorial, ARGS, workers=0)
+    assert runner.run_tasks(math.factorial, [], workers=1) == []
+
+
+@pytest.mark.integration
+def test_dask_local_cluster_keeps_order() -> None:
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        out = runner.run_tasks(
+            math.factorial, ARGS, scheduler=cluster.scheduler_address, progress=False
+        )
+    assert out == EXPECTED
+
+
+def test_unreachable_scheduler_is_config_error() -> None:
+    pytest.importorskip("dask.distributed")
+    with pytest.raises(ConfigError, match="Dask scheduler"):
+        runner.run_tasks(
+            math.factorial,
+            ARGS,
+            scheduler="tcp://127.0.0.1:9",
+            progress=False,
+            connect_timeout_s=1.0,
+        )
