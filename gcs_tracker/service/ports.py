@@ -1,0 +1,278 @@
+"""The vehicle port: what the service needs from an autopilot link, and its value types.
+
+The service codes against :class:`VehicleLink` only. Three adapters implement it:
+``mavlink_link.MavlinkLink`` (pymavlink over UDP), ``mavsdk_link.MavsdkLink`` (the
+native MAVSDK 4 binding) and ``fake_link.FakeLink`` (in memory, for unit tests).
+
+Everything crossing this port is in MAVLink's conventions (NED, aerospace roll/pitch/yaw,
+thrust normalised 0..1). The service converts to and from the paper's frame with
+``gcs_tracker.frames``, the one place for such conversions.
+
+The handshake the service runs (PX4 conventions)::
+
+    await link.connect(timeout_s)          # HEARTBEAT from an autopilot
+    await link.arm()                       # MAV_CMD_COMPONENT_ARM_DISARM, then armed flag seen
+    await link.takeoff(alt_m)              # MAV_CMD_NAV_TAKEOFF, returns once alt_m is reached
+    await link.start_attitude_control()    # stream setpoints, then switch to OFFBOARD
+    while tracking:
+        await link.send_attitude(roll_rad, pitch_rad, thrust01)
+    await link.hold()  # or land()         # AUTO.LOITER / AUTO.LAND, then setpoints stop
+
+Every wait has a timeout; every failure raises :class:`gcs_tracker.errors.LinkError`
+with a message naming the step and the reason.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from types import TracebackType
+from collections.abc import AsyncIterator
+from typing import Literal, Protocol, Self
+
+from gcs_tracker.core.geodesy import GeoOrigin
+from gcs_tracker.errors import ConfigError, InputError
+
+# PX4 flight-mode names as the adapters report them in VehicleTelemetry.mode.
+MODE_OFFBOARD = "OFFBOARD"
+MODE_HOLD = "AUTO.LOITER"
+MODE_LAND = "AUTO.LAND"
+MODE_TAKEOFF = "AUTO.TAKEOFF"
+
+# Default waits (s). A command's timeout covers all its retries and the confirmation
+# (mode seen in HEARTBEAT, armed flag seen), not one attempt.
+CONNECT_TIMEOUT_S = 10.0
+COMMAND_TIMEOUT_S = 5.0
+TAKEOFF_TIMEOUT_S = 60.0
+TELEMETRY_TIMEOUT_S = 2.0
+
+
+def _finite(name: str, value: float) -> None:
+    if not math.isfinite(value):
+        raise InputError(f"VehicleTelemetry.{name} must be finite, got {value!r}")
+
+
+@dataclass(frozen=True)
+class VehicleTelemetry:
+    """One snapshot of the vehicle's state, in MAVLink conventions.
+
+    Parameters
+    ----------
+    t_s : float
+        Vehicle time (s since the autopilot booted) of the newest message in the snapshot.
+    pos_ned_m : tuple of 3 floats
+        Local position north, east, down (m) from the autopilot's local origin.
+    vel_ned_m_s : tuple of 3 floats
+        Velocity north, east, down (m/s).
+    roll_rad, pitch_rad, yaw_rad : float
+        Aerospace attitude (roll right-wing-down positive, pitch nose-up positive,
+        yaw 0 = north).
+    lat_deg, lon_deg : float
+        WGS84 position; NaN until the autopilot has reported one.
+    alt_m : float
+        Altitude above home (m); NaN until the autopilot has reported one.
+    armed : bool
+    mode : str
+        PX4 flight mode, e.g. ``"OFFBOARD"``, ``"AUTO.LOITER"``; ``"UNKNOWN"`` before the
+        first HEARTBEAT or for a mode this package does not know.
+    received_monotonic_s : float
+        ``time.monotonic()`` on this host when the snapshot was made.
+    battery_remaining_frac : float
+        Battery state of charge 0..1; NaN when not reported.
+    home : GeoOrigin or None
+        The autopilot's home (HOME_POSITION; its altitude is AMSL as MAVLink gives it),
+        or None until reported. The service may use it as the geodetic origin.
+
+    Raises
+    ------
+    InputError
+        For a non-finite time, position, velocity or attitude, or a latitude/longitude
+        out of range.
+    """
+
+    t_s: float
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_m_s: tuple[float, float, float]
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    armed: bool
+    mode: str
+    received_monotonic_s: float
+    battery_remaining_frac: float = math.nan
+    home: GeoOrigin | None = None
+
+    def __post_init__(self) -> None:
+        if len(self.pos_ned_m) != 3 or len(self.vel_ned_m_s) != 3:
+            raise InputError("VehicleTelemetry position and velocity need 3 components (NED)")
+        for name in ("t_s", "roll_rad", "pitch_rad", "yaw_rad", "received_monotonic_s"):
+            _finite(name, getattr(self, name))
+        for i, v in enumerate(self.pos_ned_m):
+            _finite(f"pos_ned_m[{i}]", v)
+        for i, v in enumerate(self.vel_ned_m_s):
+            _finite(f"vel_ned_m_s[{i}]", v)
+        if not (math.isnan(self.lat_deg) or -90.0 <= self.lat_deg <= 90.0):
+            raise InputError(f"VehicleTelemetry.lat_deg out of range: {self.lat_deg!r}")
+        if not (math.isnan(self.lon_deg) or -180.0 <= self.lon_deg <= 180.0):
+            raise InputError(f"VehicleTelemetry.lon_deg out of range: {self.lon_deg!r}")
+        if math.isinf(self.alt_m):
+            raise InputError("VehicleTelemetry.alt_m must be finite or NaN (unknown)")
+
+    @property
+    def height_m(self) -> float:
+        """Height above home: ``alt_m`` when known, else minus the local down position."""
+        return self.alt_m if math.isfinite(self.alt_m) else -self.pos_ned_m[2]
+
+
+@dataclass(frozen=True)
+class LinkCounters:
+    """What a link has seen and done since it was created (a snapshot).
+
+    ``bad_packets`` counts undecodable datagrams, bad CRCs and messages with
+    impossible values: each was skipped and changed no state.
+    """
+
+    packets_received: int = 0
+    bad_packets: int = 0
+    heartbeats_received: int = 0
+    telemetry_updates: int = 0
+    commands_sent: int = 0
+    command_retries: int = 0
+    commands_failed: int = 0
+    setpoints_sent: int = 0
+    setpoints_stale: int = 0
+    heartbeats_sent: int = 0
+
+
+@dataclass(frozen=True)
+class LinkAddress:
+    """Where the vehicle is, parsed from the string a user types.
+
+    ``udp:HOST:PORT`` and ``udpout:HOST:PORT`` mean the vehicle listens at HOST:PORT and
+    we send to it (from an ephemeral port; the vehicle replies to that). So
+    ``--link udp:127.0.0.1:14550`` talks to a vehicle (or ``sim-vehicle --link
+    udpin:127.0.0.1:14550``) listening on local port 14550. Note that this differs from
+    pymavlink's ``mavutil``, where ``udp:`` listens. ``udpin:HOST:PORT`` means we bind
+    HOST:PORT and wait for the vehicle to send to us; we reply to whoever sent last.
+    """
+
+    direction: Literal["out", "in"]
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        return f"udp{self.direction}:{self.host}:{self.port}"
+
+
+_ADDRESS_RE = re.compile(r"^(udp|udpout|udpin)(?::|://)(\[[^\]]+\]|[^:\s]*):(\d+)$")
+
+
+def parse_link_address(text: str) -> LinkAddress:
+    """Parse ``udp:HOST:PORT`` / ``udpout:HOST:PORT`` / ``udpin:HOST:PORT``.
+
+    ``udp://HOST:PORT`` style (with ``//``) is accepted too. An empty host with
+    ``udpin`` binds every interface.
+
+    Raises
+    ------
+    ConfigError
+        For any other form, an empty ``udpout`` host, or a port outside 1..65535.
+    """
+    m = _ADDRESS_RE.match(text.strip())
+    if m is None:
+        raise ConfigError(
+            f"link address {text!r} is not udp:HOST:PORT, udpout:HOST:PORT or udpin:HOST:PORT"
+        )
+    scheme, host, port_text = m.groups()
+    host = host.strip("[]")
+    port = int(port_text)
+    if not 1 <= port <= 65535:
+        raise ConfigError(f"link address {text!r}: port {port} is outside 1..65535")
+    direction: Literal["out", "in"] = "in" if scheme == "udpin" else "out"
+    if direction == "out" and not host:
+        raise ConfigError(f"link address {text!r}: sending needs a host")
+    return LinkAddress(direction, host or "0.0.0.0", port)
+
+
+class VehicleLink(Protocol):
+    """An asynchronous link to one autopilot (PX4 conventions).
+
+    Commands return only once the vehicle has confirmed them (COMMAND_ACK accepted and
+    the resulting state seen in telemetry); they raise ``LinkError`` on refusal or
+    timeout. Use as ``async with link: ...`` to have it closed on the way out.
+    """
+
+    async def connect(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+        """Open the link and wait for an autopilot's HEARTBEAT."""
+        ...
+
+    def latest_telemetry(self) -> VehicleTelemetry | None:
+        """The newest snapshot, or None before attitude and position have arrived."""
+        ...
+
+    async def next_telemetry(self, timeout_s: float = TELEMETRY_TIMEOUT_S) -> VehicleTelemetry:
+        """Wait for a snapshot newer than the one current at the call."""
+        ...
+
+    def telemetry(self) -> AsyncIterator[VehicleTelemetry]:
+        """Every new snapshot, as an async iterator (never ends by itself).
+
+        The iterator does not time out: wrap each ``anext`` in ``asyncio.timeout`` or
+        use :meth:`next_telemetry` to bound the wait.
+        """
+        ...
+
+    def counters(self) -> LinkCounters:
+        """Counts of packets, bad packets, commands, retries and setpoints."""
+        ...
+
+    async def arm(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        """Arm the motors; returns once the HEARTBEAT shows the vehicle armed."""
+        ...
+
+    async def takeoff(self, alt_m: float, timeout_s: float = TAKEOFF_TIMEOUT_S) -> None:
+        """Take off to ``alt_m`` above home; returns once within tolerance of it."""
+        ...
+
+    async def start_attitude_control(
+        self,
+        roll_rad: float = 0.0,
+        pitch_rad: float = 0.0,
+        thrust01: float = 0.5,
+        timeout_s: float = COMMAND_TIMEOUT_S,
+    ) -> None:
+        """Start streaming this attitude setpoint, then switch to OFFBOARD."""
+        ...
+
+    async def set_mode_attitude_control(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        """Switch to OFFBOARD; setpoints must already be streaming."""
+        ...
+
+    async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
+        """Send one attitude setpoint (yaw 0) and make it the one that is kept streaming."""
+        ...
+
+    async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        """Switch to AUTO.LOITER (position hold), then stop streaming setpoints."""
+        ...
+
+    async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        """Command a landing (AUTO.LAND); returns once the mode is confirmed."""
+        ...
+
+    async def close(self) -> None:
+        """Stop background tasks and release the connection. Idempotent."""
+        ...
+
+    async def __aenter__(self) -> Self: ...
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None: ...
