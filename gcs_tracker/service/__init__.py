@@ -1,0 +1,1 @@
+"""The real-time service: MQTT intake, vehicle links, settings and wiring (asyncio)."""
