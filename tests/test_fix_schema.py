@@ -1,0 +1,266 @@
+"""Wire formats of target fixes: native v1 and OwnTracks, and every rejection reason."""
+
+from __future__ import annotations
+
+import calendar
+import json
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs_tracker.errors import FixRejectedError, InputError
+from gcs_tracker.service.fix_schema import (
+    MAX_PAYLOAD_BYTES,
+    RejectReason,
+    TargetFix,
+    encode_fix,
+    parse_fix,
+    target_id_from_topic,
+)
+
+TOPIC = "gcs-tracker/targets/walker-1/fix"
+OT_TOPIC = "owntracks/alice/phone"
+
+
+def native(**fields: object) -> bytes:
+    body: dict[str, object] = {"v": 1, "lat_deg": 47.37, "lon_deg": 8.54, "t_gps_s": 1.7e9}
+    body.update(fields)
+    return json.dumps({k: v for k, v in body.items() if v is not ...}).encode()
+
+
+def owntracks(**fields: object) -> bytes:
+    body: dict[str, object] = {
+        "_type": "location",
+        "lat": 47.37,
+        "lon": 8.54,
+        "tst": 1_700_000_000,
+        "tid": "al",
+        "batt": 80,
+        "conn": "m",
+    }
+    body.update(fields)
+    return json.dumps({k: v for k, v in body.items() if v is not ...}).encode()
+
+
+def reason_of(topic: str, payload: bytes) -> str:
+    with pytest.raises(FixRejectedError) as info:
+        parse_fix(topic, payload)
+    assert isinstance(info.value, InputError)
+    assert str(info.value).startswith(info.value.reason + ": ")
+    return info.value.reason
+
+
+def test_native_fix_with_all_fields() -> None:
+    fix = parse_fix(
+        TOPIC,
+        native(alt_m=410.5, speed_m_s=1.5, course_deg=270.0, accuracy_m=4.0),
+    )
+    assert fix == TargetFix("walker-1", 1.7e9, 47.37, 8.54, 410.5, 1.5, 1.5 * math.pi, 4.0)
+
+
+def test_native_minimal_fix_defaults() -> None:
+    fix = parse_fix(TOPIC, native(lat_deg=-33, lon_deg=151))  # integers are numbers
+    assert (fix.lat_deg, fix.lon_deg, fix.alt_m) == (-33.0, 151.0, 0.0)
+    assert fix.speed_m_s is None and fix.course_rad is None and fix.accuracy_m is None
+
+
+def test_iso_time_is_converted_to_unix_seconds() -> None:
+    expected = calendar.timegm((2024, 3, 1, 12, 30, 15)) + 0.25
+    fix = parse_fix(TOPIC, native(t_gps_s=..., time="2024-03-01T14:30:15.25+02:00"))
+    assert fix.t_s == pytest.approx(expected, abs=1e-6)
+
+
+def test_course_360_wraps_to_zero() -> None:
+    assert parse_fix(TOPIC, native(course_deg=360.0)).course_rad == 0.0
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (b'{"v": 1, "lat_deg": 47', RejectReason.MALFORMED_JSON),
+        (b"\xff\xfe\x00garbage", RejectReason.MALFORMED_JSON),
+        (b"", RejectReason.MALFORMED_JSON),
+        (b"[1, 2, 3]", RejectReason.SCHEMA),
+        (b"null", RejectReason.SCHEMA),
+        (native(v=2), RejectReason.SCHEMA),
+        (native(v=...), RejectReason.SCHEMA),
+        (native(lat_deg="47.37"), RejectReason.SCHEMA),  # strict: strings are not numbers
+        (native(lon_deg=True), RejectReason.SCHEMA),  # nor are booleans
+        (native(lat_deg=...), RejectReason.SCHEMA),
+        (native(t_gps_s=...), RejectReason.SCHEMA),  # no time at all
+        (native(time="2024-03-01T12:00:00Z"), RejectReason.SCHEMA),  # both times
+        (native(t_gps_s=..., time="2024-03-01T12:00:00"), RejectReason.SCHEMA),  # no zone
+        (native(t_gps_s=..., time="yesterday"), RejectReason.SCHEMA),
+        (b'{"v": 1, "lat_deg": NaN, "lon_deg": 8, "t_gps_s": 1}', RejectReason.NAN),
+        (b'{"v": 1, "lat_deg": 1, "lon_deg": Infinity, "t_gps_s": 1}', RejectReason.NAN),
+        (b'{"v": 1, "lat_deg": 1, "lon_deg": 2, "t_gps_s": 1e999}', RejectReason.NAN),
+        (native(lat_deg=90.0001), RejectReason.OUT_OF_RANGE),
+        (native(lon_deg=-180.5), RejectReason.OUT_OF_RANGE),
+        (native(speed_m_s=-0.1), RejectReason.OUT_OF_RANGE),
+        (native(speed_m_s=151.0), RejectReason.OUT_OF_RANGE),
+        (native(course_deg=360.1), RejectReason.OUT_OF_RANGE),
+        (native(accuracy_m=-1), RejectReason.OUT_OF_RANGE),
+        (native(t_gps_s=-5), RejectReason.OUT_OF_RANGE),
+        (native(heading=3), RejectReason.UNKNOWN_FIELD),
+        (native(Lat_deg=3), RejectReason.UNKNOWN_FIELD),
+    ],
+)
+def test_native_rejections(payload: bytes, reason: RejectReason) -> None:
+    assert reason_of(TOPIC, payload) == reason
+
+
+def test_nan_wins_over_other_errors_and_message_names_the_field() -> None:
+    with pytest.raises(FixRejectedError) as info:
+        parse_fix(TOPIC, b'{"v": 1, "lat_deg": NaN, "extra": 1}')
+    assert info.value.reason == RejectReason.NAN
+    assert "lat_deg" in str(info.value) and "walker-1" in str(info.value)
+
+
+def test_size_cap_is_exact() -> None:
+    base = native()
+    at_cap = base + b" " * (MAX_PAYLOAD_BYTES - len(base))
+    assert parse_fix(TOPIC, at_cap).lat_deg == 47.37
+    assert reason_of(TOPIC, at_cap + b" ") == RejectReason.TOO_LARGE
+    assert reason_of(TOPIC, b"{" * 10**6) == RejectReason.TOO_LARGE
+
+
+@pytest.mark.parametrize(
+    "topic",
+    [
+        "gcs-tracker/targets/fix",
+        "gcs-tracker/targets/a/b/fix",
+        "gcs-tracker/targets/a/pos",
+        "gcs-tracker/targets//fix",
+        "gcs-tracker/targets/" + "x" * 65 + "/fix",
+        "gcs-tracker/targets/bad id/fix",
+        "owntracks/alice",
+        "owntracks/alice/phone/event",
+        "owntracks//phone",
+        "other/topic",
+    ],
+)
+def test_bad_topics(topic: str) -> None:
+    assert reason_of(topic, native()) == RejectReason.BAD_TOPIC
+
+
+def test_topic_ids() -> None:
+    assert target_id_from_topic("gcs-tracker/targets/Car_2.b/fix") == ("Car_2.b", "native")
+    assert target_id_from_topic(OT_TOPIC) == ("alice/phone", "owntracks")
+
+
+def test_owntracks_location_converts_units() -> None:
+    fix = parse_fix(OT_TOPIC, owntracks(vel=36, cog=180, acc=12, alt=420))
+    assert fix.target_id == "alice/phone"
+    assert fix.t_s == 1_700_000_000.0
+    assert fix.speed_m_s == pytest.approx(10.0)  # 36 km/h
+    assert fix.course_rad == pytest.approx(math.pi)
+    assert (fix.accuracy_m, fix.alt_m) == (12.0, 420.0)
+
+
+def test_owntracks_unknown_speed_and_course_are_none() -> None:
+    fix = parse_fix(OT_TOPIC, owntracks(vel=-1, cog=-1))
+    assert fix.speed_m_s is None and fix.course_rad is None
+
+
+@pytest.mark.parametrize("kind", ["lwt", "transition", "waypoint", "card", "status", "cmd"])
+def test_owntracks_other_types_are_ignored_with_reason(kind: str) -> None:
+    assert reason_of(OT_TOPIC, json.dumps({"_type": kind, "tst": 1}).encode()) == "ignored_type"
+
+
+@pytest.mark.parametrize(
+    ("payload", "reason"),
+    [
+        (owntracks(_type=...), RejectReason.SCHEMA),
+        (owntracks(tst=...), RejectReason.SCHEMA),
+        (owntracks(tst=1.7e9), RejectReason.SCHEMA),  # tst is an integer
+        (owntracks(lat=91), RejectReason.OUT_OF_RANGE),
+        (owntracks(acc=-3), RejectReason.OUT_OF_RANGE),
+        (owntracks(vel=1000), RejectReason.OUT_OF_RANGE),
+        (b'{"_type": "location", "lat": NaN, "lon": 1, "tst": 1}', RejectReason.NAN),
+        (b'{"_type": "location"', RejectReason.MALFORMED_JSON),
+    ],
+)
+def test_owntracks_rejections(payload: bytes, reason: RejectReason) -> None:
+    assert reason_of(OT_TOPIC, payload) == reason
+
+
+def test_target_fix_validates_itself() -> None:
+    with pytest.raises(FixRejectedError, match="nan"):
+        TargetFix("a", math.nan, 1.0, 2.0)
+    with pytest.raises(FixRejectedError, match="out_of_range"):
+        TargetFix("a", 1.0, 1.0, 2.0, course_rad=7.0)
+    with pytest.raises(FixRejectedError, match="bad_topic"):
+        TargetFix("a b", 1.0, 1.0, 2.0)
+
+
+fixes = st.builds(
+    TargetFix,
+    target_id=st.from_regex(r"[A-Za-z0-9_.\-]{1,64}", fullmatch=True),
+    t_s=st.floats(0.0, 4e9),
+    lat_deg=st.floats(-90.0, 90.0),
+    lon_deg=st.floats(-180.0, 180.0),
+    alt_m=st.floats(-1000.0, 9000.0),
+    speed_m_s=st.none() | st.floats(0.0, 150.0),
+    course_rad=st.none() | st.floats(0.0, 2 * math.pi, exclude_max=True),
+    accuracy_m=st.none() | st.floats(0.0, 1000.0),
+)
+
+
+@given(fixes)
+@settings(max_examples=200, deadline=None)
+def test_encode_parse_round_trip(fix: TargetFix) -> None:
+    topic, payload = encode_fix(fix)
+    back = parse_fix(topic, payload)
+    assert back.target_id == fix.target_id
+    assert (back.t_s, back.lat_deg, back.lon_deg, back.alt_m) == (
+        fix.t_s,
+        fix.lat_deg,
+        fix.lon_deg,
+        fix.alt_m,
+    )
+    assert (back.speed_m_s, back.accuracy_m) == (fix.speed_m_s, fix.accuracy_m)
+    if fix.course_rad is None:
+        assert back.course_rad is None
+    else:
+        assert back.course_rad is not None
+        d = (back.course_rad - fix.course_rad + math.pi) % (2 * math.pi) - math.pi
+        assert abs(d) < 1e-9
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.floats() | st.integers() | st.text(max_size=20),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner),
+    max_leaves=12,
+)
+field_names = st.sampled_from(
+    ["v", "lat_deg", "lon_deg", "alt_m", "t_gps_s", "time", "speed_m_s", "course_deg",
+     "_type", "lat", "lon", "tst", "vel", "cog", "acc", "alt", "x"]
+)  # fmt: skip
+
+
+@given(
+    topic=st.sampled_from([TOPIC, OT_TOPIC, "junk/topic"]),
+    body=st.dictionaries(field_names, json_values, max_size=10),
+)
+@settings(max_examples=300, deadline=None)
+def test_arbitrary_json_gives_a_fix_or_a_coded_rejection(
+    topic: str, body: dict[str, object]
+) -> None:
+    payload = json.dumps(body).encode()  # may contain NaN/Infinity tokens
+    try:
+        fix = parse_fix(topic, payload)
+    except FixRejectedError as exc:
+        assert exc.reason in set(RejectReason)
+    else:
+        assert math.isfinite(fix.t_s) and -90 <= fix.lat_deg <= 90
+
+
+@given(st.binary(max_size=200))
+@settings(max_examples=200, deadline=None)
+def test_arbitrary_bytes_never_crash(payload: bytes) -> None:
+    try:
+        parse_fix(TOPIC, payload)
+    except FixRejectedError as exc:
+        assert exc.reason in set(RejectReason)
