@@ -1,0 +1,171 @@
+"""Online mean and standard deviation with a forgetting window (eq. 2.4-2.6).
+
+The paper's accumulators are Welford-style running statistics that, once more than
+``N`` samples have been seen, turn into exponentially weighted ones: the mean
+forgets with weight ``1/N`` (eq. 2.4) and the sum of squares decays by
+``1 - 1/(N+1)`` (eq. 2.5, read as in PAPER-NOTES.md).
+
+Departure from the printed text, and why
+----------------------------------------
+For ``n <= N`` the printed eq. 2.5 adds ``(X - mean_new)**2``, which is not the
+sample variance (it under-counts every deviation by ``(1 - 1/n)**2``). We use
+Welford's exact update ``M += (X - mean_old) * (X - mean_new)`` there, so that for
+``n <= N`` the mean and ``std`` equal ``numpy.mean`` and ``numpy.std(ddof=1)`` of
+the samples.  For ``n > N`` we follow the paper literally:
+``M <- (1 - 1/(N+1)) * (M + (X - mean_new)**2)``.
+
+``n`` counts every sample pushed (it is not capped at ``N``); ``n > N`` selects the
+forgetting branch.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from gcs_tracker.errors import ConfigError, InputError
+
+TWO_PI = 2.0 * math.pi
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """Wrap an angle to ``[-pi, pi)``."""
+    return (angle_rad + math.pi) % TWO_PI - math.pi
+
+
+def wrap_2pi(angle_rad: float) -> float:
+    """Wrap an angle to ``[0, 2 pi)`` (guarding the float round-up to exactly 2 pi)."""
+    w = angle_rad % TWO_PI
+    return 0.0 if w >= TWO_PI else w
+
+
+def _check_window(window_n: int) -> None:
+    if window_n < 2:
+        raise ConfigError(f"accumulator window_n must be >= 2, got {window_n}")
+
+
+def _check_sample(x: float) -> float:
+    xf = float(x)
+    if not math.isfinite(xf):
+        raise InputError(f"accumulator sample must be finite, got {x!r}")
+    return xf
+
+
+def _welford_forgetting(
+    window_n: int, n: int, mean: float, m: float, x: float
+) -> tuple[int, float, float]:
+    """One step of eq. 2.4-2.5 on a linear (non-circular) quantity."""
+    n_new = n + 1
+    if n_new == 1:
+        return 1, x, 0.0
+    if n_new <= window_n:
+        # eq. 2.4, n <= N: mean = ((n - 1) mean + X) / n
+        mean_new = mean + (x - mean) / n_new
+        # eq. 2.5, n <= N, exact Welford form (see module docstring)
+        m_new = m + (x - mean) * (x - mean_new)
+    else:
+        # eq. 2.4, n > N: mean = ((N - 1) mean + X) / N
+        mean_new = mean + (x - mean) / window_n
+        # eq. 2.5, n > N: M = (1 - 1/(N + 1)) (M + (X - mean)^2)
+        m_new = (1.0 - 1.0 / (window_n + 1)) * (m + (x - mean_new) ** 2)
+    return n_new, mean_new, m_new
+
+
+def _std(window_n: int, n: int, m: float) -> float:
+    """eq. 2.6: sqrt(M / (n - 1)) for n <= N, sqrt(M / (N - 1)) after."""
+    if n < 2:
+        return 0.0
+    denom = n - 1 if n <= window_n else window_n - 1
+    return math.sqrt(max(m, 0.0) / denom)
+
+
+@dataclass(frozen=True)
+class Accumulator:
+    """Running mean and standard deviation with forgetting window ``N`` (eq. 2.4-2.6).
+
+    Parameters
+    ----------
+    window_n : int
+        ``N``, the number of samples after which old samples start to be forgotten.
+    n : int
+        Number of samples pushed so far.
+    mean : float
+        Running mean.
+    m : float
+        ``M`` of eq. 2.5, the (decayed) sum of squared deviations.
+
+    Examples
+    --------
+    >>> acc = Accumulator(10).push(1.0).push(2.0).push(3.0)
+    >>> acc.mean, acc.std
+    (2.0, 1.0)
+    """
+
+    window_n: int
+    n: int = 0
+    mean: float = 0.0
+    m: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_window(self.window_n)
+
+    def push(self, x: float) -> Accumulator:
+        """Return the accumulator with sample ``x`` added; raises ``InputError`` if not finite."""
+        xf = _check_sample(x)
+        n, mean, m = _welford_forgetting(self.window_n, self.n, self.mean, self.m, xf)
+        return replace(self, n=n, mean=mean, m=m)
+
+    @property
+    def std(self) -> float:
+        """Standard deviation of eq. 2.6 (0.0 while fewer than two samples)."""
+        return _std(self.window_n, self.n, self.m)
+
+
+@dataclass(frozen=True)
+class CircularAccumulator:
+    """Accumulator for an angle (course over ground), correct across the 0/2 pi wrap.
+
+    Each new sample is unwrapped against the previous sample (the shortest angular
+    difference, as ``numpy.unwrap`` does) and then accumulated like a linear quantity,
+    so a course alternating between 359 deg and 1 deg has mean 0 deg and a standard
+    deviation of about 1 deg, never 180 deg.
+
+    Parameters
+    ----------
+    window_n : int
+        ``N`` of eq. 2.4-2.6.
+    n : int
+        Number of samples pushed so far.
+    mean : float
+        Running mean in radians, wrapped to ``[0, 2 pi)``.
+    m : float
+        ``M`` of eq. 2.5 in rad^2.
+    last_offset_rad : float
+        The previous (unwrapped) sample minus the unwrapped mean; keeps the stored
+        numbers bounded while preserving the branch of the unwrapping.
+    """
+
+    window_n: int
+    n: int = 0
+    mean: float = 0.0
+    m: float = 0.0
+    last_offset_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_window(self.window_n)
+
+    def push(self, x: float) -> CircularAccumulator:
+        """Return the accumulator with angle ``x`` (rad) added; ``InputError`` if not finite."""
+        xf = _check_sample(x)
+        if self.n == 0:
+            return replace(self, n=1, mean=wrap_2pi(xf), m=0.0, last_offset_rad=0.0)
+        last_unwrapped = self.mean + self.last_offset_rad
+        # unwrap the difference against the previous value (PAPER-NOTES, course is circular)
+        x_unwrapped = last_unwrapped + wrap_pi(xf - last_unwrapped)
+        n, mean, m = _welford_forgetting(self.window_n, self.n, self.mean, self.m, x_unwrapped)
+        return replace(self, n=n, mean=wrap_2pi(mean), m=m, last_offset_rad=x_unwrapped - mean)
+
+    @property
+    def std(self) -> float:
+        """Standard deviation of eq. 2.6 in radians (0.0 while fewer than two samples)."""
+        return _std(self.window_n, self.n, self.m)
