@@ -3,13 +3,16 @@
 Tasks (all in one group, so one failure stops them all and nothing is left running):
 
 ``mqtt-intake``
-    target fixes from a :class:`FixSource` into ``Tracker.add_fix`` (GPS time stamps).
+    raw MQTT messages parsed and gated (:class:`intake.FixIntake`: GPS-time order,
+    staleness on the scaled clock) into ``Tracker.add_fix``; stale targets leave the
+    framing (``mark_stale``), dropped ones are forgotten (``drop``), both logged.
 ``telemetry``
     the vehicle's telemetry into the latest :class:`VehicleTelemetry`; a silence longer
     than ``telemetry_timeout_s`` stops the service (exit code ``TELEMETRY_LOST``).
 ``vehicle``
-    the handshake (heartbeat, arm, take off to the start altitude, stream setpoints,
-    switch to attitude control), then nothing: the control loop flies.
+    the handshake (HEARTBEAT, arm, take off to the start altitude, stream setpoints,
+    switch to attitude control), then nothing: the control loop flies. The companion
+    HEARTBEAT at 1 Hz is sent by the link itself from ``connect`` on (ports.py).
 ``control``
     ``Tracker.step`` at the MPC rate (10 Hz) with the latest telemetry converted to the
     paper frame by :mod:`gcs_tracker.frames`; it also steps at once on a new fix so that a
@@ -17,8 +20,6 @@ Tasks (all in one group, so one failure stops them all and nothing is left runni
 ``setpoints``
     SET_ATTITUDE_TARGET at a steady rate (20-50 Hz) from the latest command, on a
     deadline grid (``t0 + k / rate``, never drifting); a fresh command is sent at once.
-``heartbeat``
-    the companion's HEARTBEAT at 1 Hz.
 ``status``
     the status document (targets, stale/dropped/rejected ones with reasons, desired and
     actual altitude, predicted in-frame share, counters) to a :class:`StatusSink`.
@@ -38,16 +39,29 @@ import enum
 import logging
 import math
 import time
-from collections.abc import AsyncIterator
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from gcs_tracker import frames
 from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
-from gcs_tracker.core.params import TrackerParams
-from gcs_tracker.errors import InputError, LinkError
+from gcs_tracker.errors import BrokerError, InputError, LinkError
+from gcs_tracker.service.fix_gate import EventKind, FixGate, TargetEvent
+from gcs_tracker.service.fix_schema import TargetFix
+from gcs_tracker.service.intake import FixIntake, FixSource
+from gcs_tracker.service.ports import (
+    MODE_HOLD,
+    MODE_LAND,
+    MODE_OFFBOARD,
+    VehicleLink,
+    VehicleTelemetry,
+)
+
+if TYPE_CHECKING:
+    from gcs_tracker.core.tracker import VehicleObservation
 
 log = logging.getLogger(__name__)
 
@@ -96,15 +110,12 @@ class ServiceConfig:
 
     setpoint_rate_hz: float = 50.0
     control_rate_hz: float = 10.0
-    heartbeat_rate_hz: float = 1.0
     status_rate_hz: float = 1.0
     start_alt_m: float = 30.0
     heartbeat_timeout_s: float = 10.0
     takeoff_timeout_s: float = 60.0
+    command_timeout_s: float = 5.0
     telemetry_timeout_s: float = 3.0
-    stale_after_s: float = 5.0
-    drop_after_s: float = 20.0
-    pre_offboard_stream_s: float = 1.0
     on_exit: str = "hold"  # "hold" (AUTO.LOITER) or "land"
     origin: GeoOrigin | None = None  # None: the vehicle's home position
     max_duration_s: float | None = None  # stop (cleanly) after this long tracking
@@ -112,85 +123,20 @@ class ServiceConfig:
     def __post_init__(self) -> None:
         if not 20.0 <= self.setpoint_rate_hz <= 50.0:
             raise ValueError(f"setpoint_rate_hz must be in [20, 50], got {self.setpoint_rate_hz}")
-        for name in ("control_rate_hz", "heartbeat_rate_hz", "status_rate_hz", "start_alt_m"):
+        for name in ("control_rate_hz", "status_rate_hz", "start_alt_m"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if self.on_exit not in ("hold", "land"):
             raise ValueError(f"on_exit must be 'hold' or 'land', got {self.on_exit!r}")
-        if not 0.0 < self.stale_after_s < self.drop_after_s:
-            raise ValueError("need 0 < stale_after_s < drop_after_s")
 
 
 # ---------------------------------------------------------------- ports this module uses
 
 
-class Fix(Protocol):
-    """One validated target fix (GPS time stamp, degrees as the GPS gives them)."""
-
-    @property
-    def target_id(self) -> str: ...
-    @property
-    def t_s(self) -> float: ...
-    @property
-    def lat_deg(self) -> float: ...
-    @property
-    def lon_deg(self) -> float: ...
-    @property
-    def speed_m_s(self) -> float | None: ...
-    @property
-    def course_rad(self) -> float | None: ...
-
-
-class FixSource(Protocol):
-    """Yields validated fixes (the MQTT intake in the service, a list in tests)."""
-
-    def fixes(self) -> AsyncIterator[Fix]: ...
-
-
 class StatusSink(Protocol):
+    """Where status documents go (MQTT ``gcs-tracker/status`` in the service)."""
+
     async def publish(self, status: dict[str, Any]) -> None: ...
-
-
-class VehicleTelemetry(Protocol):
-    """The latest vehicle state as MAVLink reports it (NED, aerospace attitude)."""
-
-    @property
-    def armed(self) -> bool: ...
-    @property
-    def mode(self) -> str: ...
-    @property
-    def lat_deg(self) -> float: ...
-    @property
-    def lon_deg(self) -> float: ...
-    @property
-    def rel_alt_m(self) -> float: ...
-    @property
-    def vel_ned_m_s(self) -> tuple[float, float, float]: ...
-    @property
-    def roll_rad(self) -> float: ...
-    @property
-    def pitch_rad(self) -> float: ...
-    @property
-    def home(self) -> GeoOrigin | None: ...
-
-
-class VehicleLink(Protocol):
-    """What the service needs of a vehicle link (pymavlink, MAVSDK or the fake)."""
-
-    async def wait_heartbeat(self, timeout_s: float) -> None: ...
-    def telemetry(self) -> AsyncIterator[VehicleTelemetry]: ...
-    async def arm(self) -> None: ...
-    async def takeoff(self, alt_m: float) -> None: ...
-    async def set_mode(self, mode: str) -> None: ...
-    async def send_attitude_target(
-        self, roll_rad: float, pitch_rad: float, yaw_rad: float, thrust01: float
-    ) -> None: ...
-    async def send_heartbeat(self) -> None: ...
-
-
-MODE_ATTITUDE = "OFFBOARD"
-MODE_HOLD = "AUTO.LOITER"
-MODE_LAND = "AUTO.LAND"
 
 
 # ---------------------------------------------------------------------- the service
@@ -201,23 +147,21 @@ class _Stop(Exception):
 
 
 @dataclass
+class ServiceCounters:
+    steps: int = 0
+    step_errors: int = 0
+    setpoints_sent: int = 0
+    fresh_setpoints: int = 0
+    telemetry_msgs: int = 0
+
+
+@dataclass
 class _TargetBook:
-    """Per-target last fix time and state (active / stale / dropped / rejected)."""
+    """What the status reports per target: state and why (stale, dropped, rejected)."""
 
     last_fix_t_s: dict[str, float] = field(default_factory=dict)
     state: dict[str, str] = field(default_factory=dict)
     reasons: dict[str, str] = field(default_factory=dict)
-
-
-@dataclass
-class ServiceCounters:
-    fixes_in: int = 0
-    fixes_rejected: int = 0
-    steps: int = 0
-    step_errors: int = 0
-    setpoints_sent: int = 0
-    telemetry_msgs: int = 0
-    reject_reasons: dict[str, int] = field(default_factory=dict)
 
 
 class TrackerService:
@@ -225,12 +169,18 @@ class TrackerService:
 
     Parameters
     ----------
-    tracker : object with ``add_fix``, ``mark_stale``, ``drop``, ``step`` (core/tracker.py)
-    link : VehicleLink
-    fixes : FixSource
+    tracker : core.tracker.Tracker
+        The pure tracking core (``add_fix``, ``mark_stale``, ``drop``, ``step``).
+    link : ports.VehicleLink
+        The vehicle (pymavlink, MAVSDK, or the in-memory fake). The link sends the
+        companion HEARTBEAT at 1 Hz itself once connected.
+    source : intake.FixSource
+        Raw MQTT messages (``MqttFixSource``) or ``MemoryFixSource`` in tests.
+    gate : fix_gate.FixGate
+        Per-target ordering by GPS time and staleness, on the scaled clock.
     status : StatusSink
+        Receives the status document at ``status_rate_hz``.
     config : ServiceConfig
-    params : TrackerParams (camera, altitude ceiling, for the status)
     clock : ScaledClock
     """
 
@@ -238,36 +188,37 @@ class TrackerService:
         self,
         tracker: Any,
         link: VehicleLink,
-        fixes: FixSource,
+        source: FixSource,
+        gate: FixGate,
         status: StatusSink,
         config: ServiceConfig,
-        params: TrackerParams,
         clock: ScaledClock,
     ) -> None:
         self.tracker = tracker
         self.link = link
-        self.fix_source = fixes
         self.status_sink = status
         self.config = config
-        self.params = params
         self.clock = clock
+        self.intake = FixIntake(
+            source, gate, self._ingest, on_event=self._on_target_event, clock=clock.now_s
+        )
         self.counters = ServiceCounters()
         self.targets = _TargetBook()
         self.origin: GeoOrigin | None = config.origin
+        self._origin_is_home = False
         self.telemetry: VehicleTelemetry | None = None
         self.last_output: Any = None
         self.exit_reason: ExitReason | None = None
         self.tracking = False  # True once the vehicle is in attitude-control mode
-        self.airborne = False  # True once we armed it
+        self.airborne = False  # True once we armed it (so the exit must hold or land)
         self._stop_requested = asyncio.Event()
         self._telemetry_seen = asyncio.Event()
         self._new_fix = asyncio.Event()
         self._new_command = asyncio.Event()
-        self._streaming = False
         self._command: tuple[float, float, float] = frames.paper_to_mavlink_attitude(0.0, 0.0, 0.0)
-        self._phi_theta_c = (0.0, 0.0)
-        self.setpoint_lateness_s: list[float] = []  # wall lateness of grid sends (jitter)
-        self.on_setpoint: Any = None  # optional callback(wall_t, fresh: bool) for benchmarks
+        self.setpoint_lateness_s: deque[float] = deque(maxlen=100_000)  # grid sends (jitter)
+        self.fix_to_setpoint_s: deque[float] = deque(maxlen=100_000)  # latency, wall seconds
+        self._fix_rx_wall: float | None = None
 
     # ------------------------------------------------------------------ public API
 
@@ -287,15 +238,17 @@ class TrackerService:
                 tg.create_task(self._vehicle_task(), name="vehicle")
                 tg.create_task(self._control_task(), name="control")
                 tg.create_task(self._setpoint_task(), name="setpoints")
-                tg.create_task(self._heartbeat_task(), name="heartbeat")
                 tg.create_task(self._status_task(), name="status")
         except* _Stop:
             pass
         except* LinkError as eg:
             log.error("vehicle link failed: %s", eg.exceptions[0])
             self.request_stop(ExitReason.LINK_FAILED)
+        except* BrokerError as eg:
+            log.error("MQTT broker lost: %s", eg.exceptions[0])
+            self.request_stop(ExitReason.INTAKE_FAILED)
         reason = self.exit_reason if self.exit_reason is not None else ExitReason.STOPPED
-        await self._leave_vehicle_safe(reason)
+        await self._leave_vehicle_safe()
         log.info("service stopped: %s (exit code %d)", reason.name, int(reason))
         return reason
 
@@ -312,11 +265,8 @@ class TrackerService:
             try:
                 async with asyncio.timeout(timeout_wall_s):
                     snap = await anext(it)
-            except TimeoutError:
+            except (TimeoutError, StopAsyncIteration):
                 log.error("no telemetry for %.1f s: stopping", self.config.telemetry_timeout_s)
-                self.request_stop(ExitReason.TELEMETRY_LOST)
-                return
-            except StopAsyncIteration:
                 self.request_stop(ExitReason.TELEMETRY_LOST)
                 return
             self.telemetry = snap
@@ -324,91 +274,97 @@ class TrackerService:
             self._telemetry_seen.set()
 
     async def _intake_task(self) -> None:
-        async for fix in self.fix_source.fixes():
-            self._ingest(fix)
-        log.error("fix source ended")
+        await self.intake.run()
+        log.error("the fix source ended")
         self.request_stop(ExitReason.INTAKE_FAILED)
 
-    def _ingest(self, fix: Fix) -> None:
-        """One fix into the tracker; a bad one is counted and changes nothing."""
-        self.counters.fixes_in += 1
+    def _ingest(self, fix: TargetFix) -> None:
+        """An admitted fix into the tracker (raises InputError: counted by the intake)."""
         if self.origin is None:
-            self._count_reject("no_origin", fix, "no geodetic origin yet")
-            return
-        try:
-            pos = geodetic_to_enu(self.origin, fix.lat_deg, fix.lon_deg)[:2]
-            self.tracker.add_fix(
-                fix.target_id, fix.t_s, pos, speed_m_s=fix.speed_m_s, cog_rad=fix.course_rad
-            )
-        except (InputError, ValueError) as exc:
-            self._count_reject("tracker", fix, str(exc))
-            return
+            raise InputError("no geodetic origin yet (waiting for the vehicle's home)")
+        pos = geodetic_to_enu(self.origin, fix.lat_deg, fix.lon_deg)[:2]
+        self.tracker.add_fix(
+            fix.target_id, fix.t_s, pos, speed_m_s=fix.speed_m_s, cog_rad=fix.course_rad
+        )
         tid = fix.target_id
-        if self.targets.state.get(tid) in ("stale", "dropped"):
-            log.info("target %s is back", tid)
         if self.targets.state.get(tid) != "rejected":
             self.targets.state[tid] = "active"
             self.targets.reasons.pop(tid, None)
         self.targets.last_fix_t_s[tid] = fix.t_s
+        self._fix_rx_wall = time.perf_counter()
         self._new_fix.set()
 
-    def _count_reject(self, code: str, fix: Fix, text: str) -> None:
-        self.counters.fixes_rejected += 1
-        self.counters.reject_reasons[code] = self.counters.reject_reasons.get(code, 0) + 1
-        log.warning("fix from %s rejected (%s): %s", fix.target_id, code, text)
+    def _on_target_event(self, event: TargetEvent) -> None:
+        """Stale targets leave the framing; dropped ones are forgotten (and say so)."""
+        tid = event.target_id
+        silent_s = event.t_s - event.last_fix_t_s
+        if event.kind is EventKind.STALE:
+            self.tracker.mark_stale(tid)
+            self.targets.state[tid] = "stale"
+            self.targets.reasons[tid] = f"no fix for {silent_s:.1f} s"
+            log.warning("target %s stale: no fix for %.1f s", tid, silent_s)
+        elif event.kind is EventKind.DROPPED:
+            self.tracker.drop(tid)
+            self.targets.state[tid] = "dropped"
+            self.targets.reasons[tid] = f"no fix for {silent_s:.1f} s"
+            log.warning("target %s dropped from the framing: no fix for %.1f s", tid, silent_s)
 
     async def _vehicle_task(self) -> None:
         """The handshake; any failure stops the service with HANDSHAKE_FAILED."""
         c = self.config
+        wall = self.clock.wall_s
         try:
-            await self.link.wait_heartbeat(self.clock.wall_s(c.heartbeat_timeout_s))
-            async with asyncio.timeout(self.clock.wall_s(c.heartbeat_timeout_s)):
+            await self.link.connect(timeout_s=wall(c.heartbeat_timeout_s))
+            async with asyncio.timeout(wall(c.heartbeat_timeout_s)):
                 await self._telemetry_seen.wait()
             if self.origin is None:
                 self.origin = await self._wait_for(lambda t: t.home, c.heartbeat_timeout_s)
+                self._origin_is_home = True
                 log.info("geodetic origin: the vehicle's home %s", self.origin)
             telem = self.telemetry
-            if telem is not None and telem.armed and telem.rel_alt_m > 0.9 * c.start_alt_m:
-                log.info("vehicle already airborne at %.1f m", telem.rel_alt_m)
-            else:
-                await self.link.arm()
+            if telem is not None and telem.armed and telem.height_m > 0.9 * c.start_alt_m:
+                log.info("vehicle already airborne at %.1f m", telem.height_m)
                 self.airborne = True
-                await self.link.takeoff(c.start_alt_m)
-                await self._wait_for(
-                    lambda t: t.rel_alt_m >= 0.9 * c.start_alt_m or None, c.takeoff_timeout_s
-                )
-            self.airborne = True
-            self._streaming = True  # hover setpoints before the switch (PX4 needs a stream)
-            await self.clock.sleep(c.pre_offboard_stream_s)
-            await self.link.set_mode(MODE_ATTITUDE)
+            else:
+                await self.link.arm(timeout_s=wall(c.command_timeout_s))
+                self.airborne = True
+                await self.link.takeoff(c.start_alt_m, timeout_s=wall(c.takeoff_timeout_s))
+            # PX4 needs a setpoint stream before OFFBOARD: the link streams level hover
+            await self.link.start_attitude_control(
+                *self._command, timeout_s=wall(c.command_timeout_s)
+            )
         except (LinkError, TimeoutError) as exc:
             log.error("vehicle handshake failed: %s", exc or type(exc).__name__)
             self.request_stop(ExitReason.HANDSHAKE_FAILED)
             return
         self.tracking = True
-        log.info("tracking: attitude control (%s) engaged", MODE_ATTITUDE)
+        log.info("tracking: attitude control (%s) engaged", MODE_OFFBOARD)
         if c.max_duration_s is not None:
             await self.clock.sleep(c.max_duration_s)
+            log.info("tracked for %.1f s: stopping", c.max_duration_s)
             self.request_stop(ExitReason.STOPPED)
 
-    async def _wait_for(self, pick: Any, timeout_s: float) -> Any:
+    async def _wait_for(self, pick: Callable[[VehicleTelemetry], Any], timeout_s: float) -> Any:
         """Poll the telemetry until ``pick(telemetry)`` is truthy; scaled timeout."""
         async with asyncio.timeout(self.clock.wall_s(timeout_s)):
             while True:
-                if self.telemetry is not None:
-                    value = pick(self.telemetry)
-                    if value:
-                        return value
+                if self.telemetry is not None and (value := pick(self.telemetry)):
+                    return value
                 await self.clock.sleep(0.05)
 
-    def observation(self, telem: VehicleTelemetry, t_s: float) -> Any:
-        """Telemetry (MAVLink: NED, aerospace) -> the core's VehicleObservation (ENU, paper)."""
+    def observation(self, telem: VehicleTelemetry, t_s: float) -> VehicleObservation:
+        """Telemetry (MAVLink: NED, aerospace) -> the core's observation (ENU, paper frame)."""
         from gcs_tracker.core.tracker import VehicleObservation
 
         if self.origin is None:
             raise LinkError("no geodetic origin: neither configured nor a home position")
-        east, north, _ = geodetic_to_enu(self.origin, telem.lat_deg, telem.lon_deg)
-        pos = np.array([east, north, telem.rel_alt_m])
+        if math.isfinite(telem.lat_deg) and math.isfinite(telem.lon_deg):
+            east, north, _ = geodetic_to_enu(self.origin, telem.lat_deg, telem.lon_deg)
+        elif self._origin_is_home:  # the local NED origin is home
+            east, north, _ = frames.ned_to_enu(telem.pos_ned_m)
+        else:
+            raise InputError("no global position yet and the origin is not the vehicle's home")
+        pos = np.array([east, north, telem.height_m])
         vel = frames.ned_to_enu(telem.vel_ned_m_s)
         phi, theta, _ = frames.mavlink_to_paper_attitude(telem.roll_rad, telem.pitch_rad, 0.5)
         return VehicleObservation(t_s=t_s, pos_m=pos, vel_m_s=vel, phi_rad=phi, theta_rad=theta)
@@ -423,15 +379,14 @@ class TrackerService:
                 async with asyncio.timeout_at(next_t):
                     await self._new_fix.wait()
             self._new_fix.clear()
-            if loop.time() >= next_t:
-                next_t += period * max(1, math.floor((loop.time() - next_t) / period) + 1)
+            now = loop.time()
+            if now >= next_t:  # a tick (not a fix): next slot of the grid, skipping missed ones
+                next_t += period * (math.floor((now - next_t) / period) + 1)
             if not self.tracking or self.telemetry is None:
                 continue
-            now_s = self.clock.now_s()
-            self._update_staleness(now_s)
             try:
-                out = self.tracker.step(self.observation(self.telemetry, now_s))
-            except (InputError, ValueError) as exc:
+                out = self.tracker.step(self.observation(self.telemetry, self.clock.now_s()))
+            except InputError as exc:
                 self.counters.step_errors += 1
                 log.warning("tracker step failed: %s", exc)
                 continue
@@ -447,33 +402,15 @@ class TrackerService:
 
     def _note_rejection(self, decision: Any) -> None:
         tid = getattr(decision, "target_id", None)
-        if tid is None:
+        if tid is None or self.targets.state.get(tid) == "rejected":
             return
-        if self.targets.state.get(tid) != "rejected":
-            reason = str(getattr(decision, "reason", "rejected"))
-            self.targets.state[tid] = "rejected"
-            self.targets.reasons[tid] = reason
-            log.warning("target %s rejected: %s", tid, reason)
-
-    def _update_staleness(self, now_s: float) -> None:
-        """Mark silent targets stale, then drop them from the framing (and say so)."""
-        c = self.config
-        for tid, t_fix in self.targets.last_fix_t_s.items():
-            state = self.targets.state.get(tid)
-            silent_s = now_s - t_fix
-            if state == "active" and silent_s > c.stale_after_s:
-                self.tracker.mark_stale(tid)
-                self.targets.state[tid] = "stale"
-                self.targets.reasons[tid] = f"silent for {silent_s:.1f} s"
-                log.warning("target %s stale: no fix for %.1f s", tid, silent_s)
-            elif state == "stale" and silent_s > c.drop_after_s:
-                self.tracker.drop(tid)
-                self.targets.state[tid] = "dropped"
-                self.targets.reasons[tid] = f"silent for {silent_s:.1f} s"
-                log.warning("target %s dropped from the framing: no fix for %.1f s", tid, silent_s)
+        reason = str(getattr(decision, "reason", "rejected"))
+        self.targets.state[tid] = "rejected"
+        self.targets.reasons[tid] = reason
+        log.warning("target %s rejected: %s", tid, reason)
 
     async def _setpoint_task(self) -> None:
-        """SET_ATTITUDE_TARGET on a deadline grid t0 + k * period (no drift); fresh now."""
+        """SET_ATTITUDE_TARGET on a deadline grid t0 + k * period (no drift); fresh at once."""
         loop = asyncio.get_running_loop()
         period = self.clock.wall_s(1.0 / self.config.setpoint_rate_hz)
         deadline = loop.time()
@@ -489,31 +426,29 @@ class TrackerService:
             now = loop.time()
             if not fresh:
                 self.setpoint_lateness_s.append(now - deadline)
-                if len(self.setpoint_lateness_s) > 100_000:
-                    del self.setpoint_lateness_s[:50_000]
                 deadline += period
-                if now - deadline > period:  # fell behind: skip, never burst
-                    deadline += period * math.floor((now - deadline) / period)
-            if not self._streaming:
+                if now > deadline:  # fell behind: skip the missed slots, never burst
+                    deadline += period * math.ceil((now - deadline) / period)
+            if not self.tracking:
                 continue
-            roll, pitch, thrust01 = self._command
-            await self.link.send_attitude_target(roll, pitch, 0.0, thrust01)
+            await self.link.send_attitude(*self._command)
             self.counters.setpoints_sent += 1
-            if self.on_setpoint is not None:
-                self.on_setpoint(now, fresh)
-
-    async def _heartbeat_task(self) -> None:
-        while True:
-            await self.link.send_heartbeat()
-            await self.clock.sleep(1.0 / self.config.heartbeat_rate_hz)
+            if fresh:
+                self.counters.fresh_setpoints += 1
+                if self._fix_rx_wall is not None:
+                    self.fix_to_setpoint_s.append(time.perf_counter() - self._fix_rx_wall)
+                    self._fix_rx_wall = None
 
     async def _status_task(self) -> None:
         while True:
             await self.clock.sleep(1.0 / self.config.status_rate_hz)
-            await self.status_sink.publish(self.status())
+            try:
+                await self.status_sink.publish(self.status())
+            except BrokerError as exc:  # the intake reconnects; status waits for it
+                log.debug("status not published: %s", exc)
 
     def status(self) -> dict[str, Any]:
-        """The status document published on ``gcs-tracker/status``."""
+        """The status document published on ``gcs-tracker/status`` (JSON-ready)."""
         now_s = self.clock.now_s()
         out = self.last_output
         telem = self.telemetry
@@ -540,12 +475,12 @@ class TrackerService:
             "dropped": [t["id"] for t in targets if t["state"] == "dropped"],
             "rejected": {t["id"]: t["reason"] for t in targets if t["state"] == "rejected"},
             "desired_alt_m": None if plan is None else float(np.asarray(plan.z_m)),
-            "actual_alt_m": None if telem is None else float(telem.rel_alt_m),
+            "actual_alt_m": None if telem is None else float(telem.height_m),
             "predicted_in_frame_share": None if share is None else float(share),
-            "counters": {
-                "fixes_in": c.fixes_in,
-                "fixes_rejected": c.fixes_rejected,
-                "reject_reasons": dict(c.reject_reasons),
+            "intake": dict(self.intake.counters),
+            "fix_rejections": dict(self.intake.rejections),
+            "last_rejection": self.intake.last_rejection,
+            "service": {
                 "steps": c.steps,
                 "step_errors": c.step_errors,
                 "setpoints_sent": c.setpoints_sent,
@@ -553,18 +488,22 @@ class TrackerService:
             },
         }
 
-    async def _leave_vehicle_safe(self, reason: ExitReason) -> None:
+    async def _leave_vehicle_safe(self) -> None:
         """After every task has ended: hold or land (best effort if the link is gone)."""
         if not self.airborne:
             return
-        mode = MODE_LAND if self.config.on_exit == "land" else MODE_HOLD
+        wall_timeout = self.clock.wall_s(self.config.command_timeout_s)
         try:
-            async with asyncio.timeout(self.clock.wall_s(5.0) + 1.0):
-                await self.link.set_mode(mode)
-            log.info("vehicle left in %s", mode)
+            if self.config.on_exit == "land":
+                await self.link.land(timeout_s=wall_timeout)
+            else:
+                await self.link.hold(timeout_s=wall_timeout)
+            log.info(
+                "vehicle left in %s", MODE_LAND if self.config.on_exit == "land" else MODE_HOLD
+            )
         except (LinkError, TimeoutError) as exc:
             log.error(
-                "could not switch to %s (%s); the autopilot's setpoint-loss failsafe takes over",
-                mode,
+                "could not %s (%s); the autopilot's setpoint-loss failsafe takes over",
+                self.config.on_exit,
                 exc or type(exc).__name__,
             )

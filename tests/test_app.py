@@ -1,0 +1,381 @@
+"""The service wiring (gcs_tracker/service/app.py) with an in-memory link and fix source.
+
+The link here is a tiny scripted autopilot (arms, climbs on take-off, reports telemetry,
+records every command and setpoint with its time); the fix source is a list. The
+tracker is a recording stand-in whose command is a known function of the observation,
+so the frame conversions (ENU/NED, paper/MAVLink signs) are checked against an
+independent computation.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pytest
+
+from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
+from gcs_tracker.errors import InputError, LinkError
+from gcs_tracker.service.app import ExitReason, ScaledClock, ServiceConfig, TrackerService
+from gcs_tracker.service.fix_gate import FixGate, GateConfig
+from gcs_tracker.service.fix_schema import TargetFix, encode_fix
+from gcs_tracker.service.intake import MemoryFixSource
+from gcs_tracker.service.ports import MODE_HOLD, MODE_LAND, MODE_OFFBOARD, VehicleTelemetry
+
+HOME = GeoOrigin(47.3977, 8.5456, 488.0)
+
+
+@dataclass
+class ScriptedVehicle:
+    """An in-memory autopilot speaking ports.VehicleLink: enough for handshake and exit."""
+
+    clock: ScaledClock
+    pos_enu_m: tuple[float, float] = (12.0, -7.0)
+    vel_ned_m_s: tuple[float, float, float] = (1.5, -0.5, 0.2)
+    roll_rad: float = 0.1
+    pitch_rad: float = -0.05
+    refuse_arm: bool = False
+    telemetry_stops_after_s: float | None = None
+    heartbeat: bool = True
+    armed: bool = False
+    mode: str = "AUTO.READY"
+    alt_m: float = 0.0
+    streaming: bool = False
+    events: list[tuple[str, Any]] = field(default_factory=list)
+    setpoints: list[tuple[float, float, float, float]] = field(default_factory=list)
+
+    async def connect(self, timeout_s: float = 10.0) -> None:
+        if not self.heartbeat:
+            await asyncio.sleep(timeout_s)
+            raise LinkError("connect: no HEARTBEAT from the vehicle")
+        self.events.append(("heartbeat", None))
+
+    def _snapshot(self) -> VehicleTelemetry:
+        lat, lon, _ = enu_to_geodetic(HOME, [*self.pos_enu_m, 0.0])
+        north, east = self.pos_enu_m[1], self.pos_enu_m[0]
+        return VehicleTelemetry(
+            t_s=1.0,
+            pos_ned_m=(north, east, -self.alt_m),
+            vel_ned_m_s=self.vel_ned_m_s,
+            roll_rad=self.roll_rad,
+            pitch_rad=self.pitch_rad,
+            yaw_rad=0.0,
+            lat_deg=float(lat),
+            lon_deg=float(lon),
+            alt_m=self.alt_m,
+            armed=self.armed,
+            mode=self.mode,
+            received_monotonic_s=time.monotonic(),
+            home=HOME,
+        )
+
+    def latest_telemetry(self) -> VehicleTelemetry:
+        return self._snapshot()
+
+    async def telemetry(self) -> Any:
+        t0 = asyncio.get_running_loop().time()
+        while True:
+            await self.clock.sleep(0.05)
+            elapsed = self.clock.speed * (asyncio.get_running_loop().time() - t0)
+            if self.telemetry_stops_after_s is not None and elapsed > self.telemetry_stops_after_s:
+                await asyncio.sleep(3600)
+            yield self._snapshot()
+
+    async def arm(self, timeout_s: float = 5.0) -> None:
+        if self.refuse_arm:
+            raise LinkError("arm: COMMAND_ACK DENIED")
+        self.armed = True
+        self.events.append(("arm", None))
+
+    async def takeoff(self, alt_m: float, timeout_s: float = 60.0) -> None:
+        if not self.armed:
+            raise LinkError("takeoff: refused, disarmed")
+        self.events.append(("takeoff", alt_m))
+        self.mode = "AUTO.TAKEOFF"
+        await self.clock.sleep(0.3)
+        self.alt_m = alt_m
+
+    async def start_attitude_control(
+        self,
+        roll_rad: float = 0.0,
+        pitch_rad: float = 0.0,
+        thrust01: float = 0.5,
+        timeout_s: float = 5.0,
+    ) -> None:
+        self.events.append(("stream", (roll_rad, pitch_rad, thrust01)))
+        self.streaming = True
+        self.mode = MODE_OFFBOARD
+        self.events.append(("mode", MODE_OFFBOARD))
+
+    async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
+        t = asyncio.get_running_loop().time()
+        self.setpoints.append((t, roll_rad, pitch_rad, thrust01))
+        self.events.append(("setpoint", self.mode))
+
+    async def hold(self, timeout_s: float = 5.0) -> None:
+        self.mode = MODE_HOLD
+        self.events.append(("mode", MODE_HOLD))
+
+    async def land(self, timeout_s: float = 5.0) -> None:
+        self.mode = MODE_LAND
+        self.events.append(("mode", MODE_LAND))
+
+
+@dataclass(frozen=True)
+class Cmd:
+    phi_rad: float
+    theta_rad: float
+    thrust: float
+
+
+@dataclass(frozen=True)
+class Out:
+    command: Cmd
+    plan: Any = None
+    predicted_in_frame: float | None = None
+    rejections: tuple[Any, ...] = ()
+
+
+@dataclass
+class RecordingTracker:
+    """Stand-in for core/tracker.py: records calls; command = f(observation)."""
+
+    fixes: list[tuple[str, float, np.ndarray]] = field(default_factory=list)
+    obs: list[Any] = field(default_factory=list)
+    stale: list[str] = field(default_factory=list)
+    dropped: list[str] = field(default_factory=list)
+
+    def add_fix(self, target_id: str, t_s: float, pos_m: Any, **kw: Any) -> None:
+        if self.fixes and any(f[0] == target_id and f[1] >= t_s for f in self.fixes):
+            raise InputError(f"fix of {target_id} not newer")
+        self.fixes.append((target_id, t_s, np.asarray(pos_m)))
+
+    def mark_stale(self, target_id: str) -> None:
+        self.stale.append(target_id)
+
+    def drop(self, target_id: str) -> None:
+        self.dropped.append(target_id)
+
+    def step(self, obs: Any) -> Out:
+        self.obs.append(obs)
+        # a known command: phi = 0.2, theta = 0.1, T = 0.3
+        return Out(Cmd(0.2, 0.1, 0.3), predicted_in_frame=0.8)
+
+
+async def _feed(source: MemoryFixSource, fixes: list[TargetFix], clock: ScaledClock) -> None:
+    for fix in fixes:
+        await clock.sleep(0.2)
+        source.put(*encode_fix(fix))
+
+
+class Sink:
+    def __init__(self) -> None:
+        self.docs: list[dict[str, Any]] = []
+
+    async def publish(self, status: dict[str, Any]) -> None:
+        self.docs.append(status)
+
+
+def _service(
+    vehicle: ScriptedVehicle,
+    clock: ScaledClock,
+    gate: GateConfig | None = None,
+    **cfg: Any,
+) -> tuple[TrackerService, RecordingTracker, Sink, MemoryFixSource]:
+    tracker = RecordingTracker()
+    sink = Sink()
+    source = MemoryFixSource()
+    config = ServiceConfig(**{"max_duration_s": 3.0, **cfg})
+    svc = TrackerService(
+        tracker, vehicle, source, FixGate(gate or GateConfig()), sink, config, clock
+    )
+    return svc, tracker, sink, source
+
+
+async def _run(svc: TrackerService, source: MemoryFixSource, fixes: list[TargetFix]) -> ExitReason:
+    feeder = asyncio.create_task(_feed(source, fixes, svc.clock))
+    try:
+        return await asyncio.wait_for(svc.run(), timeout=10)
+    finally:
+        feeder.cancel()
+
+
+def _fix_at(tid: str, t_s: float, east_m: float, north_m: float) -> TargetFix:
+    lat, lon, _ = enu_to_geodetic(HOME, [east_m, north_m, 0.0])
+    return TargetFix(tid, t_s, float(lat), float(lon))
+
+
+async def test_handshake_order_tracks_and_holds_at_the_end() -> None:
+    clock = ScaledClock(speed=5.0, anchor_s=time.time())
+    veh = ScriptedVehicle(clock)
+    svc, tracker, sink, source = _service(veh, clock)
+    now = clock.now_s()
+    fixes = [_fix_at("a", now + 0.1 * i, 30.0 + i, -40.0) for i in range(5)]
+    reason = await _run(svc, source, fixes)
+    assert reason is ExitReason.STOPPED
+    kinds = [e[0] if e[0] != "mode" else f"mode:{e[1]}" for e in veh.events]
+    # heartbeat, arm, take-off, level-hover stream then OFFBOARD, setpoints, ..., hold
+    assert kinds[:5] == ["heartbeat", "arm", "takeoff", "stream", f"mode:{MODE_OFFBOARD}"]
+    assert veh.events[2] == ("takeoff", ServiceConfig().start_alt_m)
+    assert veh.events[3] == ("stream", (0.0, 0.0, 0.5))
+    assert kinds[-1] == f"mode:{MODE_HOLD}"
+    assert kinds.count("setpoint") > 50
+    # every setpoint was sent before the final hold: never after it, never mid-command
+    assert "setpoint" not in kinds[kinds.index(f"mode:{MODE_HOLD}") :]
+    # the fixes reached the tracker through the real parser and gate, in the local ENU
+    # plane of the vehicle's home (the geodetic origin when none is configured)
+    assert [f[0] for f in tracker.fixes] == ["a"] * 5
+    np.testing.assert_allclose(tracker.fixes[0][2], [30.0, -40.0], atol=0.01)
+    np.testing.assert_allclose(tracker.fixes[4][2], [34.0, -40.0], atol=0.01)
+    assert sink.docs and sink.docs[-1]["intake"]["accepted"] == 5
+    assert sink.docs[-1]["tracking"] is True
+    assert svc.origin == HOME
+
+
+async def test_frames_observation_and_command_conversion() -> None:
+    clock = ScaledClock(speed=5.0, anchor_s=time.time())
+    veh = ScriptedVehicle(clock)
+    svc, tracker, _, source = _service(veh, clock, max_duration_s=1.0)
+    await _run(svc, source, [])
+    assert tracker.obs, "the control loop never stepped"
+    obs = tracker.obs[-1]
+    # ENU position from the geodetic position around home; z = height above home
+    np.testing.assert_allclose(obs.pos_m, [12.0, -7.0, ServiceConfig().start_alt_m], atol=0.01)
+    # NED velocity (1.5 north, -0.5 east, 0.2 down) -> ENU (-0.5, 1.5, -0.2)
+    np.testing.assert_allclose(obs.vel_m_s, [-0.5, 1.5, -0.2])
+    # paper phi = roll, theta = -pitch (PAPER-NOTES "Frames and signs")
+    assert obs.phi_rad == pytest.approx(0.1)
+    assert obs.theta_rad == pytest.approx(0.05)
+    assert abs(obs.t_s - clock.now_s()) < 2.0  # the scaled clock, same as the fixes'
+    # command (phi 0.2, theta 0.1, T 0.3) -> roll 0.2, pitch -0.1, thrust (1 + 0.3) / 2
+    _, roll, pitch, thrust01 = veh.setpoints[-1]
+    assert (roll, pitch) == pytest.approx((0.2, -0.1))
+    assert thrust01 == pytest.approx(0.65)
+
+
+async def test_setpoint_stream_is_steady_on_its_deadline_grid() -> None:
+    clock = ScaledClock(speed=1.0)
+    veh = ScriptedVehicle(clock)
+    svc, _, _, source = _service(veh, clock, setpoint_rate_hz=40.0, max_duration_s=1.5)
+    await _run(svc, source, [])
+    lateness = np.asarray(svc.setpoint_lateness_s)
+    assert lateness.size > 40
+    # deadline-grid sends: none early, p99 under 5 ms late (an idle event loop)
+    assert lateness.min() >= 0.0
+    assert np.percentile(lateness, 99) < 5e-3
+    t = np.array([sp[0] for sp in veh.setpoints])
+    t = t[t > t[0] + 0.1]
+    rate = (t.size - 1) / (t[-1] - t[0])
+    # grid at 40 Hz, plus the control loop's fresh commands (10 Hz) sent at once
+    assert 40.0 * 0.95 <= rate <= (40.0 + 10.0) * 1.05
+
+
+async def test_refused_arm_is_a_handshake_failure_and_nothing_is_flown() -> None:
+    clock = ScaledClock(speed=5.0)
+    veh = ScriptedVehicle(clock, refuse_arm=True)
+    svc, tracker, _, source = _service(veh, clock)
+    reason = await _run(svc, source, [])
+    assert reason is ExitReason.HANDSHAKE_FAILED
+    assert int(reason) == 3
+    assert not veh.setpoints and not tracker.obs
+    assert ("mode", MODE_HOLD) not in veh.events  # never armed: nothing to hold
+
+
+async def test_no_heartbeat_is_a_handshake_failure() -> None:
+    clock = ScaledClock(speed=10.0)
+    veh = ScriptedVehicle(clock, heartbeat=False)
+    svc, _, _, source = _service(veh, clock, heartbeat_timeout_s=1.0)
+    assert await _run(svc, source, []) is ExitReason.HANDSHAKE_FAILED
+
+
+async def test_lost_telemetry_stops_and_lands_when_configured() -> None:
+    clock = ScaledClock(speed=5.0)
+    veh = ScriptedVehicle(clock, telemetry_stops_after_s=2.5)
+    svc, _, _, source = _service(
+        veh, clock, max_duration_s=30.0, telemetry_timeout_s=1.0, on_exit="land"
+    )
+    loop = asyncio.get_running_loop()
+    t0 = loop.time()
+    reason = await _run(svc, source, [])
+    assert reason is ExitReason.TELEMETRY_LOST
+    assert int(reason) == 4
+    assert veh.events[-1] == ("mode", MODE_LAND)
+    # stopped about telemetry_timeout after the silence began (scaled 2.5 + 1.0 s)
+    assert loop.time() - t0 < (2.5 + 1.0) / 5.0 + 1.0
+
+
+async def test_request_stop_like_sigterm_holds() -> None:
+    clock = ScaledClock(speed=5.0)
+    veh = ScriptedVehicle(clock)
+    svc, _, _, _ = _service(veh, clock, max_duration_s=None)
+    task = asyncio.create_task(svc.run())
+    await asyncio.sleep(1.0)
+    assert svc.tracking
+    svc.request_stop()
+    assert await asyncio.wait_for(task, timeout=5) is ExitReason.STOPPED
+    assert veh.events[-1] == ("mode", MODE_HOLD)
+
+
+async def test_bad_fixes_are_counted_and_change_nothing() -> None:
+    clock = ScaledClock(speed=5.0, anchor_s=time.time())
+    veh = ScriptedVehicle(clock)
+    svc, tracker, _, source = _service(veh, clock, max_duration_s=2.0)
+    now = clock.now_s()
+    source.put("gcs-tracker/targets/a/fix", b'{"v": 1, "lat_deg": "x"}')  # wrong type
+    source.put("gcs-tracker/targets/a/fix", b"{not json")
+    good = _fix_at("a", now, 5.0, 5.0)
+    late = _fix_at("a", now - 1.0, 5.0, 5.0)  # older than the accepted one: out of order
+    future = _fix_at("b", now + 600.0, 1.0, 1.0)
+    await _run(svc, source, [good, good, late, future, _fix_at("b", now, 1.0, 1.0)])
+    assert [f[0] for f in tracker.fixes] == ["a", "b"]
+    status = svc.status()
+    assert status["intake"]["accepted"] == 2
+    assert status["intake"]["rejected"] == 5
+    rejections = status["fix_rejections"]
+    assert rejections["duplicate"] == 1 and rejections["out_of_order"] == 1
+    assert rejections["from_future"] == 1 and rejections["malformed_json"] == 1
+    assert svc.tracking  # the service carried on
+
+
+async def test_silent_target_goes_stale_then_dropped_and_says_so() -> None:
+    clock = ScaledClock(speed=10.0, anchor_s=time.time())
+    veh = ScriptedVehicle(clock)
+    svc, tracker, _, source = _service(
+        veh, clock, GateConfig(stale_after_s=2.0, drop_after_s=6.0), max_duration_s=12.0
+    )
+    status_seen: list[dict[str, Any]] = []
+
+    async def watch() -> None:
+        while True:
+            await clock.sleep(0.5)
+            status_seen.append(svc.status())
+
+    watcher = asyncio.create_task(watch())
+    await _run(svc, source, [_fix_at("quiet", clock.now_s() + 0.2, 0.0, 0.0)])
+    watcher.cancel()
+    assert tracker.stale == ["quiet"]
+    assert tracker.dropped == ["quiet"]
+    assert any(s["stale"] == ["quiet"] for s in status_seen)
+    final = svc.status()
+    assert final["dropped"] == ["quiet"]
+    assert "no fix for" in final["targets"][0]["reason"]
+
+
+def test_scaled_clock_runs_faster_about_its_anchor() -> None:
+    clock = ScaledClock(speed=4.0, anchor_s=time.time() - 10.0)
+    # 10 s of wall time since the anchor are 40 scaled seconds
+    assert clock.now_s() - clock.anchor_s == pytest.approx(40.0, abs=0.05)
+    assert clock.wall_s(8.0) == 2.0
+    with pytest.raises(ValueError, match="speed"):
+        ScaledClock(speed=0.0)
+    assert abs(ScaledClock().now_s() - time.time()) < 0.01
+
+
+def test_config_is_validated() -> None:
+    with pytest.raises(ValueError, match="setpoint_rate_hz"):
+        ServiceConfig(setpoint_rate_hz=200.0)
+    with pytest.raises(ValueError, match="on_exit"):
+        ServiceConfig(on_exit="crash")
