@@ -42,3 +42,26 @@ def enu_to_ned(enu: npt.ArrayLike) -> FloatArray:
     """East/north/up -> north/east/down (shape (..., 3))."""
     a = np.asarray(enu, dtype=np.float64)
     return np.stack([a[..., 1], a[..., 0], -a[..., 2]], axis=-1)
+
+
+def paper_to_mavlink_attitude_array(
+    phi_rad: npt.ArrayLike, theta_rad: npt.ArrayLike, thrust: npt.ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Element-wise :func:`paper_to_mavlink_attitude` for arrays of any (equal) shape."""
+    thrust01 = np.clip((1.0 + np.asarray(thrust, dtype=np.float64)) / THRUST_TO_WEIGHT, 0.0, 1.0)
+    return (
+        np.asarray(phi_rad, dtype=np.float64).copy(),
+        -np.asarray(theta_rad, dtype=np.float64),
+        thrust01,
+    )
+
+
+def mavlink_to_paper_attitude_array(
+    roll_rad: npt.ArrayLike, pitch_rad: npt.ArrayLike, thrust01: npt.ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Element-wise :func:`mavlink_to_paper_attitude` for arrays of any (equal) shape."""
+    return (
+        np.asarray(roll_rad, dtype=np.float64).copy(),
+        -np.asarray(pitch_rad, dtype=np.float64),
+        THRUST_TO_WEIGHT * np.asarray(thrust01, dtype=np.float64) - 1.0,
+    )
