@@ -1,0 +1,299 @@
+"""``gcs-tracker replay``: publish a scenario's targets as GPS fixes over MQTT.
+
+The scenario is :func:`gcs_tracker.sim.scenarios.make_scenarios` with the given kind,
+seed and rogue flag (real recordings when the shared traces are present, else synthetic
+ones; perturbed as in the studies), so the offline simulator can fly the very same
+targets. The group is recentred so the targets' initial centroid sits on the geodetic
+origin (the vehicle's home): the vehicle starts above the group, as in the offline loop.
+
+Each target's fix is published at the GPS rate (1 Hz) on ``gcs-tracker/targets/{id}/fix``
+as the versioned v1 payload (:func:`fix_schema.encode_fix`). Scenario time ``tau``
+maps to the scaled clock as ``t = t0 + tau`` (``t0`` the scaled time at the start plus
+``--start-delay``), and a fix's GPS time stamp is that scaled time, so every peer
+sharing the clock (``--speed``, ``--clock-anchor``) agrees on it.
+
+The truth log (``--truth``, JSONL) holds one object per target and scenario grid point,
+written as the replay goes: ``t_s`` (scaled clock), ``tau_s`` (scenario time), ``id``,
+``lat_deg``, ``lon_deg``, ``east_m``, ``north_m`` (around the origin), ``rogue``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import signal
+import sys
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+from urllib.parse import urlsplit
+
+import numpy as np
+import numpy.typing as npt
+
+from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
+from gcs_tracker.errors import ConfigError, GcsTrackerError
+from gcs_tracker.service.app import ScaledClock
+from gcs_tracker.service.fix_schema import TargetFix, encode_fix
+
+log = logging.getLogger(__name__)
+
+FloatArray = npt.NDArray[np.float64]
+
+# PX4 SITL's default home (Zurich); sim-vehicle, replay and the demo agree on it.
+DEFAULT_ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
+
+
+@dataclass(frozen=True)
+class ReplayPlan:
+    """The fixes and truth of one replay, in scenario time (s from the start).
+
+    ``ids`` (T,); ``t_fix_s`` (m,) fix times; ``fix_pos_m`` (T, m, 2) east/north around
+    the origin; ``speed_m_s``, ``cog_rad`` (T, m); ``t_truth_s`` (n,) and
+    ``truth_pos_m`` (T, n, 2); ``rogue`` index or None.
+    """
+
+    ids: tuple[str, ...]
+    t_fix_s: FloatArray
+    fix_pos_m: FloatArray
+    speed_m_s: FloatArray
+    cog_rad: FloatArray
+    t_truth_s: FloatArray
+    truth_pos_m: FloatArray
+    rogue: int | None
+    source: str
+
+
+def build_plan(
+    kind: str,
+    seed: int,
+    rogue: bool = False,
+    duration_s: float = 300.0,
+    source: str = "auto",
+    rate_hz: float = 1.0,
+    noise_m: float = 0.0,
+) -> ReplayPlan:
+    """The replay of scenario run 0 of ``make_scenarios(kind, 1, seed, ...)``, recentred.
+
+    Noise (``noise_m`` per axis) is drawn from a generator seeded by ``seed`` alone.
+    """
+    from gcs_tracker.sim.scenarios import make_scenarios
+
+    scenario = make_scenarios(kind, 1, seed, rogue=rogue, duration_s=duration_s, source=source)[0]
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
+    fixes = scenario.fixes(rate_hz=rate_hz, noise_m=noise_m, rng=rng)
+    centre = scenario.pos_m[:, 0, :].mean(axis=0)  # the targets' initial centroid
+    ids = tuple(f"t{i}" for i in range(scenario.n_targets))
+    return ReplayPlan(
+        ids=ids,
+        t_fix_s=fixes.t_fix_s - scenario.t_s[0],
+        fix_pos_m=fixes.pos_m - centre,
+        speed_m_s=fixes.speed_m_s,
+        cog_rad=fixes.cog_rad,
+        t_truth_s=scenario.t_s - scenario.t_s[0],
+        truth_pos_m=scenario.pos_m - centre,
+        rogue=scenario.rogue,
+        source=scenario.source,
+    )
+
+
+def _latlon(origin: GeoOrigin, pos_m: FloatArray) -> tuple[FloatArray, FloatArray]:
+    enu = np.concatenate([pos_m, np.zeros((*pos_m.shape[:-1], 1))], axis=-1)
+    geo = enu_to_geodetic(origin, enu)
+    return geo[..., 0], geo[..., 1]
+
+
+def plan_fixes(plan: ReplayPlan, origin: GeoOrigin, t0_s: float) -> Iterator[list[TargetFix]]:
+    """Per fix epoch, the targets' fixes with GPS time ``t0_s + tau`` (scaled clock)."""
+    lat, lon = _latlon(origin, plan.fix_pos_m)
+    for k, tau in enumerate(plan.t_fix_s):
+        yield [
+            TargetFix(
+                target_id=tid,
+                t_s=t0_s + float(tau),
+                lat_deg=float(lat[i, k]),
+                lon_deg=float(lon[i, k]),
+                speed_m_s=float(min(plan.speed_m_s[i, k], 150.0)),
+                course_rad=float(plan.cog_rad[i, k] % (2 * math.pi)),
+            )
+            for i, tid in enumerate(plan.ids)
+        ]
+
+
+def truth_lines(plan: ReplayPlan, origin: GeoOrigin, t0_s: float, k: int) -> list[str]:
+    """The truth log lines of grid point ``k`` (one per target)."""
+    lat, lon = _latlon(origin, plan.truth_pos_m[:, k, :])
+    tau = float(plan.t_truth_s[k])
+    return [
+        json.dumps(
+            {
+                "t_s": t0_s + tau,
+                "tau_s": tau,
+                "id": tid,
+                "lat_deg": float(lat[i]),
+                "lon_deg": float(lon[i]),
+                "east_m": float(plan.truth_pos_m[i, k, 0]),
+                "north_m": float(plan.truth_pos_m[i, k, 1]),
+                "rogue": plan.rogue == i,
+            }
+        )
+        for i, tid in enumerate(plan.ids)
+    ]
+
+
+def parse_mqtt_url(url: str) -> tuple[str, int]:
+    """``mqtt://HOST[:PORT]`` -> (host, port); ConfigError otherwise."""
+    parts = urlsplit(url)
+    if parts.scheme not in ("mqtt", "tcp") or not parts.hostname:
+        raise ConfigError(f"MQTT URL {url!r} is not mqtt://HOST[:PORT]")
+    try:
+        port = parts.port or 1883
+    except ValueError as exc:
+        raise ConfigError(f"MQTT URL {url!r}: {exc}") from None
+    return parts.hostname, port
+
+
+def parse_origin(text: str) -> GeoOrigin:
+    """``LAT,LON[,ALT]`` in degrees (and metres) -> GeoOrigin; ConfigError otherwise."""
+    try:
+        values = [float(v) for v in text.split(",")]
+        if len(values) not in (2, 3):
+            raise ValueError("need LAT,LON or LAT,LON,ALT")
+        return GeoOrigin(*values)
+    except ValueError as exc:
+        raise ConfigError(f"origin {text!r}: {exc}") from None
+
+
+async def replay(
+    plan: ReplayPlan,
+    host: str,
+    port: int,
+    origin: GeoOrigin,
+    clock: ScaledClock,
+    truth: IO[str] | None = None,
+    start_delay_s: float = 0.0,
+    stop: asyncio.Event | None = None,
+) -> int:
+    """Publish the plan's fixes at their scaled times; return the number published."""
+    import aiomqtt
+
+    loop = asyncio.get_running_loop()
+    t0_s = clock.now_s() + start_delay_s
+    t0_wall = loop.time() + clock.wall_s(start_delay_s)
+    stop = stop if stop is not None else asyncio.Event()
+    n_sent = 0
+    k_truth = 0
+    n_truth = plan.t_truth_s.size
+    async with aiomqtt.Client(host, port, timeout=5.0) as client:
+        log.info("replaying %d targets of %s from t0=%.3f", len(plan.ids), plan.source, t0_s)
+        for k, batch in enumerate(plan_fixes(plan, origin, t0_s)):
+            tau = float(plan.t_fix_s[k])
+            delay = t0_wall + clock.wall_s(tau) - loop.time()
+            if delay > 0:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(stop.wait(), timeout=delay)
+            if stop.is_set():
+                break
+            while truth is not None and k_truth < n_truth and plan.t_truth_s[k_truth] <= tau:
+                truth.write("\n".join(truth_lines(plan, origin, t0_s, k_truth)) + "\n")
+                k_truth += 1
+            if truth is not None:
+                truth.flush()
+            for fix in batch:
+                topic, payload = encode_fix(fix)
+                await client.publish(topic, payload, qos=0)
+                n_sent += 1
+    log.info("replay done: %d fixes published", n_sent)
+    return n_sent
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="gcs-tracker replay", description=__doc__.split("\n")[0])
+    p.add_argument("--scenario", choices=("walk", "bike", "car"), default="walk")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--rogue", action="store_true", help="one target diverges (Table 3.2)")
+    p.add_argument("--speed", type=float, default=1.0, help="clock scale (every peer the same)")
+    p.add_argument("--clock-anchor", type=float, default=None, help="Unix s where clocks agree")
+    p.add_argument("--mqtt", default="mqtt://127.0.0.1:1883")
+    p.add_argument("--origin", default=None, help="LAT,LON[,ALT] of the vehicle's home")
+    p.add_argument("--truth", type=Path, default=None, help="truth log (JSONL) to write")
+    p.add_argument("--duration", type=float, default=300.0, help="scenario length (s)")
+    p.add_argument("--source", choices=("auto", "real", "synthetic"), default="auto")
+    p.add_argument("--rate-hz", type=float, default=1.0, help="GPS fix rate")
+    p.add_argument("--noise-m", type=float, default=0.0, help="GPS noise per axis (m)")
+    p.add_argument("--start-delay", type=float, default=0.0, help="scaled s before the first fix")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def main(argv: list[str]) -> int:
+    """Run the replayer; 0 when every fix was published, 2 for bad arguments."""
+    args = _parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(asctime)s replay %(levelname)s %(message)s",
+    )
+    try:
+        host, port = parse_mqtt_url(args.mqtt)
+        origin = DEFAULT_ORIGIN if args.origin is None else parse_origin(args.origin)
+        clock = ScaledClock(args.speed, _anchor(args.clock_anchor, args.speed))
+        if not (args.duration > 0 and args.rate_hz > 0 and args.noise_m >= 0):
+            raise ConfigError("need --duration > 0, --rate-hz > 0 and --noise-m >= 0")
+        plan = build_plan(
+            args.scenario,
+            args.seed,
+            rogue=args.rogue,
+            duration_s=args.duration,
+            source=args.source,
+            rate_hz=args.rate_hz,
+            noise_m=args.noise_m,
+        )
+    except (GcsTrackerError, ValueError) as exc:
+        print(f"gcs-tracker replay: {exc}", file=sys.stderr)
+        return 2
+    return asyncio.run(_run(args, plan, host, port, origin, clock))
+
+
+def _anchor(anchor: float | None, speed: float) -> float:
+    import time
+
+    if anchor is None:
+        if speed != 1.0:
+            log.warning("--speed without --clock-anchor: peers will not share a clock")
+        return time.time()
+    return float(anchor)
+
+
+async def _run(
+    args: argparse.Namespace,
+    plan: ReplayPlan,
+    host: str,
+    port: int,
+    origin: GeoOrigin,
+    clock: ScaledClock,
+) -> int:
+    import aiomqtt
+
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(RuntimeError, ValueError):  # not the main thread
+            loop.add_signal_handler(sig, stop.set)
+    truth = None
+    try:
+        if args.truth is not None:
+            args.truth.parent.mkdir(parents=True, exist_ok=True)
+            truth = args.truth.open("w", encoding="utf-8")
+        await replay(plan, host, port, origin, clock, truth, args.start_delay, stop)
+    except (aiomqtt.MqttError, OSError) as exc:
+        print(f"gcs-tracker replay: MQTT broker {host}:{port}: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        if truth is not None:
+            truth.close()
+    return 0
