@@ -247,3 +247,63 @@ def test_qp_closed_loop_reaches_the_step() -> None:
     traj = _closed_loop(t, x0, (50.0, 0.0, 50.0), 250, qp=qp)
     assert abs(traj[-1, X] - 50.0) < 0.5
     assert qp.n_fallbacks == 0
+
+
+def _nonlinear_closed_loop(
+    gimbaled: bool, z0: float, target: tuple[float, float, float], n: int
+) -> np.ndarray:
+    """Gain MPC + limits on the nonlinear hexcopter (sim_vehicle), through gcs_tracker.frames.
+
+    The controller sees what a real one sees: NED position/velocity and aerospace attitude
+    converted to the paper frame; T is its own model estimate, phi_c/theta_c its memory.
+    """
+    from gcs_tracker import frames
+    from sim_vehicle import dynamics
+
+    t = _tables(gimbaled)
+    s = dynamics.hover_state(1, z0)
+    phi_c = theta_c = t_est = t_cmd = 0.0
+    y_ref = _ref(t, *target)
+    out = np.empty((n, 4))
+    for k in range(n):
+        pos = frames.ned_to_enu(s.pos_ned_m[0])
+        vel = frames.ned_to_enu(s.vel_ned_m_s[0])
+        phi, theta, _ = frames.mavlink_to_paper_attitude(
+            float(s.roll_rad[0]), float(s.pitch_rad[0]), float(s.thrust01[0])
+        )
+        t_est = t_cmd + (t_est - t_cmd) * math.exp(-VEH.thrust_rate_per_s * t.dt_s)
+        x = np.r_[phi, theta, t_est, pos, vel, phi_c, theta_c]
+        cmd = apply_limits(mpc_gain_step(t, x, y_ref, pos[2]), phi_c, theta_c, t.dt_s, VEH)
+        phi_c, theta_c = float(cmd.phi_rad), float(cmd.theta_rad)
+        t_cmd = float(vertical_thrust(cmd))
+        roll, pitch, thrust01 = frames.paper_to_mavlink_attitude(phi_c, theta_c, float(cmd.thrust))
+        s = dynamics.step(s, roll, pitch, thrust01, t.dt_s)
+        out[k] = [*pos, float(lean_rad(phi, theta))]
+    return out
+
+
+@pytest.mark.parametrize("gimbaled", [True, False])
+@pytest.mark.parametrize(
+    ("z0", "target"),
+    [
+        (60.0, (0.0, 0.0, 60.0)),  # hover
+        (50.0, (50.0, 0.0, 50.0)),  # 50 m east
+        (50.0, (0.0, -50.0, 50.0)),  # 50 m south
+        (150.0, (50.0, 30.0, 150.0)),  # diagonal, higher band
+        (40.0, (0.0, 0.0, 120.0)),  # climb
+    ],
+)
+def test_nonlinear_hexcopter_hovers_and_steps(
+    gimbaled: bool, z0: float, target: tuple[float, float, float]
+) -> None:
+    traj = _nonlinear_closed_loop(gimbaled, z0, target, 300)
+    err = traj[:, :3] - np.array(target)
+    assert np.max(np.abs(err[-50:])) < 0.3  # settled on the target in the last 5 s
+    for axis in (0, 1):
+        if target[axis] != 0.0:  # overshoot past the target under 3 m (6 %)
+            assert np.max(np.sign(target[axis]) * err[:, axis]) < 3.0
+        else:  # no cross-coupling into the other axis
+            assert np.max(np.abs(err[:, axis])) < 0.5
+    if z0 == target[2]:  # the 1/cos feed-forward keeps the altitude during the manoeuvre
+        assert np.max(np.abs(err[:, 2])) < 1.5
+    assert np.max(traj[:, 3]) <= VEH.tilt_max_rad + 1e-6
