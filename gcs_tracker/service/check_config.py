@@ -1,0 +1,87 @@
+"""``gcs-tracker check-config [FILE] [--set section.key=value ...] [--json]``.
+
+Loads a configuration exactly as the service would (file, then ``GCS_TRACKER_*``
+environment variables, then ``--set`` overrides), prints the validated settings and the
+derived core parameters, or prints every problem and exits with status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+from typing import Any
+
+from gcs_tracker.errors import ConfigError
+from gcs_tracker.service.settings import DEFAULT_CONFIG, Settings, load_settings
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="gcs-tracker check-config",
+        description="Validate a gcs-tracker configuration file and show the result.",
+    )
+    p.add_argument("file", nargs="?", default=str(DEFAULT_CONFIG), help="TOML file")
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one value (repeatable); wins over the file and the environment",
+    )
+    p.add_argument("--json", action="store_true", help="print machine-readable JSON")
+    return p
+
+
+def derived(settings: Settings) -> dict[str, Any]:
+    """The core parameters the service will run with (SI units, radians)."""
+    params = settings.to_tracker_params()
+    out = dataclasses.asdict(params)
+    out["vehicle"]["c_d_per_s"] = params.vehicle.c_d_per_s
+    out["vehicle"]["c_dz_per_s"] = params.vehicle.c_dz_per_s
+    out["horizon"]["n_steps"] = params.horizon.n_steps
+    return out
+
+
+def report(settings: Settings) -> dict[str, Any]:
+    return {
+        "settings": settings.model_dump(mode="json"),
+        "tracker_params": derived(settings),
+        "gate": dataclasses.asdict(settings.to_gate_config()),
+    }
+
+
+def _text(settings: Settings) -> str:
+    rep = report(settings)
+    lines = [f"configuration OK: {settings.config_file or '(defaults and environment only)'}"]
+    for section, values in rep["settings"].items():
+        if isinstance(values, dict):
+            lines.append(f"[{section}]")
+            lines += [f"  {k} = {json.dumps(v)}" for k, v in values.items()]
+        else:
+            lines.append(f"{section} = {json.dumps(values)}")
+    p = rep["tracker_params"]
+    lines += [
+        "derived:",
+        f"  c_d' = {p['vehicle']['c_d_per_s']:.4f} 1/s, "
+        f"c_dz' = {p['vehicle']['c_dz_per_s']:.4f} 1/s",
+        f"  tilt_max = {p['vehicle']['tilt_max_rad']:.4f} rad, "
+        f"fov = {p['camera']['fov_h_rad']:.4f} x {p['camera']['fov_v_rad']:.4f} rad",
+        f"  K = {p['horizon']['n_steps']} MPC steps of {p['horizon']['dt_s']} s",
+        f"  camera half-angle tan = {math.tan(p['camera']['fov_h_rad'] / 2):.4f}",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        settings = load_settings(args.file, args.overrides)
+    except ConfigError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(report(settings), indent=2) if args.json else _text(settings))
+    return 0
