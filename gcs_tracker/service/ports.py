@@ -26,9 +26,9 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import AsyncIterator
 from dataclasses import dataclass
 from types import TracebackType
-from collections.abc import AsyncIterator
 from typing import Literal, Protocol, Self
 
 from gcs_tracker.core.geodesy import GeoOrigin
@@ -133,7 +133,9 @@ class LinkCounters:
     """What a link has seen and done since it was created (a snapshot).
 
     ``bad_packets`` counts undecodable datagrams, bad CRCs and messages with
-    impossible values: each was skipped and changed no state.
+    impossible values: each was skipped and changed no state. ``setpoints_stale`` counts
+    the times the keep-alive stream stopped because the caller stopped sending;
+    ``setpoints_rejected`` the setpoints refused for non-finite or out-of-range values.
     """
 
     packets_received: int = 0
@@ -145,7 +147,9 @@ class LinkCounters:
     commands_failed: int = 0
     setpoints_sent: int = 0
     setpoints_stale: int = 0
+    setpoints_rejected: int = 0
     heartbeats_sent: int = 0
+    socket_errors: int = 0
 
 
 @dataclass(frozen=True)
@@ -168,7 +172,7 @@ class LinkAddress:
         return f"udp{self.direction}:{self.host}:{self.port}"
 
 
-_ADDRESS_RE = re.compile(r"^(udp|udpout|udpin)(?::|://)(\[[^\]]+\]|[^:\s]*):(\d+)$")
+_ADDRESS_RE = re.compile(r"^(udp|udpout|udpin)(?:://|:)(\[[^\]]+\]|[^:/\s]*):(\d+)$")
 
 
 def parse_link_address(text: str) -> LinkAddress:

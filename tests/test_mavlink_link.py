@@ -1,0 +1,499 @@
+"""MavlinkLink: codec pieces against pymavlink's own code, then the link against a tiny
+pymavlink autopilot over a real UDP loopback socket (this file), and against the real
+simulated vehicle (``test_mavlink_link_sim`` below, once sim_vehicle is present)."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.quaternion import QuaternionBase
+
+from gcs_tracker.errors import ConfigError, InputError, LinkError
+from gcs_tracker.service.mavlink_link import (
+    ATTITUDE_TYPE_MASK,
+    MavlinkLink,
+    MavlinkLinkConfig,
+    euler_to_quaternion,
+    px4_custom_mode,
+    px4_mode_name,
+)
+from gcs_tracker.service.ports import LinkAddress, parse_link_address
+
+# --------------------------------------------------------------------------- pure pieces
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("udp:127.0.0.1:14550", LinkAddress("out", "127.0.0.1", 14550)),
+        ("udpout:10.0.0.2:14540", LinkAddress("out", "10.0.0.2", 14540)),
+        ("udp://localhost:14550", LinkAddress("out", "localhost", 14550)),
+        ("udpin:0.0.0.0:14550", LinkAddress("in", "0.0.0.0", 14550)),
+        ("udpin::14550", LinkAddress("in", "0.0.0.0", 14550)),
+        (" udpin:127.0.0.1:1 ", LinkAddress("in", "127.0.0.1", 1)),
+    ],
+)
+def test_parse_link_address(text: str, expected: LinkAddress) -> None:
+    assert parse_link_address(text) == expected
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["tcp:1.2.3.4:5", "udp:1.2.3.4", "udp:1.2.3.4:0", "udp:1.2.3.4:70000", "udp::14550", "", "x"],
+)
+def test_parse_link_address_rejects(text: str) -> None:
+    with pytest.raises(ConfigError, match="link address"):
+        parse_link_address(text)
+
+
+@given(
+    st.sampled_from(["in", "out"]),
+    st.from_regex(r"[a-z0-9.\-]{1,20}", fullmatch=True),
+    st.integers(1, 65535),
+)
+def test_link_address_round_trips(direction: str, host: str, port: int) -> None:
+    a = LinkAddress(direction, host, port)  # type: ignore[arg-type]
+    assert parse_link_address(str(a)) == a
+
+
+@given(
+    st.floats(-1.5, 1.5),
+    st.floats(-1.5, 1.5),
+    st.floats(-math.pi, math.pi),
+)
+def test_quaternion_matches_pymavlink(roll: float, pitch: float, yaw: float) -> None:
+    ours = euler_to_quaternion(roll, pitch, yaw)
+    theirs = QuaternionBase([roll, pitch, yaw]).q
+    sign = 1.0 if ours[0] * theirs[0] >= 0 else -1.0  # q and -q are the same rotation
+    assert ours == pytest.approx([sign * t for t in theirs], abs=1e-12)
+    back = QuaternionBase(ours).euler
+    assert back == pytest.approx([roll, pitch, yaw], abs=1e-9)
+
+
+def test_px4_mode_names_match_mavutil() -> None:
+    names = {
+        "OFFBOARD": "OFFBOARD",
+        "AUTO.LOITER": "LOITER",
+        "AUTO.LAND": "LAND",
+        "AUTO.TAKEOFF": "TAKEOFF",
+        "POSCTL": "POSCTL",
+        "MANUAL": "MANUAL",
+        "AUTO.MISSION": "MISSION",
+    }
+    for ours, theirs in names.items():
+        main, sub = px4_custom_mode(ours)
+        custom = (main << 16) | (sub << 24)
+        assert mavutil.interpret_px4_mode(0, custom) == theirs
+        assert px4_mode_name(custom) == ours
+    assert px4_mode_name(99 << 16) == "UNKNOWN"
+    assert px4_mode_name((4 << 16) | (77 << 24)) == "UNKNOWN"
+    for bad in ("AUTO", "OFFBOARD.X", "AUTO.NOPE", "FLY"):
+        with pytest.raises(LinkError, match="unknown PX4 mode"):
+            px4_custom_mode(bad)
+
+
+def test_config_validates() -> None:
+    with pytest.raises(ConfigError):
+        MavlinkLinkConfig(speed=0.0)
+    with pytest.raises(ConfigError):
+        MavlinkLinkConfig(setpoint_period_s=math.nan)
+    assert MavlinkLinkConfig(speed=10.0).wall_s(1.0) == pytest.approx(0.1)
+
+
+# --------------------------------------------------------------------------- a tiny autopilot
+
+AUTOPILOT = (1, 1)
+
+
+@dataclass
+class TinyAutopilot(asyncio.DatagramProtocol):
+    """A PX4-like peer written with pymavlink only: heartbeats, acks, records what it gets."""
+
+    ack_after: int = 0  # ignore this many COMMAND_LONG attempts first
+    result: int = mavlink2.MAV_RESULT_ACCEPTED
+    in_progress_first: bool = False
+    refuse_text: str | None = None
+    custom_mode: int = (4 << 16) | (3 << 24)  # AUTO.LOITER
+    armed: bool = False
+    home_alt_m: float = 100.0
+    received: list[Any] = field(default_factory=list)
+    bytes_received: list[bytes] = field(default_factory=list)
+    peer: tuple[Any, ...] | None = None
+    mav: Any = None
+    transport: Any = None
+    attempts: dict[int, int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.mav = mavlink2.MAVLink(None, *AUTOPILOT)
+
+    def connection_made(self, transport: Any) -> None:
+        self.transport = transport
+
+    def datagram_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
+        self.peer = addr
+        self.bytes_received.append(data)
+        for msg in self.mav.parse_buffer(data) or []:
+            self.received.append(msg)
+            if msg.get_type() == "COMMAND_LONG":
+                self.on_command(msg)
+
+    def on_command(self, msg: Any) -> None:
+        n = self.attempts.get(msg.command, 0)
+        self.attempts[msg.command] = n + 1
+        if n < self.ack_after:
+            return
+        if self.result != mavlink2.MAV_RESULT_ACCEPTED:
+            if self.refuse_text:
+                self.send(self.mav.statustext_encode(3, self.refuse_text.encode()))
+            self.send(self.mav.command_ack_encode(msg.command, self.result))
+            return
+        if self.in_progress_first and n == self.ack_after:
+            self.send(self.mav.command_ack_encode(msg.command, mavlink2.MAV_RESULT_IN_PROGRESS))
+            asyncio.get_running_loop().call_later(0.1, self.accept, msg)
+            return
+        self.accept(msg)
+
+    def accept(self, msg: Any) -> None:
+        if msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
+            self.armed = msg.param1 == 1.0
+        elif msg.command == mavlink2.MAV_CMD_DO_SET_MODE:
+            self.custom_mode = (int(msg.param2) << 16) | (int(msg.param3) << 24)
+        elif msg.command == mavlink2.MAV_CMD_NAV_LAND:
+            self.custom_mode = (4 << 16) | (6 << 24)
+        self.send(self.mav.command_ack_encode(msg.command, mavlink2.MAV_RESULT_ACCEPTED))
+        self.heartbeat()
+
+    def send(self, msg: Any) -> None:
+        if self.peer is not None:
+            self.transport.sendto(msg.pack(self.mav), self.peer)
+            self.mav.seq = (self.mav.seq + 1) % 256
+
+    def heartbeat(self) -> None:
+        base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+        self.send(
+            self.mav.heartbeat_encode(
+                mavlink2.MAV_TYPE_HEXAROTOR,
+                mavlink2.MAV_AUTOPILOT_PX4,
+                base,
+                self.custom_mode,
+                mavlink2.MAV_STATE_STANDBY,
+            )
+        )
+
+    def state(self, t_ms: int, down_m: float = -5.0, rel_alt_m: float = 5.0) -> None:
+        self.send(self.mav.attitude_encode(t_ms, 0.1, -0.2, 0.3, 0.0, 0.0, 0.0))
+        self.send(self.mav.local_position_ned_encode(t_ms, 1.0, 2.0, down_m, 0.5, -0.5, 0.1))
+        self.send(
+            self.mav.global_position_int_encode(
+                t_ms,
+                473977420,
+                85455940,
+                int((self.home_alt_m + rel_alt_m) * 1000),
+                int(rel_alt_m * 1000),
+                0,
+                0,
+                0,
+                0,
+            )
+        )
+
+    def home(self) -> None:
+        self.send(
+            self.mav.home_position_encode(
+                473977420, 85455940, int(self.home_alt_m * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0
+            )
+        )
+
+    def of_type(self, kind: str) -> list[Any]:
+        return [m for m in self.received if m.get_type() == kind]
+
+
+FAST = MavlinkLinkConfig(command_attempt_s=0.15, prestream_s=0.2, setpoint_hold_s=0.3)
+
+
+async def _pilot(**kw: Any) -> tuple[TinyAutopilot, int]:
+    loop = asyncio.get_running_loop()
+    pilot = TinyAutopilot(**kw)
+    transport, _ = await loop.create_datagram_endpoint(lambda: pilot, local_addr=("127.0.0.1", 0))
+    return pilot, transport.get_extra_info("sockname")[1]
+
+
+async def _until(pred: Any, timeout_s: float = 2.0) -> None:
+    """Poll ``pred`` (the machine is shared: never trust one fixed sleep)."""
+    async with asyncio.timeout(timeout_s):
+        while not pred():
+            await asyncio.sleep(0.01)
+
+
+async def _beat(pilot: TinyAutopilot) -> None:
+    while True:
+        pilot.heartbeat()
+        await asyncio.sleep(0.05)
+
+
+@pytest.fixture
+async def pair(request: pytest.FixtureRequest) -> AsyncIterator[tuple[TinyAutopilot, MavlinkLink]]:
+    kw = getattr(request, "param", {})
+    pilot, port = await _pilot(**kw)
+    link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
+    # the pilot answers only once it knows our address: our first HEARTBEAT tells it
+    beat = asyncio.create_task(_beat(pilot))
+    await link.connect(timeout_s=2.0)
+    yield pilot, link
+    beat.cancel()
+    await link.close()
+    pilot.transport.close()
+
+
+async def test_connect_finds_the_autopilot_and_we_send_heartbeats(
+    pair: tuple[TinyAutopilot, MavlinkLink],
+) -> None:
+    pilot, link = pair
+    assert link.target == AUTOPILOT
+    hb = pilot.of_type("HEARTBEAT")
+    assert hb and hb[0].type == mavlink2.MAV_TYPE_GCS
+    assert hb[0].autopilot == mavlink2.MAV_AUTOPILOT_INVALID
+    assert hb[0].get_srcSystem() == 255
+    assert all(m.get_header().mlen >= 9 and m.get_msgbuf()[0] == 0xFD for m in hb)  # MAVLink 2
+    assert link.counters().heartbeats_sent >= 1
+
+
+async def test_connect_times_out_with_a_clear_error() -> None:
+    pilot, port = await _pilot()  # never sends a heartbeat
+    link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
+    with pytest.raises(LinkError, match="no HEARTBEAT from an autopilot"):
+        await link.connect(timeout_s=0.3)
+    await link.close()
+    await link.close()  # idempotent
+    pilot.transport.close()
+
+
+async def test_telemetry_is_converted_from_mavlink_units(
+    pair: tuple[TinyAutopilot, MavlinkLink],
+) -> None:
+    pilot, link = pair
+    pilot.home()
+    pilot.state(12_345)
+    await _until(lambda: (s := link.latest_telemetry()) is not None and s.home and s.t_s > 12)
+    snap = link.latest_telemetry()
+    assert snap is not None
+    assert snap.t_s == pytest.approx(12.345)
+    assert snap.pos_ned_m == pytest.approx((1.0, 2.0, -5.0))
+    assert snap.vel_ned_m_s == pytest.approx((0.5, -0.5, 0.1))
+    assert (snap.roll_rad, snap.pitch_rad, snap.yaw_rad) == pytest.approx((0.1, -0.2, 0.3))
+    assert (snap.lat_deg, snap.lon_deg) == pytest.approx((47.397742, 8.545594))
+    assert snap.alt_m == pytest.approx(5.0)
+    assert snap.mode == "AUTO.LOITER" and snap.armed is False
+    assert snap.home is not None and snap.home.alt_m == pytest.approx(100.0)
+    nxt = asyncio.ensure_future(link.next_telemetry(1.0))
+    await asyncio.sleep(0.02)
+    pilot.state(12_400)
+    assert (await nxt).t_s == pytest.approx(12.4)
+
+
+async def test_garbled_packets_are_counted_and_change_nothing(
+    pair: tuple[TinyAutopilot, MavlinkLink],
+) -> None:
+    pilot, link = pair
+    pilot.state(1_000)
+    await _until(lambda: (s := link.latest_telemetry()) is not None and math.isfinite(s.alt_m))
+    before = link.latest_telemetry()
+    bad0 = link.counters().bad_packets
+    good = pilot.mav.attitude_encode(2_000, 0.9, 0.9, 0.9, 0, 0, 0).pack(pilot.mav)
+    bad_crc = bytearray(good)
+    bad_crc[12] ^= 0xFF
+    nan_att = pilot.mav.attitude_encode(2_000, math.nan, 0, 0, 0, 0, 0).pack(pilot.mav)
+    for data in (b"\x00\x01garbage", bytes(bad_crc), good[:9], nan_att, b"\xfd"):
+        pilot.transport.sendto(data, pilot.peer)
+    await _until(lambda: link.counters().bad_packets - bad0 >= 5)
+    after = link.latest_telemetry()
+    assert after is not None and before is not None
+    assert (after.roll_rad, after.t_s) == (before.roll_rad, before.t_s)
+    pilot.transport.sendto(good, pilot.peer)  # the stream is still in sync
+    await _until(lambda: link.latest_telemetry().roll_rad == pytest.approx(0.9))  # type: ignore[union-attr]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=300))
+def test_random_datagrams_never_raise_or_corrupt(data: bytes) -> None:
+    async def run() -> None:
+        link = MavlinkLink("udp:127.0.0.1:9", FAST)
+        link._on_datagram(data, ("127.0.0.1", 9))  # the socket's entry point
+        assert link.latest_telemetry() is None and link.target is None
+        assert link.counters().packets_received == 1
+
+    asyncio.run(run())
+
+
+async def test_attitude_setpoint_as_pymavlink_decodes_it(
+    pair: tuple[TinyAutopilot, MavlinkLink],
+) -> None:
+    pilot, link = pair
+    await link.send_attitude(0.2, -0.1, 0.62)
+    await _until(lambda: pilot.of_type("SET_ATTITUDE_TARGET"))
+    msg = pilot.of_type("SET_ATTITUDE_TARGET")[0]
+    assert (msg.target_system, msg.target_component) == AUTOPILOT
+    assert msg.type_mask == ATTITUDE_TYPE_MASK == 7
+    assert msg.thrust == pytest.approx(0.62)
+    assert list(msg.q) == pytest.approx(QuaternionBase([0.2, -0.1, 0.0]).q, abs=1e-6)
+    with pytest.raises(InputError, match="out of range"):
+        await link.send_attitude(math.nan, 0.0, 0.5)
+    with pytest.raises(InputError):
+        await link.send_attitude(0.0, 0.0, 1.5)
+    assert link.counters().setpoints_rejected == 2
+
+
+async def test_keep_alive_stream_stops_when_the_caller_stops(
+    pair: tuple[TinyAutopilot, MavlinkLink],
+) -> None:
+    pilot, link = pair
+    await link.send_attitude(0.0, 0.0, 0.5)
+    await asyncio.sleep(0.7)  # hold is 0.3 s at 20 Hz: about 6 sends, then silence
+    n = len(pilot.of_type("SET_ATTITUDE_TARGET"))
+    assert 2 <= n <= 9
+    assert link.counters().setpoints_stale == 1
+    await asyncio.sleep(0.2)
+    assert len(pilot.of_type("SET_ATTITUDE_TARGET")) == n
+
+
+@pytest.mark.parametrize("pair", [{"ack_after": 2}], indirect=True)
+async def test_commands_are_retried_until_acked(pair: tuple[TinyAutopilot, MavlinkLink]) -> None:
+    pilot, link = pair
+    await link.arm(timeout_s=2.0)
+    cmds = pilot.of_type("COMMAND_LONG")
+    assert [m.confirmation for m in cmds] == [0, 1, 2]
+    assert cmds[0].command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM and cmds[0].param1 == 1
+    assert link.counters().command_retries == 2
+    assert pilot.armed
+
+
+@pytest.mark.parametrize(
+    "pair",
+    [{"result": mavlink2.MAV_RESULT_DENIED, "refuse_text": "Arming denied: not ready"}],
+    indirect=True,
+)
+async def test_denied_command_raises_with_the_reason(
+    pair: tuple[TinyAutopilot, MavlinkLink],
+) -> None:
+    _, link = pair
+    with pytest.raises(LinkError, match=r"arm: refused, MAV_RESULT_DENIED.*Arming denied"):
+        await link.arm(timeout_s=1.0)
+    assert link.counters().commands_failed == 1
+
+
+@pytest.mark.parametrize("pair", [{"ack_after": 1000}], indirect=True)
+async def test_unanswered_command_times_out(pair: tuple[TinyAutopilot, MavlinkLink]) -> None:
+    pilot, link = pair
+    with pytest.raises(LinkError, match="arm: timed out, no COMMAND_ACK"):
+        await link.arm(timeout_s=0.5)
+    assert 3 <= len(pilot.of_type("COMMAND_LONG")) <= 5
+
+
+@pytest.mark.parametrize("pair", [{"in_progress_first": True}], indirect=True)
+async def test_in_progress_waits_for_the_final_ack(
+    pair: tuple[TinyAutopilot, MavlinkLink],
+) -> None:
+    pilot, link = pair
+    await link.arm(timeout_s=2.0)
+    assert len(pilot.of_type("COMMAND_LONG")) == 1  # not re-sent while in progress
+    assert link.counters().command_retries == 0
+
+
+async def test_offboard_needs_a_stream_and_setpoints_precede_the_switch(
+    pair: tuple[TinyAutopilot, MavlinkLink],
+) -> None:
+    pilot, link = pair
+    with pytest.raises(LinkError, match="no setpoint stream"):
+        await link.set_mode_attitude_control(timeout_s=0.5)
+    await link.start_attitude_control(0.0, 0.0, 0.5, timeout_s=2.0)
+    kinds = [m.get_type() for m in pilot.received if m.get_type() != "HEARTBEAT"]
+    first_cmd = kinds.index("COMMAND_LONG")
+    assert kinds[:first_cmd].count("SET_ATTITUDE_TARGET") >= 4  # 0.2 s at 20 Hz
+    cmd = pilot.of_type("COMMAND_LONG")[0]
+    assert cmd.command == mavlink2.MAV_CMD_DO_SET_MODE
+    assert (cmd.param1, cmd.param2, cmd.param3) == (1, 6, 0)
+    pilot.state(5_000)
+    snap = await link.next_telemetry(1.0)
+    assert snap.mode == "OFFBOARD"
+    await link.hold(timeout_s=1.0)
+    assert px4_mode_name(pilot.custom_mode) == "AUTO.LOITER"
+    n = len(pilot.of_type("SET_ATTITUDE_TARGET"))
+    await asyncio.sleep(0.2)
+    assert len(pilot.of_type("SET_ATTITUDE_TARGET")) == n  # the stream stopped after hold
+
+
+async def test_takeoff_sends_amsl_altitude_and_waits_until_reached(
+    pair: tuple[TinyAutopilot, MavlinkLink],
+) -> None:
+    pilot, link = pair
+    with pytest.raises(LinkError, match="home altitude"):
+        await link.takeoff(10.0, timeout_s=0.5)
+    pilot.home()
+    pilot.state(1_000, down_m=0.0, rel_alt_m=0.0)
+    await _until(lambda: (s := link.latest_telemetry()) is not None and s.home is not None)
+    task = asyncio.ensure_future(link.takeoff(10.0, timeout_s=3.0))
+    await asyncio.sleep(0.3)
+    assert not task.done()  # accepted, but not there yet
+    cmd = pilot.of_type("COMMAND_LONG")[-1]
+    assert cmd.command == mavlink2.MAV_CMD_NAV_TAKEOFF
+    assert cmd.param7 == pytest.approx(110.0)  # PX4: AMSL = home 100 m + 10 m
+    pilot.state(2_000, down_m=-9.7, rel_alt_m=9.7)  # within 0.5 m
+    await asyncio.wait_for(task, 1.0)
+    with pytest.raises(InputError):
+        await link.takeoff(-1.0)
+
+
+async def test_land_is_confirmed_by_the_mode(pair: tuple[TinyAutopilot, MavlinkLink]) -> None:
+    pilot, link = pair
+    await link.land(timeout_s=1.0)
+    assert pilot.of_type("COMMAND_LONG")[-1].command == mavlink2.MAV_CMD_NAV_LAND
+    assert px4_mode_name(pilot.custom_mode) == "AUTO.LAND"
+
+
+async def test_udpin_listens_and_replies_to_the_sender() -> None:
+    probe = await asyncio.get_running_loop().create_datagram_endpoint(
+        asyncio.DatagramProtocol, local_addr=("127.0.0.1", 0)
+    )
+    port = probe[0].get_extra_info("sockname")[1]
+    probe[0].close()  # a free port for the link to bind
+    link = MavlinkLink(f"udpin:127.0.0.1:{port}", FAST)
+    pilot, _ = await _pilot()
+    pilot.peer = ("127.0.0.1", port)
+    beat = asyncio.create_task(_beat(pilot))
+    try:
+        await link.connect(timeout_s=2.0)
+        await link.send_attitude(0.1, 0.0, 0.5)
+        await _until(lambda: pilot.of_type("SET_ATTITUDE_TARGET"))
+    finally:
+        beat.cancel()
+        await link.close()
+        pilot.transport.close()
+
+
+async def test_telemetry_iterator_ends_when_closed(pair: tuple[TinyAutopilot, MavlinkLink]) -> None:
+    pilot, link = pair
+    got = []
+
+    async def consume() -> None:
+        async for snap in link.telemetry():
+            got.append(snap)
+
+    task = asyncio.create_task(consume())
+    for k in range(3):
+        pilot.state(1_000 + k)
+        await asyncio.sleep(0.03)
+    await link.close()
+    await asyncio.wait_for(task, 1.0)
+    assert len(got) >= 3
+    with pytest.raises(LinkError, match="closed"):
+        await link.next_telemetry(0.5)
