@@ -1,0 +1,258 @@
+"""The Tracker in closed loop: linear model and the nonlinear hexcopter, synthetic targets."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from gcs_tracker.core.mpc import vertical_thrust
+from gcs_tracker.core.params import (
+    AltitudeParams,
+    CameraParams,
+    EstimatorParams,
+    TrackerParams,
+)
+from gcs_tracker.core.tracker import Tracker, TrackerOutput, VehicleObservation
+from gcs_tracker.core.vehicle_model import NX, PHI, PHI_C, THETA, THETA_C, Z
+from gcs_tracker.errors import InputError
+
+DT = 0.1
+
+
+@dataclass(frozen=True)
+class LineTarget:
+    """Straight line at constant speed; course clockwise from north."""
+
+    start_m: tuple[float, float]
+    speed_m_s: float
+    cog_rad: float
+
+    def pos(self, t_s: float) -> np.ndarray:
+        v = self.speed_m_s * np.array([math.sin(self.cog_rad), math.cos(self.cog_rad)])
+        return np.asarray(self.start_m) + v * t_s
+
+
+def _group(speed: float = 2.0, cog_deg: float = 90.0, half_m: float = 20.0) -> list[LineTarget]:
+    cog = math.radians(cog_deg)
+    corners = [(-half_m, -half_m), (half_m, -half_m), (-half_m, half_m), (half_m, half_m)]
+    return [LineTarget(c, speed, cog) for c in corners]
+
+
+class LinearPlant:
+    """The controller's own linear model as the plant (receives the limited command)."""
+
+    def __init__(self, tracker: Tracker, pos_m: tuple[float, float, float]) -> None:
+        self.t = tracker.tables
+        self.x = np.zeros(NX)
+        self.x[3:6] = pos_m
+
+    def observe(self, t_s: float) -> VehicleObservation:
+        x = self.x
+        return VehicleObservation(t_s, x[3:6].copy(), x[6:9].copy(), x[PHI], x[THETA])
+
+    def apply(self, out: TrackerOutput) -> None:
+        cmd = out.command
+        u = np.array(
+            [
+                (cmd.phi_rad - self.x[PHI_C]) / DT,
+                (cmd.theta_rad - self.x[THETA_C]) / DT,
+                float(vertical_thrust(cmd)),
+            ]
+        )
+        self.x = self.t.ad @ self.x + self.t.bd @ u
+
+
+class HexPlant:
+    """sim_vehicle's nonlinear hexcopter, seen and driven through gcs_tracker.frames."""
+
+    def __init__(self, pos_m: tuple[float, float, float]) -> None:
+        from sim_vehicle import dynamics
+
+        self.dyn = dynamics
+        s = dynamics.hover_state(1, pos_m[2])
+        pos = s.pos_ned_m.copy()
+        pos[0, :2] = [pos_m[1], pos_m[0]]  # north, east
+        self.s = dynamics.HexState(
+            pos, s.vel_ned_m_s, s.roll_rad, s.pitch_rad, s.yaw_rad, s.thrust01
+        )
+
+    def observe(self, t_s: float) -> VehicleObservation:
+        from gcs_tracker import frames
+
+        phi, theta, _ = frames.mavlink_to_paper_attitude(
+            float(self.s.roll_rad[0]), float(self.s.pitch_rad[0]), float(self.s.thrust01[0])
+        )
+        return VehicleObservation(
+            t_s,
+            frames.ned_to_enu(self.s.pos_ned_m[0]),
+            frames.ned_to_enu(self.s.vel_ned_m_s[0]),
+            phi,
+            theta,
+        )
+
+    def apply(self, out: TrackerOutput) -> None:
+        from gcs_tracker import frames
+
+        c = out.command
+        roll, pitch, thrust01 = frames.paper_to_mavlink_attitude(c.phi_rad, c.theta_rad, c.thrust)
+        self.s = self.dyn.step(self.s, roll, pitch, thrust01, DT)
+
+
+def _params(gimbaled: bool = True, mode: str = "gain", **kw: object) -> TrackerParams:
+    return TrackerParams(
+        camera=CameraParams(gimbaled=gimbaled),
+        estimator=EstimatorParams(n_particles=100),
+        mpc_mode=mode,
+        **kw,  # type: ignore[arg-type]
+    )
+
+
+def _run(
+    tracker: Tracker,
+    plant: LinearPlant | HexPlant,
+    targets: list[LineTarget],
+    duration_s: float,
+    fix_period_s: float = 1.0,
+) -> list[TrackerOutput]:
+    outs = []
+    n = round(duration_s / DT)
+    every = round(fix_period_s / DT)
+    for k in range(n):
+        t = k * DT
+        if k % every == 0:
+            for i, tg in enumerate(targets):
+                tracker.add_fix(f"t{i}", t, tg.pos(t), tg.speed_m_s, tg.cog_rad)
+        out = tracker.step(plant.observe(t))
+        plant.apply(out)
+        outs.append(out)
+    return outs
+
+
+def _expected_altitude(half_m: float, camera: CameraParams) -> float:
+    """A square group of half-width ``half_m`` framed with the buffer (PAPER-NOTES)."""
+    return half_m / ((1 - camera.buffer) * math.tan(camera.fov_h_rad / 2))
+
+
+@pytest.mark.parametrize(("gimbaled", "mode"), [(True, "gain"), (False, "gain"), (True, "qp")])
+def test_converges_over_the_group_on_the_linear_model(gimbaled: bool, mode: str) -> None:
+    p = _params(gimbaled, mode)
+    tracker = Tracker(p, np.random.default_rng(1))
+    plant = LinearPlant(tracker, (-60.0, 40.0, 15.0))
+    targets = _group()
+    outs = _run(tracker, plant, targets, 50.0)
+    t_end = 50.0 - DT
+    centre = np.mean([tg.pos(t_end) for tg in targets], axis=0)
+    last = outs[-1]
+    assert last.active_ids == ("t0", "t1", "t2", "t3") and not last.hovering
+    assert np.linalg.norm(plant.x[3:5] - centre) < 3.0
+    z_expected = _expected_altitude(20.0, p.camera)
+    assert last.z_plan_m == pytest.approx(z_expected, rel=0.15)
+    assert abs(plant.x[Z] - last.z_plan_m) < 1.5
+    assert last.predicted_in_frame > 0.95
+    assert 0 <= last.band < p.altitude.n_bands
+
+
+def test_tracks_the_group_on_the_nonlinear_hexcopter() -> None:
+    for gimbaled in (True, False):
+        p = _params(gimbaled)
+        tracker = Tracker(p, np.random.default_rng(2))
+        plant = HexPlant((30.0, -30.0, 20.0))
+        targets = _group(speed=5.0, cog_deg=45.0)
+        outs = _run(tracker, plant, targets, 50.0)
+        t_end = 50.0 - DT
+        centre = np.mean([tg.pos(t_end) for tg in targets], axis=0)
+        obs = plant.observe(t_end)
+        assert np.linalg.norm(obs.pos_m[:2] - centre) < 4.0, gimbaled
+        assert abs(obs.pos_m[2] - outs[-1].z_plan_m) < 2.0, gimbaled
+
+
+def test_hovers_in_place_without_targets() -> None:
+    tracker = Tracker(_params(), np.random.default_rng(3))
+    plant = HexPlant((5.0, 7.0, 40.0))
+    outs = [tracker.step(plant.observe(k * DT)) for k in range(1)]
+    for k in range(1, 200):
+        plant.apply(outs[-1])
+        outs.append(tracker.step(plant.observe(k * DT)))
+    obs = plant.observe(20.0)
+    assert all(o.hovering and o.plan is None for o in outs)
+    np.testing.assert_allclose(obs.pos_m, [5.0, 7.0, 40.0], atol=0.05)
+    assert math.isnan(outs[-1].predicted_in_frame)
+
+
+def test_hold_point_is_latched_when_the_last_target_goes() -> None:
+    tracker = Tracker(_params(), np.random.default_rng(4))
+    plant = LinearPlant(tracker, (0.0, 0.0, 20.0))
+    targets = [LineTarget((0.0, 0.0), 3.0, math.radians(90.0))]
+    _run(tracker, plant, targets, 10.0)
+    tracker.mark_stale("t0")
+    assert tracker.active_ids() == ()
+    x_at_stale = plant.x[3:6].copy()
+    for k in range(300):
+        out = tracker.step(plant.observe(10.0 + k * DT))
+        plant.apply(out)
+    assert out.hovering and out.stale_ids == ("t0",)
+    # it brakes and comes back to where it was when the target went stale
+    assert np.linalg.norm(plant.x[3:5] - x_at_stale[:2]) < 1.0
+    assert abs(plant.x[Z] - x_at_stale[2]) < 1.0
+    tracker.add_fix("t0", 41.0, targets[0].pos(41.0), 3.0, math.radians(90.0))
+    assert tracker.active_ids() == ("t0",)
+    tracker.drop("t0")
+    assert tracker.active_ids() == () and "t0" not in tracker.estimates
+
+
+def test_bad_inputs_are_refused_counted_and_change_nothing() -> None:
+    tracker = Tracker(_params(), np.random.default_rng(5))
+    tracker.add_fix("a", 10.0, [1.0, 2.0], 1.0, 0.5)
+    before = tracker.estimates["a"]
+    for bad in (
+        lambda: tracker.add_fix("a", 9.0, [1.0, 2.0]),  # older
+        lambda: tracker.add_fix("a", 11.0, [math.nan, 2.0]),
+        lambda: tracker.add_fix("a", 11.0, [1.0, 2.0, 3.0]),
+        lambda: tracker.add_fix("", 11.0, [1.0, 2.0]),
+        lambda: tracker.add_fix("b", math.inf, [1.0, 2.0]),
+    ):
+        with pytest.raises(InputError):
+            bad()
+    assert tracker.n_bad_fixes == 5
+    assert tracker.estimates["a"] is before and set(tracker.estimates) == {"a"}
+    with pytest.raises(InputError, match="unknown target"):
+        tracker.mark_stale("nope")
+    with pytest.raises(InputError, match="unknown target"):
+        tracker.drop("nope")
+    ok = VehicleObservation(1.0, np.array([0.0, 0.0, 20.0]), np.zeros(3), 0.0, 0.0)
+    tracker.step(ok)
+    for obs in (
+        VehicleObservation(2.0, np.array([0.0, math.nan, 20.0]), np.zeros(3), 0.0, 0.0),
+        VehicleObservation(2.0, np.array([0.0, 20.0]), np.zeros(3), 0.0, 0.0),
+        VehicleObservation(0.5, np.array([0.0, 0.0, 20.0]), np.zeros(3), 0.0, 0.0),  # older
+        VehicleObservation(2.0, np.array([0.0, 0.0, 20.0]), np.zeros(3), math.inf, 0.0),
+    ):
+        with pytest.raises(InputError):
+            tracker.step(obs)
+    assert tracker.n_bad_observations == 4
+    # the state was not touched: a good step at t = 1.1 still works
+    assert isinstance(
+        tracker.step(ok.__class__(1.1, ok.pos_m, ok.vel_m_s, 0.0, 0.0)), TrackerOutput
+    )
+
+
+def test_rejects_the_diverging_rogue_once() -> None:
+    p = _params(altitude=AltitudeParams(z_max_m=200.0))
+    tracker = Tracker(p, np.random.default_rng(6))
+    plant = LinearPlant(tracker, (0.0, 0.0, 30.0))
+    targets = [*_group(speed=4.0, cog_deg=0.0, half_m=10.0)]
+    targets.append(LineTarget((0.0, 0.0), 8.0, math.radians(180.0)))  # the rogue, t4
+    outs = _run(tracker, plant, targets, 70.0)
+    rejections = [r for o in outs for r in o.rejections]
+    assert [r.target_id for r in rejections] == ["t4"]
+    r = rejections[0]
+    assert "t4" in r.reason and r.candidate_ids[r.decision.target_index] == "t4"
+    last = outs[-1]
+    assert last.active_ids == ("t0", "t1", "t2", "t3")
+    assert [x.target_id for x in last.rejected] == ["t4"]
+    # after the rejection the vehicle descends towards the plan for the four
+    assert last.z_plan_m < 0.9 * p.altitude.z_max_m
+    assert abs(plant.x[Z] - last.z_plan_m) < 3.0
