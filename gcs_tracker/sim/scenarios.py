@@ -80,6 +80,8 @@ class Scenario:
     heading_rad, speed_scale, start_shift_s : ndarray, shape (T,)
         The drawn perturbations (the rogue's heading includes its turn).
     start_offset_m : ndarray, shape (T, 2)
+    recording_start_s : float
+        ``a``: where on the recording's time axis the scenario starts.
     """
 
     kind: str
@@ -93,6 +95,7 @@ class Scenario:
     speed_scale: FloatArray
     start_shift_s: FloatArray
     start_offset_m: FloatArray
+    recording_start_s: float = 0.0
 
     @property
     def n_targets(self) -> int:
@@ -254,6 +257,7 @@ def make_scenario(
         speed_scale=scale,
         start_shift_s=shift,
         start_offset_m=offset,
+        recording_start_s=a,
     )
 
 
