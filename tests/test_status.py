@@ -137,9 +137,7 @@ async def test_status_and_events_over_the_intake_connection(
             async with asyncio.timeout(5):
                 while not source.connected:
                     await asyncio.sleep(0.01)
-            await sink.publish(
-                sample_status(),
-            )
+            await sink.publish(sample_status())
             await sink.publish_event(TargetEvent(3.0, "a", EventKind.DROPPED, 1.0))
             messages = [await next_message(sub), await next_message(sub)]
             got = {str(m.topic): json.loads(payload_of(m)) for m in messages}
