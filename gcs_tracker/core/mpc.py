@@ -16,7 +16,14 @@ gravity-removed model makes ``T = 0`` hover, so the thrust reference is implicit
 ``r_thrust`` pulls the thrust command towards hover. No terminal cost is used: with
 ``q_cam`` at 0.02 (not 1, which destabilises the upper bands of the non-gimbaled camera)
 every band's closed loop ``Ad - Bd k_min kca`` has spectral radius < 1 for ceilings up to
-1000 m, which ``tests/test_mpc.py`` checks for both cameras.
+1000 m, which ``tests/test_mpc.py`` checks for both cameras. Measured (dt 0.1 s, H 5 s):
+gimbaled 0.9269 in every band (the altitude mode, time constant 1.3 s); non-gimbaled
+with z_max 200 m 0.9269 ... 0.9491 and with z_max 1000 m 0.9269 ... 0.9919 (top band at
+794 m). The upper non-gimbaled bands are slow rather than unstable: ``q_cam z^2`` there
+dwarfs ``q_att``, so the loop keeps the camera pointed and hardly tilts (a 12 s position
+time constant at 794 m, where the footprint is over 1 km wide). With ``q_cam = 0.1`` the
+top band goes unstable (1.0004). A discrete-Riccati terminal cost would bring the top
+band to the infinite-horizon LQR's 0.979; it is not needed at these weights and not used.
 """
 
 from __future__ import annotations
