@@ -291,6 +291,7 @@ class Tracker:
                 self._hold_m = x_k[3:6].copy()
             y_ref = self._hold_reference(self._hold_m)
             z_plan = float(self._hold_m[2])
+            self._near_ceiling_s = 0.0  # no plan, no rejection dwell
         z_now = float(x_k[5])
         if self._qp is not None:
             u = self._qp.solve(x_k, y_ref, z_now)
