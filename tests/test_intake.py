@@ -281,6 +281,7 @@ async def run_intake(
         task.cancel()
         with pytest.raises(asyncio.CancelledError):
             await task
+    assert not source.connected  # the connection was closed on the way out
     return intake
 
 

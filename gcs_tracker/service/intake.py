@@ -287,13 +287,17 @@ class FixIntake:
     async def run(self) -> None:
         """Consume the source until it ends (the MQTT source never does), ticking staleness."""
         ticker = asyncio.create_task(self._tick_forever(), name="fix-staleness")
+        messages = self.source.messages()
         try:
-            async for message in self.source.messages():
+            async for message in messages:
                 self.handle(message)
         finally:
             ticker.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await ticker
+            aclose = getattr(messages, "aclose", None)
+            if aclose is not None:  # close the connection now, not at garbage collection
+                await aclose()
 
     async def _tick_forever(self) -> None:
         while True:
