@@ -136,7 +136,7 @@ async def test_refusals_and_bad_input() -> None:
     with pytest.raises(LinkError, match="not connected"):
         await link.arm()
     await link.connect()
-    with pytest.raises(LinkError, match="takeoff: refused.*disarmed"):
+    with pytest.raises(LinkError, match=r"takeoff: refused.*disarmed"):
         await link.takeoff(10.0)
     await link.arm()
     with pytest.raises(LinkError, match="offboard: refused, no attitude setpoints"):
