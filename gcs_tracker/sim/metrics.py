@@ -131,8 +131,6 @@ def in_frame_mask(
     -------
     ndarray of bool, shape (..., n, T)
     """
-    from gcs_tracker.core.camera import image_coords, in_frame
-
     tp = np.asarray(targets_pos_m, dtype=np.float64)
     vp = np.asarray(vehicle_pos_m, dtype=np.float64)
     roll = np.asarray(roll_rad, dtype=np.float64)
@@ -157,6 +155,9 @@ def in_frame_mask(
     ):
         if not np.all(np.isfinite(arr)):
             raise InputError(f"{name} holds non-finite values")
+    # imported here so the rest of this module works without the camera model
+    from gcs_tracker.core.camera import image_coords, in_frame
+
     phi, theta = _to_paper(roll, pitch)
     points = np.swapaxes(tp, -3, -2)  # (..., n, T, 2): one set of T points per sample
     coords = image_coords(points, vp, phi, theta, camera)
