@@ -133,7 +133,7 @@ def test_property_time_average_of_constant(c: float, n: int) -> None:
 def test_property_tilt_matches_rotation_matrix(roll: float, pitch: float, yaw: float) -> None:
     body_z = Rotation.from_euler("ZYX", [yaw, pitch, roll]).apply([0.0, 0.0, 1.0])
     expect = math.atan2(math.hypot(body_z[0], body_z[1]), body_z[2])  # well-conditioned
-    assert float(tilt_rad(roll, pitch)) == pytest.approx(expect, abs=1e-7)
+    assert float(tilt_rad(roll, pitch)) == pytest.approx(expect, abs=1e-12)
 
 
 def test_bad_inputs_raise_input_error() -> None:

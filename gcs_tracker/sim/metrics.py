@@ -17,7 +17,7 @@ Metrics
   rejection time on;
 - mean and peak altitude (m);
 - mean tilt (deg): angle between the body z axis and the vertical,
-  ``acos(cos(roll) cos(pitch))``, exact for any yaw;
+  ``acos(cos(roll) cos(pitch))`` (computed with atan2), exact for any yaw;
 - time to frame all (s): from the first sample to the first instant when every target
   not yet rejected is in frame (NaN if never);
 - per-target time in frame (%).
@@ -93,10 +93,12 @@ def time_average(values: npt.ArrayLike, t_s: npt.ArrayLike) -> FloatArray:
 
 def tilt_rad(roll_rad: npt.ArrayLike, pitch_rad: npt.ArrayLike) -> FloatArray:
     """Angle of the body z axis from the vertical for Z-Y-X Euler angles (any yaw)."""
-    c = np.cos(np.asarray(roll_rad, dtype=np.float64)) * np.cos(
-        np.asarray(pitch_rad, dtype=np.float64)
-    )
-    return np.asarray(np.arccos(np.clip(c, -1.0, 1.0)), dtype=np.float64)
+    r = np.asarray(roll_rad, dtype=np.float64)
+    p = np.asarray(pitch_rad, dtype=np.float64)
+    # body z in the world frame has vertical part cos r cos p and horizontal length
+    # sqrt(sin^2 r + cos^2 r sin^2 p); atan2 keeps small tilts accurate (acos does not)
+    horizontal = np.hypot(np.sin(r), np.cos(r) * np.sin(p))
+    return np.asarray(np.arctan2(horizontal, np.cos(r) * np.cos(p)), dtype=np.float64)
 
 
 def _to_paper(roll_rad: FloatArray, pitch_rad: FloatArray) -> tuple[FloatArray, FloatArray]:
