@@ -395,3 +395,43 @@ def test_backoff_doubles_up_to_the_cap() -> None:
 
 def test_raw_message_is_a_value() -> None:
     assert RawMessage("a", b"x") == RawMessage("a", b"x")
+
+
+@given(
+    st.lists(
+        st.tuples(st.sampled_from("abc"), st.floats(0.0, 4.0), st.booleans()),
+        min_size=1,
+        max_size=40,
+    )
+)
+@settings(max_examples=200, deadline=None)
+def test_gate_staleness_matches_a_model(steps: list[tuple[str, float, bool]]) -> None:
+    """Independent model: state follows from the time since each target's last arrival."""
+    cfg = GateConfig(stale_after_s=3.0, drop_after_s=7.0, max_age_s=1e6, future_tolerance_s=1e6)
+    gate = FixGate(cfg)
+    now_s = T0
+    last_arrival: dict[str, float] = {}
+    reported_stale: set[str] = set()
+    for k, (target, dt_s, send) in enumerate(steps):
+        now_s += dt_s
+        if send:
+            gate.admit(fx(target, T0 + k), now_s)  # times strictly increase: always accepted
+            last_arrival[target] = now_s
+            reported_stale.discard(target)
+        events = gate.tick(now_s)
+        for event in events:
+            silent_s = now_s - last_arrival[event.target_id]
+            if event.kind is EventKind.DROPPED:
+                assert silent_s >= cfg.drop_after_s
+                del last_arrival[event.target_id]
+                reported_stale.discard(event.target_id)
+            else:
+                assert event.kind is EventKind.STALE and silent_s >= cfg.stale_after_s
+                assert event.target_id not in reported_stale  # each transition once
+                reported_stale.add(event.target_id)
+        for target, t_arr in last_arrival.items():
+            silent_s = now_s - t_arr
+            assert silent_s < cfg.drop_after_s
+            expected = TargetState.STALE if silent_s >= cfg.stale_after_s else TargetState.ACTIVE
+            assert gate.targets[target].state is expected
+        assert set(gate.targets) == set(last_arrival)
