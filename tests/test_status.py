@@ -12,7 +12,7 @@ import pytest
 
 from gcs_tracker.errors import BrokerError, InputError
 from gcs_tracker.service.fix_gate import EventKind, TargetEvent
-from gcs_tracker.service.intake import MqttConfig, MqttFixSource
+from gcs_tracker.service.intake import MqttConfig, MqttFixSource, RawMessage
 from gcs_tracker.service.status import (
     STATUS_TOPIC,
     AiomqttPublisher,
@@ -129,7 +129,13 @@ async def test_status_and_events_over_the_intake_connection(
     sink = MqttStatusSink(source, topic="test/status/intake", events_topic="test/events")
     with pytest.raises(BrokerError, match="not connected"):
         await sink.publish(sample_status())
-    consume = asyncio.create_task(anext(source.messages()))
+
+    async def first_message() -> RawMessage:
+        async for message in source.messages():
+            return message
+        raise AssertionError("source ended")
+
+    consume = asyncio.create_task(first_message())  # keeps the source connected
     try:
         async with aiomqtt.Client(host, port, timeout=2.0) as sub:
             await sub.subscribe("test/status/intake")
