@@ -2,7 +2,7 @@
 
 Used by the offline simulator and by ``gcs-tracker score`` (truth logs). Inputs are the
 true vehicle path and attitude in MAVLink convention (roll, pitch; converted to the
-paper's phi, theta by :func:`gcs_tracker.frames.mavlink_to_paper_attitude`), the
+paper's phi, theta by :func:`gcs_tracker.frames.mavlink_to_paper_attitude_array`), the
 normalised thrust ``thrust01`` (hover 0.5 with thrust-to-weight 2), and the true target
 positions. Every input may carry leading batch dimensions ``...`` (Monte-Carlo runs).
 
@@ -33,7 +33,7 @@ import numpy.typing as npt
 
 from gcs_tracker.core.params import CameraParams
 from gcs_tracker.errors import InputError
-from gcs_tracker.frames import mavlink_to_paper_attitude
+from gcs_tracker.frames import mavlink_to_paper_attitude_array
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -101,15 +101,6 @@ def tilt_rad(roll_rad: npt.ArrayLike, pitch_rad: npt.ArrayLike) -> FloatArray:
     return np.asarray(np.arctan2(horizontal, np.cos(r) * np.cos(p)), dtype=np.float64)
 
 
-def _to_paper(roll_rad: FloatArray, pitch_rad: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """MAVLink (roll, pitch) -> paper (phi, theta), via the one conversion in frames."""
-    conv = np.vectorize(
-        lambda r, p: mavlink_to_paper_attitude(r, p, 0.5)[:2], otypes=[float, float]
-    )
-    phi, theta = conv(roll_rad, pitch_rad)
-    return np.asarray(phi, dtype=np.float64), np.asarray(theta, dtype=np.float64)
-
-
 def in_frame_mask(
     targets_pos_m: npt.ArrayLike,
     vehicle_pos_m: npt.ArrayLike,
@@ -160,7 +151,7 @@ def in_frame_mask(
     # imported here so the rest of this module works without the camera model
     from gcs_tracker.core.camera import image_coords, in_frame
 
-    phi, theta = _to_paper(roll, pitch)
+    phi, theta, _ = mavlink_to_paper_attitude_array(roll, pitch, np.full_like(roll, HOVER_THRUST01))
     points = np.swapaxes(tp, -3, -2)  # (..., n, T, 2): one set of T points per sample
     coords = image_coords(points, vp, phi, theta, camera)
     return np.asarray(in_frame(coords), dtype=bool)
