@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gcs_tracker.errors import TraceError
 from gcs_tracker.sim.scenarios import (
@@ -27,10 +29,22 @@ def straight_north(duration_s: float = 2000.0) -> Trace:
     return trace_from_positions("walk", "straight", t, pos)
 
 
-def test_closed_form_on_straight_recording() -> None:
+STRAIGHT = straight_north()
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), rogue=st.booleans(), n_targets=st.integers(1, 7))
+def test_property_closed_form_on_straight_recording(seed: int, rogue: bool, n_targets: int) -> None:
     """Target i at tau: (0, 2a) + 2 s_i (tau + d_i) (sin h_i, cos h_i) + o_i."""
-    base = straight_north()
-    sc = make_scenario("walk", np.random.default_rng(1), duration_s=120.0, traces=[base])
+    sc = make_scenario(
+        "walk",
+        np.random.default_rng(seed),
+        duration_s=120.0,
+        rogue=rogue,
+        traces=[STRAIGHT],
+        n_targets=n_targets,
+    )
+    assert (sc.rogue is not None) == rogue
     a = sc.recording_start_s
     for i in range(sc.n_targets):
         s, d, h, o = sc.speed_scale[i], sc.start_shift_s[i], sc.heading_rad[i], sc.start_offset_m[i]
@@ -42,7 +56,7 @@ def test_closed_form_on_straight_recording() -> None:
         assert np.allclose(sc.pos_m[i], expect, atol=1e-6)
         assert np.allclose(sc.speed_m_s[i], V_M_S * s)
         assert np.allclose(wrap_pi(sc.cog_rad[i] - h), 0.0, atol=1e-9)
-    assert sc.t_s.shape == (121,) and sc.pos_m.shape == (5, 121, 2)
+    assert sc.t_s.shape == (121,) and sc.pos_m.shape == (n_targets, 121, 2)
 
 
 def test_perturbation_statistics_measured_from_positions() -> None:
