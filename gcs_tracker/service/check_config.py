@@ -1,4 +1,4 @@
-"""``gcs-tracker check-config [FILE] [--set section.key=value ...] [--json]``.
+"""``gcs-tracker check-config [FILE] [--set section.key=value ...] [--camera fixed ...] [--json]``.
 
 Loads a configuration exactly as the service would (file, then ``GCS_TRACKER_*``
 environment variables, then ``--set`` overrides), prints the validated settings and the
@@ -15,7 +15,7 @@ import sys
 from typing import Any
 
 from gcs_tracker.errors import ConfigError
-from gcs_tracker.service.settings import DEFAULT_CONFIG, Settings, load_settings
+from gcs_tracker.service.settings import Settings, add_settings_arguments, settings_from_args
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -23,15 +23,8 @@ def _parser() -> argparse.ArgumentParser:
         prog="gcs-tracker check-config",
         description="Validate a gcs-tracker configuration file and show the result.",
     )
-    p.add_argument("file", nargs="?", default=str(DEFAULT_CONFIG), help="TOML file")
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override one value (repeatable); wins over the file and the environment",
-    )
+    p.add_argument("file", nargs="?", default=None, help="TOML file (same as --config)")
+    add_settings_arguments(p)
     p.add_argument("--json", action="store_true", help="print machine-readable JSON")
     return p
 
@@ -79,7 +72,9 @@ def _text(settings: Settings) -> str:
 def main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
     try:
-        settings = load_settings(args.file, args.overrides)
+        if args.file is not None:
+            args.config = args.file
+        settings = settings_from_args(args)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

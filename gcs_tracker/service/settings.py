@@ -12,6 +12,7 @@ them with their dotted paths.
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 import tomllib
@@ -447,3 +448,61 @@ def load_settings(
     except ValidationError as exc:
         where = f" in {config_file}" if config_file is not None else ""
         raise ConfigError(f"invalid settings{where}:\n{format_validation_error(exc)}") from None
+
+
+# Named command-line flags -> dotted overrides. Shared by `run` and `check-config`.
+_FLAG_OVERRIDES: tuple[tuple[str, str, str], ...] = (
+    # (flag, dotted key, help)
+    ("--link", "mavlink.link", "vehicle link, udp:HOST:PORT or udpin:HOST:PORT"),
+    ("--backend", "mavlink.backend", "pymavlink or mavsdk"),
+    ("--mqtt-url", "mqtt.url", "broker, mqtt://HOST[:PORT]"),
+    ("--camera", "camera.mount", "gimbaled or fixed"),
+    ("--fov-h-deg", "camera.fov_h_deg", "horizontal field of view, degrees"),
+    ("--fov-v-deg", "camera.fov_v_deg", "vertical field of view, degrees"),
+    ("--buffer", "camera.buffer", "buffer-zone fraction of the half-frame, [0, 1)"),
+    ("--z-max-m", "altitude.z_max_m", "ceiling, metres"),
+    ("--start-alt-m", "altitude.start_alt_m", "take-off altitude, metres"),
+    ("--mpc", "mpc.mode", "gain (the paper) or qp (box-constrained)"),
+    ("--seed", "seed", "random seed of the particle filter"),
+)
+
+
+def add_settings_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--config``, ``--set`` and the named flags above to ``parser``."""
+    parser.add_argument("--config", default=str(DEFAULT_CONFIG), help="TOML configuration file")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one setting (repeatable); wins over the file and the environment",
+    )
+    for flag, key, text in _FLAG_OVERRIDES:
+        parser.add_argument(
+            flag, dest=_dest(flag), default=None, metavar="VALUE", help=f"{text} ({key})"
+        )
+    parser.add_argument(
+        "--no-rejection", action="store_true", help="disable target rejection (rejection.enabled)"
+    )
+
+
+def _dest(flag: str) -> str:
+    return "flag_" + flag.removeprefix("--").replace("-", "_")
+
+
+def overrides_from_args(args: argparse.Namespace) -> list[str]:
+    """Dotted overrides from parsed :func:`add_settings_arguments` flags (``--set`` last)."""
+    out = [
+        f"{key}={value}"
+        for flag, key, _ in _FLAG_OVERRIDES
+        if (value := getattr(args, _dest(flag), None)) is not None
+    ]
+    if getattr(args, "no_rejection", False):
+        out.append("rejection.enabled=false")
+    return out + list(getattr(args, "overrides", []))
+
+
+def settings_from_args(args: argparse.Namespace) -> Settings:
+    """Load the settings named by parsed :func:`add_settings_arguments` flags."""
+    return load_settings(args.config, overrides_from_args(args))
