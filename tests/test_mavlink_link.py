@@ -7,7 +7,6 @@ from __future__ import annotations
 import asyncio
 import math
 from collections.abc import AsyncIterator
-from dataclasses import dataclass, field
 from typing import Any
 
 import pytest
@@ -16,6 +15,7 @@ from hypothesis import strategies as st
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.quaternion import QuaternionBase
+from tiny_autopilot import AUTOPILOT, TinyAutopilot, beat, start_pilot
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
 from gcs_tracker.service.mavlink_link import (
@@ -109,123 +109,7 @@ def test_config_validates() -> None:
     assert MavlinkLinkConfig(speed=10.0).wall_s(1.0) == pytest.approx(0.1)
 
 
-# --------------------------------------------------------------------------- a tiny autopilot
-
-AUTOPILOT = (1, 1)
-
-
-@dataclass
-class TinyAutopilot(asyncio.DatagramProtocol):
-    """A PX4-like peer written with pymavlink only: heartbeats, acks, records what it gets."""
-
-    ack_after: int = 0  # ignore this many COMMAND_LONG attempts first
-    result: int = mavlink2.MAV_RESULT_ACCEPTED
-    in_progress_first: bool = False
-    refuse_text: str | None = None
-    custom_mode: int = (4 << 16) | (3 << 24)  # AUTO.LOITER
-    armed: bool = False
-    home_alt_m: float = 100.0
-    received: list[Any] = field(default_factory=list)
-    bytes_received: list[bytes] = field(default_factory=list)
-    peer: tuple[Any, ...] | None = None
-    mav: Any = None
-    transport: Any = None
-    attempts: dict[int, int] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        self.mav = mavlink2.MAVLink(None, *AUTOPILOT)
-
-    def connection_made(self, transport: Any) -> None:
-        self.transport = transport
-
-    def datagram_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
-        self.peer = addr
-        self.bytes_received.append(data)
-        for msg in self.mav.parse_buffer(data) or []:
-            self.received.append(msg)
-            if msg.get_type() == "COMMAND_LONG":
-                self.on_command(msg)
-
-    def on_command(self, msg: Any) -> None:
-        n = self.attempts.get(msg.command, 0)
-        self.attempts[msg.command] = n + 1
-        if n < self.ack_after:
-            return
-        if self.result != mavlink2.MAV_RESULT_ACCEPTED:
-            if self.refuse_text:
-                self.send(self.mav.statustext_encode(3, self.refuse_text.encode()))
-            self.send(self.mav.command_ack_encode(msg.command, self.result))
-            return
-        if self.in_progress_first and n == self.ack_after:
-            self.send(self.mav.command_ack_encode(msg.command, mavlink2.MAV_RESULT_IN_PROGRESS))
-            asyncio.get_running_loop().call_later(0.1, self.accept, msg)
-            return
-        self.accept(msg)
-
-    def accept(self, msg: Any) -> None:
-        if msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
-            self.armed = msg.param1 == 1.0
-        elif msg.command == mavlink2.MAV_CMD_DO_SET_MODE:
-            self.custom_mode = (int(msg.param2) << 16) | (int(msg.param3) << 24)
-        elif msg.command == mavlink2.MAV_CMD_NAV_LAND:
-            self.custom_mode = (4 << 16) | (6 << 24)
-        self.send(self.mav.command_ack_encode(msg.command, mavlink2.MAV_RESULT_ACCEPTED))
-        self.heartbeat()
-
-    def send(self, msg: Any) -> None:
-        if self.peer is not None:
-            self.transport.sendto(msg.pack(self.mav), self.peer)
-            self.mav.seq = (self.mav.seq + 1) % 256
-
-    def heartbeat(self) -> None:
-        base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
-        self.send(
-            self.mav.heartbeat_encode(
-                mavlink2.MAV_TYPE_HEXAROTOR,
-                mavlink2.MAV_AUTOPILOT_PX4,
-                base,
-                self.custom_mode,
-                mavlink2.MAV_STATE_STANDBY,
-            )
-        )
-
-    def state(self, t_ms: int, down_m: float = -5.0, rel_alt_m: float = 5.0) -> None:
-        self.send(self.mav.attitude_encode(t_ms, 0.1, -0.2, 0.3, 0.0, 0.0, 0.0))
-        self.send(self.mav.local_position_ned_encode(t_ms, 1.0, 2.0, down_m, 0.5, -0.5, 0.1))
-        self.send(
-            self.mav.global_position_int_encode(
-                t_ms,
-                473977420,
-                85455940,
-                int((self.home_alt_m + rel_alt_m) * 1000),
-                int(rel_alt_m * 1000),
-                0,
-                0,
-                0,
-                0,
-            )
-        )
-
-    def home(self) -> None:
-        self.send(
-            self.mav.home_position_encode(
-                473977420, 85455940, int(self.home_alt_m * 1000), 0, 0, 0, [1, 0, 0, 0], 0, 0, 0
-            )
-        )
-
-    def of_type(self, kind: str) -> list[Any]:
-        return [m for m in self.received if m.get_type() == kind]
-
-
 FAST = MavlinkLinkConfig(command_attempt_s=0.15, prestream_s=0.2, setpoint_hold_s=0.3)
-
-
-async def _pilot(**kw: Any) -> tuple[TinyAutopilot, int]:
-    loop = asyncio.get_running_loop()
-    pilot = TinyAutopilot(**kw)
-    transport, _ = await loop.create_datagram_endpoint(lambda: pilot, local_addr=("127.0.0.1", 0))
-    return pilot, transport.get_extra_info("sockname")[1]
 
 
 async def _until(pred: Any, timeout_s: float = 2.0) -> None:
@@ -235,22 +119,16 @@ async def _until(pred: Any, timeout_s: float = 2.0) -> None:
             await asyncio.sleep(0.01)
 
 
-async def _beat(pilot: TinyAutopilot) -> None:
-    while True:
-        pilot.heartbeat()
-        await asyncio.sleep(0.05)
-
-
 @pytest.fixture
 async def pair(request: pytest.FixtureRequest) -> AsyncIterator[tuple[TinyAutopilot, MavlinkLink]]:
     kw = getattr(request, "param", {})
-    pilot, port = await _pilot(**kw)
+    pilot, port = await start_pilot(**kw)
     link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
     # the pilot answers only once it knows our address: our first HEARTBEAT tells it
-    beat = asyncio.create_task(_beat(pilot))
+    beating = asyncio.create_task(beat(pilot))
     await link.connect(timeout_s=2.0)
     yield pilot, link
-    beat.cancel()
+    beating.cancel()
     await link.close()
     pilot.transport.close()
 
@@ -269,7 +147,7 @@ async def test_connect_finds_the_autopilot_and_we_send_heartbeats(
 
 
 async def test_connect_times_out_with_a_clear_error() -> None:
-    pilot, port = await _pilot()  # never sends a heartbeat
+    pilot, port = await start_pilot()  # never sends a heartbeat
     link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
     with pytest.raises(LinkError, match="no HEARTBEAT from an autopilot"):
         await link.connect(timeout_s=0.3)
@@ -467,15 +345,15 @@ async def test_udpin_listens_and_replies_to_the_sender() -> None:
     port = probe[0].get_extra_info("sockname")[1]
     probe[0].close()  # a free port for the link to bind
     link = MavlinkLink(f"udpin:127.0.0.1:{port}", FAST)
-    pilot, _ = await _pilot()
+    pilot, _ = await start_pilot()
     pilot.peer = ("127.0.0.1", port)
-    beat = asyncio.create_task(_beat(pilot))
+    beating = asyncio.create_task(beat(pilot))
     try:
         await link.connect(timeout_s=2.0)
         await link.send_attitude(0.1, 0.0, 0.5)
         await _until(lambda: pilot.of_type("SET_ATTITUDE_TARGET"))
     finally:
-        beat.cancel()
+        beating.cancel()
         await link.close()
         pilot.transport.close()
 
