@@ -1,0 +1,293 @@
+"""Particle prediction of target motion over the planning horizon (eq. 2.1-2.3).
+
+Each particle draws the four unknowns of eq. 2.1-2.3, ``(a_lat, a_lon, v0, psi0)``,
+from independent Gaussians (``ParticleInputs.mean`` / ``.std``) and is integrated by
+cumulative trapezoid from its target's latest fix to ``t_now + [0, dt, ..., H]``:
+
+    xdot = (a_lon t + v0) sin psi(t)                          # eq. 2.1 (east)
+    ydot = (a_lon t + v0) cos psi(t)                          # eq. 2.2 (north)
+    psi(t) = psi0 + (a_lat / a_lon) ln((v0 + a_lon t) / v0)   # eq. 2.3, a_lon != 0
+    psi(t) = psi0 + a_lat t / v0                              # eq. 2.3, a_lon ~ 0
+
+Guards (PAPER-NOTES "Targets and the particle filter"):
+
+- a sampled ``v0 < 0`` is clamped to 0 (speed is a magnitude);
+- speed ``v0 + a_lon t`` is clamped at 0: a stopping target stops, it never reverses;
+- the turn rate ``a_lat / v`` is evaluated with ``v >= v_floor`` (``min_speed_m_s``):
+  the log of eq. 2.3 is clamped at ``ln(v_floor / v0)``, so a decelerating particle's
+  course freezes when its speed falls below ``v_floor`` (instead of spinning up to
+  infinity as ``v -> 0``) and a particle starting below ``v_floor`` turns as if it
+  started at ``v_floor``;
+- both branches of eq. 2.3 are one formula: ``|a_lon|`` is raised to at least
+  ``A_LON_EPS`` inside the log term (``log1p`` keeps the small-``a_lon`` case exact to
+  float32 precision), so no per-particle branch and no float64 log is needed.
+
+Formulation for speed (about 10 ns per particle-step on one core, see ``bench.py``):
+everything per node is float32 and in place in preallocated buffers, in blocks of
+targets small enough for the L2 cache. ``psi`` costs one multiply, clamp, ``log1p``,
+multiply and add; speed one multiply, add and clamp; then ``sin`` and ``cos`` and two
+multiplies. The cumulative trapezoid over all nodes, plus the fix position, is one
+matrix product per target with precomputed weights (BLAS sgemm), which is much cheaper
+than numpy's cumulative sum. The result is stored planar, (T, P, 2, S), and returned as
+a (T, P, S, 2) strided view.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+import numpy.typing as npt
+
+from gcs_tracker.core.params import HorizonParams
+from gcs_tracker.core.target_estimator import ParticleInputs
+from gcs_tracker.errors import InputError
+
+F32 = npt.NDArray[np.float32]
+FloatArray = npt.NDArray[np.float64]
+
+#: smallest |a_lon| (m/s^2) inside the log term of eq. 2.3 (float32 kernel; the relative
+#: error against the a_lon ~ 0 branch is about A_LON_EPS * t / (2 v0), below 1e-7)
+A_LON_EPS = 1e-9
+_A_LON_EPS_F64 = 1e-13
+#: elements (targets x particles x points) per block of the horizon integration
+_BLOCK_ELEMENTS = 1 << 16
+#: default speed floor of the turn-rate guard, m/s (EstimatorParams.min_speed_m_s)
+DEFAULT_MIN_SPEED_M_S = 0.05
+
+
+def course_rad(
+    a_lat: npt.ArrayLike,
+    a_lon: npt.ArrayLike,
+    v0: npt.ArrayLike,
+    psi0: npt.ArrayLike,
+    t_s: npt.ArrayLike,
+    min_speed_m_s: float = DEFAULT_MIN_SPEED_M_S,
+) -> FloatArray:
+    """Course at time ``t_s`` after the fix: eq. 2.3 with the guards of this module.
+
+    All arguments broadcast; float64. This is the reference form of what
+    ``predict_particles`` evaluates in float32.
+    """
+    a_lat_ = np.asarray(a_lat, dtype=np.float64)
+    a_lon_ = np.asarray(a_lon, dtype=np.float64)
+    t = np.asarray(t_s, dtype=np.float64)
+    v0e = np.maximum(np.maximum(np.asarray(v0, dtype=np.float64), 0.0), min_speed_m_s)
+    a_eff = np.copysign(np.maximum(np.abs(a_lon_), _A_LON_EPS_F64), a_lon_)
+    # ln((v0 + a_lon t) / v0), clamped at ln(v_floor / v0): course freezes below v_floor
+    log_ratio = np.log1p(np.maximum(a_eff * t / v0e, min_speed_m_s / v0e - 1.0))
+    out: FloatArray = np.asarray(psi0, dtype=np.float64) + (a_lat_ / a_eff) * log_ratio
+    return out
+
+
+def _sample(
+    inputs: ParticleInputs, n_particles: int, rng: np.random.Generator
+) -> tuple[F32, F32, F32, F32]:
+    """Draw (a_lat, a_lon, v0, psi0), each (T, P) float32, from independent Gaussians."""
+    n_t = inputs.n_targets
+    z = rng.standard_normal((4, n_t, n_particles), dtype=np.float32)
+    mean = inputs.mean.T.astype(np.float32)[:, :, None]
+    std = inputs.std.T.astype(np.float32)[:, :, None]
+    z *= std
+    z += mean
+    return z[0], z[1], z[2], z[3]
+
+
+@dataclass(frozen=True)
+class _Coefficients:
+    """Per-particle constants of eq. 2.1-2.3, float32 arrays of one common shape."""
+
+    k: F32  # a_lon / v0, so that log1p(k t) = ln((v0 + a_lon t) / v0)
+    lo: F32  # clamp of k t: the course freezes once the speed falls below v_floor
+    g: F32  # a_lat / a_lon of eq. 2.3
+    psi0: F32
+    v0: F32  # clamped at 0: a speed is never negative
+    a_lon: F32
+
+    @classmethod
+    def from_samples(
+        cls, a_lat: F32, a_lon: F32, v0: F32, psi0: F32, v_floor: float
+    ) -> _Coefficients:
+        v0c = np.maximum(v0, np.float32(0.0))
+        v0e = np.maximum(v0c, np.float32(v_floor))
+        a_eff = np.copysign(np.maximum(np.abs(a_lon), np.float32(A_LON_EPS)), a_lon)
+        f32 = np.float32
+        return cls(
+            k=(a_eff / v0e).astype(f32, copy=False),
+            lo=(f32(v_floor) / v0e - f32(1.0)).astype(f32, copy=False),
+            g=(a_lat / a_eff).astype(f32, copy=False),
+            psi0=psi0,
+            v0=v0c,
+            a_lon=a_lon,
+        )
+
+    def block(self, sl: slice) -> _Coefficients:
+        """The coefficients of a block of targets (leading axis)."""
+        return _Coefficients(*(getattr(self, f.name)[sl] for f in fields(self)))
+
+    def reshaped(self, shape: tuple[int, ...]) -> _Coefficients:
+        """The same coefficients as views of another (broadcastable) shape."""
+        return _Coefficients(*(getattr(self, f.name).reshape(shape) for f in fields(self)))
+
+
+def _velocity_into(east: F32, north: F32, work: F32, t: F32, c: _Coefficients) -> None:
+    """``east, north = v(t) sin psi(t), v(t) cos psi(t)`` for every particle and node.
+
+    ``east`` and ``north`` (T, P, M) may be strided views; ``t`` is (T, 1, M), the
+    coefficients (T, P, 1); ``work`` is float32 scratch of shape ``(3, T, P, M)``.
+    """
+    psi, trig, speed = work[0], work[1], work[2]
+    # eq. 2.3 (guarded): psi = psi0 + (a_lat / a_lon) log1p(max(a_lon t / v0, lo))
+    np.multiply(c.k, t, out=psi)
+    np.maximum(psi, c.lo, out=psi)
+    np.log1p(psi, out=psi)
+    np.multiply(psi, c.g, out=psi)
+    np.add(psi, c.psi0, out=psi)
+    # speed a_lon t + v0, clamped at 0: a stopping target stops, it does not reverse
+    np.multiply(c.a_lon, t, out=speed)
+    np.add(speed, c.v0, out=speed)
+    np.maximum(speed, np.float32(0.0), out=speed)
+    np.sin(psi, out=trig)
+    np.multiply(trig, speed, out=east)  # eq. 2.1: xdot = v sin psi
+    np.cos(psi, out=trig)
+    np.multiply(trig, speed, out=north)  # eq. 2.2: ydot = v cos psi
+
+
+def trapezoid_weights(t_nodes: FloatArray, n_out: int) -> FloatArray:
+    """Cumulative-trapezoid weights: ``x(t_m) - x(t_0) = sum_i W[m, i] f(t_i)``.
+
+    Parameters
+    ----------
+    t_nodes : ndarray, shape (..., M)
+        Increasing node times.
+    n_out : int
+        Number of trailing nodes whose integrals are wanted.
+
+    Returns
+    -------
+    ndarray, shape (..., n_out, M)
+        Row ``j`` integrates from node 0 to node ``M - n_out + j``.
+    """
+    h = np.diff(t_nodes, axis=-1)  # (..., M-1)
+    zero = np.zeros((*h.shape[:-1], 1))
+    h_left = np.concatenate([zero, h], axis=-1)  # interval ending at node i
+    h_right = np.concatenate([h, zero], axis=-1)  # interval starting at node i
+    n_m = t_nodes.shape[-1]
+    m = np.arange(n_m - n_out, n_m)[:, None]
+    i = np.arange(n_m)[None, :]
+    # node i < m is the right end of interval i-1 and the left end of interval i;
+    # node i = m only the right end of interval m-1
+    w = 0.5 * (h_left[..., None, :] * (i <= m) + h_right[..., None, :] * (i < m))
+    out: FloatArray = w
+    return out
+
+
+def _time_offsets(inputs: ParticleInputs, t_now_s: float | npt.ArrayLike) -> FloatArray:
+    t_now = np.broadcast_to(np.asarray(t_now_s, dtype=np.float64), (inputs.n_targets,))
+    if not np.all(np.isfinite(t_now)):
+        raise InputError("t_now_s must be finite")
+    # a fix newer than t_now (clock skew) is treated as taken at t_now
+    offsets: FloatArray = np.maximum(t_now - inputs.t_fix_s, 0.0)
+    return offsets
+
+
+def predict_particles(
+    inputs: ParticleInputs,
+    t_now_s: float | npt.ArrayLike,
+    horizon: HorizonParams,
+    n_particles: int,
+    rng: np.random.Generator,
+    min_speed_m_s: float = DEFAULT_MIN_SPEED_M_S,
+) -> npt.NDArray[np.float32]:
+    """Sample particles and integrate eq. 2.1-2.3 over the horizon.
+
+    Parameters
+    ----------
+    inputs : ParticleInputs
+        Per-target fix position and time, Gaussian means and stds, T targets.
+    t_now_s : float or ndarray, shape (T,)
+        Planning time; positions are returned at ``t_now + [0, dt, ..., H]``.
+        Each target is integrated from its own fix time ``inputs.t_fix_s``.
+    horizon : HorizonParams
+        ``H`` and ``dt``: S = H / dt + 1 output points.
+    n_particles : int
+        P, particles per target.
+    rng : numpy.random.Generator
+        The only source of randomness.
+    min_speed_m_s : float
+        Speed floor of the turn-rate guard (module docstring).
+
+    Returns
+    -------
+    ndarray, shape (T, P, S, 2), float32
+        Particle positions (east, north) in metres (a strided view of a planar
+        (T, P, 2, S) buffer; ``np.ascontiguousarray`` it if a layout matters).
+
+    Notes
+    -----
+    The stretch from the fix to ``t_now`` is integrated with ``ceil(offset / dt)``
+    equal sub-steps of at most ``dt`` (capped at ``K`` sub-steps, i.e. longer steps for
+    fixes older than ``H``), the horizon itself with step ``dt``.
+    """
+    if n_particles < 1:
+        raise InputError(f"n_particles must be >= 1, got {n_particles}")
+    if not min_speed_m_s > 0.0:
+        raise InputError(f"min_speed_m_s must be > 0, got {min_speed_m_s!r}")
+    n_t, n_s, dt = inputs.n_targets, horizon.n_points, horizon.dt_s
+    offsets = _time_offsets(inputs, t_now_s)
+    c = _Coefficients.from_samples(*_sample(inputs, n_particles, rng), v_floor=min_speed_m_s)
+
+    # nodes from the fix: n_sub sub-steps of h0 = offset / n_sub <= dt up to t_now,
+    # then the horizon t_now + j dt; one set of trapezoid weights per target
+    max_off = float(offsets.max()) if n_t else 0.0
+    n_sub = min(math.ceil(max_off / dt - 1e-9), horizon.n_steps) if max_off > 0 else 0
+    n_m = n_sub + n_s
+    t_nodes = np.concatenate(
+        [
+            offsets[:, None] * np.arange(n_sub)[None, :] / max(n_sub, 1),
+            offsets[:, None] + dt * np.arange(n_s)[None, :],
+        ],
+        axis=1,
+    )
+    # (T, M + 1, S): trapezoid weights, and a last row of ones that adds the fix position
+    weights = np.ones((n_t, n_m + 1, n_s), np.float32)
+    weights[:, :n_m, :] = np.swapaxes(trapezoid_weights(t_nodes, n_s), 1, 2)
+    t32 = t_nodes.astype(np.float32)[:, None, :]
+    c_tp = c.reshaped((n_t, n_particles, 1))
+
+    # planar output: out[t, p, 0 or 1, s]; returned as a (T, P, S, 2) view
+    out = np.empty((n_t, n_particles, 2, n_s), np.float32)
+    block = max(1, _BLOCK_ELEMENTS // (n_particles * n_m))
+    f = np.empty((min(block, n_t), n_particles, 2, n_m + 1), np.float32)
+    work = np.empty((3, min(block, n_t), n_particles, n_m), np.float32)
+    for lo in range(0, n_t, block):
+        sl = slice(lo, min(lo + block, n_t))
+        nb = sl.stop - sl.start
+        fb = f[:nb]
+        _velocity_into(fb[:, :, 0, :n_m], fb[:, :, 1, :n_m], work[:, :nb], t32[sl], c_tp.block(sl))
+        fb[:, :, :, n_m] = inputs.pos_m[sl, None, :]
+        # cumulative trapezoid (and + fix position) as one matrix product per target
+        np.matmul(
+            fb.reshape(nb, n_particles * 2, n_m + 1),
+            weights[sl],
+            out=out[sl].reshape(nb, n_particles * 2, n_s),
+        )
+    return np.swapaxes(out, 2, 3)
+
+
+def expected_positions(particles: npt.NDArray[np.floating]) -> FloatArray:
+    """Particle mean per target and horizon point (the expected positions of Fig. 2.2).
+
+    Parameters
+    ----------
+    particles : ndarray, shape (..., T, P, S, 2)
+
+    Returns
+    -------
+    ndarray, shape (..., T, S, 2), float64
+    """
+    if particles.ndim < 4 or particles.shape[-1] != 2:
+        raise InputError(f"particles must have shape (..., T, P, S, 2), got {particles.shape}")
+    mean: FloatArray = particles.mean(axis=-3, dtype=np.float64)
+    return mean
