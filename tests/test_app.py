@@ -147,11 +147,14 @@ class RecordingTracker:
     obs: list[Any] = field(default_factory=list)
     stale: list[str] = field(default_factory=list)
     dropped: list[str] = field(default_factory=list)
+    step_times: list[float] = field(default_factory=list)
+    fix_times: list[float] = field(default_factory=list)
 
     def add_fix(self, target_id: str, t_s: float, pos_m: Any, **kw: Any) -> None:
         if self.fixes and any(f[0] == target_id and f[1] >= t_s for f in self.fixes):
             raise InputError(f"fix of {target_id} not newer")
         self.fixes.append((target_id, t_s, np.asarray(pos_m)))
+        self.fix_times.append(time.perf_counter())
 
     def mark_stale(self, target_id: str) -> None:
         self.stale.append(target_id)
@@ -161,6 +164,7 @@ class RecordingTracker:
 
     def step(self, obs: Any) -> Out:
         self.obs.append(obs)
+        self.step_times.append(time.perf_counter())
         # a known command: phi = 0.2, theta = 0.1, T = 0.3
         return Out(Cmd(0.2, 0.1, 0.3), predicted_in_frame=0.8)
 
@@ -379,3 +383,55 @@ def test_config_is_validated() -> None:
         ServiceConfig(setpoint_rate_hz=200.0)
     with pytest.raises(ValueError, match="on_exit"):
         ServiceConfig(on_exit="crash")
+    with pytest.raises(ValueError, match="fixed"):
+        ServiceConfig(origin_mode="fixed")
+
+
+async def test_control_grid_phase_locks_to_fix_epochs() -> None:
+    """Fixes of one GPS epoch arrive together once a second: a step follows within ms,
+    and the steps stay about dt apart (never closer than dt / 2)."""
+    clock = ScaledClock(speed=1.0, anchor_s=time.time())
+    veh = ScriptedVehicle(clock)
+    svc, tracker, _, source = _service(veh, clock, max_duration_s=4.2)
+
+    async def epochs() -> None:
+        while not svc.tracking:
+            await asyncio.sleep(0.01)
+        await asyncio.sleep(0.037)  # an arbitrary phase against the control grid
+        for k in range(4):
+            now = clock.now_s()
+            for tid in ("a", "b", "c"):
+                source.put(*encode_fix(_fix_at(tid, now, 10.0 * k, 0.0)))
+            await asyncio.sleep(1.0)
+
+    feeder = asyncio.create_task(epochs())
+    await asyncio.wait_for(svc.run(), timeout=10)
+    feeder.cancel()
+    steps = np.array(tracker.step_times)
+    gaps = np.diff(steps)
+    assert gaps.min() > 0.05 - 0.002
+    assert np.median(gaps) == pytest.approx(0.1, abs=0.005)
+    epoch_starts = np.array(tracker.fix_times[::3])
+    assert epoch_starts.size == 4
+    delays = [steps[steps >= t_fix][0] - t_fix for t_fix in epoch_starts]
+    # the first epoch may land just after a step (then it waits at most dt / 2); once
+    # locked, every epoch's fixes reach a step at once
+    assert delays[0] < 0.05 + 0.005
+    assert max(delays[1:]) < 0.01
+    latency = np.sort(np.asarray(svc.fix_to_setpoint_s))
+    assert latency.size >= 4 and latency[-2] < 0.02
+
+
+async def test_first_fix_origin_mode() -> None:
+    clock = ScaledClock(speed=5.0, anchor_s=time.time())
+    veh = ScriptedVehicle(clock)
+    svc, tracker, _, source = _service(veh, clock, origin_mode="first_fix", max_duration_s=2.0)
+    now = clock.now_s()
+    first = _fix_at("a", now, 100.0, 50.0)
+    await _run(svc, source, [first, _fix_at("a", now + 0.5, 110.0, 50.0)])
+    assert svc.origin is not None
+    assert (svc.origin.lat_deg, svc.origin.lon_deg) == (first.lat_deg, first.lon_deg)
+    np.testing.assert_allclose(tracker.fixes[0][2], [0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(tracker.fixes[1][2], [10.0, 0.0], atol=0.01)
+    # the vehicle, 100 m west and 50 m south of that first fix (at home + (12, -7))
+    np.testing.assert_allclose(tracker.obs[-1].pos_m[:2], [12.0 - 100.0, -7.0 - 50.0], atol=0.02)

@@ -65,6 +65,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+FIX_COALESCE_S = 0.002  # wall seconds to wait for the rest of a GPS epoch's fixes
+
 
 class ExitReason(enum.IntEnum):
     """Why the service stopped; the value is the process exit code."""
@@ -117,7 +119,8 @@ class ServiceConfig:
     command_timeout_s: float = 5.0
     telemetry_timeout_s: float = 3.0
     on_exit: str = "hold"  # "hold" (AUTO.LOITER) or "land"
-    origin: GeoOrigin | None = None  # None: the vehicle's home position
+    origin_mode: str = "home"  # "home" (the vehicle's), "first_fix" or "fixed" (origin)
+    origin: GeoOrigin | None = None  # the fixed origin (origin_mode "fixed")
     max_duration_s: float | None = None  # stop (cleanly) after this long tracking
 
     def __post_init__(self) -> None:
@@ -128,6 +131,10 @@ class ServiceConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if self.on_exit not in ("hold", "land"):
             raise ValueError(f"on_exit must be 'hold' or 'land', got {self.on_exit!r}")
+        if self.origin_mode not in ("home", "first_fix", "fixed"):
+            raise ValueError(f"origin_mode must be home, first_fix or fixed: {self.origin_mode!r}")
+        if (self.origin_mode == "fixed") != (self.origin is not None):
+            raise ValueError("origin_mode 'fixed' needs an origin, and only it uses one")
 
 
 # ---------------------------------------------------------------- ports this module uses
@@ -151,6 +158,7 @@ class ServiceCounters:
     steps: int = 0
     step_errors: int = 0
     setpoints_sent: int = 0
+    setpoint_errors: int = 0
     fresh_setpoints: int = 0
     telemetry_msgs: int = 0
 
@@ -280,6 +288,9 @@ class TrackerService:
 
     def _ingest(self, fix: TargetFix) -> None:
         """An admitted fix into the tracker (raises InputError: counted by the intake)."""
+        if self.origin is None and self.config.origin_mode == "first_fix":
+            self.origin = GeoOrigin(fix.lat_deg, fix.lon_deg)
+            log.info("geodetic origin: the first fix (of %s) %s", fix.target_id, self.origin)
         if self.origin is None:
             raise InputError("no geodetic origin yet (waiting for the vehicle's home)")
         pos = geodetic_to_enu(self.origin, fix.lat_deg, fix.lon_deg)[:2]
@@ -317,7 +328,7 @@ class TrackerService:
             await self.link.connect(timeout_s=wall(c.heartbeat_timeout_s))
             async with asyncio.timeout(wall(c.heartbeat_timeout_s)):
                 await self._telemetry_seen.wait()
-            if self.origin is None:
+            if c.origin_mode == "home":
                 self.origin = await self._wait_for(lambda t: t.home, c.heartbeat_timeout_s)
                 self._origin_is_home = True
                 log.info("geodetic origin: the vehicle's home %s", self.origin)
@@ -357,7 +368,7 @@ class TrackerService:
         from gcs_tracker.core.tracker import VehicleObservation
 
         if self.origin is None:
-            raise LinkError("no geodetic origin: neither configured nor a home position")
+            raise InputError("no geodetic origin yet")
         if math.isfinite(telem.lat_deg) and math.isfinite(telem.lon_deg):
             east, north, _ = geodetic_to_enu(self.origin, telem.lat_deg, telem.lon_deg)
         elif self._origin_is_home:  # the local NED origin is home
@@ -370,35 +381,60 @@ class TrackerService:
         return VehicleObservation(t_s=t_s, pos_m=pos, vel_m_s=vel, phi_rad=phi, theta_rad=theta)
 
     async def _control_task(self) -> None:
-        """Tracker.step at the MPC rate on a deadline grid, and at once on a new fix."""
+        """Tracker.step on a 10 Hz deadline grid, phase-locked to the GPS fix epochs.
+
+        ``Tracker.step`` integrates its rate commands over ``dt`` and so must run every
+        ``dt``. GPS receivers fix on the GPS second, so the fixes of one epoch arrive
+        together once a second: a fix that arrives at least ``dt / 2`` after the last
+        step is stepped on at once (after ``FIX_COALESCE_S`` for the rest of its epoch)
+        and the grid restarts from there. Once locked, the grid's tenth tick falls on
+        the next epoch, so steps stay ``dt`` apart while a fix reaches the vehicle
+        within milliseconds. A fix arriving sooner after a step is stepped on ``dt / 2``
+        after it (the grid restarts there), so no two steps are closer than ``dt / 2``.
+        """
         loop = asyncio.get_running_loop()
         period = self.clock.wall_s(1.0 / self.config.control_rate_hz)
         next_t = loop.time()
+        last_step = -math.inf
         while True:
+            woke_on_fix = False
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout_at(next_t):
                     await self._new_fix.wait()
-            self._new_fix.clear()
-            now = loop.time()
-            if now >= next_t:  # a tick (not a fix): next slot of the grid, skipping missed ones
-                next_t += period * (math.floor((now - next_t) / period) + 1)
-            if not self.tracking or self.telemetry is None:
-                continue
-            try:
-                out = self.tracker.step(self.observation(self.telemetry, self.clock.now_s()))
-            except InputError as exc:
-                self.counters.step_errors += 1
-                log.warning("tracker step failed: %s", exc)
-                continue
-            self.counters.steps += 1
-            self.last_output = out
-            cmd = out.command
-            self._command = frames.paper_to_mavlink_attitude(
-                float(cmd.phi_rad), float(cmd.theta_rad), float(cmd.thrust)
-            )
-            for decision in getattr(out, "rejections", ()) or ():
-                self._note_rejection(decision)
-            self._new_command.set()
+                    woke_on_fix = True
+            if woke_on_fix:
+                await asyncio.sleep(FIX_COALESCE_S)  # the other fixes of this epoch
+                self._new_fix.clear()
+                now = loop.time()
+                if now < next_t and now - last_step < 0.5 * period:
+                    next_t = last_step + 0.5 * period  # too soon: step at dt / 2, no sooner
+                    continue
+                next_t = now + period  # phase-lock the grid to the fix epoch
+            else:
+                now = loop.time()
+                next_t += period * (math.floor((now - next_t) / period) + 1)  # skip missed
+            last_step = now
+            self._step_once()
+
+    def _step_once(self) -> None:
+        """One Tracker.step from the latest telemetry; the command to the setpoint sender."""
+        if not self.tracking or self.telemetry is None or self.origin is None:
+            return
+        try:
+            out = self.tracker.step(self.observation(self.telemetry, self.clock.now_s()))
+        except InputError as exc:
+            self.counters.step_errors += 1
+            log.warning("tracker step failed: %s", exc)
+            return
+        self.counters.steps += 1
+        self.last_output = out
+        cmd = out.command
+        self._command = frames.paper_to_mavlink_attitude(
+            float(cmd.phi_rad), float(cmd.theta_rad), float(cmd.thrust)
+        )
+        for decision in getattr(out, "rejections", ()) or ():
+            self._note_rejection(decision)
+        self._new_command.set()
 
     def _note_rejection(self, decision: Any) -> None:
         tid = getattr(decision, "target_id", None)
@@ -431,7 +467,12 @@ class TrackerService:
                     deadline += period * math.ceil((now - deadline) / period)
             if not self.tracking:
                 continue
-            await self.link.send_attitude(*self._command)
+            try:
+                await self.link.send_attitude(*self._command)
+            except InputError as exc:  # the link refuses an out-of-range setpoint
+                self.counters.setpoint_errors += 1
+                log.error("setpoint not sent: %s", exc)
+                continue
             self.counters.setpoints_sent += 1
             if fresh:
                 self.counters.fresh_setpoints += 1

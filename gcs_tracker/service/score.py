@@ -1,0 +1,272 @@
+"""``gcs-tracker score``: the paper's metrics from the truth logs of a live session.
+
+Reads the simulated vehicle's truth log (sim-vehicle ``--log``: JSONL with ``t_s``,
+``lat_deg``, ``lon_deg``, ``alt_m``, ``roll_rad``, ``pitch_rad``, ``thrust`` (0..1),
+``mode``, ``armed``) and the replayer's target truth log (``t_s``, ``id``, ``lat_deg``,
+``lon_deg``), and computes the metrics with :func:`gcs_tracker.sim.metrics.compute_metrics`,
+the very code the offline simulator scores with.
+
+Both logs must share one clock: the replayer writes the scaled clock (Unix seconds at
+``--speed 1``), and the vehicle log's ``t_unix_s`` is used when present (else its
+``t_s``). Only the samples in which the tracker flew the vehicle (``mode`` OFFBOARD and
+armed; ``--window all`` for every armed sample) inside the targets' time span are scored.
+Positions are converted to one local east/north plane around the vehicle's first scored
+sample (the plane's origin does not change a metric). Rejections are not in the truth
+logs: a rejected target counts as in frame whenever it truly is (the offline
+simulator's ``rejected_at_s`` is not available here).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
+from gcs_tracker.core.params import CameraParams
+from gcs_tracker.errors import GcsTrackerError, InputError
+
+FloatArray = npt.NDArray[np.float64]
+
+VEHICLE_KEYS = ("t_s", "lat_deg", "lon_deg", "alt_m", "roll_rad", "pitch_rad", "thrust")
+TARGET_KEYS = ("t_s", "id", "lat_deg", "lon_deg")
+TRACKING_MODES = frozenset({"OFFBOARD"})
+
+
+@dataclass(frozen=True)
+class LogRead:
+    """Rows of a JSONL log that had the needed keys with finite values, and the rest."""
+
+    rows: list[dict[str, Any]]
+    n_bad: int
+    first_error: str | None
+
+
+def read_jsonl(path: Path, keys: Iterable[str]) -> LogRead:
+    """Read a JSONL truth log; lines that are not objects with ``keys`` are counted, skipped.
+
+    Raises
+    ------
+    InputError
+        If the file cannot be read or holds no usable line.
+    """
+    need = tuple(keys)
+    rows: list[dict[str, Any]] = []
+    n_bad, first_error = 0, None
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"cannot read log {str(path)!r}: {exc}") from None
+    for lineno, line in enumerate(text.splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+            if not isinstance(row, dict):
+                raise ValueError("not a JSON object")
+            missing = [k for k in need if k not in row]
+            if missing:
+                raise ValueError(f"missing {', '.join(missing)}")
+            for k in need:
+                if k != "id" and not (
+                    isinstance(row[k], int | float) and math.isfinite(float(row[k]))
+                ):
+                    raise ValueError(f"{k} is not a finite number: {row[k]!r}")
+        except ValueError as exc:  # json.JSONDecodeError is a ValueError
+            n_bad += 1
+            if first_error is None:
+                first_error = f"{path.name}:{lineno}: {exc}"
+            continue
+        rows.append(row)
+    if not rows:
+        raise InputError(f"log {str(path)!r} holds no usable line ({first_error or 'empty'})")
+    return LogRead(rows, n_bad, first_error)
+
+
+def _vehicle_time(row: dict[str, Any]) -> float:
+    value = row.get("t_unix_s", row["t_s"])
+    return float(value)
+
+
+def _targets_at(
+    rows: list[dict[str, Any]], origin: GeoOrigin, t_s: FloatArray
+) -> tuple[list[str], FloatArray]:
+    """Each target's east/north at the times ``t_s`` (linear interpolation). (T, n, 2)."""
+    by_id: dict[str, list[tuple[float, float, float]]] = {}
+    for r in rows:
+        by_id.setdefault(str(r["id"]), []).append(
+            (float(r["t_s"]), float(r["lat_deg"]), float(r["lon_deg"]))
+        )
+    ids = sorted(by_id)
+    out = np.empty((len(ids), t_s.size, 2))
+    for i, tid in enumerate(ids):
+        arr = np.array(sorted(set(by_id[tid])))
+        t, keep = np.unique(arr[:, 0], return_index=True)
+        enu = geodetic_to_enu(origin, arr[keep, 1], arr[keep, 2])
+        out[i, :, 0] = np.interp(t_s, t, enu[:, 0])
+        out[i, :, 1] = np.interp(t_s, t, enu[:, 1])
+    return ids, out
+
+
+def score_logs(
+    vehicle_rows: list[dict[str, Any]],
+    target_rows: list[dict[str, Any]],
+    camera: CameraParams,
+    window: str = "tracking",
+) -> dict[str, Any]:
+    """The metrics of a session from its truth rows (see the module docstring).
+
+    Returns a JSON-ready dict: the paper's metrics (``out_of_frame_pct``,
+    ``normalized_flight_time_pct``, ``mean_altitude_m``), ``mean_tilt_deg``, the rest of
+    :class:`gcs_tracker.sim.metrics.Metrics`, the camera scored with and the window.
+
+    Raises
+    ------
+    InputError
+        If fewer than two vehicle samples fall in the scored window.
+    """
+    from gcs_tracker.sim.metrics import compute_metrics
+
+    if window not in ("tracking", "all"):
+        raise InputError(f"window must be 'tracking' or 'all', got {window!r}")
+    t_tgt = np.array([float(r["t_s"]) for r in target_rows])
+    lo, hi = float(t_tgt.min()), float(t_tgt.max())
+
+    def scored(r: dict[str, Any]) -> bool:
+        flying = bool(r.get("armed", True))
+        if window == "tracking":
+            flying = flying and str(r.get("mode", "")) in TRACKING_MODES
+        return flying and lo <= _vehicle_time(r) <= hi
+
+    rows = sorted((r for r in vehicle_rows if scored(r)), key=_vehicle_time)
+    t_list: list[float] = []
+    kept: list[dict[str, Any]] = []
+    for r in rows:  # strictly increasing times (a repeated time stamp is dropped)
+        t = _vehicle_time(r)
+        if not t_list or t > t_list[-1]:
+            t_list.append(t)
+            kept.append(r)
+    if len(kept) < 2:
+        raise InputError(
+            f"fewer than two vehicle samples in the scored window ({window}, targets' span "
+            f"{lo:.3f}..{hi:.3f} s): do the logs share a clock, and did the tracker fly?"
+        )
+    t_s = np.array(t_list)
+    origin = GeoOrigin(float(kept[0]["lat_deg"]), float(kept[0]["lon_deg"]))
+    lat = np.array([float(r["lat_deg"]) for r in kept])
+    lon = np.array([float(r["lon_deg"]) for r in kept])
+    veh = geodetic_to_enu(origin, lat, lon)
+    veh[:, 2] = [float(r["alt_m"]) for r in kept]  # above home = above the (flat) ground
+    ids, targets = _targets_at(target_rows, origin, t_s)
+    m = compute_metrics(
+        t_s,
+        veh,
+        np.array([float(r["roll_rad"]) for r in kept]),
+        np.array([float(r["pitch_rad"]) for r in kept]),
+        np.array([float(r["thrust"]) for r in kept]),
+        targets,
+        camera,
+    )
+    result: dict[str, Any] = {
+        k: (v if isinstance(v, list) else float(v)) for k, v in m.to_dict().items()
+    }
+    result["per_target_in_frame_pct"] = dict(
+        zip(ids, m.to_dict()["per_target_in_frame_pct"], strict=True)
+    )
+    result.update(
+        camera=camera.name,
+        fov_h_deg=math.degrees(camera.fov_h_rad),
+        fov_v_deg=math.degrees(camera.fov_v_rad),
+        buffer=camera.buffer,
+        window=window,
+        n_samples=int(t_s.size),
+        n_targets=len(ids),
+        duration_s=float(t_s[-1] - t_s[0]),
+        t_start_s=float(t_s[0]),
+        t_end_s=float(t_s[-1]),
+    )
+    return result
+
+
+def camera_from_args(camera: str, fov: str | None, buffer: float) -> CameraParams:
+    """``--camera`` and ``--fov-deg H[,V]`` -> CameraParams (default FOV: the config's 70)."""
+    if fov is None:
+        h = v = 70.0
+    else:
+        try:
+            parts = [float(x) for x in fov.split(",")]
+        except ValueError:
+            raise InputError(f"--fov-deg {fov!r} is not H or H,V in degrees") from None
+        if len(parts) not in (1, 2):
+            raise InputError(f"--fov-deg {fov!r} is not H or H,V in degrees")
+        h, v = parts[0], parts[-1]
+    try:
+        return CameraParams(
+            gimbaled=camera == "gimbaled",
+            fov_h_rad=math.radians(h),
+            fov_v_rad=math.radians(v),
+            buffer=buffer,
+        )
+    except ValueError as exc:
+        raise InputError(f"camera: {exc}") from None
+
+
+def format_metrics(m: dict[str, Any]) -> str:
+    """A short human-readable table."""
+    lines = [
+        f"camera            {m['camera']} {m['fov_h_deg']:.0f}x{m['fov_v_deg']:.0f} deg",
+        f"scored            {m['duration_s']:.1f} s, {m['n_samples']} samples, "
+        f"{m['n_targets']} targets ({m['window']})",
+        f"out of frame      {m['out_of_frame_pct']:.1f} %",
+        f"norm. flight time {m['normalized_flight_time_pct']:.1f} %",
+        f"mean altitude     {m['mean_altitude_m']:.1f} m (peak {m['peak_altitude_m']:.1f} m)",
+        f"mean tilt         {m['mean_tilt_deg']:.1f} deg",
+    ]
+    return "\n".join(lines)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="gcs-tracker score", description=__doc__.split("\n")[0])
+    p.add_argument("--vehicle", type=Path, required=True, help="sim-vehicle truth log (JSONL)")
+    p.add_argument("--targets", type=Path, required=True, help="replayer truth log (JSONL)")
+    p.add_argument("--camera", choices=("gimbaled", "fixed"), default="gimbaled")
+    p.add_argument("--fov-deg", default=None, help="H or H,V full field of view (70)")
+    p.add_argument("--buffer", type=float, default=0.0)
+    p.add_argument("--window", choices=("tracking", "all"), default="tracking")
+    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
+    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+    return p
+
+
+def main(argv: list[str]) -> int:
+    """Score a session; 0 on success, 2 for unusable input (with the reason on stderr)."""
+    args = _parser().parse_args(argv)
+    try:
+        camera = camera_from_args(args.camera, args.fov_deg, args.buffer)
+        vehicle = read_jsonl(args.vehicle, VEHICLE_KEYS)
+        targets = read_jsonl(args.targets, TARGET_KEYS)
+        metrics = score_logs(vehicle.rows, targets.rows, camera, args.window)
+    except GcsTrackerError as exc:
+        print(f"gcs-tracker score: {exc}", file=sys.stderr)
+        return 2
+    for name, log in (("vehicle", vehicle), ("targets", targets)):
+        if log.n_bad:
+            print(
+                f"gcs-tracker score: skipped {log.n_bad} bad line(s) of the {name} log "
+                f"(first: {log.first_error})",
+                file=sys.stderr,
+            )
+    metrics["bad_lines"] = {"vehicle": vehicle.n_bad, "targets": targets.n_bad}
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    print(json.dumps(metrics, indent=2) if args.json else format_metrics(metrics))
+    return 0

@@ -1,0 +1,164 @@
+"""gcs-tracker score on hand-made truth logs whose metrics follow from plane geometry.
+
+The vehicle hovers at 100 m over the origin with a constant roll; four targets: one
+below it, one 200 m east (always out), one 50 m north (in), one crossing from 140 m
+west to 140 m east at constant speed. A nadir (gimbaled) 70 deg camera sees |x| <= 100 tan 35;
+a body-fixed one rolled by phi sees x in [-100 tan(35 + phi), 100 tan(35 - phi)]
+(rolled right-wing-down, it looks west). The crossing target's share in frame is the
+length of that interval over 280 m.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
+from gcs_tracker.service.score import camera_from_args, main, read_jsonl, score_logs
+
+ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
+T0 = 1_700_000_000.0
+ALT = 100.0
+ROLL = 0.1
+DURATION = 100.0
+
+
+def _geo(east: float, north: float) -> tuple[float, float]:
+    lat, lon, _ = enu_to_geodetic(ORIGIN, [east, north, 0.0])
+    return float(lat), float(lon)
+
+
+def _write_logs(tmp_path: Path, thrust_second_half: float = 0.5) -> tuple[Path, Path]:
+    veh, tgt = [], []
+    lat0, lon0 = _geo(0.0, 0.0)
+    # 5 s of take-off (not scored: the tracker does not fly yet)
+    for k in range(50):
+        veh.append(
+            {
+                "t_s": T0 - 5 + 0.1 * k,
+                "lat_deg": lat0,
+                "lon_deg": lon0,
+                "alt_m": 2.0 * k / 10,
+                "roll_rad": 0.0,
+                "pitch_rad": 0.0,
+                "thrust": 0.9,
+                "mode": "AUTO.TAKEOFF",
+                "armed": True,
+            }
+        )
+    for k in range(int(DURATION * 10) + 1):
+        t = 0.1 * k
+        veh.append(
+            {
+                "t_s": T0 + t,
+                "lat_deg": lat0,
+                "lon_deg": lon0,
+                "alt_m": ALT,
+                "roll_rad": ROLL,
+                "pitch_rad": 0.0,
+                "thrust": 0.5 if t < DURATION / 2 else thrust_second_half,
+                "mode": "OFFBOARD",
+                "armed": True,
+            }
+        )
+    for k in range(int(DURATION) + 1):
+        for tid, (e, n) in {
+            "below": (0.0, 0.0),
+            "east": (200.0, 0.0),
+            "north": (0.0, 50.0),
+            "cross": (-140.0 + 280.0 * k / DURATION, 0.0),
+        }.items():
+            lat, lon = _geo(e, n)
+            tgt.append({"t_s": T0 + k, "id": tid, "lat_deg": lat, "lon_deg": lon})
+    vp, tp = tmp_path / "vehicle.jsonl", tmp_path / "targets.jsonl"
+    vp.write_text("\n".join(json.dumps(r) for r in veh) + "\n")
+    tp.write_text("\n".join(json.dumps(r) for r in tgt) + "\n")
+    return vp, tp
+
+
+def test_gimbaled_metrics_match_plane_geometry(tmp_path: Path) -> None:
+    vp, tp = _write_logs(tmp_path, thrust_second_half=0.625)
+    m = score_logs(
+        read_jsonl(vp, ["t_s"]).rows,
+        read_jsonl(tp, ["t_s"]).rows,
+        camera_from_args("gimbaled", None, 0.0),
+    )
+    half = ALT * math.tan(math.radians(35.0))
+    cross_in = 2 * half / 280.0
+    assert m["out_of_frame_pct"] == pytest.approx(100 * (1 + (1 - cross_in)) / 4, abs=0.15)
+    # mean thrust (0.5 + 0.625) / 2 -> hover / mean
+    assert m["normalized_flight_time_pct"] == pytest.approx(100 * 0.5 / 0.5625, abs=0.1)
+    assert m["mean_altitude_m"] == pytest.approx(ALT)
+    assert m["mean_tilt_deg"] == pytest.approx(math.degrees(ROLL), abs=1e-6)
+    assert m["n_samples"] == int(DURATION * 10) + 1  # the take-off is not scored
+    assert m["per_target_in_frame_pct"]["east"] == 0.0
+    assert m["per_target_in_frame_pct"]["below"] == 100.0
+    assert m["camera"] == "gimbaled" and m["fov_h_deg"] == pytest.approx(70.0)
+
+
+def test_fixed_camera_sees_where_the_roll_points_it(tmp_path: Path) -> None:
+    vp, tp = _write_logs(tmp_path)
+    m = score_logs(
+        read_jsonl(vp, ["t_s"]).rows,
+        read_jsonl(tp, ["t_s"]).rows,
+        camera_from_args("fixed", "70", 0.0),
+    )
+    lo = -ALT * math.tan(math.radians(35.0) + ROLL)
+    hi = ALT * math.tan(math.radians(35.0) - ROLL)
+    cross_in = (hi - lo) / 280.0
+    assert m["per_target_in_frame_pct"]["cross"] == pytest.approx(100 * cross_in, abs=0.15)
+    assert m["out_of_frame_pct"] == pytest.approx(100 * (1 + (1 - cross_in)) / 4, abs=0.15)
+    assert m["camera"] == "fixed"
+
+
+def test_cli_json_and_out_file_and_bad_lines(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    vp, tp = _write_logs(tmp_path)
+    with vp.open("a") as fh:
+        fh.write("{broken\n")
+        fh.write(json.dumps({"t_s": T0 + 200, "lat_deg": "x"}) + "\n")
+        fh.write(json.dumps({"t_s": float("nan")}) + "\n")
+    out = tmp_path / "m.json"
+    assert main(["--vehicle", str(vp), "--targets", str(tp), "--json", "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    printed = json.loads(captured.out)
+    assert printed == json.loads(out.read_text())
+    assert printed["bad_lines"] == {"vehicle": 3, "targets": 0}
+    assert "skipped 3 bad line(s)" in captured.err
+    assert main(["--vehicle", str(vp), "--targets", str(tp)]) == 0
+    assert "out of frame" in capsys.readouterr().out
+
+
+def test_unusable_logs_are_clear_errors(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    vp, tp = _write_logs(tmp_path)
+    empty = tmp_path / "empty.jsonl"
+    empty.write_text("\n")
+    assert main(["--vehicle", str(empty), "--targets", str(tp)]) == 2
+    assert "no usable line" in capsys.readouterr().err
+    assert main(["--vehicle", str(tmp_path / "missing.jsonl"), "--targets", str(tp)]) == 2
+    assert "cannot read" in capsys.readouterr().err
+    # targets on another clock: no overlap with the vehicle's samples
+    shifted = tmp_path / "shifted.jsonl"
+    rows = [json.loads(x) for x in tp.read_text().splitlines()]
+    shifted.write_text("\n".join(json.dumps({**r, "t_s": r["t_s"] - T0}) for r in rows))
+    assert main(["--vehicle", str(vp), "--targets", str(shifted)]) == 2
+    assert "share a clock" in capsys.readouterr().err
+    assert main(["--vehicle", str(vp), "--targets", str(tp), "--fov-deg", "abc"]) == 2
+    assert main(["--vehicle", str(vp), "--targets", str(tp), "--fov-deg", "200"]) == 2
+
+
+def test_the_window_option_scores_every_armed_sample(tmp_path: Path) -> None:
+    vp, tp = _write_logs(tmp_path)
+    rows_v, rows_t = read_jsonl(vp, ["t_s"]).rows, read_jsonl(tp, ["t_s"]).rows
+    cam = camera_from_args("gimbaled", None, 0.0)
+    # take-off samples precede the targets' first time: still outside the span
+    assert score_logs(rows_v, rows_t, cam, "all")["n_samples"] == int(DURATION * 10) + 1
+    early = [{**r, "mode": "AUTO.LOITER"} if r["t_s"] < T0 + 10 else r for r in rows_v]
+    assert score_logs(early, rows_t, cam)["duration_s"] == pytest.approx(DURATION - 10, abs=0.11)
+    assert score_logs(early, rows_t, cam, "all")["duration_s"] == pytest.approx(DURATION)
+    assert np.isfinite(score_logs(early, rows_t, cam)["mean_tilt_deg"])
