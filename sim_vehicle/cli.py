@@ -1,0 +1,135 @@
+"""``sim-vehicle``: the simulated hexcopter autopilot as a MAVLink 2 peer over UDP.
+
+Example::
+
+    sim-vehicle --link udpin:127.0.0.1:14550 --speed 10 --log truth.jsonl
+
+``--speed N`` scales the clock: N simulated seconds per wall second; all rates,
+timeouts and ``time_boot_ms`` are simulated time. With ``udpin:HOST:0`` an ephemeral
+port is bound. Once the socket is open one line is printed to stdout::
+
+    sim-vehicle: listening udpin:127.0.0.1:40123 sysid 1 speed 10x
+
+SIGINT / SIGTERM stop it cleanly (the truth log is flushed and closed); the counters
+are printed to stderr on exit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import signal
+import sys
+from dataclasses import replace
+
+import numpy as np
+
+from sim_vehicle.autopilot import Autopilot, AutopilotParams
+from sim_vehicle.errors import ParamError, SimVehicleError
+from sim_vehicle.geo import Home
+from sim_vehicle.link_spec import LinkSpec, parse_link
+from sim_vehicle.mavlink_endpoint import SimVehicleEndpoint
+from sim_vehicle.truth_log import TruthLog
+from sim_vehicle.wind import WindParams
+
+
+def _triple(text: str, what: str) -> tuple[float, float, float]:
+    try:
+        a, b, c = (float(v) for v in text.split(","))
+    except ValueError as exc:
+        raise ParamError(f"{what} wants three comma-separated numbers, got {text!r}") from exc
+    return a, b, c
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="sim-vehicle", description=__doc__.split("\n\n")[0])
+    ap.add_argument(
+        "--link", default="udpin:127.0.0.1:14550", help="udpin:HOST:PORT | udpout:HOST:PORT"
+    )
+    ap.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
+    ap.add_argument("--log", help="truth log (JSON lines)")
+    ap.add_argument(
+        "--log-rate", type=float, default=10.0, help="truth log rate, Hz of simulated time"
+    )
+    ap.add_argument(
+        "--home", default="47.397742,8.545594,488.0", help="LAT,LON,ALT (deg, deg, m AMSL)"
+    )
+    ap.add_argument("--sysid", type=int, default=1, help="MAVLink system id (1-255)")
+    ap.add_argument("--compid", type=int, default=1, help="MAVLink component id")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the gust generator")
+    ap.add_argument("--wind", default="0,0,0", help="steady wind N,E,D in m/s (where the air goes)")
+    ap.add_argument(
+        "--gust-sigma", type=float, default=0.0, help="gust standard deviation, m/s per axis"
+    )
+    ap.add_argument("--takeoff-alt", type=float, default=10.0, help="MIS_TAKEOFF_ALT, m above home")
+    ap.add_argument("--offboard-timeout", type=float, default=1.0, help="COM_OF_LOSS_T, s")
+    ap.add_argument(
+        "--failsafe-land-after", type=float, default=10.0, help="hold this long, then land, s"
+    )
+    ap.add_argument("--duration", type=float, help="stop after this much simulated time, s")
+    return ap
+
+
+def _settings(args: argparse.Namespace) -> tuple[LinkSpec, Home, AutopilotParams]:
+    if not (args.speed > 0.0 and args.speed <= 1000.0):
+        raise ParamError(f"--speed must be in (0, 1000], got {args.speed!r}")
+    if not 1 <= args.sysid <= 255 or not 1 <= args.compid <= 255:
+        raise ParamError("--sysid and --compid must be in 1..255")
+    link = parse_link(args.link)
+    home = Home.parse(args.home)
+    wind = WindParams(
+        mean_ned_m_s=_triple(args.wind, "--wind"),
+        gust_sigma_m_s=(args.gust_sigma,) * 3,
+    )
+    params = replace(
+        AutopilotParams(),
+        takeoff_alt_m=args.takeoff_alt,
+        offboard_loss_timeout_s=args.offboard_timeout,
+        failsafe_land_after_s=args.failsafe_land_after,
+        wind=wind,
+    )
+    return link, home, params
+
+
+async def _serve(
+    args: argparse.Namespace, link: LinkSpec, home: Home, params: AutopilotParams
+) -> int:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    autopilot = Autopilot(params, np.random.default_rng(args.seed))
+    with contextlib.ExitStack() as stack:
+        log = stack.enter_context(TruthLog(args.log, home, args.log_rate)) if args.log else None
+        endpoint = SimVehicleEndpoint(
+            autopilot, link, home, args.speed, args.sysid, args.compid, log
+        )
+        try:
+            await endpoint.start()
+        except OSError as exc:
+            print(f"sim-vehicle: cannot open {link}: {exc}", file=sys.stderr)
+            return 1
+        host, port = endpoint.local_address or (link.host, link.port)
+        where = f"{link.kind}:{host}:{port}" if link.kind == "udpin" else str(link)
+        verb = "listening" if link.kind == "udpin" else "sending to"
+        print(f"sim-vehicle: {verb} {where} sysid {args.sysid} speed {args.speed:g}x", flush=True)
+        await endpoint.run(stop, args.duration)
+    counters = dict(sorted({**endpoint.counters, **autopilot.counters}.items()))
+    print(
+        f"sim-vehicle: stopped at t = {autopilot.t_s:.2f} s; counters {json.dumps(counters)}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point (``sim-vehicle`` console script, ``python -m sim_vehicle``)."""
+    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        link, home, params = _settings(args)
+    except SimVehicleError as exc:
+        print(f"sim-vehicle: {exc}", file=sys.stderr)
+        return 2
+    return asyncio.run(_serve(args, link, home, params))
