@@ -1,0 +1,132 @@
+"""MavsdkLink (MAVSDK 4 native binding) against the tiny pymavlink autopilot over UDP."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import AsyncIterator
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.quaternion import QuaternionBase
+from tiny_autopilot import TinyAutopilot, beat, start_pilot
+
+from gcs_tracker.errors import ConfigError, InputError, LinkError
+from gcs_tracker.service.mavlink_link import px4_custom_mode
+from gcs_tracker.service.ports import LinkAddress
+
+mavsdk_link = pytest.importorskip(
+    "gcs_tracker.service.mavsdk_link", reason="needs the mavsdk package (native binding)"
+)
+pytest.importorskip("mavsdk.asyncio", reason="needs MAVSDK 4 (native binding with mavsdk.asyncio)")
+from mavsdk.plugins.telemetry import FlightMode  # noqa: E402
+
+MavsdkLink = mavsdk_link.MavsdkLink
+MavsdkLinkConfig = mavsdk_link.MavsdkLinkConfig
+
+
+def test_urls_and_mode_names() -> None:
+    assert mavsdk_link.mavsdk_url(LinkAddress("out", "127.0.0.1", 14550)) == (
+        "udpout://127.0.0.1:14550"
+    )
+    assert mavsdk_link.mavsdk_url(LinkAddress("in", "0.0.0.0", 14540)) == "udpin://0.0.0.0:14540"
+    for mode in FlightMode:
+        name = mavsdk_link.px4_mode_from_mavsdk(mode.name)
+        if mode is FlightMode.UNKNOWN:
+            assert name == "UNKNOWN"
+        elif mode is not FlightMode.READY:
+            px4_custom_mode(name)  # every other name is one the pymavlink link knows too
+    assert mavsdk_link.px4_mode_from_mavsdk("HOLD") == "AUTO.LOITER"
+    with pytest.raises(ConfigError):
+        MavsdkLinkConfig(speed=-1.0)
+
+
+async def _until(pred: Any, timeout_s: float = 3.0) -> None:
+    async with asyncio.timeout(timeout_s):
+        while not pred():
+            await asyncio.sleep(0.01)
+
+
+async def _stream_state(pilot: TinyAutopilot) -> None:
+    k = 0
+    while True:
+        pilot.home()
+        pilot.state(1_000 + 50 * k)
+        k += 1
+        await asyncio.sleep(0.05)
+
+
+@pytest.fixture
+async def pair(request: pytest.FixtureRequest) -> AsyncIterator[tuple[TinyAutopilot, Any]]:
+    pilot, port = await start_pilot(**getattr(request, "param", {}))
+    link = MavsdkLink(f"udp:127.0.0.1:{port}", MavsdkLinkConfig(prestream_s=0.2))
+    tasks = [asyncio.create_task(beat(pilot)), asyncio.create_task(_stream_state(pilot))]
+    await link.connect(timeout_s=5.0)
+    yield pilot, link
+    for t in tasks:
+        t.cancel()
+    await link.close()
+    pilot.transport.close()
+
+
+async def test_connect_times_out() -> None:
+    pilot, port = await start_pilot()
+    link = MavsdkLink(f"udp:127.0.0.1:{port}")
+    with pytest.raises(LinkError, match="no HEARTBEAT from an autopilot"):
+        await link.connect(timeout_s=0.3)
+    await link.close()
+    pilot.transport.close()
+
+
+async def test_telemetry_through_mavsdk(pair: tuple[TinyAutopilot, Any]) -> None:
+    _, link = pair
+    await _until(lambda: (s := link.latest_telemetry()) is not None and s.home is not None)
+    snap = await link.next_telemetry(2.0)
+    assert snap.pos_ned_m == pytest.approx((1.0, 2.0, -5.0))
+    assert snap.vel_ned_m_s == pytest.approx((0.5, -0.5, 0.1), abs=1e-6)
+    assert (snap.roll_rad, snap.pitch_rad, snap.yaw_rad) == pytest.approx(
+        (0.1, -0.2, 0.3), abs=1e-6
+    )
+    assert (snap.lat_deg, snap.lon_deg, snap.alt_m) == pytest.approx((47.397742, 8.545594, 5.0))
+    assert snap.mode == "AUTO.LOITER" and not snap.armed
+    assert snap.home is not None and snap.home.alt_m == pytest.approx(100.0, abs=1e-3)
+
+
+async def test_arm_offboard_hold_land(pair: tuple[TinyAutopilot, Any]) -> None:
+    pilot, link = pair
+    await _until(lambda: link.latest_telemetry() is not None)
+    await link.arm(timeout_s=3.0)
+    assert pilot.armed
+    await link.start_attitude_control(0.2, -0.1, 0.6, timeout_s=3.0)
+    assert link.latest_telemetry().mode == "OFFBOARD"
+    kinds = [m.get_type() for m in pilot.received]
+    sp = pilot.of_type("SET_ATTITUDE_TARGET")
+    set_mode = [m for m in pilot.of_type("COMMAND_LONG") if m.command == 176]
+    assert set_mode and (set_mode[0].param2, set_mode[0].param3) == (6, 0)
+    # setpoints were streaming before the switch (PX4 refuses OFFBOARD otherwise)
+    assert kinds.index("SET_ATTITUDE_TARGET") < pilot.received.index(set_mode[0])
+    assert list(sp[-1].q) == pytest.approx(QuaternionBase([0.2, -0.1, 0.0]).q, abs=1e-5)
+    assert sp[-1].thrust == pytest.approx(0.6)
+    await link.hold(timeout_s=3.0)
+    assert link.latest_telemetry().mode == "AUTO.LOITER"
+    await link.land(timeout_s=3.0)
+    assert pilot.of_type("COMMAND_LONG")[-1].command == mavlink2.MAV_CMD_NAV_LAND
+    assert link.latest_telemetry().mode == "AUTO.LAND"
+    with pytest.raises(InputError):
+        await link.send_attitude(0.0, math.nan, 0.5)
+    assert link.counters().setpoints_rejected == 1
+
+
+@pytest.mark.parametrize("pair", [{"result": mavlink2.MAV_RESULT_DENIED}], indirect=True)
+async def test_denied_arm_raises(pair: tuple[TinyAutopilot, Any]) -> None:
+    _, link = pair
+    with pytest.raises(LinkError, match="arm: refused"):
+        await link.arm(timeout_s=3.0)
+    assert link.counters().commands_failed == 1
+
+
+async def test_offboard_needs_a_stream(pair: tuple[TinyAutopilot, Any]) -> None:
+    _, link = pair
+    with pytest.raises(LinkError, match="no setpoint stream"):
+        await link.set_mode_attitude_control(timeout_s=1.0)
