@@ -220,6 +220,7 @@ class TrackerService:
         self.tracking = False  # True once the vehicle is in attitude-control mode
         self.airborne = False  # True once we armed it (so the exit must hold or land)
         self._stop_requested = asyncio.Event()
+        self._link_up = asyncio.Event()
         self._telemetry_seen = asyncio.Event()
         self._new_fix = asyncio.Event()
         self._new_command = asyncio.Event()
@@ -267,6 +268,7 @@ class TrackerService:
         raise _Stop
 
     async def _telemetry_task(self) -> None:
+        await self._link_up.wait()  # the handshake times the connection itself
         timeout_wall_s = self.clock.wall_s(self.config.telemetry_timeout_s)
         it = aiter(self.link.telemetry())
         while True:
@@ -326,6 +328,7 @@ class TrackerService:
         wall = self.clock.wall_s
         try:
             await self.link.connect(timeout_s=wall(c.heartbeat_timeout_s))
+            self._link_up.set()
             async with asyncio.timeout(wall(c.heartbeat_timeout_s)):
                 await self._telemetry_seen.wait()
             if c.origin_mode == "home":
@@ -487,6 +490,8 @@ class TrackerService:
                 await self.status_sink.publish(self.status())
             except BrokerError as exc:  # the intake reconnects; status waits for it
                 log.debug("status not published: %s", exc)
+            except InputError as exc:  # a malformed document is a bug: say so, carry on
+                log.error("status not published: %s", exc)
 
     def status(self) -> dict[str, Any]:
         """The status document published on ``gcs-tracker/status`` (JSON-ready)."""
@@ -502,7 +507,7 @@ class TrackerService:
             }
             for tid, t_fix in sorted(self.targets.last_fix_t_s.items())
         ]
-        plan = getattr(out, "plan", None)
+        z_plan = getattr(out, "z_plan_m", None)
         share = getattr(out, "predicted_in_frame", None)
         c = self.counters
         return {
@@ -515,9 +520,9 @@ class TrackerService:
             "stale": [t["id"] for t in targets if t["state"] == "stale"],
             "dropped": [t["id"] for t in targets if t["state"] == "dropped"],
             "rejected": {t["id"]: t["reason"] for t in targets if t["state"] == "rejected"},
-            "desired_alt_m": None if plan is None else float(np.asarray(plan.z_m)),
-            "actual_alt_m": None if telem is None else float(telem.height_m),
-            "predicted_in_frame_share": None if share is None else float(share),
+            "desired_alt_m": _finite_or_none(z_plan),
+            "actual_alt_m": None if telem is None else _finite_or_none(telem.height_m),
+            "predicted_in_frame_share": _finite_or_none(share),
             "intake": dict(self.intake.counters),
             "fix_rejections": dict(self.intake.rejections),
             "last_rejection": self.intake.last_rejection,
@@ -548,3 +553,11 @@ class TrackerService:
                 self.config.on_exit,
                 exc or type(exc).__name__,
             )
+
+
+def _finite_or_none(value: Any) -> float | None:
+    """A finite float, or None (JSON has no NaN)."""
+    if value is None:
+        return None
+    v = float(value)
+    return v if math.isfinite(v) else None

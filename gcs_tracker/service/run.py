@@ -1,0 +1,200 @@
+"""``gcs-tracker [run]``: parse the command line, load the settings, run the service.
+
+``gcs-tracker --link udp:127.0.0.1:14550 --mqtt mqtt://127.0.0.1:1883
+[--config config/default.toml] [--backend pymavlink|mavsdk] [--speed N]``
+
+Flags override the configuration file and the environment (``GCS_TRACKER_*``); any
+other setting can be given as ``--set section.key=value``. SIGINT and SIGTERM stop the
+service cleanly (the vehicle is left hovering or landing). The exit code says why it
+stopped: 0 on request, 2 for a configuration error, otherwise
+:class:`gcs_tracker.service.app.ExitReason` (3 handshake failed, 4 telemetry lost,
+5 link failed, 6 fix intake failed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+
+from gcs_tracker.errors import ConfigError, GcsTrackerError
+
+log = logging.getLogger("gcs_tracker.service.run")
+
+CONFIG_ERROR_EXIT = 2
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="gcs-tracker", description=__doc__.split("\n")[0])
+    p.add_argument("--link", default=None, help="udp:HOST:PORT (vehicle listens) or udpin:...")
+    p.add_argument("--mqtt", default=None, help="mqtt://HOST[:PORT] of the broker")
+    p.add_argument("--config", type=Path, default=None, help="TOML file (config/default.toml)")
+    p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default=None)
+    p.add_argument("--speed", type=float, default=1.0, help="clock scale, as every peer's")
+    p.add_argument("--clock-anchor", type=float, default=None, help="Unix s where clocks agree")
+    p.add_argument("--camera", choices=("gimbaled", "fixed"), default=None)
+    p.add_argument("--origin", default=None, help="fixed geodetic origin LAT,LON[,ALT]")
+    p.add_argument("--on-exit", choices=("hold", "land"), default=None)
+    p.add_argument("--max-duration", type=float, default=None, help="stop after S tracking")
+    p.add_argument("--status-log", type=Path, default=None, help="also append status JSONL")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    p.add_argument("--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"), default=None)
+    return p
+
+
+def settings_from_args(args: argparse.Namespace) -> Any:
+    """The validated Settings: file < environment < ``--set`` < dedicated flags."""
+    from gcs_tracker.service.settings import DEFAULT_CONFIG, load_settings
+
+    overrides = list(args.set)
+    for flag, key in (
+        (args.link, "mavlink.link"),
+        (args.mqtt, "mqtt.url"),
+        (args.backend, "mavlink.backend"),
+        (args.camera, "camera.mount"),
+        (args.on_exit, "mavlink.on_exit"),
+        (args.log_level, "log_level"),
+    ):
+        if flag is not None:
+            overrides.append(f"{key}={flag}")
+    if args.origin is not None:
+        from gcs_tracker.service.replay import parse_origin
+
+        o = parse_origin(args.origin)
+        overrides += ["origin.mode=fixed", f"origin.lat_deg={o.lat_deg}"]
+        overrides += [f"origin.lon_deg={o.lon_deg}", f"origin.alt_m={o.alt_m}"]
+    config = args.config if args.config is not None else DEFAULT_CONFIG
+    return load_settings(config, overrides)
+
+
+def service_config(settings: Any, max_duration_s: float | None) -> Any:
+    """ServiceConfig from the settings; ConfigError if the rates disagree with the MPC."""
+    from gcs_tracker.service.app import ServiceConfig
+
+    dt_s = settings.horizon.dt_s
+    if abs(settings.rates.control_hz * dt_s - 1.0) > 1e-6:
+        raise ConfigError(
+            f"rates.control_hz ({settings.rates.control_hz}) must be 1 / horizon.dt_s "
+            f"({1.0 / dt_s:g}): the tracker integrates its commands over dt"
+        )
+    m = settings.mavlink
+    try:
+        return ServiceConfig(
+            setpoint_rate_hz=settings.rates.setpoint_hz,
+            control_rate_hz=settings.rates.control_hz,
+            status_rate_hz=settings.rates.status_hz,
+            start_alt_m=settings.altitude.start_alt_m,
+            heartbeat_timeout_s=m.heartbeat_timeout_s,
+            takeoff_timeout_s=m.takeoff_timeout_s,
+            command_timeout_s=m.command_timeout_s,
+            telemetry_timeout_s=m.telemetry_timeout_s,
+            on_exit=m.on_exit,
+            origin_mode=settings.origin.mode,
+            origin=settings.origin.to_geo_origin(),
+            max_duration_s=max_duration_s,
+        )
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def make_link(settings: Any, speed: float) -> Any:
+    """The vehicle link of the configured backend, at the shared clock's speed."""
+    if settings.mavlink.backend == "mavsdk":
+        from gcs_tracker.service.mavsdk_link import MavsdkLink, MavsdkLinkConfig
+
+        return MavsdkLink(settings.mavlink.link, MavsdkLinkConfig(speed=speed))
+    from gcs_tracker.service.mavlink_link import MavlinkLink, MavlinkLinkConfig
+
+    period_s = 1.0 / settings.rates.setpoint_hz
+    return MavlinkLink(
+        settings.mavlink.link, MavlinkLinkConfig(speed=speed, setpoint_period_s=period_s)
+    )
+
+
+class _TeeStatus:
+    """The MQTT status sink, and optionally a JSONL file of every document."""
+
+    def __init__(self, sink: Any, fh: IO[str] | None) -> None:
+        self._sink = sink
+        self._fh = fh
+
+    async def publish(self, status: dict[str, Any]) -> None:
+        if self._fh is not None:
+            self._fh.write(json.dumps(status, default=str) + "\n")
+            self._fh.flush()
+        await self._sink.publish(status)
+
+
+async def serve(
+    settings: Any, speed: float, anchor_s: float, max_duration_s: float | None, status_log: Any
+) -> int:
+    """Build the parts, install the signal handlers, run; the exit code."""
+    from gcs_tracker.core.tracker import Tracker
+    from gcs_tracker.service.app import ScaledClock, TrackerService
+    from gcs_tracker.service.fix_gate import FixGate
+    from gcs_tracker.service.intake import MqttFixSource
+    from gcs_tracker.service.status import MqttStatusSink
+
+    config = service_config(settings, max_duration_s)
+    params = settings.to_tracker_params()
+    tracker = Tracker(params, np.random.default_rng(settings.seed))
+    source = MqttFixSource(settings.to_mqtt_config())
+    status = MqttStatusSink(source, topic=settings.mqtt.status_topic)
+    clock = ScaledClock(speed=speed, anchor_s=anchor_s)
+    async with contextlib.AsyncExitStack() as stack:
+        fh = None
+        if status_log is not None:
+            fh = stack.enter_context(open(status_log, "a", encoding="utf-8"))  # noqa: SIM115
+        link = await stack.enter_async_context(make_link(settings, speed))
+        service = TrackerService(
+            tracker,
+            link,
+            source,
+            FixGate(settings.to_gate_config()),
+            _TeeStatus(status, fh),
+            config,
+            clock,
+        )
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(RuntimeError, ValueError):  # not the main thread
+                loop.add_signal_handler(sig, service.request_stop)
+        reason = await service.run()
+    return int(reason)
+
+
+def main(argv: list[str]) -> int:
+    """Run the tracker service until a signal, lost telemetry or a failure."""
+    args = _parser().parse_args(argv)
+    try:
+        if not (math.isfinite(args.speed) and args.speed > 0):
+            raise ConfigError(f"--speed must be a number > 0, got {args.speed!r}")
+        settings = settings_from_args(args)
+        service_config(settings, args.max_duration)  # fail early, before any socket
+    except GcsTrackerError as exc:
+        print(f"gcs-tracker: {exc}", file=sys.stderr)
+        return CONFIG_ERROR_EXIT
+    logging.basicConfig(
+        level=getattr(logging, settings.log_level),
+        format="%(asctime)s tracker %(levelname)s %(name)s: %(message)s",
+    )
+    anchor_s = time.time() if args.clock_anchor is None else float(args.clock_anchor)
+    if args.clock_anchor is None and args.speed != 1.0:
+        log.warning("--speed without --clock-anchor: fix times will not match this clock")
+    try:
+        return asyncio.run(
+            serve(settings, args.speed, anchor_s, args.max_duration, args.status_log)
+        )
+    except GcsTrackerError as exc:
+        print(f"gcs-tracker: {exc}", file=sys.stderr)
+        return CONFIG_ERROR_EXIT
