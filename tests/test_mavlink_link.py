@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.quaternion import QuaternionBase
+from sim_vehicle_process import SPEED, fly_handshake_east_north, sim_vehicle
 from tiny_autopilot import AUTOPILOT, TinyAutopilot, beat, start_pilot
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
@@ -375,3 +376,16 @@ async def test_telemetry_iterator_ends_when_closed(pair: tuple[TinyAutopilot, Ma
     assert len(got) >= 3
     with pytest.raises(LinkError, match="closed"):
         await link.next_telemetry(0.5)
+
+
+# --------------------------------------------------------------------------- the real sim
+
+
+@pytest.mark.integration
+async def test_handshake_and_frames_against_sim_vehicle() -> None:
+    async with sim_vehicle() as port:
+        link = MavlinkLink(f"udp:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
+        async with link:
+            await fly_handshake_east_north(link)
+            c = link.counters()
+            assert c.bad_packets == 0 and c.commands_failed == 0 and c.telemetry_updates > 100

@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.quaternion import QuaternionBase
+from sim_vehicle_process import SPEED, fly_handshake_east_north, sim_vehicle
 from tiny_autopilot import TinyAutopilot, beat, start_pilot
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
@@ -130,3 +131,12 @@ async def test_offboard_needs_a_stream(pair: tuple[TinyAutopilot, Any]) -> None:
     _, link = pair
     with pytest.raises(LinkError, match="no setpoint stream"):
         await link.set_mode_attitude_control(timeout_s=1.0)
+
+
+@pytest.mark.integration
+async def test_handshake_and_frames_against_sim_vehicle() -> None:
+    async with sim_vehicle() as port:
+        link = MavsdkLink(f"udp:127.0.0.1:{port}", MavsdkLinkConfig(speed=SPEED))
+        async with link:
+            await fly_handshake_east_north(link)
+            assert link.counters().commands_failed == 0

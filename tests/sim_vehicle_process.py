@@ -1,0 +1,101 @@
+"""Run the real ``sim-vehicle`` as a subprocess on a free loopback port (for link tests)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import importlib.util
+import sys
+from collections.abc import AsyncIterator
+
+import numpy as np
+import pytest
+
+from gcs_tracker import frames
+from gcs_tracker.service.ports import VehicleLink
+
+SPEED = 10.0
+
+
+def require_sim_vehicle() -> None:
+    if importlib.util.find_spec("sim_vehicle.cli") is None:
+        pytest.skip("sim_vehicle (engineer C's simulated autopilot) is not in the tree yet")
+
+
+@contextlib.asynccontextmanager
+async def sim_vehicle(speed: float = SPEED, *extra: str) -> AsyncIterator[int]:
+    """Start ``python -m sim_vehicle --link udpin:127.0.0.1:0``; yield the port it bound."""
+    require_sim_vehicle()
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "sim_vehicle",
+        "--link",
+        "udpin:127.0.0.1:0",
+        "--speed",
+        str(speed),
+        *extra,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+    )
+    try:
+        assert proc.stdout is not None
+        line = (await asyncio.wait_for(proc.stdout.readline(), 20.0)).decode()
+        # "sim-vehicle: listening udpin:127.0.0.1:40123 sysid 1 speed 10x"
+        words = line.split()
+        if len(words) < 3 or words[1] != "listening":
+            _, err = await proc.communicate()
+            raise RuntimeError(f"sim-vehicle did not start: {line!r} {err.decode()[-500:]}")
+        yield int(words[2].rsplit(":", 1)[1])
+    finally:
+        if proc.returncode is None:
+            proc.terminate()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(proc.wait(), 10.0)
+            if proc.returncode is None:
+                proc.kill()
+                await proc.wait()
+
+
+async def fly_handshake_east_north(link: VehicleLink, speed: float = SPEED) -> None:
+    """The service's handshake over any VehicleLink against sim-vehicle, with the frame checks.
+
+    connect -> arm -> takeoff(10 m) -> stream + OFFBOARD -> paper phi > 0 must accelerate
+    east, paper theta > 0 north (through gcs_tracker.frames) -> hold -> land (disarmed).
+    """
+    await link.connect(timeout_s=10.0)
+    await link.next_telemetry(5.0)
+    await link.arm(timeout_s=5.0)
+    await link.takeoff(10.0, timeout_s=30.0)
+    snap = link.latest_telemetry()
+    assert snap is not None and snap.armed and snap.height_m >= 9.5
+    await link.start_attitude_control(0.0, 0.0, 0.5, timeout_s=5.0)
+    assert link.latest_telemetry().mode == "OFFBOARD"  # type: ignore[union-attr]
+
+    async def fly(phi: float, theta: float, sim_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(ENU displacement, ENU velocity change) over sim_s with this paper attitude."""
+        roll, pitch, thrust01 = frames.paper_to_mavlink_attitude(phi, theta, 0.0)
+        s0 = link.latest_telemetry()
+        assert s0 is not None
+        t_end = asyncio.get_running_loop().time() + sim_s / speed
+        while asyncio.get_running_loop().time() < t_end:
+            await link.send_attitude(roll, pitch, thrust01)
+            await asyncio.sleep(0.01)
+        s1 = link.latest_telemetry()
+        assert s1 is not None and s1.mode == "OFFBOARD"
+        d_pos = frames.ned_to_enu(s1.pos_ned_m) - frames.ned_to_enu(s0.pos_ned_m)
+        d_vel = frames.ned_to_enu(s1.vel_ned_m_s) - frames.ned_to_enu(s0.vel_ned_m_s)
+        return d_pos, d_vel
+
+    d_pos, d_vel = await fly(0.1, 0.0, 3.0)  # paper phi: roll right
+    assert d_pos[0] > 1.0 and d_vel[0] > 1.0, (d_pos, d_vel)  # east
+    assert abs(d_vel[1]) < 0.2 * d_vel[0], (d_pos, d_vel)
+    d_pos, d_vel = await fly(0.0, 0.1, 3.0)  # paper theta: MAVLink pitch nose-down
+    assert d_vel[1] > 1.0 and d_pos[1] > 1.0, (d_pos, d_vel)  # north
+    assert d_vel[0] < 0.3 * d_vel[1], (d_pos, d_vel)  # east speed only decays (drag)
+    await link.hold(timeout_s=5.0)
+    assert link.latest_telemetry().mode == "AUTO.LOITER"  # type: ignore[union-attr]
+    await link.land(timeout_s=5.0)
+    async with asyncio.timeout(60.0 / speed + 5.0):
+        while (s := await link.next_telemetry(5.0)).armed or s.height_m > 0.3:
+            pass
