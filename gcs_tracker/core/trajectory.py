@@ -1,0 +1,125 @@
+"""Desired vehicle trajectory over the horizon (eq. 2.7-2.8, Fig. 2.2).
+
+Per horizon point ``t = 0, dt, ..., H`` (eq. 2.7) the desired ``(x~, y~)`` is the centre
+of the bounding rectangle of the active targets' expected positions (particle means,
+Fig. 2.2). The desired altitude ``z~`` is one constant over the horizon: the lowest
+altitude at which a nadir footprint centred on ``(x~, y~)(H)`` holds every particle of
+every active target at ``t = H`` inside the frame shrunk by the buffer, clamped to
+``[z_min, z_max]`` (section 2.2 and PAPER-NOTES "Trajectory generation"). The planned
+altitude depends only on the targets, so it is the same for both camera kinds.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from gcs_tracker.core.camera import required_altitude_m
+from gcs_tracker.core.params import AltitudeParams, CameraParams, HorizonParams
+from gcs_tracker.errors import InputError
+
+FloatArray = npt.NDArray[np.float64]
+
+#: outputs per horizon step in [Y~]: x, y, z, phi, theta (+ x_cam, y_cam if body-fixed)
+NY_GIMBALED = 5
+NY_FIXED = 7
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The desired trajectory.
+
+    Attributes
+    ----------
+    xy_m : ndarray, shape (..., S, 2)
+        Bounding-rectangle centres (east, north) at ``t_now + [0, dt, ..., H]``.
+    z_m : ndarray, shape (...)
+        The constant desired altitude, clamped to the allowed range.
+    z_unclamped_m : ndarray, shape (...), or None
+        The altitude the targets need before clamping (None when not computed).
+    """
+
+    xy_m: FloatArray
+    z_m: FloatArray
+    z_unclamped_m: FloatArray | None = None
+
+
+def plan_trajectory(
+    particles: npt.NDArray[np.floating],
+    active: npt.ArrayLike,
+    camera: CameraParams,
+    altitude: AltitudeParams,
+) -> Plan:
+    """Bounding-rectangle centres and the constant framing altitude. (batch)
+
+    Parameters
+    ----------
+    particles : ndarray, shape (..., T, P, S, 2)
+        Predicted particle positions (``predict_particles``).
+    active : array_like of bool, shape (..., T)
+        Targets still tracked (not rejected, not stale).
+    camera : CameraParams
+        Field of view and buffer.
+    altitude : AltitudeParams
+        ``z_min`` and ``z_max``.
+
+    Returns
+    -------
+    Plan
+
+    Raises
+    ------
+    InputError
+        For malformed shapes or when a batch element has no active target.
+    """
+    p = np.asarray(particles)
+    if p.ndim < 4 or p.shape[-1] != 2:
+        raise InputError(f"particles must have shape (..., T, P, S, 2), got {p.shape}")
+    act = np.asarray(active, dtype=bool)
+    if act.shape != p.shape[:-3]:
+        raise InputError(f"active must have shape {p.shape[:-3]}, got {act.shape}")
+    if not np.all(np.any(act, axis=-1)):
+        raise InputError("no active target to plan for")
+
+    # expected positions: particle means, (..., T, S, 2) in float64 (Fig. 2.2)
+    expected = p.mean(axis=-3, dtype=np.float64)
+    mask = act[..., None, None]
+    lo = np.min(np.where(mask, expected, np.inf), axis=-3)
+    hi = np.max(np.where(mask, expected, -np.inf), axis=-3)
+    centre = 0.5 * (lo + hi)  # (..., S, 2) bounding-rectangle centre per horizon point
+
+    # altitude from all active particles at t = H about the centre at t = H
+    end = p[..., -1, :].astype(np.float64)  # (..., T, P, 2)
+    offsets = np.where(act[..., None, None], end - centre[..., None, None, -1, :], 0.0)
+    flat = offsets.reshape((*offsets.shape[:-3], -1, 2))
+    z_need = required_altitude_m(flat, camera)
+    z = np.clip(z_need, altitude.z_min_m, altitude.z_max_m)
+    return Plan(xy_m=centre, z_m=np.asarray(z, dtype=np.float64), z_unclamped_m=z_need)
+
+
+def reference_vector(plan: Plan, camera: CameraParams, horizon: HorizonParams) -> FloatArray:
+    """The stacked reference ``[Y~]`` of eq. 2.8 for horizon steps 1..K. (batch)
+
+    Per step ``[x~, y~, z~, 0, 0]`` (gimbaled) or ``[x~, y~, z~, 0, 0, x~, y~]``
+    (body-fixed: the camera centre should also sit on ``(x~, y~)``); the zeros are the
+    desired roll and pitch.
+
+    Returns
+    -------
+    ndarray, shape (..., K * ny)
+    """
+    xy = plan.xy_m
+    n_k = horizon.n_steps
+    if xy.shape[-2:] != (n_k + 1, 2):
+        raise InputError(f"plan.xy_m must end in ({n_k + 1}, 2), got {xy.shape}")
+    steps = xy[..., 1:, :]  # steps 1..K
+    z = np.broadcast_to(
+        np.asarray(plan.z_m, dtype=np.float64)[..., None, None], (*steps.shape[:-1], 1)
+    )
+    zeros = np.zeros((*steps.shape[:-1], 2))
+    parts = [steps, z, zeros] if camera.gimbaled else [steps, z, zeros, steps]
+    block = np.concatenate(parts, axis=-1)  # (..., K, ny)
+    out: FloatArray = block.reshape((*block.shape[:-2], -1))
+    return out

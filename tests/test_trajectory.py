@@ -1,0 +1,145 @@
+"""Trajectory generation (eq. 2.7-2.8): bounding-rectangle centre, minimal framing altitude."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs_tracker.core.camera import image_coords, inside_buffer
+from gcs_tracker.core.params import AltitudeParams, CameraParams, HorizonParams
+from gcs_tracker.core.trajectory import (
+    NY_FIXED,
+    NY_GIMBALED,
+    Plan,
+    plan_trajectory,
+    reference_vector,
+)
+from gcs_tracker.errors import InputError
+
+HZ = HorizonParams(horizon_s=1.0, dt_s=0.1)  # S = 11
+WIDE = AltitudeParams(z_min_m=1e-3, z_max_m=1e6)
+
+
+def _cam(buffer: float = 0.0, gimbaled: bool = True) -> CameraParams:
+    return CameraParams(
+        gimbaled=gimbaled, fov_h_rad=math.radians(70), fov_v_rad=math.radians(50), buffer=buffer
+    )
+
+
+def _brute_force_altitude(points: np.ndarray, centre: np.ndarray, cam: CameraParams) -> float:
+    """Bisection on z with the camera's own projection: lowest z framing all points."""
+
+    def frames(z: float) -> bool:
+        c = image_coords(points, [centre[0], centre[1], z], 0.0, 0.0, cam)
+        return bool(np.all(inside_buffer(c, cam.buffer)))
+
+    lo, hi = 0.0, 1.0
+    while not frames(hi):
+        hi *= 2.0
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if frames(mid) else (mid, hi)
+    return hi
+
+
+def _particles(rng: np.random.Generator, n_t: int, n_p: int, spread: float) -> np.ndarray:
+    base = rng.uniform(-200, 200, (n_t, 1, 1, 2))
+    vel = rng.uniform(-10, 10, (n_t, 1, 1, 2))
+    t = HZ.dt_s * np.arange(HZ.n_points)[None, None, :, None]
+    noise = rng.normal(0, spread, (n_t, n_p, 1, 2)) * t
+    return (base + vel * t + noise).astype(np.float32)
+
+
+def test_centre_is_bounding_rectangle_of_expected_positions() -> None:
+    rng = np.random.default_rng(0)
+    p = _particles(rng, 4, 50, 3.0)
+    active = np.array([True, True, False, True])
+    plan = plan_trajectory(p, active, _cam(), WIDE)
+    assert plan.xy_m.shape == (HZ.n_points, 2)
+    for s in range(HZ.n_points):
+        pts = [p[i, :, s].astype(np.float64).mean(axis=0) for i in range(4) if active[i]]
+        xs, ys = [q[0] for q in pts], [q[1] for q in pts]
+        expect = [(min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2]
+        np.testing.assert_allclose(plan.xy_m[s], expect, rtol=1e-9, atol=1e-9)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.integers(1, 5),
+    st.integers(1, 40),
+    st.floats(0.0, 0.6),
+    st.integers(0, 2**31 - 1),
+    st.booleans(),
+)
+def test_altitude_is_minimum_framing_all_active_particles(n_t, n_p, buffer, seed, gimbaled) -> None:
+    rng = np.random.default_rng(seed)
+    p = _particles(rng, n_t, n_p, 5.0)
+    active = rng.random(n_t) < 0.7
+    active[rng.integers(n_t)] = True
+    cam = _cam(buffer, gimbaled)
+    plan = plan_trajectory(p, active, cam, WIDE)
+    end = p[active, :, -1].reshape(-1, 2).astype(np.float64)
+    z_ref = _brute_force_altitude(end, plan.xy_m[-1], cam)
+    assert float(plan.z_unclamped_m) == pytest.approx(z_ref, rel=1e-6, abs=1e-6)
+    assert float(plan.z_m) == pytest.approx(np.clip(z_ref, WIDE.z_min_m, WIDE.z_max_m), rel=1e-6)
+    # inactive targets do not raise the altitude
+    plan_all = plan_trajectory(p, np.ones(n_t, bool), cam, WIDE)
+    if np.array_equal(plan_all.xy_m[-1], plan.xy_m[-1]):
+        assert float(plan_all.z_m) >= float(plan.z_m) - 1e-9
+    # a wider buffer never lowers the altitude
+    if buffer < 0.5:
+        assert float(plan_trajectory(p, active, _cam(buffer + 0.1), WIDE).z_m) >= float(plan.z_m)
+
+
+def test_altitude_clamped_to_allowed_range() -> None:
+    rng = np.random.default_rng(1)
+    close = np.zeros((2, 5, HZ.n_points, 2), np.float32)  # targets on one spot
+    alt = AltitudeParams(z_min_m=10.0, z_max_m=200.0)
+    plan = plan_trajectory(close, np.ones(2, bool), _cam(), alt)
+    assert float(plan.z_m) == 10.0 and float(plan.z_unclamped_m) == 0.0
+    far = _particles(rng, 2, 5, 0.0)
+    far[1] += 5000.0
+    plan = plan_trajectory(far, np.ones(2, bool), _cam(), alt)
+    assert float(plan.z_m) == 200.0 and float(plan.z_unclamped_m) > 200.0
+
+
+def test_batch_dims_equal_loop() -> None:
+    rng = np.random.default_rng(2)
+    p = np.stack([_particles(rng, 3, 20, 4.0) for _ in range(4)])  # (R, T, P, S, 2)
+    active = np.array([[1, 1, 1], [1, 0, 1], [0, 1, 0], [1, 1, 0]], bool)
+    plan = plan_trajectory(p, active, _cam(0.2), WIDE)
+    assert plan.xy_m.shape == (4, HZ.n_points, 2) and plan.z_m.shape == (4,)
+    ref = reference_vector(plan, _cam(0.2), HZ)
+    assert ref.shape == (4, HZ.n_steps * NY_GIMBALED)
+    for r in range(4):
+        one = plan_trajectory(p[r], active[r], _cam(0.2), WIDE)
+        np.testing.assert_allclose(plan.xy_m[r], one.xy_m)
+        assert float(plan.z_m[r]) == pytest.approx(float(one.z_m))
+        np.testing.assert_allclose(ref[r], reference_vector(one, _cam(0.2), HZ))
+
+
+def test_reference_vector_layout_eq_2_8() -> None:
+    xy = np.column_stack([np.arange(HZ.n_points), 100 + np.arange(HZ.n_points)]).astype(float)
+    plan = Plan(xy_m=xy, z_m=np.float64(42.0))
+    g = reference_vector(plan, _cam(gimbaled=True), HZ).reshape(HZ.n_steps, NY_GIMBALED)
+    f = reference_vector(plan, _cam(gimbaled=False), HZ).reshape(HZ.n_steps, NY_FIXED)
+    for k in range(HZ.n_steps):  # step k + 1 of the horizon
+        x, y = float(k + 1), 101.0 + k
+        np.testing.assert_array_equal(g[k], [x, y, 42.0, 0.0, 0.0])
+        np.testing.assert_array_equal(f[k], [x, y, 42.0, 0.0, 0.0, x, y])
+    with pytest.raises(InputError):
+        reference_vector(Plan(xy_m=xy[:5], z_m=np.float64(1.0)), _cam(), HZ)
+
+
+def test_bad_inputs() -> None:
+    p = np.zeros((2, 3, HZ.n_points, 2), np.float32)
+    with pytest.raises(InputError):
+        plan_trajectory(p, np.zeros(2, bool), _cam(), WIDE)
+    with pytest.raises(InputError):
+        plan_trajectory(p, np.ones(3, bool), _cam(), WIDE)
+    with pytest.raises(InputError):
+        plan_trajectory(np.zeros((3, 2)), np.ones(3, bool), _cam(), WIDE)
