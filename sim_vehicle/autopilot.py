@@ -227,6 +227,11 @@ class Autopilot:
         return self._euler_rates
 
     @property
+    def hold_target_ned_m(self) -> tuple[float, float, float]:
+        """Where the internal position controller holds (LOITER / POSCTL / LAND / TAKEOFF)."""
+        return self._hold_ned_m
+
+    @property
     def failsafe_active(self) -> bool:
         return self._failsafe_since_s is not None
 

@@ -68,6 +68,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--failsafe-land-after", type=float, default=10.0, help="hold this long, then land, s"
     )
+    ap.add_argument(
+        "--clock-anchor", type=float, help="Unix s where the scaled clocks agree (default: now)"
+    )
     ap.add_argument("--duration", type=float, help="stop after this much simulated time, s")
     return ap
 
@@ -104,7 +107,7 @@ async def _serve(
     with contextlib.ExitStack() as stack:
         log = stack.enter_context(TruthLog(args.log, home, args.log_rate)) if args.log else None
         endpoint = SimVehicleEndpoint(
-            autopilot, link, home, args.speed, args.sysid, args.compid, log
+            autopilot, link, home, args.speed, args.sysid, args.compid, log, args.clock_anchor
         )
         try:
             await endpoint.start()

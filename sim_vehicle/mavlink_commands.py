@@ -211,7 +211,9 @@ class CommandHandler:
                     CommandResult.DENIED, f"Arm/disarm: param1 {p1!r} not 0 or 1"
                 )
             else:
-                outcome = ap.command_arm(p1 == 1.0, force=math.isfinite(p2) and round(p2) == FORCE_ARM_DISARM_MAGIC)
+                outcome = ap.command_arm(
+                    p1 == 1.0, force=math.isfinite(p2) and round(p2) == FORCE_ARM_DISARM_MAGIC
+                )
         elif command == CMD_NAV_TAKEOFF:
             outcome = ap.command_takeoff(takeoff_rel_m)
         elif command == CMD_NAV_LAND:

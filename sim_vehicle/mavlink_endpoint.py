@@ -4,6 +4,8 @@ Clock: the physics runs in fixed simulated steps (``physics_dt_s``, 50 Hz); each
 scheduled at ``wall_start + n * dt / speed`` on the event loop's monotonic clock, so
 ``--speed N`` runs N times faster than real time and *everything* -- stream rates,
 setpoint-loss timeouts, auto-disarm delays, ``time_boot_ms`` -- is in simulated time.
+The truth log's ``t_unix_s`` is the scaled clock shared with gcs-tracker's peers,
+``anchor + speed * (unix_now - anchor)`` (``--clock-anchor``, default: start time).
 If the host cannot keep up, the simulation slows down (it never skips physics); a lag
 of more than 0.5 s of wall time is dropped rather than caught up in a burst, and counted
 (``clock_resyncs``).
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import time
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -85,6 +88,7 @@ class SimVehicleEndpoint:
         system_id: int = 1,
         component_id: int = 1,
         truth_log: TruthLog | None = None,
+        clock_anchor_s: float | None = None,
     ) -> None:
         if not speed > 0.0:
             raise PacketError(f"speed must be > 0, got {speed!r}")
@@ -93,6 +97,7 @@ class SimVehicleEndpoint:
         self.home = home if home is not None else Home()
         self.speed = speed
         self.truth_log = truth_log
+        self.clock_anchor_s = time.time() if clock_anchor_s is None else clock_anchor_s
         self.counters: dict[str, int] = {}
         self._system_id = system_id
         self._component_id = component_id
@@ -111,6 +116,10 @@ class SimVehicleEndpoint:
             (link.host, link.port) if link.kind == "udpout" else None
         )
         self.local_address: tuple[str, int] | None = None
+
+    def scaled_unix_s(self) -> float:
+        """The shared scaled clock: ``anchor + speed * (time.time() - anchor)``."""
+        return self.clock_anchor_s + self.speed * (time.time() - self.clock_anchor_s)
 
     def _new_parser(self) -> mavlink.MAVLink:
         rx = mavlink.MAVLink(None, srcSystem=self._system_id, srcComponent=self._component_id)
@@ -215,7 +224,7 @@ class SimVehicleEndpoint:
         try:
             self._emit_due()
             if self.truth_log is not None:
-                self.truth_log.maybe_write(self.ap)
+                self.truth_log.maybe_write(self.ap, self.scaled_unix_s)
             while not stop.is_set():
                 if duration_s is not None and self.ap.t_s >= duration_s - 1e-9:
                     break
@@ -223,7 +232,7 @@ class SimVehicleEndpoint:
                 ticks += 1
                 self._emit_due()
                 if self.truth_log is not None:
-                    self.truth_log.maybe_write(self.ap)
+                    self.truth_log.maybe_write(self.ap, self.scaled_unix_s)
                 delay = wall0 + ticks * wall_dt - loop.time()
                 if delay < -_MAX_LAG_WALL_S:
                     wall0 -= delay

@@ -6,13 +6,17 @@ Fields (SI units, radians; attitude exactly as ATTITUDE reports it):
 above ground (= above home; the paper's z); ``alt_amsl_m``; ``north_m``, ``east_m``,
 ``down_m`` relative to home; ``vn_m_s``, ``ve_m_s``, ``vd_m_s``; ``roll_rad``,
 ``pitch_rad``, ``yaw_rad``; ``thrust`` actual normalised thrust 0..1 (0.5 hovers);
-``mode`` PX4 label (e.g. ``OFFBOARD``); ``armed``; ``failsafe``.
+``mode`` PX4 label (e.g. ``OFFBOARD``); ``armed``; ``failsafe``; and, when the endpoint
+runs on a wall clock, ``t_unix_s``: the shared scaled clock at that instant,
+``anchor + speed * (unix_now - anchor)`` (Unix time at ``--speed 1``), the same clock
+the gcs-tracker replayer and service use with the same ``--clock-anchor``.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
@@ -21,13 +25,13 @@ from sim_vehicle.errors import ParamError
 from sim_vehicle.geo import Home
 
 
-def truth_record(ap: Autopilot, home: Home) -> dict[str, Any]:
-    """The log line for the autopilot's current state."""
+def truth_record(ap: Autopilot, home: Home, t_unix_s: float | None = None) -> dict[str, Any]:
+    """The log line for the autopilot's current state (``t_unix_s`` added if given)."""
     s = ap.state
     n, e, d = (float(v) for v in s.pos_ned_m[0])
     lat, lon, alt_amsl = home.to_geodetic(n, e, d)
     vn, ve, vd = (float(v) for v in s.vel_ned_m_s[0])
-    return {
+    record: dict[str, Any] = {
         "t_s": round(ap.t_s, 6),
         "lat_deg": lat,
         "lon_deg": lon,
@@ -47,6 +51,9 @@ def truth_record(ap: Autopilot, home: Home) -> dict[str, Any]:
         "armed": ap.armed,
         "failsafe": ap.failsafe_active,
     }
+    if t_unix_s is not None:
+        record["t_unix_s"] = t_unix_s
+    return record
 
 
 class TruthLog:
@@ -67,11 +74,15 @@ class TruthLog:
         self.lines = 0
         self._file: IO[str] | None = self.path.open("w", encoding="utf-8")
 
-    def maybe_write(self, ap: Autopilot) -> None:
-        """Write a line if one is due at the autopilot's current time."""
+    def maybe_write(self, ap: Autopilot, clock: Callable[[], float] | None = None) -> None:
+        """Write a line if one is due at the autopilot's current time.
+
+        ``clock`` returns the shared scaled Unix time (logged as ``t_unix_s``).
+        """
         if self._file is None or ap.t_s + 1e-9 < self._next_t_s:
             return
-        self._file.write(json.dumps(truth_record(ap, self.home), separators=(",", ":")) + "\n")
+        record = truth_record(ap, self.home, None if clock is None else clock())
+        self._file.write(json.dumps(record, separators=(",", ":")) + "\n")
         self.lines += 1
         # Next due time on the fixed grid, skipping any missed slots.
         k = math.floor((ap.t_s + 1e-9) / self.period_s) + 1
