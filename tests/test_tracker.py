@@ -104,7 +104,7 @@ class HexPlant:
 def _params(gimbaled: bool = True, mode: str = "gain", **kw: object) -> TrackerParams:
     return TrackerParams(
         camera=CameraParams(gimbaled=gimbaled),
-        estimator=EstimatorParams(n_particles=100),
+        estimator=EstimatorParams(n_particles=40),
         mpc_mode=mode,
         **kw,  # type: ignore[arg-type]
     )
