@@ -19,10 +19,11 @@ from sim_vehicle_process import SPEED, fly_handshake_east_north, sim_vehicle
 from tiny_autopilot import AUTOPILOT, TinyAutopilot, beat, start_pilot
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
-from gcs_tracker.service.mavlink_link import (
+from gcs_tracker.service.mavlink_link import MavlinkLink, MavlinkLinkConfig
+from gcs_tracker.service.mavlink_messages import (
     ATTITUDE_TYPE_MASK,
-    MavlinkLink,
-    MavlinkLinkConfig,
+    DatagramDecoder,
+    VehicleState,
     euler_to_quaternion,
     px4_custom_mode,
     px4_mode_name,
@@ -202,16 +203,84 @@ async def test_garbled_packets_are_counted_and_change_nothing(
     await _until(lambda: link.latest_telemetry().roll_rad == pytest.approx(0.9))  # type: ignore[union-attr]
 
 
-@settings(max_examples=200, deadline=None)
-@given(st.binary(max_size=300))
-def test_random_datagrams_never_raise_or_corrupt(data: bytes) -> None:
-    async def run() -> None:
-        link = MavlinkLink("udp:127.0.0.1:9", FAST)
-        link._on_datagram(data, ("127.0.0.1", 9))  # the socket's entry point
-        assert link.latest_telemetry() is None and link.target is None
-        assert link.counters().packets_received == 1
+def _packed(src: tuple[int, int], *msgs: Any) -> list[bytes]:
+    mav = mavlink2.MAVLink(None, *src)
+    out = []
+    for m in msgs:
+        out.append(m.pack(mav))
+        mav.seq = (mav.seq + 1) % 256
+    return out
 
-    asyncio.run(run())
+
+def _decode_into(state: VehicleState, data: bytes) -> list[str]:
+    msgs, bad = DatagramDecoder(mavlink2.MAVLink(None, 255, 190)).decode(data)
+    for m in msgs:
+        try:
+            state.handle(m)
+        except InputError as exc:
+            bad.append(str(exc))
+    return bad
+
+
+def _px4_heartbeat(custom_mode: int = (6 << 16), armed: bool = True) -> Any:
+    base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (128 if armed else 0)
+    return mavlink2.MAVLink_heartbeat_message(
+        mavlink2.MAV_TYPE_HEXAROTOR, mavlink2.MAV_AUTOPILOT_PX4, base, custom_mode, 3, 3
+    )
+
+
+def test_vehicle_state_picks_the_autopilot_and_ignores_others() -> None:
+    state = VehicleState()
+    gcs = mavlink2.MAVLink_heartbeat_message(
+        mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 4, 3
+    )
+    for data in _packed((255, 190), gcs):
+        _decode_into(state, data)
+    assert state.target is None  # a ground station is not an autopilot
+    att = mavlink2.MAVLink_attitude_message(500, 0.1, 0.2, 0.3, 0, 0, 0)
+    pos = mavlink2.MAVLink_local_position_ned_message(500, 1, 2, -3, 0, 0, 0)
+    for data in _packed((1, 1), _px4_heartbeat(), att, pos):
+        assert _decode_into(state, data) == []
+    assert state.target == (1, 1) and state.armed and state.mode == "OFFBOARD"
+    snap = state.snapshot
+    assert snap is not None and snap.pos_ned_m == (1, 2, -3) and snap.t_s == 0.5
+    other = mavlink2.MAVLink_attitude_message(900, 1.0, 1.0, 1.0, 0, 0, 0)
+    for data in _packed((2, 1), other, _px4_heartbeat(armed=False)):
+        _decode_into(state, data)
+    assert state.snapshot is snap and state.armed  # system 2 is someone else
+
+
+def test_vehicle_state_rejects_impossible_values_and_keeps_its_state() -> None:
+    state = VehicleState()
+    for data in _packed((1, 1), _px4_heartbeat()):
+        _decode_into(state, data)
+    home = mavlink2.MAVLink_home_position_message(
+        473977420, 85455940, 488000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0
+    )
+    bad_home = mavlink2.MAVLink_home_position_message(
+        950000000, 85455940, 488000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0
+    )
+    bad_gpos = mavlink2.MAVLink_global_position_int_message(1, 2000000000, 0, 0, 0, 0, 0, 0, 0)
+    datagrams = _packed((1, 1), home, bad_home, bad_gpos)
+    assert _decode_into(state, datagrams[0]) == []
+    assert len(_decode_into(state, datagrams[1])) == 1  # latitude 95 deg
+    assert len(_decode_into(state, datagrams[2])) == 1  # latitude 200 deg
+    assert state.home is not None and state.home.lat_deg == pytest.approx(47.397742)
+    assert state.home_amsl_m == pytest.approx(488.0)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300), st.integers(0, 2))
+def test_random_bytes_never_raise_or_corrupt(data: bytes, where: int) -> None:
+    """Garbage before, inside or after a good packet: never an exception, state intact."""
+    state = VehicleState()
+    good = b"".join(_packed((1, 1), _px4_heartbeat()))
+    blob = [data + good, good + data, data][where]
+    _decode_into(state, data)  # pure garbage first: nothing learnt (a CRC guards each packet)
+    assert (state.target, state.snapshot, state.mode) == (None, None, "UNKNOWN")
+    _decode_into(state, blob)
+    if where == 1:  # a whole packet first: it must have been decoded
+        assert state.target == (1, 1) and state.mode == "OFFBOARD"
 
 
 async def test_attitude_setpoint_as_pymavlink_decodes_it(

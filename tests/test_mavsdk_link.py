@@ -14,7 +14,7 @@ from sim_vehicle_process import SPEED, fly_handshake_east_north, sim_vehicle
 from tiny_autopilot import TinyAutopilot, beat, start_pilot
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
-from gcs_tracker.service.mavlink_link import px4_custom_mode
+from gcs_tracker.service.mavlink_messages import px4_custom_mode
 from gcs_tracker.service.ports import LinkAddress
 
 mavsdk_link = pytest.importorskip(

@@ -31,15 +31,23 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import AsyncIterator, Callable, Mapping
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, replace
 from types import TracebackType
-from typing import Any, ClassVar, Literal, Self
+from typing import Any, Literal, Self
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import ConfigError, InputError, LinkError
+from gcs_tracker.service.mavlink_messages import (
+    ATTITUDE_TYPE_MASK,
+    COMMAND_NAMES,
+    RESULT_NAMES,
+    DatagramDecoder,
+    VehicleState,
+    euler_to_quaternion,
+    px4_custom_mode,
+)
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
@@ -55,83 +63,6 @@ from gcs_tracker.service.ports import (
 )
 
 log = logging.getLogger(__name__)
-
-# SET_ATTITUDE_TARGET: ignore the three body rates, use the quaternion and the thrust.
-ATTITUDE_TYPE_MASK = (
-    mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-    | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-    | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
-)
-_NOT_AN_AUTOPILOT = (mavlink2.MAV_TYPE_GCS, mavlink2.MAV_TYPE_ONBOARD_CONTROLLER)
-_RESULT_NAMES = {k: e.name for k, e in mavlink2.enums["MAV_RESULT"].items()}
-_COMMAND_NAMES = {k: e.name for k, e in mavlink2.enums["MAV_CMD"].items()}
-
-
-# PX4 custom_mode: bits 16-23 main mode, bits 24-31 sub mode (px4_custom_mode.h).
-_PX4_MAIN = {
-    1: "MANUAL",
-    2: "ALTCTL",
-    3: "POSCTL",
-    4: "AUTO",
-    5: "ACRO",
-    6: "OFFBOARD",
-    7: "STABILIZED",
-    8: "RATTITUDE",
-}
-_PX4_AUTO_SUB = {
-    1: "READY",
-    2: "TAKEOFF",
-    3: "LOITER",
-    4: "MISSION",
-    5: "RTL",
-    6: "LAND",
-    8: "FOLLOW_TARGET",
-    9: "PRECLAND",
-}
-
-
-def px4_mode_name(custom_mode: int) -> str:
-    """HEARTBEAT.custom_mode of PX4 -> ``"OFFBOARD"``, ``"AUTO.LOITER"``, ... or ``"UNKNOWN"``."""
-    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-    name = _PX4_MAIN.get(main)
-    if name is None:
-        return "UNKNOWN"
-    if name == "AUTO":
-        return f"AUTO.{_PX4_AUTO_SUB[sub]}" if sub in _PX4_AUTO_SUB else "UNKNOWN"
-    return name
-
-
-def px4_custom_mode(name: str) -> tuple[int, int]:
-    """``"AUTO.LOITER"`` -> (main mode, sub mode) for MAV_CMD_DO_SET_MODE param2/param3.
-
-    Raises
-    ------
-    LinkError
-        For a name this table does not know.
-    """
-    main_name, _, sub_name = name.partition(".")
-    mains = {v: k for k, v in _PX4_MAIN.items()}
-    subs = {v: k for k, v in _PX4_AUTO_SUB.items()}
-    if (
-        main_name not in mains
-        or (main_name == "AUTO") != bool(sub_name)
-        or (sub_name and sub_name not in subs)
-    ):
-        raise LinkError(f"unknown PX4 mode {name!r}")
-    return mains[main_name], subs.get(sub_name, 0)
-
-
-def euler_to_quaternion(roll_rad: float, pitch_rad: float, yaw_rad: float) -> list[float]:
-    """Aerospace (Z-Y-X) Euler angles -> unit quaternion ``[w, x, y, z]`` (MAVLink order)."""
-    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
-    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
-    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
-    return [
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ]
 
 
 @dataclass(frozen=True)
@@ -196,29 +127,15 @@ class MavlinkLink:
         self.address = address if isinstance(address, LinkAddress) else parse_link_address(address)
         self.config = config or MavlinkLinkConfig()
         self._mav = mavlink2.MAVLink(None, self.config.source_system, self.config.source_component)
-        self._mav.robust_parsing = True
         self._transport: asyncio.DatagramTransport | None = None
         self._peer: tuple[Any, ...] | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._closed = False
         self._t0 = time.monotonic()
         self._n = LinkCounters()
-        # target autopilot, learnt from its first HEARTBEAT
-        self._target: tuple[int, int] | None = None
-        # state assembled from the messages; published as VehicleTelemetry snapshots
-        self._armed = False
-        self._mode = "UNKNOWN"
-        self._att: tuple[int, float, float, float] | None = None  # t_ms, roll, pitch, yaw
-        self._lpos: tuple[int, tuple[float, float, float], tuple[float, float, float]] | None = None
-        self._gpos: tuple[int, float, float, float, float] | None = (
-            None  # t_ms, lat, lon, rel, amsl
-        )
-        self._battery_frac = math.nan
-        self._home: GeoOrigin | None = None
-        self._status_text: tuple[float, str] | None = None
-        self._snapshot: VehicleTelemetry | None = None
-        self._snapshot_seq = 0
-        self._tick = asyncio.Event()  # swapped after every handled message
+        self._state = VehicleState()  # telemetry assembled from the messages
+        self._decoder = DatagramDecoder(self._mav)
+        self._tick = asyncio.Event()  # swapped after every datagram
         self._pending: dict[int, asyncio.Future[Any]] = {}
         self._command_lock = asyncio.Lock()
         self._setpoint: tuple[float, float, float] | None = None
@@ -261,11 +178,11 @@ class MavlinkLink:
             self._transport = transport
             self._tasks.append(asyncio.create_task(self._heartbeat_loop(), name="mav-heartbeat"))
         await self._wait_until(
-            lambda: self._target is not None,
+            lambda: self._state.target is not None,
             timeout_s,
             lambda: f"connect: no HEARTBEAT from an autopilot at {self.address} in {timeout_s} s",
         )
-        log.info("autopilot %s found at %s", self._target, self.address)
+        log.info("autopilot %s found at %s", self._state.target, self.address)
 
     async def close(self) -> None:
         """Stop the tasks, fail pending commands, close the socket. Idempotent."""
@@ -288,17 +205,17 @@ class MavlinkLink:
     # ------------------------------------------------------------------ telemetry
 
     def latest_telemetry(self) -> VehicleTelemetry | None:
-        return self._snapshot
+        return self._state.snapshot
 
     async def next_telemetry(self, timeout_s: float = TELEMETRY_TIMEOUT_S) -> VehicleTelemetry:
-        seq = self._snapshot_seq
+        seq = self._state.seq
         await self._wait_until(
-            lambda: self._snapshot_seq != seq,
+            lambda: self._state.seq != seq,
             timeout_s,
             lambda: f"telemetry: nothing new from {self.address} in {timeout_s} s",
         )
-        assert self._snapshot is not None  # seq only moves with a snapshot
-        return self._snapshot
+        assert self._state.snapshot is not None  # seq only moves with a snapshot
+        return self._state.snapshot
 
     async def telemetry(self) -> AsyncIterator[VehicleTelemetry]:
         """Each new snapshot; a slow consumer skips to the newest. Ends when closed."""
@@ -316,7 +233,7 @@ class MavlinkLink:
     @property
     def target(self) -> tuple[int, int] | None:
         """(system id, component id) of the autopilot, once its HEARTBEAT was seen."""
-        return self._target
+        return self._state.target
 
     # ------------------------------------------------------------------ commands
 
@@ -324,7 +241,7 @@ class MavlinkLink:
         deadline = self._deadline(timeout_s)
         await self._command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), deadline, "arm")
         await self._wait_until(
-            lambda: self._armed,
+            lambda: self._state.armed,
             self._left(deadline),
             lambda: "arm: accepted but HEARTBEAT not armed",
         )
@@ -338,11 +255,8 @@ class MavlinkLink:
         if not (math.isfinite(alt_m) and alt_m > 0.0):
             raise InputError(f"takeoff altitude must be finite and > 0 m, got {alt_m!r}")
         deadline = self._deadline(timeout_s)
-        if self._home is not None:
-            home_amsl_m = self._home.alt_m
-        elif self._gpos is not None:
-            home_amsl_m = self._gpos[4] - self._gpos[3]
-        else:
+        home_amsl_m = self._state.home_amsl_m
+        if home_amsl_m is None:
             raise LinkError("takeoff: no HOME_POSITION or GLOBAL_POSITION_INT yet (home altitude)")
         nan = math.nan
         await self._command(
@@ -354,7 +268,7 @@ class MavlinkLink:
         tol_m = max(self.config.takeoff_tolerance_m, self.config.takeoff_tolerance_frac * alt_m)
 
         def reached() -> bool:
-            snap = self._snapshot
+            snap = self._state.snapshot
             return snap is not None and snap.height_m >= alt_m - tol_m
 
         await self._wait_until(
@@ -403,9 +317,9 @@ class MavlinkLink:
                 raise
             await self._set_mode(MODE_LAND, deadline)
         await self._wait_until(
-            lambda: self._mode == MODE_LAND,
+            lambda: self._state.mode == MODE_LAND,
             self._left(deadline),
-            lambda: f"land: accepted but HEARTBEAT shows {self._mode}",
+            lambda: f"land: accepted but HEARTBEAT shows {self._state.mode}",
         )
         self._stop_stream()
 
@@ -419,7 +333,7 @@ class MavlinkLink:
                 f"attitude setpoint out of range: roll {roll_rad!r} rad, pitch {pitch_rad!r} "
                 f"rad (|.| < pi/2), thrust {thrust01!r} (0..1)"
             )
-        if self._target is None:
+        if self._state.target is None:
             raise LinkError("send_attitude: not connected to an autopilot")
         self._setpoint = (roll_rad, pitch_rad, thrust01)
         self._setpoint_set_at = time.monotonic()
@@ -445,12 +359,12 @@ class MavlinkLink:
         return True
 
     def _send_setpoint(self) -> None:
-        assert self._setpoint is not None and self._target is not None
+        assert self._setpoint is not None and self._state.target is not None
         roll, pitch, thrust01 = self._setpoint
         t_ms = int(1000.0 * (time.monotonic() - self._t0)) & 0xFFFFFFFF
         msg = self._mav.set_attitude_target_encode(
             t_ms,
-            *self._target,
+            *self._state.target,
             ATTITUDE_TYPE_MASK,
             euler_to_quaternion(roll, pitch, 0.0),
             0.0,
@@ -505,16 +419,16 @@ class MavlinkLink:
             f"switch to {name}",
         )
         await self._wait_until(
-            lambda: self._mode == name,
+            lambda: self._state.mode == name,
             self._left(deadline),
-            lambda: f"switch to {name}: accepted but HEARTBEAT shows {self._mode}",
+            lambda: f"switch to {name}: accepted but HEARTBEAT shows {self._state.mode}",
         )
 
     async def _command(
         self, command: int, params: tuple[float, ...], deadline: float, what: str
     ) -> None:
         """COMMAND_LONG, re-sent every ``command_attempt_s`` until ACK or deadline."""
-        if self._target is None:
+        if self._state.target is None:
             raise LinkError(f"{what}: not connected to an autopilot")
         p = (*params, *(0.0,) * (7 - len(params)))
         loop = asyncio.get_running_loop()
@@ -532,7 +446,7 @@ class MavlinkLink:
                         raise LinkError(f"{what}: timed out, {state}")
                     if not in_progress:
                         msg = self._mav.command_long_encode(
-                            *self._target, command, min(attempt, 255), *p
+                            *self._state.target, command, min(attempt, 255), *p
                         )
                         self._send(msg)
                         self._count(commands_sent=1, command_retries=int(attempt > 0))
@@ -554,9 +468,10 @@ class MavlinkLink:
                 self._pending.pop(command, None)
 
     def _refusal(self, result: int) -> str:
-        text = str(_RESULT_NAMES.get(result, f"MAV_RESULT {result}"))
-        if self._status_text is not None and time.monotonic() - self._status_text[0] < 2.0:
-            text += f" (vehicle says: {self._status_text[1]!r})"
+        text = str(RESULT_NAMES.get(result, f"MAV_RESULT {result}"))
+        said = self._state.status_text
+        if said is not None and time.monotonic() - said[0] < 2.0:
+            text += f" (vehicle says: {said[1]!r})"
         return text
 
     # ------------------------------------------------------------------ internals: waiting
@@ -586,7 +501,7 @@ class MavlinkLink:
                 await asyncio.wait_for(tick.wait(), None if math.isinf(left) else left)
 
     def _height_text(self) -> str:
-        snap = self._snapshot
+        snap = self._state.snapshot
         return "unknown" if snap is None else f"{snap.height_m:.1f} m"
 
     def _count(self, **increments: int) -> None:
@@ -602,138 +517,37 @@ class MavlinkLink:
         self._count(packets_received=1)
         if self.address.direction == "in":
             self._peer = addr
-        try:
-            msgs = self._mav.parse_buffer(data) or []
-        except Exception as exc:  # a datagram must never take the link down
-            msgs = []
-            self._bad(f"undecodable datagram: {exc}")
-        if self._mav.buf_len() > 0:  # a truncated packet: drop it, keep the next datagram clean
-            self._mav.buf, self._mav.buf_index = bytearray(), 0
-            self._mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
-            self._bad("truncated packet")
+        msgs, bad = self._decoder.decode(data)
+        for reason in bad:
+            self._bad(reason)
+        seq, beats = self._state.seq, self._state.heartbeats
         for msg in msgs:
-            kind = msg.get_type()
-            if kind == "BAD_DATA":
-                self._bad(getattr(msg, "reason", "bad data"))
-                continue
-            handler = self._HANDLERS.get(kind)
-            if handler is None:
-                continue
-            if kind != "HEARTBEAT" and (
-                self._target is None or msg.get_srcSystem() != self._target[0]
-            ):
+            if msg.get_type() == "COMMAND_ACK":
+                self._on_command_ack(msg)
                 continue
             try:
-                handler(self, msg)
-            except (InputError, ValueError, OverflowError) as exc:
-                self._bad(f"{kind}: {exc}")
+                if self._state.handle(msg) and msg.get_type() == "STATUSTEXT":
+                    log.info("vehicle: %s", msg.text)
+            except InputError as exc:
+                self._bad(str(exc))
+        self._count(
+            telemetry_updates=self._state.seq - seq,
+            heartbeats_received=self._state.heartbeats - beats,
+        )
         self._wake()
 
     def _bad(self, reason: str) -> None:
         self._count(bad_packets=1)
         log.debug("bad packet from %s: %s", self.address, reason)
 
-    def _on_heartbeat(self, msg: Any) -> None:
-        if msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID or msg.type in _NOT_AN_AUTOPILOT:
-            return
-        if self._target is None:
-            self._target = (msg.get_srcSystem(), msg.get_srcComponent())
-        elif msg.get_srcSystem() != self._target[0]:
-            return
-        self._count(heartbeats_received=1)
-        self._armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
-        custom = msg.base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        self._mode = px4_mode_name(msg.custom_mode) if custom else "UNKNOWN"
-        self._publish()
-
-    def _on_attitude(self, msg: Any) -> None:
-        vals = (msg.roll, msg.pitch, msg.yaw)
-        _require_finite("ATTITUDE", vals)
-        self._att = (msg.time_boot_ms, *vals)
-        self._publish()
-
-    def _on_local_position(self, msg: Any) -> None:
-        vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
-        _require_finite("LOCAL_POSITION_NED", vals)
-        self._lpos = (msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
-        self._publish()
-
-    def _on_global_position(self, msg: Any) -> None:
-        lat, lon = msg.lat * 1e-7, msg.lon * 1e-7  # degE7
-        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-            raise InputError(f"lat/lon {lat}, {lon} out of range")
-        self._gpos = (msg.time_boot_ms, lat, lon, msg.relative_alt * 1e-3, msg.alt * 1e-3)  # mm
-        self._publish()
-
-    def _on_sys_status(self, msg: Any) -> None:
-        pct = msg.battery_remaining  # -1: not reported
-        self._battery_frac = math.nan if pct < 0 else min(pct, 100) / 100.0
-
-    def _on_home_position(self, msg: Any) -> None:
-        try:
-            self._home = GeoOrigin(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
-        except ValueError as exc:
-            raise InputError(f"home position: {exc}") from exc
-
     def _on_command_ack(self, msg: Any) -> None:
         target = getattr(msg, "target_system", 0)
         if target not in (0, self.config.source_system):
             return  # an answer to another ground station
+        if self._state.target is None or msg.get_srcSystem() != self._state.target[0]:
+            return
         fut = self._pending.get(msg.command)
         if fut is not None and not fut.done():
             fut.set_result(msg)
         elif fut is None:
-            log.debug("unexpected COMMAND_ACK for %s", _COMMAND_NAMES.get(msg.command, msg.command))
-
-    def _on_status_text(self, msg: Any) -> None:
-        text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else str(msg.text)
-        self._status_text = (time.monotonic(), text)
-        log.info("vehicle: %s", text)
-
-    _HANDLERS: ClassVar[Mapping[str, Callable[[MavlinkLink, Any], None]]] = {
-        "HEARTBEAT": _on_heartbeat,
-        "ATTITUDE": _on_attitude,
-        "LOCAL_POSITION_NED": _on_local_position,
-        "GLOBAL_POSITION_INT": _on_global_position,
-        "SYS_STATUS": _on_sys_status,
-        "HOME_POSITION": _on_home_position,
-        "COMMAND_ACK": _on_command_ack,
-        "STATUSTEXT": _on_status_text,
-    }
-
-    def _publish(self) -> None:
-        if self._att is None or self._lpos is None:
-            return
-        t_ms = max(self._att[0], self._lpos[0], self._gpos[0] if self._gpos else 0)
-        lat, lon, rel = (
-            (self._gpos[1], self._gpos[2], self._gpos[3])
-            if self._gpos
-            else (
-                math.nan,
-                math.nan,
-                math.nan,
-            )
-        )
-        self._snapshot = VehicleTelemetry(
-            t_s=t_ms * 1e-3,
-            pos_ned_m=self._lpos[1],
-            vel_ned_m_s=self._lpos[2],
-            roll_rad=self._att[1],
-            pitch_rad=self._att[2],
-            yaw_rad=self._att[3],
-            lat_deg=lat,
-            lon_deg=lon,
-            alt_m=rel,
-            armed=self._armed,
-            mode=self._mode,
-            received_monotonic_s=time.monotonic(),
-            battery_remaining_frac=self._battery_frac,
-            home=self._home,
-        )
-        self._snapshot_seq += 1
-        self._count(telemetry_updates=1)
-
-
-def _require_finite(kind: str, values: tuple[float, ...]) -> None:
-    if not all(math.isfinite(v) for v in values):
-        raise InputError(f"{kind} carries non-finite values {values}")
+            log.debug("unexpected COMMAND_ACK for %s", COMMAND_NAMES.get(msg.command, msg.command))
