@@ -12,8 +12,8 @@ Both logs must share one clock: the replayer writes the scaled clock (Unix secon
 armed; ``--window all`` for every armed sample) inside the targets' time span are scored.
 Positions are converted to one local east/north plane around the vehicle's first scored
 sample (the plane's origin does not change a metric). Rejections are not in the truth
-logs: a rejected target counts as in frame whenever it truly is (the offline
-simulator's ``rejected_at_s`` is not available here).
+logs: give their times (``--status-log``, the tracker's status JSONL) to count a rejected
+target as out of frame from then on, as the offline simulator does.
 """
 
 from __future__ import annotations
@@ -121,8 +121,12 @@ def score_logs(
     target_rows: list[dict[str, Any]],
     camera: CameraParams,
     window: str = "tracking",
+    rejected_at: dict[str, float] | None = None,
 ) -> dict[str, Any]:
     """The metrics of a session from its truth rows (see the module docstring).
+
+    ``rejected_at`` maps target ids to the time they were rejected (the tracker's status
+    log): from then on they count as out of frame, as in the offline simulator.
 
     Returns a JSON-ready dict: the paper's metrics (``out_of_frame_pct``,
     ``normalized_flight_time_pct``, ``mean_altitude_m``), ``mean_tilt_deg``, the rest of
@@ -174,6 +178,7 @@ def score_logs(
         np.array([float(r["thrust"]) for r in kept]),
         targets,
         camera,
+        rejected_at_s=np.array([(rejected_at or {}).get(tid, np.inf) for tid in ids]),
     )
     result: dict[str, Any] = {
         k: (v if isinstance(v, list) else float(v)) for k, v in m.to_dict().items()
@@ -194,6 +199,23 @@ def score_logs(
         t_end_s=float(t_s[-1]),
     )
     return result
+
+
+def rejection_times(status_path: Path) -> dict[str, float]:
+    """First status time at which each rejected target appears (the scaled clock)."""
+    out: dict[str, float] = {}
+    try:
+        lines = status_path.read_text(encoding="utf-8").splitlines()
+    except OSError as exc:
+        raise InputError(f"cannot read status log {str(status_path)!r}: {exc}") from None
+    for line in lines:
+        try:
+            doc = json.loads(line)
+            for tid in doc.get("rejected") or {}:
+                out.setdefault(str(tid), float(doc["t_s"]))
+        except (ValueError, TypeError, AttributeError, KeyError):
+            continue
+    return out
 
 
 def camera_from_args(camera: str, fov: str | None, buffer: float) -> CameraParams:
@@ -241,6 +263,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--fov-deg", default=None, help="H or H,V full field of view (70)")
     p.add_argument("--buffer", type=float, default=0.0)
     p.add_argument("--window", choices=("tracking", "all"), default="tracking")
+    p.add_argument("--status-log", type=Path, default=None, help="tracker status JSONL")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
     return p
@@ -253,7 +276,8 @@ def main(argv: list[str]) -> int:
         camera = camera_from_args(args.camera, args.fov_deg, args.buffer)
         vehicle = read_jsonl(args.vehicle, VEHICLE_KEYS)
         targets = read_jsonl(args.targets, TARGET_KEYS)
-        metrics = score_logs(vehicle.rows, targets.rows, camera, args.window)
+        rejected = None if args.status_log is None else rejection_times(args.status_log)
+        metrics = score_logs(vehicle.rows, targets.rows, camera, args.window, rejected)
     except GcsTrackerError as exc:
         print(f"gcs-tracker score: {exc}", file=sys.stderr)
         return 2
