@@ -1,17 +1,20 @@
-"""MavlinkLink: codec pieces against pymavlink's own code, then the link against a tiny
-pymavlink autopilot over a real UDP loopback socket (this file), and against the real
-simulated vehicle (``test_mavlink_link_sim`` below, once sim_vehicle is present)."""
+"""MavlinkLink: the message pieces against pymavlink's own code, the link against a tiny
+pymavlink autopilot over a real UDP loopback socket, and the whole handshake against the
+real ``sim-vehicle`` subprocess (``test_handshake_and_frames_against_sim_vehicle``)."""
 
 from __future__ import annotations
 
 import asyncio
 import math
+import os
 from collections.abc import AsyncIterator
 from typing import Any
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+os.environ.setdefault("MAVLINK20", "1")  # before mavutil's first import picks its dialect
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.quaternion import QuaternionBase
