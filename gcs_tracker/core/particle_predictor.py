@@ -226,9 +226,11 @@ def predict_particles(
 
     Notes
     -----
-    The stretch from the fix to ``t_now`` is integrated with ``ceil(offset / dt)``
-    equal sub-steps of at most ``dt`` (capped at ``K`` sub-steps, i.e. longer steps for
-    fixes older than ``H``), the horizon itself with step ``dt``.
+    The horizon itself is integrated by cumulative trapezoid with step ``dt`` (the
+    paper's method). The stretch from the fix to ``t_now`` (no output is needed there)
+    uses composite Simpson on an even number of equal sub-steps of at most ``2 dt``
+    (at most ``K`` sub-steps, i.e. longer ones for fixes older than about ``2 H``):
+    more accurate than the trapezoid and half the nodes.
     """
     if n_particles < 1:
         raise InputError(f"n_particles must be >= 1, got {n_particles}")
@@ -238,10 +240,11 @@ def predict_particles(
     offsets = _time_offsets(inputs, t_now_s)
     c = _Coefficients.from_samples(*_sample(inputs, n_particles, rng), v_floor=min_speed_m_s)
 
-    # nodes from the fix: n_sub sub-steps of h0 = offset / n_sub <= dt up to t_now,
-    # then the horizon t_now + j dt; one set of trapezoid weights per target
+    # nodes from the fix: n_sub (even) sub-steps of h0 = offset / n_sub <= 2 dt up to
+    # t_now, then the horizon t_now + j dt; one set of quadrature weights per target
     max_off = float(offsets.max()) if n_t else 0.0
-    n_sub = min(math.ceil(max_off / dt - 1e-9), horizon.n_steps) if max_off > 0 else 0
+    n_sub = 2 * math.ceil(max_off / (4 * dt) - 1e-9) if max_off > 0 else 0
+    n_sub = min(n_sub, 2 * (horizon.n_steps // 2))
     n_m = n_sub + n_s
     t_nodes = np.concatenate(
         [
@@ -252,7 +255,17 @@ def predict_particles(
     )
     # (T, M + 1, S): trapezoid weights, and a last row of ones that adds the fix position
     weights = np.ones((n_t, n_m + 1, n_s), np.float32)
-    weights[:, :n_m, :] = np.swapaxes(trapezoid_weights(t_nodes, n_s), 1, 2)
+    quad = trapezoid_weights(t_nodes, n_s)  # (T, S, M)
+    if n_sub > 0:
+        # composite Simpson on the sub-steps instead of their trapezoids: h0/3 (1 4 2 ... 4 1)
+        # minus h0/2 (1 2 2 ... 2 1); node n_sub keeps its trapezoid half-weight of the horizon
+        h0 = offsets / n_sub
+        simpson = np.where(np.arange(n_sub + 1) % 2 == 1, 4.0, 2.0)
+        simpson[[0, -1]] = 1.0
+        trap = np.full(n_sub + 1, 2.0)
+        trap[[0, -1]] = 1.0
+        quad[:, :, : n_sub + 1] += (h0[:, None] * (simpson / 3 - trap / 2))[:, None, :]
+    weights[:, :n_m, :] = np.swapaxes(quad, 1, 2)
     t32 = t_nodes.astype(np.float32)[:, None, :]
     c_tp = c.reshaped((n_t, n_particles, 1))
 

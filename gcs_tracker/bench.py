@@ -1,0 +1,207 @@
+"""``gcs-tracker bench``: timings of the numeric core (a benchmark, not a test).
+
+Measures, on one core (BLAS limited to one thread, see below):
+
+- particle prediction (eq. 2.1-2.3) in ns per particle-step for 5 targets x 1000
+  particles x 51 horizon points (and 50 targets), fix ages spread over one 1 Hz fix
+  interval as in a 10 Hz planning loop;
+- one MPC step in microseconds: the paper's precomputed gain (eq. 2.27) and the
+  box-constrained OSQP variant (warm-started, as in the loop);
+- one full planning cycle in ms: every target's prediction, the trajectory (eq. 2.7-2.8)
+  and the gain MPC step.
+
+Every figure is the median of repeated runs. ``--json`` prints one JSON object.
+
+BLAS threads: ``OPENBLAS_NUM_THREADS`` (and friends) default to 1 here, set before numpy
+is first imported; ``gcs-tracker bench`` imports this module before numpy, so the figures
+are single-threaded unless the caller's environment says otherwise (``blas_threads`` in
+the output reports what was in effect).
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from gcs_tracker.core.mpc import MpcTables, QpMpc, build_mpc, mpc_gain_step  # noqa: E402
+from gcs_tracker.core.params import TrackerParams  # noqa: E402
+from gcs_tracker.core.particle_predictor import predict_particles  # noqa: E402
+from gcs_tracker.core.target_estimator import ParticleInputs  # noqa: E402
+from gcs_tracker.core.trajectory import plan_trajectory, reference_vector  # noqa: E402
+
+N_PARTICLES = 1000
+SEED = 20260
+
+
+@dataclass(frozen=True)
+class Repeats:
+    """How many timed runs, and calls per run for the sub-millisecond steps."""
+
+    predict: int
+    mpc_calls: int
+    qp_calls: int
+    runs: int
+
+
+FULL = Repeats(predict=31, mpc_calls=2000, qp_calls=200, runs=15)
+QUICK = Repeats(predict=3, mpc_calls=50, qp_calls=20, runs=3)
+
+
+def _median_s(fn: Callable[[], object], runs: int, calls: int = 1) -> float:
+    """Median over ``runs`` of the mean wall time of ``calls`` calls, in seconds."""
+    fn()  # warm-up: caches, allocator, lazy set-up
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        times.append((time.perf_counter() - t0) / calls)
+    return statistics.median(times)
+
+
+def synthetic_inputs(n_targets: int, rng: np.random.Generator, t_now_s: float) -> ParticleInputs:
+    """Targets spread over a few hundred metres with walker-to-car statistics.
+
+    Fix ages are spread over [0, 1) s: a 10 Hz planning loop between 1 Hz fixes.
+    """
+    speed = rng.uniform(1.5, 18.0, n_targets)
+    mean = np.column_stack(
+        [
+            rng.normal(0.0, 0.5, n_targets),  # a_lat
+            rng.normal(0.0, 0.3, n_targets),  # a_lon
+            speed,
+            rng.uniform(0.0, 2 * np.pi, n_targets),
+        ]
+    )
+    std = np.column_stack(
+        [
+            rng.uniform(0.05, 0.5, n_targets),
+            rng.uniform(0.05, 0.5, n_targets),
+            0.1 * speed,
+            rng.uniform(0.02, 0.2, n_targets),
+        ]
+    )
+    return ParticleInputs(
+        pos_m=rng.uniform(-200.0, 200.0, (n_targets, 2)),
+        t_fix_s=t_now_s - rng.uniform(0.0, 1.0, n_targets),
+        mean=mean,
+        std=std,
+    )
+
+
+def _bench_predict(n_targets: int, params: TrackerParams, reps: Repeats) -> float:
+    rng = np.random.default_rng(SEED)
+    inputs = synthetic_inputs(n_targets, rng, t_now_s=1000.0)
+    h = params.horizon
+
+    def run() -> object:
+        return predict_particles(inputs, 1000.0, h, N_PARTICLES, rng)
+
+    seconds = _median_s(run, reps.predict)
+    return seconds / (n_targets * N_PARTICLES * h.n_points) * 1e9
+
+
+def _mpc_case(params: TrackerParams) -> tuple[MpcTables, np.ndarray, np.ndarray, float]:
+    """MPC tables and a representative state and reference (hover at 100 m, 20 m off)."""
+    tables = build_mpc(params)
+    rng = np.random.default_rng(SEED)
+    inputs = synthetic_inputs(5, rng, t_now_s=0.0)
+    particles = predict_particles(inputs, 0.0, params.horizon, 200, rng)
+    plan = plan_trajectory(particles, np.ones(5, bool), params.camera, params.altitude)
+    y_ref = reference_vector(plan, params.camera, params.horizon)
+    x_k = np.zeros(11)
+    x_k[3:6] = [float(plan.xy_m[0, 0]) + 20.0, float(plan.xy_m[0, 1]), 100.0]
+    return tables, x_k, y_ref, 100.0
+
+
+def _bench_mpc(params: TrackerParams, reps: Repeats) -> tuple[float, float]:
+    tables, x_k, y_ref, z = _mpc_case(params)
+
+    def gain() -> object:
+        return mpc_gain_step(tables, x_k, y_ref, z)
+
+    gain_us = _median_s(gain, reps.runs, reps.mpc_calls) * 1e6
+    qp = QpMpc(tables, params)
+    # a slowly moving reference, as in the loop, so warm starts are realistic
+    step = np.zeros(tables.ny)
+    shifts = [np.tile(step + np.eye(tables.ny)[0] * 0.05 * k, tables.n_steps) for k in range(8)]
+    state = {"k": 0}
+
+    def qp_step() -> object:
+        state["k"] = (state["k"] + 1) % len(shifts)
+        return qp.solve(x_k, y_ref + shifts[state["k"]], z)
+
+    qp_us = _median_s(qp_step, reps.runs, reps.qp_calls) * 1e6
+    return gain_us, qp_us
+
+
+def _bench_cycle(n_targets: int, params: TrackerParams, reps: Repeats) -> float:
+    tables = build_mpc(params)
+    rng = np.random.default_rng(SEED)
+    inputs = synthetic_inputs(n_targets, rng, t_now_s=1000.0)
+    active = np.ones(n_targets, bool)
+    x_k = np.zeros(11)
+    x_k[5] = 100.0
+
+    def cycle() -> object:
+        particles = predict_particles(inputs, 1000.0, params.horizon, N_PARTICLES, rng)
+        plan = plan_trajectory(particles, active, params.camera, params.altitude)
+        y_ref = reference_vector(plan, params.camera, params.horizon)
+        return mpc_gain_step(tables, x_k, y_ref, float(plan.z_m))
+
+    return _median_s(cycle, reps.runs) * 1e3
+
+
+def run_benchmarks(quick: bool = False) -> dict[str, float | int | str]:
+    """All figures, as one flat dictionary (the ``--json`` object)."""
+    reps = QUICK if quick else FULL
+    params = TrackerParams()
+    gain_us, qp_us = _bench_mpc(params, reps)
+    return {
+        "predict_ns_per_particle_step": _bench_predict(5, params, reps),
+        "predict_ns_per_particle_step_50_targets": _bench_predict(50, params, reps),
+        "mpc_gain_step_us": gain_us,
+        "mpc_qp_step_us": qp_us,
+        "cycle_ms_5_targets": _bench_cycle(5, params, reps),
+        "cycle_ms_50_targets": _bench_cycle(50, params, reps),
+        "particles_per_target": N_PARTICLES,
+        "horizon_points": params.horizon.n_points,
+        "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS", "unset"),
+        "quick": int(quick),
+    }
+
+
+def main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="gcs-tracker bench", description=__doc__.split("\n")[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--quick", action="store_true", help="few repeats (smoke test)")
+    args = parser.parse_args(argv)
+    res = run_benchmarks(quick=args.quick)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(f"numeric core, one core (BLAS threads: {res['blas_threads']}), medians")
+    print(f"  {N_PARTICLES} particles per target, {res['horizon_points']} horizon points")
+    print(
+        f"  prediction, 5 targets     {res['predict_ns_per_particle_step']:8.2f} ns/particle-step"
+    )
+    print(
+        f"  prediction, 50 targets    "
+        f"{res['predict_ns_per_particle_step_50_targets']:8.2f} ns/particle-step"
+    )
+    print(f"  MPC step, gain (eq. 2.27) {res['mpc_gain_step_us']:8.2f} us")
+    print(f"  MPC step, OSQP box QP     {res['mpc_qp_step_us']:8.2f} us")
+    print(f"  planning cycle, 5 targets {res['cycle_ms_5_targets']:8.2f} ms")
+    print(f"  planning cycle, 50 targets{res['cycle_ms_50_targets']:8.2f} ms")
+    return 0
