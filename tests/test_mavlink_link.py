@@ -411,6 +411,21 @@ async def test_land_is_confirmed_by_the_mode(pair: tuple[TinyAutopilot, MavlinkL
     assert px4_mode_name(pilot.custom_mode) == "AUTO.LAND"
 
 
+@pytest.mark.parametrize(
+    "pair",
+    [{"results": {mavlink2.MAV_CMD_NAV_LAND: mavlink2.MAV_RESULT_UNSUPPORTED}}],
+    indirect=True,
+)
+async def test_land_falls_back_to_the_mode_when_nav_land_is_unsupported(
+    pair: tuple[TinyAutopilot, MavlinkLink],
+) -> None:
+    pilot, link = pair
+    await link.land(timeout_s=1.0)
+    cmd = pilot.of_type("COMMAND_LONG")[-1]
+    assert (cmd.command, cmd.param2, cmd.param3) == (mavlink2.MAV_CMD_DO_SET_MODE, 4, 6)
+    assert px4_mode_name(pilot.custom_mode) == "AUTO.LAND"
+
+
 async def test_udpin_listens_and_replies_to_the_sender() -> None:
     probe = await asyncio.get_running_loop().create_datagram_endpoint(
         asyncio.DatagramProtocol, local_addr=("127.0.0.1", 0)

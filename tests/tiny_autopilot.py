@@ -23,6 +23,7 @@ class TinyAutopilot(asyncio.DatagramProtocol):
     ack_after: int = 0  # ignore this many COMMAND_LONG attempts first
     result: int = mavlink2.MAV_RESULT_ACCEPTED
     in_progress_first: bool = False
+    results: dict[int, int] = field(default_factory=dict)  # per-command MAV_RESULT override
     refuse_text: str | None = None
     custom_mode: int = (4 << 16) | (3 << 24)  # AUTO.LOITER
     armed: bool = False
@@ -52,6 +53,9 @@ class TinyAutopilot(asyncio.DatagramProtocol):
         n = self.attempts.get(msg.command, 0)
         self.attempts[msg.command] = n + 1
         if n < self.ack_after:
+            return
+        if msg.command in self.results:
+            self.send(self.mav.command_ack_encode(msg.command, self.results[msg.command]))
             return
         if self.result != mavlink2.MAV_RESULT_ACCEPTED:
             if self.refuse_text:

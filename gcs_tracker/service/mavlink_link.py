@@ -308,13 +308,14 @@ class MavlinkLink:
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         deadline = self._deadline(timeout_s)
         nan = math.nan
-        try:
-            await self._command(
-                mavlink2.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, nan, nan, nan, nan), deadline, "land"
-            )
-        except LinkError as exc:
-            if "UNSUPPORTED" not in str(exc):
-                raise
+        result = await self._command(
+            mavlink2.MAV_CMD_NAV_LAND,
+            (0.0, 0.0, 0.0, nan, nan, nan, nan),
+            deadline,
+            "land",
+            tolerate=(mavlink2.MAV_RESULT_UNSUPPORTED,),
+        )
+        if result == mavlink2.MAV_RESULT_UNSUPPORTED:  # no NAV_LAND: switch to AUTO.LAND
             await self._set_mode(MODE_LAND, deadline)
         await self._wait_until(
             lambda: self._state.mode == MODE_LAND,
@@ -425,9 +426,18 @@ class MavlinkLink:
         )
 
     async def _command(
-        self, command: int, params: tuple[float, ...], deadline: float, what: str
-    ) -> None:
-        """COMMAND_LONG, re-sent every ``command_attempt_s`` until ACK or deadline."""
+        self,
+        command: int,
+        params: tuple[float, ...],
+        deadline: float,
+        what: str,
+        tolerate: tuple[int, ...] = (),
+    ) -> int:
+        """COMMAND_LONG, re-sent every ``command_attempt_s`` until ACK or deadline.
+
+        Returns the MAV_RESULT: ACCEPTED, or one of ``tolerate``; any other result
+        raises LinkError naming it (and the vehicle's STATUSTEXT, if it just sent one).
+        """
         if self._state.target is None:
             raise LinkError(f"{what}: not connected to an autopilot")
         p = (*params, *(0.0,) * (7 - len(params)))
@@ -460,8 +470,8 @@ class MavlinkLink:
                         fut = loop.create_future()
                         self._pending[command] = fut
                         continue
-                    if ack.result == mavlink2.MAV_RESULT_ACCEPTED:
-                        return
+                    if ack.result == mavlink2.MAV_RESULT_ACCEPTED or ack.result in tolerate:
+                        return int(ack.result)
                     self._count(commands_failed=1)
                     raise LinkError(f"{what}: refused, {self._refusal(ack.result)}")
             finally:

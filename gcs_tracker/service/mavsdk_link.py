@@ -32,6 +32,11 @@ from dataclasses import dataclass, replace
 from types import TracebackType
 from typing import Any, Self, TypeVar
 
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import ConfigError, InputError, LinkError
 from gcs_tracker.service.ports import (
@@ -128,11 +133,6 @@ class MavsdkLink:
     # ------------------------------------------------------------------ lifecycle
 
     async def connect(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
-        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-        from mavsdk.asyncio.plugins.action import ActionAsync
-        from mavsdk.asyncio.plugins.offboard import OffboardAsync
-        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-
         if self._closed:
             raise LinkError("connect: the link is closed")
         if self._mavsdk is None:
@@ -247,8 +247,6 @@ class MavsdkLink:
         await self._wait_mode(MODE_OFFBOARD, deadline)
 
     async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
-        from mavsdk.asyncio.plugins.offboard import Attitude
-
         if not all(math.isfinite(v) for v in (roll_rad, pitch_rad, thrust01)) or not (
             abs(roll_rad) < 0.5 * math.pi and abs(pitch_rad) < 0.5 * math.pi and 0 <= thrust01 <= 1
         ):
@@ -286,8 +284,6 @@ class MavsdkLink:
         return plugin
 
     async def _call(self, what: str, fn: Callable[[], Awaitable[T]], timeout_s: float) -> T:
-        from mavsdk.asyncio import MavsdkError
-
         self._count(commands_sent=int(what != "send_attitude"))
         try:
             async with asyncio.timeout(max(timeout_s, 0.0)):
@@ -323,13 +319,16 @@ class MavsdkLink:
     async def _consume(
         self, subscribe: Callable[[], AsyncIterator[Any]], on: Callable[[Any], None]
     ) -> None:
-        async for item in subscribe():
-            try:
-                on(item)
-            except (InputError, ValueError, TypeError, AttributeError) as exc:
-                self._count(bad_packets=1)
-                log.debug("MAVSDK update skipped: %s", exc)
-            self._wake()
+        try:
+            async for item in subscribe():
+                try:
+                    on(item)
+                except (InputError, ValueError, TypeError, AttributeError) as exc:
+                    self._count(bad_packets=1)
+                    log.debug("MAVSDK update skipped: %s", exc)
+                self._wake()
+        except MavsdkError as exc:  # a subscription died: say so, the others go on
+            log.error("MAVSDK subscription %s ended: %s", getattr(subscribe, "__name__", "?"), exc)
 
     def _on_attitude(self, e: Any) -> None:
         vals = (math.radians(e.roll_deg), math.radians(e.pitch_deg), math.radians(e.yaw_deg))
