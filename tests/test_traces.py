@@ -19,8 +19,11 @@ from gcs_tracker.sim.traces import (
     CATALOGUE,
     TRACES_ENV,
     CatalogueEntry,
+    RawTrack,
     Trace,
+    apply_windows,
     load_entry,
+    make_traces,
     read_raw,
     read_traces,
     traces_dir,
@@ -50,17 +53,39 @@ def shared_dir() -> Path:
 
 
 @pytest.fixture(scope="module")
-def loaded(shared_dir: Path) -> dict[str, list[Trace]]:
-    return {e.path: load_entry(e, root=shared_dir) for e in CATALOGUE}
+def raw_tracks(shared_dir: Path) -> dict[str, list[RawTrack]]:
+    """Each shared file read once (FIT decoding is the slow part of this module)."""
+    return {e.path: read_raw(shared_dir / e.path) for e in CATALOGUE}
+
+
+@pytest.fixture(scope="module")
+def loaded(raw_tracks: dict[str, list[RawTrack]]) -> dict[str, list[Trace]]:
+    """What load_entry gives, built from the cached raw tracks."""
+    return {
+        e.path: apply_windows(make_traces(raw_tracks[e.path], e.kind), e.windows_s, e.path)
+        for e in CATALOGUE
+    }
+
+
+def test_load_entry_equals_read_clean_window(
+    shared_dir: Path, loaded: dict[str, list[Trace]]
+) -> None:
+    entry = next(e for e in CATALOGUE if e.path == "gpsbabel/mtk_logger_m241.gpx")
+    direct = load_entry(entry, root=shared_dir)
+    assert [tr.source for tr in direct] == [tr.source for tr in loaded[entry.path]]
+    for a, b in zip(direct, loaded[entry.path], strict=True):
+        assert np.array_equal(a.pos_m, b.pos_m)
 
 
 # ------------------------------------------------------------------ shared real traces
 
 
 @pytest.mark.parametrize("entry", CATALOGUE, ids=lambda e: e.path.split("/")[-1])
-def test_reader_reproduces_manifest_speeds(shared_dir: Path, entry: CatalogueEntry) -> None:
+def test_reader_reproduces_manifest_speeds(
+    raw_tracks: dict[str, list[RawTrack]], entry: CatalogueEntry
+) -> None:
     """Raw fixes, consecutive haversine speeds: the MANIFEST's median and p95."""
-    raws = read_raw(shared_dir / entry.path)
+    raws = raw_tracks[entry.path]
     speeds = np.concatenate([haversine_speeds(r.t_s, r.lat_deg, r.lon_deg) for r in raws])
     assert np.median(speeds) == pytest.approx(entry.median_speed_m_s, rel=0.05)
     assert np.percentile(speeds, 95) == pytest.approx(entry.p95_speed_m_s, rel=0.05)
@@ -106,8 +131,10 @@ def test_walk_glitch_removed(loaded: dict[str, list[Trace]]) -> None:
     assert tr.speed_m_s[near].max() < tc.SPEED_LIMIT_M_S["walk"]
 
 
-def test_bike_repeated_fix_spikes_removed(shared_dir: Path, loaded: dict[str, list[Trace]]) -> None:
-    (raw,) = read_raw(shared_dir / "tormoder-fit/garmin.fit")
+def test_bike_repeated_fix_spikes_removed(
+    raw_tracks: dict[str, list[RawTrack]], loaded: dict[str, list[Trace]]
+) -> None:
+    (raw,) = raw_tracks["tormoder-fit/garmin.fit"]
     assert haversine_speeds(raw.t_s, raw.lat_deg, raw.lon_deg).max() > 20.0
     (tr,) = loaded["tormoder-fit/garmin.fit"]
     assert tr.report is not None and tr.report.n_repeated > 0

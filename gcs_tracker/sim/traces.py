@@ -437,21 +437,31 @@ def traces_dir() -> Path:
     return path
 
 
-def load_entry(entry: CatalogueEntry, dt_s: float = 1.0, root: Path | None = None) -> list[Trace]:
-    """Read one catalogue file and apply its good windows (several Traces possible)."""
-    base = traces_dir() if root is None else root
-    traces = read_traces(base / entry.path, entry.kind, dt_s=dt_s)
-    if entry.windows_s is None:
-        return traces
+def apply_windows(
+    traces: Sequence[Trace], windows_s: tuple[tuple[float, float], ...] | None, name: str = ""
+) -> list[Trace]:
+    """Cut traces to good windows (seconds from the file's first fix); None keeps all.
+
+    A window overlapping several clean segments gives one Trace per overlap of at least
+    30 s."""
+    if windows_s is None:
+        return list(traces)
     out = []
-    for t0, t1 in entry.windows_s:
+    for t0, t1 in windows_s:
         for tr in traces:
             lo, hi = max(t0, tr.t_s[0]), min(t1, tr.t_s[-1])
             if hi - lo >= 30.0:
                 out.append(tr.window(lo, hi))
     if not out:
-        raise TraceError(f"{entry.path}: no good window survives cleaning")
+        raise TraceError(f"{name}: no good window survives cleaning")
     return out
+
+
+def load_entry(entry: CatalogueEntry, dt_s: float = 1.0, root: Path | None = None) -> list[Trace]:
+    """Read one catalogue file and apply its good windows (several Traces possible)."""
+    base = traces_dir() if root is None else root
+    traces = read_traces(base / entry.path, entry.kind, dt_s=dt_s)
+    return apply_windows(traces, entry.windows_s, entry.path)
 
 
 def load_catalogue(
