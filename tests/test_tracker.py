@@ -155,18 +155,22 @@ def test_converges_over_the_group_on_the_linear_model(gimbaled: bool, mode: str)
     assert 0 <= last.band < p.altitude.n_bands
 
 
-def test_tracks_the_group_on_the_nonlinear_hexcopter() -> None:
-    for gimbaled in (True, False):
-        p = _params(gimbaled)
-        tracker = Tracker(p, np.random.default_rng(2))
-        plant = HexPlant((30.0, -30.0, 20.0))
-        targets = _group(speed=5.0, cog_deg=45.0)
-        outs = _run(tracker, plant, targets, 50.0)
-        t_end = 50.0 - DT
-        centre = np.mean([tg.pos(t_end) for tg in targets], axis=0)
-        obs = plant.observe(t_end)
-        assert np.linalg.norm(obs.pos_m[:2] - centre) < 4.0, gimbaled
-        assert abs(obs.pos_m[2] - outs[-1].z_plan_m) < 2.0, gimbaled
+@pytest.mark.parametrize(("gimbaled", "mode"), [(True, "gain"), (False, "gain"), (False, "qp")])
+def test_tracks_the_group_on_the_nonlinear_hexcopter(gimbaled: bool, mode: str) -> None:
+    p = _params(gimbaled, mode)
+    tracker = Tracker(p, np.random.default_rng(2))
+    plant = HexPlant((30.0, -30.0, 20.0))
+    targets = _group(speed=5.0, cog_deg=45.0)
+    outs = _run(tracker, plant, targets, 40.0)
+    t_end = 40.0 - DT
+    centre = np.mean([tg.pos(t_end) for tg in targets], axis=0)
+    obs = plant.observe(t_end)
+    assert np.linalg.norm(obs.pos_m[:2] - centre) < 4.0
+    assert abs(obs.pos_m[2] - outs[-1].z_plan_m) < 2.0
+    # the group is followed, not just reached: the whole last 10 s stay close
+    for o in outs[-100:]:
+        c = np.mean([tg.pos(o.t_s) for tg in targets], axis=0)
+        assert np.linalg.norm(o.x_k[3:5] - c) < 5.0
 
 
 def test_hovers_in_place_without_targets() -> None:
