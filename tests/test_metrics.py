@@ -1,6 +1,4 @@
-"""The paper's metrics against hand-computed cases; footprint tests against geometry.
-
-The footprint tests need ``gcs_tracker.core.camera`` and skip until it exists."""
+"""The paper's metrics against hand-computed cases; footprint tests against geometry."""
 
 from __future__ import annotations
 
@@ -161,7 +159,6 @@ def test_bad_inputs_raise_input_error() -> None:
 def _one_sample(
     points: list[tuple[float, float]], alt_m: float, roll: float, pitch: float, camera: CameraParams
 ) -> np.ndarray:
-    pytest.importorskip("gcs_tracker.core.camera")
     tp = np.asarray(points, dtype=float)[:, None, :]  # (T, 1, 2)
     return in_frame_mask(tp, [[0.0, 0.0, alt_m]], [roll], [pitch], camera)[0]
 
@@ -192,7 +189,6 @@ def test_fixed_camera_roll_looks_west_pitch_up_looks_north() -> None:
 
 
 def test_compute_metrics_end_to_end() -> None:
-    pytest.importorskip("gcs_tracker.core.camera")
     n = 11
     t = np.arange(n, dtype=float)
     vehicle = np.stack([np.zeros(n), np.zeros(n), np.full(n, 50.0)], -1)

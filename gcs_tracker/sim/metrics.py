@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from gcs_tracker.core.camera import image_coords, in_frame
 from gcs_tracker.core.params import CameraParams
 from gcs_tracker.errors import InputError
 from gcs_tracker.frames import mavlink_to_paper_attitude_array
@@ -148,9 +149,6 @@ def in_frame_mask(
     ):
         if not np.all(np.isfinite(arr)):
             raise InputError(f"{name} holds non-finite values")
-    # imported here so the rest of this module works without the camera model
-    from gcs_tracker.core.camera import image_coords, in_frame
-
     phi, theta, _ = mavlink_to_paper_attitude_array(roll, pitch, np.full_like(roll, HOVER_THRUST01))
     points = np.swapaxes(tp, -3, -2)  # (..., n, T, 2): one set of T points per sample
     coords = image_coords(points, vp, phi, theta, camera)
