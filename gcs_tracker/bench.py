@@ -12,10 +12,9 @@ Measures, on one core (BLAS limited to one thread, see below):
 
 Every figure is the median of repeated runs. ``--json`` prints one JSON object.
 
-BLAS threads: ``OPENBLAS_NUM_THREADS`` (and friends) default to 1 here, set before numpy
-is first imported; ``gcs-tracker bench`` imports this module before numpy, so the figures
-are single-threaded unless the caller's environment says otherwise (``blas_threads`` in
-the output reports what was in effect).
+BLAS threads: the measurements run inside ``threadpoolctl.threadpool_limits(1)``, and
+``OPENBLAS_NUM_THREADS`` (and friends) default to 1 before numpy is first imported;
+``blas_threads`` in the output reports the limit in effect.
 """
 
 from __future__ import annotations
@@ -33,6 +32,7 @@ from collections.abc import Callable  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 
 import numpy as np  # noqa: E402
+from threadpoolctl import threadpool_info, threadpool_limits  # noqa: E402
 
 from gcs_tracker.core.mpc import MpcTables, QpMpc, build_mpc, mpc_gain_step  # noqa: E402
 from gcs_tracker.core.params import TrackerParams  # noqa: E402
@@ -55,7 +55,7 @@ class Repeats:
 
 
 FULL = Repeats(predict=31, mpc_calls=2000, qp_calls=200, runs=15)
-QUICK = Repeats(predict=3, mpc_calls=50, qp_calls=20, runs=3)
+QUICK = Repeats(predict=2, mpc_calls=20, qp_calls=5, runs=2)
 
 
 def _median_s(fn: Callable[[], object], runs: int, calls: int = 1) -> float:
@@ -112,9 +112,10 @@ def _bench_predict(n_targets: int, params: TrackerParams, reps: Repeats) -> floa
     return seconds / (n_targets * N_PARTICLES * h.n_points) * 1e9
 
 
-def _mpc_case(params: TrackerParams) -> tuple[MpcTables, np.ndarray, np.ndarray, float]:
-    """MPC tables and a representative state and reference (hover at 100 m, 20 m off)."""
-    tables = build_mpc(params)
+def _mpc_case(
+    params: TrackerParams, tables: MpcTables
+) -> tuple[MpcTables, np.ndarray, np.ndarray, float]:
+    """A representative state and reference (hover at 100 m, 20 m off the plan)."""
     rng = np.random.default_rng(SEED)
     inputs = synthetic_inputs(5, rng, t_now_s=0.0)
     particles = predict_particles(inputs, 0.0, params.horizon, 200, rng)
@@ -125,8 +126,8 @@ def _mpc_case(params: TrackerParams) -> tuple[MpcTables, np.ndarray, np.ndarray,
     return tables, x_k, y_ref, 100.0
 
 
-def _bench_mpc(params: TrackerParams, reps: Repeats) -> tuple[float, float]:
-    tables, x_k, y_ref, z = _mpc_case(params)
+def _bench_mpc(params: TrackerParams, tables: MpcTables, reps: Repeats) -> tuple[float, float]:
+    tables, x_k, y_ref, z = _mpc_case(params, tables)
 
     def gain() -> object:
         return mpc_gain_step(tables, x_k, y_ref, z)
@@ -146,8 +147,7 @@ def _bench_mpc(params: TrackerParams, reps: Repeats) -> tuple[float, float]:
     return gain_us, qp_us
 
 
-def _bench_cycle(n_targets: int, params: TrackerParams, reps: Repeats) -> float:
-    tables = build_mpc(params)
+def _bench_cycle(n_targets: int, params: TrackerParams, tables: MpcTables, reps: Repeats) -> float:
     rng = np.random.default_rng(SEED)
     inputs = synthetic_inputs(n_targets, rng, t_now_s=1000.0)
     active = np.ones(n_targets, bool)
@@ -167,19 +167,27 @@ def run_benchmarks(quick: bool = False) -> dict[str, float | int | str]:
     """All figures, as one flat dictionary (the ``--json`` object)."""
     reps = QUICK if quick else FULL
     params = TrackerParams()
-    gain_us, qp_us = _bench_mpc(params, reps)
-    return {
-        "predict_ns_per_particle_step": _bench_predict(5, params, reps),
-        "predict_ns_per_particle_step_50_targets": _bench_predict(50, params, reps),
-        "mpc_gain_step_us": gain_us,
-        "mpc_qp_step_us": qp_us,
-        "cycle_ms_5_targets": _bench_cycle(5, params, reps),
-        "cycle_ms_50_targets": _bench_cycle(50, params, reps),
-        "particles_per_target": N_PARTICLES,
-        "horizon_points": params.horizon.n_points,
-        "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS", "unset"),
-        "quick": int(quick),
-    }
+    with threadpool_limits(limits=1, user_api="blas"):
+        blas = sorted(
+            {str(i.get("num_threads")) for i in threadpool_info() if i.get("user_api") == "blas"}
+        )
+        tables = build_mpc(params)
+        gain_us, qp_us = _bench_mpc(params, tables, reps)
+        res: dict[str, float | int | str] = {
+            "predict_ns_per_particle_step": _bench_predict(5, params, reps),
+            "predict_ns_per_particle_step_50_targets": _bench_predict(50, params, reps),
+            "mpc_gain_step_us": gain_us,
+            "mpc_qp_step_us": qp_us,
+            "cycle_ms_5_targets": _bench_cycle(5, params, tables, reps),
+            "cycle_ms_50_targets": _bench_cycle(50, params, tables, reps),
+        }
+    res.update(
+        particles_per_target=N_PARTICLES,
+        horizon_points=params.horizon.n_points,
+        blas_threads=",".join(blas) or "no BLAS found",
+        quick=int(quick),
+    )
+    return res
 
 
 def main(argv: list[str]) -> int:

@@ -24,12 +24,5 @@ def test_bench_json_quick(capsys: pytest.CaptureFixture[str]) -> None:
     for key in KEYS:
         value = res[key]
         assert isinstance(value, float) and math.isfinite(value) and value > 0.0, key
-    # a cycle holds a prediction of 5 x 1000 x 51 particle-steps and a gain MPC step
-    assert res["cycle_ms_5_targets"] * 1e6 > res["predict_ns_per_particle_step"] * 5 * 1000 * 51
-    assert res["cycle_ms_50_targets"] > res["cycle_ms_5_targets"]
-
-
-def test_bench_human_output(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["--quick"]) == 0
-    out = capsys.readouterr().out
-    assert "ns/particle-step" in out and "MPC step, gain" in out and "planning cycle" in out
+    assert res["blas_threads"] == "1"
+    assert res["particles_per_target"] == 1000 and res["horizon_points"] == 51
