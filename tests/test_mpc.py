@@ -307,3 +307,43 @@ def test_nonlinear_hexcopter_hovers_and_steps(
     if z0 == target[2]:  # the 1/cos feed-forward keeps the altitude during the manoeuvre
         assert np.max(np.abs(err[:, 2])) < 1.5
     assert np.max(traj[:, 3]) <= VEH.tilt_max_rad + 1e-6
+
+
+def _cost(t: MpcTables, b: int, x: np.ndarray, y: np.ndarray, u_seq: np.ndarray) -> float:
+    """eq. 2.22 evaluated directly."""
+    e = t.kca[b] @ x + t.kcab[b] @ u_seq - y
+    return float(e @ (t.q_diag * e) + u_seq @ (t.r_diag * u_seq))
+
+
+@cache
+def _shared_qp() -> QpMpc:
+    return QpMpc(_tables(True), _params(True), eps=1e-8)
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), scale=st.floats(1.0, 300.0))
+def test_qp_is_feasible_and_no_worse_than_a_feasible_sequence(seed: int, scale: float) -> None:
+    t = _tables(True)
+    qp = _shared_qp()  # one solver across examples: warm starts from unrelated problems too
+    rng = np.random.default_rng(seed)
+    x = rng.normal(scale=[0.2, 0.2, 0.2, 20, 20, 5, 3, 3, 1, 0.3, 0.3])
+    x[Z] += 60.0
+    y = _ref(t, *rng.normal(scale=scale, size=2), 60.0 + rng.normal(scale=scale / 3))
+    qp.solve(x, y, x[Z])
+    assert qp._last_u is not None
+    seq = qp._last_u.reshape(-1, 3)
+    tol = 1e-5
+    assert np.all(np.abs(seq[:, :2]) <= VEH.rate_max_rad_s + tol)
+    assert np.all((seq[:, 2] >= VEH.thrust_min - tol) & (seq[:, 2] <= VEH.thrust_max + tol))
+    for col, state in ((0, PHI_C), (1, THETA_C)):
+        ang = x[state] + np.cumsum(seq[:, col]) * t.dt_s
+        assert np.all(np.abs(ang) <= VEH.tilt_max_rad + tol)
+    b = int(np.clip(np.searchsorted(t.edges, x[Z], side="right") - 1, 0, t.n_bands - 1))
+    hold = np.zeros(t.n_steps * 3)  # hold the commanded angles, hover thrust: feasible
+    assert _cost(t, b, x, y, qp._last_u) <= _cost(t, b, x, y, hold) * (1 + 1e-6)
+    # ... and no better than the unconstrained optimum (a check on the cost itself)
+    sq, sr = np.sqrt(t.q_diag), np.sqrt(t.r_diag)
+    lhs = np.vstack([sq[:, None] * t.kcab[b], np.diag(sr)])
+    rhs = np.concatenate([sq * (y - t.kca[b] @ x), np.zeros(len(sr))])
+    u_free = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+    assert _cost(t, b, x, y, qp._last_u) >= _cost(t, b, x, y, u_free) * (1 - 1e-6)

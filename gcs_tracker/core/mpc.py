@@ -468,8 +468,6 @@ class QpMpc:
 
 
 __all__ = [
-    "PHI_C",
-    "THETA_C",
     "AttitudeCommand",
     "MpcTables",
     "QpMpc",
