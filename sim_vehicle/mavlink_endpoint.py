@@ -37,6 +37,7 @@ from sim_vehicle.truth_log import TruthLog
 _log = logging.getLogger(__name__)
 
 _MAX_LAG_WALL_S = 0.5
+_MIN_SLEEP_S = 0.001
 
 
 class _DatagramWriter:
@@ -237,6 +238,8 @@ class SimVehicleEndpoint:
                 if delay < -_MAX_LAG_WALL_S:
                     wall0 -= delay
                     self._count("clock_resyncs")
-                await asyncio.sleep(max(delay, 0.0))
+                # The loop's timers have ~1 ms resolution: sleep only when that far
+                # ahead, else just yield to the socket callbacks and keep stepping.
+                await asyncio.sleep(delay if delay > _MIN_SLEEP_S else 0.0)
         finally:
             self.close()

@@ -86,15 +86,16 @@ def test_mavsdk_telemetry_arm_takeoff_offboard_attitude_land(mavsdk_system) -> N
     roll_deg = 10.0
     thrust = 0.5 / math.cos(math.radians(roll_deg))
     offboard.set_attitude(Attitude(roll_deg, 0.0, 0.0, thrust))  # MAVSDK streams it at 20 Hz
+    east0 = float(ep.ap.state.pos_ned_m[0, 1])
     offboard.start()
     assert offboard.is_active()
     _until(lambda: telemetry.flight_mode() == FlightMode.OFFBOARD, 2.0, "OFFBOARD")
-    east0 = ep.ap.state.pos_ned_m[0, 1]
     _until(lambda: telemetry.velocity_ned().east_m_s > 1.0, 5.0, "eastward speed")
     att = telemetry.attitude_euler()
     assert att.roll_deg == pytest.approx(roll_deg, abs=0.5)
-    vel = telemetry.velocity_ned()
-    assert abs(vel.north_m_s) < 0.05 and ep.ap.state.pos_ned_m[0, 1] > east0
+    assert abs(telemetry.velocity_ned().north_m_s) < 0.05
+    _until(lambda: ep.ap.state.pos_ned_m[0, 1] > east0 + 1.0, 5.0, "moving east")
+    assert abs(float(ep.ap.state.pos_ned_m[0, 0])) < 0.05
     offboard.stop()
     _until(lambda: telemetry.flight_mode() == FlightMode.HOLD, 2.0, "Hold after offboard stop")
 
