@@ -343,6 +343,21 @@ async def test_denied_command_raises_with_the_reason(
     assert link.counters().commands_failed == 1
 
 
+@pytest.mark.parametrize("pair", [{"ack_after": 1}], indirect=True)
+async def test_close_lets_a_command_in_flight_finish(
+    pair: tuple[TinyAutopilot, MavlinkLink],
+) -> None:
+    pilot, link = pair
+    arm = asyncio.ensure_future(link.arm(timeout_s=2.0))
+    await _until(lambda: pilot.of_type("COMMAND_LONG"))  # first attempt out, unanswered
+    await link.close()  # waits for the retry and its ACK
+    assert pilot.armed and len(pilot.of_type("COMMAND_LONG")) == 2
+    try:  # the ACK arrived; whether the armed HEARTBEAT beat the close is a race
+        await arm
+    except LinkError as exc:
+        assert "closed" in str(exc)
+
+
 @pytest.mark.parametrize("pair", [{"ack_after": 1000}], indirect=True)
 async def test_unanswered_command_times_out(pair: tuple[TinyAutopilot, MavlinkLink]) -> None:
     pilot, link = pair

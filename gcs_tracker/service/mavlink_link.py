@@ -185,9 +185,19 @@ class MavlinkLink:
         log.info("autopilot %s found at %s", self._state.target, self.address)
 
     async def close(self) -> None:
-        """Stop the tasks, fail pending commands, close the socket. Idempotent."""
+        """Stop the tasks, fail pending commands, close the socket. Idempotent.
+
+        A command exchange in progress (COMMAND_LONG sent, no ACK yet) is given up to two
+        attempt periods to finish first, so that closing does not leave the vehicle
+        mid-command.
+        """
         if self._closed:
             return
+        if self._command_lock.locked():
+            grace_s = self.config.wall_s(2.0 * self.config.command_attempt_s)
+            with contextlib.suppress(TimeoutError):
+                async with asyncio.timeout(grace_s), self._command_lock:
+                    pass
         self._closed = True
         for task in self._tasks:
             task.cancel()
