@@ -42,12 +42,13 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from gcs_tracker import frames
 from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
+from gcs_tracker.core.tracker import VehicleObservation
 from gcs_tracker.errors import BrokerError, InputError, LinkError
 from gcs_tracker.service.fix_gate import EventKind, FixGate, TargetEvent
 from gcs_tracker.service.fix_schema import TargetFix
@@ -59,9 +60,6 @@ from gcs_tracker.service.ports import (
     VehicleLink,
     VehicleTelemetry,
 )
-
-if TYPE_CHECKING:
-    from gcs_tracker.core.tracker import VehicleObservation
 
 log = logging.getLogger(__name__)
 
@@ -161,6 +159,8 @@ class ServiceCounters:
     setpoint_errors: int = 0
     fresh_setpoints: int = 0
     telemetry_msgs: int = 0
+    tracker_refusals: int = 0
+    step_wall_s: deque[float] = field(default_factory=lambda: deque(maxlen=10_000))
 
 
 @dataclass
@@ -225,6 +225,7 @@ class TrackerService:
         self._new_fix = asyncio.Event()
         self._new_command = asyncio.Event()
         self._command: tuple[float, float, float] = frames.paper_to_mavlink_attitude(0.0, 0.0, 0.0)
+        self._pending: list[tuple[str, str, tuple[Any, ...]]] = []  # tracker ops, in order
         self.setpoint_lateness_s: deque[float] = deque(maxlen=100_000)  # grid sends (jitter)
         self.fix_to_setpoint_s: deque[float] = deque(maxlen=100_000)  # latency, wall seconds
         self._fix_rx_wall: float | None = None
@@ -296,9 +297,10 @@ class TrackerService:
         if self.origin is None:
             raise InputError("no geodetic origin yet (waiting for the vehicle's home)")
         pos = geodetic_to_enu(self.origin, fix.lat_deg, fix.lon_deg)[:2]
-        self.tracker.add_fix(
-            fix.target_id, fix.t_s, pos, speed_m_s=fix.speed_m_s, cog_rad=fix.course_rad
-        )
+        # applied by the control worker just before its next step (the tracker is only
+        # ever touched by that one thread, so the event loop never waits for numerics)
+        args = (fix.t_s, pos, fix.speed_m_s, fix.course_rad)
+        self._pending.append(("add_fix", fix.target_id, args))
         tid = fix.target_id
         if self.targets.state.get(tid) != "rejected":
             self.targets.state[tid] = "active"
@@ -312,12 +314,12 @@ class TrackerService:
         tid = event.target_id
         silent_s = event.t_s - event.last_fix_t_s
         if event.kind is EventKind.STALE:
-            self.tracker.mark_stale(tid)
+            self._pending.append(("mark_stale", tid, ()))
             self.targets.state[tid] = "stale"
             self.targets.reasons[tid] = f"no fix for {silent_s:.1f} s"
             log.warning("target %s stale: no fix for %.1f s", tid, silent_s)
         elif event.kind is EventKind.DROPPED:
-            self.tracker.drop(tid)
+            self._pending.append(("drop", tid, ()))
             self.targets.state[tid] = "dropped"
             self.targets.reasons[tid] = f"no fix for {silent_s:.1f} s"
             log.warning("target %s dropped from the framing: no fix for %.1f s", tid, silent_s)
@@ -368,8 +370,6 @@ class TrackerService:
 
     def observation(self, telem: VehicleTelemetry, t_s: float) -> VehicleObservation:
         """Telemetry (MAVLink: NED, aerospace) -> the core's observation (ENU, paper frame)."""
-        from gcs_tracker.core.tracker import VehicleObservation
-
         if self.origin is None:
             raise InputError("no geodetic origin yet")
         if math.isfinite(telem.lat_deg) and math.isfinite(telem.lon_deg):
@@ -417,17 +417,34 @@ class TrackerService:
                 now = loop.time()
                 next_t += period * (math.floor((now - next_t) / period) + 1)  # skip missed
             last_step = now
-            self._step_once()
+            await self._step()
 
-    def _step_once(self) -> None:
-        """One Tracker.step from the latest telemetry; the command to the setpoint sender."""
-        if not self.tracking or self.telemetry is None or self.origin is None:
+    async def _step(self) -> None:
+        """Queued fixes/staleness into the tracker, then one Tracker.step, in a worker thread.
+
+        The numerics (tens of ms with many particles) never block the event loop, so the
+        setpoint stream and the telemetry keep their timing.
+        """
+        obs = None
+        if self.tracking and self.telemetry is not None and self.origin is not None:
+            try:
+                obs = self.observation(self.telemetry, self.clock.now_s())
+            except InputError as exc:
+                self.counters.step_errors += 1
+                log.warning("no observation for the step: %s", exc)
+        if obs is None and not self._pending:
             return
-        try:
-            out = self.tracker.step(self.observation(self.telemetry, self.clock.now_s()))
-        except InputError as exc:
+        ops, self._pending = self._pending, []
+        t0 = time.perf_counter()
+        out, refusals, error = await asyncio.to_thread(self._apply_and_step, ops, obs)
+        self.counters.step_wall_s.append(time.perf_counter() - t0)
+        for text in refusals:
+            self.counters.tracker_refusals += 1
+            log.warning("refused by the tracker: %s", text)
+        if error is not None:
             self.counters.step_errors += 1
-            log.warning("tracker step failed: %s", exc)
+            log.warning("tracker step failed: %s", error)
+        if out is None:
             return
         self.counters.steps += 1
         self.last_output = out
@@ -438,6 +455,29 @@ class TrackerService:
         for decision in getattr(out, "rejections", ()) or ():
             self._note_rejection(decision)
         self._new_command.set()
+
+    def _apply_and_step(
+        self, ops: list[tuple[str, str, tuple[Any, ...]]], obs: VehicleObservation | None
+    ) -> tuple[Any, list[str], InputError | None]:
+        """Worker thread: apply the queued operations, then step (if ``obs``)."""
+        refusals = []
+        for op, tid, args in ops:
+            try:
+                if op == "add_fix":
+                    t_s, pos, speed, course = args
+                    self.tracker.add_fix(tid, t_s, pos, speed_m_s=speed, cog_rad=course)
+                elif op == "mark_stale":
+                    self.tracker.mark_stale(tid)
+                else:
+                    self.tracker.drop(tid)
+            except InputError as exc:
+                refusals.append(f"{op} {tid}: {exc}")
+        if obs is None:
+            return None, refusals, None
+        try:
+            return self.tracker.step(obs), refusals, None
+        except InputError as exc:
+            return None, refusals, exc
 
     def _note_rejection(self, decision: Any) -> None:
         tid = getattr(decision, "target_id", None)
@@ -529,6 +569,9 @@ class TrackerService:
             "service": {
                 "steps": c.steps,
                 "step_errors": c.step_errors,
+                "tracker_refusals": c.tracker_refusals,
+                "step_ms_p50": _percentile_ms(c.step_wall_s, 50),
+                "step_ms_max": _percentile_ms(c.step_wall_s, 100),
                 "setpoints_sent": c.setpoints_sent,
                 "telemetry_msgs": c.telemetry_msgs,
             },
@@ -561,3 +604,8 @@ def _finite_or_none(value: Any) -> float | None:
         return None
     v = float(value)
     return v if math.isfinite(v) else None
+
+
+def _percentile_ms(values: deque[float], q: float) -> float:
+    """A percentile of wall durations in ms (0.0 when there are none)."""
+    return float(np.percentile(np.asarray(values), q) * 1e3) if values else 0.0

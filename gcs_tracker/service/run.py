@@ -188,6 +188,9 @@ def main(argv: list[str]) -> int:
         level=getattr(logging, settings.log_level),
         format="%(asctime)s tracker %(levelname)s %(name)s: %(message)s",
     )
+    # the control step runs in a worker thread; a short GIL switch interval keeps the
+    # event loop (setpoint stream, telemetry) from waiting up to 5 ms for it
+    sys.setswitchinterval(0.0005)
     anchor_s = time.time() if args.clock_anchor is None else float(args.clock_anchor)
     if args.clock_anchor is None and args.speed != 1.0:
         log.warning("--speed without --clock-anchor: fix times will not match this clock")
