@@ -254,9 +254,28 @@ def test_rejects_the_diverging_rogue_once() -> None:
     assert [r.target_id for r in rejections] == ["t4"]
     r = rejections[0]
     assert "t4" in r.reason and r.candidate_ids[r.decision.target_index] == "t4"
+    # the plan kept everyone inside the frame while it climbed: distance and course decide
+    j = r.decision.target_index
+    assert r.decision.distance[j] == r.decision.distance.max() > 150.0
+    assert math.degrees(r.decision.course[j]) == pytest.approx(180.0, abs=1.0)
     last = outs[-1]
     assert last.active_ids == ("t0", "t1", "t2", "t3")
     assert [x.target_id for x in last.rejected] == ["t4"]
     # after the rejection the vehicle descends towards the plan for the four
     assert last.z_plan_m < 0.9 * p.altitude.z_max_m
     assert abs(plant.x[Z] - last.z_plan_m) < 3.0
+
+
+def test_edge_counts_come_from_the_camera_at_the_current_pose() -> None:
+    tracker = Tracker(_params(), np.random.default_rng(7))
+    # 20 m up over the origin a 70 deg camera sees +-14 m: a target 12.9 m east is at the
+    # edge (0.92 of the half-frame), one 40 m north is out, one 3 m west is well inside
+    for tid, pos in (("edge", (12.9, 0.0)), ("out", (0.0, 40.0)), ("in", (-3.0, 0.0))):
+        tracker.add_fix(tid, 0.0, pos, 0.0, 0.0)
+    obs = VehicleObservation(0.0, np.array([0.0, 0.0, 20.0]), np.zeros(3), 0.0, 0.0)
+    tracker.step(obs)
+    tracker.step(VehicleObservation(0.1, obs.pos_m, obs.vel_m_s, 0.0, 0.0))
+    assert tracker.edge_counts == {"edge": 2, "out": 2, "in": 0}
+    tracker.mark_stale("out")  # stale targets are not counted
+    tracker.step(VehicleObservation(0.2, obs.pos_m, obs.vel_m_s, 0.0, 0.0))
+    assert tracker.edge_counts == {"edge": 3, "out": 2, "in": 0}

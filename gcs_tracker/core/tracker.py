@@ -11,7 +11,8 @@ One :meth:`Tracker.step` per control period ``horizon.dt_s``:
 3. the MPC (eq. 2.27 gain, or the box-constrained QP, by ``params.mpc_mode``) and
    :func:`gcs_tracker.core.mpc.apply_limits`;
 4. rejection (section 2.5) with the edge flags from the camera model applied to the
-   targets' latest positions at the current vehicle pose;
+   targets' latest positions at the current vehicle pose (a target counts once per step
+   while it is beyond ``edge_fraction`` of the half-frame, outside the frame included);
 5. the predicted in-frame share: the fraction of the active targets' particles, over
    the horizon, inside a level camera frame at the planned centre and altitude.
 
@@ -229,6 +230,11 @@ class Tracker:
         """A copy of the current estimates by id."""
         return dict(self._estimates)
 
+    @property
+    def edge_counts(self) -> dict[str, int]:
+        """Steps each tracked target has spent at (or beyond) the frame edge (section 2.5)."""
+        return dict(self._edge_counts)
+
     def active_ids(self) -> tuple[str, ...]:
         """Tracked, not stale, not rejected, sorted."""
         return tuple(
@@ -348,7 +354,10 @@ class Tracker:
         coords = image_coords(
             pos, np.asarray(obs.pos_m, dtype=np.float64), obs.phi_rad, obs.theta_rad, p.camera
         )
-        edge = np.asarray(at_edge(coords, p.rejection.edge_fraction), dtype=bool)
+        # at the edge, or already beyond it: both count as "at the edge" (section 2.5)
+        edge = np.asarray(at_edge(coords, p.rejection.edge_fraction), dtype=bool) | ~np.asarray(
+            in_frame(coords), dtype=bool
+        )
         state = RejectionState(
             self._near_ceiling_s,
             np.array([self._edge_counts[i] for i in cand], dtype=np.int64),
