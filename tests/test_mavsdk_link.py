@@ -140,3 +140,15 @@ async def test_handshake_and_frames_against_sim_vehicle() -> None:
         async with link:
             await fly_handshake_east_north(link)
             assert link.counters().commands_failed == 0
+
+
+@pytest.mark.parametrize("pair", [{"ack_after": 1000}], indirect=True)
+async def test_unanswered_arm_times_out_and_close_waits_for_mavsdk(
+    pair: tuple[TinyAutopilot, Any],
+) -> None:
+    pilot, link = pair
+    with pytest.raises(LinkError, match="arm: timed out"):
+        await link.arm(timeout_s=0.2)
+    await link.close()  # MAVSDK is still retrying the arm in its thread: wait, then destroy
+    assert not link._in_flight
+    assert len(pilot.of_type("COMMAND_LONG")) >= 1

@@ -118,6 +118,7 @@ class MavsdkLink:
         self._seq = 0
         self._tick = asyncio.Event()
         self._streaming = False
+        self._in_flight: set[asyncio.Future[Any]] = set()
 
     async def __aenter__(self) -> Self:
         return self
@@ -165,8 +166,15 @@ class MavsdkLink:
             )
 
     async def close(self) -> None:
+        """Stop the subscriptions and destroy MAVSDK. Idempotent.
+
+        Requests still running (a command MAVSDK is retrying) get up to 5 s to end first:
+        destroying MAVSDK under them is unsafe, and it would leave the vehicle mid-command.
+        """
         if self._closed:
             return
+        if self._in_flight:
+            await asyncio.wait(set(self._in_flight), timeout=5.0)
         self._closed = True
         for task in self._tasks:
             task.cancel()
@@ -284,10 +292,15 @@ class MavsdkLink:
         return plugin
 
     async def _call(self, what: str, fn: Callable[[], Awaitable[T]], timeout_s: float) -> T:
+        """Run one MAVSDK request with a timeout. The request itself runs on in a worker
+        thread after a timeout (it cannot be interrupted), so it is kept in ``_in_flight``
+        for ``close`` to wait for before MAVSDK is destroyed under it."""
         self._count(commands_sent=int(what != "send_attitude"))
+        task: asyncio.Future[T] = asyncio.ensure_future(fn())
+        self._in_flight.add(task)
+        task.add_done_callback(self._in_flight.discard)
         try:
-            async with asyncio.timeout(max(timeout_s, 0.0)):
-                return await fn()
+            return await asyncio.wait_for(asyncio.shield(task), max(timeout_s, 0.0))
         except TimeoutError as exc:
             self._count(commands_failed=1)
             raise LinkError(f"{what}: timed out after {timeout_s:.1f} s") from exc
