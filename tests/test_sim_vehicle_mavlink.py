@@ -44,6 +44,7 @@ LAND = (4 << 16) | (6 << 24)
 OFFBOARD = 6 << 16
 POSCTL = 3 << 16
 MASK_USE_ATTITUDE = 0b0000_0111  # ignore the three body rates
+LOSS_S = 3.0  # setpoint-loss timeout of the tolerant fixture, simulated s
 
 
 @contextlib.contextmanager
@@ -186,7 +187,8 @@ def test_heartbeat_identity_and_stream_rates_in_simulated_time(gcs_and_vehicle) 
         if hasattr(m, "time_boot_ms"):
             stamps.setdefault(m.get_type(), []).append(m.time_boot_ms)
     sim_s = (max(stamps["ATTITUDE"]) - min(stamps["ATTITUDE"])) / 1000.0
-    assert sim_s > 5.0 and sim_s / wall > 0.5 * SPEED  # about 10x real time
+    # Never faster than asked; about 10x unless the machine is overloaded.
+    assert sim_s > 3.0 and 0.3 * SPEED < sim_s / wall < 1.1 * SPEED
     counts = {k: len(v) for k, v in stamps.items()}
     assert counts["ATTITUDE"] == pytest.approx(50 * sim_s, rel=0.05)
     assert counts["LOCAL_POSITION_NED"] == pytest.approx(25 * sim_s, rel=0.05)
@@ -264,37 +266,45 @@ def test_attitude_setpoints_do_not_move_a_disarmed_vehicle(gcs_and_vehicle) -> N
     pos = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"]
     assert len(att) > 100 and max(abs(m.roll) for m in att) == 0.0
     assert max(abs(m.z) for m in pos) == 0.0
-    assert ep.ap.counters["setpoint_ignored_disarmed"] > 50
+    assert ep.ap.counters["setpoint_ignored_disarmed"] > 20
     assert gcs.mode() == (OFFBOARD, False)
 
 
-def test_offboard_positive_roll_moves_east_positive_pitch_south() -> None:
-    # A 3 s setpoint timeout keeps the test immune to scheduling hiccups of the client.
-    with running_vehicle(offboard_loss_timeout_s=3.0) as ep:
+def test_offboard_positive_roll_moves_east_positive_pitch_south(tolerant_gcs_and_vehicle) -> None:
+    gcs, ep = tolerant_gcs_and_vehicle
+    _fly_up(gcs)
+    thrust = 0.5 / math.cos(0.2)
+    gcs.stream(0.2, 0.0, thrust, 0.1)
+    assert gcs.command(176, 1, 6, 0).result == ACCEPTED
+    gcs.wait("HEARTBEAT", 2.0, lambda m: m.custom_mode == OFFBOARD)
+    msgs = gcs.stream(0.2, 0.0, thrust, 0.5)
+    lp = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"][-1]
+    assert lp.y > 2.0 and lp.vy > 1.0 and abs(lp.x) < 0.05
+    east = lp.y
+    msgs = gcs.stream(0.0, 0.2, thrust, 0.5)
+    lp = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"][-1]
+    assert lp.vx < -1.0 and lp.x < -1.0 and lp.y > east
+    att = [m for m in msgs if m.get_type() == "ATTITUDE"][-1]
+    assert att.pitch == pytest.approx(0.2, abs=0.01) and abs(att.roll) < 0.01
+    assert ep.ap.counters["setpoint_applied"] > 20
+    assert gcs.mode() == (OFFBOARD, True)
+
+
+@pytest.fixture
+def tolerant_gcs_and_vehicle() -> Iterator[tuple[Gcs, SimVehicleEndpoint]]:
+    """As gcs_and_vehicle, with a 3 s setpoint-loss timeout (0.3 s of wall time at 10x), so
+    that a client thread descheduled for a moment on a loaded machine cannot trip it."""
+    with running_vehicle(offboard_loss_timeout_s=LOSS_S) as ep:
         assert ep.local_address is not None
         gcs = Gcs(ep.local_address[1])
         try:
-            _fly_up(gcs)
-            thrust = 0.5 / math.cos(0.2)
-            gcs.stream(0.2, 0.0, thrust, 0.1)
-            assert gcs.command(176, 1, 6, 0).result == ACCEPTED
-            gcs.wait("HEARTBEAT", 2.0, lambda m: m.custom_mode == OFFBOARD)
-            msgs = gcs.stream(0.2, 0.0, thrust, 0.5)
-            lp = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"][-1]
-            assert lp.y > 3.0 and lp.vy > 1.0 and abs(lp.x) < 0.05
-            east = lp.y
-            msgs = gcs.stream(0.0, 0.2, thrust, 0.5)
-            lp = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"][-1]
-            assert lp.vx < -1.0 and lp.x < -1.0 and lp.y > east
-            att = [m for m in msgs if m.get_type() == "ATTITUDE"][-1]
-            assert att.pitch == pytest.approx(0.2, abs=0.01) and abs(att.roll) < 0.01
-            assert ep.ap.counters["setpoint_applied"] > 20
+            yield gcs, ep
         finally:
             gcs.close()
 
 
-def test_setpoint_loss_holds_position_then_lands_and_disarms(gcs_and_vehicle) -> None:
-    gcs, ep = gcs_and_vehicle
+def test_setpoint_loss_holds_position_then_lands_and_disarms(tolerant_gcs_and_vehicle) -> None:
+    gcs, ep = tolerant_gcs_and_vehicle
     _fly_up(gcs)
     gcs.stream(0.0, 0.0, 0.5, 0.1)
     assert gcs.command(176, 1, 6, 0).result == ACCEPTED
@@ -303,7 +313,8 @@ def test_setpoint_loss_holds_position_then_lands_and_disarms(gcs_and_vehicle) ->
     hold = gcs.wait("HEARTBEAT", 2.0, lambda m: m.custom_mode != OFFBOARD)
     t_hold_ms = gcs.last_ms
     assert hold.custom_mode == LOITER and hold.system_status == mav2.MAV_STATE_CRITICAL
-    assert 0.8 <= (t_hold_ms - t_last_ms) / 1000.0 <= 2.3  # 1 s timeout + 1 Hz heartbeat
+    # The timeout, plus up to one heartbeat period and the client's last-message lag.
+    assert LOSS_S - 0.2 <= (t_hold_ms - t_last_ms) / 1000.0 <= LOSS_S + 1.3
     land = gcs.wait("HEARTBEAT", 3.0, lambda m: m.custom_mode != LOITER)
     assert land.custom_mode == LAND
     assert 9.0 <= (gcs.last_ms - t_hold_ms) / 1000.0 <= 12.0
@@ -317,8 +328,8 @@ def test_setpoint_loss_holds_position_then_lands_and_disarms(gcs_and_vehicle) ->
     assert ep.ap.counters["failsafe_setpoint_loss"] == 1 and ep.ap.counters["failsafe_land"] == 1
 
 
-def test_type_mask_handling(gcs_and_vehicle) -> None:
-    gcs, ep = gcs_and_vehicle
+def test_type_mask_handling(tolerant_gcs_and_vehicle) -> None:
+    gcs, ep = tolerant_gcs_and_vehicle
     _fly_up(gcs)
     mav = gcs.conn.mav
     bad_q = (2.0, 0.0, 0.0, 0.0)

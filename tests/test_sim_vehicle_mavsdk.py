@@ -44,7 +44,8 @@ def _until(cond: Callable[[], Any], wall_s: float, what: str) -> Any:
 
 @pytest.fixture
 def mavsdk_system() -> Iterator[tuple[Any, Any]]:
-    with running_vehicle(speed=SPEED) as ep:
+    # 3 s setpoint timeout: MAVSDK's 20 Hz setpoint thread may be descheduled on a busy host.
+    with running_vehicle(speed=SPEED, offboard_loss_timeout_s=3.0) as ep:
         assert ep.local_address is not None
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         try:
