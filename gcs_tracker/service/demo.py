@@ -1,0 +1,420 @@
+"""``gcs-tracker demo``: the whole loop on one machine, as separate processes over sockets.
+
+1. an MQTT broker: the one at ``--mqtt``, else Debian's ``mosquitto`` on a free loopback
+   port, else the embedded amqtt broker (:mod:`gcs_tracker.service.embedded_broker`);
+2. ``sim-vehicle`` (the simulated hexcopter autopilot) on a free UDP port, writing its
+   truth log ``DIR/vehicle.jsonl``;
+3. the tracker (``gcs-tracker --link udp:... --mqtt ...``), status in ``DIR/status.jsonl``;
+4. once the tracker is tracking, ``gcs-tracker replay`` publishes the scenario's targets
+   for ``--duration`` simulated seconds and writes ``DIR/targets.jsonl``.
+
+Every process runs the same scaled clock (``--speed``, one ``--clock-anchor``). Then it
+shuts down cleanly, tracker first (the vehicle is left hovering in AUTO.LOITER), then
+the vehicle, then the broker; scores the truth logs with ``gcs-tracker score``'s code
+(:mod:`gcs_tracker.sim.metrics`), prints the metrics and writes ``DIR/metrics.json`` and
+the plot ``DIR/demo.png``. Each process's output is in ``DIR/<name>.log``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from gcs_tracker.errors import ConfigError, GcsTrackerError
+
+MOSQUITTO_CANDIDATES = ("/usr/sbin/mosquitto", "/usr/local/sbin/mosquitto")
+HOME = "47.397742,8.545594,488.0"  # sim-vehicle's default home; the replay's origin
+TRACKING_TIMEOUT_S = 60.0  # wall seconds for heartbeat, arm, take-off and OFFBOARD
+
+
+class DemoError(GcsTrackerError):
+    """A demo process failed to start, or the session produced nothing to score."""
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    duration_s: float = 120.0
+    speed: float = 4.0
+    scenario: str = "walk"
+    camera: str = "gimbaled"
+    fov_deg: float = 70.0
+    mqtt: str | None = None
+    out: Path = Path("out/demo")
+    seed: int = 0
+    rogue: bool = False
+    source: str = "auto"
+    config: Path | None = None
+    particles: int = 50
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.duration_s) and self.duration_s > 0):
+            raise ConfigError(f"--duration must be > 0, got {self.duration_s!r}")
+        if not (math.isfinite(self.speed) and 0 < self.speed <= 50):
+            raise ConfigError(f"--speed must be in (0, 50], got {self.speed!r}")
+
+
+@dataclass
+class _Procs:
+    """The demo's child processes, stopped in reverse order of start."""
+
+    running: list[tuple[str, subprocess.Popen[bytes]]] = field(default_factory=list)
+    logs: list[IO[bytes]] = field(default_factory=list)
+
+    def start(self, name: str, cmd: list[str], out_dir: Path, stdout_pipe: bool = False) -> Any:
+        log = (out_dir / f"{name}.log").open("wb")
+        self.logs.append(log)
+        proc = subprocess.Popen(
+            cmd,
+            stdout=subprocess.PIPE if stdout_pipe else log,
+            stderr=log,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        self.running.append((name, proc))
+        return proc
+
+    def stop(self, name: str, timeout_s: float = 15.0) -> int | None:
+        """SIGTERM one process (SIGKILL after ``timeout_s``); its exit code."""
+        for i, (n, proc) in enumerate(self.running):
+            if n == name:
+                del self.running[i]
+                return _terminate(proc, timeout_s)
+        return None
+
+    def stop_all(self) -> None:
+        while self.running:
+            _, proc = self.running.pop()
+            _terminate(proc, 10.0)
+        for log in self.logs:
+            log.close()
+
+
+def _terminate(proc: subprocess.Popen[bytes], timeout_s: float) -> int:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+    return int(proc.returncode)
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _wait_tcp(port: int, proc: subprocess.Popen[bytes], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise DemoError(f"{what} exited with code {proc.returncode} while starting")
+        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), 0.2):
+            return
+        time.sleep(0.05)
+    raise DemoError(f"{what} did not accept connections on port {port} in {timeout_s} s")
+
+
+def mosquitto_binary() -> str | None:
+    for path in MOSQUITTO_CANDIDATES:
+        if os.access(path, os.X_OK):
+            return path
+    return shutil.which("mosquitto")
+
+
+def start_broker(procs: _Procs, out: Path, url: str | None) -> tuple[str, str]:
+    """The broker URL and what it is: ``external``, ``mosquitto`` or ``amqtt``."""
+    if url is not None:
+        return url, "external"
+    port = free_port()
+    binary = mosquitto_binary()
+    if binary is not None:
+        conf = out / "mosquitto.conf"
+        conf.write_text(
+            f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
+            "log_dest stderr\nlog_type error\nlog_type warning\n"
+        )
+        proc = procs.start("broker", [binary, "-c", str(conf)], out)
+        kind = "mosquitto"
+    else:
+        cmd = [sys.executable, "-m", "gcs_tracker.service.embedded_broker", "--port", str(port)]
+        proc = procs.start("broker", cmd, out)
+        kind = "amqtt"
+    _wait_tcp(port, proc, 15.0, f"the {kind} broker")
+    return f"mqtt://127.0.0.1:{port}", kind
+
+
+def _read_line(stream: IO[bytes], timeout_s: float) -> str | None:
+    """One line from a child's stdout, or None after ``timeout_s`` (a reader thread)."""
+    box: list[bytes] = []
+    reader = threading.Thread(target=lambda: box.append(stream.readline()), daemon=True)
+    reader.start()
+    reader.join(timeout_s)
+    return box[0].decode(errors="replace") if box else None
+
+
+def _drain(stream: IO[bytes], sink: IO[bytes]) -> None:
+    threading.Thread(target=lambda: shutil.copyfileobj(stream, sink), daemon=True).start()
+
+
+def start_vehicle(procs: _Procs, out: Path, opts: DemoOptions, anchor: float) -> int:
+    """sim-vehicle on a free UDP port (it binds port 0 and says which); the port."""
+    cmd = [sys.executable, "-m", "sim_vehicle", "--link", "udpin:127.0.0.1:0",
+           "--speed", f"{opts.speed:g}", "--log", str(out / "vehicle.jsonl"),
+           "--clock-anchor", repr(anchor), "--home", HOME, "--seed", str(opts.seed)]  # fmt: skip
+    proc = procs.start("sim-vehicle", cmd, out, stdout_pipe=True)
+    line = _read_line(proc.stdout, 20.0)
+    match = re.search(r"udpin:[^:\s]+:(\d+)", line or "")
+    if match is None:
+        raise DemoError(f"sim-vehicle did not report its port (said {line!r}); see its log")
+    _drain(proc.stdout, procs.logs[-1])
+    return int(match.group(1))
+
+
+def _last_status(path: Path) -> dict[str, Any] | None:
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        with contextlib.suppress(ValueError):
+            doc = json.loads(line)
+            if isinstance(doc, dict):
+                return doc
+    return None
+
+
+def wait_tracking(proc: subprocess.Popen[bytes], status_path: Path, timeout_s: float) -> None:
+    """Until the tracker's status says it is tracking (vehicle in OFFBOARD)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise DemoError(f"the tracker exited with code {proc.returncode}; see tracker.log")
+        doc = _last_status(status_path)
+        if doc is not None and doc.get("tracking"):
+            return
+        time.sleep(0.1)
+    raise DemoError(f"the tracker was not tracking after {timeout_s} s; see tracker.log")
+
+
+def run_demo(opts: DemoOptions) -> dict[str, Any]:
+    """Run the demo (see the module docstring); the metrics dict (also in metrics.json)."""
+    from gcs_tracker.service.score import (
+        TARGET_KEYS,
+        VEHICLE_KEYS,
+        camera_from_args,
+        read_jsonl,
+        rejection_times,
+        score_logs,
+    )
+
+    out = opts.out
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("vehicle.jsonl", "targets.jsonl", "status.jsonl", "metrics.json", "demo.png"):
+        (out / name).unlink(missing_ok=True)
+    procs = _Procs()
+    anchor = time.time()
+    scaled = [f"--speed={opts.speed:g}", f"--clock-anchor={anchor!r}"]
+    try:
+        url, broker_kind = start_broker(procs, out, opts.mqtt)
+        print(f"demo: broker {broker_kind} at {url}", flush=True)
+        port = start_vehicle(procs, out, opts, anchor)
+        print(f"demo: sim-vehicle on udp 127.0.0.1:{port}, speed {opts.speed:g}x", flush=True)
+        tracker_cmd = [sys.executable, "-m", "gcs_tracker.cli", f"--link=udp:127.0.0.1:{port}",
+                       f"--mqtt={url}", *scaled, f"--camera={opts.camera}",
+                       f"--status-log={out / 'status.jsonl'}", "--set=origin.mode=home",
+                       f"--set=camera.fov_h_deg={opts.fov_deg}",
+                       f"--set=camera.fov_v_deg={opts.fov_deg}",
+                       f"--set=estimator.n_particles={opts.particles}"]  # fmt: skip
+        if opts.config is not None:
+            tracker_cmd.append(f"--config={opts.config}")
+        tracker = procs.start("tracker", tracker_cmd, out)
+        wait_tracking(tracker, out / "status.jsonl", TRACKING_TIMEOUT_S)
+        print("demo: tracker took off and is tracking; replaying targets", flush=True)
+        replay_cmd = [sys.executable, "-m", "gcs_tracker.cli", "replay",
+                      f"--scenario={opts.scenario}", f"--seed={opts.seed}", *scaled,
+                      f"--mqtt={url}", f"--origin={HOME}", f"--truth={out / 'targets.jsonl'}",
+                      f"--duration={opts.duration_s:g}", f"--source={opts.source}"]  # fmt: skip
+        if opts.rogue:
+            replay_cmd.append("--rogue")
+        replay = procs.start("replay", replay_cmd, out)
+        try:
+            replay_code = replay.wait(timeout=opts.duration_s / opts.speed + 60.0)
+        except subprocess.TimeoutExpired:
+            raise DemoError("the replay did not finish in time; see replay.log") from None
+        procs.stop("replay")
+        if replay_code != 0:
+            raise DemoError(f"the replay failed with code {replay_code}; see replay.log")
+        if tracker.poll() is not None:
+            raise DemoError(f"the tracker stopped early, code {tracker.returncode}")
+        tracker_code = procs.stop("tracker", timeout_s=20.0)  # first: the vehicle holds
+        time.sleep(min(2.0, 4.0 / opts.speed))  # let the truth log see the hover
+        procs.stop("sim-vehicle")
+        procs.stop("broker")
+    finally:
+        procs.stop_all()
+    vehicle = read_jsonl(out / "vehicle.jsonl", VEHICLE_KEYS)
+    targets = read_jsonl(out / "targets.jsonl", TARGET_KEYS)
+    camera = camera_from_args(opts.camera, f"{opts.fov_deg:g}", 0.0)
+    rejected = rejection_times(out / "status.jsonl")
+    metrics = score_logs(vehicle.rows, targets.rows, camera, rejected_at=rejected)
+    last = vehicle.rows[-1]
+    metrics.update(
+        scenario=opts.scenario,
+        seed=opts.seed,
+        rogue=opts.rogue,
+        speed=opts.speed,
+        broker=broker_kind,
+        tracker_exit_code=tracker_code,
+        took_off=max(float(r["alt_m"]) for r in vehicle.rows) > 5.0,
+        final_mode=last.get("mode"),
+        final_armed=last.get("armed"),
+        final_alt_m=float(last["alt_m"]),
+        rejected_at_s=rejected,
+    )
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+    plot_demo(vehicle.rows, targets.rows, out / "status.jsonl", out / "demo.png", metrics)
+    return metrics
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="gcs-tracker demo", description=__doc__.split("\n")[0])
+    p.add_argument("--duration", type=float, default=120.0, help="simulated seconds of targets")
+    p.add_argument("--speed", type=float, default=4.0, help="clock scale for every process")
+    p.add_argument("--scenario", choices=("walk", "bike", "car"), default="walk")
+    p.add_argument("--camera", choices=("gimbaled", "fixed"), default="gimbaled")
+    p.add_argument("--fov-deg", type=float, default=70.0)
+    p.add_argument("--mqtt", default=None, help="use this broker instead of starting one")
+    p.add_argument("--out", type=Path, default=Path("out/demo"))
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--rogue", action="store_true", help="one target diverges (rejection)")
+    p.add_argument("--source", choices=("auto", "real", "synthetic"), default="auto")
+    p.add_argument("--config", type=Path, default=None, help="tracker configuration file")
+    p.add_argument(
+        "--particles",
+        type=int,
+        default=50,
+        help="particles per target (the tracker's step "
+        "must fit 1 / (10 Hz x speed) on a small machine; the configuration's 200 at speed 1)",
+    )
+    return p
+
+
+def main(argv: list[str]) -> int:
+    """Run the demo and print the metrics; 0 on success, 1 if a step failed."""
+    args = _parser().parse_args(argv)
+    try:
+        opts = DemoOptions(
+            duration_s=args.duration,
+            speed=args.speed,
+            scenario=args.scenario,
+            camera=args.camera,
+            fov_deg=args.fov_deg,
+            mqtt=args.mqtt,
+            out=args.out,
+            seed=args.seed,
+            rogue=args.rogue,
+            source=args.source,
+            config=args.config,
+            particles=args.particles,
+        )
+        t0 = time.monotonic()
+        metrics = run_demo(opts)
+    except GcsTrackerError as exc:
+        print(f"gcs-tracker demo: {exc} (logs in {args.out})", file=sys.stderr)
+        return 1
+    from gcs_tracker.service.score import format_metrics
+
+    print(format_metrics(metrics))
+    print(f"vehicle left    {metrics['final_mode']} at {metrics['final_alt_m']:.1f} m")
+    print(f"wrote           {args.out}/metrics.json, demo.png, vehicle.jsonl, targets.jsonl")
+    print(f"wall time       {time.monotonic() - t0:.0f} s")
+    return 0
+
+
+def _iter_status(path: Path) -> Iterator[dict[str, Any]]:
+    with contextlib.suppress(OSError), path.open(encoding="utf-8") as fh:
+        for line in fh:
+            with contextlib.suppress(ValueError):
+                doc = json.loads(line)
+                if isinstance(doc, dict):
+                    yield doc
+
+
+def plot_demo(
+    vehicle_rows: list[dict[str, Any]],
+    target_rows: list[dict[str, Any]],
+    status_path: Path,
+    path: Path,
+    metrics: dict[str, Any],
+) -> Path:
+    """Ground tracks of the targets, the vehicle's path, and altitude (actual, planned)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
+
+    lat, lon, alt = (float(v) for v in HOME.split(","))
+    origin = GeoOrigin(lat, lon, alt)
+    t0 = float(metrics["t_start_s"])
+    fig, (ax_xy, ax_z) = plt.subplots(1, 2, figsize=(12, 5.5), width_ratios=(1.1, 1))
+    by_id: dict[str, list[tuple[float, float, float]]] = {}
+    for r in target_rows:
+        by_id.setdefault(str(r["id"]), []).append((r["t_s"], r["lat_deg"], r["lon_deg"]))
+    for tid, pts in sorted(by_id.items()):
+        arr = np.array(sorted(pts))
+        enu = geodetic_to_enu(origin, arr[:, 1], arr[:, 2])
+        (line,) = ax_xy.plot(enu[:, 0], enu[:, 1], lw=1.2, label=f"target {tid}")
+        ax_xy.plot(enu[-1, 0], enu[-1, 1], "o", color=line.get_color(), ms=4)
+    v_t = np.array([float(r.get("t_unix_s", r["t_s"])) for r in vehicle_rows])
+    v_enu = geodetic_to_enu(
+        origin,
+        np.array([float(r["lat_deg"]) for r in vehicle_rows]),
+        np.array([float(r["lon_deg"]) for r in vehicle_rows]),
+    )
+    v_alt = np.array([float(r["alt_m"]) for r in vehicle_rows])
+    ax_xy.plot(v_enu[:, 0], v_enu[:, 1], "k-", lw=1.8, label="vehicle")
+    ax_xy.plot(v_enu[0, 0], v_enu[0, 1], "k^", ms=7, label="home")
+    ax_xy.set(xlabel="east (m)", ylabel="north (m)", title="ground tracks")
+    ax_xy.set_aspect("equal", adjustable="datalim")
+    ax_xy.legend(fontsize=8, loc="best")
+    ax_z.plot(v_t - t0, v_alt, "k-", label="vehicle altitude")
+    plan = [
+        (float(d["t_s"]) - t0, float(d["desired_alt_m"]))
+        for d in _iter_status(status_path)
+        if d.get("desired_alt_m") is not None
+    ]
+    if plan:
+        pt = np.array(plan)
+        ax_z.plot(pt[:, 0], pt[:, 1], "--", color="tab:orange", label="planned altitude")
+    ax_z.axvspan(0.0, float(metrics["duration_s"]), color="tab:green", alpha=0.08, label="scored")
+    ax_z.set(xlabel="time since the first target fix (s)", ylabel="altitude above home (m)")
+    ax_z.set_title(
+        f"{metrics['camera']} camera: {metrics['out_of_frame_pct']:.1f} % out of frame, "
+        f"flight time {metrics['normalized_flight_time_pct']:.1f} %",
+        fontsize=10,
+    )
+    ax_z.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
