@@ -194,10 +194,14 @@ def main(argv: list[str]) -> int:
     anchor_s = time.time() if args.clock_anchor is None else float(args.clock_anchor)
     if args.clock_anchor is None and args.speed != 1.0:
         log.warning("--speed without --clock-anchor: fix times will not match this clock")
+    from threadpoolctl import threadpool_limits
+
     try:
-        return asyncio.run(
-            serve(settings, args.speed, anchor_s, args.max_duration, args.status_log)
-        )
+        # the tracker's matrix products are small: BLAS threads only contend on few cores
+        with threadpool_limits(limits=1, user_api="blas"):
+            return asyncio.run(
+                serve(settings, args.speed, anchor_s, args.max_duration, args.status_log)
+            )
     except GcsTrackerError as exc:
         print(f"gcs-tracker: {exc}", file=sys.stderr)
         return CONFIG_ERROR_EXIT
