@@ -493,3 +493,15 @@ async def test_handshake_and_frames_against_sim_vehicle() -> None:
             await fly_handshake_east_north(link)
             c = link.counters()
             assert c.bad_packets == 0 and c.commands_failed == 0 and c.telemetry_updates > 100
+
+
+async def test_one_keep_alive_loop_across_hold_and_restart(
+    pair: tuple[TinyAutopilot, MavlinkLink],
+) -> None:
+    _, link = pair
+    for _ in range(3):  # start, hold, start again quickly: never two keep-alive loops
+        await link.send_attitude(0.0, 0.0, 0.5)
+        await link.hold(timeout_s=1.0)
+    await link.send_attitude(0.0, 0.0, 0.5)
+    loops = [t for t in asyncio.all_tasks() if t.get_name() == "mav-setpoints" and not t.done()]
+    assert len(loops) == 1

@@ -143,6 +143,7 @@ class MavlinkLink:
         self._setpoint_sent_at = -math.inf
         self._stale = False
         self._streaming = False
+        self._setpoint_task: asyncio.Task[None] | None = None
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -205,6 +206,7 @@ class MavlinkLink:
             with contextlib.suppress(asyncio.CancelledError):
                 await task
         self._tasks.clear()
+        self._setpoint_task = None
         for fut in self._pending.values():
             if not fut.done():
                 fut.set_exception(LinkError("the link was closed"))
@@ -350,9 +352,10 @@ class MavlinkLink:
         self._setpoint_set_at = time.monotonic()
         self._stale = False
         self._send_setpoint()
-        if not self._streaming:
-            self._streaming = True
-            self._tasks.append(asyncio.create_task(self._setpoint_loop(), name="mav-setpoints"))
+        self._streaming = True
+        if self._setpoint_task is None or self._setpoint_task.done():
+            self._setpoint_task = asyncio.create_task(self._setpoint_loop(), name="mav-setpoints")
+            self._tasks = [t for t in self._tasks if not t.done()] + [self._setpoint_task]
 
     # ------------------------------------------------------------------ internals: sending
 
