@@ -328,6 +328,8 @@ def test_qp_is_feasible_and_no_worse_than_a_feasible_sequence(seed: int, scale: 
     rng = np.random.default_rng(seed)
     x = rng.normal(scale=[0.2, 0.2, 0.2, 20, 20, 5, 3, 3, 1, 0.3, 0.3])
     x[Z] += 60.0
+    # the controller's memory of the commanded angles is always within the limits
+    x[[PHI_C, THETA_C]] = np.clip(x[[PHI_C, THETA_C]], -VEH.tilt_max_rad, VEH.tilt_max_rad)
     y = _ref(t, *rng.normal(scale=scale, size=2), 60.0 + rng.normal(scale=scale / 3))
     qp.solve(x, y, x[Z])
     assert qp._last_u is not None

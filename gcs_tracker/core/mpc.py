@@ -416,7 +416,7 @@ class QpMpc:
                 verbose=False,
                 eps_abs=self._eps,
                 eps_rel=self._eps,
-                polishing=True,
+                polishing=False,
                 max_iter=10000,
                 warm_starting=True,
             )
