@@ -32,7 +32,7 @@ from gcs_tracker.service.mavlink_messages import (
     px4_custom_mode,
     px4_mode_name,
 )
-from gcs_tracker.service.ports import LinkAddress, parse_link_address
+from gcs_tracker.service.ports import LinkAddress, VehicleLink, parse_link_address
 
 # --------------------------------------------------------------------------- pure pieces
 
@@ -505,3 +505,9 @@ async def test_one_keep_alive_loop_across_hold_and_restart(
     await link.send_attitude(0.0, 0.0, 0.5)
     loops = [t for t in asyncio.all_tasks() if t.get_name() == "mav-setpoints" and not t.done()]
     assert len(loops) == 1
+
+
+def test_it_implements_the_port() -> None:
+    link: VehicleLink = MavlinkLink("udp:127.0.0.1:9")  # mypy checks the structure
+    members = [n for n in vars(VehicleLink) if not n.startswith("_")]
+    assert members and all(callable(getattr(link, n)) for n in members)

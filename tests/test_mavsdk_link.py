@@ -15,7 +15,7 @@ from tiny_autopilot import TinyAutopilot, beat, start_pilot
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
 from gcs_tracker.service.mavlink_messages import px4_custom_mode
-from gcs_tracker.service.ports import LinkAddress
+from gcs_tracker.service.ports import LinkAddress, VehicleLink
 
 mavsdk_link = pytest.importorskip(
     "gcs_tracker.service.mavsdk_link", reason="needs the mavsdk package (native binding)"
@@ -152,3 +152,9 @@ async def test_unanswered_arm_times_out_and_close_waits_for_mavsdk(
     await link.close()  # MAVSDK is still retrying the arm in its thread: wait, then destroy
     assert not link._in_flight
     assert len(pilot.of_type("COMMAND_LONG")) >= 1
+
+
+def test_it_implements_the_port() -> None:
+    link: VehicleLink = MavsdkLink("udp:127.0.0.1:9")  # mypy checks the structure
+    members = [n for n in vars(VehicleLink) if not n.startswith("_")]
+    assert members and all(callable(getattr(link, n)) for n in members)
