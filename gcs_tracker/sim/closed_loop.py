@@ -1,0 +1,446 @@
+"""Offline closed loop: the tracking core against the nonlinear truth model, many runs at once.
+
+No network, no clock, no sleeping: time advances in fixed control steps ``dt`` (0.1 s,
+the MPC's step). Per step, for a batch of ``B`` Monte-Carlo runs at once:
+
+1. **GPS fixes.** Every ``1 / gps_rate_hz`` seconds each target's true position (and
+   its true speed and course, as a receiver reports them) is sampled, optionally with
+   Gaussian noise, and *delivered* ``gps_latency_s`` later, at the first control step at
+   or after the arrival time. A fix the estimator refuses (``InputError``) is counted in
+   ``SessionRecord.bad_fixes`` and changes nothing.
+2. **Tracker.** The controller sees what a real one sees: the delivered fixes and the
+   vehicle's observed position, velocity and attitude (truth, converted from the truth
+   model's NED/aerospace frame to the paper's frame by :mod:`gcs_tracker.frames`). It
+   predicts particles at fix arrivals, plans, runs the MPC and the rejection, and returns
+   an attitude and thrust command (paper frame).
+3. **Truth.** The command goes through :mod:`gcs_tracker.frames` to the truth model
+   (:func:`sim_vehicle.dynamics.step`, batch-vectorised), which advances every run by
+   ``dt``.
+4. **Metrics from the truth.** Which true target positions lie inside the *true* camera
+   footprint (the exact projection of the tilted frustum, :func:`camera.image_coords`);
+   rejected targets count as outside (section 3.4.2).
+
+Two controllers drive the same loop: ``engine="batch"`` (:class:`batch_tracker.BatchTracker`,
+the core's batched functions over all runs at once: the fast path for studies) and
+``engine="tracker"`` (one :class:`gcs_tracker.core.tracker.Tracker` per run: the service's
+own code path, the reference the batch path is tested against).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+from threadpoolctl import threadpool_limits
+
+from gcs_tracker import frames
+from gcs_tracker.core.camera import image_coords, in_frame
+from gcs_tracker.core.params import CameraParams, TrackerParams
+from gcs_tracker.errors import ConfigError, InputError
+from gcs_tracker.sim.metrics import summarize, tilt_rad
+from gcs_tracker.sim.scenarios import Scenario
+from sim_vehicle import dynamics
+from sim_vehicle.dynamics import HexParams, HexState
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Settings of an offline session (the tracker's own parameters are in ``params``).
+
+    Attributes
+    ----------
+    params : TrackerParams
+        Camera, altitude range, estimator, MPC weights, rejection. The control step is
+        ``params.horizon.dt_s``.
+    duration_s : float
+        Session length (300 s).
+    gps_rate_hz : float
+        Fix rate of every target's receiver (1 Hz).
+    gps_noise_m : float
+        Standard deviation of the position noise per axis (0: exact fixes).
+    gps_speed_noise_m_s, gps_course_noise_rad : float
+        Noise on the reported speed and course.
+    gps_latency_s : float
+        Delay from a fix's GPS time to its delivery to the tracker.
+    report_speed_course : bool
+        Pass the receiver's speed and course with each fix (else the estimator derives
+        them from positions).
+    start_offset_m : tuple of float
+        Vehicle start position (east, north) relative to the targets' initial centroid.
+    start_alt_m : float
+        Vehicle start altitude (hovering, level).
+    hex : HexParams
+        Truth-model parameters.
+    """
+
+    params: TrackerParams = field(default_factory=TrackerParams)
+    duration_s: float = 300.0
+    gps_rate_hz: float = 1.0
+    gps_noise_m: float = 0.0
+    gps_speed_noise_m_s: float = 0.0
+    gps_course_noise_rad: float = 0.0
+    gps_latency_s: float = 0.0
+    report_speed_course: bool = True
+    start_offset_m: tuple[float, float] = (0.0, 0.0)
+    start_alt_m: float = 20.0
+    hex: HexParams = field(default_factory=HexParams)
+
+    def __post_init__(self) -> None:
+        if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
+            raise ConfigError(f"duration_s must be finite and > 0, got {self.duration_s!r}")
+        if not self.gps_rate_hz > 0:
+            raise ConfigError(f"gps_rate_hz must be > 0, got {self.gps_rate_hz!r}")
+        for name in ("gps_noise_m", "gps_speed_noise_m_s", "gps_course_noise_rad", "gps_latency_s"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if not self.start_alt_m >= 0:
+            raise ConfigError(f"start_alt_m must be >= 0, got {self.start_alt_m!r}")
+
+    @property
+    def dt_s(self) -> float:
+        return self.params.horizon.dt_s
+
+    @property
+    def n_steps(self) -> int:
+        return round(self.duration_s / self.dt_s)
+
+
+@dataclass(frozen=True)
+class StepCommand:
+    """What a controller returns for the ``B`` runs at one control step (paper frame).
+
+    ``phi_rad``, ``theta_rad``, ``thrust`` (B,): the attitude/thrust command (T = 0 hovers);
+    ``planned_z_m`` (B,) and ``planned_xy_m`` (B, 2): the plan's altitude and its centre
+    now (NaN before the first plan); ``rejected`` (B, T) bool; ``decisions``: the
+    rejections made at this step as ``(run, target, t_s, reason)``.
+    """
+
+    phi_rad: FloatArray
+    theta_rad: FloatArray
+    thrust: FloatArray
+    planned_z_m: FloatArray
+    planned_xy_m: FloatArray
+    rejected: BoolArray
+    decisions: tuple[tuple[int, int, float, str], ...] = ()
+
+
+class BatchController(Protocol):
+    """A tracker for ``B`` runs of ``T`` targets (the batch path and the per-run Tracker bank)."""
+
+    def add_fix(
+        self,
+        run: int,
+        target: int,
+        t_s: float,
+        pos_m: FloatArray,
+        speed_m_s: float | None,
+        cog_rad: float | None,
+    ) -> None:
+        """Deliver one fix; raises ``InputError`` (state unchanged) for a refused fix."""
+
+    def step(
+        self,
+        t_s: float,
+        pos_m: FloatArray,
+        vel_m_s: FloatArray,
+        phi_rad: FloatArray,
+        theta_rad: FloatArray,
+    ) -> StepCommand:
+        """One control step from the observed vehicle states (ENU (B, 3), paper angles (B,))."""
+
+
+@dataclass(frozen=True)
+class SessionRecord:
+    """One run's truth history, sampled at the start of every control step (``N`` samples).
+
+    Attributes
+    ----------
+    t_s : ndarray, shape (N,)
+    vehicle_pos_m, vehicle_vel_m_s : ndarray, shape (N, 3)
+        True ENU position (z = altitude) and velocity.
+    phi_rad, theta_rad : ndarray, shape (N,)
+        True attitude in the paper's frame.
+    thrust01 : ndarray, shape (N,)
+        True normalised thrust (0.5 hovers level).
+    cmd_phi_rad, cmd_theta_rad, cmd_thrust : ndarray, shape (N,)
+        The controller's command (paper frame, T = 0 hovers).
+    planned_z_m : ndarray, shape (N,)
+    planned_xy_m : ndarray, shape (N, 2)
+    target_pos_m : ndarray, shape (N, T, 2)
+        True target positions.
+    in_frame : ndarray of bool, shape (N, T)
+        Inside the true camera footprint and not rejected.
+    rejected : ndarray of bool, shape (N, T)
+    rejections : tuple of (t_s, target)
+    reasons : tuple of str
+    rogue_indices : tuple of int
+    camera : CameraParams
+    source : str
+        The recording the targets were made from.
+    bad_fixes : int
+        Fixes the estimator refused.
+    metrics : dict
+        :func:`gcs_tracker.sim.metrics.session_metrics` of this run.
+    """
+
+    t_s: FloatArray
+    vehicle_pos_m: FloatArray
+    vehicle_vel_m_s: FloatArray
+    phi_rad: FloatArray
+    theta_rad: FloatArray
+    thrust01: FloatArray
+    cmd_phi_rad: FloatArray
+    cmd_theta_rad: FloatArray
+    cmd_thrust: FloatArray
+    planned_z_m: FloatArray
+    planned_xy_m: FloatArray
+    target_pos_m: FloatArray
+    in_frame: BoolArray
+    rejected: BoolArray
+    rejections: tuple[tuple[float, int], ...]
+    reasons: tuple[str, ...]
+    rogue_indices: tuple[int, ...]
+    camera: CameraParams
+    source: str
+    bad_fixes: int
+    metrics: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class _Deliveries:
+    """Fixes grouped by the control step at which they arrive."""
+
+    by_step: dict[int, list[tuple[int, int]]]  # step -> [(run, fix index)]
+    t_fix_s: list[FloatArray]  # per run, (m,)
+    pos_m: list[FloatArray]  # per run, (T, m, 2)
+    speed_m_s: list[FloatArray]  # per run, (T, m)
+    cog_rad: list[FloatArray]  # per run, (T, m)
+
+
+def _draw_fixes(
+    scenarios: Sequence[Scenario], sim: SimConfig, rngs: Sequence[np.random.Generator]
+) -> _Deliveries:
+    """Every run's fixes (noise from the run's own generator, drawn before the loop)."""
+    by_step: dict[int, list[tuple[int, int]]] = {}
+    t_fix, pos, speed, cog = [], [], [], []
+    dt = sim.dt_s
+    for b, sc in enumerate(scenarios):
+        rng = rngs[b]
+        fx = sc.fixes(sim.gps_rate_hz, sim.gps_noise_m, sim.gps_latency_s, rng)
+        s = fx.speed_m_s
+        c = fx.cog_rad
+        if sim.gps_speed_noise_m_s > 0:
+            s = np.maximum(s + rng.normal(0.0, sim.gps_speed_noise_m_s, s.shape), 0.0)
+        if sim.gps_course_noise_rad > 0:
+            c = (c + rng.normal(0.0, sim.gps_course_noise_rad, c.shape)) % (2.0 * math.pi)
+        t_fix.append(fx.t_fix_s)
+        pos.append(fx.pos_m)
+        speed.append(s)
+        cog.append(c)
+        # delivered at the first control step at or after the arrival time
+        steps = np.ceil(fx.t_rx_s / dt - 1e-9).astype(np.int64)
+        for m, k in enumerate(steps.tolist()):
+            if k < sim.n_steps:
+                by_step.setdefault(k, []).append((b, m))
+    return _Deliveries(by_step, t_fix, pos, speed, cog)
+
+
+def make_controller(
+    engine: str,
+    sim: SimConfig,
+    n_targets: int,
+    rngs: Sequence[np.random.Generator],
+    prediction: str = "fix",
+) -> BatchController:
+    """The batch path (``"batch"``) or one core Tracker per run (``"tracker"``)."""
+    from gcs_tracker.sim.batch_tracker import BatchTracker, TrackerBank
+
+    if engine == "batch":
+        return BatchTracker(
+            sim.params, n_targets, rngs, prediction, fix_interval_s=1.0 / sim.gps_rate_hz
+        )
+    if engine == "tracker":
+        return TrackerBank(sim.params, n_targets, rngs)
+    raise ConfigError(f"engine must be 'batch' or 'tracker', got {engine!r}")
+
+
+def run_generators(rng: np.random.Generator, n_runs: int) -> list[np.random.Generator]:
+    """One independent generator per run, spawned from ``rng``."""
+    return list(rng.spawn(n_runs))
+
+
+def simulate_batch(
+    scenarios: Sequence[Scenario],
+    sim: SimConfig,
+    rngs: Sequence[np.random.Generator],
+    engine: str = "batch",
+    prediction: str = "fix",
+) -> list[SessionRecord]:
+    """Simulate ``B = len(scenarios)`` sessions at once; one record per scenario.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        Same number of targets ``T`` in each.
+    sim : SimConfig
+    rngs : sequence of numpy.random.Generator
+        One per run, its only randomness (fix noise first, then the particles): a run's
+        result does not depend on the other runs of the batch.
+    engine : {"batch", "tracker"}
+        Controller implementation (see the module docstring).
+    prediction : {"fix", "step"}
+        When the batch path draws particles (:mod:`gcs_tracker.sim.batch_tracker`);
+        the Tracker path always predicts at every step.
+
+    Returns
+    -------
+    list of SessionRecord
+    """
+    if not scenarios:
+        raise ConfigError("simulate_batch needs at least one scenario")
+    n_t = scenarios[0].n_targets
+    if any(sc.n_targets != n_t for sc in scenarios):
+        raise ConfigError("all scenarios of a batch must have the same number of targets")
+    if len(rngs) != len(scenarios):
+        raise ConfigError(f"need one generator per scenario: {len(rngs)} for {len(scenarios)}")
+    # small matrix products: BLAS threads only contend (a 2-core machine ran 10x slower)
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _simulate_batch(scenarios, sim, rngs, engine, prediction)
+
+
+def _simulate_batch(
+    scenarios: Sequence[Scenario],
+    sim: SimConfig,
+    rngs: Sequence[np.random.Generator],
+    engine: str,
+    prediction: str,
+) -> list[SessionRecord]:
+    n_t = scenarios[0].n_targets
+    params = sim.params
+    cam = params.camera
+    dt = sim.dt_s
+    n = sim.n_steps
+    n_b = len(scenarios)
+    t_grid = dt * np.arange(n)
+    truth = np.stack([sc.sample(t_grid).transpose(1, 0, 2) for sc in scenarios])  # (B, N, T, 2)
+    fixes = _draw_fixes(scenarios, sim, rngs)
+    ctrl = make_controller(engine, sim, n_t, rngs, prediction)
+
+    start_xy = truth[:, 0].mean(axis=1) + np.asarray(sim.start_offset_m)
+    state = dynamics.hover_state(n_b, sim.start_alt_m, sim.hex)
+    pos_ned = state.pos_ned_m.copy()
+    pos_ned[:, 0] = start_xy[:, 1]
+    pos_ned[:, 1] = start_xy[:, 0]
+    state = HexState(
+        pos_ned, state.vel_ned_m_s, state.roll_rad, state.pitch_rad, state.yaw_rad, state.thrust01
+    )
+
+    rec_pos = np.empty((n_b, n, 3))
+    rec_vel = np.empty((n_b, n, 3))
+    rec_phi = np.empty((n_b, n))
+    rec_theta = np.empty((n_b, n))
+    rec_thrust01 = np.empty((n_b, n))
+    rec_tilt = np.empty((n_b, n))
+    rec_cmd = np.empty((n_b, n, 3))
+    rec_plan_z = np.empty((n_b, n))
+    rec_plan_xy = np.empty((n_b, n, 2))
+    rec_in = np.empty((n_b, n, n_t), dtype=np.bool_)
+    rec_rej = np.empty((n_b, n, n_t), dtype=np.bool_)
+    bad_fixes = np.zeros(n_b, dtype=np.int64)
+    decisions: list[list[tuple[float, int, str]]] = [[] for _ in range(n_b)]
+
+    for k in range(n):
+        t = float(t_grid[k])
+        for b, m in fixes.by_step.get(k, ()):
+            for j in range(n_t):
+                try:
+                    ctrl.add_fix(
+                        b,
+                        j,
+                        float(fixes.t_fix_s[b][m]),
+                        fixes.pos_m[b][j, m],
+                        float(fixes.speed_m_s[b][j, m]) if sim.report_speed_course else None,
+                        float(fixes.cog_rad[b][j, m]) if sim.report_speed_course else None,
+                    )
+                except InputError:
+                    bad_fixes[b] += 1
+        pos = frames.ned_to_enu(state.pos_ned_m)
+        vel = frames.ned_to_enu(state.vel_ned_m_s)
+        phi, theta, _ = frames.mavlink_to_paper_attitude_array(
+            state.roll_rad, state.pitch_rad, state.thrust01
+        )
+        out = ctrl.step(t, pos, vel, phi, theta)
+        for b, j, t_rej, reason in out.decisions:
+            decisions[b].append((t_rej, j, reason))
+        # truth: targets inside the true (tilted) footprint; rejection applied below (3.4.2)
+        inside = in_frame(image_coords(truth[:, k], pos, phi, theta, cam))
+        rec_pos[:, k] = pos
+        rec_vel[:, k] = vel
+        rec_phi[:, k] = phi
+        rec_theta[:, k] = theta
+        rec_thrust01[:, k] = state.thrust01
+        rec_tilt[:, k] = tilt_rad(state.roll_rad, state.pitch_rad)
+        rec_cmd[:, k, 0] = out.phi_rad
+        rec_cmd[:, k, 1] = out.theta_rad
+        rec_cmd[:, k, 2] = out.thrust
+        rec_plan_z[:, k] = out.planned_z_m
+        rec_plan_xy[:, k] = out.planned_xy_m
+        rec_in[:, k] = inside
+        rec_rej[:, k] = out.rejected
+        roll_c, pitch_c, thrust01_c = frames.paper_to_mavlink_attitude_array(
+            out.phi_rad, out.theta_rad, out.thrust
+        )
+        state = dynamics.step(state, roll_c, pitch_c, thrust01_c, dt, sim.hex)
+
+    rejected_at_s = np.full((n_b, n_t), np.inf)
+    for b in range(n_b):
+        for t_r, j, _ in decisions[b]:
+            rejected_at_s[b, j] = min(rejected_at_s[b, j], t_r)
+    met = summarize(
+        t_grid, rec_in, rec_pos[..., 2], rec_tilt, rec_thrust01, rejected_at_s=rejected_at_s
+    ).to_dict()
+    records = []
+    for b, sc in enumerate(scenarios):
+        rec = SessionRecord(
+            t_s=t_grid,
+            vehicle_pos_m=rec_pos[b],
+            vehicle_vel_m_s=rec_vel[b],
+            phi_rad=rec_phi[b],
+            theta_rad=rec_theta[b],
+            thrust01=rec_thrust01[b],
+            cmd_phi_rad=rec_cmd[b, :, 0],
+            cmd_theta_rad=rec_cmd[b, :, 1],
+            cmd_thrust=rec_cmd[b, :, 2],
+            planned_z_m=rec_plan_z[b],
+            planned_xy_m=rec_plan_xy[b],
+            target_pos_m=truth[b],
+            in_frame=rec_in[b] & ~rec_rej[b],
+            rejected=rec_rej[b],
+            rejections=tuple((t_r, j) for t_r, j, _ in decisions[b]),
+            reasons=tuple(r for _, _, r in decisions[b]),
+            rogue_indices=() if sc.rogue is None else (int(sc.rogue),),
+            camera=cam,
+            source=sc.source,
+            bad_fixes=int(bad_fixes[b]),
+            metrics={k: (v[b]) for k, v in met.items()},
+        )
+        records.append(rec)
+    return records
+
+
+def simulate(
+    scenario: Scenario,
+    sim: SimConfig,
+    rng: np.random.Generator,
+    engine: str = "batch",
+    prediction: str = "fix",
+) -> SessionRecord:
+    """One session (a batch of one, with ``rng`` as its generator)."""
+    return simulate_batch([scenario], sim, [rng], engine, prediction)[0]

@@ -1,0 +1,250 @@
+"""The paper's trade studies (section 3.4): Table 3.2, Fig. 3.5 and Fig. 3.7, reproduced.
+
+A study is a list of configurations (:class:`StudyConfig`); each configuration is run
+``runs`` times on random scenarios from the real GPS traces, in fixed-size chunks of
+runs that are simulated together as one batch (:func:`closed_loop.simulate_batch`).
+Chunks are independent tasks for :func:`runner.run_tasks` (local processes or Dask).
+
+Reproducibility: run ``r`` of a study with seed ``s`` uses the scenario drawn from
+``SeedSequence([s, r])``, the same for every configuration of the study (common random
+numbers: the gimbaled and the fixed camera, with and without rejection, see *the same
+runs*, so their differences are paired); the particle noise of a chunk comes from
+``SeedSequence([s, config_index, first_run, 1])``. Chunks never depend on the number of
+workers or on the scheduler, so the output is a function of the seed alone.
+
+Paper settings (PAPER-NOTES "Simulation set-up"): 5 targets per run from one recording
+of the chosen kind; 300 s sessions; 1 Hz fixes; H = 5 s; dt = 0.1 s.
+
+- ``rejection`` (Table 3.2): walking targets plus one rogue whose heading is turned by
+  150-180 deg (either sign) against the group, z_max 200 m, FOV 70 deg, buffer 0, both
+  cameras, rejection off and on.
+- ``buffer`` (Fig. 3.5): buffer 0-50 %, no rejection, z_max 1000 m, walk/bike/car, both
+  cameras, FOV 70 deg.
+- ``fov`` (Fig. 3.7): walking targets, buffer 0, no rejection, z_max 1000 m, FOV 30-110 deg.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from gcs_tracker.core.params import (
+    AltitudeParams,
+    CameraParams,
+    EstimatorParams,
+    RejectionParams,
+    TrackerParams,
+)
+from gcs_tracker.errors import ConfigError
+from gcs_tracker.sim.closed_loop import SimConfig, simulate_batch
+from gcs_tracker.sim.runner import run_tasks
+from gcs_tracker.sim.scenarios import Scenario, make_scenario
+from gcs_tracker.sim.traces import Trace
+
+STUDIES = ("rejection", "buffer", "fov")
+BUFFERS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
+FOVS_DEG = (30.0, 50.0, 70.0, 90.0, 110.0)
+METRICS = (
+    "out_of_frame_pct",
+    "normalized_flight_time_pct",
+    "mean_altitude_m",
+    "mean_tilt_deg",
+    "peak_altitude_m",
+    "time_to_frame_all_s",
+    "n_rejections",
+    "rogue_rejected",
+)
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """One configuration (one row of a study's output)."""
+
+    study: str
+    camera: str  # "gimbaled" | "fixed"
+    rejection: bool
+    target_kind: str
+    buffer: float
+    fov_deg: float
+    z_max_m: float
+    rogue: bool
+
+    def tracker_params(self, n_particles: int) -> TrackerParams:
+        """The TrackerParams of this configuration (every other parameter at its default)."""
+        fov = math.radians(self.fov_deg)
+        return TrackerParams(
+            camera=CameraParams(
+                gimbaled=self.camera == "gimbaled", fov_h_rad=fov, fov_v_rad=fov, buffer=self.buffer
+            ),
+            altitude=replace(AltitudeParams(), z_max_m=self.z_max_m),
+            estimator=replace(EstimatorParams(), n_particles=n_particles),
+            rejection=replace(RejectionParams(), enabled=self.rejection),
+        )
+
+
+def study_configs(study: str) -> list[StudyConfig]:
+    """The configurations of one study, in the order of the paper's table or figure."""
+    cams = ("gimbaled", "fixed")
+    if study == "rejection":
+        return [
+            StudyConfig(study, cam, rej, "walk", 0.0, 70.0, 200.0, True)
+            for cam in cams
+            for rej in (False, True)
+        ]
+    if study == "buffer":
+        return [
+            StudyConfig(study, cam, False, kind, b, 70.0, 1000.0, False)
+            for kind in ("walk", "bike", "car")
+            for cam in cams
+            for b in BUFFERS
+        ]
+    if study == "fov":
+        return [
+            StudyConfig(study, cam, False, "walk", 0.0, fov, 1000.0, False)
+            for cam in cams
+            for fov in FOVS_DEG
+        ]
+    raise ConfigError(f"unknown study {study!r}; expected one of {STUDIES}")
+
+
+@dataclass(frozen=True)
+class ChunkTask:
+    """A batch of runs of one configuration: everything a worker needs, picklable."""
+
+    config: StudyConfig
+    config_index: int
+    run_indices: tuple[int, ...]
+    seed: int
+    sim: SimConfig
+    n_particles: int
+    traces: tuple[Trace, ...]
+
+
+def scenario_for_run(
+    config: StudyConfig, seed: int, run: int, traces: Sequence[Trace], duration_s: float
+) -> Scenario:
+    """Run ``run``'s scenario: ``scenarios.make_scenarios(kind, n, seed)[run]`` for any n."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run,)))
+    return make_scenario(
+        config.target_kind, rng, duration_s=duration_s, rogue=config.rogue, traces=traces
+    )
+
+
+def particle_generator(seed: int, config_index: int, run: int) -> np.random.Generator:
+    """The generator of run ``run`` of configuration ``config_index`` (fix noise, particles)."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run, 1 + config_index)))
+
+
+def run_chunk(task: ChunkTask) -> list[dict[str, Any]]:
+    """Simulate one chunk of runs as one batch; per-run metrics in ``run_indices`` order."""
+    cfg = task.config
+    scenarios = [
+        scenario_for_run(cfg, task.seed, r, task.traces, task.sim.duration_s)
+        for r in task.run_indices
+    ]
+    rngs = [particle_generator(task.seed, task.config_index, r) for r in task.run_indices]
+    sim = replace(task.sim, params=cfg.tracker_params(task.n_particles))
+    records = simulate_batch(scenarios, sim, rngs)
+    out = []
+    for rec in records:
+        m = dict(rec.metrics)
+        m["n_rejections"] = len(rec.rejections)
+        m["rogue_rejected"] = float(
+            any(j in rec.rogue_indices for _, j in rec.rejections) if rec.rogue_indices else np.nan
+        )
+        m["bad_fixes"] = rec.bad_fixes
+        out.append(m)
+    return out
+
+
+def _mean_se(values: Sequence[float]) -> tuple[float, float]:
+    a = np.asarray(values, dtype=np.float64)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return math.nan, math.nan
+    se = float(a.std(ddof=1) / math.sqrt(a.size)) if a.size > 1 else math.nan
+    return float(a.mean()), se
+
+
+def aggregate(config: StudyConfig, runs: list[dict[str, Any]], seed: int) -> dict[str, Any]:
+    """One output row: the configuration's settings, then mean and standard error per metric."""
+    row: dict[str, Any] = {k: v for k, v in asdict(config).items() if k not in ("study",)}
+    row["runs"] = len(runs)
+    row["seed"] = seed
+    for m in METRICS:
+        mean, se = _mean_se([r.get(m, math.nan) for r in runs])
+        row[m] = mean
+        row[m + "_se"] = se
+    row["per_run"] = {m: [r.get(m, math.nan) for r in runs] for m in METRICS}
+    return row
+
+
+def run_study(
+    study: str,
+    runs: int,
+    seed: int,
+    *,
+    traces_by_kind: dict[str, list[Trace]],
+    sim: SimConfig | None = None,
+    n_particles: int = 200,
+    chunk_runs: int = 35,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run every configuration of ``study`` ``runs`` times; one aggregated row per configuration.
+
+    Parameters
+    ----------
+    study : {"rejection", "buffer", "fov"}
+    runs : int
+        Monte-Carlo runs per configuration (35 in the paper).
+    seed : int
+        The study's seed (the output is a function of it).
+    traces_by_kind : dict
+        Real traces per target kind (``traces.load_catalogue(kind)``).
+    sim : SimConfig, optional
+        Session settings (duration, GPS rate, noise, latency); its ``params`` are
+        replaced per configuration.
+    n_particles : int
+        Particles per target (200).
+    chunk_runs : int
+        Runs simulated together as one batch (a task).
+    workers, scheduler : see :func:`runner.run_tasks`.
+    progress : bool
+        Show a progress bar.
+    """
+    if runs < 1:
+        raise ConfigError(f"runs must be >= 1, got {runs}")
+    if chunk_runs < 1:
+        raise ConfigError(f"chunk_runs must be >= 1, got {chunk_runs}")
+    configs = study_configs(study)
+    base = sim if sim is not None else SimConfig()
+    tasks: list[ChunkTask] = []
+    for ci, cfg in enumerate(configs):
+        if not traces_by_kind.get(cfg.target_kind):
+            raise ConfigError(f"no traces of kind {cfg.target_kind!r} for the {study} study")
+        for start in range(0, runs, chunk_runs):
+            idx = tuple(range(start, min(start + chunk_runs, runs)))
+            tasks.append(
+                ChunkTask(
+                    cfg, ci, idx, seed, base, n_particles, tuple(traces_by_kind[cfg.target_kind])
+                )
+            )
+    results = run_tasks(
+        run_chunk,
+        tasks,
+        weights=[len(t.run_indices) for t in tasks],
+        workers=workers,
+        scheduler=scheduler,
+        progress=progress,
+        desc=f"{study} study",
+    )
+    per_config: list[list[dict[str, Any]]] = [[] for _ in configs]
+    for task, res in zip(tasks, results, strict=True):
+        per_config[task.config_index].extend(res)
+    return [aggregate(cfg, res, seed) for cfg, res in zip(configs, per_config, strict=True)]

@@ -1,0 +1,70 @@
+"""``gcs-tracker study rejection|buffer|fov``: reproduce Table 3.2, Fig. 3.5 or Fig. 3.7.
+
+Writes ``DIR/<study>.json`` (one row per configuration), ``DIR/<study>.md`` (our numbers
+beside the paper's, the findings checked, differences explained) and ``DIR/<study>*.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from gcs_tracker.errors import GcsTrackerError
+from gcs_tracker.sim.closed_loop import SimConfig
+from gcs_tracker.sim.studies import STUDIES, run_study, study_configs
+from gcs_tracker.sim.study_report import STUDY_WRITERS
+from gcs_tracker.sim.traces import load_catalogue
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="gcs-tracker study", description="Reproduce one of the paper's trade studies."
+    )
+    p.add_argument("study", choices=STUDIES)
+    p.add_argument("--runs", type=int, default=35, help="Monte-Carlo runs per configuration")
+    p.add_argument("--out", type=Path, default=Path("out/studies"), help="output directory")
+    p.add_argument("--seed", type=int, default=1, help="seed of the whole study")
+    p.add_argument("--workers", type=int, default=None, help="local processes (default: cores)")
+    p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
+    p.add_argument("--duration", type=float, default=300.0, help="session length (s)")
+    p.add_argument("--particles", type=int, default=200, help="particles per target")
+    p.add_argument("--chunk", type=int, default=35, help="runs simulated together per task")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str]) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        kinds = sorted({c.target_kind for c in study_configs(args.study)})
+        traces = {k: load_catalogue(k) for k in kinds}
+        t0 = time.perf_counter()
+        rows = run_study(
+            args.study,
+            args.runs,
+            args.seed,
+            traces_by_kind=traces,
+            sim=SimConfig(duration_s=args.duration),
+            n_particles=args.particles,
+            chunk_runs=args.chunk,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            progress=not args.no_progress,
+        )
+        elapsed_s = time.perf_counter() - t0
+    except GcsTrackerError as exc:
+        print(f"gcs-tracker study: {exc}", file=sys.stderr)
+        return 2
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    json_rows = [{k: v for k, v in r.items() if k != "per_run"} for r in rows]
+    (out / f"{args.study}.json").write_text(json.dumps(json_rows, indent=2) + "\n")
+    (out / f"{args.study}_runs.json").write_text(json.dumps(rows, indent=1) + "\n")
+    files = STUDY_WRITERS[args.study](rows, out, elapsed_s)
+    print(f"{args.study} study: {len(rows)} configurations x {args.runs} runs in {elapsed_s:.1f} s")
+    for f in [out / f"{args.study}.json", *files]:
+        print(f"  wrote {f}")
+    return 0

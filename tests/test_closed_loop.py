@@ -1,0 +1,155 @@
+"""The offline closed loop: it frames walking targets; batch path == Tracker path; batching
+is invisible to a run."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gcs_tracker import frames
+from gcs_tracker.core.params import (
+    AltitudeParams,
+    CameraParams,
+    EstimatorParams,
+    HorizonParams,
+    TrackerParams,
+)
+from gcs_tracker.core.particle_predictor import predict_particles
+from gcs_tracker.core.target_estimator import new_estimate, stack_estimates, update_estimate
+from gcs_tracker.errors import ConfigError, InputError
+from gcs_tracker.sim.batch_tracker import BatchTracker
+from gcs_tracker.sim.closed_loop import SimConfig, simulate, simulate_batch
+from gcs_tracker.sim.scenarios import make_scenario
+
+
+def _params(gimbaled: bool, z_max_m: float = 200.0, n_particles: int = 40) -> TrackerParams:
+    return TrackerParams(
+        camera=CameraParams(gimbaled=gimbaled),
+        altitude=replace(AltitudeParams(), z_max_m=z_max_m),
+        estimator=replace(EstimatorParams(), n_particles=n_particles),
+    )
+
+
+def _walk(seed: int, duration_s: float, rogue: bool = False):  # type: ignore[no-untyped-def]
+    # synthetic walk: deterministic and independent of the shared data folder
+    return make_scenario(
+        "walk", np.random.default_rng(seed), duration_s=duration_s, rogue=rogue, traces=None
+    )
+
+
+finite = st.floats(-1.5, 1.5, allow_nan=False)
+
+
+@given(st.lists(st.tuples(finite, finite, st.floats(-0.8, 1.0)), min_size=1, max_size=8))
+@settings(max_examples=50, deadline=None)
+def test_array_attitude_conversions_match_the_scalar_ones(vals: list[tuple[float, ...]]) -> None:
+    a = np.array(vals)
+    r, p, t01 = frames.paper_to_mavlink_attitude_array(a[:, 0], a[:, 1], a[:, 2])
+    phi, theta, thr = frames.mavlink_to_paper_attitude_array(r, p, t01)
+    for i, (x, y, z) in enumerate(vals):
+        assert (r[i], p[i], t01[i]) == frames.paper_to_mavlink_attitude(x, y, z)
+        assert (phi[i], theta[i], thr[i]) == frames.mavlink_to_paper_attitude(r[i], p[i], t01[i])
+    np.testing.assert_allclose(thr, a[:, 2], atol=1e-12)  # thrust in range round-trips
+
+
+def _independent_in_frame_nadir(rec, fov_rad: float) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """Gimbaled (nadir) square frame, by hand: |dx|, |dy| <= z tan(fov / 2)."""
+    half = rec.vehicle_pos_m[:, 2] * math.tan(fov_rad / 2)
+    d = rec.target_pos_m - rec.vehicle_pos_m[:, None, :2]
+    return np.all(np.abs(d) <= half[:, None, None], axis=-1)
+
+
+def test_closed_loop_reaches_and_frames_walking_targets() -> None:
+    sc = _walk(3, 150.0)
+    sim = SimConfig(params=_params(True), duration_s=150.0, start_offset_m=(-60.0, 40.0))
+    rec = simulate(sc, sim, np.random.default_rng(1))
+    inside = _independent_in_frame_nadir(rec, sim.params.camera.fov_h_rad)
+    # the truth-side mask of the simulator agrees with the hand projection
+    assert np.mean(inside == rec.in_frame) > 0.999
+    late = rec.t_s >= 40.0
+    assert np.mean(inside[late]) > 0.95  # every target framed nearly all the time
+    centroid = rec.target_pos_m[late].mean(axis=1)
+    dist = np.hypot(*(rec.vehicle_pos_m[late, :2] - centroid).T)
+    assert np.median(dist) < 15.0  # over the group
+    z = rec.vehicle_pos_m[late, 2]
+    assert np.all((z > 5.0) & (z < sim.params.altitude.z_max_m * 1.05))
+    m = rec.metrics
+    assert m["normalized_flight_time_pct"] > 90.0
+    assert m["mean_tilt_deg"] < 10.0
+    assert rec.bad_fixes == 0
+
+
+@pytest.mark.parametrize("gimbaled", [True, False])
+def test_batch_path_equals_the_tracker_path(gimbaled: bool) -> None:
+    # a rogue and a low ceiling so that rejection fires inside the short session
+    sc = _walk(11, 90.0, rogue=True)
+    params = replace(_params(gimbaled, z_max_m=60.0, n_particles=30))
+    sim = SimConfig(params=params, duration_s=90.0, gps_noise_m=1.0)
+    ref = simulate(sc, sim, np.random.default_rng(7), engine="tracker")
+    got = simulate(sc, sim, np.random.default_rng(7), engine="batch", prediction="step")
+    assert ref.rejections, "the scenario should trigger a rejection"
+    assert got.rejections == ref.rejections
+    assert got.reasons == ref.reasons
+    np.testing.assert_allclose(got.vehicle_pos_m, ref.vehicle_pos_m, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(got.cmd_thrust, ref.cmd_thrust, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(got.planned_z_m, ref.planned_z_m, rtol=1e-9)
+    assert np.array_equal(got.in_frame, ref.in_frame)
+    for k, v in ref.metrics.items():
+        np.testing.assert_allclose(got.metrics[k], v, rtol=1e-9, err_msg=k)
+
+
+def test_a_run_does_not_depend_on_its_batch() -> None:
+    scs = [_walk(s, 60.0, rogue=s == 21) for s in (20, 21, 22)]
+    sim = SimConfig(params=_params(False, z_max_m=80.0), duration_s=60.0, gps_latency_s=0.25)
+    seeds = (5, 6, 7)
+    batch = simulate_batch(scs, sim, [np.random.default_rng(s) for s in seeds])
+    for sc, s, rec in zip(scs, seeds, batch, strict=True):
+        alone = simulate(sc, sim, np.random.default_rng(s))
+        np.testing.assert_allclose(rec.vehicle_pos_m, alone.vehicle_pos_m, rtol=0, atol=1e-9)
+        assert rec.rejections == alone.rejections
+        assert np.array_equal(rec.in_frame, alone.in_frame)
+
+
+def test_sliced_trajectories_equal_a_fresh_integration() -> None:
+    """The "fix" mode's slicing: nodes m..m+K of a long integration from the fix are the
+    positions a fresh integration at t_fix + m dt makes from the same draws."""
+    ep = EstimatorParams()
+    est = new_estimate(0.0, (3.0, -2.0), 1.8, 0.7, ep)
+    for i, (v, c) in enumerate([(1.9, 0.75), (2.1, 0.9), (1.7, 1.1)], start=1):
+        est = update_estimate(est, float(i), (3.0 + i, -2.0 + 0.8 * i), v, c, ep)
+    inputs = stack_estimates([est, est])
+    hz = HorizonParams()
+    ext = HorizonParams(horizon_s=hz.horizon_s + 1.2, dt_s=hz.dt_s)
+    long = predict_particles(inputs, 3.0, ext, 64, np.random.default_rng(4))
+    for m in (1, 5, 11):
+        fresh = predict_particles(inputs, 3.0 + m * hz.dt_s, hz, 64, np.random.default_rng(4))
+        np.testing.assert_allclose(long[:, :, m : m + hz.n_points], fresh, rtol=0, atol=2e-3)
+
+
+def test_refused_fix_is_counted_and_changes_nothing() -> None:
+    bt = BatchTracker(_params(True), 2, [np.random.default_rng(0)])
+    bt.add_fix(0, 0, 1.0, np.array([0.0, 0.0]), 1.0, 0.0)
+    before = bt._est[0][0]
+    with pytest.raises(InputError):
+        bt.add_fix(0, 0, 1.0, np.array([5.0, 5.0]), 1.0, 0.0)  # not newer
+    with pytest.raises(InputError):
+        bt.add_fix(0, 1, 2.0, np.array([math.nan, 0.0]), 1.0, 0.0)
+    assert bt.n_bad_fixes.tolist() == [2]
+    assert bt._est[0][0] is before and bt._est[0][1] is None
+
+
+def test_bad_configuration_is_a_config_error() -> None:
+    with pytest.raises(ConfigError):
+        SimConfig(duration_s=-1.0)
+    with pytest.raises(ConfigError):
+        SimConfig(gps_latency_s=-0.1)
+    sim = SimConfig(duration_s=5.0)
+    with pytest.raises(ConfigError):
+        simulate_batch([_walk(1, 5.0)], sim, [])
+    with pytest.raises(ConfigError):
+        simulate(_walk(1, 5.0), sim, np.random.default_rng(0), engine="nope")
