@@ -186,3 +186,23 @@ async def test_paced_fake_streams_in_the_background_and_closes() -> None:
         assert link.latest_telemetry().height_m >= 2.5  # type: ignore[union-attr]
     with pytest.raises(LinkError, match="closed"):
         await link.next_telemetry()
+
+
+async def test_unpaced_iterator_yields_exactly_the_stepped_snapshots() -> None:
+    link = FakeLink()
+    await link.connect()
+    got: list[float] = []
+
+    async def consume() -> None:
+        async for snap in link.telemetry():
+            got.append(snap.t_s)
+
+    task = asyncio.create_task(consume())
+    await asyncio.sleep(0.01)
+    assert got == []  # nobody stepped: no time passed, nothing yielded
+    for _ in range(3):
+        link.step()
+        await asyncio.sleep(0)
+    await link.close()
+    await asyncio.wait_for(task, 1.0)
+    assert got == pytest.approx([0.05, 0.10, 0.15])

@@ -15,9 +15,11 @@ positions the semi-implicit Euler update. In AUTO.LOITER the velocity decays wit
 AUTO.LAND descends at ``land_speed_m_s``, touches down and disarms. OFFBOARD without a
 setpoint for ``offboard_loss_s`` (vehicle time) falls back to AUTO.LOITER, like PX4.
 
-Time: with ``speed=None`` the vehicle advances one ``dt_s`` per :meth:`next_telemetry`
-call (and as needed inside ``takeoff``), so tests are deterministic and instant; with a
-number, a background task steps it every ``dt_s / speed`` wall seconds, like a real link.
+Time: with ``speed=None`` the vehicle advances only when told: :meth:`step`, one
+``dt_s`` per :meth:`next_telemetry` call, and as needed inside ``takeoff``; tests are
+deterministic and instant, and :meth:`telemetry` yields exactly the stepped snapshots.
+With a number, a background task steps it every ``dt_s / speed`` wall seconds, like a
+real link.
 """
 
 from __future__ import annotations
@@ -168,14 +170,15 @@ class FakeLink:
         return self._snapshot  # type: ignore[return-value]
 
     async def telemetry(self) -> AsyncIterator[VehicleTelemetry]:
+        """Each new snapshot. With ``speed=None`` it only waits for the test's ``step``
+        calls (it never steps the vehicle itself, so it cannot run ahead). Ends on close."""
         while not self._closed:
-            try:
-                yield await self.next_telemetry(math.inf if self.speed else 1.0)
-            except LinkError:
-                if self._closed:
-                    return
-                raise
-            await asyncio.sleep(0)
+            snap, tick = self._snapshot, self._tick
+            await tick.wait()
+            if self._closed:
+                return
+            if self._snapshot is not None and self._snapshot is not snap:
+                yield self._snapshot
 
     def counters(self) -> LinkCounters:
         return self._n
