@@ -1,0 +1,100 @@
+"""The whole loop over real sockets: Mosquitto, sim-vehicle, replay and tracker processes.
+
+A walking scenario at four times real time for 120 simulated seconds, through
+``gcs-tracker demo`` (each part its own process, MQTT over TCP, MAVLink over UDP, one
+scaled clock). The vehicle must take off, track, and end hovering (or landing); and the
+live session's metrics must agree with the offline simulator's (gcs_tracker/sim/
+closed_loop.py, the core Tracker against the same truth model) on the same scenario and
+seed: the live loop adds real sockets, a real autopilot's handshake, telemetry
+sampling and scheduling, not different physics or control.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs_tracker.service.demo import DemoOptions, run_demo
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(150)]
+
+SEED = 0
+DURATION_S = 120.0
+FOV_DEG = 40.0  # narrower than the default 70: the planner climbs, the altitudes say more
+PARTICLES = 50
+
+
+def _offline_metrics() -> dict[str, float]:
+    from threadpoolctl import threadpool_limits
+
+    from gcs_tracker.core.params import CameraParams, EstimatorParams, TrackerParams
+    from gcs_tracker.sim.closed_loop import SimConfig, simulate
+    from gcs_tracker.sim.scenarios import make_scenarios
+
+    scenario = make_scenarios("walk", 1, SEED, duration_s=DURATION_S)[0]  # as the replayer
+    fov = math.radians(FOV_DEG)
+    params = TrackerParams(
+        camera=CameraParams(gimbaled=True, fov_h_rad=fov, fov_v_rad=fov),
+        estimator=EstimatorParams(n_particles=PARTICLES),
+    )
+    sim = SimConfig(params=params, duration_s=DURATION_S, start_alt_m=30.0)
+    with threadpool_limits(limits=1, user_api="blas"):
+        rec = simulate(scenario, sim, np.random.default_rng(SEED), engine="tracker")
+    return rec.metrics
+
+
+def test_full_loop_tracks_like_the_offline_simulator(
+    mosquitto_broker: tuple[str, int], tmp_path: Path
+) -> None:
+    host, port = mosquitto_broker
+    out = tmp_path / "demo"
+    metrics = run_demo(
+        DemoOptions(
+            duration_s=DURATION_S,
+            speed=4.0,
+            scenario="walk",
+            camera="gimbaled",
+            fov_deg=FOV_DEG,
+            mqtt=f"mqtt://{host}:{port}",
+            out=out,
+            seed=SEED,
+            particles=PARTICLES,
+        )
+    )
+    # the artefacts the README promises
+    for name in ("vehicle.jsonl", "targets.jsonl", "metrics.json", "demo.png"):
+        assert (out / name).stat().st_size > 0, name
+    written = json.loads((out / "metrics.json").read_text())
+    for key in ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m",
+                "mean_tilt_deg", "camera", "fov_h_deg", "fov_v_deg"):  # fmt: skip
+        assert key in written
+    assert written["camera"] == "gimbaled" and written["fov_h_deg"] == pytest.approx(FOV_DEG)
+
+    # took off, tracked the whole replay, stopped cleanly, left the vehicle hovering
+    vehicle = [json.loads(line) for line in (out / "vehicle.jsonl").read_text().splitlines()]
+    assert metrics["took_off"]
+    assert max(r["alt_m"] for r in vehicle) > 25.0
+    assert metrics["duration_s"] > DURATION_S - 2.0  # scored (in OFFBOARD) all along
+    assert metrics["n_targets"] == 5
+    assert metrics["tracker_exit_code"] == 0
+    assert metrics["final_mode"] in ("AUTO.LOITER", "AUTO.LAND")
+    assert metrics["final_armed"] or metrics["final_alt_m"] < 0.5  # hovering, or landed
+    assert metrics["final_alt_m"] > 5.0 or metrics["final_mode"] == "AUTO.LAND"
+    status = [json.loads(line) for line in (out / "status.jsonl").read_text().splitlines()]
+    assert status[-1]["intake"]["accepted"] >= 5 * DURATION_S * 0.95
+    assert status[-1]["intake"]["rejected"] == 0
+    assert status[-1]["service"]["step_errors"] == 0
+
+    # the same scenario offline: within a few points, and similar altitude and effort
+    offline = _offline_metrics()
+    keys = ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m", "mean_tilt_deg")
+    print("live   ", {k: round(metrics[k], 2) for k in keys})
+    print("offline", {k: round(offline[k], 2) for k in keys})
+    assert abs(metrics["out_of_frame_pct"] - offline["out_of_frame_pct"]) <= 3.0
+    assert metrics["mean_altitude_m"] == pytest.approx(offline["mean_altitude_m"], rel=0.15)
+    assert abs(metrics["normalized_flight_time_pct"] - offline["normalized_flight_time_pct"]) <= 2.0
+    assert abs(metrics["mean_tilt_deg"] - offline["mean_tilt_deg"]) <= 2.0
