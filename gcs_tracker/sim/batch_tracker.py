@@ -36,7 +36,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from gcs_tracker.core.camera import at_edge, image_coords, required_altitude_m
+from gcs_tracker.core.camera import at_edge, image_coords, in_frame, required_altitude_m
 from gcs_tracker.core.mpc import (
     AttitudeCommand,
     QpMpc,
@@ -463,6 +463,7 @@ class BatchTracker:
                 y_ref[runs] = reference_vector(Plan(xy_m=xy, z_m=z), p.camera, hz)  # eq. 2.8
                 z_plan[runs] = z
                 xy_now[runs] = xy[:, 0]
+        self._near_ceiling_s[~has] = 0.0  # no plan, no rejection dwell (as Tracker)
         for b in np.flatnonzero(~has).tolist():
             if np.isnan(self._hold[b, 0]):
                 self._hold[b] = x[b, 3:6]
@@ -503,14 +504,18 @@ class BatchTracker:
         rp = p.rejection
         dt = p.horizon.dt_s
         coords = image_coords(self._est_pos, x[:, 3:6], x[:, PHI], x[:, THETA], p.camera)
-        edge = np.asarray(at_edge(coords, rp.edge_fraction), dtype=np.bool_)
+        # at the edge, or already beyond it: both count as "at the edge" (as Tracker)
+        edge = np.asarray(at_edge(coords, rp.edge_fraction), dtype=np.bool_) | ~np.asarray(
+            in_frame(coords), dtype=np.bool_
+        )
         planned = np.zeros(self._n_b, dtype=np.bool_)
         planned[runs] = True
         cand = self._known & ~self._rejected & planned[:, None]
         threshold_m = (1.0 - rp.ceiling_fraction) * p.altitude.z_max_m
         near = (x[:, 5] >= threshold_m) & (z_plan >= threshold_m)
         dwell = np.where(near, self._near_ceiling_s + dt, 0.0)
-        may_fire = planned & (dwell >= rp.dwell_s) & (cand.sum(axis=1) > rp.min_active)
+        # conservative: the core function decides wherever a decision is at all possible
+        may_fire = planned & (dwell >= rp.dwell_s - 0.5 * dt) & (cand.sum(axis=1) >= rp.min_active)
         quiet = planned & ~may_fire
         self._edge_counts[quiet] += (edge & cand)[quiet]
         self._near_ceiling_s[quiet] = dwell[quiet]
