@@ -511,3 +511,27 @@ def test_it_implements_the_port() -> None:
     link: VehicleLink = MavlinkLink("udp:127.0.0.1:9")  # mypy checks the structure
     members = [n for n in vars(VehicleLink) if not n.startswith("_")]
     assert members and all(callable(getattr(link, n)) for n in members)
+
+
+@pytest.mark.integration
+async def test_a_silent_caller_lets_the_autopilot_failsafe_engage() -> None:
+    """The keep-alive stream stops setpoint_hold_s after the last send_attitude, so a dead
+    service does not fly on with a stale attitude: sim-vehicle's COM_OF_LOSS_T failsafe
+    (1 s of vehicle time) takes over and holds position."""
+    async with sim_vehicle() as port:
+        cfg = MavlinkLinkConfig(speed=SPEED, prestream_s=0.3)
+        async with MavlinkLink(f"udp:127.0.0.1:{port}", cfg) as link:
+            await link.connect(timeout_s=10.0)
+            await link.next_telemetry(5.0)
+            await link.arm(timeout_s=5.0)
+            await link.takeoff(5.0, timeout_s=30.0)
+            await link.start_attitude_control(0.05, 0.0, 0.5, timeout_s=5.0)
+            await link.send_attitude(0.05, 0.0, 0.5)  # the last one: the caller goes silent
+            t_stop = (await link.next_telemetry(2.0)).t_s
+            async with asyncio.timeout(5.0 / SPEED + 2.0):
+                while (snap := await link.next_telemetry(2.0)).mode == "OFFBOARD":
+                    pass
+            assert snap.mode == "AUTO.LOITER"
+            # hold 0.5 s + loss timeout 1 s of vehicle time, give or take the stream rates
+            assert 1.2 <= snap.t_s - t_stop <= 2.2, snap.t_s - t_stop
+            assert link.counters().setpoints_stale == 1

@@ -299,14 +299,30 @@ class MavlinkLink:
         thrust01: float = 0.5,
         timeout_s: float = COMMAND_TIMEOUT_S,
     ) -> None:
-        """Stream this setpoint for ``prestream_s`` (PX4 needs a stream), then OFFBOARD."""
+        """Stream this setpoint for ``prestream_s`` (PX4 needs a stream), then OFFBOARD.
+
+        The setpoint is refreshed (as if the caller sent it) until the switch is confirmed,
+        so the stream cannot pause mid-switch; the ``setpoint_hold_s`` window for the
+        caller's own setpoints starts when this returns.
+        """
         deadline = self._deadline(timeout_s)
         period = self.config.wall_s(self.config.setpoint_period_s)
-        n = max(1, math.ceil(self.config.prestream_s / self.config.setpoint_period_s))
-        for _ in range(n):
-            await self.send_attitude(roll_rad, pitch_rad, thrust01)
-            await asyncio.sleep(period)
-        await self.set_mode_attitude_control(self._left(deadline))
+        await self.send_attitude(roll_rad, pitch_rad, thrust01)  # validates, starts the stream
+
+        async def refresh() -> None:
+            while True:
+                await asyncio.sleep(period)
+                await self.send_attitude(roll_rad, pitch_rad, thrust01)
+
+        refresher = asyncio.create_task(refresh(), name="mav-prestream")
+        try:
+            await asyncio.sleep(self.config.wall_s(self.config.prestream_s))
+            await self.set_mode_attitude_control(self._left(deadline))
+        finally:
+            refresher.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await refresher
+        await self.send_attitude(roll_rad, pitch_rad, thrust01)
 
     async def set_mode_attitude_control(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         if not self._streaming:
