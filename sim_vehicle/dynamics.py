@@ -202,22 +202,19 @@ def thrust_axis_ned(roll_rad: FloatArray, pitch_rad: FloatArray, yaw_rad: FloatA
 
     Parameters
     ----------
-    roll_rad, pitch_rad, yaw_rad : ndarray, shape (B,)
+    roll_rad, pitch_rad, yaw_rad : ndarray, shape (...,), broadcastable
 
     Returns
     -------
-    ndarray, shape (B, 3)
+    ndarray, shape (..., 3)
         ``-R[:, 2]`` with ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (body to NED). Level gives
         (0, 0, -1); positive roll at yaw 0 tips it east, positive pitch south.
     """
     cr, sr = np.cos(roll_rad), np.sin(roll_rad)
     cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
     cy, sy = np.cos(yaw_rad), np.sin(yaw_rad)
-    axis = np.empty((roll_rad.shape[0], 3))
-    axis[:, 0] = -(cy * sp * cr + sy * sr)
-    axis[:, 1] = -(sy * sp * cr - cy * sr)
-    axis[:, 2] = -(cp * cr)
-    return axis
+    spcr = sp * cr
+    return np.stack((-(cy * spcr + sy * sr), -(sy * spcr - cy * sr), -(cp * cr)), axis=-1)
 
 
 def limit_attitude_command(
@@ -254,9 +251,9 @@ def limit_attitude_command(
 
 
 def _rate_limited_lag(
-    x: FloatArray, cmd: FloatArray, rate_per_s: float, max_rate: float, dt_s: float
+    x: FloatArray, cmd: FloatArray, rate_per_s: float, max_rate: float, dt_s: FloatArray
 ) -> FloatArray:
-    """Exact solution of dx/dt = clip(k (cmd - x), +-max_rate) after ``dt_s``."""
+    """Exact solution of dx/dt = clip(k (cmd - x), +-max_rate) after ``dt_s`` (broadcast)."""
     e = cmd - x
     ae = np.abs(e)
     knee = max_rate / rate_per_s  # error below which the lag is not rate-limited
@@ -277,43 +274,65 @@ def _phi_functions(z: float) -> tuple[float, float, float, float, float]:
     """exp(-z) and phi_1..phi_4 at -z (ETD weights), accurate for every z >= 0."""
     x = -z
     if abs(x) < 1.0:
-        # phi_k(x) = sum_j x^j / (j + k)!, 25 terms: error far below 1e-16 for |x| < 1.
+        # phi_k(x) = sum_j x^j / (j + k)!: 20 terms leave an error below 1e-19 for |x| < 1.
         out = []
         for k in range(1, 5):
             term = 1.0 / math.factorial(k)
             acc = term
-            for j in range(1, 25):
+            for j in range(1, 21):
                 term *= x / (j + k)
                 acc += term
             out.append(acc)
         return math.exp(x), out[0], out[1], out[2], out[3]
     e = math.exp(x)
-    p1 = (e - 1.0) / x  # phi_{k+1}(x) = (phi_k(x) - 1/k!) / x
+    p1 = (e - 1.0) / x  # phi_{k+1}(x) = (phi_k(x) - 1/k!) / x; loses < 20 ulp for |x| >= 1
     p2 = (p1 - 1.0) / x
     p3 = (p2 - 0.5) / x
     p4 = (p3 - 1.0 / 6.0) / x
     return e, p1, p2, p3, p4
 
 
-def _as_batch(value: ArrayLike, batch: int, name: str) -> FloatArray:
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.shape not in ((), (batch,)):
-        raise StateError(f"{name} must be a scalar or shape ({batch},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise StateError(f"{name} must be finite")
-    return np.broadcast_to(arr, (batch,))
+_COMMAND_NAMES = ("roll_cmd_rad", "pitch_cmd_rad", "thrust01_cmd")
+
+
+def _command_block(values: tuple[ArrayLike, ArrayLike, ArrayLike], batch: int) -> FloatArray:
+    """Roll, pitch and thrust commands as one validated (3, B) array."""
+    out = np.empty((3, batch))
+    for i, value in enumerate(values):
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape not in ((), (batch,)):
+            raise StateError(
+                f"{_COMMAND_NAMES[i]} must be a scalar or shape ({batch},), got {arr.shape}"
+            )
+        out[i] = arr
+    finite = np.isfinite(out)
+    if not finite.all():
+        bad = [_COMMAND_NAMES[i] for i in range(3) if not finite[i].all()]
+        raise StateError(f"{', '.join(bad)} must be finite")
+    return out
 
 
 def _specific_force(
-    roll: FloatArray, pitch: FloatArray, yaw: FloatArray, thrust01: FloatArray, params: HexParams
+    roll: FloatArray,
+    pitch: FloatArray,
+    cos_yaw: FloatArray,
+    sin_yaw: FloatArray,
+    thrust01: FloatArray,
+    params: HexParams,
 ) -> FloatArray:
-    """Thrust plus gravity per unit mass, NED m/s^2, shape (B, 3)."""
-    f = (
-        thrust_axis_ned(roll, pitch, yaw)
-        * (thrust01 * params.thrust_to_weight * params.g_m_s2)[:, None]
-    )
-    f[:, 2] += params.g_m_s2
-    return f
+    """Thrust plus gravity per unit mass, NED m/s^2, component-major: shape (3, *roll.shape).
+
+    Component-major (3, ..., B) keeps numpy's inner loops long (over the runs); the same
+    maths as :func:`thrust_axis_ned` times the thrust, plus gravity.
+    """
+    cr, sr = np.cos(roll), np.sin(roll)
+    spcr = np.sin(pitch) * cr
+    force = thrust01 * (params.thrust_to_weight * params.g_m_s2)
+    out = np.empty((3, *np.shape(roll)))
+    out[0] = -(cos_yaw * spcr + sin_yaw * sr) * force
+    out[1] = -(sin_yaw * spcr - cos_yaw * sr) * force
+    out[2] = params.g_m_s2 - np.cos(pitch) * cr * force
+    return out
 
 
 def step(
@@ -361,86 +380,84 @@ def step(
     if not (math.isfinite(h) and h > 0.0):
         raise StateError(f"dt_s must be finite and > 0, got {dt_s!r}")
     b = state.batch
-    roll_c, pitch_c = limit_attitude_command(
-        _as_batch(roll_cmd_rad, b, "roll_cmd_rad"), _as_batch(pitch_cmd_rad, b, "pitch_cmd_rad"), p
-    )
-    thrust_c = np.clip(_as_batch(thrust01_cmd, b, "thrust01_cmd"), p.thrust01_min, p.thrust01_max)
+    cmd = _command_block((roll_cmd_rad, pitch_cmd_rad, thrust01_cmd), b)
+    roll_c, pitch_c = limit_attitude_command(cmd[0], cmd[1], p)
+    thrust_c = np.clip(cmd[2], p.thrust01_min, p.thrust01_max)
     if wind_ned_m_s is None:
-        wind = np.zeros((1, 3))
+        wind = np.zeros(3)
     else:
         wind = np.asarray(wind_ned_m_s, dtype=np.float64)
         if wind.shape not in ((3,), (b, 3)) or not np.all(np.isfinite(wind)):
             raise StateError(
                 f"wind_ned_m_s must be finite with shape (3,) or ({b}, 3), got {wind.shape}"
             )
-        wind = wind.reshape(-1, 3)
 
-    def attitude_at(t: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        roll = _rate_limited_lag(state.roll_rad, roll_c, p.att_rate_per_s, p.rate_max_rad_s, t)
-        pitch = _rate_limited_lag(state.pitch_rad, pitch_c, p.att_rate_per_s, p.rate_max_rad_s, t)
-        if yaw_cmd_rad is None:
-            yaw = state.yaw_rad
-        else:
-            yaw_c = _as_batch(yaw_cmd_rad, b, "yaw_cmd_rad")
-            err = _wrap_pi(yaw_c - state.yaw_rad)
-            yaw = _wrap_pi(
-                _rate_limited_lag(
-                    state.yaw_rad, state.yaw_rad + err, p.yaw_rate_per_s, p.yaw_rate_max_rad_s, t
-                )
-            )
-        thrust = thrust_c + (state.thrust01 - thrust_c) * math.exp(-p.thrust_rate_per_s * t)
-        return roll, pitch, yaw, thrust
+    # Attitude and thrust at s = h/2 and s = h, exact (rate-limited) lags; shape (2, B).
+    taus = np.array([[0.5 * h], [h]])
+    att = _rate_limited_lag(
+        np.stack((state.roll_rad, state.pitch_rad))[None],
+        np.stack((roll_c, pitch_c))[None],
+        p.att_rate_per_s,
+        p.rate_max_rad_s,
+        taus[..., None],
+    )  # (2 times, 2 angles, B)
+    thrust = thrust_c + (state.thrust01 - thrust_c) * np.exp(-p.thrust_rate_per_s * taus)
+    roll3 = np.concatenate((state.roll_rad[None], att[:, 0]))  # s = 0, h/2, h: (3, B)
+    pitch3 = np.concatenate((state.pitch_rad[None], att[:, 1]))
+    thrust3 = np.concatenate((state.thrust01[None], thrust))
+    if yaw_cmd_rad is None:
+        yaw1 = state.yaw_rad.copy()
+        cos_yaw, sin_yaw = np.cos(state.yaw_rad), np.sin(state.yaw_rad)  # (B,), held
+    else:
+        err = _wrap_pi(_command_block((yaw_cmd_rad, 0.0, 0.0), b)[0] - state.yaw_rad)
+        yaw2 = _rate_limited_lag(
+            state.yaw_rad, state.yaw_rad + err, p.yaw_rate_per_s, p.yaw_rate_max_rad_s, taus
+        )
+        yaw3 = np.concatenate((state.yaw_rad[None], yaw2))
+        yaw1 = _wrap_pi(yaw2[1])
+        cos_yaw, sin_yaw = np.cos(yaw3), np.sin(yaw3)
 
-    roll_m, pitch_m, yaw_m, thrust_m = attitude_at(0.5 * h)
-    roll1, pitch1, yaw1, thrust1 = attitude_at(h)
-    f0 = _specific_force(state.roll_rad, state.pitch_rad, state.yaw_rad, state.thrust01, p)
-    fm = _specific_force(roll_m, pitch_m, yaw_m, thrust_m, p)
-    f1 = _specific_force(roll1, pitch1, yaw1, thrust1, p)
+    # Specific force at s = 0, h/2, h in one evaluation: (3 components, 3 times, B).
+    f = _specific_force(roll3, pitch3, cos_yaw, sin_yaw, thrust3, p)
+    f0, fm, f1 = f[:, 0], f[:, 1], f[:, 2]  # (3, B) each
     # Forcing f(s) = f0 + k1 s + k2 s^2 through the three samples.
     k1 = (4.0 * fm - 3.0 * f0 - f1) / h
     k2 = 2.0 * (f0 - 2.0 * fm + f1) / (h * h)
 
-    # du/ds = -c u + f(s), u = v - wind (eq. 3.1 with air-relative drag), per axis c.
-    u0 = state.vel_ned_m_s - wind
-    vel1 = np.empty((b, 3))
-    pos1 = np.empty((b, 3))
-    for axis, c in enumerate((p.c_d_per_s, p.c_d_per_s, p.c_dz_per_s)):
-        e, p1, p2, p3, p4 = _phi_functions(c * h)
-        w = wind[:, axis]
-        u = u0[:, axis]
-        vel1[:, axis] = (
-            w
-            + e * u
-            + h * p1 * f0[:, axis]
-            + h * h * p2 * k1[:, axis]
-            + 2.0 * h**3 * p3 * k2[:, axis]
-        )
-        pos1[:, axis] = (
-            state.pos_ned_m[:, axis]
-            + w * h
-            + h * p1 * u
-            + h * h * p2 * f0[:, axis]
-            + h**3 * p3 * k1[:, axis]
-            + 2.0 * h**4 * p4 * k2[:, axis]
-        )
+    # du/ds = -c u + f(s), u = v - wind (eq. 3.1 with air-relative drag), c per axis:
+    # u(h) = e^{-ch} u0 + h phi1 f0 + h^2 phi2 k1 + 2 h^3 phi3 k2, and its integral for p.
+    wh = _phi_functions(p.c_d_per_s * h)
+    wz = _phi_functions(p.c_dz_per_s * h)
+    e, p1, p2, p3, p4 = (np.array([[a], [a], [c]]) for a, c in zip(wh, wz, strict=True))
+    w = wind.reshape(-1, 3).T  # (3, 1) or (3, B)
+    u0 = state.vel_ned_m_s.T - w
+    vel1 = w + e * u0 + (h * p1) * f0 + (h * h * p2) * k1 + (2.0 * h**3 * p3) * k2
+    pos1 = (
+        state.pos_ned_m.T
+        + w * h
+        + (h * p1) * u0
+        + (h * h * p2) * f0
+        + (h**3 * p3) * k1
+        + (2.0 * h**4 * p4) * k2
+    )
 
     # Ground contact at altitude 0 (down = 0).
-    net_down = (f0[:, 2] + 4.0 * fm[:, 2] + f1[:, 2]) / 6.0  # Simpson mean of the net force
+    net_down = (f0[2] + 4.0 * fm[2] + f1[2]) / 6.0  # Simpson mean of the net vertical force
     grounded = (state.pos_ned_m[:, 2] >= 0.0) & (net_down >= 0.0)
     if np.any(grounded):
-        pos1[grounded] = state.pos_ned_m[grounded]
-        pos1[grounded, 2] = 0.0
-        vel1[grounded] = 0.0
-    below = pos1[:, 2] > 0.0
+        pos1[:, grounded] = state.pos_ned_m[grounded].T
+        pos1[2, grounded] = 0.0
+        vel1[:, grounded] = 0.0
+    below = pos1[2] > 0.0
     if np.any(below):
-        pos1[below, 2] = 0.0
-        vel1[below, 2] = np.minimum(vel1[below, 2], 0.0)
+        pos1[2, below] = 0.0
+        vel1[2, below] = np.minimum(vel1[2, below], 0.0)
 
     return HexState(
-        pos_ned_m=pos1,
-        vel_ned_m_s=vel1,
-        roll_rad=roll1,
-        pitch_rad=pitch1,
-        yaw_rad=np.array(yaw1, dtype=np.float64, copy=True),
-        thrust01=thrust1,
+        pos_ned_m=pos1.T,  # (B, 3) views of component-major arrays
+        vel_ned_m_s=vel1.T,
+        roll_rad=att[1, 0],
+        pitch_rad=att[1, 1],
+        yaw_rad=yaw1,
+        thrust01=thrust[1],
     )

@@ -120,13 +120,14 @@ def test_hover_is_an_equilibrium() -> None:
     np.testing.assert_allclose(s.vel_ned_m_s, 0.0, atol=1e-12)
 
 
-def test_free_fall_matches_the_analytic_drag_solution() -> None:
+@pytest.mark.parametrize("dt", [0.1, 2.0])  # both branches of the ETD weights (c dt < 1, > 1)
+def test_free_fall_matches_the_analytic_drag_solution(dt: float) -> None:
     params = HexParams(thrust01_min=0.0)
     c = params.c_dz_per_s
     s = _state(pos=(0.0, 0.0, -1000.0), thrust=0.0)
-    for k in range(1, 51):
-        s = step(s, 0.0, 0.0, 0.0, 0.1, params)
-        t = 0.1 * k
+    for k in range(1, round(5.0 / dt) + 1):
+        s = step(s, 0.0, 0.0, 0.0, dt, params)
+        t = dt * k
         v = G / c * (1.0 - math.exp(-c * t))
         d = G / c * t - G / c**2 * (1.0 - math.exp(-c * t))
         assert s.vel_ned_m_s[0, 2] == pytest.approx(v, rel=1e-12)
@@ -250,6 +251,21 @@ def test_limits_hold_under_random_commands(seed: int) -> None:
         assert np.all(np.abs(s.roll_rad) <= math.radians(45.0) + 1e-12)
         assert np.all(np.abs(s.pitch_rad) <= math.radians(45.0) + 1e-12)
         assert np.all((s.thrust01 >= 0.1 - 1e-12) & (s.thrust01 <= 1.0 + 1e-12))
+
+
+@pytest.mark.parametrize("dt", [0.1, 3.0])
+def test_terminal_speed_is_reached_exactly_at_any_step(dt: float) -> None:
+    # Roll held at 45 deg from the start: the ETD step is exact for constant forcing.
+    thrust = 0.5 / math.cos(math.radians(45.0))
+    s = _state(roll=math.radians(45.0), thrust=thrust)
+    t = 0.0
+    while t < 12.0:
+        s = step(s, math.radians(45.0), 0.0, thrust, dt)
+        t += dt
+    c = P.c_d_per_s
+    assert s.vel_ned_m_s[0, 1] == pytest.approx(22.0 * (1.0 - math.exp(-c * t)), rel=1e-12)
+    assert s.pos_ned_m[0, 1] == pytest.approx(22.0 * (t - (1.0 - math.exp(-c * t)) / c), rel=1e-12)
+    assert abs(s.vel_ned_m_s[0, 2]) < 1e-12
 
 
 def test_steady_wind_carries_a_level_hovering_vehicle_at_wind_speed() -> None:
