@@ -25,15 +25,21 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav2
 
 from sim_vehicle.attitude_math import euler_to_quaternion
-from sim_vehicle.autopilot import Autopilot, AutopilotParams
+from sim_vehicle.autopilot import AttitudeSetpoint, Autopilot, AutopilotParams
 from sim_vehicle.cli import main as cli_main
 from sim_vehicle.geo import Home
 from sim_vehicle.link_spec import LinkSpec
+from sim_vehicle.mavlink_commands import CommandHandler
 from sim_vehicle.mavlink_endpoint import SimVehicleEndpoint
+from sim_vehicle.px4_modes import FlightMode
+from sim_vehicle.stream_schedule import StreamSchedule
+from sim_vehicle.telemetry import STREAMS
 
 pytestmark = pytest.mark.integration
 
@@ -168,6 +174,74 @@ def _fly_up(gcs: Gcs, alt_m: float = 10.0) -> None:
     assert gcs.command(22, 0, 0, 0, 0, 0, 0, Home().alt_amsl_m + alt_m).result == ACCEPTED
     gcs.wait("GLOBAL_POSITION_INT", 10.0, lambda m: m.relative_alt >= (alt_m - 0.3) * 1000)
     gcs.wait("HEARTBEAT", 3.0, lambda m: m.custom_mode == LOITER)
+
+
+# ------------------------------------------------- transport-free handler properties
+finite_or_not = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True, width=32),
+    st.sampled_from([0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 21196.0, 148.0, 30.0, -1.0]),
+)
+
+
+def _handler() -> tuple[CommandHandler, Autopilot]:
+    ap = Autopilot(AutopilotParams(), np.random.default_rng(0))
+    mav = mav2.MAVLink(None, 1, 1)
+    schedule = StreamSchedule({k: v for k, (_, v) in STREAMS.items()}, 0.02)
+    return CommandHandler(ap, Home(), mav, schedule, {}), ap
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.sampled_from([21, 22, 176, 400, 510, 511, 512, 520, 0, 16, 31000, 65535]),
+    st.lists(finite_or_not, min_size=7, max_size=7),
+    st.booleans(),
+)
+def test_any_command_gets_exactly_one_ack(command: int, params: list[float], as_int: bool) -> None:
+    handler, ap = _handler()
+    gcs = mav2.MAVLink(None, 255, 190)
+    if as_int:
+        x, y = (int(v) if math.isfinite(v) and abs(v) < 2**31 else 0 for v in params[4:6])
+        msg = gcs.command_int_encode(1, 1, 6, command, 0, 0, *params[:4], x, y, params[6])
+    else:
+        msg = gcs.command_long_encode(1, 1, command, 0, *params)
+    # Through the wire format and back, as the endpoint sees it.
+    decoded = mav2.MAVLink(None, 1, 1).parse_buffer(msg.pack(gcs))[0]
+    replies = handler.handle(decoded)
+    acks = [r for r in replies if r.get_type() == "COMMAND_ACK"]
+    assert len(acks) == 1 and acks[0].command == command
+    assert acks[0].result in (ACCEPTED, TEMP_REJECTED, DENIED, UNSUPPORTED)
+    assert (acks[0].target_system, acks[0].target_component) == (255, 190)
+    ap.tick()  # whatever was accepted, the vehicle still steps
+    assert np.all(np.isfinite(ap.state.pos_ned_m))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.integers(0, 255),
+    st.lists(finite_or_not, min_size=8, max_size=8),
+    st.booleans(),
+)
+def test_any_attitude_target_is_applied_or_counted_never_raises(
+    mask: int, values: list[float], offboard: bool
+) -> None:
+    handler, ap = _handler()
+    if offboard:
+        ap.command_arm(True)
+        ap.attitude_target(AttitudeSetpoint(0.0, 0.0, 0.0, 0.5))
+        ap.command_set_mode(FlightMode.OFFBOARD)
+    gcs = mav2.MAVLink(None, 255, 190)
+    msg = gcs.set_attitude_target_encode(0, 1, 1, mask, values[:4], *values[4:8])
+    decoded = mav2.MAVLink(None, 1, 1).parse_buffer(msg.pack(gcs))[0]
+    before = sum(handler.counters.values()) + sum(ap.counters.values())
+    replies = handler.handle(decoded)
+    assert all(r.get_type() == "STATUSTEXT" for r in replies)  # setpoints are never ACKed
+    after = sum(handler.counters.values()) + sum(ap.counters.values())
+    assert after > before  # every setpoint lands in some counter
+    for _ in range(5):
+        ap.tick()
+    state = ap.state
+    assert np.all(np.isfinite(state.pos_ned_m)) and np.all(np.isfinite(state.roll_rad))
+    assert abs(float(state.roll_rad[0])) <= math.radians(45.0) + 1e-9
 
 
 # ------------------------------------------------------------------------ tests
