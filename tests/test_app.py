@@ -422,8 +422,9 @@ async def test_control_grid_phase_locks_to_fix_epochs() -> None:
     # locked, every epoch's fixes reach a step at once
     assert delays[0] < 0.05 + 0.005
     assert max(delays[1:]) < 0.01
-    latency = np.sort(np.asarray(svc.fix_to_setpoint_s))
-    assert latency.size >= 4 and latency[-2] < 0.02
+    latency = np.asarray(svc.fix_to_setpoint_s)  # per fix: receipt -> first setpoint sent
+    assert latency.size == 12
+    assert np.sum(latency < 0.02) >= 9  # all but (perhaps) the first epoch's three
 
 
 async def test_first_fix_origin_mode() -> None:

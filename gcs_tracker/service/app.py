@@ -63,7 +63,8 @@ from gcs_tracker.service.ports import (
 
 log = logging.getLogger(__name__)
 
-FIX_COALESCE_S = 0.002  # wall seconds to wait for the rest of a GPS epoch's fixes
+FIX_QUIET_S = 0.002  # an epoch's fixes are in once none came for this long (wall s) ...
+FIX_COALESCE_MAX_S = 0.010  # ... or this long after the first
 
 
 class ExitReason(enum.IntEnum):
@@ -228,7 +229,8 @@ class TrackerService:
         self._pending: list[tuple[str, str, tuple[Any, ...]]] = []  # tracker ops, in order
         self.setpoint_lateness_s: deque[float] = deque(maxlen=100_000)  # grid sends (jitter)
         self.fix_to_setpoint_s: deque[float] = deque(maxlen=100_000)  # latency, wall seconds
-        self._fix_rx_wall: float | None = None
+        self._rx_pending: list[float] = []  # perf_counter() receipt of fixes not yet stepped
+        self._rx_in_command: list[float] = []  # ... stepped, their command not yet sent
 
     # ------------------------------------------------------------------ public API
 
@@ -306,7 +308,7 @@ class TrackerService:
             self.targets.state[tid] = "active"
             self.targets.reasons.pop(tid, None)
         self.targets.last_fix_t_s[tid] = fix.t_s
-        self._fix_rx_wall = time.perf_counter()
+        self._rx_pending.append(time.perf_counter())
         self._new_fix.set()
 
     def _on_target_event(self, event: TargetEvent) -> None:
@@ -389,7 +391,8 @@ class TrackerService:
         ``Tracker.step`` integrates its rate commands over ``dt`` and so must run every
         ``dt``. GPS receivers fix on the GPS second, so the fixes of one epoch arrive
         together once a second: a fix that arrives at least ``dt / 2`` after the last
-        step is stepped on at once (after ``FIX_COALESCE_S`` for the rest of its epoch)
+        step is stepped on at once (once the rest of its epoch is in: no fix for
+        ``FIX_QUIET_S``, at most ``FIX_COALESCE_MAX_S``)
         and the grid restarts from there. Once locked, the grid's tenth tick falls on
         the next epoch, so steps stay ``dt`` apart while a fix reaches the vehicle
         within milliseconds. A fix arriving sooner after a step is stepped on ``dt / 2``
@@ -406,8 +409,7 @@ class TrackerService:
                     await self._new_fix.wait()
                     woke_on_fix = True
             if woke_on_fix:
-                await asyncio.sleep(FIX_COALESCE_S)  # the other fixes of this epoch
-                self._new_fix.clear()
+                await self._coalesce_epoch(loop)
                 now = loop.time()
                 if now < next_t and now - last_step < 0.5 * period:
                     next_t = last_step + 0.5 * period  # too soon: step at dt / 2, no sooner
@@ -418,6 +420,20 @@ class TrackerService:
                 next_t += period * (math.floor((now - next_t) / period) + 1)  # skip missed
             last_step = now
             await self._step()
+
+    async def _coalesce_epoch(self, loop: asyncio.AbstractEventLoop) -> None:
+        """Wait until the fixes of one GPS epoch have arrived (a short quiet spell)."""
+        until = loop.time() + FIX_COALESCE_MAX_S
+        while True:
+            self._new_fix.clear()
+            left = min(FIX_QUIET_S, until - loop.time())
+            if left <= 0:
+                return
+            try:
+                async with asyncio.timeout(left):
+                    await self._new_fix.wait()
+            except TimeoutError:
+                return
 
     async def _step(self) -> None:
         """Queued fixes/staleness into the tracker, then one Tracker.step, in a worker thread.
@@ -435,6 +451,7 @@ class TrackerService:
         if obs is None and not self._pending:
             return
         ops, self._pending = self._pending, []
+        rx, self._rx_pending = self._rx_pending, []
         t0 = time.perf_counter()
         out, refusals, error = await asyncio.to_thread(self._apply_and_step, ops, obs)
         self.counters.step_wall_s.append(time.perf_counter() - t0)
@@ -445,7 +462,9 @@ class TrackerService:
             self.counters.step_errors += 1
             log.warning("tracker step failed: %s", error)
         if out is None:
+            self._rx_pending[:0] = rx  # not stepped: they count from their receipt still
             return
+        self._rx_in_command += rx
         self.counters.steps += 1
         self.last_output = out
         cmd = out.command
@@ -517,11 +536,11 @@ class TrackerService:
                 log.error("setpoint not sent: %s", exc)
                 continue
             self.counters.setpoints_sent += 1
-            if fresh:
-                self.counters.fresh_setpoints += 1
-                if self._fix_rx_wall is not None:
-                    self.fix_to_setpoint_s.append(time.perf_counter() - self._fix_rx_wall)
-                    self._fix_rx_wall = None
+            self.counters.fresh_setpoints += fresh
+            if self._rx_in_command:  # the first send carrying those fixes' command
+                sent = time.perf_counter()
+                self.fix_to_setpoint_s.extend(sent - t for t in self._rx_in_command)
+                self._rx_in_command.clear()
 
     async def _status_task(self) -> None:
         while True:
