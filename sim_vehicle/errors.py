@@ -13,9 +13,5 @@ class StateError(SimVehicleError, ValueError):
     """A vehicle state or command has the wrong shape or is not finite."""
 
 
-class PacketError(SimVehicleError, ValueError):
-    """A MAVLink packet is garbled, unknown or carries invalid values."""
-
-
 class LinkSpecError(SimVehicleError, ValueError):
     """A connection string (e.g. ``udpin:127.0.0.1:14550``) cannot be parsed."""

@@ -26,7 +26,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim_vehicle.autopilot import Autopilot
-from sim_vehicle.errors import PacketError
+from sim_vehicle.errors import ParamError
 from sim_vehicle.geo import Home
 from sim_vehicle.link_spec import LinkSpec
 from sim_vehicle.mavlink_commands import CommandHandler
@@ -92,7 +92,7 @@ class SimVehicleEndpoint:
         clock_anchor_s: float | None = None,
     ) -> None:
         if not speed > 0.0:
-            raise PacketError(f"speed must be > 0, got {speed!r}")
+            raise ParamError(f"speed must be > 0, got {speed!r}")
         self.ap = ap
         self.link = link
         self.home = home if home is not None else Home()
