@@ -176,6 +176,12 @@ def plot_sweep(
     return _save(fig, path)
 
 
+def _label(key: str, value: Any) -> str:
+    if isinstance(value, bool):
+        return key if value else f"no {key}"
+    return str(value)
+
+
 def plot_bars(
     rows: Sequence[Mapping[str, Any]],
     label_keys: Sequence[str],
@@ -186,7 +192,7 @@ def plot_bars(
     """Bar chart of the metrics per configuration (Table 3.2), paper values as markers."""
     fig = Figure(figsize=(13.0, 3.8), layout="constrained")
     axes = fig.subplots(1, len(_METRICS))
-    labels = ["\n".join(f"{k}={r[k]}" for k in label_keys) for r in rows]
+    labels = ["\n".join(_label(k, r[k]) for k in label_keys) for r in rows]
     x = np.arange(len(rows))
     for ax, (metric, label) in zip(axes, _METRICS, strict=True):
         y = [float(r[metric]) for r in rows]
