@@ -391,9 +391,11 @@ def test_config_is_validated() -> None:
         ServiceConfig(origin_mode="fixed")
 
 
-async def test_control_grid_phase_locks_to_fix_epochs() -> None:
+@pytest.mark.parametrize("on_gps_second", [False, True])
+async def test_control_grid_phase_locks_to_fix_epochs(on_gps_second: bool) -> None:
     """Fixes of one GPS epoch arrive together once a second: a step follows within ms,
-    and the steps stay about dt apart (never closer than dt / 2)."""
+    and the steps stay about dt apart (never closer than dt / 2). Fixes on the GPS
+    second find the grid locked from the first epoch on."""
     clock = ScaledClock(speed=1.0, anchor_s=time.time())
     veh = ScriptedVehicle(clock)
     svc, tracker, _, source = _service(veh, clock, max_duration_s=4.2)
@@ -401,7 +403,10 @@ async def test_control_grid_phase_locks_to_fix_epochs() -> None:
     async def epochs() -> None:
         while not svc.tracking:
             await asyncio.sleep(0.01)
-        await asyncio.sleep(0.037)  # an arbitrary phase against the control grid
+        if on_gps_second:
+            await asyncio.sleep(1.0 - time.time() % 1.0 + 0.001)  # 1 ms after the second
+        else:
+            await asyncio.sleep(0.037)  # an arbitrary phase against the control grid
         for k in range(4):
             now = clock.now_s()
             for tid in ("a", "b", "c"):
@@ -413,18 +418,19 @@ async def test_control_grid_phase_locks_to_fix_epochs() -> None:
     feeder.cancel()
     steps = np.array(tracker.step_times)
     gaps = np.diff(steps)
-    assert gaps.min() > 0.05 - 0.002
+    assert gaps.min() > 0.05 - 0.005  # (step times are taken in the worker thread)
     assert np.median(gaps) == pytest.approx(0.1, abs=0.005)
     epoch_starts = np.array(tracker.fix_times[::3])
     assert epoch_starts.size == 4
     delays = [steps[steps >= t_fix][0] - t_fix for t_fix in epoch_starts]
     # the first epoch may land just after a step (then it waits at most dt / 2); once
     # locked, every epoch's fixes reach a step at once
-    assert delays[0] < 0.05 + 0.005
+    assert delays[0] < (0.01 if on_gps_second else 0.05 + 0.005)
     assert max(delays[1:]) < 0.01
     latency = np.asarray(svc.fix_to_setpoint_s)  # per fix: receipt -> first setpoint sent
     assert latency.size == 12
-    assert np.sum(latency < 0.02) >= 9  # all but (perhaps) the first epoch's three
+    # all but (perhaps) the first epoch's three
+    assert np.sum(latency < 0.02) >= (12 if on_gps_second else 9)
 
 
 async def test_first_fix_origin_mode() -> None:

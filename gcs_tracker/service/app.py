@@ -65,6 +65,7 @@ log = logging.getLogger(__name__)
 
 FIX_QUIET_S = 0.002  # an epoch's fixes are in once none came for this long (wall s) ...
 FIX_COALESCE_MAX_S = 0.010  # ... or this long after the first
+GRID_OFFSET_S = 0.005  # control grid: this long (wall s) after the scaled clock's dt ticks
 
 
 class ExitReason(enum.IntEnum):
@@ -229,6 +230,7 @@ class TrackerService:
         self._pending: list[tuple[str, str, tuple[Any, ...]]] = []  # tracker ops, in order
         self.setpoint_lateness_s: deque[float] = deque(maxlen=100_000)  # grid sends (jitter)
         self.fix_to_setpoint_s: deque[float] = deque(maxlen=100_000)  # latency, wall seconds
+        self.fix_observers: list[Callable[[TargetFix], None]] = []  # e.g. a benchmark's
         self._rx_pending: list[float] = []  # perf_counter() receipt of fixes not yet stepped
         self._rx_in_command: list[float] = []  # ... stepped, their command not yet sent
 
@@ -309,6 +311,8 @@ class TrackerService:
             self.targets.reasons.pop(tid, None)
         self.targets.last_fix_t_s[tid] = fix.t_s
         self._rx_pending.append(time.perf_counter())
+        for observer in self.fix_observers:
+            observer(fix)
         self._new_fix.set()
 
     def _on_target_event(self, event: TargetEvent) -> None:
@@ -397,10 +401,15 @@ class TrackerService:
         the next epoch, so steps stay ``dt`` apart while a fix reaches the vehicle
         within milliseconds. A fix arriving sooner after a step is stepped on ``dt / 2``
         after it (the grid restarts there), so no two steps are closer than ``dt / 2``.
+        The grid starts ``GRID_OFFSET_S`` after a multiple of ``dt`` of the scaled clock,
+        i.e. just after the fixes of a receiver on the GPS second would arrive, so even the
+        first epoch usually finds the grid locked.
         """
         loop = asyncio.get_running_loop()
-        period = self.clock.wall_s(1.0 / self.config.control_rate_hz)
-        next_t = loop.time()
+        dt_s = 1.0 / self.config.control_rate_hz
+        period = self.clock.wall_s(dt_s)
+        to_boundary_s = dt_s - self.clock.now_s() % dt_s
+        next_t = loop.time() + self.clock.wall_s(to_boundary_s) + GRID_OFFSET_S
         last_step = -math.inf
         while True:
             woke_on_fix = False

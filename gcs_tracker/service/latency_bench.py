@@ -1,0 +1,273 @@
+"""Service benchmark: fix-received to setpoint-sent latency and setpoint jitter (not a test).
+
+    python -m gcs_tracker.service.latency_bench [--targets 5 50] [--duration 20]
+        [--rate 50] [--particles N]
+
+For each target count, a real Mosquitto broker (Debian's; the embedded amqtt one if it is
+missing) and a real ``sim-vehicle`` (UDP, real time) run as their own processes; the
+tracker service runs in this process (the real :class:`TrackerService`: MQTT intake over
+TCP, MAVLink link over UDP, the core Tracker in its worker thread); a third process
+publishes N walking targets' fixes at 1 Hz on the GPS second, as receivers do.
+
+Measured inside the service, on one monotonic clock:
+
+* latency: from the intake's receipt of a fix (parsed, admitted) to the first
+  SET_ATTITUDE_TARGET sent carrying a command computed with it (``sendto`` returned);
+* jitter: how late each send on the setpoint grid ``t0 + k / rate`` went out;
+* also the broker's own latency (publisher's ``time.monotonic()`` at publish, logged by
+  the publisher, to the receipt) and the Tracker.step time.
+
+Targets of issue 4: latency p99 <= 10 ms with 5 targets; jitter p99 <= 5 ms at 50 Hz.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
+
+HOME = GeoOrigin(47.397742, 8.545594, 488.0)
+
+
+# ------------------------------------------------------------------ the fix publisher
+
+
+async def publish_targets(
+    url: str, n_targets: int, duration_s: float, seed: int, log_path: Path
+) -> None:
+    """N walkers around home, one fix each per GPS second; publish times to ``log_path``."""
+    import aiomqtt
+
+    from gcs_tracker.service.fix_schema import TargetFix, encode_fix
+    from gcs_tracker.service.replay import parse_mqtt_url
+
+    host, port = parse_mqtt_url(url)
+    rng = np.random.default_rng(seed)
+    pos = rng.normal(0.0, 15.0, (n_targets, 2))
+    heading = rng.uniform(0, 2 * math.pi, n_targets)
+    speed = rng.uniform(1.2, 1.8, n_targets)
+    with log_path.open("w", encoding="utf-8") as log:
+        async with aiomqtt.Client(host, port) as client:
+            t_next = math.floor(time.time()) + 1.0
+            t_end = t_next + duration_s
+            while t_next < t_end:
+                await asyncio.sleep(max(0.0, t_next - time.time()))
+                heading += rng.normal(0.0, 0.05, n_targets)
+                pos += speed[:, None] * np.stack([np.sin(heading), np.cos(heading)], -1)
+                enu = np.concatenate([pos, np.zeros((n_targets, 1))], axis=1)
+                geo = enu_to_geodetic(HOME, enu)
+                for i in range(n_targets):
+                    fix = TargetFix(
+                        f"b{i}",
+                        t_next,
+                        float(geo[i, 0]),
+                        float(geo[i, 1]),
+                        speed_m_s=float(speed[i]),
+                        course_rad=float(heading[i] % (2 * math.pi)),
+                    )
+                    topic, payload = encode_fix(fix)
+                    log.write(json.dumps({"id": fix.target_id, "t_s": t_next,
+                                          "mono_s": time.monotonic()}) + "\n")  # fmt: skip
+                    await client.publish(topic, payload, qos=0)
+                t_next += 1.0
+
+
+# ------------------------------------------------------------------ one measurement
+
+
+def _start_broker(workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
+    from gcs_tracker.service.demo import _wait_tcp, free_port, mosquitto_binary
+
+    port = free_port()
+    binary = mosquitto_binary()
+    if binary is not None:
+        conf = workdir / "mosquitto.conf"
+        conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n")
+        cmd = [binary, "-c", str(conf)]
+    else:
+        cmd = [sys.executable, "-m", "gcs_tracker.service.embedded_broker", "--port", str(port)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    _wait_tcp(port, proc, 10.0, "the broker")
+    return proc, f"mqtt://127.0.0.1:{port}"
+
+
+def _start_vehicle() -> tuple[subprocess.Popen[bytes], int]:
+    import re
+
+    from gcs_tracker.service.demo import _read_line
+
+    cmd = [sys.executable, "-m", "sim_vehicle", "--link", "udpin:127.0.0.1:0"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+    assert proc.stdout is not None
+    line = _read_line(proc.stdout, 20.0) or ""
+    match = re.search(r"udpin:[^:\s]+:(\d+)", line)
+    if match is None:
+        proc.kill()
+        raise RuntimeError(f"sim-vehicle did not report its port: {line!r}")
+    return proc, int(match.group(1))
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    from gcs_tracker.service.demo import _terminate
+
+    _terminate(proc, 10.0)
+
+
+def _pct_ms(values: Any, q: float) -> float:
+    a = np.asarray(values, dtype=np.float64)
+    return float(np.percentile(a, q) * 1e3) if a.size else math.nan
+
+
+async def _measure(
+    url: str, port: int, n_targets: int, duration_s: float, rate_hz: float, particles: int | None,
+    workdir: Path,
+) -> dict[str, Any]:  # fmt: skip
+    from gcs_tracker.core.tracker import Tracker
+    from gcs_tracker.service import run
+    from gcs_tracker.service.app import ScaledClock, TrackerService
+    from gcs_tracker.service.fix_gate import FixGate
+    from gcs_tracker.service.intake import MqttFixSource
+    from gcs_tracker.service.settings import DEFAULT_CONFIG, load_settings
+    from gcs_tracker.service.status import MqttStatusSink
+
+    overrides = [f"mqtt.url={url}", f"mavlink.link=udp:127.0.0.1:{port}", "origin.mode=home",
+                 f"rates.setpoint_hz={rate_hz}", "log_level=WARNING"]  # fmt: skip
+    if particles is not None:
+        overrides.append(f"estimator.n_particles={particles}")
+    settings = load_settings(DEFAULT_CONFIG, overrides)
+    config = run.service_config(settings, None)
+    tracker = Tracker(settings.to_tracker_params(), np.random.default_rng(0))
+    source = MqttFixSource(settings.to_mqtt_config())
+    rx_by_key: dict[tuple[str, float], float] = {}
+
+    def stamp(fix: Any) -> None:  # the broker's latency: receipt time by (id, GPS time)
+        rx_by_key[(fix.target_id, fix.t_s)] = time.monotonic()
+
+    async with run.make_link(settings, 1.0) as link:
+        service = TrackerService(
+            tracker,
+            link,
+            source,
+            FixGate(settings.to_gate_config()),
+            MqttStatusSink(source, topic=settings.mqtt.status_topic),
+            config,
+            ScaledClock(),
+        )
+        service.fix_observers.append(stamp)
+        task = asyncio.create_task(service.run())
+        while not service.tracking:
+            if task.done():
+                raise RuntimeError(f"the service stopped: {task.result()!r}")
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(1.0)
+        service.setpoint_lateness_s.clear()
+        service.fix_to_setpoint_s.clear()
+        service.counters.step_wall_s.clear()
+        pub_log = workdir / f"published-{n_targets}.jsonl"
+        publisher = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "gcs_tracker.service.latency_bench", "--publisher",
+            "--mqtt", url, "--n", str(n_targets), "--duration", str(duration_s),
+            "--publish-log", str(pub_log),
+        )  # fmt: skip
+        await publisher.wait()
+        await asyncio.sleep(0.5)
+        lateness = list(service.setpoint_lateness_s)
+        latency = list(service.fix_to_setpoint_s)
+        steps = list(service.counters.step_wall_s)
+        service.request_stop()
+        await task
+    broker = []
+    for line in pub_log.read_text().splitlines():
+        row = json.loads(line)
+        rx = rx_by_key.get((row["id"], row["t_s"]))
+        if rx is not None:
+            broker.append(rx - row["mono_s"])
+    # send k went out at grid_k + lateness_k, so interval k - period = lateness diff
+    interval_dev = np.abs(np.diff(np.asarray(lateness)))
+    return {
+        "targets": n_targets,
+        "particles": settings.estimator.n_particles,
+        "fixes": len(latency),
+        "latency_p50_ms": _pct_ms(latency, 50),
+        "latency_p99_ms": _pct_ms(latency, 99),
+        "latency_max_ms": _pct_ms(latency, 100),
+        "broker_p50_ms": _pct_ms(broker, 50),
+        "broker_p99_ms": _pct_ms(broker, 99),
+        "jitter_p50_ms": _pct_ms(lateness, 50),
+        "jitter_p99_ms": _pct_ms(lateness, 99),
+        "interval_dev_p99_ms": _pct_ms(interval_dev, 99),
+        "grid_sends": len(lateness),
+        "step_p50_ms": _pct_ms(steps, 50),
+        "step_p99_ms": _pct_ms(steps, 99),
+    }
+
+
+def bench(
+    targets: list[int], duration_s: float, rate_hz: float, particles: int | None
+) -> list[dict[str, Any]]:
+    from threadpoolctl import threadpool_limits
+
+    results = []
+    sys.setswitchinterval(0.0005)  # as the service's entry point does
+    with tempfile.TemporaryDirectory() as tmp, threadpool_limits(limits=1, user_api="blas"):
+        workdir = Path(tmp)
+        broker, url = _start_broker(workdir)
+        try:
+            for n in targets:
+                vehicle, port = _start_vehicle()
+                try:
+                    results.append(
+                        asyncio.run(_measure(url, port, n, duration_s, rate_hz, particles, workdir))
+                    )
+                finally:
+                    _stop(vehicle)
+        finally:
+            _stop(broker)
+    return results
+
+
+def _format(r: dict[str, Any]) -> str:
+    return (
+        f"{r['targets']:>3} targets ({r['particles']} particles, {r['fixes']} fixes): "
+        f"fix->setpoint p50 {r['latency_p50_ms']:.2f} ms, p99 {r['latency_p99_ms']:.2f} ms "
+        f"(max {r['latency_max_ms']:.1f}); broker p50 {r['broker_p50_ms']:.2f} ms, "
+        f"p99 {r['broker_p99_ms']:.2f} ms; setpoint jitter p50 {r['jitter_p50_ms']:.2f} ms, "
+        f"p99 {r['jitter_p99_ms']:.2f} ms ({r['grid_sends']} grid sends); "
+        f"Tracker.step p50 {r['step_p50_ms']:.1f} ms, p99 {r['step_p99_ms']:.1f} ms"
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="latency_bench", description=__doc__.split("\n")[0])
+    p.add_argument("--targets", type=int, nargs="+", default=[5, 50])
+    p.add_argument("--duration", type=float, default=20.0, help="seconds of fixes per run")
+    p.add_argument("--rate", type=float, default=50.0, help="setpoint rate, Hz")
+    p.add_argument("--particles", type=int, default=None, help="default: the configuration's")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--publisher", action="store_true", help=argparse.SUPPRESS)
+    p.add_argument("--mqtt", help=argparse.SUPPRESS)
+    p.add_argument("--n", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--publish-log", type=Path, help=argparse.SUPPRESS)
+    args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    if args.publisher:
+        asyncio.run(publish_targets(args.mqtt, args.n, args.duration, 1, args.publish_log))
+        return 0
+    results = bench(args.targets, args.duration, args.rate, args.particles)
+    for r in results:
+        print(json.dumps(r) if args.json else _format(r))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
