@@ -19,10 +19,11 @@ from gcs_tracker.core.params import (
     HorizonParams,
     TrackerParams,
 )
-from gcs_tracker.core.particle_predictor import predict_particles
+from gcs_tracker.core.particle_predictor import expected_positions, predict_particles
 from gcs_tracker.core.target_estimator import new_estimate, stack_estimates, update_estimate
+from gcs_tracker.core.trajectory import plan_trajectory
 from gcs_tracker.errors import ConfigError, InputError
-from gcs_tracker.sim.batch_tracker import BatchTracker
+from gcs_tracker.sim.batch_tracker import BatchTracker, plan_from_summaries
 from gcs_tracker.sim.closed_loop import SimConfig, simulate, simulate_batch
 from gcs_tracker.sim.scenarios import make_scenario
 
@@ -153,3 +154,32 @@ def test_bad_configuration_is_a_config_error() -> None:
         simulate_batch([_walk(1, 5.0)], sim, [])
     with pytest.raises(ConfigError):
         simulate(_walk(1, 5.0), sim, np.random.default_rng(0), engine="nope")
+
+
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(1, 4),
+    st.floats(0.0, 0.6),
+    st.booleans(),
+)
+@settings(max_examples=40, deadline=None)
+def test_plan_from_summaries_equals_plan_trajectory(
+    seed: int, n_t: int, buffer: float, gimbaled: bool
+) -> None:
+    """The fast plan (means + extremes at t = H) is the core's plan_trajectory, exactly."""
+    rng = np.random.default_rng(seed)
+    g, p, s = 2, 17, 9
+    parts = (rng.normal(0, 30, (g, n_t, p, s, 2)) + rng.normal(0, 200, (g, n_t, 1, 1, 2))).astype(
+        np.float32
+    )
+    active = rng.random((g, n_t)) < 0.7
+    active[:, 0] = True
+    params = TrackerParams(camera=CameraParams(gimbaled=gimbaled, buffer=buffer))
+    ref = plan_trajectory(parts, active, params.camera, params.altitude)
+    means = expected_positions(parts)
+    end = parts[:, :, :, -1]
+    xy, z = plan_from_summaries(
+        means, end.min(axis=2).astype(float), end.max(axis=2).astype(float), active, params
+    )
+    np.testing.assert_array_equal(xy, ref.xy_m)
+    np.testing.assert_array_equal(z, ref.z_m)

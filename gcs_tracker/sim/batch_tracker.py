@@ -18,11 +18,12 @@ Prediction, two modes:
   to the next fix) and *sliced* at later steps: at ``m`` steps after the prediction the
   horizon ``t + [0, dt, ..., H]`` is nodes ``m .. m + K`` of the stored trajectories,
   which are the same trapezoid nodes a fresh integration from the same draws would use.
-  Their particle means (the expected positions of Fig. 2.2) are computed once per
-  prediction too; a step then costs the bounding rectangle and the altitude at ``t = H``
-  from ``(T, P)`` points per run. This is what makes a 300 s session cost a few tens of
-  milliseconds. If no fix has come when the stored trajectories run out (a refused or
-  lost fix), the run is re-predicted from its latest estimates.
+  Their particle means (the expected positions of Fig. 2.2) and the per-axis extremes of
+  the particles at the nodes that can be ``t + H`` are kept (not the particles): a step
+  then costs the bounding rectangle and the altitude from ``2 T`` extreme points per run
+  (:func:`plan_from_summaries`, equal to ``plan_trajectory``). If no fix has come when
+  the stored trajectories run out (a refused or lost fix), the run is re-predicted from
+  its latest estimates.
 
 Targets are indexed ``0 .. T-1``; their ids for the Tracker path are ``target_id(j)``,
 zero-padded so that the Tracker's sorted order is the index order.
@@ -111,17 +112,26 @@ def _check_rngs(rngs: Sequence[np.random.Generator], n_runs: int) -> list[np.ran
     return out
 
 
-def plan_from_means(
-    means: FloatArray, final: npt.NDArray[np.floating], active: BoolArray, params: TrackerParams
+def plan_from_summaries(
+    means: FloatArray,
+    final_lo: FloatArray,
+    final_hi: FloatArray,
+    active: BoolArray,
+    params: TrackerParams,
 ) -> tuple[FloatArray, FloatArray]:
-    """The plan of :func:`trajectory.plan_trajectory` from precomputed particle means.
+    """The plan of :func:`trajectory.plan_trajectory` from per-prediction summaries.
+
+    ``plan_trajectory`` frames every particle at ``t = H`` about the centre there; the
+    largest ``|particle - centre|`` per axis is attained at the particles' minimum or
+    maximum, and rounding is monotonic, so handing :func:`camera.required_altitude_m`
+    just those extremes gives the same altitude, bit for bit, at a fraction of the cost.
 
     Parameters
     ----------
     means : ndarray, shape (G, T, S, 2)
         Expected positions (particle means) over the horizon (Fig. 2.2).
-    final : ndarray, shape (G, T, P, 2)
-        Particles at ``t = H``.
+    final_lo, final_hi : ndarray, shape (G, T, 2)
+        Per-axis minimum and maximum of each target's particles at ``t = H``.
     active : ndarray of bool, shape (G, T)
     params : TrackerParams
 
@@ -136,10 +146,11 @@ def plan_from_means(
     act = active[:, :, None, None]
     lo = np.where(act, means, np.inf).min(axis=1)
     hi = np.where(act, means, -np.inf).max(axis=1)
-    xy = 0.5 * (lo + hi)
-    off = np.where(act, np.asarray(final, dtype=np.float64) - xy[:, None, None, -1, :], 0.0)
-    n_g = off.shape[0]
-    z = required_altitude_m(off.reshape(n_g, -1, 2), params.camera)
+    xy = 0.5 * (lo + hi)  # bounding-rectangle centre per horizon point
+    centre_h = xy[:, None, -1, :]  # (G, 1, 2)
+    ext = np.concatenate([final_lo - centre_h, final_hi - centre_h], axis=1)  # (G, 2T, 2)
+    ext = np.where(np.concatenate([active, active], axis=1)[:, :, None], ext, 0.0)
+    z = required_altitude_m(ext, params.camera)
     alt = params.altitude
     return xy, np.clip(np.asarray(z, dtype=np.float64), alt.z_min_m, alt.z_max_m)
 
@@ -264,9 +275,11 @@ class BatchTracker:
         self._rejected = np.zeros((n_b, n_targets), dtype=np.bool_)
         self._edge_counts = np.zeros((n_b, n_targets), dtype=np.int64)
         self._near_ceiling_s = np.zeros(n_b)
-        # "fix" mode: per run, trajectories (T, P, S_ext, 2), their means, prediction time
-        n_p, s_ext = params.estimator.n_particles, self._ext.n_points
-        self._part = np.zeros((n_b, n_targets, n_p, s_ext, 2), dtype=np.float32)
+        s_ext = self._ext.n_points
+        # per run and target: particle means over the extended horizon, and the per-axis
+        # extremes of the particles at the nodes that can be t + H before the next fix
+        self._final_lo = np.zeros((n_b, n_targets, extra + 1, 2))
+        self._final_hi = np.zeros((n_b, n_targets, extra + 1, 2))
         self._mean = np.zeros((n_b, n_targets, s_ext, 2))
         self._t_pred = np.full(n_b, np.nan)
         self._pred_active = np.zeros((n_b, n_targets), dtype=np.bool_)
@@ -355,15 +368,18 @@ class BatchTracker:
         flat, counts = self._predict_runs(t_s, runs, active, self._ext)
         if len(runs) == self._n_b and all(n == self._n_t for n in counts):
             # the common case, every run and every target: a view of the predictor's array
-            self._part = flat.reshape(self._n_b, self._n_t, *flat.shape[1:])
-            self._mean = expected_positions(self._part)
+            part = flat.reshape(self._n_b, self._n_t, *flat.shape[1:])
+            self._mean = expected_positions(part)
+            tail = part[:, :, :, self._k :]  # the nodes that can be t + H before the next fix
+            self._final_lo = tail.min(axis=2).astype(np.float64)
+            self._final_hi = tail.max(axis=2).astype(np.float64)
         else:
-            if not self._part.flags.writeable or self._part.base is not None:
-                self._part = self._part.copy()  # own the store before writing into it
             for b, part in zip(runs, self._split(flat, counts), strict=True):
                 ii = np.flatnonzero(active[b])
-                self._part[b, ii] = part
                 self._mean[b, ii] = expected_positions(part)
+                tail = part[:, :, self._k :]
+                self._final_lo[b, ii] = tail.min(axis=1)
+                self._final_hi[b, ii] = tail.max(axis=1)
         self._t_pred[runs] = t_s
         self._pred_active[runs] = active[runs]
         self._new_fix[runs] = False
@@ -395,14 +411,14 @@ class BatchTracker:
             sel = np.flatnonzero(m_runs == m)
             if sel.size == self._n_b:  # every run at the same offset: views, no copies
                 means = self._mean[:, :, m : m + k + 1]  # (B, T, S, 2)
-                final = self._part[:, :, :, m + k]  # (B, T, P, 2): particles at t + H
+                f_lo, f_hi = self._final_lo[:, :, m], self._final_hi[:, :, m]  # at t + H
                 act = active
             else:
                 rb = r_arr[sel]
                 means = self._mean[rb, :, m : m + k + 1]
-                final = self._part[rb, :, :, m + k]
+                f_lo, f_hi = self._final_lo[rb, :, m], self._final_hi[rb, :, m]
                 act = active[rb]
-            xy[sel], z[sel] = plan_from_means(means, final, act, self.params)
+            xy[sel], z[sel] = plan_from_summaries(means, f_lo, f_hi, act, self.params)
         return xy, z
 
     # -------------------------------------------------------------------- step

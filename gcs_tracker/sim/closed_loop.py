@@ -310,6 +310,8 @@ def simulate_batch(
         raise ConfigError("all scenarios of a batch must have the same number of targets")
     if len(rngs) != len(scenarios):
         raise ConfigError(f"need one generator per scenario: {len(rngs)} for {len(scenarios)}")
+    import gcs_tracker.sim.batch_tracker  # noqa: F401  (load every BLAS before limiting it)
+
     # small matrix products: BLAS threads only contend (a 2-core machine ran 10x slower)
     with threadpool_limits(limits=1, user_api="blas"):
         return _simulate_batch(scenarios, sim, rngs, engine, prediction)
