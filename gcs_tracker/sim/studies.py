@@ -41,6 +41,7 @@ from gcs_tracker.core.params import (
 )
 from gcs_tracker.errors import ConfigError
 from gcs_tracker.sim.closed_loop import SimConfig, simulate_batch
+from gcs_tracker.sim.metrics import tilt_rad, time_average
 from gcs_tracker.sim.runner import run_tasks
 from gcs_tracker.sim.scenarios import Scenario, make_scenario
 from gcs_tracker.sim.traces import Trace
@@ -57,6 +58,8 @@ METRICS = (
     "time_to_frame_all_s",
     "n_rejections",
     "rogue_rejected",
+    "lean_only_flight_time_pct",
+    "climb_rate_m_s",
 )
 
 
@@ -152,6 +155,12 @@ def run_chunk(task: ChunkTask) -> list[dict[str, Any]]:
     out = []
     for rec in records:
         m = dict(rec.metrics)
+        # what the flight time is made of: the lean alone (thrust 1/cos(tilt) times hover)
+        # and the net climb rate (held against the vertical drag c_dz')
+        tilt = tilt_rad(rec.phi_rad, rec.theta_rad)
+        m["lean_only_flight_time_pct"] = float(100.0 / time_average(1.0 / np.cos(tilt), rec.t_s))
+        z = rec.vehicle_pos_m[:, 2]
+        m["climb_rate_m_s"] = float((z[-1] - z[0]) / (rec.t_s[-1] - rec.t_s[0]))
         m["n_rejections"] = len(rec.rejections)
         m["rogue_rejected"] = float(
             any(j in rec.rogue_indices for _, j in rec.rejections) if rec.rogue_indices else np.nan

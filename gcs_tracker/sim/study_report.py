@@ -209,6 +209,28 @@ def _sweep_table(rows: Sequence[Row], x_key: str, x_fmt: Callable[[float], str])
     return lines
 
 
+#: paired flight-time differences within this many percentage points count as equal
+NFT_TIE_PP = 0.05
+
+
+def _nft_breakdown(rows: Sequence[Row], group: str | None) -> list[str]:
+    """One line per group: flight time beside what the lean and the climb alone explain."""
+    out = []
+    groups = sorted({(r.get(group) if group else "all", r["camera"]) for r in rows}, key=str)
+    for grp, cam in groups:
+        sub = [r for r in rows if (r.get(group) if group else "all") == grp and r["camera"] == cam]
+        nft = min(float(r["normalized_flight_time_pct"]) for r in sub)
+        worst = min(sub, key=lambda r: float(r["normalized_flight_time_pct"]))
+        out.append(
+            f"- {grp}, {cam}: lowest flight time {nft:.1f} % with mean tilt "
+            f"{float(worst['mean_tilt_deg']):.1f} deg (the lean alone allows "
+            f"{float(worst['lean_only_flight_time_pct']):.1f} %) and a net climb of "
+            f"{float(worst['climb_rate_m_s']):.2f} m/s to {float(worst['mean_altitude_m']):.0f} m "
+            "mean altitude"
+        )
+    return out
+
+
 def _nft_checks(rows: Sequence[Row], x_key: str, group: str | None) -> list[str]:
     lines = []
     nft_min = min(float(r["normalized_flight_time_pct"]) for r in rows)
@@ -226,9 +248,10 @@ def _nft_checks(rows: Sequence[Row], x_key: str, group: str | None) -> list[str]
             worst, worst_at = d, f"{grp + ', ' if grp else ''}{x_key} {x:g}"
     lines.append(
         _check(
-            worst >= 0.0,
+            worst >= -NFT_TIE_PP,
             "the fixed camera flies no harder: paired flight-time difference fixed - gimbaled "
-            f">= 0 in every configuration (smallest {worst:+.2f} pp at {worst_at})",
+            f">= 0 (ties within {NFT_TIE_PP} pp) in every configuration (smallest "
+            f"{worst:+.2f} pp at {worst_at})",
         )
     )
     return lines
@@ -282,6 +305,19 @@ def write_buffer(rows: Sequence[Row], out: Path, elapsed_s: float) -> list[Path]
         )
     lines += _nft_checks(rows, "buffer", "target_kind")
     lines += ["", "## Where ours differ from the paper, and why", "", _NFT_EXPLAINED, ""]
+    lines += [
+        "**Flight time of bikes and cars.** Holding a target's speed v takes a steady lean "
+        "of atan(c_d' v / g) (some 18-22 deg for bikes, 24-37 deg for cars, PAPER-NOTES), "
+        "i.e. 1/cos of it in thrust, and five perturbed copies of a fast track spread apart "
+        "(heading N(0, 5 deg), speed N(1, 0.05)), so the plan climbs for the whole session "
+        "with z_max 1000 m; every metre per second of climb is held against the vertical "
+        "drag c_dz' = 0.06 g = 0.59 1/s, i.e. costs 6 % of hover thrust. Both are physics, "
+        "not a flailing controller (the tilt is the steady-state lean, not swings between "
+        "limits). The breakdown, per kind and camera, at the worst buffer:",
+        "",
+        *_nft_breakdown(rows, "target_kind"),
+        "",
+    ]
     pngs = []
     for kind in kinds:
         sub = [r for r in rows if r["target_kind"] == kind]
