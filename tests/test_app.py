@@ -10,6 +10,7 @@ independent computation.
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -446,3 +447,52 @@ async def test_first_fix_origin_mode() -> None:
     np.testing.assert_allclose(tracker.fixes[1][2], [10.0, 0.0], atol=0.01)
     # the vehicle, 100 m west and 50 m south of that first fix (at home + (12, -7))
     np.testing.assert_allclose(tracker.obs[-1].pos_m[:2], [12.0 - 100.0, -7.0 - 50.0], atol=0.02)
+
+
+async def test_real_tracker_flies_the_fake_vehicle_over_the_targets() -> None:
+    """E2's in-memory PX4-like vehicle, the real core Tracker, fixes through the real
+    parser and gate: the vehicle leaves home for a group 40 m east and 30 m north,
+    and ends above it (the command signs and frames are right end to end)."""
+    from gcs_tracker.core.params import EstimatorParams, TrackerParams
+    from gcs_tracker.core.tracker import Tracker
+    from gcs_tracker.service.fake_link import FakeLink, FakeVehicleParams
+
+    speed = 8.0
+    clock = ScaledClock(speed=speed, anchor_s=time.time())
+    home = FakeVehicleParams().home
+    link = FakeLink(speed=speed)
+    params = TrackerParams(estimator=EstimatorParams(n_particles=30))
+    tracker = Tracker(params, np.random.default_rng(1))
+    source = MemoryFixSource()
+    svc = TrackerService(
+        tracker,
+        link,
+        source,
+        FixGate(GateConfig()),
+        Sink(),
+        ServiceConfig(start_alt_m=20.0, max_duration_s=25.0),
+        clock,
+    )
+
+    async def targets() -> None:  # four walkers standing 40 m east, 30 m north of home
+        while not svc.tracking:
+            await asyncio.sleep(0.01)
+        for _ in range(30):
+            now = clock.now_s()
+            for i, (de, dn) in enumerate(((0, 0), (4, 0), (0, 4), (4, 4))):
+                lat, lon, _ = enu_to_geodetic(home, [40.0 + de, 30.0 + dn, 0.0])
+                source.put(*encode_fix(TargetFix(f"w{i}", now, float(lat), float(lon))))
+            await clock.sleep(1.0)
+
+    feeder = asyncio.create_task(targets())
+    reason = await asyncio.wait_for(svc.run(), timeout=20)
+    feeder.cancel()
+    assert reason is ExitReason.STOPPED
+    telem = link.latest_telemetry()
+    assert telem is not None
+    north, east, down = telem.pos_ned_m
+    assert math.hypot(east - 42.0, north - 32.0) < 5.0  # over the group's centre
+    assert -down > 5.0 and link.mode == MODE_HOLD  # left hovering
+    status = svc.status()
+    assert status["service"]["step_errors"] == 0
+    assert status["predicted_in_frame_share"] is not None

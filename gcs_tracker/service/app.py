@@ -63,7 +63,7 @@ from gcs_tracker.service.ports import (
 
 log = logging.getLogger(__name__)
 
-FIX_QUIET_S = 0.002  # an epoch's fixes are in once none came for this long (wall s) ...
+FIX_QUIET_S = 0.001  # an epoch's fixes are in once none came for this long (wall s) ...
 FIX_COALESCE_MAX_S = 0.010  # ... or this long after the first
 GRID_OFFSET_S = 0.005  # control grid: this long (wall s) after the scaled clock's dt ticks
 

@@ -17,6 +17,8 @@ Measured inside the service, on one monotonic clock:
 * also the broker's own latency (publisher's ``time.monotonic()`` at publish, logged by
   the publisher, to the receipt) and the Tracker.step time.
 
+The publisher's first epoch (connection warm-up) is not measured.
+
 Targets of issue 4: latency p99 <= 10 ms with 5 targets; jitter p99 <= 5 ms at 50 Hz.
 """
 
@@ -177,9 +179,16 @@ async def _measure(
         pub_log = workdir / f"published-{n_targets}.jsonl"
         publisher = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "gcs_tracker.service.latency_bench", "--publisher",
-            "--mqtt", url, "--n", str(n_targets), "--duration", str(duration_s),
+            "--mqtt", url, "--n", str(n_targets), "--duration", str(duration_s + 2.0),
             "--publish-log", str(pub_log),
         )  # fmt: skip
+        while not rx_by_key:  # warm-up: the publisher's first epoch is not measured
+            await asyncio.sleep(0.01)
+        await asyncio.sleep(1.5)
+        t_measure = time.monotonic()
+        service.setpoint_lateness_s.clear()
+        service.fix_to_setpoint_s.clear()
+        service.counters.step_wall_s.clear()
         await publisher.wait()
         await asyncio.sleep(0.5)
         lateness = list(service.setpoint_lateness_s)
@@ -191,7 +200,7 @@ async def _measure(
     for line in pub_log.read_text().splitlines():
         row = json.loads(line)
         rx = rx_by_key.get((row["id"], row["t_s"]))
-        if rx is not None:
+        if rx is not None and row["mono_s"] > t_measure:
             broker.append(rx - row["mono_s"])
     # send k went out at grid_k + lateness_k, so interval k - period = lateness diff
     interval_dev = np.abs(np.diff(np.asarray(lateness)))
