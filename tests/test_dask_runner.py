@@ -52,3 +52,29 @@ def test_unreachable_scheduler_is_config_error() -> None:
             progress=False,
             connect_timeout_s=1.0,
         )
+
+
+@pytest.mark.integration
+def test_a_study_on_dask_equals_the_local_study() -> None:
+    distributed = pytest.importorskip("dask.distributed")
+    from gcs_tracker.errors import TraceError
+    from gcs_tracker.sim.closed_loop import SimConfig
+    from gcs_tracker.sim.studies import run_study
+    from gcs_tracker.sim.traces import load_catalogue
+
+    try:
+        traces = {"walk": load_catalogue("walk")}
+    except TraceError as exc:
+        pytest.skip(f"shared GPS traces unavailable: {exc}")
+    kw = {"traces_by_kind": traces, "sim": SimConfig(duration_s=20.0), "n_particles": 20}
+    local = run_study("fov", 2, 4, workers=1, progress=False, chunk_runs=1, **kw)
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        remote = run_study(
+            "fov", 2, 4, scheduler=cluster.scheduler_address, progress=False, chunk_runs=1, **kw
+        )
+    assert [r["fov_deg"] for r in remote] == [r["fov_deg"] for r in local]
+    for a, b in zip(local, remote, strict=True):
+        for k in ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m"):
+            assert b[k] == pytest.approx(a[k], rel=1e-9, abs=1e-9), k

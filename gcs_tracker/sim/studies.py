@@ -166,6 +166,7 @@ def run_chunk(task: ChunkTask) -> list[dict[str, Any]]:
             any(j in rec.rogue_indices for _, j in rec.rejections) if rec.rogue_indices else np.nan
         )
         m["bad_fixes"] = rec.bad_fixes
+        m["source"] = rec.source
         out.append(m)
     return out
 
@@ -189,6 +190,7 @@ def aggregate(config: StudyConfig, runs: list[dict[str, Any]], seed: int) -> dic
         row[m] = mean
         row[m + "_se"] = se
     row["per_run"] = {m: [r.get(m, math.nan) for r in runs] for m in METRICS}
+    row["per_run"]["source"] = [str(r.get("source", "")) for r in runs]
     return row
 
 

@@ -156,6 +156,24 @@ def write_rejection(rows: Sequence[Row], out: Path, elapsed_s: float) -> list[Pa
             )
         )
     lines += ["", "## Where ours differ from the paper, and why", "", _NFT_EXPLAINED, ""]
+    g_off = by[("gimbaled", False)]["per_run"]
+    oof_off = np.asarray(g_off["out_of_frame_pct"], dtype=np.float64)
+    stay = np.flatnonzero(oof_off < 10.0)
+    sources = sorted({str(g_off.get("source", [""] * len(oof_off))[i]).split("@")[0] for i in stay})
+    n_rogue = int(np.nansum(by[("gimbaled", True)]["per_run"]["rogue_rejected"]))
+    lines.append(
+        f"**Out of frame without rejection.** Our mean ({oof_off.mean():.0f} % gimbaled) is "
+        f"below the paper's 61 %, but the median run ({np.median(oof_off):.0f} %) is close to "
+        f"it: in {stay.size} of {oof_off.size} runs the rogue never leaves a 200 m footprint "
+        f"for long (out of frame < 10 %); their recordings ({', '.join(sources) or '-'}) wind "
+        "back on themselves (ThursMorn.fit is laps of a 450 m loop, MANIFEST.md), so a copy "
+        "turned 150-180 deg walks the loop the other way and stays within some 300 m of the "
+        "group. The paper's walks went one way (its Fig. 3.6). "
+        f"With rejection on, the rogue is the target rejected in {n_rogue} of {oof_off.size} "
+        "runs; in the runs where the rogue stays close, rejection still fires when the ceiling "
+        "is approached and costs about 20 % from then on."
+    )
+    lines += [""]
     lines.append(
         "**Out of frame.** Without rejection both cameras lose the rogue for most of the "
         "session once it has left the 200 m ceiling's footprint, and the others whenever the "
