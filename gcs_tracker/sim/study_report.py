@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any
 
 import numpy as np
@@ -19,11 +20,9 @@ from gcs_tracker.sim.plots import plot_bars, plot_sweep
 Row = Mapping[str, Any]
 
 # Table 3.2 of the paper, in the order of studies.study_configs("rejection").
-PAPER_TABLE_3_2: tuple[dict[str, float], ...] = (
-    {"out_of_frame_pct": 61, "normalized_flight_time_pct": 83, "mean_altitude_m": 187},
-    {"out_of_frame_pct": 23, "normalized_flight_time_pct": 91, "mean_altitude_m": 113},
-    {"out_of_frame_pct": 56, "normalized_flight_time_pct": 98, "mean_altitude_m": 187},
-    {"out_of_frame_pct": 28, "normalized_flight_time_pct": 98, "mean_altitude_m": 113},
+PAPER_TABLE_3_2: tuple[Mapping[str, float], ...] = tuple(
+    MappingProxyType({"out_of_frame_pct": o, "normalized_flight_time_pct": f, "mean_altitude_m": a})
+    for o, f, a in ((61, 83, 187), (23, 91, 113), (56, 98, 187), (28, 98, 113))
 )
 
 _NFT_EXPLAINED = (
@@ -407,8 +406,6 @@ def write_fov(rows: Sequence[Row], out: Path, elapsed_s: float) -> list[Path]:
     return [md, png]
 
 
-STUDY_WRITERS: dict[str, Callable[[Sequence[Row], Path, float], list[Path]]] = {
-    "rejection": write_rejection,
-    "buffer": write_buffer,
-    "fov": write_fov,
-}
+STUDY_WRITERS: Mapping[str, Callable[[Sequence[Row], Path, float], list[Path]]] = MappingProxyType(
+    {"rejection": write_rejection, "buffer": write_buffer, "fov": write_fov}
+)
