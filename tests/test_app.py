@@ -496,3 +496,46 @@ async def test_real_tracker_flies_the_fake_vehicle_over_the_targets() -> None:
     status = svc.status()
     assert status["service"]["step_errors"] == 0
     assert status["predicted_in_frame_share"] is not None
+
+
+async def test_process_stepper_steps_exactly_as_in_process() -> None:
+    """The service's tracker in a child process gives the very commands the same tracker
+    gives in this process (same seed, same operations), reports refusals, and stops."""
+    from functools import partial
+
+    from gcs_tracker.core.params import EstimatorParams, TrackerParams
+    from gcs_tracker.core.tracker import Tracker, VehicleObservation
+    from gcs_tracker.service.tracker_worker import ProcessStepper, ThreadStepper
+
+    params = TrackerParams(estimator=EstimatorParams(n_particles=20))
+    factory = partial(Tracker, params, np.random.default_rng(7))
+    local = ThreadStepper(factory())
+    remote = ProcessStepper(factory)
+    await remote.start()
+    try:
+        for k in range(5):
+            ops = [("add_fix", f"t{i}", (100.0 + k, np.array([10.0 * i + k, 5.0]), 1.0, 0.5))
+                   for i in range(3)]  # fmt: skip
+            if k == 2:
+                ops.append(("mark_stale", "nobody", ()))
+            obs = VehicleObservation(100.5 + k, np.array([0.0, 0.0, 20.0]), np.zeros(3), 0.0, 0.0)
+            a = await local.step(ops, obs)
+            b = await remote.step(ops, obs)
+            # the same numbers (to rounding: the child's BLAS is single-threaded)
+            ca, cb = a[0].command, b[0].command
+            np.testing.assert_allclose(
+                [cb.phi_rad, cb.theta_rad, cb.thrust], [ca.phi_rad, ca.theta_rad, ca.thrust],
+                rtol=1e-12, atol=1e-14,
+            )  # fmt: skip
+            np.testing.assert_allclose(b[0].reference, a[0].reference, rtol=1e-12)
+            assert b[1] == a[1]
+            assert len(b[1]) == (k == 2)  # marking an unknown target stale is refused
+            assert k != 2 or "nobody" in b[1][0]
+        bad_obs = VehicleObservation(0.0, np.array([0.0, 0.0, 20.0]), np.zeros(3), 0.0, 0.0)
+        out, _, error = await remote.step([], bad_obs)  # older than the last: refused
+        assert out is None and isinstance(error, InputError)
+    finally:
+        await remote.close()
+        await remote.close()  # idempotent
+    with pytest.raises(LinkError):
+        await remote.step([], None)

@@ -60,6 +60,7 @@ from gcs_tracker.service.ports import (
     VehicleLink,
     VehicleTelemetry,
 )
+from gcs_tracker.service.tracker_worker import Stepper, ThreadStepper
 
 log = logging.getLogger(__name__)
 
@@ -192,6 +193,9 @@ class TrackerService:
         Receives the status document at ``status_rate_hz``.
     config : ServiceConfig
     clock : ScaledClock
+    stepper : tracker_worker.Stepper, optional
+        Where the tracker runs: by default ``tracker`` in a worker thread; the service
+        passes a :class:`tracker_worker.ProcessStepper` (``tracker`` is then unused).
     """
 
     def __init__(
@@ -203,8 +207,10 @@ class TrackerService:
         status: StatusSink,
         config: ServiceConfig,
         clock: ScaledClock,
+        stepper: Stepper | None = None,
     ) -> None:
         self.tracker = tracker
+        self.stepper: Stepper = ThreadStepper(tracker) if stepper is None else stepper
         self.link = link
         self.status_sink = status
         self.config = config
@@ -245,6 +251,11 @@ class TrackerService:
     async def run(self) -> ExitReason:
         """Run every task in one TaskGroup, then leave the vehicle hovering or landing."""
         try:
+            await self.stepper.start()
+        except LinkError as exc:
+            log.error("the tracker could not start: %s", exc)
+            return ExitReason.LINK_FAILED
+        try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._supervisor(), name="supervisor")
                 tg.create_task(self._telemetry_task(), name="telemetry")
@@ -263,6 +274,7 @@ class TrackerService:
             self.request_stop(ExitReason.INTAKE_FAILED)
         reason = self.exit_reason if self.exit_reason is not None else ExitReason.STOPPED
         await self._leave_vehicle_safe()
+        await self.stepper.close()
         log.info("service stopped: %s (exit code %d)", reason.name, int(reason))
         return reason
 
@@ -445,10 +457,10 @@ class TrackerService:
                 return
 
     async def _step(self) -> None:
-        """Queued fixes/staleness into the tracker, then one Tracker.step, in a worker thread.
+        """Queued fixes/staleness into the tracker, then one Tracker.step, off the loop.
 
-        The numerics (tens of ms with many particles) never block the event loop, so the
-        setpoint stream and the telemetry keep their timing.
+        The numerics (tens of ms with many particles) run in the stepper's worker thread
+        or process, so the setpoint stream and the telemetry keep their timing.
         """
         obs = None
         if self.tracking and self.telemetry is not None and self.origin is not None:
@@ -462,7 +474,7 @@ class TrackerService:
         ops, self._pending = self._pending, []
         rx, self._rx_pending = self._rx_pending, []
         t0 = time.perf_counter()
-        out, refusals, error = await asyncio.to_thread(self._apply_and_step, ops, obs)
+        out, refusals, error = await self.stepper.step(ops, obs)
         self.counters.step_wall_s.append(time.perf_counter() - t0)
         for text in refusals:
             self.counters.tracker_refusals += 1
@@ -483,29 +495,6 @@ class TrackerService:
         for decision in getattr(out, "rejections", ()) or ():
             self._note_rejection(decision)
         self._new_command.set()
-
-    def _apply_and_step(
-        self, ops: list[tuple[str, str, tuple[Any, ...]]], obs: VehicleObservation | None
-    ) -> tuple[Any, list[str], InputError | None]:
-        """Worker thread: apply the queued operations, then step (if ``obs``)."""
-        refusals = []
-        for op, tid, args in ops:
-            try:
-                if op == "add_fix":
-                    t_s, pos, speed, course = args
-                    self.tracker.add_fix(tid, t_s, pos, speed_m_s=speed, cog_rad=course)
-                elif op == "mark_stale":
-                    self.tracker.mark_stale(tid)
-                else:
-                    self.tracker.drop(tid)
-            except InputError as exc:
-                refusals.append(f"{op} {tid}: {exc}")
-        if obs is None:
-            return None, refusals, None
-        try:
-            return self.tracker.step(obs), refusals, None
-        except InputError as exc:
-            return None, refusals, exc
 
     def _note_rejection(self, decision: Any) -> None:
         tid = getattr(decision, "target_id", None)

@@ -22,6 +22,7 @@ import math
 import signal
 import sys
 import time
+from functools import partial
 from pathlib import Path
 from typing import IO, Any
 
@@ -144,10 +145,12 @@ async def serve(
     from gcs_tracker.service.fix_gate import FixGate
     from gcs_tracker.service.intake import MqttFixSource
     from gcs_tracker.service.status import MqttStatusSink
+    from gcs_tracker.service.tracker_worker import ProcessStepper
 
     config = service_config(settings, max_duration_s)
     params = settings.to_tracker_params()
-    tracker = Tracker(params, np.random.default_rng(settings.seed))
+    # the core runs in a process of its own: the event loop keeps the setpoint timing
+    stepper = ProcessStepper(partial(Tracker, params, np.random.default_rng(settings.seed)))
     source = MqttFixSource(settings.to_mqtt_config())
     status = MqttStatusSink(source, topic=settings.mqtt.status_topic)
     clock = ScaledClock(speed=speed, anchor_s=anchor_s)
@@ -157,13 +160,14 @@ async def serve(
             fh = stack.enter_context(open(status_log, "a", encoding="utf-8"))  # noqa: SIM115
         link = await stack.enter_async_context(make_link(settings, speed))
         service = TrackerService(
-            tracker,
+            None,
             link,
             source,
             FixGate(settings.to_gate_config()),
             _TeeStatus(status, fh),
             config,
             clock,
+            stepper=stepper,
         )
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
