@@ -6,7 +6,8 @@
 For each target count, a real Mosquitto broker (Debian's; the embedded amqtt one if it is
 missing) and a real ``sim-vehicle`` (UDP, real time) run as their own processes; the
 tracker service runs in this process (the real :class:`TrackerService`: MQTT intake over
-TCP, MAVLink link over UDP, the core Tracker in its worker thread); a third process
+TCP, MAVLink link over UDP, the core Tracker in its own process as in ``gcs-tracker``,
+or in a worker thread with ``--worker thread``); a third process
 publishes N walking targets' fixes at 1 Hz on the GPS second, as receivers do.
 
 Measured inside the service, on one monotonic clock:
@@ -32,6 +33,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -133,7 +135,7 @@ def _pct_ms(values: Any, q: float) -> float:
 
 async def _measure(
     url: str, port: int, n_targets: int, duration_s: float, rate_hz: float, particles: int | None,
-    workdir: Path,
+    workdir: Path, worker: str,
 ) -> dict[str, Any]:  # fmt: skip
     from gcs_tracker.core.tracker import Tracker
     from gcs_tracker.service import run
@@ -142,6 +144,7 @@ async def _measure(
     from gcs_tracker.service.intake import MqttFixSource
     from gcs_tracker.service.settings import DEFAULT_CONFIG, load_settings
     from gcs_tracker.service.status import MqttStatusSink
+    from gcs_tracker.service.tracker_worker import ProcessStepper, ThreadStepper
 
     overrides = [f"mqtt.url={url}", f"mavlink.link=udp:127.0.0.1:{port}", "origin.mode=home",
                  f"rates.setpoint_hz={rate_hz}", "log_level=WARNING"]  # fmt: skip
@@ -149,7 +152,8 @@ async def _measure(
         overrides.append(f"estimator.n_particles={particles}")
     settings = load_settings(DEFAULT_CONFIG, overrides)
     config = run.service_config(settings, None)
-    tracker = Tracker(settings.to_tracker_params(), np.random.default_rng(0))
+    factory = partial(Tracker, settings.to_tracker_params(), np.random.default_rng(0))
+    stepper = ProcessStepper(factory) if worker == "process" else ThreadStepper(factory())
     source = MqttFixSource(settings.to_mqtt_config())
     rx_by_key: dict[tuple[str, float], float] = {}
 
@@ -158,13 +162,14 @@ async def _measure(
 
     async with run.make_link(settings, 1.0) as link:
         service = TrackerService(
-            tracker,
+            None,
             link,
             source,
             FixGate(settings.to_gate_config()),
             MqttStatusSink(source, topic=settings.mqtt.status_topic),
             config,
             ScaledClock(),
+            stepper=stepper,
         )
         service.fix_observers.append(stamp)
         task = asyncio.create_task(service.run())
@@ -207,6 +212,7 @@ async def _measure(
     return {
         "targets": n_targets,
         "particles": settings.estimator.n_particles,
+        "worker": worker,
         "fixes": len(latency),
         "latency_p50_ms": _pct_ms(latency, 50),
         "latency_p99_ms": _pct_ms(latency, 99),
@@ -223,7 +229,11 @@ async def _measure(
 
 
 def bench(
-    targets: list[int], duration_s: float, rate_hz: float, particles: int | None
+    targets: list[int],
+    duration_s: float,
+    rate_hz: float,
+    particles: int | None,
+    worker: str = "process",
 ) -> list[dict[str, Any]]:
     from threadpoolctl import threadpool_limits
 
@@ -236,9 +246,8 @@ def bench(
             for n in targets:
                 vehicle, port = _start_vehicle()
                 try:
-                    results.append(
-                        asyncio.run(_measure(url, port, n, duration_s, rate_hz, particles, workdir))
-                    )
+                    run = _measure(url, port, n, duration_s, rate_hz, particles, workdir, worker)
+                    results.append(asyncio.run(run))
                 finally:
                     _stop(vehicle)
         finally:
@@ -248,7 +257,8 @@ def bench(
 
 def _format(r: dict[str, Any]) -> str:
     return (
-        f"{r['targets']:>3} targets ({r['particles']} particles, {r['fixes']} fixes): "
+        f"{r['targets']:>3} targets ({r['particles']} particles, {r['worker']}, "
+        f"{r['fixes']} fixes): "
         f"fix->setpoint p50 {r['latency_p50_ms']:.2f} ms, p99 {r['latency_p99_ms']:.2f} ms "
         f"(max {r['latency_max_ms']:.1f}); broker p50 {r['broker_p50_ms']:.2f} ms, "
         f"p99 {r['broker_p99_ms']:.2f} ms; setpoint jitter p50 {r['jitter_p50_ms']:.2f} ms, "
@@ -263,6 +273,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=20.0, help="seconds of fixes per run")
     p.add_argument("--rate", type=float, default=50.0, help="setpoint rate, Hz")
     p.add_argument("--particles", type=int, default=None, help="default: the configuration's")
+    p.add_argument("--worker", choices=("process", "thread"), default="process",
+                   help="where the tracker steps (the service: process)")  # fmt: skip
     p.add_argument("--json", action="store_true")
     p.add_argument("--publisher", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--mqtt", help=argparse.SUPPRESS)
@@ -272,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.publisher:
         asyncio.run(publish_targets(args.mqtt, args.n, args.duration, 1, args.publish_log))
         return 0
-    results = bench(args.targets, args.duration, args.rate, args.particles)
+    results = bench(args.targets, args.duration, args.rate, args.particles, args.worker)
     for r in results:
         print(json.dumps(r) if args.json else _format(r))
     return 0
