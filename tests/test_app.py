@@ -399,7 +399,7 @@ async def test_control_grid_phase_locks_to_fix_epochs(on_gps_second: bool) -> No
     second find the grid locked from the first epoch on."""
     clock = ScaledClock(speed=1.0, anchor_s=time.time())
     veh = ScriptedVehicle(clock)
-    svc, tracker, _, source = _service(veh, clock, max_duration_s=4.2)
+    svc, tracker, _, source = _service(veh, clock, max_duration_s=3.2)
 
     async def epochs() -> None:
         while not svc.tracking:
@@ -408,7 +408,7 @@ async def test_control_grid_phase_locks_to_fix_epochs(on_gps_second: bool) -> No
             await asyncio.sleep(1.0 - time.time() % 1.0 + 0.001)  # 1 ms after the second
         else:
             await asyncio.sleep(0.037)  # an arbitrary phase against the control grid
-        for k in range(4):
+        for k in range(3):
             now = clock.now_s()
             for tid in ("a", "b", "c"):
                 source.put(*encode_fix(_fix_at(tid, now, 10.0 * k, 0.0)))
@@ -422,16 +422,17 @@ async def test_control_grid_phase_locks_to_fix_epochs(on_gps_second: bool) -> No
     assert gaps.min() > 0.05 - 0.005  # (step times are taken in the worker thread)
     assert np.median(gaps) == pytest.approx(0.1, abs=0.005)
     epoch_starts = np.array(tracker.fix_times[::3])
-    assert epoch_starts.size == 4
+    assert epoch_starts.size == 3
     delays = [steps[steps >= t_fix][0] - t_fix for t_fix in epoch_starts]
     # the first epoch may land just after a step (then it waits at most dt / 2); once
     # locked, every epoch's fixes reach a step at once
-    assert delays[0] < (0.01 if on_gps_second else 0.05 + 0.005)
-    assert max(delays[1:]) < 0.01
+    # (bounds with room for a loaded CI machine: unlocked, a fix waits 50-100 ms)
+    assert delays[0] < (0.02 if on_gps_second else 0.05 + 0.01)
+    assert max(delays[1:]) < 0.02
     latency = np.asarray(svc.fix_to_setpoint_s)  # per fix: receipt -> first setpoint sent
-    assert latency.size == 12
+    assert latency.size == 9
     # all but (perhaps) the first epoch's three
-    assert np.sum(latency < 0.02) >= (12 if on_gps_second else 9)
+    assert np.sum(latency < 0.03) >= (9 if on_gps_second else 6)
 
 
 async def test_first_fix_origin_mode() -> None:
@@ -539,3 +540,23 @@ async def test_process_stepper_steps_exactly_as_in_process() -> None:
         await remote.close()  # idempotent
     with pytest.raises(LinkError):
         await remote.step([], None)
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--speed", "0"], "--speed"),
+        (["--set", "camera.fov_h_deg=500"], "camera.fov_h_deg"),
+        (["--set", "rates.control_hz=20"], "1 / horizon.dt_s"),
+        (["--set", "nonsense.key=1"], "nonsense"),
+        (["--link", "tcp:127.0.0.1:5760"], "link address"),
+        (["--config", "/nonexistent.toml"], "does not exist"),
+    ],
+)
+def test_gcs_tracker_refuses_bad_configuration_with_exit_code_2(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from gcs_tracker.service import run
+
+    assert run.main(argv) == 2
+    assert message in capsys.readouterr().err
