@@ -183,3 +183,22 @@ def test_plan_from_summaries_equals_plan_trajectory(
     )
     np.testing.assert_array_equal(xy, ref.xy_m)
     np.testing.assert_array_equal(z, ref.z_m)
+
+
+def test_steady_wind_is_held_with_the_lean_drag_predicts() -> None:
+    from sim_vehicle.wind import WindParams
+
+    sc = _walk(3, 80.0)
+    wind_e = 5.0
+    sim = SimConfig(
+        params=_params(True), duration_s=80.0, wind=WindParams(mean_ned_m_s=(0.0, wind_e, 0.0))
+    )
+    rec = simulate(sc, sim, np.random.default_rng(2))
+    late = rec.t_s >= 40.0
+    # hovering against a wind w takes a lean with g tan(phi) = c_d' (v - w), v ~ walking speed
+    vx = rec.vehicle_vel_m_s[late, 0]
+    c_d = sim.hex.c_d_per_s
+    expected = np.degrees(np.arctan(c_d * (vx - wind_e) / sim.hex.g_m_s2))
+    np.testing.assert_allclose(np.degrees(rec.phi_rad[late]).mean(), expected.mean(), atol=1.5)
+    assert np.degrees(rec.phi_rad[late]).mean() < -8.0  # leaning west, into the wind
+    assert np.mean(rec.in_frame[late]) > 0.95

@@ -45,6 +45,7 @@ from gcs_tracker.sim.metrics import summarize, tilt_rad
 from gcs_tracker.sim.scenarios import Scenario
 from sim_vehicle import dynamics
 from sim_vehicle.dynamics import HexParams, HexState
+from sim_vehicle.wind import WindParams, WindState, advance_wind, initial_wind, wind_ned_m_s
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -78,6 +79,9 @@ class SimConfig:
         Vehicle start altitude (hovering, level).
     hex : HexParams
         Truth-model parameters.
+    wind : WindParams, optional
+        Steady wind with Gauss-Markov gusts acting on the truth model (None: still air).
+        Each run's gusts come from its own generator.
     """
 
     params: TrackerParams = field(default_factory=TrackerParams)
@@ -91,6 +95,7 @@ class SimConfig:
     start_offset_m: tuple[float, float] = (0.0, 0.0)
     start_alt_m: float = 20.0
     hex: HexParams = field(default_factory=HexParams)
+    wind: WindParams | None = None
 
     def __post_init__(self) -> None:
         if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
@@ -330,9 +335,14 @@ def _simulate_batch(
     dt = sim.dt_s
     n = sim.n_steps
     n_b = len(scenarios)
-    t_grid = dt * np.arange(n)
+    t_grid: FloatArray = dt * np.arange(n, dtype=np.float64)
     truth = np.stack([sc.sample(t_grid).transpose(1, 0, 2) for sc in scenarios])  # (B, N, T, 2)
     fixes = _draw_fixes(scenarios, sim, rngs)
+    gusts: list[tuple[np.random.Generator, WindState]] = []
+    if sim.wind is not None:
+        for rng in rngs:  # a gust stream per run, seeded from the run's generator
+            g = np.random.default_rng(int(rng.integers(2**63)))
+            gusts.append((g, initial_wind(1, sim.wind, g)))
     ctrl = make_controller(engine, sim, n_t, rngs, prediction)
 
     start_xy = truth[:, 0].mean(axis=1) + np.asarray(sim.start_offset_m)
@@ -399,7 +409,11 @@ def _simulate_batch(
         roll_c, pitch_c, thrust01_c = frames.paper_to_mavlink_attitude_array(
             out.phi_rad, out.theta_rad, out.thrust
         )
-        state = dynamics.step(state, roll_c, pitch_c, thrust01_c, dt, sim.hex)
+        wind = None
+        if sim.wind is not None:
+            wind = np.concatenate([wind_ned_m_s(ws, sim.wind) for _, ws in gusts])
+            gusts = [(g, advance_wind(ws, dt, sim.wind, g)) for g, ws in gusts]
+        state = dynamics.step(state, roll_c, pitch_c, thrust01_c, dt, sim.hex, wind)
 
     rejected_at_s = np.full((n_b, n_t), np.inf)
     for b in range(n_b):

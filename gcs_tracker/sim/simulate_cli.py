@@ -22,6 +22,8 @@ from gcs_tracker.errors import GcsTrackerError
 from gcs_tracker.sim.closed_loop import SimConfig, simulate
 from gcs_tracker.sim.plots import plot_session
 from gcs_tracker.sim.scenarios import make_scenario, recordings
+from sim_vehicle.errors import ParamError
+from sim_vehicle.wind import WindParams
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -45,6 +47,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--gps-rate", type=float, default=1.0, help="fix rate (Hz)")
     p.add_argument("--gps-noise", type=float, default=0.0, help="fix position noise (m, 1 sigma)")
     p.add_argument("--gps-latency", type=float, default=0.0, help="fix latency (s)")
+    p.add_argument("--wind-east", type=float, default=0.0, help="mean wind to the east (m/s)")
+    p.add_argument("--wind-north", type=float, default=0.0, help="mean wind to the north (m/s)")
+    p.add_argument("--gust", type=float, default=0.0, help="gust sigma per axis (m/s)")
     p.add_argument(
         "--traces", choices=("auto", "real", "synthetic"), default="auto", help="target source"
     )
@@ -69,6 +74,12 @@ def main(argv: list[str]) -> int:
             gps_rate_hz=args.gps_rate,
             gps_noise_m=args.gps_noise,
             gps_latency_s=args.gps_latency,
+            wind=None
+            if args.wind_east == args.wind_north == args.gust == 0.0
+            else WindParams(
+                mean_ned_m_s=(args.wind_north, args.wind_east, 0.0),
+                gust_sigma_m_s=(args.gust, args.gust, 0.5 * args.gust),
+            ),
         )
         seq = np.random.SeedSequence(args.seed)
         scn_rng, sim_rng = (np.random.default_rng(s) for s in seq.spawn(2))
@@ -82,7 +93,7 @@ def main(argv: list[str]) -> int:
         t0 = time.perf_counter()
         rec = simulate(scenario, sim, sim_rng)
         elapsed_s = time.perf_counter() - t0
-    except (GcsTrackerError, ValueError) as exc:
+    except (GcsTrackerError, ParamError, ValueError) as exc:
         print(f"gcs-tracker simulate: {exc}", file=sys.stderr)
         return 2
     out: Path = args.out
@@ -101,6 +112,9 @@ def main(argv: list[str]) -> int:
             "gps_rate_hz": args.gps_rate,
             "gps_noise_m": args.gps_noise,
             "gps_latency_s": args.gps_latency,
+            "wind_east_m_s": args.wind_east,
+            "wind_north_m_s": args.wind_north,
+            "gust_sigma_m_s": args.gust,
             "source": rec.source,
             "rogue_indices": list(rec.rogue_indices),
         },
