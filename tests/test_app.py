@@ -197,9 +197,8 @@ def _service(
     sink = Sink()
     source = MemoryFixSource()
     config = ServiceConfig(**{"max_duration_s": 3.0, **cfg})
-    svc = TrackerService(
-        tracker, vehicle, source, FixGate(gate or GateConfig()), sink, config, clock
-    )
+    link: Any = vehicle  # the part of ports.VehicleLink the service uses
+    svc = TrackerService(tracker, link, source, FixGate(gate or GateConfig()), sink, config, clock)
     return svc, tracker, sink, source
 
 
@@ -506,7 +505,7 @@ async def test_process_stepper_steps_exactly_as_in_process() -> None:
 
     from gcs_tracker.core.params import EstimatorParams, TrackerParams
     from gcs_tracker.core.tracker import Tracker, VehicleObservation
-    from gcs_tracker.service.tracker_worker import ProcessStepper, ThreadStepper
+    from gcs_tracker.service.tracker_worker import Op, ProcessStepper, ThreadStepper
 
     params = TrackerParams(estimator=EstimatorParams(n_particles=20))
     factory = partial(Tracker, params, np.random.default_rng(7))
@@ -515,8 +514,10 @@ async def test_process_stepper_steps_exactly_as_in_process() -> None:
     await remote.start()
     try:
         for k in range(5):
-            ops = [("add_fix", f"t{i}", (100.0 + k, np.array([10.0 * i + k, 5.0]), 1.0, 0.5))
-                   for i in range(3)]  # fmt: skip
+            ops: list[Op] = [
+                ("add_fix", f"t{i}", (100.0 + k, np.array([10.0 * i + k, 5.0]), 1.0, 0.5))
+                for i in range(3)
+            ]
             if k == 2:
                 ops.append(("mark_stale", "nobody", ()))
             obs = VehicleObservation(100.5 + k, np.array([0.0, 0.0, 20.0]), np.zeros(3), 0.0, 0.0)

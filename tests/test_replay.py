@@ -41,12 +41,15 @@ def _haversine_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
     return 2 * EARTH_R_M * math.asin(math.sqrt(a))
 
 
-async def _collect(host: str, port: int, ready: asyncio.Event, out: list[tuple[float, str, bytes]]):
+async def _collect(
+    host: str, port: int, ready: asyncio.Event, out: list[tuple[float, str, bytes]]
+) -> None:
     async with aiomqtt.Client(host, port) as client:
         await client.subscribe("gcs-tracker/targets/+/fix")
         ready.set()
         async for msg in client.messages:
-            out.append((time.time(), msg.topic.value, bytes(msg.payload)))  # type: ignore[arg-type]
+            payload = msg.payload if isinstance(msg.payload, bytes) else str(msg.payload).encode()
+            out.append((time.time(), msg.topic.value, payload))
 
 
 async def test_replay_publishes_parseable_fixes_at_scaled_pace(
