@@ -16,8 +16,10 @@ Prediction, two modes:
   with each new GPS measurement", section 2.1): particles are drawn only when a fix
   arrives, integrated once over an extended horizon ``H + E`` (``E`` covering the time
   to the next fix) and *sliced* at later steps: at ``m`` steps after the prediction the
-  horizon ``t + [0, dt, ..., H]`` is nodes ``m .. m + K`` of the stored trajectories,
-  which are the same trapezoid nodes a fresh integration from the same draws would use.
+  horizon ``t + [0, dt, ..., H]`` is nodes ``m .. m + K`` of the stored trajectories:
+  the positions a fresh integration from the same draws gives, to integration accuracy
+  (the predictor integrates the fix-to-now stretch by Simpson, the stored nodes by
+  trapezoid; the test bounds the difference at 2 mm).
   Their particle means (the expected positions of Fig. 2.2) and the per-axis extremes of
   the particles at the nodes that can be ``t + H`` are kept (not the particles): a step
   then costs the bounding rectangle and the altitude from ``2 T`` extreme points per run

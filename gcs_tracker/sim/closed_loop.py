@@ -363,7 +363,6 @@ def _simulate_batch(
     rec_cmd = np.empty((n_b, n, 3))
     rec_plan_z = np.empty((n_b, n))
     rec_plan_xy = np.empty((n_b, n, 2))
-    rec_in = np.empty((n_b, n, n_t), dtype=np.bool_)
     rec_rej = np.empty((n_b, n, n_t), dtype=np.bool_)
     bad_fixes = np.zeros(n_b, dtype=np.int64)
     decisions: list[list[tuple[float, int, str]]] = [[] for _ in range(n_b)]
@@ -391,8 +390,6 @@ def _simulate_batch(
         out = ctrl.step(t, pos, vel, phi, theta)
         for b, j, t_rej, reason in out.decisions:
             decisions[b].append((t_rej, j, reason))
-        # truth: targets inside the true (tilted) footprint; rejection applied below (3.4.2)
-        inside = in_frame(image_coords(truth[:, k], pos, phi, theta, cam))
         rec_pos[:, k] = pos
         rec_vel[:, k] = vel
         rec_phi[:, k] = phi
@@ -404,7 +401,6 @@ def _simulate_batch(
         rec_cmd[:, k, 2] = out.thrust
         rec_plan_z[:, k] = out.planned_z_m
         rec_plan_xy[:, k] = out.planned_xy_m
-        rec_in[:, k] = inside
         rec_rej[:, k] = out.rejected
         roll_c, pitch_c, thrust01_c = frames.paper_to_mavlink_attitude_array(
             out.phi_rad, out.theta_rad, out.thrust
@@ -415,6 +411,9 @@ def _simulate_batch(
             gusts = [(g, advance_wind(ws, dt, sim.wind, g)) for g, ws in gusts]
         state = dynamics.step(state, roll_c, pitch_c, thrust01_c, dt, sim.hex, wind)
 
+    # truth: targets inside the true (tilted) footprint at every sample, all at once;
+    # rejected targets count as outside from their rejection on (section 3.4.2)
+    rec_in = in_frame(image_coords(truth, rec_pos, rec_phi, rec_theta, cam))  # (B, N, T)
     rejected_at_s = np.full((n_b, n_t), np.inf)
     for b in range(n_b):
         for t_r, j, _ in decisions[b]:
