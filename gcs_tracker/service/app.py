@@ -67,6 +67,8 @@ log = logging.getLogger(__name__)
 FIX_QUIET_S = 0.001  # an epoch's fixes are in once none came for this long (wall s) ...
 FIX_COALESCE_MAX_S = 0.010  # ... or this long after the first
 GRID_OFFSET_S = 0.005  # control grid: this long (wall s) after the scaled clock's dt ticks
+GPS_EPOCH_S = 1.0  # receivers fix on the GPS second (1 Hz)
+LOCK_MARGIN_S = 0.008  # wall s the grid leaves for an epoch's arrival jitter (steps ~1 % long)
 
 
 class ExitReason(enum.IntEnum):
@@ -413,6 +415,10 @@ class TrackerService:
         the next epoch, so steps stay ``dt`` apart while a fix reaches the vehicle
         within milliseconds. A fix arriving sooner after a step is stepped on ``dt / 2``
         after it (the grid restarts there), so no two steps are closer than ``dt / 2``.
+        To keep the lock under arrival jitter and drift, the ticks that follow an epoch
+        are ``LOCK_MARGIN_S / 10`` longer than ``dt`` (0.8 %: the rate commands are
+        integrated over ``dt``, the true interval is that much longer), so the next epoch
+        arrives before the grid's tenth tick and is stepped on at once.
         The grid starts ``GRID_OFFSET_S`` after a multiple of ``dt`` of the scaled clock,
         i.e. just after the fixes of a receiver on the GPS second would arrive, so even the
         first epoch usually finds the grid locked.
@@ -423,6 +429,11 @@ class TrackerService:
         to_boundary_s = dt_s - self.clock.now_s() % dt_s
         next_t = loop.time() + self.clock.wall_s(to_boundary_s) + GRID_OFFSET_S
         last_step = -math.inf
+        # after an epoch, the ticks run slightly slow so that the tick one GPS period on
+        # falls LOCK_MARGIN_S after the next epoch's expected arrival, not before it
+        ticks_per_epoch = max(1, round(GPS_EPOCH_S / dt_s))
+        stretch = LOCK_MARGIN_S / ticks_per_epoch
+        stretch_until = -math.inf
         while True:
             woke_on_fix = False
             with contextlib.suppress(TimeoutError):
@@ -435,10 +446,12 @@ class TrackerService:
                 if now < next_t and now - last_step < 0.5 * period:
                     next_t = last_step + 0.5 * period  # too soon: step at dt / 2, no sooner
                     continue
-                next_t = now + period  # phase-lock the grid to the fix epoch
+                next_t = now + period + stretch  # phase-lock the grid to the fix epoch
+                stretch_until = now + 1.5 * self.clock.wall_s(GPS_EPOCH_S)
             else:
                 now = loop.time()
-                next_t += period * (math.floor((now - next_t) / period) + 1)  # skip missed
+                step_s = period + (stretch if now < stretch_until else 0.0)
+                next_t += step_s * (math.floor((now - next_t) / step_s) + 1)  # skip missed
             last_step = now
             await self._step()
 
