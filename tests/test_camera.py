@@ -37,6 +37,9 @@ def _independent_corners(pos, phi, theta, cam):
     for su, sv in [(1, 1), (-1, 1), (-1, -1), (1, -1)]:
         n, e, d = rot.apply([sv * tv, su * th, 1.0])
         ray_enu = np.array([e, n, -d])
+        if ray_enu[2] >= 0.0:  # the corner ray points at or above the horizon: no ground hit
+            out.append(np.array([np.nan, np.nan]))
+            continue
         s = -pos[2] / ray_enu[2]
         out.append(np.asarray(pos[:2]) + s * ray_enu[:2])
     return np.array(out)
@@ -82,6 +85,8 @@ def test_footprint_matches_independent_ray_plane_intersection(phi, theta, z, x, 
     pos = np.array([x, y, z])
     ref = _independent_corners(pos, phi, theta, FIXED)
     np.testing.assert_allclose(footprint_corners(pos, phi, theta, FIXED), ref, rtol=1e-9, atol=1e-6)
+    if not np.all(np.isfinite(ref)):
+        return  # a corner ray misses the ground (large combined tilt): no quadrilateral to test
     # the independent corners project to the frame corners
     c = image_coords(ref, pos, phi, theta, FIXED)
     np.testing.assert_allclose(c, [[1, 1], [-1, 1], [-1, -1], [1, -1]], atol=1e-8)
