@@ -202,3 +202,18 @@ def test_steady_wind_is_held_with_the_lean_drag_predicts() -> None:
     np.testing.assert_allclose(np.degrees(rec.phi_rad[late]).mean(), expected.mean(), atol=1.5)
     assert np.degrees(rec.phi_rad[late]).mean() < -8.0  # leaning west, into the wind
     assert np.mean(rec.in_frame[late]) > 0.95
+
+
+def test_fix_mode_flies_like_the_trackers_every_step_prediction() -> None:
+    """Particles drawn at fixes and sliced (fast path) vs redrawn every step (Tracker):
+    the same scenario flies to nearly the same metrics (paired, fixed camera, a bike)."""
+    sc = make_scenario("bike", np.random.default_rng(8), duration_s=120.0, traces=None)
+    sim = SimConfig(params=_params(False, z_max_m=1000.0, n_particles=100), duration_s=120.0)
+    fast = simulate(sc, sim, np.random.default_rng(3), prediction="fix").metrics
+    step = simulate(sc, sim, np.random.default_rng(3), prediction="step").metrics
+    assert fast["out_of_frame_pct"] == pytest.approx(step["out_of_frame_pct"], abs=1.5)
+    assert fast["normalized_flight_time_pct"] == pytest.approx(
+        step["normalized_flight_time_pct"], abs=1.0
+    )
+    assert fast["mean_altitude_m"] == pytest.approx(step["mean_altitude_m"], rel=0.05)
+    assert fast["mean_tilt_deg"] == pytest.approx(step["mean_tilt_deg"], abs=1.0)
