@@ -217,3 +217,12 @@ def test_fix_mode_flies_like_the_trackers_every_step_prediction() -> None:
     )
     assert fast["mean_altitude_m"] == pytest.approx(step["mean_altitude_m"], rel=0.05)
     assert fast["mean_tilt_deg"] == pytest.approx(step["mean_tilt_deg"], abs=1.0)
+
+
+def test_batch_path_equals_the_tracker_path_with_the_qp_mpc() -> None:
+    sc = _walk(4, 20.0)
+    sim = SimConfig(params=replace(_params(False, n_particles=30), mpc_mode="qp"), duration_s=20.0)
+    ref = simulate(sc, sim, np.random.default_rng(1), engine="tracker")
+    got = simulate(sc, sim, np.random.default_rng(1), engine="batch", prediction="step")
+    np.testing.assert_allclose(got.vehicle_pos_m, ref.vehicle_pos_m, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(got.cmd_phi_rad, ref.cmd_phi_rad, rtol=0, atol=1e-9)
