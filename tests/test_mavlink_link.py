@@ -82,7 +82,12 @@ def test_quaternion_matches_pymavlink(roll: float, pitch: float, yaw: float) -> 
     sign = 1.0 if ours[0] * theirs[0] >= 0 else -1.0  # q and -q are the same rotation
     assert ours == pytest.approx([sign * t for t in theirs], abs=1e-12)
     back = QuaternionBase(ours).euler
-    assert back == pytest.approx([roll, pitch, yaw], abs=1e-9)
+    # compare angles modulo 2 pi: yaw -pi and +pi are the same heading
+    diff = [
+        (b - e + math.pi) % (2 * math.pi) - math.pi
+        for b, e in zip(back, (roll, pitch, yaw), strict=True)
+    ]
+    assert diff == pytest.approx([0.0, 0.0, 0.0], abs=1e-9)
 
 
 def test_px4_mode_names_match_mavutil() -> None:
