@@ -454,7 +454,7 @@ class QpMpc:
         if self._last_u is not None:
             shifted = np.concatenate([self._last_u[NU:], self._last_u[-NU:]])
             solver.warm_start(x=shifted)
-        res = solver.solve()
+        res = solver.solve(raise_error=False)  # a failed solve falls back below, counted
         ok = res.info.status_val in (
             osqp.SolverStatus.OSQP_SOLVED,
             osqp.SolverStatus.OSQP_SOLVED_INACCURATE,
