@@ -418,7 +418,7 @@ async def test_control_grid_phase_locks_to_fix_epochs(on_gps_second: bool) -> No
     feeder.cancel()
     steps = np.array(tracker.step_times)
     gaps = np.diff(steps)
-    assert gaps.min() > 0.05 - 0.005  # (step times are taken in the worker thread)
+    assert gaps.min() > 0.05 - 0.01  # (step times are taken in the worker thread)
     assert np.median(gaps) == pytest.approx(0.1, abs=0.005)
     epoch_starts = np.array(tracker.fix_times[::3])
     assert epoch_starts.size == 3

@@ -40,7 +40,7 @@ import logging
 import math
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -52,7 +52,7 @@ from gcs_tracker.core.tracker import VehicleObservation
 from gcs_tracker.errors import BrokerError, InputError, LinkError
 from gcs_tracker.service.fix_gate import EventKind, FixGate, TargetEvent
 from gcs_tracker.service.fix_schema import TargetFix
-from gcs_tracker.service.intake import FixIntake, FixSource
+from gcs_tracker.service.intake import FixIntake, FixSource, RawMessage
 from gcs_tracker.service.ports import (
     MODE_HOLD,
     MODE_LAND,
@@ -64,8 +64,8 @@ from gcs_tracker.service.tracker_worker import Stepper, ThreadStepper
 
 log = logging.getLogger(__name__)
 
-FIX_QUIET_S = 0.001  # an epoch's fixes are in once none came for this long (wall s) ...
-FIX_COALESCE_MAX_S = 0.010  # ... or this long after the first
+FIX_QUIET_S = 0.004  # an epoch's fixes are in: all active targets', none for this long ...
+FIX_COALESCE_MAX_S = 0.015  # ... or this long after the first (wall s)
 GRID_OFFSET_S = 0.005  # control grid: this long (wall s) after the scaled clock's dt ticks
 GPS_EPOCH_S = 1.0  # receivers fix on the GPS second (1 Hz)
 LOCK_MARGIN_S = 0.008  # wall s the grid leaves for an epoch's arrival jitter (steps ~1 % long)
@@ -177,6 +177,22 @@ class _TargetBook:
     reasons: dict[str, str] = field(default_factory=dict)
 
 
+class _YieldingSource:
+    """A fix source that lets the event loop run between messages.
+
+    A burst (50 targets' fixes of one epoch) would otherwise be handled in one go,
+    and the setpoint grid's next send would wait for all of it.
+    """
+
+    def __init__(self, source: FixSource) -> None:
+        self._source = source
+
+    async def messages(self) -> AsyncIterator[RawMessage]:
+        async for message in self._source.messages():
+            yield message
+            await asyncio.sleep(0)
+
+
 class TrackerService:
     """The service's state and tasks; :meth:`run` returns the :class:`ExitReason`.
 
@@ -218,7 +234,11 @@ class TrackerService:
         self.config = config
         self.clock = clock
         self.intake = FixIntake(
-            source, gate, self._ingest, on_event=self._on_target_event, clock=clock.now_s
+            _YieldingSource(source),
+            gate,
+            self._ingest,
+            on_event=self._on_target_event,
+            clock=clock.now_s,
         )
         self.counters = ServiceCounters()
         self.targets = _TargetBook()
@@ -239,6 +259,9 @@ class TrackerService:
         self.setpoint_lateness_s: deque[float] = deque(maxlen=100_000)  # grid sends (jitter)
         self.fix_to_setpoint_s: deque[float] = deque(maxlen=100_000)  # latency, wall seconds
         self.fix_observers: list[Callable[[TargetFix], None]] = []  # e.g. a benchmark's
+        self._epoch_t_s = -math.inf  # GPS time of the current epoch's first fix
+        self._epoch_ids: set[str] = set()  # targets that sent their fix of this epoch
+        self._epoch_has_new = False  # ... and whether one of them was new
         self._rx_pending: list[float] = []  # perf_counter() receipt of fixes not yet stepped
         self._rx_in_command: list[float] = []  # ... stepped, their command not yet sent
 
@@ -320,11 +343,18 @@ class TrackerService:
         args = (fix.t_s, pos, fix.speed_m_s, fix.course_rad)
         self._pending.append(("add_fix", fix.target_id, args))
         tid = fix.target_id
+        is_new = tid not in self.targets.state  # then more may be coming: wait for quiet
         if self.targets.state.get(tid) != "rejected":
             self.targets.state[tid] = "active"
             self.targets.reasons.pop(tid, None)
         self.targets.last_fix_t_s[tid] = fix.t_s
         self._rx_pending.append(time.perf_counter())
+        if fix.t_s > self._epoch_t_s + 0.5 * GPS_EPOCH_S:  # the first fix of a new epoch
+            self._epoch_t_s = fix.t_s
+            self._epoch_ids = set()
+            self._epoch_has_new = False
+        self._epoch_ids.add(tid)
+        self._epoch_has_new |= is_new
         for observer in self.fix_observers:
             observer(fix)
         self._new_fix.set()
@@ -409,8 +439,8 @@ class TrackerService:
         ``Tracker.step`` integrates its rate commands over ``dt`` and so must run every
         ``dt``. GPS receivers fix on the GPS second, so the fixes of one epoch arrive
         together once a second: a fix that arrives at least ``dt / 2`` after the last
-        step is stepped on at once (once the rest of its epoch is in: no fix for
-        ``FIX_QUIET_S``, at most ``FIX_COALESCE_MAX_S``)
+        step is stepped on at once (once the rest of its epoch is in: a fix from every
+        active target, or none for ``FIX_QUIET_S``, at most ``FIX_COALESCE_MAX_S``)
         and the grid restarts from there. Once locked, the grid's tenth tick falls on
         the next epoch, so steps stay ``dt`` apart while a fix reaches the vehicle
         within milliseconds. A fix arriving sooner after a step is stepped on ``dt / 2``
@@ -455,13 +485,21 @@ class TrackerService:
             last_step = now
             await self._step()
 
+    def _epoch_complete(self) -> bool:
+        """Every active target has sent its fix of the current GPS epoch."""
+        if self._epoch_has_new:  # a target we did not know: others may be new too
+            return False
+        active = {t for t, state in self.targets.state.items() if state == "active"}
+        return active <= self._epoch_ids
+
     async def _coalesce_epoch(self, loop: asyncio.AbstractEventLoop) -> None:
-        """Wait until the fixes of one GPS epoch have arrived (a short quiet spell)."""
+        """Wait until the fixes of one GPS epoch are in: every active target's, or none
+        for ``FIX_QUIET_S``, or ``FIX_COALESCE_MAX_S`` after the first."""
         until = loop.time() + FIX_COALESCE_MAX_S
         while True:
             self._new_fix.clear()
             left = min(FIX_QUIET_S, until - loop.time())
-            if left <= 0:
+            if left <= 0 or self._epoch_complete():
                 return
             try:
                 async with asyncio.timeout(left):

@@ -217,6 +217,8 @@ async def _measure(
         "latency_p50_ms": _pct_ms(latency, 50),
         "latency_p99_ms": _pct_ms(latency, 99),
         "latency_max_ms": _pct_ms(latency, 100),
+        "latency_slowest_ms": sorted((round(v * 1e3, 2) for v in latency), reverse=True)[:12],
+        "fixes_over_10ms": int(np.sum(np.asarray(latency) > 0.010)),
         "broker_p50_ms": _pct_ms(broker, 50),
         "broker_p99_ms": _pct_ms(broker, 99),
         "jitter_p50_ms": _pct_ms(lateness, 50),
