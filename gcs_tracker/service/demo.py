@@ -339,6 +339,9 @@ def main(argv: list[str]) -> int:
     except GcsTrackerError as exc:
         print(f"gcs-tracker demo: {exc} (logs in {args.out})", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:  # every child was stopped on the way out (run_demo's finally)
+        print(f"gcs-tracker demo: interrupted (logs in {args.out})", file=sys.stderr)
+        return 130
     from gcs_tracker.service.score import format_metrics
 
     print(format_metrics(metrics))
