@@ -83,6 +83,7 @@ class _Procs:
             stdout=subprocess.PIPE if stdout_pipe else log,
             stderr=log,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            start_new_session=True,  # Ctrl-C reaches the demo only: it stops them in order
         )
         self.running.append((name, proc))
         return proc
@@ -293,6 +294,10 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
     return metrics
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gcs-tracker demo", description=__doc__.split("\n")[0])
     p.add_argument("--duration", type=float, default=120.0, help="simulated seconds of targets")
@@ -335,6 +340,7 @@ def main(argv: list[str]) -> int:
             particles=args.particles,
         )
         t0 = time.monotonic()
+        signal.signal(signal.SIGTERM, _interrupt)  # stop the children in order, as Ctrl-C
         metrics = run_demo(opts)
     except GcsTrackerError as exc:
         print(f"gcs-tracker demo: {exc} (logs in {args.out})", file=sys.stderr)
