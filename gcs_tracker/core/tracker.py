@@ -6,15 +6,26 @@ One :meth:`Tracker.step` per control period ``horizon.dt_s``:
    from the observation; ``T`` estimated by the model's first-order response
    (``Tdot = tau_T (T_d - T)``, eq. 2.11) to the thrust the controller commanded; the
    commanded angles ``phi_c``, ``theta_c`` from the controller's own memory;
-2. particles for every active target (eq. 2.1-2.3), the bounding-rectangle plan and
-   its altitude (eq. 2.7, Fig. 2.2), the stacked reference ``[Y~]`` (eq. 2.8);
+2. the prediction of every active target (eq. 2.1-2.3), the bounding-rectangle plan
+   and its altitude (eq. 2.7, Fig. 2.2), the stacked reference ``[Y~]`` (eq. 2.8);
 3. the MPC (eq. 2.27 gain, or the box-constrained QP, by ``params.mpc_mode``) and
    :func:`gcs_tracker.core.mpc.apply_limits`;
 4. rejection (section 2.5) with the edge flags from the camera model applied to the
    targets' latest positions at the current vehicle pose (a target counts once per step
    while it is beyond ``edge_fraction`` of the half-frame, outside the frame included);
-5. the predicted in-frame share: the fraction of the active targets' particles, over
-   the horizon, inside a level camera frame at the planned centre and altitude.
+5. the predicted in-frame share: the fraction of the active targets' particles at
+   ``t + H`` inside a level camera frame at the planned centre and altitude there (below
+   1 when the altitude is clamped at the ceiling).
+
+Particles are regenerated (not resampled) with each new fix of a target (section 2.1),
+not at every step: a target's new particles are drawn at the first step after its fix
+and integrated once over ``H + E`` (``E = prediction_cache_s``, the longest fix interval
+expected); the steps that follow slice that prediction: ``m`` steps later the horizon
+``t + [0, dt, ..., H]`` is nodes ``m .. m + K`` of it. Only what the plan needs is kept
+(:func:`particle_predictor.predict_summary`): the particle means over ``H + E`` and the
+particles at the ``t + H`` of each later step. A target whose fix is older than ``E``
+when its prediction runs out is re-predicted from its latest estimate. The offline
+batch path (:mod:`gcs_tracker.sim.batch_tracker`) does the same, number for number.
 
 With no active target the vehicle holds the position and altitude it had when the last
 target went away (hover). ``step`` must be called every ``horizon.dt_s``: the rate
@@ -29,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from gcs_tracker.core.camera import at_edge, image_coords, in_frame
+from gcs_tracker.core.camera import at_edge, image_coords, in_frame, required_altitude_m
 from gcs_tracker.core.mpc import (
     AttitudeCommand,
     QpMpc,
@@ -39,7 +50,7 @@ from gcs_tracker.core.mpc import (
     vertical_thrust,
 )
 from gcs_tracker.core.params import TrackerParams
-from gcs_tracker.core.particle_predictor import predict_particles
+from gcs_tracker.core.particle_predictor import predict_summary
 from gcs_tracker.core.rejection import RejectionDecision, RejectionState, update_rejection
 from gcs_tracker.core.target_estimator import (
     TargetEstimate,
@@ -47,11 +58,77 @@ from gcs_tracker.core.target_estimator import (
     stack_estimates,
     update_estimate,
 )
-from gcs_tracker.core.trajectory import Plan, plan_trajectory, reference_vector
+from gcs_tracker.core.trajectory import Plan, reference_vector
 from gcs_tracker.core.vehicle_model import NX, PHI, PHI_C, THETA, THETA_C, THRUST, band_index
-from gcs_tracker.errors import InputError
+from gcs_tracker.errors import ConfigError, InputError
 
 FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+#: default length E of a stored prediction beyond the horizon: the longest fix interval
+#: expected before a target is re-predicted from its latest estimate (1 Hz GPS, margin)
+DEFAULT_PREDICTION_CACHE_S = 2.0
+
+
+def prediction_offsets(cache_s: float, dt_s: float) -> int:
+    """How many steps one prediction serves: offsets ``0 .. ceil(E / dt)``."""
+    if not (cache_s > 0 and math.isfinite(cache_s)):
+        raise ConfigError(f"prediction cache must be finite and > 0 s, got {cache_s!r}")
+    return 1 + max(1, math.ceil(cache_s / dt_s - 1e-9))
+
+
+def plan_from_summaries(
+    means: FloatArray,
+    final_lo: FloatArray,
+    final_hi: FloatArray,
+    active: BoolArray,
+    params: TrackerParams,
+) -> Plan:
+    """:func:`trajectory.plan_trajectory` from prediction summaries, not particles. (batch)
+
+    ``plan_trajectory`` frames every particle at ``t = H`` about the centre there; the
+    largest ``|particle - centre|`` per axis is attained at the particles' minimum or
+    maximum, and rounding is monotonic, so handing :func:`camera.required_altitude_m`
+    just those extremes gives the same altitude, bit for bit, at a fraction of the cost.
+
+    Parameters
+    ----------
+    means : ndarray, shape (..., T, S, 2)
+        Expected positions (particle means) over the horizon (Fig. 2.2).
+    final_lo, final_hi : ndarray, shape (..., T, 2)
+        Per-axis minimum and maximum of each target's particles at ``t = H``.
+    active : ndarray of bool, shape (..., T)
+    params : TrackerParams
+
+    Returns
+    -------
+    Plan
+        ``xy_m`` (..., S, 2): bounding-rectangle centres of the active targets' expected
+        positions (eq. 2.7); ``z_m`` (...): the lowest altitude framing every active
+        particle at ``t = H`` around the centre there, with the buffer, clamped to
+        ``[z_min, z_max]``; ``z_unclamped_m`` before the clamp.
+    """
+    act = active[..., None, None]
+    lo = np.where(act, means, np.inf).min(axis=-3)
+    hi = np.where(act, means, -np.inf).max(axis=-3)
+    xy = 0.5 * (lo + hi)  # bounding-rectangle centre per horizon point (eq. 2.7)
+    centre_h = xy[..., None, -1, :]  # (..., 1, 2)
+    ext = np.concatenate([final_lo - centre_h, final_hi - centre_h], axis=-2)  # (..., 2T, 2)
+    ext = np.where(np.concatenate([active, active], axis=-1)[..., None], ext, 0.0)
+    z_need = np.asarray(required_altitude_m(ext, params.camera), dtype=np.float64)
+    alt = params.altitude
+    return Plan(xy_m=xy, z_m=np.clip(z_need, alt.z_min_m, alt.z_max_m), z_unclamped_m=z_need)
+
+
+@dataclass(frozen=True)
+class _Prediction:
+    """One target's stored prediction (made at ``t_s``), what later plans slice."""
+
+    t_s: float
+    mean_m: FloatArray  # (K + n_offsets, 2) particle means from t_s on
+    lo_m: FloatArray  # (n_offsets, 2) per-axis particle minimum at t_s + H + m dt
+    hi_m: FloatArray  # (n_offsets, 2) maximum
+    ends_m: npt.NDArray[np.float32]  # (n_offsets, P, 2) the particles at t_s + H + m dt
 
 
 @dataclass(frozen=True)
@@ -147,6 +224,9 @@ class Tracker:
     params : TrackerParams
     rng : numpy.random.Generator
         The only source of randomness (particles).
+    prediction_cache_s : float
+        ``E``: a target's prediction is integrated over ``H + E`` at its fix and sliced
+        for ``E`` seconds (module docstring); set it to the longest fix interval expected.
 
     Attributes
     ----------
@@ -154,9 +234,17 @@ class Tracker:
         Inputs refused with :class:`InputError` (the state was left unchanged).
     """
 
-    def __init__(self, params: TrackerParams, rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        params: TrackerParams,
+        rng: np.random.Generator,
+        *,
+        prediction_cache_s: float = DEFAULT_PREDICTION_CACHE_S,
+    ) -> None:
         self.params = params
         self._rng = rng
+        self._n_offsets = prediction_offsets(prediction_cache_s, params.horizon.dt_s)
+        self._predictions: dict[str, _Prediction] = {}
         self.tables = build_mpc(params)
         self._qp = QpMpc(self.tables, params) if params.mpc_mode == "qp" else None
         self._estimates: dict[str, TargetEstimate] = {}
@@ -206,6 +294,7 @@ class Tracker:
             self.n_bad_fixes += 1
             raise
         self._estimates[target_id] = new
+        self._predictions.pop(target_id, None)  # regenerated at the next step (section 2.1)
         self._edge_counts.setdefault(target_id, 0)
         self._stale.discard(target_id)
 
@@ -222,6 +311,7 @@ class Tracker:
         """Forget a target entirely (a rejected id stays rejected for the session)."""
         self._known(target_id)
         del self._estimates[target_id]
+        self._predictions.pop(target_id, None)
         self._stale.discard(target_id)
         self._edge_counts.pop(target_id, None)
 
@@ -284,14 +374,10 @@ class Tracker:
         share = math.nan
         if ids:
             self._hold_m = None
-            ests = [self._estimates[i] for i in ids]
-            particles = predict_particles(
-                stack_estimates(ests), obs.t_s, p.horizon, p.estimator.n_particles, self._rng
-            )
-            plan = plan_trajectory(particles, np.ones(len(ids), dtype=bool), p.camera, p.altitude)
+            plan, ends = self._plan(ids, obs.t_s)
             y_ref = np.asarray(reference_vector(plan, p.camera, p.horizon), dtype=np.float64)
             z_plan = float(np.asarray(plan.z_m))
-            share = self._predicted_share(particles, plan)
+            share = self._predicted_share(ends, plan)
         else:
             if self._hold_m is None:
                 self._hold_m = x_k[3:6].copy()
@@ -328,15 +414,63 @@ class Tracker:
             predicted_in_frame=share,
         )
 
-    def _predicted_share(self, particles: npt.NDArray[np.floating], plan: Plan) -> float:
-        """Share of particles (all targets, all horizon points) in a level frame on the plan."""
-        pts = np.asarray(particles, dtype=np.float64)  # (T, P, S, 2)
-        n_t, n_p, n_s, _ = pts.shape
-        per_time = np.moveaxis(pts, 2, 0).reshape(n_s, n_t * n_p, 2)  # (S, T*P, 2)
-        xy = np.asarray(plan.xy_m, dtype=np.float64)  # (S, 2)
-        veh = np.concatenate([xy, np.full((n_s, 1), float(np.asarray(plan.z_m)))], axis=1)
-        zeros = np.zeros(n_s)
-        coords = image_coords(per_time, veh, zeros, zeros, self.params.camera)
+    def _plan(self, ids: tuple[str, ...], t_s: float) -> tuple[Plan, npt.NDArray[np.float32]]:
+        """The plan for ``ids`` at ``t_s`` from their stored predictions (made if missing).
+
+        Returns the plan and the active targets' particles at ``t_s + H``, (T, P, 2).
+        """
+        hz = self.params.horizon
+        k, n_off = hz.n_steps, self._n_offsets
+        offs: dict[str, int] = {}
+        need = []
+        for i in ids:
+            pred = self._predictions.get(i)
+            m = math.nan if pred is None else float(np.rint((t_s - pred.t_s) / hz.dt_s))
+            if not 0 <= m < n_off:  # no prediction, or it does not reach t + H
+                need.append(i)
+            else:
+                offs[i] = int(m)
+        if need:
+            summary = predict_summary(
+                stack_estimates([self._estimates[i] for i in need]),
+                t_s,
+                hz,
+                self.params.estimator.n_particles,
+                self._rng,
+                n_offsets=n_off,
+            )
+            ends = summary.endpoints_m  # (N, P, n_off, 2)
+            lo = ends.min(axis=1).astype(np.float64)
+            hi = ends.max(axis=1).astype(np.float64)
+            for n, i in enumerate(need):
+                self._predictions[i] = _Prediction(
+                    t_s,
+                    summary.mean_m[n],
+                    lo[n],
+                    hi[n],
+                    np.ascontiguousarray(ends[n].swapaxes(0, 1)),
+                )
+                offs[i] = 0
+        preds = [self._predictions[i] for i in ids]
+        means = np.stack(
+            [q.mean_m[offs[i] : offs[i] + k + 1] for i, q in zip(ids, preds, strict=True)]
+        )
+        f_lo = np.stack([q.lo_m[offs[i]] for i, q in zip(ids, preds, strict=True)])
+        f_hi = np.stack([q.hi_m[offs[i]] for i, q in zip(ids, preds, strict=True)])
+        batch = plan_from_summaries(
+            means[None], f_lo[None], f_hi[None], np.ones((1, len(ids)), dtype=np.bool_), self.params
+        )
+        z_need = np.asarray(batch.z_unclamped_m)[0]
+        plan = Plan(xy_m=batch.xy_m[0], z_m=np.asarray(batch.z_m)[0], z_unclamped_m=z_need)
+        ends_now = np.stack([q.ends_m[offs[i]] for i, q in zip(ids, preds, strict=True)])
+        return plan, ends_now
+
+    def _predicted_share(self, ends: npt.NDArray[np.float32], plan: Plan) -> float:
+        """Share of the particles at ``t + H`` (all targets) in a level frame on the plan there."""
+        pts = np.asarray(ends, dtype=np.float64).reshape(-1, 2)  # (T*P, 2)
+        xy = np.asarray(plan.xy_m, dtype=np.float64)[-1]
+        veh = np.array([xy[0], xy[1], float(np.asarray(plan.z_m))])
+        coords = image_coords(pts, veh, 0.0, 0.0, self.params.camera)
         return float(np.mean(in_frame(coords)))
 
     def _update_rejection(
