@@ -116,10 +116,9 @@ def make_link(settings: Any, speed: float) -> Any:
         return MavsdkLink(settings.mavlink.link, MavsdkLinkConfig(speed=speed))
     from gcs_tracker.service.mavlink_link import MavlinkLink, MavlinkLinkConfig
 
-    period_s = 1.0 / settings.rates.setpoint_hz
-    return MavlinkLink(
-        settings.mavlink.link, MavlinkLinkConfig(speed=speed, setpoint_period_s=period_s)
-    )
+    # the link's own 20 Hz keep-alive only fills in if the service's stream stalls
+    config = MavlinkLinkConfig(speed=speed, heartbeat_period_s=1.0 / settings.rates.heartbeat_hz)
+    return MavlinkLink(settings.mavlink.link, config)
 
 
 class _TeeStatus:
