@@ -14,7 +14,7 @@ RUN useradd --create-home --uid 10001 --shell /usr/sbin/nologin tracker \
     && mkdir /data && chown tracker:tracker /data
 
 WORKDIR /app
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md LICENSE ./
 COPY gcs_tracker ./gcs_tracker
 COPY sim_vehicle ./sim_vehicle
 COPY config ./config
