@@ -98,3 +98,17 @@ def test_full_loop_tracks_like_the_offline_simulator(
     assert metrics["mean_altitude_m"] == pytest.approx(offline["mean_altitude_m"], rel=0.15)
     assert abs(metrics["normalized_flight_time_pct"] - offline["normalized_flight_time_pct"]) <= 2.0
     assert abs(metrics["mean_tilt_deg"] - offline["mean_tilt_deg"]) <= 2.0
+
+
+def test_two_demos_cannot_share_an_output_directory(tmp_path: Path) -> None:
+    import fcntl
+
+    from gcs_tracker.service.demo import DemoError
+
+    out = tmp_path / "shared"
+    out.mkdir()
+    with (out / ".demo.lock").open("w") as held:
+        fcntl.flock(held, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as a running demo holds it
+        with pytest.raises(DemoError, match="another demo"):
+            run_demo(DemoOptions(out=out, mqtt="mqtt://127.0.0.1:1"))
+    assert not (out / "vehicle.jsonl").exists()  # nothing started, nothing written

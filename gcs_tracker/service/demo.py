@@ -216,6 +216,26 @@ def wait_tracking(proc: subprocess.Popen[bytes], status_path: Path, timeout_s: f
 
 def run_demo(opts: DemoOptions) -> dict[str, Any]:
     """Run the demo (see the module docstring); the metrics dict (also in metrics.json)."""
+    out = opts.out
+    out.mkdir(parents=True, exist_ok=True)
+    with _exclusive(out):
+        return _run_demo(opts, out)
+
+
+@contextlib.contextmanager
+def _exclusive(out: Path) -> Iterator[None]:
+    """One demo per output directory at a time (two would overwrite each other's logs)."""
+    import fcntl
+
+    with (out / ".demo.lock").open("w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            raise DemoError(f"another demo is writing to {out}; use another --out") from None
+        yield
+
+
+def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
     from gcs_tracker.service.score import (
         TARGET_KEYS,
         VEHICLE_KEYS,
@@ -225,8 +245,6 @@ def run_demo(opts: DemoOptions) -> dict[str, Any]:
         score_logs,
     )
 
-    out = opts.out
-    out.mkdir(parents=True, exist_ok=True)
     for name in ("vehicle.jsonl", "targets.jsonl", "status.jsonl", "metrics.json", "demo.png"):
         (out / name).unlink(missing_ok=True)
     procs = _Procs()
