@@ -561,3 +561,81 @@ def test_gcs_tracker_refuses_bad_configuration_with_exit_code_2(
 
     assert run.main(argv) == 2
     assert message in capsys.readouterr().err
+
+
+# ------------------------------------------------------------ the step schedule (pure)
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from gcs_tracker.service.control_grid import ControlGrid  # noqa: E402
+
+DT = 0.1
+MARGIN = 0.008
+
+
+def _simulate_grid(
+    arrivals: list[float], coalesce_s: float, t_end: float, start: float = 0.0
+) -> tuple[list[float], list[bool]]:
+    """An event loop that wakes exactly on time: the steps, and per epoch whether the
+    grid stepped on it at once."""
+    grid = ControlGrid(period_s=DT, next_t=start, margin_s=MARGIN, ticks_per_epoch=10)
+    steps: list[float] = []
+    at_once: list[bool] = []
+    pending = sorted(arrivals)
+    while True:
+        fix_t = pending[0] + coalesce_s if pending else math.inf
+        if min(fix_t, grid.next_t) > t_end:
+            return steps, at_once
+        if fix_t < grid.next_t:
+            pending.pop(0)
+            stepped = grid.fix(fix_t)
+            at_once.append(stepped)
+            if stepped:
+                steps.append(fix_t)
+        else:
+            now = grid.next_t
+            grid.tick(now)
+            steps.append(now)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    arrivals=st.lists(st.floats(0.0, 10.0), max_size=40),
+    coalesce_s=st.floats(0.0, 0.015),
+)
+def test_grid_steps_are_never_closer_than_dt_half_nor_much_further_than_dt(
+    arrivals: list[float], coalesce_s: float
+) -> None:
+    steps, _ = _simulate_grid(arrivals, coalesce_s, 12.0)
+    gaps = np.diff(steps)
+    assert np.all(gaps >= DT / 2 - 1e-9)
+    assert np.all(gaps <= DT + MARGIN + 1e-9)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    phase=st.floats(0.0, 1.0, exclude_max=True),
+    jitter=st.lists(st.floats(-0.003, 0.003), min_size=8, max_size=8),
+    coalesce_s=st.floats(0.0, 0.002),
+)
+def test_grid_locks_onto_gps_epochs_by_the_second_one(
+    phase: float, jitter: list[float], coalesce_s: float
+) -> None:
+    """Epochs once a second with a few ms of jitter, any phase against the grid: from
+    the second epoch on, every one is stepped on as it arrives (the first may wait up
+    to dt / 2 while the grid re-phases)."""
+    arrivals = [1.0 + phase + k + j for k, j in enumerate(jitter)]
+    steps, at_once = _simulate_grid(arrivals, coalesce_s, 10.5)
+    assert len(at_once) == 8
+    step_t = np.array(steps)
+    waits = [step_t[step_t >= a + coalesce_s - 1e-12][0] - (a + coalesce_s) for a in arrivals]
+    assert waits[0] <= DT / 2 + 1e-9
+    assert max(waits[1:]) < 1e-6
+
+
+def test_grid_validates_its_period() -> None:
+    with pytest.raises(ValueError, match="period_s"):
+        ControlGrid(period_s=0.0, next_t=0.0)
+    with pytest.raises(ValueError, match="margin_s"):
+        ControlGrid(period_s=0.1, next_t=0.0, margin_s=0.2)

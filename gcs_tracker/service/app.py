@@ -50,6 +50,7 @@ from gcs_tracker import frames
 from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
 from gcs_tracker.core.tracker import VehicleObservation
 from gcs_tracker.errors import BrokerError, InputError, LinkError
+from gcs_tracker.service.control_grid import ControlGrid
 from gcs_tracker.service.fix_gate import EventKind, FixGate, TargetEvent
 from gcs_tracker.service.fix_schema import TargetFix
 from gcs_tracker.service.intake import FixIntake, FixSource, RawMessage
@@ -436,53 +437,36 @@ class TrackerService:
     async def _control_task(self) -> None:
         """Tracker.step on a 10 Hz deadline grid, phase-locked to the GPS fix epochs.
 
-        ``Tracker.step`` integrates its rate commands over ``dt`` and so must run every
-        ``dt``. GPS receivers fix on the GPS second, so the fixes of one epoch arrive
-        together once a second: a fix that arrives at least ``dt / 2`` after the last
-        step is stepped on at once (once the rest of its epoch is in: a fix from every
-        active target, or none for ``FIX_QUIET_S``, at most ``FIX_COALESCE_MAX_S``)
-        and the grid restarts from there. Once locked, the grid's tenth tick falls on
-        the next epoch, so steps stay ``dt`` apart while a fix reaches the vehicle
-        within milliseconds. A fix arriving sooner after a step is stepped on ``dt / 2``
-        after it (the grid restarts there), so no two steps are closer than ``dt / 2``.
-        To keep the lock under arrival jitter and drift, the ticks that follow an epoch
-        are ``LOCK_MARGIN_S / 10`` longer than ``dt`` (0.8 %: the rate commands are
-        integrated over ``dt``, the true interval is that much longer), so the next epoch
-        arrives before the grid's tenth tick and is stepped on at once.
-        The grid starts ``GRID_OFFSET_S`` after a multiple of ``dt`` of the scaled clock,
-        i.e. just after the fixes of a receiver on the GPS second would arrive, so even the
-        first epoch usually finds the grid locked.
+        The schedule is :class:`control_grid.ControlGrid` (see there): a fix epoch that
+        finds the last step at least ``dt / 2`` old is stepped on at once, once the rest
+        of the epoch is in (a fix from every active target, or none for
+        ``FIX_QUIET_S``, at most ``FIX_COALESCE_MAX_S``); the grid runs
+        ``LOCK_MARGIN_S / 10`` slow per tick after an epoch so the lock holds. It starts
+        ``GRID_OFFSET_S`` after a multiple of ``dt`` of the scaled clock, just after the
+        fixes of receivers on the GPS second arrive, so even the first epoch finds it
+        locked.
         """
         loop = asyncio.get_running_loop()
         dt_s = 1.0 / self.config.control_rate_hz
-        period = self.clock.wall_s(dt_s)
         to_boundary_s = dt_s - self.clock.now_s() % dt_s
-        next_t = loop.time() + self.clock.wall_s(to_boundary_s) + GRID_OFFSET_S
-        last_step = -math.inf
-        # after an epoch, the ticks run slightly slow so that the tick one GPS period on
-        # falls LOCK_MARGIN_S after the next epoch's expected arrival, not before it
-        ticks_per_epoch = max(1, round(GPS_EPOCH_S / dt_s))
-        stretch = LOCK_MARGIN_S / ticks_per_epoch
-        stretch_until = -math.inf
+        grid = ControlGrid(
+            period_s=self.clock.wall_s(dt_s),
+            next_t=loop.time() + self.clock.wall_s(to_boundary_s) + GRID_OFFSET_S,
+            margin_s=min(LOCK_MARGIN_S, 0.25 * self.clock.wall_s(dt_s)),
+            ticks_per_epoch=max(1, round(GPS_EPOCH_S / dt_s)),
+        )
         while True:
             woke_on_fix = False
             with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout_at(next_t):
+                async with asyncio.timeout_at(grid.next_t):
                     await self._new_fix.wait()
                     woke_on_fix = True
             if woke_on_fix:
                 await self._coalesce_epoch(loop)
-                now = loop.time()
-                if now < next_t and now - last_step < 0.5 * period:
-                    next_t = last_step + 0.5 * period  # too soon: step at dt / 2, no sooner
-                    continue
-                next_t = now + period + stretch  # phase-lock the grid to the fix epoch
-                stretch_until = now + 1.5 * self.clock.wall_s(GPS_EPOCH_S)
+                if not grid.fix(loop.time()):
+                    continue  # too soon after a step: at dt / 2 after it
             else:
-                now = loop.time()
-                step_s = period + (stretch if now < stretch_until else 0.0)
-                next_t += step_s * (math.floor((now - next_t) / step_s) + 1)  # skip missed
-            last_step = now
+                grid.tick(loop.time())
             await self._step()
 
     def _epoch_complete(self) -> bool:
