@@ -162,3 +162,49 @@ def test_the_window_option_scores_every_armed_sample(tmp_path: Path) -> None:
     assert score_logs(early, rows_t, cam)["duration_s"] == pytest.approx(DURATION - 10, abs=0.11)
     assert score_logs(early, rows_t, cam, "all")["duration_s"] == pytest.approx(DURATION)
     assert np.isfinite(score_logs(early, rows_t, cam)["mean_tilt_deg"])
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31),
+    shift_s=st.floats(-1e6, 1e6),
+    camera=st.sampled_from(["gimbaled", "fixed"]),
+)
+def test_metrics_do_not_depend_on_the_clock_origin_or_the_target_order(
+    seed: int, shift_s: float, camera: str
+) -> None:
+    rng = np.random.default_rng(seed)
+    n, n_t = 60, 4
+    t = T0 + np.cumsum(rng.uniform(0.05, 0.2, n))
+    xy = np.cumsum(rng.normal(0, 2.0, (n, 2)), axis=0)
+    veh = []
+    for k in range(n):
+        lat, lon = _geo(*xy[k])
+        veh.append({"t_s": t[k], "lat_deg": lat, "lon_deg": lon,
+                    "alt_m": float(rng.uniform(10, 80)), "roll_rad": float(rng.normal(0, 0.2)),
+                    "pitch_rad": float(rng.normal(0, 0.2)), "thrust": float(rng.uniform(0.3, 0.7)),
+                    "mode": "OFFBOARD", "armed": True})  # fmt: skip
+    tgt = []
+    for i in range(n_t):
+        p = rng.normal(0, 30.0, 2)
+        for k in range(0, n, 5):
+            lat, lon = _geo(*(p + 0.3 * k))
+            tgt.append({"t_s": t[k], "id": f"x{i}", "lat_deg": lat, "lon_deg": lon})
+    cam = camera_from_args(camera, "60,45", 0.0)
+    a = score_logs(veh, tgt, cam)
+    shifted_v = [{**r, "t_s": r["t_s"] + shift_s} for r in veh]
+    renamed = {f"x{i}": f"y{n_t - i}" for i in range(n_t)}  # reverses the sorted order
+    shifted_t = [{**r, "t_s": r["t_s"] + shift_s, "id": renamed[r["id"]]} for r in reversed(tgt)]
+    b = score_logs(shifted_v, shifted_t, cam)
+    for key in ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m",
+                "mean_tilt_deg", "peak_altitude_m"):  # fmt: skip
+        assert b[key] == pytest.approx(a[key], rel=1e-6, abs=1e-6)
+    assert 0.0 <= a["out_of_frame_pct"] <= 100.0
+    for old, new in renamed.items():
+        assert b["per_target_in_frame_pct"][new] == pytest.approx(
+            a["per_target_in_frame_pct"][old], abs=1e-6
+        )
