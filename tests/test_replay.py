@@ -140,3 +140,21 @@ def test_unreachable_broker_fails_with_code_1(
     code = main(["--mqtt", f"mqtt://127.0.0.1:{port}", "--duration", "3", "--source", "synthetic"])
     assert code == 1
     assert "MQTT broker" in capsys.readouterr().err
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**31), kind=st.sampled_from(["walk", "bike", "car"]))
+def test_plan_fixes_sit_on_the_truth_at_1_hz_and_start_around_the_origin(
+    seed: int, kind: str
+) -> None:
+    plan = build_plan(kind, seed, duration_s=20.0, source="synthetic")
+    np.testing.assert_allclose(plan.t_fix_s, np.arange(21.0))
+    # without noise a fix is the truth at its time (the truth grid is 1 s too)
+    np.testing.assert_allclose(plan.fix_pos_m, plan.truth_pos_m, atol=1e-9)
+    np.testing.assert_allclose(plan.truth_pos_m[:, 0].mean(axis=0), 0.0, atol=1e-9)
+    assert len(plan.ids) == len(set(plan.ids)) == plan.fix_pos_m.shape[0] == 5
+    assert np.all((plan.cog_rad >= 0) & (plan.cog_rad < 2 * math.pi))
