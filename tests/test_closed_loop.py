@@ -23,7 +23,7 @@ from gcs_tracker.core.particle_predictor import expected_positions, predict_part
 from gcs_tracker.core.target_estimator import new_estimate, stack_estimates, update_estimate
 from gcs_tracker.core.trajectory import plan_trajectory
 from gcs_tracker.errors import ConfigError, InputError
-from gcs_tracker.sim.batch_tracker import BatchTracker, plan_from_summaries
+from gcs_tracker.sim.batch_tracker import BatchTracker, TrackerBank, plan_from_summaries
 from gcs_tracker.sim.closed_loop import SimConfig, simulate, simulate_batch
 from gcs_tracker.sim.scenarios import make_scenario
 
@@ -91,8 +91,9 @@ def test_batch_path_equals_the_tracker_path(gimbaled: bool) -> None:
     sc = _walk(11, 90.0, rogue=True)
     params = replace(_params(gimbaled, z_max_m=60.0, n_particles=30))
     sim = SimConfig(params=params, duration_s=90.0, gps_noise_m=1.0)
+    # the default modes: both regenerate particles at fixes and slice them in between
     ref = simulate(sc, sim, np.random.default_rng(7), engine="tracker")
-    got = simulate(sc, sim, np.random.default_rng(7), engine="batch", prediction="step")
+    got = simulate(sc, sim, np.random.default_rng(7), engine="batch")
     assert ref.rejections, "the scenario should trigger a rejection"
     assert got.rejections == ref.rejections
     assert got.reasons == ref.reasons
@@ -205,8 +206,9 @@ def test_steady_wind_is_held_with_the_lean_drag_predicts() -> None:
 
 
 def test_fix_mode_flies_like_the_trackers_every_step_prediction() -> None:
-    """Particles drawn at fixes and sliced (fast path) vs redrawn every step (Tracker):
-    the same scenario flies to nearly the same metrics (paired, fixed camera, a bike)."""
+    """Particles drawn at fixes and sliced (the default, as the Tracker) vs redrawn every
+    step (the Tracker's former behaviour, the batch path's "step" mode): the same
+    scenario flies to nearly the same metrics (paired, fixed camera, a bike)."""
     sc = make_scenario("bike", np.random.default_rng(8), duration_s=120.0, traces=None)
     sim = SimConfig(params=_params(False, z_max_m=1000.0, n_particles=100), duration_s=120.0)
     fast = simulate(sc, sim, np.random.default_rng(3), prediction="fix").metrics
@@ -223,6 +225,83 @@ def test_batch_path_equals_the_tracker_path_with_the_qp_mpc() -> None:
     sc = _walk(4, 20.0)
     sim = SimConfig(params=replace(_params(False, n_particles=30), mpc_mode="qp"), duration_s=20.0)
     ref = simulate(sc, sim, np.random.default_rng(1), engine="tracker")
-    got = simulate(sc, sim, np.random.default_rng(1), engine="batch", prediction="step")
+    got = simulate(sc, sim, np.random.default_rng(1), engine="batch")
     np.testing.assert_allclose(got.vehicle_pos_m, ref.vehicle_pos_m, rtol=0, atol=1e-6)
     np.testing.assert_allclose(got.cmd_phi_rad, ref.cmd_phi_rad, rtol=0, atol=1e-9)
+
+
+def test_many_runs_batch_equals_one_tracker_per_run_with_latency() -> None:
+    """Several runs at once with GPS latency (fix ages > 0: Simpson sub-steps up to t_now),
+    simulated in closed loop: the batch path equals one Tracker per run exactly."""
+    scs = [_walk(s, 40.0, rogue=s == 31) for s in (30, 31, 32)]
+    sim = SimConfig(
+        params=_params(False, z_max_m=70.0, n_particles=25),
+        duration_s=40.0,
+        gps_latency_s=0.35,
+        gps_rate_hz=0.5,  # 2 s between fixes: E = 2 s
+    )
+    seeds = (3, 4, 5)
+    ref = simulate_batch(scs, sim, [np.random.default_rng(s) for s in seeds], engine="tracker")
+    got = simulate_batch(scs, sim, [np.random.default_rng(s) for s in seeds], engine="batch")
+    for r, g in zip(ref, got, strict=True):
+        np.testing.assert_array_equal(g.vehicle_pos_m, r.vehicle_pos_m)
+        np.testing.assert_array_equal(g.planned_z_m, r.planned_z_m)
+        np.testing.assert_array_equal(g.planned_xy_m, r.planned_xy_m)
+        assert g.rejections == r.rejections
+
+
+def test_batch_equals_tracker_bank_when_predictions_run_out() -> None:
+    """Fixes every 2 s with E = 1 s: predictions run out between fixes and are re-made
+    from the latest estimates; targets get fixes at different steps. Open loop (the
+    same vehicle states to both), so only the controllers are compared: exactly equal."""
+    params = _params(True, z_max_m=90.0, n_particles=20)
+    n_b, n_t = 3, 3
+    bank = TrackerBank(params, n_t, [np.random.default_rng(s) for s in range(n_b)], 1.0)
+    batch = BatchTracker(params, n_t, [np.random.default_rng(s) for s in range(n_b)], "fix", 1.0)
+    rng = np.random.default_rng(99)
+    pos = np.column_stack([rng.normal(0, 10, (n_b, 2)), np.full(n_b, 40.0)])
+    vel = rng.normal(0, 1, (n_b, 3))
+    att = rng.normal(0, 0.05, (2, n_b))
+    for k in range(120):
+        t = 0.1 * k
+        for b in range(n_b):
+            for j in range(n_t):
+                if (k + 3 * j + b) % 20 == 0:  # each target's own 2 s fix cycle
+                    p_fix = np.array([2.0 * t + 10.0 * j, 1.0 * t - 5.0 * b])
+                    args = (b, j, t - 0.05, p_fix, 2.2, 1.1)
+                    bank.add_fix(*args)
+                    batch.add_fix(*args)
+        ra = bank.step(t, pos, vel, att[0], att[1])
+        rb = batch.step(t, pos, vel, att[0], att[1])
+        for name in ("phi_rad", "theta_rad", "thrust", "planned_z_m", "planned_xy_m"):
+            np.testing.assert_array_equal(getattr(rb, name), getattr(ra, name), err_msg=name)
+
+
+def test_predictions_are_made_at_fixes_and_when_they_run_out() -> None:
+    """The batch path draws only at a target's first step after a fix, or when its stored
+    prediction no longer reaches t + H (E = 1 s: 11 offsets)."""
+    rng = np.random.default_rng(0)
+    bt = BatchTracker(_params(True, n_particles=10), 2, [rng], fix_interval_s=1.0)
+    pos = np.array([[0.0, 0.0, 30.0]])
+    vel = np.zeros((1, 3))
+    zero = np.zeros(1)
+
+    def state() -> object:
+        return rng.bit_generator.state["state"]["state"]
+
+    bt.add_fix(0, 0, 0.0, np.array([0.0, 0.0]), 1.0, 0.3)
+    bt.add_fix(0, 1, 0.0, np.array([5.0, 0.0]), 1.0, 0.3)
+    s0 = state()
+    bt.step(0.0, pos, vel, zero, zero)
+    s1 = state()
+    assert s1 != s0  # drew at the fix
+    for k in range(1, 11):  # offsets 1 .. 10: sliced, no draw
+        bt.step(0.1 * k, pos, vel, zero, zero)
+        assert state() == s1
+    bt.add_fix(0, 1, 0.95, np.array([6.0, 0.0]), 1.0, 0.3)  # target 1 only
+    bt.step(1.0, pos, vel, zero, zero)  # target 0 at offset 10: still sliced
+    s2 = state()
+    assert s2 != s1
+    assert bt._t_pred[0].tolist() == [0.0, 1.0]
+    bt.step(1.1, pos, vel, zero, zero)  # target 0 has run out (offset 11 > 10)
+    assert state() != s2 and bt._t_pred[0].tolist() == [1.1, 1.0]

@@ -15,6 +15,8 @@ from gcs_tracker.core.particle_predictor import (
     course_rad,
     expected_positions,
     predict_particles,
+    predict_summary,
+    standard_draws,
     trapezoid_weights,
 )
 from gcs_tracker.core.target_estimator import ParticleInputs
@@ -252,3 +254,123 @@ def test_many_targets_block_path_matches_single_target_calls() -> None:
         if ref is not None:
             np.testing.assert_allclose(p[k, 0], ref, atol=1e-2)
         np.testing.assert_allclose(p[k, 0], q[0, 0], atol=1e-3)
+
+
+# ---------------------------------------------------------------- predict_summary
+
+
+def _extended(n_offsets: int) -> HorizonParams:
+    k = HORIZON.n_steps + n_offsets - 1
+    return HorizonParams(horizon_s=HORIZON.dt_s * k, dt_s=HORIZON.dt_s)
+
+
+def _random_inputs(rng: np.random.Generator, n: int, ages: np.ndarray, t_now: float):
+    speed = rng.uniform(0.5, 18.0, n)
+    mean = np.column_stack(
+        [rng.normal(0, 0.5, n), rng.normal(0, 0.3, n), speed, rng.uniform(0, 2 * math.pi, n)]
+    )
+    std = np.column_stack(
+        [rng.uniform(0, 0.5, n), rng.uniform(0, 0.5, n), 0.1 * speed, rng.uniform(0, 0.2, n)]
+    )
+    return ParticleInputs(rng.uniform(-500, 500, (n, 2)), t_now - ages, mean, std)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(1, 6),
+    st.integers(1, 21),
+    st.sampled_from([0.0, 0.25, 1.0, 3.7, 12.0]),
+)
+def test_summary_equals_the_full_particle_path(seed, n_t, n_offsets, age) -> None:
+    """Means and t+H endpoints from predict_summary == the same draws integrated in full
+    (predict_particles over H + (n_offsets - 1) dt, then particle means and tail nodes)."""
+    rng = np.random.default_rng(seed)
+    inp = _random_inputs(rng, n_t, np.full(n_t, age), 50.0)  # one fix age: the same nodes
+    z = standard_draws(n_t, 40, rng)
+    full = predict_particles(inp, 50.0, _extended(n_offsets), 40, None, draws=z)
+    got = predict_summary(inp, 50.0, HORIZON, 40, None, n_offsets=n_offsets, draws=z)
+    k = HORIZON.n_steps
+    assert got.mean_m.shape == (n_t, k + n_offsets, 2) and got.mean_m.dtype == np.float64
+    assert got.endpoints_m.shape == (n_t, 40, n_offsets, 2)
+    assert got.endpoints_m.dtype == np.float32
+    # float32 accuracy: a few ulps of the largest position (sums over up to ~100 nodes)
+    scale = 1.0 + np.abs(full).max()
+    np.testing.assert_allclose(got.mean_m, expected_positions(full), rtol=0, atol=1e-6 * scale)
+    np.testing.assert_allclose(got.endpoints_m, full[:, :, k:], rtol=0, atol=1e-6 * scale)
+
+
+def test_summary_of_deterministic_targets_is_the_ode_track() -> None:
+    rows = [(0.5, -0.3, 6.0, 0.3), (0.0, 0.0, 12.0, 4.0), (-1.5, 0.8, 3.0, 2.0)]
+    t_fix = [100.0, 99.27, 98.6]
+    pos = [(10.0, 20.0), (-300.0, 150.0), (1000.0, -2000.0)]
+    got = predict_summary(
+        _inputs(rows, t_fix, pos), 100.0, HORIZON, 3, np.random.default_rng(0), n_offsets=8
+    )
+    k = HORIZON.n_steps
+    for i, row in enumerate(rows):
+        t_eval = (100.0 - t_fix[i]) + HORIZON.dt_s * np.arange(k + 8)
+        ref = _ode_track(*row, pos[i], t_eval)[:2].T
+        np.testing.assert_allclose(got.mean_m[i], ref, atol=5e-3)
+        for p in range(3):
+            np.testing.assert_allclose(got.endpoints_m[i, p], ref[k:], atol=5e-3)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 9))
+def test_a_targets_summary_does_not_depend_on_its_company(seed, n_t) -> None:
+    """Each target alone gives, bit for bit, what it gets in a call with others of other
+    fix ages (the batch simulator flattens runs; the live Tracker predicts per target)."""
+    rng = np.random.default_rng(seed)
+    ages = rng.choice([0.0, 0.0, 1e-15, 0.3, 1.0, 2.6], n_t)
+    inp = _random_inputs(rng, n_t, ages, 20.0)
+    z = standard_draws(n_t, 33, rng)
+    together = predict_summary(inp, 20.0, HORIZON, 33, None, n_offsets=11, draws=z)
+    for j in range(n_t):
+        one = ParticleInputs(
+            inp.pos_m[j : j + 1], inp.t_fix_s[j : j + 1], inp.mean[j : j + 1], inp.std[j : j + 1]
+        )
+        alone = predict_summary(one, 20.0, HORIZON, 33, None, n_offsets=11, draws=z[:, j : j + 1])
+        np.testing.assert_array_equal(alone.mean_m[0], together.mean_m[j])
+        np.testing.assert_array_equal(alone.endpoints_m[0], together.endpoints_m[j])
+
+
+def test_draws_are_what_the_generator_would_draw() -> None:
+    inp = _inputs([(0.1, 0.2, 3.0, 1.0)] * 3, [0.0, 0.3, 0.9], std=[(0.1, 0.1, 0.3, 0.1)] * 3)
+    a = predict_particles(inp, 1.0, HORIZON, 50, np.random.default_rng(9))
+    z = standard_draws(3, 50, np.random.default_rng(9))
+    z_copy = z.copy()
+    b = predict_particles(inp, 1.0, HORIZON, 50, None, draws=z)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(z, z_copy)  # the caller's draws are not modified
+    s1 = predict_summary(inp, 1.0, HORIZON, 50, np.random.default_rng(9), n_offsets=3)
+    s2 = predict_summary(inp, 1.0, HORIZON, 50, None, n_offsets=3, draws=z)
+    np.testing.assert_array_equal(s1.mean_m, s2.mean_m)
+    np.testing.assert_array_equal(s1.endpoints_m, s2.endpoints_m)
+    # the draws of several generators, concatenated along the targets axis
+    g1, g2 = np.random.default_rng(1), np.random.default_rng(2)
+    both = np.concatenate([standard_draws(2, 50, g1), standard_draws(1, 50, g2)], axis=1)
+    c = predict_particles(inp, 1.0, HORIZON, 50, None, draws=both)
+    sub = _inputs([(0.1, 0.2, 3.0, 1.0)], [0.9], std=[(0.1, 0.1, 0.3, 0.1)])
+    d = predict_particles(sub, 1.0, HORIZON, 50, np.random.default_rng(2))
+    np.testing.assert_allclose(c[2], d[0], atol=1e-4)  # sub-step count differs: float32
+
+
+def test_summary_bad_arguments_are_input_errors() -> None:
+    inp = _inputs([(0.1, 0.2, 3.0, 1.0)], [0.0])
+    rng = np.random.default_rng(0)
+    with pytest.raises(InputError, match="n_offsets"):
+        predict_summary(inp, 1.0, HORIZON, 5, rng, n_offsets=0)
+    with pytest.raises(InputError, match="n_particles"):
+        predict_summary(inp, 1.0, HORIZON, 0, rng)
+    with pytest.raises(InputError, match="draws"):
+        predict_summary(inp, 1.0, HORIZON, 5, None, draws=np.zeros((4, 1, 5)))  # float64
+    with pytest.raises(InputError, match="draws"):
+        predict_particles(inp, 1.0, HORIZON, 5, None, draws=np.zeros((4, 2, 5), np.float32))
+    with pytest.raises(InputError, match="rng or draws"):
+        predict_summary(inp, 1.0, HORIZON, 5, None)
+    with pytest.raises(InputError):
+        predict_summary(inp, math.inf, HORIZON, 5, rng)
+    empty = predict_summary(_inputs([], []), 0.0, HORIZON, 4, rng, n_offsets=2)
+    assert empty.mean_m.shape == (0, HORIZON.n_points + 1, 2)
+    assert empty.endpoints_m.shape == (0, 4, 2, 2)

@@ -53,6 +53,8 @@ A_LON_EPS = 1e-9
 _A_LON_EPS_F64 = 1e-13
 #: elements (targets x particles x points) per block of the horizon integration
 _BLOCK_ELEMENTS = 1 << 16
+#: elements (nodes x particles) per block of predict_summary: one target's nodes fit in L2
+_SUMMARY_BLOCK_ELEMENTS = 1 << 16
 #: default speed floor of the turn-rate guard, m/s (EstimatorParams.min_speed_m_s)
 DEFAULT_MIN_SPEED_M_S = 0.05
 
@@ -469,24 +471,47 @@ def _summary_group(
     w_end[:, 0, :, n_sub:] = w_hor.T
     w_end[:, 0, :, : n_sub + 1] += pre[:, None, :]
     w_end32 = w_end.astype(np.float32)
-    # particles on the last (contiguous) axis: the coefficients are rows, the node
-    # times a column, and the reductions over particles run along contiguous memory
-    t32 = t_nodes.astype(np.float32)[:, :, None]  # (G, M, 1)
-    cg = c.block(sel).reshaped((n_g, 1, n_p))
-    block = max(1, _BLOCK_ELEMENTS // (n_p * n_m))
+    if n_sub == 0:
+        w_end32 = w_end32[:1]  # one set of weights for every target: broadcast
+    # particles on the last (contiguous) axis, nodes in rows. The two affine maps of t,
+    # k t (eq. 2.3) and the speed a_lon t + v0, are (M, 2) x (2, P) products per
+    # target: rows [t, 1] times columns [k, 0] and [a_lon, v0]
+    t_aff = np.stack([t_nodes, np.ones_like(t_nodes)], axis=-1).astype(np.float32)
+    cg = c.block(sel)
+    lin_c = np.zeros((2, n_g, 2, n_p), np.float32)
+    lin_c[0, :, 0], lin_c[1, :, 0], lin_c[1, :, 1] = cg.k, cg.a_lon, cg.v0
+    rows = cg.reshaped((n_g, 1, n_p))
+    block = max(1, _SUMMARY_BLOCK_ELEMENTS // (n_p * n_m))
     f = np.empty((min(block, n_g), 2, n_m, n_p), np.float32)
-    work = np.empty((3, min(block, n_g), n_m, n_p), np.float32)
+    lin = np.empty((2, min(block, n_g), n_m, n_p), np.float32)
+    trig = np.empty((min(block, n_g), n_m, n_p), np.float32)
+    inv_p = np.full(n_p, 1.0 / n_p, np.float32)
     mv = np.empty((n_g, 2, n_m))
     e_g = np.empty((n_g, 2, n_off, n_p), np.float32)
     for lo in range(0, n_g, block):
         sl = slice(lo, min(lo + block, n_g))
         nb = sl.stop - sl.start
         fb = f[:nb]
-        _velocity_into(fb[:, 0], fb[:, 1], work[:, :nb], t32[sl], cg.block(sl))
-        # mean velocity over the particles, per node (float64 accumulation)
-        np.divide(fb.sum(axis=-1, dtype=np.float64), n_p, out=mv[sl])
+        rb = rows.block(sl)
+        psi, speed = lin[0, :nb], lin[1, :nb]
+        np.matmul(t_aff[sl], lin_c[0, sl], out=psi)
+        np.matmul(t_aff[sl], lin_c[1, sl], out=speed)
+        # eq. 2.3 (guarded): psi = psi0 + (a_lat / a_lon) log1p(max(a_lon t / v0, lo))
+        np.maximum(psi, rb.lo, out=psi)
+        np.log1p(psi, out=psi)
+        np.multiply(psi, rb.g, out=psi)
+        np.add(psi, rb.psi0, out=psi)
+        # a stopping target stops, it does not reverse
+        np.maximum(speed, np.float32(0.0), out=speed)
+        tb = trig[:nb]
+        np.sin(psi, out=tb)
+        np.multiply(tb, speed, out=fb[:, 0])  # eq. 2.1: xdot = v sin psi
+        np.cos(psi, out=tb)
+        np.multiply(tb, speed, out=fb[:, 1])  # eq. 2.2: ydot = v cos psi
+        # mean velocity over the particles, per node (one matrix-vector product each)
+        mv[sl] = np.matmul(fb.reshape(nb, 2 * n_m, n_p), inv_p).reshape(nb, 2, n_m)
         # each particle's positions at t_now + H + m dt: one weighted sum per offset
-        np.matmul(w_end32[sl], fb, out=e_g[sl])
+        np.matmul(w_end32[sl] if n_sub else w_end32[0], fb, out=e_g[sl])
     e_g += inputs.pos_m[sel].astype(np.float32)[:, :, None, None]
     ends[sel] = e_g
     # mean positions: Simpson up to t_now (eq. 2.1-2.2 integrated), then the cumulative

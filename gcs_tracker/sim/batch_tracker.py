@@ -9,23 +9,25 @@ its batch (a batch of one *is* the single run).
 
 Prediction, two modes:
 
-- ``prediction="step"`` (the Tracker's own behaviour): fresh particles for every active
-  target at every control step. With it a run of the batch equals, number for number,
-  the same run through ``Tracker`` (``tests/test_closed_loop.py`` checks this).
-- ``prediction="fix"`` (default, the paper's "particles are regenerated, not resampled,
-  with each new GPS measurement", section 2.1): particles are drawn only when a fix
-  arrives, integrated once over an extended horizon ``H + E`` (``E`` covering the time
-  to the next fix) and *sliced* at later steps: at ``m`` steps after the prediction the
-  horizon ``t + [0, dt, ..., H]`` is nodes ``m .. m + K`` of the stored trajectories:
-  the positions a fresh integration from the same draws gives, to integration accuracy
-  (the predictor integrates the fix-to-now stretch by Simpson, the stored nodes by
-  trapezoid; the test bounds the difference at 2 mm).
-  Their particle means (the expected positions of Fig. 2.2) and the per-axis extremes of
-  the particles at the nodes that can be ``t + H`` are kept (not the particles): a step
-  then costs the bounding rectangle and the altitude from ``2 T`` extreme points per run
-  (:func:`plan_from_summaries`, equal to ``plan_trajectory``). If no fix has come when
-  the stored trajectories run out (a refused or lost fix), the run is re-predicted from
-  its latest estimates.
+- ``prediction="fix"`` (default; ``Tracker``'s own behaviour, the paper's "particles
+  are regenerated, not resampled, with each new GPS measurement", section 2.1): a
+  target's particles are drawn at the first step after its fix, integrated once over
+  ``H + E`` (``E = fix_interval_s``, the time to the next fix) and *sliced* at later
+  steps: ``m`` steps after the prediction the horizon ``t + [0, dt, ..., H]`` is nodes
+  ``m .. m + K`` of the stored trajectories. Only their particle means and the
+  particles' per-axis extremes at each later ``t + H`` are kept
+  (:func:`particle_predictor.predict_summary`), so a step costs the bounding rectangle
+  and the altitude from ``2 T`` extreme points per run (:func:`plan_from_summaries`,
+  equal to ``plan_trajectory``). A target with no fix when its stored prediction runs
+  out (a refused or lost fix) is re-predicted from its latest estimate. All the
+  targets to (re)predict at a step, over all runs, go through one predictor call whose
+  standard normals come from each run's own generator (concatenated per run in target
+  order: the numbers the run's ``Tracker`` draws). With the same ``E`` a run of the
+  batch equals, number for number, the same run through ``Tracker``
+  (``tests/test_closed_loop.py`` checks this).
+- ``prediction="step"``: fresh particles for every active target at every control step
+  (the every-step prediction the Tracker used to make), full particles and
+  ``plan_trajectory``; kept to show that slicing flies like redrawing.
 
 Targets are indexed ``0 .. T-1``; their ids for the Tracker path are ``target_id(j)``,
 zero-padded so that the Tracker's sorted order is the index order.
@@ -39,7 +41,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from gcs_tracker.core.camera import at_edge, image_coords, in_frame, required_altitude_m
+from gcs_tracker.core.camera import at_edge, image_coords, in_frame
 from gcs_tracker.core.mpc import (
     AttitudeCommand,
     QpMpc,
@@ -48,8 +50,8 @@ from gcs_tracker.core.mpc import (
     mpc_gain_step,
     vertical_thrust,
 )
-from gcs_tracker.core.params import HorizonParams, TrackerParams
-from gcs_tracker.core.particle_predictor import expected_positions, predict_particles
+from gcs_tracker.core.params import TrackerParams
+from gcs_tracker.core.particle_predictor import predict_particles, predict_summary, standard_draws
 from gcs_tracker.core.rejection import RejectionState, update_rejection
 from gcs_tracker.core.target_estimator import (
     TargetEstimate,
@@ -57,7 +59,13 @@ from gcs_tracker.core.target_estimator import (
     stack_estimates,
     update_estimate,
 )
-from gcs_tracker.core.tracker import Tracker, VehicleObservation
+from gcs_tracker.core.tracker import (
+    DEFAULT_PREDICTION_CACHE_S,
+    Tracker,
+    VehicleObservation,
+    prediction_offsets,
+)
+from gcs_tracker.core.tracker import plan_from_summaries as core_plan_from_summaries
 from gcs_tracker.core.trajectory import Plan, plan_trajectory, reference_vector
 from gcs_tracker.core.vehicle_model import NX, PHI, PHI_C, THETA, THETA_C, THRUST
 from gcs_tracker.errors import ConfigError, InputError
@@ -70,41 +78,6 @@ BoolArray = npt.NDArray[np.bool_]
 def target_id(j: int) -> str:
     """Id of target ``j`` on the Tracker path (sorted ids == index order)."""
     return f"target{j:03d}"
-
-
-class _LayoutError(Exception):
-    """The predictor drew normals in a layout :class:`_PerRunNormals` cannot split."""
-
-
-class _PerRunNormals:
-    """Stands in for a Generator in one flattened predictor call over several runs.
-
-    ``standard_normal(size)`` is answered by drawing, from each run's own generator, the
-    array that run's own call would draw (``size`` with the targets axis set to the run's
-    target count) and concatenating them along that axis. The targets axis is the one
-    whose length is the total target count; if that is ambiguous, :class:`_LayoutError`
-    makes the caller fall back to one call per run (the same numbers).
-    ``tests/test_closed_loop.py`` checks that a run's result does not depend on its batch.
-    """
-
-    def __init__(self, rngs: Sequence[np.random.Generator], counts: Sequence[int]) -> None:
-        self._rngs = list(rngs)
-        self._counts = list(counts)
-        self._total = sum(counts)
-
-    def standard_normal(
-        self, size: tuple[int, ...], dtype: type[np.floating] = np.float64
-    ) -> npt.NDArray[np.floating]:
-        axes = [i for i, n in enumerate(size) if n == self._total]
-        if len(axes) != 1:
-            raise _LayoutError(f"cannot find the targets axis of a draw of shape {size}")
-        ax = axes[0]
-        parts = []
-        for rng, n in zip(self._rngs, self._counts, strict=True):
-            shape = list(size)
-            shape[ax] = n
-            parts.append(rng.standard_normal(tuple(shape), dtype=dtype))
-        return np.concatenate(parts, axis=ax)
 
 
 def _check_rngs(rngs: Sequence[np.random.Generator], n_runs: int) -> list[np.random.Generator]:
@@ -121,40 +94,13 @@ def plan_from_summaries(
     active: BoolArray,
     params: TrackerParams,
 ) -> tuple[FloatArray, FloatArray]:
-    """The plan of :func:`trajectory.plan_trajectory` from per-prediction summaries.
+    """(xy (G, S, 2), z (G,)) of :func:`gcs_tracker.core.tracker.plan_from_summaries`.
 
-    ``plan_trajectory`` frames every particle at ``t = H`` about the centre there; the
-    largest ``|particle - centre|`` per axis is attained at the particles' minimum or
-    maximum, and rounding is monotonic, so handing :func:`camera.required_altitude_m`
-    just those extremes gives the same altitude, bit for bit, at a fraction of the cost.
-
-    Parameters
-    ----------
-    means : ndarray, shape (G, T, S, 2)
-        Expected positions (particle means) over the horizon (Fig. 2.2).
-    final_lo, final_hi : ndarray, shape (G, T, 2)
-        Per-axis minimum and maximum of each target's particles at ``t = H``.
-    active : ndarray of bool, shape (G, T)
-    params : TrackerParams
-
-    Returns
-    -------
-    xy : ndarray, shape (G, S, 2)
-        Bounding-rectangle centres of the active targets' expected positions (eq. 2.7).
-    z : ndarray, shape (G,)
-        Lowest altitude framing every active particle at ``t = H`` around the centre
-        there, with the buffer, clamped to ``[z_min, z_max]``.
+    Equal, bit for bit, to :func:`trajectory.plan_trajectory` on the particles the
+    summaries were taken from (means (G, T, S, 2), extremes at ``t = H`` (G, T, 2)).
     """
-    act = active[:, :, None, None]
-    lo = np.where(act, means, np.inf).min(axis=1)
-    hi = np.where(act, means, -np.inf).max(axis=1)
-    xy = 0.5 * (lo + hi)  # bounding-rectangle centre per horizon point
-    centre_h = xy[:, None, -1, :]  # (G, 1, 2)
-    ext = np.concatenate([final_lo - centre_h, final_hi - centre_h], axis=1)  # (G, 2T, 2)
-    ext = np.where(np.concatenate([active, active], axis=1)[:, :, None], ext, 0.0)
-    z = required_altitude_m(ext, params.camera)
-    alt = params.altitude
-    return xy, np.clip(np.asarray(z, dtype=np.float64), alt.z_min_m, alt.z_max_m)
+    plan = core_plan_from_summaries(means, final_lo, final_hi, active, params)
+    return plan.xy_m, np.asarray(plan.z_m, dtype=np.float64)
 
 
 class TrackerBank:
@@ -166,12 +112,20 @@ class TrackerBank:
     n_targets : int
     rngs : sequence of numpy.random.Generator
         One per run.
+    prediction_cache_s : float
+        ``Tracker``'s ``prediction_cache_s`` (:class:`BatchTracker`'s ``fix_interval_s``).
     """
 
     def __init__(
-        self, params: TrackerParams, n_targets: int, rngs: Sequence[np.random.Generator]
+        self,
+        params: TrackerParams,
+        n_targets: int,
+        rngs: Sequence[np.random.Generator],
+        prediction_cache_s: float = DEFAULT_PREDICTION_CACHE_S,
     ) -> None:
-        self.trackers = [Tracker(params, rng) for rng in rngs]
+        self.trackers = [
+            Tracker(params, rng, prediction_cache_s=prediction_cache_s) for rng in rngs
+        ]
         self._ids = [target_id(j) for j in range(n_targets)]
         self._index = {tid: j for j, tid in enumerate(self._ids)}
         self._n_t = n_targets
@@ -233,8 +187,8 @@ class BatchTracker:
     prediction : {"fix", "step"}
         When particles are drawn (module docstring).
     fix_interval_s : float
-        Expected time between fixes; the stored trajectories of ``"fix"`` mode extend
-        this far beyond the horizon.
+        ``E``: expected time between fixes; the stored predictions of ``"fix"`` mode
+        extend this far beyond the horizon (``Tracker``'s ``prediction_cache_s``).
     """
 
     def __init__(
@@ -260,11 +214,10 @@ class BatchTracker:
         )
         hz = params.horizon
         self._k = hz.n_steps
-        # stored trajectories cover t_pred + [0, H + E]: E = the fix interval, in whole steps
-        extra = max(1, math.ceil(fix_interval_s / hz.dt_s - 1e-9))
-        self._ext = HorizonParams(horizon_s=hz.dt_s * (self._k + extra), dt_s=hz.dt_s)
+        # stored predictions cover t_pred + [0, H + E]: E = the fix interval, in whole steps
+        self._n_off = prediction_offsets(fix_interval_s, hz.dt_s)
         self._est: list[list[TargetEstimate | None]] = [[None] * n_targets for _ in range(n_b)]
-        self._new_fix = np.zeros(n_b, dtype=np.bool_)
+        self._new_fix = np.zeros((n_b, n_targets), dtype=np.bool_)
         self._known = np.zeros((n_b, n_targets), dtype=np.bool_)
         self._est_pos = np.zeros((n_b, n_targets, 2))  # latest fix positions
         self._est_cog = np.zeros((n_b, n_targets))  # latest courses (0 where unknown)
@@ -277,14 +230,12 @@ class BatchTracker:
         self._rejected = np.zeros((n_b, n_targets), dtype=np.bool_)
         self._edge_counts = np.zeros((n_b, n_targets), dtype=np.int64)
         self._near_ceiling_s = np.zeros(n_b)
-        s_ext = self._ext.n_points
-        # per run and target: particle means over the extended horizon, and the per-axis
-        # extremes of the particles at the nodes that can be t + H before the next fix
-        self._final_lo = np.zeros((n_b, n_targets, extra + 1, 2))
-        self._final_hi = np.zeros((n_b, n_targets, extra + 1, 2))
-        self._mean = np.zeros((n_b, n_targets, s_ext, 2))
-        self._t_pred = np.full(n_b, np.nan)
-        self._pred_active = np.zeros((n_b, n_targets), dtype=np.bool_)
+        # per run and target: particle means over H + E, and the per-axis extremes of
+        # the particles at the nodes that can be t + H before the next fix
+        self._final_lo = np.zeros((n_b, n_targets, self._n_off, 2))
+        self._final_hi = np.zeros((n_b, n_targets, self._n_off, 2))
+        self._mean = np.zeros((n_b, n_targets, self._k + self._n_off, 2))
+        self._t_pred = np.full((n_b, n_targets), np.nan)
         self.n_bad_fixes = np.zeros(n_b, dtype=np.int64)
 
     # ----------------------------------------------------------------- targets
@@ -312,116 +263,101 @@ class BatchTracker:
         self._known[run, target] = True
         self._est_pos[run, target] = new.pos_m
         self._est_cog[run, target] = new.cog_rad if math.isfinite(new.cog_rad) else 0.0
-        self._new_fix[run] = True
+        self._new_fix[run, target] = True
 
     def _active(self) -> BoolArray:
         """(B, T): has an estimate and is not rejected (the Tracker's active_ids)."""
         return self._known & ~self._rejected
 
     # ------------------------------------------------------------- prediction
-    def _predict_runs(
-        self, t_s: float, runs: list[int], active: BoolArray, horizon: HorizonParams
-    ) -> tuple[npt.NDArray[np.float32], list[int]]:
-        """Particles of the runs' active targets, flattened (sum T_b, P, S, 2), and T_b.
+    def _draws(self, need: BoolArray) -> tuple[list[TargetEstimate], npt.NDArray[np.float32]]:
+        """Estimates and standard normals of the (run, target) pairs ``need`` (B, T).
 
-        The runs are flattened into one predictor call (runs x targets) whose draws come
-        from :class:`_PerRunNormals`, i.e. exactly the numbers each run's own call would
-        draw, so each run's particles come from its own generator alone; a single run, or
-        draws of an unexpected layout, use one call per run (the same numbers).
+        Row-major order (runs, then targets by index); each run's normals come from its
+        own generator, drawn as that run's ``Tracker`` draws them (one call per step).
         """
-        idx = [np.flatnonzero(active[b]) for b in runs]
-        known = [self._est[b][j] for b, ii in zip(runs, idx, strict=True) for j in ii]
-        ests = [e for e in known if e is not None]
-        counts = [len(ii) for ii in idx]
         n_p = self.params.estimator.n_particles
-        if len(runs) > 1:
-            draws = _PerRunNormals([self._rngs[b] for b in runs], counts)
-            try:
-                flat = predict_particles(stack_estimates(ests), t_s, horizon, n_p, draws)  # type: ignore[arg-type]
-            except _LayoutError:
-                pass
-            else:
-                return flat, counts
+        ests: list[TargetEstimate] = []
         parts = []
-        start = 0
-        for b, n in zip(runs, counts, strict=True):
-            sub = stack_estimates(ests[start : start + n])
-            parts.append(predict_particles(sub, t_s, horizon, n_p, self._rngs[b]))
-            start += n
-        return (parts[0] if len(parts) == 1 else np.concatenate(parts)), counts
-
-    def _split(
-        self, flat: npt.NDArray[np.float32], counts: list[int]
-    ) -> list[npt.NDArray[np.float32]]:
-        bounds = np.cumsum([0, *counts]).tolist()
-        return [flat[bounds[i] : bounds[i + 1]] for i in range(len(counts))]
+        for b in np.flatnonzero(need.any(axis=1)).tolist():
+            ii = np.flatnonzero(need[b])
+            ests += [e for e in (self._est[b][j] for j in ii) if e is not None]
+            parts.append(standard_draws(ii.size, n_p, self._rngs[b]))
+        return ests, np.concatenate(parts, axis=1)
 
     def _plans_step_mode(self, t_s: float, runs: list[int], active: BoolArray) -> list[Plan]:
-        """Fresh particles and plan per run, exactly as ``Tracker.step`` makes them."""
+        """Fresh particles and plan per run at every step (full particles)."""
         p = self.params
-        parts = self._split(*self._predict_runs(t_s, runs, active, p.horizon))
+        need = np.zeros_like(active)
+        need[runs] = active[runs]
+        ests, draws = self._draws(need)
+        flat = predict_particles(
+            stack_estimates(ests), t_s, p.horizon, p.estimator.n_particles, None, draws=draws
+        )
+        counts = need.sum(axis=1)[runs]
+        bounds = np.cumsum([0, *counts.tolist()]).tolist()
         return [
-            plan_trajectory(part, np.ones(part.shape[0], dtype=bool), p.camera, p.altitude)
-            for part in parts
+            plan_trajectory(
+                flat[bounds[i] : bounds[i + 1]], np.ones(int(n), dtype=bool), p.camera, p.altitude
+            )
+            for i, n in enumerate(counts.tolist())
         ]
 
-    def _refresh_fix_mode(self, t_s: float, runs: list[int], active: BoolArray) -> None:
-        """Draw and integrate new trajectories over the extended horizon for ``runs``."""
-        flat, counts = self._predict_runs(t_s, runs, active, self._ext)
-        if len(runs) == self._n_b and all(n == self._n_t for n in counts):
-            # the common case, every run and every target: a view of the predictor's array
-            part = flat.reshape(self._n_b, self._n_t, *flat.shape[1:])
-            self._mean = expected_positions(part)
-            tail = part[:, :, :, self._k :]  # the nodes that can be t + H before the next fix
-            self._final_lo = tail.min(axis=2).astype(np.float64)
-            self._final_hi = tail.max(axis=2).astype(np.float64)
-        else:
-            for b, part in zip(runs, self._split(flat, counts), strict=True):
-                ii = np.flatnonzero(active[b])
-                self._mean[b, ii] = expected_positions(part)
-                tail = part[:, :, self._k :]
-                self._final_lo[b, ii] = tail.min(axis=1)
-                self._final_hi[b, ii] = tail.max(axis=1)
-        self._t_pred[runs] = t_s
-        self._pred_active[runs] = active[runs]
-        self._new_fix[runs] = False
+    def _refresh_fix_mode(self, t_s: float, need: BoolArray) -> None:
+        """Predict the (run, target) pairs ``need`` (B, T) over ``H + E`` from ``t_s``."""
+        p = self.params
+        ests, draws = self._draws(need)
+        summary = predict_summary(
+            stack_estimates(ests),
+            t_s,
+            p.horizon,
+            p.estimator.n_particles,
+            None,
+            n_offsets=self._n_off,
+            draws=draws,
+        )
+        bi, ji = np.nonzero(need)  # row-major: the order of the draws
+        ends = summary.endpoints_m  # (N, P, n_off, 2)
+        self._mean[bi, ji] = summary.mean_m
+        self._final_lo[bi, ji] = ends.min(axis=1)
+        self._final_hi[bi, ji] = ends.max(axis=1)
+        self._t_pred[bi, ji] = t_s
+        self._new_fix[bi, ji] = False
 
     def _plans_fix_mode(
         self, t_s: float, runs: list[int], active: BoolArray
     ) -> tuple[FloatArray, FloatArray]:
-        """Plan (xy (R, S, 2), z (R,)) for ``runs`` from the stored trajectories.
+        """Plan (xy (R, S, 2), z (R,)) for ``runs`` from the stored predictions.
 
-        Re-predicts a run whose fix is new, whose active set changed (a rejection) or whose
-        stored trajectories do not reach ``t + H``.
+        Re-predicts an active target whose fix is new or whose stored prediction does not
+        reach ``t + H`` (as ``Tracker._plan``).
         """
         dt, k = self.params.horizon.dt_s, self._k
-        r_arr = np.asarray(runs, dtype=np.intp)
-        offs = np.rint((t_s - self._t_pred[r_arr]) / dt)
-        stale = (
-            self._new_fix[r_arr]
-            | ~np.isfinite(offs)
-            | (offs + k >= self._ext.n_points)
-            | np.any(self._pred_active[r_arr] != active[r_arr], axis=1)
-        )
-        if np.any(stale):
-            self._refresh_fix_mode(t_s, r_arr[stale].tolist(), active)
-            offs[stale] = 0.0
-        xy = np.empty((len(runs), k + 1, 2))
-        z = np.empty(len(runs))
-        m_runs = offs.astype(np.intp)
-        for m in np.unique(m_runs).tolist():
-            sel = np.flatnonzero(m_runs == m)
-            if sel.size == self._n_b:  # every run at the same offset: views, no copies
-                means = self._mean[:, :, m : m + k + 1]  # (B, T, S, 2)
-                f_lo, f_hi = self._final_lo[:, :, m], self._final_hi[:, :, m]  # at t + H
-                act = active
-            else:
-                rb = r_arr[sel]
-                means = self._mean[rb, :, m : m + k + 1]
-                f_lo, f_hi = self._final_lo[rb, :, m], self._final_hi[rb, :, m]
-                act = active[rb]
-            xy[sel], z[sel] = plan_from_summaries(means, f_lo, f_hi, act, self.params)
-        return xy, z
+        planned = np.zeros(self._n_b, dtype=np.bool_)
+        planned[runs] = True
+        offs = np.rint((t_s - self._t_pred) / dt)  # (B, T); NaN: never predicted
+        with np.errstate(invalid="ignore"):
+            reach = (offs >= 0) & (offs < self._n_off)
+        need = active & planned[:, None] & (self._new_fix | ~reach)
+        if np.any(need):
+            self._refresh_fix_mode(t_s, need)
+            offs[need] = 0.0
+        every = len(runs) == self._n_b
+        r_arr = slice(None) if every else np.asarray(runs, dtype=np.intp)
+        act = active[r_arr]
+        m = np.where(act, offs[r_arr], 0.0).astype(np.intp)  # (R, T)
+        m0 = int(m.flat[0])
+        if np.all(m == m0):  # the common case: every target predicted at the same step
+            means = self._mean[r_arr, :, m0 : m0 + k + 1]
+            f_lo = self._final_lo[r_arr, :, m0]  # the particles' extremes at t + H
+            f_hi = self._final_hi[r_arr, :, m0]
+        else:
+            rb = np.arange(self._n_b)[r_arr][:, None]
+            tj = np.arange(self._n_t)[None, :]
+            means = self._mean[rb[:, :, None], tj[:, :, None], m[:, :, None] + np.arange(k + 1)]
+            f_lo = self._final_lo[rb, tj, m]
+            f_hi = self._final_hi[rb, tj, m]
+        return plan_from_summaries(means, f_lo, f_hi, act, self.params)
 
     # -------------------------------------------------------------------- step
     def _hold_reference(self, hold_m: FloatArray) -> FloatArray:

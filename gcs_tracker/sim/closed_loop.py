@@ -272,7 +272,8 @@ def make_controller(
             sim.params, n_targets, rngs, prediction, fix_interval_s=1.0 / sim.gps_rate_hz
         )
     if engine == "tracker":
-        return TrackerBank(sim.params, n_targets, rngs)
+        # the same stored-prediction length E as the batch path: the same numbers
+        return TrackerBank(sim.params, n_targets, rngs, prediction_cache_s=1.0 / sim.gps_rate_hz)
     raise ConfigError(f"engine must be 'batch' or 'tracker', got {engine!r}")
 
 
@@ -301,8 +302,9 @@ def simulate_batch(
     engine : {"batch", "tracker"}
         Controller implementation (see the module docstring).
     prediction : {"fix", "step"}
-        When the batch path draws particles (:mod:`gcs_tracker.sim.batch_tracker`);
-        the Tracker path always predicts at every step.
+        When the batch path draws particles (:mod:`gcs_tracker.sim.batch_tracker`):
+        at fixes (``"fix"``, as the Tracker path) or at every step. The Tracker path
+        always predicts at fixes.
 
     Returns
     -------
