@@ -279,3 +279,109 @@ def test_edge_counts_come_from_the_camera_at_the_current_pose() -> None:
     tracker.mark_stale("out")  # stale targets are not counted
     tracker.step(VehicleObservation(0.2, obs.pos_m, obs.vel_m_s, 0.0, 0.0))
     assert tracker.edge_counts == {"edge": 3, "out": 2, "in": 0}
+
+
+def _rng_state(rng: np.random.Generator) -> object:
+    return rng.bit_generator.state["state"]
+
+
+def test_particles_are_regenerated_only_at_fixes_or_when_the_prediction_runs_out() -> None:
+    rng = np.random.default_rng(11)
+    tracker = Tracker(_params(), rng, prediction_cache_s=1.0)  # offsets 0 .. 10
+    plant = LinearPlant(tracker, (0.0, 0.0, 30.0))
+    targets = _group(half_m=10.0)
+    for i, tg in enumerate(targets):
+        tracker.add_fix(f"t{i}", 0.0, tg.pos(0.0), tg.speed_m_s, tg.cog_rad)
+    before = _rng_state(rng)
+    tracker.step(plant.observe(0.0))
+    drawn = _rng_state(rng)
+    assert drawn != before
+    for k in range(1, 11):  # sliced: no draw at all between fixes
+        tracker.step(plant.observe(k * DT))
+        assert _rng_state(rng) == drawn
+    # a refused fix changes nothing, not even the stored prediction
+    with pytest.raises(InputError):
+        tracker.add_fix("t0", 0.0, targets[0].pos(0.0))
+    tracker.step(plant.observe(10 * DT))
+    assert _rng_state(rng) == drawn
+    # one target's new fix regenerates that target only: 40 particles x 4 normals
+    tracker.add_fix("t1", 1.0, targets[1].pos(1.0), 2.0, math.radians(90.0))
+    probe = np.random.default_rng(11)
+    probe.bit_generator.state = {**rng.bit_generator.state}
+    probe.standard_normal((4, 1, 40), dtype=np.float32)
+    tracker.step(plant.observe(1.0))  # offset 10 for the others: still sliced
+    assert _rng_state(rng) == _rng_state(probe)
+    # offset 11 for t0, t2, t3: their prediction no longer reaches t + H
+    probe.standard_normal((4, 3, 40), dtype=np.float32)
+    tracker.step(plant.observe(1.1))
+    assert _rng_state(rng) == _rng_state(probe)
+
+
+def test_plan_between_fixes_is_the_sliced_prediction_from_the_fix() -> None:
+    """The plan m steps after a fix == plan_trajectory on nodes m..m+K of the particles
+    integrated at the fix over H + E (predict_particles, the same draws)."""
+    from gcs_tracker.core.params import HorizonParams
+    from gcs_tracker.core.particle_predictor import predict_particles, standard_draws
+    from gcs_tracker.core.target_estimator import stack_estimates
+    from gcs_tracker.core.trajectory import plan_trajectory
+
+    params = _params(altitude=AltitudeParams(z_min_m=10.0, z_max_m=400.0))
+    rng = np.random.default_rng(5)
+    tracker = Tracker(params, rng, prediction_cache_s=2.0)
+    plant = LinearPlant(tracker, (0.0, 0.0, 30.0))
+    targets = [
+        LineTarget((-30.0, 5.0), 2.0, math.radians(80.0)),
+        LineTarget((25.0, -10.0), 6.0, math.radians(200.0)),
+        LineTarget((0.0, 40.0), 1.2, math.radians(330.0)),
+    ]
+    for t_fix in (0.0, 1.0):  # two fixes: the accumulators have spreads
+        for i, tg in enumerate(targets):
+            tracker.add_fix(f"t{i}", t_fix, tg.pos(t_fix), tg.speed_m_s, tg.cog_rad)
+    z = standard_draws(3, 40, _copy(rng))  # what the tracker will draw at 1.2 s
+    ests = [tracker.estimates[f"t{i}"] for i in range(3)]
+    hz = params.horizon
+    ext = HorizonParams(horizon_s=hz.horizon_s + 2.0, dt_s=hz.dt_s)
+    full = predict_particles(stack_estimates(ests), 1.2, ext, 40, None, draws=z)
+    for m in (0, 1, 7, 20):
+        out = tracker.step(plant.observe(1.2 + m * DT))
+        assert out.plan is not None
+        ref = plan_trajectory(
+            full[:, :, m : m + hz.n_points], np.ones(3, bool), params.camera, params.altitude
+        )
+        np.testing.assert_allclose(out.plan.xy_m, ref.xy_m, rtol=0, atol=1e-4)
+        np.testing.assert_allclose(float(out.plan.z_m), float(ref.z_m), rtol=1e-6)
+        assert 0.0 < out.predicted_in_frame <= 1.0
+
+
+def _copy(rng: np.random.Generator) -> np.random.Generator:
+    twin = np.random.default_rng()
+    twin.bit_generator.state = rng.bit_generator.state
+    return twin
+
+
+def test_predicted_share_counts_the_particles_at_t_plus_h_in_the_level_frame() -> None:
+    """With the altitude clamped at a low ceiling the far targets' particles at t + H fall
+    outside the frame; the share is the fraction a by-hand nadir frame holds."""
+    params = _params(altitude=AltitudeParams(z_min_m=10.0, z_max_m=25.0))
+    rng = np.random.default_rng(8)
+    tracker = Tracker(params, rng)
+    plant = LinearPlant(tracker, (0.0, 0.0, 25.0))
+    # a 25 m ceiling frames +-17.5 m at a 70 deg FOV: the inner pair in, the outer out
+    targets = [LineTarget((x, 0.0), 1.0, 0.0) for x in (-24.0, -12.0, 12.0, 24.0)]
+    for t_fix in (0.0, 1.0):
+        for i, tg in enumerate(targets):
+            tracker.add_fix(f"t{i}", t_fix, tg.pos(t_fix), tg.speed_m_s, tg.cog_rad)
+    from gcs_tracker.core.particle_predictor import predict_summary
+
+    twin = _copy(rng)
+    out = tracker.step(plant.observe(1.0))
+    assert out.plan is not None and float(out.plan.z_m) == 25.0
+    from gcs_tracker.core.target_estimator import stack_estimates
+
+    ests = [tracker.estimates[f"t{i}"] for i in range(4)]
+    s = predict_summary(stack_estimates(ests), 1.0, params.horizon, 40, twin, n_offsets=21)
+    ends = s.endpoints_m[:, :, 0].reshape(-1, 2).astype(float)  # every particle at t + H
+    half = 25.0 * math.tan(params.camera.fov_h_rad / 2)
+    inside = np.all(np.abs(ends - np.asarray(out.plan.xy_m)[-1]) <= half, axis=1)
+    assert 0.3 < out.predicted_in_frame < 0.7
+    assert out.predicted_in_frame == pytest.approx(float(np.mean(inside)), abs=1e-9)
