@@ -461,3 +461,82 @@ def simulate(
 ) -> SessionRecord:
     """One session (a batch of one, with ``rng`` as its generator)."""
     return simulate_batch([scenario], sim, [rng], engine, prediction)[0]
+
+
+def time_sessions(
+    n_runs: int = 35,
+    duration_s: float = 300.0,
+    n_particles: int = 200,
+    seed: int = 1,
+    engine: str = "batch",
+    config_index: int = 0,
+) -> dict[str, float | int | str]:
+    """CPU seconds per session of one batch of walking sessions (a benchmark, not a test).
+
+    The runs are those of the rejection study's configuration ``config_index`` (walking
+    targets with the rogue, 200 m ceiling; 0 = gimbaled without rejection), simulated as
+    one batch (:func:`simulate_batch`, BLAS on one thread), on the real traces where
+    they are available.
+    """
+    import time
+
+    from gcs_tracker.sim import studies
+    from gcs_tracker.sim.scenarios import recordings
+
+    cfg = studies.study_configs("rejection")[config_index]
+    traces = recordings(cfg.target_kind)
+    scenarios = [
+        studies.scenario_for_run(cfg, seed, r, traces or (), duration_s) for r in range(n_runs)
+    ]
+    rngs = [studies.particle_generator(seed, config_index, r) for r in range(n_runs)]
+    sim = SimConfig(params=cfg.tracker_params(n_particles), duration_s=duration_s)
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    records = simulate_batch(scenarios, sim, rngs, engine=engine)
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    return {
+        "cpu_s_per_session": cpu / n_runs,
+        "wall_s_per_session": wall / n_runs,
+        "runs": n_runs,
+        "duration_s": duration_s,
+        "particles": n_particles,
+        "engine": engine,
+        "config": f"{cfg.camera}, rejection={cfg.rejection}, {cfg.target_kind}",
+        "source": records[0].source,
+        "mean_out_of_frame_pct": float(np.mean([r.metrics["out_of_frame_pct"] for r in records])),
+    }
+
+
+def _main(argv: Sequence[str] | None = None) -> int:
+    import argparse
+    import json
+
+    parser = argparse.ArgumentParser(
+        prog="python -m gcs_tracker.sim.closed_loop",
+        description="time one batch of offline sessions (CPU seconds per session)",
+    )
+    parser.add_argument("--time", action="store_true", required=True, help="run the timing")
+    parser.add_argument("--runs", type=int, default=35)
+    parser.add_argument("--duration", type=float, default=300.0)
+    parser.add_argument("--particles", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--engine", choices=("batch", "tracker"), default="batch")
+    parser.add_argument("--config", type=int, default=0, help="rejection-study configuration")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    res = time_sessions(
+        args.runs, args.duration, args.particles, args.seed, args.engine, args.config
+    )
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(
+            f"{res['runs']} x {res['duration_s']:.0f} s sessions ({res['config']}, "
+            f"{res['particles']} particles, engine {res['engine']}, {res['source']}): "
+            f"{res['cpu_s_per_session']:.3f} s CPU per session "
+            f"({res['wall_s_per_session']:.3f} s wall)"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())
