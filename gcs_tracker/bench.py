@@ -5,6 +5,9 @@ Measures, on one core (BLAS limited to one thread, see below):
 - particle prediction (eq. 2.1-2.3) in ns per particle-step for 5 targets x 1000
   particles x 51 horizon points (and 50 targets), fix ages spread over one 1 Hz fix
   interval as in a 10 Hz planning loop;
+- the plan's summary of a prediction (``predict_summary``: particle means and the
+  particles at each later ``t + H``, 11 offsets as between 1 Hz fixes) in ns per
+  particle and integration node, 5 and 50 targets;
 - one MPC step in microseconds: the paper's precomputed gain (eq. 2.27) and the
   box-constrained OSQP variant (warm-started, as in the loop);
 - one full planning cycle in ms: every target's prediction, the trajectory (eq. 2.7-2.8)
@@ -36,7 +39,7 @@ from threadpoolctl import threadpool_info, threadpool_limits  # noqa: E402
 
 from gcs_tracker.core.mpc import MpcTables, QpMpc, build_mpc, mpc_gain_step  # noqa: E402
 from gcs_tracker.core.params import TrackerParams  # noqa: E402
-from gcs_tracker.core.particle_predictor import predict_particles  # noqa: E402
+from gcs_tracker.core.particle_predictor import predict_particles, predict_summary  # noqa: E402
 from gcs_tracker.core.target_estimator import ParticleInputs  # noqa: E402
 from gcs_tracker.core.trajectory import plan_trajectory, reference_vector  # noqa: E402
 
@@ -112,6 +115,19 @@ def _bench_predict(n_targets: int, params: TrackerParams, reps: Repeats) -> floa
     return seconds / (n_targets * N_PARTICLES * h.n_points) * 1e9
 
 
+def _bench_summary(n_targets: int, params: TrackerParams, reps: Repeats) -> float:
+    rng = np.random.default_rng(SEED)
+    inputs = synthetic_inputs(n_targets, rng, t_now_s=1000.0)
+    h = params.horizon
+    n_offsets = 11  # the t + H of the 10 steps between 1 Hz fixes, and the fix's own
+
+    def run() -> object:
+        return predict_summary(inputs, 1000.0, h, N_PARTICLES, rng, n_offsets=n_offsets)
+
+    seconds = _median_s(run, reps.predict)
+    return seconds / (n_targets * N_PARTICLES * (h.n_points + n_offsets - 1)) * 1e9
+
+
 def _mpc_case(
     params: TrackerParams, tables: MpcTables
 ) -> tuple[MpcTables, np.ndarray, np.ndarray, float]:
@@ -176,6 +192,8 @@ def run_benchmarks(quick: bool = False) -> dict[str, float | int | str]:
         res: dict[str, float | int | str] = {
             "predict_ns_per_particle_step": _bench_predict(5, params, reps),
             "predict_ns_per_particle_step_50_targets": _bench_predict(50, params, reps),
+            "summary_ns_per_particle_node": _bench_summary(5, params, reps),
+            "summary_ns_per_particle_node_50_targets": _bench_summary(50, params, reps),
             "mpc_gain_step_us": gain_us,
             "mpc_qp_step_us": qp_us,
             "cycle_ms_5_targets": _bench_cycle(5, params, tables, reps),
@@ -207,6 +225,13 @@ def main(argv: list[str]) -> int:
     print(
         f"  prediction, 50 targets    "
         f"{res['predict_ns_per_particle_step_50_targets']:8.2f} ns/particle-step"
+    )
+    print(
+        f"  summary, 5 targets        {res['summary_ns_per_particle_node']:8.2f} ns/particle-node"
+    )
+    print(
+        f"  summary, 50 targets       "
+        f"{res['summary_ns_per_particle_node_50_targets']:8.2f} ns/particle-node"
     )
     print(f"  MPC step, gain (eq. 2.27) {res['mpc_gain_step_us']:8.2f} us")
     print(f"  MPC step, OSQP box QP     {res['mpc_qp_step_us']:8.2f} us")
