@@ -66,24 +66,32 @@ async def publish_targets(
             t_next = math.floor(time.time()) + 1.0
             t_end = t_next + duration_s
             while t_next < t_end:
-                await asyncio.sleep(max(0.0, t_next - time.time()))
+                # the epoch's messages are encoded before its second: N receivers send at
+                # once, so the burst is as short as one client can make it
                 heading += rng.normal(0.0, 0.05, n_targets)
                 pos += speed[:, None] * np.stack([np.sin(heading), np.cos(heading)], -1)
                 enu = np.concatenate([pos, np.zeros((n_targets, 1))], axis=1)
                 geo = enu_to_geodetic(HOME, enu)
-                for i in range(n_targets):
-                    fix = TargetFix(
-                        f"b{i}",
-                        t_next,
-                        float(geo[i, 0]),
-                        float(geo[i, 1]),
-                        speed_m_s=float(speed[i]),
-                        course_rad=float(heading[i] % (2 * math.pi)),
+                messages = [
+                    encode_fix(
+                        TargetFix(
+                            f"b{i}",
+                            t_next,
+                            float(geo[i, 0]),
+                            float(geo[i, 1]),
+                            speed_m_s=float(speed[i]),
+                            course_rad=float(heading[i] % (2 * math.pi)),
+                        )
                     )
-                    topic, payload = encode_fix(fix)
-                    log.write(json.dumps({"id": fix.target_id, "t_s": t_next,
-                                          "mono_s": time.monotonic()}) + "\n")  # fmt: skip
+                    for i in range(n_targets)
+                ]
+                await asyncio.sleep(max(0.0, t_next - time.time()))
+                sent = []
+                for i, (topic, payload) in enumerate(messages):
+                    sent.append((f"b{i}", time.monotonic()))
                     await client.publish(topic, payload, qos=0)
+                for tid, mono_s in sent:
+                    log.write(json.dumps({"id": tid, "t_s": t_next, "mono_s": mono_s}) + "\n")
                 t_next += 1.0
 
 
@@ -202,11 +210,18 @@ async def _measure(
         service.request_stop()
         await task
     broker = []
+    pub_by_epoch: dict[float, list[float]] = {}
+    rx_by_epoch: dict[float, list[float]] = {}
     for line in pub_log.read_text().splitlines():
         row = json.loads(line)
         rx = rx_by_key.get((row["id"], row["t_s"]))
         if rx is not None and row["mono_s"] > t_measure:
             broker.append(rx - row["mono_s"])
+            pub_by_epoch.setdefault(row["t_s"], []).append(row["mono_s"])
+            rx_by_epoch.setdefault(row["t_s"], []).append(rx)
+    # how long an epoch's burst lasts: publishing all N, and receiving all N
+    pub_spread = [max(v) - min(v) for v in pub_by_epoch.values()]
+    rx_spread = [max(v) - min(v) for v in rx_by_epoch.values()]
     # send k went out at grid_k + lateness_k, so interval k - period = lateness diff
     interval_dev = np.abs(np.diff(np.asarray(lateness)))
     return {
@@ -219,6 +234,8 @@ async def _measure(
         "latency_max_ms": _pct_ms(latency, 100),
         "latency_slowest_ms": sorted((round(v * 1e3, 2) for v in latency), reverse=True)[:12],
         "fixes_over_10ms": int(np.sum(np.asarray(latency) > 0.010)),
+        "publish_burst_p50_ms": _pct_ms(pub_spread, 50),
+        "receive_burst_p50_ms": _pct_ms(rx_spread, 50),
         "broker_p50_ms": _pct_ms(broker, 50),
         "broker_p99_ms": _pct_ms(broker, 99),
         "jitter_p50_ms": _pct_ms(lateness, 50),
