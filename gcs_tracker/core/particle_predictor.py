@@ -30,6 +30,16 @@ multiplies. The cumulative trapezoid over all nodes, plus the fix position, is o
 matrix product per target with precomputed weights (BLAS sgemm), which is much cheaper
 than numpy's cumulative sum. The result is stored planar, (T, P, 2, S), and returned as
 a (T, P, S, 2) strided view.
+
+A plan needs less than every particle at every node (eq. 2.7 and the altitude use the
+particle means over the horizon and the particles at ``t + H`` only), and the mean of a
+cumulative trapezoid is the cumulative trapezoid of the mean velocity. So
+:func:`predict_summary` evaluates the velocities (the trigonometry, the irreducible
+part), averages them over the particles first (one matrix-vector product per target) and
+integrates only the mean (a cumulative sum), and gets each particle's position at the
+``t + H`` of ``n_offsets`` later steps from one weighted sum over the nodes per offset.
+Drawing is split from integrating (:func:`standard_draws`, ``draws=``) so that a caller
+can assemble one call from several generators.
 """
 
 from __future__ import annotations
