@@ -15,6 +15,7 @@ from gcs_tracker.core.trajectory import (
     NY_FIXED,
     NY_GIMBALED,
     Plan,
+    hold_reference,
     plan_trajectory,
     reference_vector,
 )
@@ -133,6 +134,19 @@ def test_reference_vector_layout_eq_2_8() -> None:
         np.testing.assert_array_equal(f[k], [x, y, 42.0, 0.0, 0.0, x, y])
     with pytest.raises(InputError):
         reference_vector(Plan(xy_m=xy[:5], z_m=np.float64(1.0)), _cam(), HZ)
+
+
+def test_hold_reference_hovers_in_place_eq_2_8() -> None:
+    hold = np.array([[3.0, -4.0, 25.0], [-7.5, 2.0, 60.0]])
+    g = hold_reference(hold, _cam(gimbaled=True), HZ).reshape(2, HZ.n_steps, NY_GIMBALED)
+    f = hold_reference(hold, _cam(gimbaled=False), HZ).reshape(2, HZ.n_steps, NY_FIXED)
+    for b, (x, y, z) in enumerate(hold.tolist()):
+        for k in range(HZ.n_steps):
+            np.testing.assert_array_equal(g[b, k], [x, y, z, 0.0, 0.0])
+            np.testing.assert_array_equal(f[b, k], [x, y, z, 0.0, 0.0, x, y])
+    np.testing.assert_array_equal(hold_reference(hold[1], _cam(), HZ), g[1].ravel())
+    with pytest.raises(InputError):
+        hold_reference(np.zeros(2), _cam(), HZ)
 
 
 def test_bad_inputs() -> None:

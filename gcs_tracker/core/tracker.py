@@ -58,7 +58,7 @@ from gcs_tracker.core.target_estimator import (
     stack_estimates,
     update_estimate,
 )
-from gcs_tracker.core.trajectory import Plan, reference_vector
+from gcs_tracker.core.trajectory import Plan, hold_reference, reference_vector
 from gcs_tracker.core.vehicle_model import NX, PHI, PHI_C, THETA, THETA_C, THRUST, band_index
 from gcs_tracker.errors import ConfigError, InputError
 
@@ -355,12 +355,6 @@ class Tracker:
         x[PHI_C], x[THETA_C] = self._phi_c, self._theta_c
         return x
 
-    def _hold_reference(self, hold_m: FloatArray) -> FloatArray:
-        block = [hold_m[0], hold_m[1], hold_m[2], 0.0, 0.0]
-        if not self.params.camera.gimbaled:
-            block += [hold_m[0], hold_m[1]]
-        return np.tile(np.asarray(block, dtype=np.float64), self.tables.n_steps)
-
     def step(self, obs: VehicleObservation) -> TrackerOutput:
         """One control cycle; raises :class:`InputError` for a bad observation (state unchanged)."""
         try:
@@ -381,7 +375,7 @@ class Tracker:
         else:
             if self._hold_m is None:
                 self._hold_m = x_k[3:6].copy()
-            y_ref = self._hold_reference(self._hold_m)
+            y_ref = hold_reference(self._hold_m, p.camera, p.horizon)
             z_plan = float(self._hold_m[2])
             self._near_ceiling_s = 0.0  # no plan, no rejection dwell
         z_now = float(x_k[5])

@@ -123,3 +123,30 @@ def reference_vector(plan: Plan, camera: CameraParams, horizon: HorizonParams) -
     block = np.concatenate(parts, axis=-1)  # (..., K, ny)
     out: FloatArray = block.reshape((*block.shape[:-2], -1))
     return out
+
+
+def hold_reference(
+    hold_m: npt.ArrayLike, camera: CameraParams, horizon: HorizonParams
+) -> FloatArray:
+    """``[Y~]`` (eq. 2.8) that hovers at ``hold_m`` over the whole horizon. (batch)
+
+    The reference with no active target: per step ``[x, y, z, 0, 0]`` (gimbaled) or
+    ``[x, y, z, 0, 0, x, y]`` (body-fixed), i.e. :func:`reference_vector` of a plan that
+    stays at ``hold_m``.
+
+    Parameters
+    ----------
+    hold_m : array_like, shape (..., 3)
+        Position to hold (east, north, altitude).
+    camera : CameraParams
+    horizon : HorizonParams
+
+    Returns
+    -------
+    ndarray, shape (..., K * ny)
+    """
+    hold = np.asarray(hold_m, dtype=np.float64)
+    if hold.shape[-1:] != (3,):
+        raise InputError(f"hold_m must have shape (..., 3), got {hold.shape}")
+    xy = np.broadcast_to(hold[..., None, :2], (*hold.shape[:-1], horizon.n_steps + 1, 2))
+    return reference_vector(Plan(xy_m=xy, z_m=hold[..., 2]), camera, horizon)

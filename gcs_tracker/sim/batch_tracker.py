@@ -66,7 +66,7 @@ from gcs_tracker.core.tracker import (
     prediction_offsets,
 )
 from gcs_tracker.core.tracker import plan_from_summaries as core_plan_from_summaries
-from gcs_tracker.core.trajectory import Plan, plan_trajectory, reference_vector
+from gcs_tracker.core.trajectory import Plan, hold_reference, plan_trajectory, reference_vector
 from gcs_tracker.core.vehicle_model import NX, PHI, PHI_C, THETA, THETA_C, THRUST
 from gcs_tracker.errors import ConfigError, InputError
 from gcs_tracker.sim.closed_loop import StepCommand
@@ -360,13 +360,6 @@ class BatchTracker:
         return plan_from_summaries(means, f_lo, f_hi, act, self.params)
 
     # -------------------------------------------------------------------- step
-    def _hold_reference(self, hold_m: FloatArray) -> FloatArray:
-        """``Tracker._hold_reference``: hover at ``hold_m`` (no active target)."""
-        block = [hold_m[0], hold_m[1], hold_m[2], 0.0, 0.0]
-        if not self.params.camera.gimbaled:
-            block += [hold_m[0], hold_m[1]]
-        return np.tile(np.asarray(block, dtype=np.float64), self._k)
-
     def step(
         self,
         t_s: float,
@@ -418,11 +411,12 @@ class BatchTracker:
                 z_plan[runs] = z
                 xy_now[runs] = xy[:, 0]
         self._near_ceiling_s[~has] = 0.0  # no plan, no rejection dwell (as Tracker)
-        for b in np.flatnonzero(~has).tolist():
-            if np.isnan(self._hold[b, 0]):
-                self._hold[b] = x[b, 3:6]
-            y_ref[b] = self._hold_reference(self._hold[b])
-            z_plan[b] = self._hold[b, 2]
+        idle = ~has
+        if np.any(idle):
+            start = idle & np.isnan(self._hold[:, 0])  # hover where the last target went
+            self._hold[start] = x[start, 3:6]
+            y_ref[idle] = hold_reference(self._hold[idle], p.camera, hz)
+            z_plan[idle] = self._hold[idle, 2]
 
         z_now = x[:, 5]
         if self._qp is not None:
