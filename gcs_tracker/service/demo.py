@@ -60,6 +60,7 @@ class DemoOptions:
     source: str = "auto"
     config: Path | None = None
     particles: int = 50
+    backend: str = "pymavlink"
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
@@ -175,10 +176,17 @@ def _drain(stream: IO[bytes], sink: IO[bytes]) -> None:
 
 
 def start_vehicle(procs: _Procs, out: Path, opts: DemoOptions, anchor: float) -> int:
-    """sim-vehicle on a free UDP port (it binds port 0 and says which); the port."""
+    """sim-vehicle on a free UDP port (it binds port 0 and says which); the port.
+
+    Its MIS_TAKEOFF_ALT is the tracker's start altitude (MAVSDK's take-off uses it).
+    """
+    from gcs_tracker.service.settings import DEFAULT_CONFIG, load_settings
+
+    start_alt_m = load_settings(opts.config or DEFAULT_CONFIG).altitude.start_alt_m
     cmd = [sys.executable, "-m", "sim_vehicle", "--link", "udpin:127.0.0.1:0",
            "--speed", f"{opts.speed:g}", "--log", str(out / "vehicle.jsonl"),
-           "--clock-anchor", repr(anchor), "--home", HOME, "--seed", str(opts.seed)]  # fmt: skip
+           "--clock-anchor", repr(anchor), "--home", HOME, "--seed", str(opts.seed),
+           "--takeoff-alt", f"{start_alt_m:g}"]  # fmt: skip
     proc = procs.start("sim-vehicle", cmd, out, stdout_pipe=True)
     line = _read_line(proc.stdout, 20.0)
     match = re.search(r"udpin:[^:\s]+:(\d+)", line or "")
@@ -260,7 +268,8 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
                        f"--status-log={out / 'status.jsonl'}", "--set=origin.mode=home",
                        f"--set=camera.fov_h_deg={opts.fov_deg}",
                        f"--set=camera.fov_v_deg={opts.fov_deg}",
-                       f"--set=estimator.n_particles={opts.particles}"]  # fmt: skip
+                       f"--set=estimator.n_particles={opts.particles}",
+                       f"--backend={opts.backend}"]  # fmt: skip
         if opts.config is not None:
             tracker_cmd.append(f"--config={opts.config}")
         tracker = procs.start("tracker", tracker_cmd, out)
@@ -329,6 +338,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--rogue", action="store_true", help="one target diverges (rejection)")
     p.add_argument("--source", choices=("auto", "real", "synthetic"), default="auto")
     p.add_argument("--config", type=Path, default=None, help="tracker configuration file")
+    p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
     p.add_argument(
         "--particles",
         type=int,
@@ -356,6 +366,7 @@ def main(argv: list[str]) -> int:
             source=args.source,
             config=args.config,
             particles=args.particles,
+            backend=args.backend,
         )
         t0 = time.monotonic()
         signal.signal(signal.SIGTERM, _interrupt)  # stop the children in order, as Ctrl-C
