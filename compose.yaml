@@ -28,7 +28,8 @@ services:
   sim-vehicle:
     <<: *image
     entrypoint: ["sim-vehicle"]
-    command: ["--link", "udpin:0.0.0.0:14550", "--speed", "1", "--log", "/data/vehicle.jsonl"]
+    command: ["--link", "udpin:0.0.0.0:14550", "--speed", "1", "--log", "/data/vehicle.jsonl",
+              "--takeoff-alt", "30"]  # = the tracker's altitude.start_alt_m
 
   tracker:
     <<: *image

@@ -72,6 +72,10 @@ def test_sim_vehicle_command_parses_and_listens_for_the_tracker(compose: dict[st
     args = build_parser().parse_args(_argv(svc))
     assert args.link == "udpin:0.0.0.0:14550"
     assert args.log.startswith("/data/")
+    # its take-off altitude (MIS_TAKEOFF_ALT) is the tracker's start altitude
+    from gcs_tracker.service.settings import DEFAULT_CONFIG, load_settings
+
+    assert args.takeoff_alt == load_settings(DEFAULT_CONFIG).altitude.start_alt_m
 
 
 def test_tracker_command_loads_valid_settings(compose: dict[str, Any]) -> None:
