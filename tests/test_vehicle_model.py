@@ -31,6 +31,7 @@ from gcs_tracker.core.vehicle_model import (
     continuous_model,
     discretize_zoh,
     output_matrix,
+    thrust_response,
 )
 
 VEH = VehicleParams()
@@ -155,3 +156,21 @@ def test_band_index_array_matches_scalar() -> None:
     assert [band_index(float(v), edges) for v in z.ravel()] == list(idx.ravel())
     with pytest.raises(ValueError, match="finite"):
         band_index(np.array([1.0, math.inf]), edges)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.floats(-0.8, 1.0),
+    st.floats(-0.8, 1.0),
+    st.floats(0.0, 3.0),
+    st.floats(0.5, 5.0),
+)
+def test_thrust_response_integrates_eq_2_11_row_3(t0, t_cmd, elapsed_s, tau_t) -> None:
+    veh = VehicleParams(thrust_rate_per_s=tau_t)
+    sol = scipy.integrate.solve_ivp(
+        lambda _t, y: [tau_t * (t_cmd - y[0])], (0.0, elapsed_s), [t0], rtol=1e-10, atol=1e-12
+    )
+    want = float(sol.y[0, -1])
+    assert thrust_response(t0, t_cmd, elapsed_s, veh) == pytest.approx(want, abs=1e-8)
+    batch = thrust_response(np.array([t0, t_cmd]), np.array([t_cmd, t_cmd]), elapsed_s, veh)
+    np.testing.assert_allclose(batch, [want, t_cmd], atol=1e-8)

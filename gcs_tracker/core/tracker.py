@@ -59,7 +59,16 @@ from gcs_tracker.core.target_estimator import (
     update_estimate,
 )
 from gcs_tracker.core.trajectory import Plan, hold_reference, reference_vector
-from gcs_tracker.core.vehicle_model import NX, PHI, PHI_C, THETA, THETA_C, THRUST, band_index
+from gcs_tracker.core.vehicle_model import (
+    NX,
+    PHI,
+    PHI_C,
+    THETA,
+    THETA_C,
+    THRUST,
+    band_index,
+    thrust_response,
+)
 from gcs_tracker.errors import ConfigError, InputError
 
 FloatArray = npt.NDArray[np.float64]
@@ -345,10 +354,7 @@ class Tracker:
             )
         elapsed_s = self.params.horizon.dt_s if self._last_t_s is None else obs.t_s - self._last_t_s
         # eq. 2.11 row 3 integrated over the elapsed time with the held command
-        tau_t = self.params.vehicle.thrust_rate_per_s
-        t_est = self._thrust_cmd + (self._thrust_est - self._thrust_cmd) * math.exp(
-            -tau_t * elapsed_s
-        )
+        t_est = thrust_response(self._thrust_est, self._thrust_cmd, elapsed_s, self.params.vehicle)
         x = np.empty(NX)
         x[PHI], x[THETA], x[THRUST] = obs.phi_rad, obs.theta_rad, t_est
         x[3:6], x[6:9] = pos, vel

@@ -97,6 +97,35 @@ def continuous_model(vehicle: VehicleParams) -> tuple[FloatArray, FloatArray]:
     return a, b
 
 
+@overload
+def thrust_response(
+    thrust: float, thrust_cmd: float, elapsed_s: float, vehicle: VehicleParams
+) -> float: ...
+@overload
+def thrust_response(
+    thrust: FloatArray, thrust_cmd: FloatArray, elapsed_s: float, vehicle: VehicleParams
+) -> FloatArray: ...
+def thrust_response(
+    thrust: float | FloatArray,
+    thrust_cmd: float | FloatArray,
+    elapsed_s: float,
+    vehicle: VehicleParams,
+) -> float | FloatArray:
+    """Model thrust ``T`` after holding ``T_d`` for ``elapsed_s`` (eq. 2.11 row 3, exact). (batch)
+
+    ``Tdot = tau_T (T_d - T)`` integrated over the interval with the command held:
+    ``T(t + e) = T_d + (T(t) - T_d) exp(-tau_T e)``. The controller's estimate of the
+    state's ``T``, which no sensor measures.
+
+    Examples
+    --------
+    >>> round(thrust_response(0.0, 1.0, 0.5, VehicleParams()), 4)  # one time constant
+    0.6321
+    """
+    decay = math.exp(-vehicle.thrust_rate_per_s * elapsed_s)
+    return thrust_cmd + (thrust - thrust_cmd) * decay
+
+
 def output_matrix(gimbaled: bool, z_m: float) -> FloatArray:
     """Output matrix ``C`` of eq. 2.18 (gimbaled) or eq. 2.16 (non-gimbaled at altitude ``z_m``).
 

@@ -67,7 +67,7 @@ from gcs_tracker.core.tracker import (
 )
 from gcs_tracker.core.tracker import plan_from_summaries as core_plan_from_summaries
 from gcs_tracker.core.trajectory import Plan, hold_reference, plan_trajectory, reference_vector
-from gcs_tracker.core.vehicle_model import NX, PHI, PHI_C, THETA, THETA_C, THRUST
+from gcs_tracker.core.vehicle_model import NX, PHI, PHI_C, THETA, THETA_C, THRUST, thrust_response
 from gcs_tracker.errors import ConfigError, InputError
 from gcs_tracker.sim.closed_loop import StepCommand
 
@@ -383,10 +383,7 @@ class BatchTracker:
         n_b = self._n_b
         # x_k (eq. 2.9); T from the model's lag (eq. 2.11 row 3) to the held command
         elapsed_s = hz.dt_s if self._last_t_s is None else t_s - self._last_t_s
-        tau_t = p.vehicle.thrust_rate_per_s
-        t_est = self._thrust_cmd + (self._thrust_est - self._thrust_cmd) * math.exp(
-            -tau_t * elapsed_s
-        )
+        t_est = thrust_response(self._thrust_est, self._thrust_cmd, elapsed_s, p.vehicle)
         x = np.empty((n_b, NX))
         x[:, PHI], x[:, THETA], x[:, THRUST] = phi_rad, theta_rad, t_est
         x[:, 3:6], x[:, 6:9] = pos_m, vel_m_s
