@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from gcs_tracker.core.camera import (
     at_edge,
+    edge_or_out,
     footprint_corners,
     image_coords,
     in_frame,
@@ -133,6 +134,8 @@ def test_edge_and_buffer_predicates() -> None:
     np.testing.assert_array_equal(in_frame(c), [True, True, True, False, False])
     np.testing.assert_array_equal(at_edge(c, 0.9), [False, True, True, False, False])
     np.testing.assert_array_equal(inside_buffer(c, 0.2), [True, False, False, False, False])
+    c_nan = np.vstack([c, [[np.nan, 0.0]]])
+    np.testing.assert_array_equal(edge_or_out(c_nan, 0.9), [False, True, True, True, True, True])
 
 
 coord = st.floats(-500, 500).filter(lambda v: v == 0.0 or abs(v) > 1e-6)

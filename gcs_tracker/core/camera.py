@@ -154,6 +154,15 @@ def at_edge(coords: npt.ArrayLike, edge_fraction: float) -> BoolArray:
     return out
 
 
+def edge_or_out(coords: npt.ArrayLike, edge_fraction: float) -> BoolArray:
+    """True where a point is at the frame edge or already outside the frame. Shape (..., N).
+
+    What rejection counts as "at the edge" (section 2.5): :func:`at_edge` or not
+    :func:`in_frame` (points behind the camera included).
+    """
+    return at_edge(coords, edge_fraction) | ~in_frame(coords)
+
+
 def footprint_corners(
     vehicle_pos_m: npt.ArrayLike,
     phi_rad: npt.ArrayLike,

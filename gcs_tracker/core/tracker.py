@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from gcs_tracker.core.camera import at_edge, image_coords, in_frame, required_altitude_m
+from gcs_tracker.core.camera import edge_or_out, image_coords, in_frame, required_altitude_m
 from gcs_tracker.core.mpc import (
     AttitudeCommand,
     QpMpc,
@@ -488,10 +488,7 @@ class Tracker:
         coords = image_coords(
             pos, np.asarray(obs.pos_m, dtype=np.float64), obs.phi_rad, obs.theta_rad, p.camera
         )
-        # at the edge, or already beyond it: both count as "at the edge" (section 2.5)
-        edge = np.asarray(at_edge(coords, p.rejection.edge_fraction), dtype=bool) | ~np.asarray(
-            in_frame(coords), dtype=bool
-        )
+        edge = edge_or_out(coords, p.rejection.edge_fraction)  # section 2.5
         state = RejectionState(
             self._near_ceiling_s,
             np.array([self._edge_counts[i] for i in cand], dtype=np.int64),

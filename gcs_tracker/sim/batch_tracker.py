@@ -41,7 +41,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from gcs_tracker.core.camera import at_edge, image_coords, in_frame
+from gcs_tracker.core.camera import edge_or_out, image_coords
 from gcs_tracker.core.mpc import (
     AttitudeCommand,
     QpMpc,
@@ -449,10 +449,7 @@ class BatchTracker:
         rp = p.rejection
         dt = p.horizon.dt_s
         coords = image_coords(self._est_pos, x[:, 3:6], x[:, PHI], x[:, THETA], p.camera)
-        # at the edge, or already beyond it: both count as "at the edge" (as Tracker)
-        edge = np.asarray(at_edge(coords, rp.edge_fraction), dtype=np.bool_) | ~np.asarray(
-            in_frame(coords), dtype=np.bool_
-        )
+        edge = edge_or_out(coords, rp.edge_fraction)  # section 2.5, as Tracker
         planned = np.zeros(self._n_b, dtype=np.bool_)
         planned[runs] = True
         cand = self._known & ~self._rejected & planned[:, None]
