@@ -140,6 +140,9 @@ def test_picks_the_rogue_after_the_dwell(rogue: int) -> None:
     assert d.target_index == rogue and state.rejected[rogue] and state.rejected.sum() == 1
     assert d.distance[rogue] > 250.0 and math.degrees(d.course[rogue]) > 150.0
     assert f"target {rogue} rejected" in d.reason and "deg" in d.reason and " m," in d.reason
+    named = d.reason_for("walker-7")
+    assert named.startswith("target walker-7 rejected at t=") and named.count("walker-7") == 1
+    assert named.split(" rejected", 1)[1] == d.reason.split(" rejected", 1)[1]
 
 
 def test_edge_count_decides_when_motion_is_alike() -> None:

@@ -87,6 +87,10 @@ class RejectionDecision:
     edge: FloatArray
     reason: str
 
+    def reason_for(self, label: str) -> str:
+        """:attr:`reason` naming the rejected target ``label`` instead of its index."""
+        return self.reason.replace(f"target {self.target_index} ", f"target {label} ", 1)
+
 
 def target_metrics(
     pos_m: npt.ArrayLike, cog_rad: npt.ArrayLike, active: npt.ArrayLike

@@ -516,7 +516,7 @@ class Tracker:
         rej = TrackerRejection(
             target_id=tid,
             t_s=obs.t_s,
-            reason=decision.reason.replace(f"target {decision.target_index} ", f"target {tid} ", 1),
+            reason=decision.reason_for(tid),
             candidate_ids=cand,
             decision=decision,
         )

@@ -487,8 +487,5 @@ class BatchTracker:
             if decision is not None:
                 j = int(ii[decision.target_index])
                 self._rejected[b, j] = True
-                reason = decision.reason.replace(
-                    f"target {decision.target_index} ", f"target {target_id(j)} ", 1
-                )
-                out.append((b, j, float(t_s), reason))
+                out.append((b, j, float(t_s), decision.reason_for(target_id(j))))
         return tuple(out)
