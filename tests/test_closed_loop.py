@@ -155,6 +155,12 @@ def test_bad_configuration_is_a_config_error() -> None:
         simulate_batch([_walk(1, 5.0)], sim, [])
     with pytest.raises(ConfigError):
         simulate(_walk(1, 5.0), sim, np.random.default_rng(0), engine="nope")
+    rngs = [np.random.default_rng(0)]
+    for bad_e in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ConfigError, match="prediction cache"):
+            BatchTracker(_params(True, n_particles=10), 2, rngs, fix_interval_s=bad_e)
+    with pytest.raises(ConfigError, match="prediction must be"):
+        BatchTracker(_params(True, n_particles=10), 2, rngs, prediction="every")
 
 
 @given(

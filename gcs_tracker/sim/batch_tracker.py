@@ -80,13 +80,6 @@ def target_id(j: int) -> str:
     return f"target{j:03d}"
 
 
-def _check_rngs(rngs: Sequence[np.random.Generator], n_runs: int) -> list[np.random.Generator]:
-    out = list(rngs)
-    if len(out) != n_runs:
-        raise ConfigError(f"need one numpy.random.Generator per run: {len(out)} for {n_runs}")
-    return out
-
-
 def plan_from_summaries(
     means: FloatArray,
     final_lo: FloatArray,
@@ -201,10 +194,11 @@ class BatchTracker:
     ) -> None:
         if prediction not in ("fix", "step"):
             raise ConfigError(f"prediction must be 'fix' or 'step', got {prediction!r}")
-        if not fix_interval_s > 0:
-            raise ConfigError(f"fix_interval_s must be > 0, got {fix_interval_s!r}")
+        hz = params.horizon
+        # stored predictions cover t_pred + [0, H + E]: E = the fix interval, in whole steps
+        self._n_off = prediction_offsets(fix_interval_s, hz.dt_s)  # ConfigError unless E > 0
         self.params = params
-        self._rngs = _check_rngs(rngs, len(rngs))
+        self._rngs = list(rngs)
         n_b = len(self._rngs)
         self._n_b, self._n_t = n_b, n_targets
         self._prediction = prediction
@@ -212,10 +206,7 @@ class BatchTracker:
         self._qp = (
             [QpMpc(self.tables, params) for _ in range(n_b)] if params.mpc_mode == "qp" else None
         )
-        hz = params.horizon
         self._k = hz.n_steps
-        # stored predictions cover t_pred + [0, H + E]: E = the fix interval, in whole steps
-        self._n_off = prediction_offsets(fix_interval_s, hz.dt_s)
         self._est: list[list[TargetEstimate | None]] = [[None] * n_targets for _ in range(n_b)]
         self._new_fix = np.zeros((n_b, n_targets), dtype=np.bool_)
         self._known = np.zeros((n_b, n_targets), dtype=np.bool_)
