@@ -25,7 +25,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(150
 SEED = 0
 DURATION_S = 120.0
 FOV_DEG = 40.0  # narrower than the default 70: the planner climbs, the altitudes say more
-PARTICLES = 50
+PARTICLES = 200  # the configuration's
 
 
 def _offline_metrics() -> dict[str, float]:

@@ -59,7 +59,7 @@ class DemoOptions:
     rogue: bool = False
     source: str = "auto"
     config: Path | None = None
-    particles: int = 50
+    particles: int | None = None  # None: the configuration's (200)
     backend: str = "pymavlink"
 
     def __post_init__(self) -> None:
@@ -268,8 +268,9 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
                        f"--status-log={out / 'status.jsonl'}", "--set=origin.mode=home",
                        f"--set=camera.fov_h_deg={opts.fov_deg}",
                        f"--set=camera.fov_v_deg={opts.fov_deg}",
-                       f"--set=estimator.n_particles={opts.particles}",
                        f"--backend={opts.backend}"]  # fmt: skip
+        if opts.particles is not None:
+            tracker_cmd.append(f"--set=estimator.n_particles={opts.particles}")
         if opts.config is not None:
             tracker_cmd.append(f"--config={opts.config}")
         tracker = procs.start("tracker", tracker_cmd, out)
@@ -342,9 +343,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--particles",
         type=int,
-        default=50,
-        help="particles per target (the tracker's step "
-        "must fit 1 / (10 Hz x speed) on a small machine; the configuration's 200 at speed 1)",
+        default=None,
+        help="particles per target (default: the configuration's; the tracker's step "
+        "must fit in 1 / (10 Hz x speed))",
     )
     return p
 
