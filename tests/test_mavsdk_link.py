@@ -158,3 +158,37 @@ def test_it_implements_the_port() -> None:
     link: VehicleLink = MavsdkLink("udp:127.0.0.1:9")  # mypy checks the structure
     members = [n for n in vars(VehicleLink) if not n.startswith("_")]
     assert members and all(callable(getattr(link, n)) for n in members)
+
+
+async def test_a_bad_position_update_is_counted_and_keeps_the_last_good_one() -> None:
+    from mavsdk.plugins.telemetry import (
+        EulerAngle,
+        Position,
+        PositionNed,
+        PositionVelocityNed,
+        VelocityNed,
+    )
+
+    link = MavsdkLink("udp:127.0.0.1:9")  # never connected: updates fed as MAVSDK yields them
+
+    def updates(*items: Any) -> Any:
+        async def gen() -> AsyncIterator[Any]:
+            for item in items:
+                yield item
+
+        return gen
+
+    pv = PositionVelocityNed(PositionNed(1.0, 2.0, -5.0), VelocityNed(0.0, 0.0, 0.0))
+    await link._consume(updates(EulerAngle(0.0, 0.0, 0.0, 1_000_000)), link._on_attitude)
+    await link._consume(updates(pv), link._on_position_velocity)
+    await link._consume(updates(Position(47.0, 8.0, 505.0, 5.0)), link._on_position)
+    bad = [Position(95.0, 8.0, 505.0, 5.0), Position(47.0, 181.0, 505.0, 5.0)]
+    bad.append(Position(47.0, 8.0, 505.0, math.inf))
+    await link._consume(updates(*bad), link._on_position)
+    assert link.counters().bad_packets == 3
+    await link._consume(updates(EulerAngle(5.7, 0.0, 0.0, 2_000_000)), link._on_attitude)
+    snap = link.latest_telemetry()
+    assert snap is not None and snap.t_s == pytest.approx(2.0)  # later updates still publish
+    assert (snap.lat_deg, snap.lon_deg, snap.alt_m) == (47.0, 8.0, 5.0)
+    assert snap.roll_rad == pytest.approx(math.radians(5.7))
+    await link.close()

@@ -360,7 +360,15 @@ class MavsdkLink:
         self._publish()
 
     def _on_position(self, p: Any) -> None:
-        self._gpos = (float(p.latitude_deg), float(p.longitude_deg), float(p.relative_altitude_m))
+        lat, lon = float(p.latitude_deg), float(p.longitude_deg)
+        rel = float(p.relative_altitude_m)
+        # checked before it is kept (NaN: unknown, as VehicleTelemetry allows): a stored
+        # bad position would make every later snapshot fail
+        ok_lat = math.isnan(lat) or -90.0 <= lat <= 90.0
+        ok_lon = math.isnan(lon) or -180.0 <= lon <= 180.0
+        if not (ok_lat and ok_lon and not math.isinf(rel)):
+            raise InputError(f"position out of range: lat {lat}, lon {lon}, relative alt {rel}")
+        self._gpos = (lat, lon, rel)
         self._publish()
 
     def _on_home(self, h: Any) -> None:
