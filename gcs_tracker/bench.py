@@ -209,7 +209,17 @@ def run_benchmarks(quick: bool = False) -> dict[str, float | int | str]:
 
 
 def main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="gcs-tracker bench", description=__doc__.split("\n")[0])
+    if argv[:1] == ["--service"]:
+        # the live service's benchmark (real broker + UDP); imported lazily: asyncio, MQTT
+        from gcs_tracker.service import latency_bench
+
+        return latency_bench.main(argv[1:])
+    parser = argparse.ArgumentParser(
+        prog="gcs-tracker bench",
+        description=__doc__.split("\n")[0],
+        epilog="gcs-tracker bench --service [--targets 5 50 ...]: fix-to-setpoint latency and "
+        "setpoint jitter through a real Mosquitto and UDP to sim-vehicle.",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--quick", action="store_true", help="few repeats (smoke test)")
     args = parser.parse_args(argv)

@@ -287,7 +287,9 @@ def _format(r: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="latency_bench", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="gcs-tracker bench --service", description=__doc__.split("\n")[0]
+    )
     p.add_argument("--targets", type=int, nargs="+", default=[5, 50])
     p.add_argument("--duration", type=float, default=20.0, help="seconds of fixes per run")
     p.add_argument("--rate", type=float, default=50.0, help="setpoint rate, Hz")
