@@ -29,12 +29,13 @@ import contextlib
 import math
 import time
 from collections.abc import AsyncIterator, Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Self
 
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
 from gcs_tracker.errors import ConfigError, InputError, LinkError
+from gcs_tracker.service.link_signal import ChangeSignal
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
@@ -119,7 +120,7 @@ class FakeLink:
         self._n = LinkCounters()
         self._connected = self._closed = False
         self._snapshot: VehicleTelemetry | None = None
-        self._tick = asyncio.Event()
+        self._changes = ChangeSignal(lambda: self._closed)  # notified after every step
         self._stepper: asyncio.Task[None] | None = None
 
     # ------------------------------------------------------------------ the port
@@ -152,7 +153,7 @@ class FakeLink:
             self._stepper.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._stepper
-        self._wake()
+        self._changes.notify()
 
     def latest_telemetry(self) -> VehicleTelemetry | None:
         return self._snapshot
@@ -173,8 +174,8 @@ class FakeLink:
         """Each new snapshot. With ``speed=None`` it only waits for the test's ``step``
         calls (it never steps the vehicle itself, so it cannot run ahead). Ends on close."""
         while not self._closed:
-            snap, tick = self._snapshot, self._tick
-            await tick.wait()
+            snap = self._snapshot
+            await self._changes.changed()
             if self._closed:
                 return
             if self._snapshot is not None and self._snapshot is not snap:
@@ -255,7 +256,7 @@ class FakeLink:
             self._advance(self.params.dt_s)
         self._snapshot = self._make_snapshot()
         self._count(telemetry_updates=1)
-        self._wake()
+        self._changes.notify()
 
     # ------------------------------------------------------------------ the vehicle
 
@@ -350,14 +351,9 @@ class FakeLink:
                 while not pred():
                     if self._closed:
                         raise LinkError(f"{what}: the link was closed")
-                    tick = self._tick
-                    await tick.wait()
+                    await self._changes.changed()
         except TimeoutError as exc:
             raise LinkError(f"{what}: not done in {timeout_s} s") from exc
-
-    def _wake(self) -> None:
-        tick, self._tick = self._tick, asyncio.Event()
-        tick.set()
 
     def _require_connected(self, what: str) -> None:
         if self._closed:
@@ -376,4 +372,4 @@ class FakeLink:
         raise LinkError(f"{step}: refused, {reason}")
 
     def _count(self, **increments: int) -> None:
-        self._n = replace(self._n, **{k: getattr(self._n, k) + v for k, v in increments.items()})
+        self._n = self._n.plus(**increments)

@@ -31,14 +31,15 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import AsyncIterator, Callable
-from dataclasses import dataclass, replace
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, Literal, Self
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
+from gcs_tracker.service.link_signal import ChangeSignal, deadline_after, time_left
 from gcs_tracker.service.mavlink_messages import (
     ATTITUDE_TYPE_MASK,
     COMMAND_NAMES,
@@ -135,7 +136,7 @@ class MavlinkLink:
         self._n = LinkCounters()
         self._state = VehicleState()  # telemetry assembled from the messages
         self._decoder = DatagramDecoder(self._mav)
-        self._tick = asyncio.Event()  # swapped after every datagram
+        self._changes = ChangeSignal(lambda: self._closed)  # notified after every datagram
         self._pending: dict[int, asyncio.Future[Any]] = {}
         self._command_lock = asyncio.Lock()
         self._setpoint: tuple[float, float, float] | None = None
@@ -178,7 +179,7 @@ class MavlinkLink:
                 raise LinkError(f"connect: cannot open UDP socket for {a}: {exc}") from exc
             self._transport = transport
             self._tasks.append(asyncio.create_task(self._heartbeat_loop(), name="mav-heartbeat"))
-        await self._wait_until(
+        await self._changes.wait_until(
             lambda: self._state.target is not None,
             timeout_s,
             lambda: f"connect: no HEARTBEAT from an autopilot at {self.address} in {timeout_s} s",
@@ -212,7 +213,7 @@ class MavlinkLink:
                 fut.set_exception(LinkError("the link was closed"))
         if self._transport is not None:
             self._transport.close()
-        self._wake()
+        self._changes.notify()
 
     # ------------------------------------------------------------------ telemetry
 
@@ -221,7 +222,7 @@ class MavlinkLink:
 
     async def next_telemetry(self, timeout_s: float = TELEMETRY_TIMEOUT_S) -> VehicleTelemetry:
         seq = self._state.seq
-        await self._wait_until(
+        await self._changes.wait_until(
             lambda: self._state.seq != seq,
             timeout_s,
             lambda: f"telemetry: nothing new from {self.address} in {timeout_s} s",
@@ -250,11 +251,11 @@ class MavlinkLink:
     # ------------------------------------------------------------------ commands
 
     async def arm(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        deadline = self._deadline(timeout_s)
+        deadline = deadline_after(timeout_s)
         await self._command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), deadline, "arm")
-        await self._wait_until(
+        await self._changes.wait_until(
             lambda: self._state.armed,
-            self._left(deadline),
+            time_left(deadline),
             lambda: "arm: accepted but HEARTBEAT not armed",
         )
 
@@ -266,7 +267,7 @@ class MavlinkLink:
         """
         if not (math.isfinite(alt_m) and alt_m > 0.0):
             raise InputError(f"takeoff altitude must be finite and > 0 m, got {alt_m!r}")
-        deadline = self._deadline(timeout_s)
+        deadline = deadline_after(timeout_s)
         home_amsl_m = self._state.home_amsl_m
         if home_amsl_m is None:
             raise LinkError("takeoff: no HOME_POSITION or GLOBAL_POSITION_INT yet (home altitude)")
@@ -283,9 +284,9 @@ class MavlinkLink:
             snap = self._state.snapshot
             return snap is not None and snap.height_m >= alt_m - tol_m
 
-        await self._wait_until(
+        await self._changes.wait_until(
             reached,
-            self._left(deadline),
+            time_left(deadline),
             lambda: (
                 f"takeoff: {alt_m:.1f} m not reached in {timeout_s} s "
                 f"(height {self._height_text()})"
@@ -305,7 +306,7 @@ class MavlinkLink:
         so the stream cannot pause mid-switch; the ``setpoint_hold_s`` window for the
         caller's own setpoints starts when this returns.
         """
-        deadline = self._deadline(timeout_s)
+        deadline = deadline_after(timeout_s)
         period = self.config.wall_s(self.config.setpoint_period_s)
         await self.send_attitude(roll_rad, pitch_rad, thrust01)  # validates, starts the stream
 
@@ -317,7 +318,7 @@ class MavlinkLink:
         refresher = asyncio.create_task(refresh(), name="mav-prestream")
         try:
             await asyncio.sleep(self.config.wall_s(self.config.prestream_s))
-            await self.set_mode_attitude_control(self._left(deadline))
+            await self.set_mode_attitude_control(time_left(deadline))
         finally:
             refresher.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -327,14 +328,14 @@ class MavlinkLink:
     async def set_mode_attitude_control(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         if not self._streaming:
             raise LinkError("OFFBOARD: no setpoint stream (send_attitude first)")
-        await self._set_mode(MODE_OFFBOARD, self._deadline(timeout_s))
+        await self._set_mode(MODE_OFFBOARD, deadline_after(timeout_s))
 
     async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        await self._set_mode(MODE_HOLD, self._deadline(timeout_s))
+        await self._set_mode(MODE_HOLD, deadline_after(timeout_s))
         self._stop_stream()
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        deadline = self._deadline(timeout_s)
+        deadline = deadline_after(timeout_s)
         nan = math.nan
         result = await self._command(
             mavlink2.MAV_CMD_NAV_LAND,
@@ -345,9 +346,9 @@ class MavlinkLink:
         )
         if result == mavlink2.MAV_RESULT_UNSUPPORTED:  # no NAV_LAND: switch to AUTO.LAND
             await self._set_mode(MODE_LAND, deadline)
-        await self._wait_until(
+        await self._changes.wait_until(
             lambda: self._state.mode == MODE_LAND,
-            self._left(deadline),
+            time_left(deadline),
             lambda: f"land: accepted but HEARTBEAT shows {self._state.mode}",
         )
         self._stop_stream()
@@ -448,9 +449,9 @@ class MavlinkLink:
             deadline,
             f"switch to {name}",
         )
-        await self._wait_until(
+        await self._changes.wait_until(
             lambda: self._state.mode == name,
-            self._left(deadline),
+            time_left(deadline),
             lambda: f"switch to {name}: accepted but HEARTBEAT shows {self._state.mode}",
         )
 
@@ -478,7 +479,7 @@ class MavlinkLink:
             self._pending[command] = fut
             try:
                 while True:
-                    left = self._left(deadline)
+                    left = time_left(deadline)
                     if left <= 0.0:
                         self._count(commands_failed=1)
                         state = "IN_PROGRESS" if in_progress else f"no COMMAND_ACK ({attempt} sent)"
@@ -515,36 +516,12 @@ class MavlinkLink:
 
     # ------------------------------------------------------------------ internals: waiting
 
-    def _deadline(self, timeout_s: float) -> float:
-        return time.monotonic() + timeout_s
-
-    def _left(self, deadline: float) -> float:
-        return deadline - time.monotonic()
-
-    def _wake(self) -> None:
-        tick, self._tick = self._tick, asyncio.Event()
-        tick.set()
-
-    async def _wait_until(
-        self, pred: Callable[[], bool], timeout_s: float, what: Callable[[], str]
-    ) -> None:
-        deadline = self._deadline(timeout_s)
-        while not pred():
-            if self._closed:
-                raise LinkError(f"{what()}: the link was closed")
-            left = self._left(deadline)
-            if left <= 0.0:
-                raise LinkError(what())
-            tick = self._tick
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(tick.wait(), None if math.isinf(left) else left)
-
     def _height_text(self) -> str:
         snap = self._state.snapshot
         return "unknown" if snap is None else f"{snap.height_m:.1f} m"
 
     def _count(self, **increments: int) -> None:
-        self._n = replace(self._n, **{k: getattr(self._n, k) + v for k, v in increments.items()})
+        self._n = self._n.plus(**increments)
 
     # ------------------------------------------------------------------ internals: receiving
 
@@ -573,7 +550,7 @@ class MavlinkLink:
             telemetry_updates=self._state.seq - seq,
             heartbeats_received=self._state.heartbeats - beats,
         )
-        self._wake()
+        self._changes.notify()
 
     def _bad(self, reason: str) -> None:
         self._count(bad_packets=1)

@@ -28,7 +28,7 @@ import logging
 import math
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from types import TracebackType
 from typing import Any, Self, TypeVar
 
@@ -39,6 +39,7 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import ConfigError, InputError, LinkError
+from gcs_tracker.service.link_signal import ChangeSignal, deadline_after, time_left
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
@@ -116,7 +117,7 @@ class MavsdkLink:
         self._battery_frac = math.nan
         self._snapshot: VehicleTelemetry | None = None
         self._seq = 0
-        self._tick = asyncio.Event()
+        self._changes = ChangeSignal(lambda: self._closed)  # notified after every update
         self._streaming = False
         self._in_flight: set[asyncio.Future[Any]] = set()
 
@@ -183,7 +184,7 @@ class MavsdkLink:
                 await task
         if self._mavsdk is not None:
             self._mavsdk.destroy()
-        self._wake()
+        self._changes.notify()
 
     # ------------------------------------------------------------------ telemetry
 
@@ -192,7 +193,7 @@ class MavsdkLink:
 
     async def next_telemetry(self, timeout_s: float = TELEMETRY_TIMEOUT_S) -> VehicleTelemetry:
         seq = self._seq
-        await self._wait_until(
+        await self._changes.wait_until(
             lambda: self._seq != seq, timeout_s, lambda: "telemetry: nothing new"
         )
         assert self._snapshot is not None
@@ -213,25 +214,27 @@ class MavsdkLink:
     # ------------------------------------------------------------------ commands
 
     async def arm(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        deadline = time.monotonic() + timeout_s
+        deadline = deadline_after(timeout_s)
         await self._call("arm", self._plugin(self._action).arm, timeout_s)
-        await self._wait_until(lambda: self._armed, _left(deadline), lambda: "arm: not armed")
+        await self._changes.wait_until(
+            lambda: self._armed, time_left(deadline), lambda: "arm: not armed"
+        )
 
     async def takeoff(self, alt_m: float, timeout_s: float = TAKEOFF_TIMEOUT_S) -> None:
         if not (math.isfinite(alt_m) and alt_m > 0.0):
             raise InputError(f"takeoff altitude must be finite and > 0 m, got {alt_m!r}")
-        deadline = time.monotonic() + timeout_s
+        deadline = deadline_after(timeout_s)
         action = self._plugin(self._action)
         await self._call(
             "takeoff altitude (MIS_TAKEOFF_ALT)",
             lambda: action.set_takeoff_altitude(float(alt_m)),
             timeout_s,
         )
-        await self._call(f"takeoff to {alt_m:.1f} m", action.takeoff, _left(deadline))
+        await self._call(f"takeoff to {alt_m:.1f} m", action.takeoff, time_left(deadline))
         tol_m = max(self.config.takeoff_tolerance_m, self.config.takeoff_tolerance_frac * alt_m)
-        await self._wait_until(
+        await self._changes.wait_until(
             lambda: self._snapshot is not None and self._snapshot.height_m >= alt_m - tol_m,
-            _left(deadline),
+            time_left(deadline),
             lambda: f"takeoff: {alt_m:.1f} m not reached in {timeout_s} s",
         )
 
@@ -242,15 +245,15 @@ class MavsdkLink:
         thrust01: float = 0.5,
         timeout_s: float = COMMAND_TIMEOUT_S,
     ) -> None:
-        deadline = time.monotonic() + timeout_s
+        deadline = deadline_after(timeout_s)
         await self.send_attitude(roll_rad, pitch_rad, thrust01)
         await asyncio.sleep(self.config.prestream_s / self.config.speed)  # PX4 wants a stream
-        await self.set_mode_attitude_control(_left(deadline))
+        await self.set_mode_attitude_control(time_left(deadline))
 
     async def set_mode_attitude_control(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         if not self._streaming:
             raise LinkError("OFFBOARD: no setpoint stream (send_attitude first)")
-        deadline = time.monotonic() + timeout_s
+        deadline = deadline_after(timeout_s)
         await self._call("switch to OFFBOARD", self._plugin(self._offboard).start, timeout_s)
         await self._wait_mode(MODE_OFFBOARD, deadline)
 
@@ -271,7 +274,7 @@ class MavsdkLink:
         self._count(setpoints_sent=1)
 
     async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        deadline = time.monotonic() + timeout_s
+        deadline = deadline_after(timeout_s)
         if self._streaming and self._mode == MODE_OFFBOARD:
             await self._call("stop OFFBOARD (hold)", self._plugin(self._offboard).stop, timeout_s)
         else:
@@ -280,7 +283,7 @@ class MavsdkLink:
         await self._wait_mode(MODE_HOLD, deadline)
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        deadline = time.monotonic() + timeout_s
+        deadline = deadline_after(timeout_s)
         await self._call("land", self._plugin(self._action).land, timeout_s)
         await self._wait_mode(MODE_LAND, deadline)
 
@@ -309,25 +312,11 @@ class MavsdkLink:
             raise LinkError(f"{what}: refused, {exc}") from exc
 
     async def _wait_mode(self, mode: str, deadline: float) -> None:
-        await self._wait_until(
+        await self._changes.wait_until(
             lambda: self._mode == mode,
-            _left(deadline),
+            time_left(deadline),
             lambda: f"switch to {mode}: accepted but the vehicle reports {self._mode}",
         )
-
-    async def _wait_until(
-        self, pred: Callable[[], bool], timeout_s: float, what: Callable[[], str]
-    ) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not pred():
-            if self._closed:
-                raise LinkError(f"{what()}: the link was closed")
-            left = _left(deadline)
-            if left <= 0.0:
-                raise LinkError(what())
-            tick = self._tick
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(tick.wait(), None if math.isinf(left) else left)
 
     async def _consume(
         self, subscribe: Callable[[], AsyncIterator[Any]], on: Callable[[Any], None]
@@ -339,7 +328,7 @@ class MavsdkLink:
                 except (InputError, ValueError, TypeError, AttributeError) as exc:
                     self._count(bad_packets=1)
                     log.debug("MAVSDK update skipped: %s", exc)
-                self._wake()
+                self._changes.notify()
         except MavsdkError as exc:  # a subscription died: say so, the others go on
             log.error("MAVSDK subscription %s ended: %s", getattr(subscribe, "__name__", "?"), exc)
 
@@ -409,13 +398,5 @@ class MavsdkLink:
         self._seq += 1
         self._count(telemetry_updates=1)
 
-    def _wake(self) -> None:
-        tick, self._tick = self._tick, asyncio.Event()
-        tick.set()
-
     def _count(self, **increments: int) -> None:
-        self._n = replace(self._n, **{k: getattr(self._n, k) + v for k, v in increments.items()})
-
-
-def _left(deadline: float) -> float:
-    return deadline - time.monotonic()
+        self._n = self._n.plus(**increments)

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import AsyncIterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from types import TracebackType
 from typing import Literal, Protocol, Self
 
@@ -150,6 +150,10 @@ class LinkCounters:
     setpoints_rejected: int = 0
     heartbeats_sent: int = 0
     socket_errors: int = 0
+
+    def plus(self, **increments: int) -> LinkCounters:
+        """These counters with ``increments`` added (``plus(bad_packets=1)``)."""
+        return replace(self, **{k: getattr(self, k) + n for k, n in increments.items()})
 
 
 @dataclass(frozen=True)
