@@ -47,6 +47,8 @@ from gcs_tracker.service.ports import (
     TELEMETRY_TIMEOUT_S,
     LinkCounters,
     VehicleTelemetry,
+    check_attitude_setpoint,
+    check_takeoff_altitude,
 )
 
 G_M_S2 = 9.80665
@@ -191,8 +193,7 @@ class FakeLink:
         self.armed = True
 
     async def takeoff(self, alt_m: float, timeout_s: float = TAKEOFF_TIMEOUT_S) -> None:
-        if not (math.isfinite(alt_m) and alt_m > 0.0):
-            raise InputError(f"takeoff altitude must be finite and > 0 m, got {alt_m!r}")
+        check_takeoff_altitude(alt_m)
         self._command("takeoff")
         if not self.armed:
             self._refuse("takeoff", "MAV_RESULT_TEMPORARILY_REJECTED (disarmed)")
@@ -222,14 +223,11 @@ class FakeLink:
         self.mode = MODE_OFFBOARD
 
     async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
-        if not all(math.isfinite(v) for v in (roll_rad, pitch_rad, thrust01)) or not (
-            abs(roll_rad) < 0.5 * math.pi and abs(pitch_rad) < 0.5 * math.pi and 0 <= thrust01 <= 1
-        ):
+        try:
+            check_attitude_setpoint(roll_rad, pitch_rad, thrust01)
+        except InputError:
             self._count(setpoints_rejected=1)
-            raise InputError(
-                f"attitude setpoint out of range: roll {roll_rad!r}, pitch {pitch_rad!r}, "
-                f"thrust {thrust01!r}"
-            )
+            raise
         self._require_connected("send_attitude")
         self._cmd, self._cmd_t_s = (roll_rad, pitch_rad, thrust01), self.t_s
         self._setpoints.append((self.t_s, roll_rad, pitch_rad, thrust01))

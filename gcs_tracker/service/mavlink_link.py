@@ -60,6 +60,8 @@ from gcs_tracker.service.ports import (
     LinkAddress,
     LinkCounters,
     VehicleTelemetry,
+    check_attitude_setpoint,
+    check_takeoff_altitude,
     parse_link_address,
 )
 
@@ -265,8 +267,7 @@ class MavlinkLink:
         PX4 takes param7 as an AMSL altitude, so the home altitude is needed: from
         HOME_POSITION, else from GLOBAL_POSITION_INT (alt - relative_alt).
         """
-        if not (math.isfinite(alt_m) and alt_m > 0.0):
-            raise InputError(f"takeoff altitude must be finite and > 0 m, got {alt_m!r}")
+        check_takeoff_altitude(alt_m)
         deadline = deadline_after(timeout_s)
         home_amsl_m = self._state.home_amsl_m
         if home_amsl_m is None:
@@ -355,14 +356,11 @@ class MavlinkLink:
 
     async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
         """SET_ATTITUDE_TARGET now, and keep it streaming for ``setpoint_hold_s``."""
-        if not all(math.isfinite(v) for v in (roll_rad, pitch_rad, thrust01)) or not (
-            abs(roll_rad) < 0.5 * math.pi and abs(pitch_rad) < 0.5 * math.pi and 0 <= thrust01 <= 1
-        ):
+        try:
+            check_attitude_setpoint(roll_rad, pitch_rad, thrust01)
+        except InputError:
             self._count(setpoints_rejected=1)
-            raise InputError(
-                f"attitude setpoint out of range: roll {roll_rad!r} rad, pitch {pitch_rad!r} "
-                f"rad (|.| < pi/2), thrust {thrust01!r} (0..1)"
-            )
+            raise
         if self._state.target is None:
             raise LinkError("send_attitude: not connected to an autopilot")
         self._setpoint = (roll_rad, pitch_rad, thrust01)

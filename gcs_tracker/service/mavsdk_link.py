@@ -51,6 +51,8 @@ from gcs_tracker.service.ports import (
     LinkAddress,
     LinkCounters,
     VehicleTelemetry,
+    check_attitude_setpoint,
+    check_takeoff_altitude,
     parse_link_address,
 )
 
@@ -221,8 +223,7 @@ class MavsdkLink:
         )
 
     async def takeoff(self, alt_m: float, timeout_s: float = TAKEOFF_TIMEOUT_S) -> None:
-        if not (math.isfinite(alt_m) and alt_m > 0.0):
-            raise InputError(f"takeoff altitude must be finite and > 0 m, got {alt_m!r}")
+        check_takeoff_altitude(alt_m)
         deadline = deadline_after(timeout_s)
         action = self._plugin(self._action)
         await self._call(
@@ -258,14 +259,11 @@ class MavsdkLink:
         await self._wait_mode(MODE_OFFBOARD, deadline)
 
     async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
-        if not all(math.isfinite(v) for v in (roll_rad, pitch_rad, thrust01)) or not (
-            abs(roll_rad) < 0.5 * math.pi and abs(pitch_rad) < 0.5 * math.pi and 0 <= thrust01 <= 1
-        ):
+        try:
+            check_attitude_setpoint(roll_rad, pitch_rad, thrust01)
+        except InputError:
             self._count(setpoints_rejected=1)
-            raise InputError(
-                f"attitude setpoint out of range: roll {roll_rad!r}, pitch {pitch_rad!r}, "
-                f"thrust {thrust01!r}"
-            )
+            raise
         sp = Attitude(math.degrees(roll_rad), math.degrees(pitch_rad), 0.0, float(thrust01))
         await self._call(
             "send_attitude", lambda: self._plugin(self._offboard).set_attitude(sp), 1.0

@@ -128,6 +128,30 @@ class VehicleTelemetry:
         return self.alt_m if math.isfinite(self.alt_m) else -self.pos_ned_m[2]
 
 
+def check_attitude_setpoint(roll_rad: float, pitch_rad: float, thrust01: float) -> None:
+    """What every adapter's ``send_attitude`` refuses before anything is sent.
+
+    Raises
+    ------
+    InputError
+        Unless all three are finite, ``|roll_rad|, |pitch_rad| < pi/2`` and
+        ``0 <= thrust01 <= 1``.
+    """
+    if not all(math.isfinite(v) for v in (roll_rad, pitch_rad, thrust01)) or not (
+        abs(roll_rad) < 0.5 * math.pi and abs(pitch_rad) < 0.5 * math.pi and 0 <= thrust01 <= 1
+    ):
+        raise InputError(
+            f"attitude setpoint out of range: roll {roll_rad!r} rad, pitch {pitch_rad!r} "
+            f"rad (|.| < pi/2), thrust {thrust01!r} (0..1)"
+        )
+
+
+def check_takeoff_altitude(alt_m: float) -> None:
+    """What every adapter's ``takeoff`` refuses: ``InputError`` unless finite and > 0 m."""
+    if not (math.isfinite(alt_m) and alt_m > 0.0):
+        raise InputError(f"takeoff altitude must be finite and > 0 m, got {alt_m!r}")
+
+
 @dataclass(frozen=True)
 class LinkCounters:
     """What a link has seen and done since it was created (a snapshot).
