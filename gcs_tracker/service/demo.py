@@ -150,6 +150,7 @@ def start_broker(procs: _Procs, out: Path, url: str | None) -> tuple[str, str]:
         conf = out / "mosquitto.conf"
         conf.write_text(
             f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
+            "set_tcp_nodelay true\n"
             "log_dest stderr\nlog_type error\nlog_type warning\n"
         )
         proc = procs.start("broker", [binary, "-c", str(conf)], out)

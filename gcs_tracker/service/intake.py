@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import socket
 import time
 from collections import Counter
 from collections.abc import AsyncIterator, Callable, Mapping
@@ -39,6 +40,14 @@ from gcs_tracker.service.fix_schema import (
 log = logging.getLogger(__name__)
 
 REFUSED_BY_TRACKER = "refused_by_tracker"
+
+# MQTT packets are small and come in bursts (one fix per target per GPS epoch): with
+# Nagle's algorithm on, the second packet of a burst waits for the first one's delayed
+# ACK (~40 ms on Linux). Every client of ours turns it off; brokers should too
+# (mosquitto: ``set_tcp_nodelay true``).
+TCP_NODELAY_OPTIONS: tuple[tuple[int, int, int], ...] = (
+    (socket.IPPROTO_TCP, socket.TCP_NODELAY, 1),
+)
 
 
 @dataclass(frozen=True)
@@ -143,6 +152,7 @@ class MqttFixSource:
                         password=cfg.password,
                         timeout=cfg.operation_timeout_s,
                         keepalive=cfg.keepalive_s,
+                        socket_options=TCP_NODELAY_OPTIONS,
                     )
                     async with asyncio.timeout(cfg.connect_timeout_s):
                         await stack.enter_async_context(client)

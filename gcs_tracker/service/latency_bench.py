@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
+from gcs_tracker.service.intake import TCP_NODELAY_OPTIONS
 
 HOME = GeoOrigin(47.397742, 8.545594, 488.0)
 
@@ -62,7 +63,7 @@ async def publish_targets(
     heading = rng.uniform(0, 2 * math.pi, n_targets)
     speed = rng.uniform(1.2, 1.8, n_targets)
     with log_path.open("w", encoding="utf-8") as log:
-        async with aiomqtt.Client(host, port) as client:
+        async with aiomqtt.Client(host, port, socket_options=TCP_NODELAY_OPTIONS) as client:
             t_next = math.floor(time.time()) + 1.0
             t_end = t_next + duration_s
             while t_next < t_end:
@@ -105,7 +106,10 @@ def _start_broker(workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
     binary = mosquitto_binary()
     if binary is not None:
         conf = workdir / "mosquitto.conf"
-        conf.write_text(f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n")
+        conf.write_text(
+            f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
+            "set_tcp_nodelay true\n"
+        )
         cmd = [binary, "-c", str(conf)]
     else:
         cmd = [sys.executable, "-m", "gcs_tracker.service.embedded_broker", "--port", str(port)]

@@ -40,6 +40,7 @@ from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
 from gcs_tracker.errors import ConfigError, GcsTrackerError
 from gcs_tracker.service.app import ScaledClock
 from gcs_tracker.service.fix_schema import TargetFix, encode_fix
+from gcs_tracker.service.intake import TCP_NODELAY_OPTIONS
 
 log = logging.getLogger(__name__)
 
@@ -189,7 +190,9 @@ async def replay(
     n_sent = 0
     k_truth = 0
     n_truth = plan.t_truth_s.size
-    async with aiomqtt.Client(host, port, timeout=5.0) as client:
+    async with aiomqtt.Client(
+        host, port, timeout=5.0, socket_options=TCP_NODELAY_OPTIONS
+    ) as client:
         log.info("replaying %d targets of %s from t0=%.3f", len(plan.ids), plan.source, t0_s)
         for k, batch in enumerate(plan_fixes(plan, origin, t0_s)):
             tau = float(plan.t_fix_s[k])
