@@ -15,8 +15,10 @@ x-image: &image
 services:
   mosquitto:
     image: eclipse-mosquitto:2
-    # the image's own configuration: listener on 1883, anonymous clients allowed
-    command: ["mosquitto", "-c", "/mosquitto-no-auth.conf"]
+    # config/mosquitto.conf: listener on 1883, anonymous clients allowed, TCP_NODELAY
+    command: ["mosquitto", "-c", "/mosquitto/config/gcs-tracker.conf"]
+    volumes:
+      - ./config/mosquitto.conf:/mosquitto/config/gcs-tracker.conf:ro
     ports:
       - "1883:1883"
     healthcheck:

@@ -56,7 +56,11 @@ def test_services_and_broker(compose: dict[str, Any]) -> None:
     assert set(services) == SERVICES
     broker = services["mosquitto"]
     assert str(broker["image"]).startswith("eclipse-mosquitto:2")
-    assert _argv(broker) == ["mosquitto", "-c", "/mosquitto-no-auth.conf"]  # anonymous, 1883
+    assert _argv(broker) == ["mosquitto", "-c", "/mosquitto/config/gcs-tracker.conf"]
+    mounted = {str(v).split(":")[1]: str(v).split(":")[0] for v in broker["volumes"]}
+    conf = (ROOT / mounted["/mosquitto/config/gcs-tracker.conf"]).read_text()
+    for line in ("listener 1883", "allow_anonymous true", "set_tcp_nodelay true"):
+        assert line in conf.splitlines()
     assert any("1883" in str(p) for p in broker["ports"])
     for name in ("sim-vehicle", "tracker", "replay"):
         assert services[name]["image"] == "gcs-tracker:latest"
