@@ -9,7 +9,7 @@ import time
 import pytest
 
 from gcs_tracker.errors import LinkError
-from gcs_tracker.service.link_signal import ChangeSignal, deadline_after, time_left
+from gcs_tracker.service.link_signal import ChangeSignal, deadline_after, time_left, until_closed
 from gcs_tracker.service.ports import LinkCounters
 
 
@@ -91,3 +91,26 @@ def test_counters_plus_adds_and_leaves_the_original() -> None:
     assert (c.bad_packets, c.setpoints_sent) == (2, 0)
     with pytest.raises(AttributeError):  # a misspelt counter is a bug, not a count
         c.plus(no_such_counter=1)
+
+
+async def test_until_closed_yields_then_ends_quietly_on_close_but_raises_otherwise() -> None:
+    st = _State()
+    waits: list[float] = []
+
+    async def next_item(timeout_s: float) -> int:
+        waits.append(timeout_s)
+        if st.value == 2:
+            st.closed = True
+            raise LinkError("telemetry: the link was closed")
+        st.value += 1
+        return st.value
+
+    assert [v async for v in until_closed(next_item, lambda: st.closed)] == [1, 2]
+    assert waits == [math.inf] * 3  # no timeout of its own
+
+    async def failing(timeout_s: float) -> int:
+        raise LinkError("telemetry: socket gone")
+
+    with pytest.raises(LinkError, match="socket gone"):
+        async for _ in until_closed(failing, lambda: False):
+            pass

@@ -14,9 +14,12 @@ import asyncio
 import contextlib
 import math
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
+from typing import TypeVar
 
 from gcs_tracker.errors import LinkError
+
+T = TypeVar("T")
 
 
 def deadline_after(timeout_s: float) -> float:
@@ -80,3 +83,20 @@ class ChangeSignal:
             event = self._event
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(event.wait(), None if math.isinf(left) else left)
+
+
+async def until_closed(
+    next_item: Callable[[float], Awaitable[T]], closed: Callable[[], bool]
+) -> AsyncIterator[T]:
+    """``await next_item(math.inf)`` again and again; ends quietly once the link is closed.
+
+    An adapter's ``telemetry()`` iterator: a :class:`LinkError` raised because the link
+    was closed ends the iteration, any other is raised.
+    """
+    while not closed():
+        try:
+            yield await next_item(math.inf)
+        except LinkError:
+            if closed():
+                return
+            raise

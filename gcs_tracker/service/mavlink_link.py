@@ -39,7 +39,12 @@ from typing import Any, Literal, Self
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
-from gcs_tracker.service.link_signal import ChangeSignal, deadline_after, time_left
+from gcs_tracker.service.link_signal import (
+    ChangeSignal,
+    deadline_after,
+    time_left,
+    until_closed,
+)
 from gcs_tracker.service.mavlink_messages import (
     ATTITUDE_TYPE_MASK,
     COMMAND_NAMES,
@@ -232,15 +237,9 @@ class MavlinkLink:
         assert self._state.snapshot is not None  # seq only moves with a snapshot
         return self._state.snapshot
 
-    async def telemetry(self) -> AsyncIterator[VehicleTelemetry]:
+    def telemetry(self) -> AsyncIterator[VehicleTelemetry]:
         """Each new snapshot; a slow consumer skips to the newest. Ends when closed."""
-        while not self._closed:
-            try:
-                yield await self.next_telemetry(math.inf)
-            except LinkError:
-                if self._closed:
-                    return
-                raise
+        return until_closed(self.next_telemetry, lambda: self._closed)
 
     def counters(self) -> LinkCounters:
         return self._n

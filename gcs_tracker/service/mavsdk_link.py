@@ -39,7 +39,12 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import ConfigError, InputError, LinkError
-from gcs_tracker.service.link_signal import ChangeSignal, deadline_after, time_left
+from gcs_tracker.service.link_signal import (
+    ChangeSignal,
+    deadline_after,
+    time_left,
+    until_closed,
+)
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
@@ -201,14 +206,9 @@ class MavsdkLink:
         assert self._snapshot is not None
         return self._snapshot
 
-    async def telemetry(self) -> AsyncIterator[VehicleTelemetry]:
-        while not self._closed:
-            try:
-                yield await self.next_telemetry(math.inf)
-            except LinkError:
-                if self._closed:
-                    return
-                raise
+    def telemetry(self) -> AsyncIterator[VehicleTelemetry]:
+        """Each new snapshot; a slow consumer skips to the newest. Ends when closed."""
+        return until_closed(self.next_telemetry, lambda: self._closed)
 
     def counters(self) -> LinkCounters:
         return self._n
