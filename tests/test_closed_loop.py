@@ -311,3 +311,18 @@ def test_predictions_are_made_at_fixes_and_when_they_run_out() -> None:
     assert bt._t_pred[0].tolist() == [0.0, 1.0]
     bt.step(1.1, pos, vel, zero, zero)  # target 0 has run out (offset 11 > 10)
     assert state() != s2 and bt._t_pred[0].tolist() == [1.1, 1.0]
+
+
+def test_session_starts_hovering_at_the_offset_from_the_targets_centroid() -> None:
+    sc = _walk(4, 5.0)
+    sim = SimConfig(
+        params=_params(True, n_particles=10),
+        duration_s=1.0,
+        start_offset_m=(-60.0, 40.0),
+        start_alt_m=35.0,
+    )
+    rec = simulate(sc, sim, np.random.default_rng(0))
+    east0, north0 = sc.sample(0.0).mean(axis=0)
+    np.testing.assert_allclose(rec.vehicle_pos_m[0], [east0 - 60.0, north0 + 40.0, 35.0])
+    np.testing.assert_allclose(rec.vehicle_vel_m_s[0], 0.0)
+    assert rec.phi_rad[0] == rec.theta_rad[0] == 0.0

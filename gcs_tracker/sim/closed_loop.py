@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -44,7 +44,7 @@ from gcs_tracker.errors import ConfigError, InputError
 from gcs_tracker.sim.metrics import summarize, tilt_rad
 from gcs_tracker.sim.scenarios import Scenario
 from sim_vehicle import dynamics
-from sim_vehicle.dynamics import HexParams, HexState
+from sim_vehicle.dynamics import HexParams
 from sim_vehicle.wind import WindParams, WindState, advance_wind, initial_wind, wind_ned_m_s
 
 FloatArray = npt.NDArray[np.float64]
@@ -349,12 +349,8 @@ def _simulate_batch(
 
     start_xy = truth[:, 0].mean(axis=1) + np.asarray(sim.start_offset_m)
     state = dynamics.hover_state(n_b, sim.start_alt_m, sim.hex)
-    pos_ned = state.pos_ned_m.copy()
-    pos_ned[:, 0] = start_xy[:, 1]
-    pos_ned[:, 1] = start_xy[:, 0]
-    state = HexState(
-        pos_ned, state.vel_ned_m_s, state.roll_rad, state.pitch_rad, state.yaw_rad, state.thrust01
-    )
+    start_enu = np.column_stack([start_xy, np.full(n_b, sim.start_alt_m)])
+    state = replace(state, pos_ned_m=frames.enu_to_ned(start_enu))  # hovering there, level
 
     rec_pos = np.empty((n_b, n, 3))
     rec_vel = np.empty((n_b, n, 3))
