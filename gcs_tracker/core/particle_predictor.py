@@ -179,15 +179,27 @@ def _velocity_into(east: F32, north: F32, work: F32, t: F32, c: _Coefficients) -
     (or the same with the particle and node axes swapped: any broadcasting layout).
     """
     psi, trig, speed = work[0], work[1], work[2]
+    np.multiply(c.k, t, out=psi)  # k t = a_lon t / v0
+    np.multiply(c.a_lon, t, out=speed)
+    np.add(speed, c.v0, out=speed)  # a_lon t + v0
+    _velocity_from_affine(psi, speed, trig, east, north, c)
+
+
+def _velocity_from_affine(
+    psi: F32, speed: F32, trig: F32, east: F32, north: F32, c: _Coefficients
+) -> None:
+    """Eq. 2.1-2.3 from the two affine maps of ``t``, in place (both kernels' common part).
+
+    ``psi`` holds ``k t`` and ``speed`` holds ``a_lon t + v0`` on entry (overwritten by
+    the course and the clamped speed); ``trig`` is scratch of the same shape; the
+    coefficients broadcast against them.
+    """
     # eq. 2.3 (guarded): psi = psi0 + (a_lat / a_lon) log1p(max(a_lon t / v0, lo))
-    np.multiply(c.k, t, out=psi)
     np.maximum(psi, c.lo, out=psi)
     np.log1p(psi, out=psi)
     np.multiply(psi, c.g, out=psi)
     np.add(psi, c.psi0, out=psi)
     # speed a_lon t + v0, clamped at 0: a stopping target stops, it does not reverse
-    np.multiply(c.a_lon, t, out=speed)
-    np.add(speed, c.v0, out=speed)
     np.maximum(speed, np.float32(0.0), out=speed)
     np.sin(psi, out=trig)
     np.multiply(trig, speed, out=east)  # eq. 2.1: xdot = v sin psi
@@ -504,20 +516,9 @@ def _summary_group(
         fb = f[:nb]
         rb = rows.block(sl)
         psi, speed = lin[0, :nb], lin[1, :nb]
-        np.matmul(t_aff[sl], lin_c[0, sl], out=psi)
-        np.matmul(t_aff[sl], lin_c[1, sl], out=speed)
-        # eq. 2.3 (guarded): psi = psi0 + (a_lat / a_lon) log1p(max(a_lon t / v0, lo))
-        np.maximum(psi, rb.lo, out=psi)
-        np.log1p(psi, out=psi)
-        np.multiply(psi, rb.g, out=psi)
-        np.add(psi, rb.psi0, out=psi)
-        # a stopping target stops, it does not reverse
-        np.maximum(speed, np.float32(0.0), out=speed)
-        tb = trig[:nb]
-        np.sin(psi, out=tb)
-        np.multiply(tb, speed, out=fb[:, 0])  # eq. 2.1: xdot = v sin psi
-        np.cos(psi, out=tb)
-        np.multiply(tb, speed, out=fb[:, 1])  # eq. 2.2: ydot = v cos psi
+        np.matmul(t_aff[sl], lin_c[0, sl], out=psi)  # k t
+        np.matmul(t_aff[sl], lin_c[1, sl], out=speed)  # a_lon t + v0
+        _velocity_from_affine(psi, speed, trig[:nb], fb[:, 0], fb[:, 1], rb)
         # mean velocity over the particles, per node (one matrix-vector product each)
         mv[sl] = np.matmul(fb.reshape(nb, 2 * n_m, n_p), inv_p).reshape(nb, 2, n_m)
         # each particle's positions at t_now + H + m dt: one weighted sum per offset
