@@ -135,8 +135,6 @@ class _Prediction:
 
     t_s: float
     mean_m: FloatArray  # (K + n_offsets, 2) particle means from t_s on
-    lo_m: FloatArray  # (n_offsets, 2) per-axis particle minimum at t_s + H + m dt
-    hi_m: FloatArray  # (n_offsets, 2) maximum
     ends_m: npt.NDArray[np.float32]  # (n_offsets, P, 2) the particles at t_s + H + m dt
 
 
@@ -440,29 +438,23 @@ class Tracker:
                 n_offsets=n_off,
             )
             ends = summary.endpoints_m  # (N, P, n_off, 2)
-            lo = ends.min(axis=1).astype(np.float64)
-            hi = ends.max(axis=1).astype(np.float64)
             for n, i in enumerate(need):
                 self._predictions[i] = _Prediction(
-                    t_s,
-                    summary.mean_m[n],
-                    lo[n],
-                    hi[n],
-                    np.ascontiguousarray(ends[n].swapaxes(0, 1)),
+                    t_s, summary.mean_m[n], np.ascontiguousarray(ends[n].swapaxes(0, 1))
                 )
                 offs[i] = 0
         preds = [self._predictions[i] for i in ids]
         means = np.stack(
             [q.mean_m[offs[i] : offs[i] + k + 1] for i, q in zip(ids, preds, strict=True)]
         )
-        f_lo = np.stack([q.lo_m[offs[i]] for i, q in zip(ids, preds, strict=True)])
-        f_hi = np.stack([q.hi_m[offs[i]] for i, q in zip(ids, preds, strict=True)])
+        ends_now = np.stack([q.ends_m[offs[i]] for i, q in zip(ids, preds, strict=True)])
+        f_lo = ends_now.min(axis=1).astype(np.float64)  # (T, 2) per-axis extremes at t + H
+        f_hi = ends_now.max(axis=1).astype(np.float64)
         batch = plan_from_summaries(
             means[None], f_lo[None], f_hi[None], np.ones((1, len(ids)), dtype=np.bool_), self.params
         )
         z_need = np.asarray(batch.z_unclamped_m)[0]
         plan = Plan(xy_m=batch.xy_m[0], z_m=np.asarray(batch.z_m)[0], z_unclamped_m=z_need)
-        ends_now = np.stack([q.ends_m[offs[i]] for i, q in zip(ids, preds, strict=True)])
         return plan, ends_now
 
     def _predicted_share(self, ends: npt.NDArray[np.float32], plan: Plan) -> float:
