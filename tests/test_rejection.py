@@ -13,6 +13,7 @@ from hypothesis.extra.numpy import arrays
 from gcs_tracker.core.params import RejectionParams
 from gcs_tracker.core.rejection import (
     RejectionState,
+    ceiling_dwell_s,
     score_targets,
     target_metrics,
     update_rejection,
@@ -206,3 +207,19 @@ def test_bad_shapes_are_refused() -> None:
         update_rejection(
             RejectionState.initial(3), 0, 0.1, 0, 0, 200, np.zeros(2, bool), pos, cog, PARAMS
         )
+
+
+alt = st.floats(0.0, 300.0)
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.0, 10.0), alt, alt), min_size=1, max_size=12))
+def test_ceiling_dwell_grows_only_while_vehicle_and_plan_are_near_the_ceiling(
+    rows: list[tuple[float, float, float]],
+) -> None:
+    z_max_m, dt_s = 200.0, 0.1  # within 10 %: at or above 180 m
+    dwell0, z_veh, z_plan = (np.array(c) for c in zip(*rows, strict=True))
+    got = ceiling_dwell_s(dwell0, z_veh, z_plan, z_max_m, dt_s, PARAMS)
+    for i, (d, zv, zp) in enumerate(rows):
+        assert got[i] == (d + dt_s if zv >= 180.0 and zp >= 180.0 else 0.0)
+    assert float(ceiling_dwell_s(1.0, 190.0, math.nan, z_max_m, dt_s, PARAMS)) == 0.0

@@ -163,6 +163,37 @@ def score_targets(
     return np.where(act, scores, -np.inf)
 
 
+def ceiling_dwell_s(
+    near_ceiling_s: npt.ArrayLike,
+    z_vehicle_m: npt.ArrayLike,
+    z_planned_m: npt.ArrayLike,
+    z_max_m: float,
+    dt_s: float,
+    params: RejectionParams,
+) -> FloatArray:
+    """The time spent near the ceiling after one more step (section 2.5). (batch)
+
+    It grows by ``dt_s`` while the vehicle *and* the altitude planned for the active
+    targets are within ``ceiling_fraction`` of ``z_max_m``, and restarts from 0
+    otherwise (PAPER-NOTES "Target rejection": the plan condition keeps a second
+    rejection from firing while the vehicle still descends after the first).
+
+    Parameters
+    ----------
+    near_ceiling_s, z_vehicle_m, z_planned_m : array_like, shape (...)
+    z_max_m, dt_s : float
+    params : RejectionParams
+
+    Returns
+    -------
+    ndarray, shape (...)
+    """
+    threshold_m = (1.0 - params.ceiling_fraction) * z_max_m
+    near = (np.asarray(z_vehicle_m) >= threshold_m) & (np.asarray(z_planned_m) >= threshold_m)
+    out: FloatArray = np.where(near, np.asarray(near_ceiling_s, dtype=np.float64) + dt_s, 0.0)
+    return out
+
+
 def update_rejection(
     state: RejectionState,
     t_s: float,
@@ -209,9 +240,9 @@ def update_rejection(
         raise ValueError(f"update_rejection: expected {n_t} targets in at_edge/active")
     act = act & ~state.rejected
     edge_counts = state.edge_counts + (edge_flags & act).astype(np.int64)
-    threshold_m = (1.0 - params.ceiling_fraction) * z_max_m
-    near = z_vehicle_m >= threshold_m and z_planned_m >= threshold_m
-    dwell = state.near_ceiling_s + dt_s if near else 0.0
+    dwell = float(
+        ceiling_dwell_s(state.near_ceiling_s, z_vehicle_m, z_planned_m, z_max_m, dt_s, params)
+    )
     new_state = replace(state, near_ceiling_s=dwell, edge_counts=edge_counts)
     n_active = int(act.sum())
     if not params.enabled or dwell < params.dwell_s - 1e-9 or n_active <= params.min_active:

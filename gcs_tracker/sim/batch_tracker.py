@@ -52,7 +52,7 @@ from gcs_tracker.core.mpc import (
 )
 from gcs_tracker.core.params import TrackerParams
 from gcs_tracker.core.particle_predictor import predict_particles, predict_summary, standard_draws
-from gcs_tracker.core.rejection import RejectionState, update_rejection
+from gcs_tracker.core.rejection import RejectionState, ceiling_dwell_s, update_rejection
 from gcs_tracker.core.target_estimator import (
     TargetEstimate,
     new_estimate,
@@ -444,9 +444,7 @@ class BatchTracker:
         planned = np.zeros(self._n_b, dtype=np.bool_)
         planned[runs] = True
         cand = self._known & ~self._rejected & planned[:, None]
-        threshold_m = (1.0 - rp.ceiling_fraction) * p.altitude.z_max_m
-        near = (x[:, 5] >= threshold_m) & (z_plan >= threshold_m)
-        dwell = np.where(near, self._near_ceiling_s + dt, 0.0)
+        dwell = ceiling_dwell_s(self._near_ceiling_s, x[:, 5], z_plan, p.altitude.z_max_m, dt, rp)
         # conservative: the core function decides wherever a decision is at all possible
         may_fire = planned & (dwell >= rp.dwell_s - 0.5 * dt) & (cand.sum(axis=1) >= rp.min_active)
         quiet = planned & ~may_fire
