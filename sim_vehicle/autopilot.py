@@ -190,7 +190,8 @@ class Autopilot:
         self._armed = False
         self._mode = mode
         self._hold_ned_m = (0.0, 0.0, 0.0)
-        self._takeoff_alt_m = params.takeoff_alt_m
+        self._mis_takeoff_alt_m = params.takeoff_alt_m  # parameter MIS_TAKEOFF_ALT
+        self._takeoff_alt_m = params.takeoff_alt_m  # target of the current take-off
         self._sp_cmd: AttitudeThrust | None = None
         self._sp_rates: tuple[float, float, float] | None = None
         self._last_sp_t_s = -math.inf
@@ -337,14 +338,18 @@ class Autopilot:
         return Outcome(CommandResult.ACCEPTED)
 
     def command_takeoff(self, alt_rel_m: float | None = None) -> Outcome:
-        """MAV_CMD_NAV_TAKEOFF; ``alt_rel_m`` above home, None for ``takeoff_alt_m``."""
+        """MAV_CMD_NAV_TAKEOFF; ``alt_rel_m`` above home, None (NaN param7) for MIS_TAKEOFF_ALT.
+
+        As PX4: the parameter's current value (as PARAM_SET left it, else the boot value
+        ``params.takeoff_alt_m``); an explicit altitude does not change the parameter.
+        """
         if alt_rel_m is not None and not (math.isfinite(alt_rel_m) and 1.0 <= alt_rel_m <= 1000.0):
             return self._deny(
                 CommandResult.DENIED, f"Takeoff denied: altitude {alt_rel_m!r} m not in [1, 1000]"
             )
         if not self._armed:
             return self._deny(CommandResult.TEMPORARILY_REJECTED, "Takeoff denied: arm first")
-        self._takeoff_alt_m = self.params.takeoff_alt_m if alt_rel_m is None else alt_rel_m
+        self._takeoff_alt_m = self._mis_takeoff_alt_m if alt_rel_m is None else alt_rel_m
         self._mode = FlightMode.AUTO_LOITER  # so that _enter announces the switch
         self._enter(FlightMode.AUTO_TAKEOFF)
         return Outcome(CommandResult.ACCEPTED)
@@ -357,14 +362,24 @@ class Autopilot:
         return Outcome(CommandResult.ACCEPTED)
 
     def set_takeoff_altitude(self, alt_rel_m: float) -> bool:
-        """Parameter MIS_TAKEOFF_ALT; False (unchanged) if outside [1, 1000] m."""
+        """Parameter MIS_TAKEOFF_ALT; False (unchanged) if outside [1, 1000] m.
+
+        Used by the next NAV_TAKEOFF without an altitude; a take-off under way keeps its
+        target (PX4 reads the parameter when the take-off starts).
+        """
         if not (math.isfinite(alt_rel_m) and 1.0 <= alt_rel_m <= 1000.0):
             return False
-        self._takeoff_alt_m = alt_rel_m
+        self._mis_takeoff_alt_m = alt_rel_m
         return True
 
     @property
     def takeoff_alt_m(self) -> float:
+        """Parameter MIS_TAKEOFF_ALT, m above home."""
+        return self._mis_takeoff_alt_m
+
+    @property
+    def takeoff_target_alt_m(self) -> float:
+        """Altitude of the current (or last) take-off, m above home."""
         return self._takeoff_alt_m
 
     def attitude_target(self, sp: AttitudeSetpoint) -> SetpointOutcome:

@@ -99,3 +99,30 @@ async def fly_handshake_east_north(link: VehicleLink, speed: float = SPEED) -> N
     async with asyncio.timeout(60.0 / speed + 5.0):
         while (s := await link.next_telemetry(5.0)).armed or s.height_m > 0.3:
             pass
+
+
+VEHICLE_TAKEOFF_ALT_M = 12.0  # sim-vehicle's --takeoff-alt: its MIS_TAKEOFF_ALT at boot
+LINK_TAKEOFF_ALT_M = 20.0  # what the link is asked for: neither the boot value nor 10 m
+
+
+async def take_off_above_the_vehicle_default(link: VehicleLink, speed: float = SPEED) -> None:
+    """The link climbs to LINK_TAKEOFF_ALT_M on a vehicle booted with VEHICLE_TAKEOFF_ALT_M.
+
+    Use with ``sim_vehicle(speed, "--takeoff-alt", str(VEHICLE_TAKEOFF_ALT_M))``. After the
+    take-off the vehicle must report AUTO.LOITER (its take-off finished) and hold the link's
+    altitude, not the boot value, for 3 s of vehicle time.
+    """
+    await link.connect(timeout_s=10.0)
+    await link.next_telemetry(5.0)
+    await link.arm(timeout_s=5.0)
+    await link.takeoff(LINK_TAKEOFF_ALT_M, timeout_s=60.0 / speed + 5.0)
+    async with asyncio.timeout(10.0 / speed + 5.0):
+        while (snap := await link.next_telemetry(5.0)).mode != "AUTO.LOITER":
+            pass
+    t0_s, heights_m = snap.t_s, []
+    while snap.t_s - t0_s < 3.0:
+        snap = await link.next_telemetry(5.0)
+        heights_m.append(snap.height_m)
+    # the take-off ends 0.3 m short, overshoots < 0.4 m, settles within 0.14 m in 3 s
+    assert all(abs(h - LINK_TAKEOFF_ALT_M) < 0.5 for h in heights_m), heights_m
+    assert abs(heights_m[-1] - LINK_TAKEOFF_ALT_M) < 0.3, heights_m[-1]

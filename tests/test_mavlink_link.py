@@ -19,7 +19,13 @@ os.environ.setdefault("MAVLINK20", "1")  # before mavutil's first import picks i
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.quaternion import QuaternionBase
-from sim_vehicle_process import SPEED, fly_handshake_east_north, sim_vehicle
+from sim_vehicle_process import (
+    SPEED,
+    VEHICLE_TAKEOFF_ALT_M,
+    fly_handshake_east_north,
+    sim_vehicle,
+    take_off_above_the_vehicle_default,
+)
 from tiny_autopilot import AUTOPILOT, TinyAutopilot, beat, start_pilot
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
@@ -540,3 +546,13 @@ async def test_a_silent_caller_lets_the_autopilot_failsafe_engage() -> None:
             # hold 0.5 s + loss timeout 1 s of vehicle time, give or take the stream rates
             assert 1.2 <= snap.t_s - t_stop <= 2.2, snap.t_s - t_stop
             assert link.counters().setpoints_stale == 1
+
+
+@pytest.mark.integration
+async def test_takeoff_reaches_the_links_altitude_not_the_vehicles_boot_value() -> None:
+    """NAV_TAKEOFF with the AMSL altitude in param7: the vehicle's MIS_TAKEOFF_ALT is moot."""
+    async with sim_vehicle(SPEED, "--takeoff-alt", str(VEHICLE_TAKEOFF_ALT_M)) as port:
+        cfg = MavlinkLinkConfig(speed=SPEED)
+        async with MavlinkLink(f"udp:127.0.0.1:{port}", cfg) as link:
+            await take_off_above_the_vehicle_default(link)
+            assert link.counters().commands_failed == 0

@@ -10,7 +10,13 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.quaternion import QuaternionBase
-from sim_vehicle_process import SPEED, fly_handshake_east_north, sim_vehicle
+from sim_vehicle_process import (
+    SPEED,
+    VEHICLE_TAKEOFF_ALT_M,
+    fly_handshake_east_north,
+    sim_vehicle,
+    take_off_above_the_vehicle_default,
+)
 from tiny_autopilot import TinyAutopilot, beat, start_pilot
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
@@ -139,6 +145,18 @@ async def test_handshake_and_frames_against_sim_vehicle() -> None:
         link = MavsdkLink(f"udp:127.0.0.1:{port}", MavsdkLinkConfig(speed=SPEED))
         async with link:
             await fly_handshake_east_north(link)
+            assert link.counters().commands_failed == 0
+
+
+@pytest.mark.integration
+async def test_takeoff_reaches_the_links_altitude_not_the_vehicles_boot_value() -> None:
+    """MAVSDK's PX4 take-off is PARAM_SET MIS_TAKEOFF_ALT then NAV_TAKEOFF with NaN
+    altitude: the vehicle must climb to the parameter just set, not its --takeoff-alt."""
+    boot_alt = str(VEHICLE_TAKEOFF_ALT_M)
+    async with sim_vehicle(SPEED, "--takeoff-alt", boot_alt) as port:
+        cfg = MavsdkLinkConfig(speed=SPEED)
+        async with MavsdkLink(f"udp:127.0.0.1:{port}", cfg) as link:
+            await take_off_above_the_vehicle_default(link)
             assert link.counters().commands_failed == 0
 
 

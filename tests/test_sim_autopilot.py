@@ -158,6 +158,40 @@ def test_takeoff_climbs_to_the_requested_altitude_then_holds() -> None:
     assert ap.landed_state is LandedState.IN_AIR
 
 
+def test_takeoff_without_altitude_climbs_to_mis_takeoff_alt_as_set_not_the_boot_value() -> None:
+    # PX4: NAV_TAKEOFF with NaN altitude flies to MIS_TAKEOFF_ALT's current value.
+    ap = _ap(takeoff_alt_m=12.0)
+    assert ap.takeoff_alt_m == 12.0
+    assert ap.set_takeoff_altitude(20.0)
+    ap.command_arm(True)
+    assert ap.command_takeoff(None).result is CommandResult.ACCEPTED
+    assert ap.hold_target_ned_m[2] == -20.0
+    _run(ap, 20.0)  # 20 m at <= 3 m/s of climb
+    assert ap.mode is FlightMode.AUTO_LOITER
+    assert ap.alt_m == pytest.approx(20.0, abs=0.1)
+    assert ap.takeoff_alt_m == 20.0
+
+
+@given(
+    boot_m=st.floats(1.0, 1000.0),
+    param_m=st.floats(1.0, 1000.0),
+    explicit_m=st.floats(1.0, 1000.0),
+    bad_m=st.sampled_from([0.0, 0.99, 1000.5, -5.0, math.nan, math.inf, -math.inf]),
+)
+def test_mis_takeoff_alt_is_what_a_nan_takeoff_uses_and_explicit_ones_leave_it(
+    boot_m: float, param_m: float, explicit_m: float, bad_m: float
+) -> None:
+    ap = _ap(takeoff_alt_m=boot_m)
+    ap.command_arm(True)
+    assert ap.set_takeoff_altitude(param_m)
+    assert not ap.set_takeoff_altitude(bad_m)  # refused: unchanged
+    assert ap.command_takeoff(explicit_m).result is CommandResult.ACCEPTED
+    assert ap.takeoff_target_alt_m == explicit_m and ap.hold_target_ned_m[2] == -explicit_m
+    assert ap.takeoff_alt_m == param_m  # an explicit altitude does not touch the parameter
+    assert ap.command_takeoff(None).result is CommandResult.ACCEPTED
+    assert ap.takeoff_target_alt_m == param_m and ap.hold_target_ned_m[2] == -param_m
+
+
 def test_hold_in_steady_wind_has_the_p_controller_offset() -> None:
     wind_e = 5.0
     ap = _airborne(wind=WindParams(mean_ned_m_s=(0.0, wind_e, 0.0)))

@@ -364,6 +364,44 @@ def test_offboard_positive_roll_moves_east_positive_pitch_south(tolerant_gcs_and
     assert gcs.mode() == (OFFBOARD, True)
 
 
+def test_nan_takeoff_flies_to_mis_takeoff_alt_as_set_over_the_wire() -> None:
+    """What MAVSDK does for PX4: PARAM_SET MIS_TAKEOFF_ALT (REAL32), then NAV_TAKEOFF with
+    param7 NaN. The vehicle booted with 12 m must climb to the 20 m just set; a later
+    explicit altitude flies there and leaves the parameter at 20 m."""
+    with running_vehicle(takeoff_alt_m=12.0) as ep:
+        assert ep.local_address is not None
+        gcs = Gcs(ep.local_address[1])
+        try:
+
+            def read_param() -> Any:
+                gcs.conn.mav.param_request_read_send(1, 1, b"MIS_TAKEOFF_ALT", -1)
+                return gcs.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "MIS_TAKEOFF_ALT")
+
+            boot = read_param()
+            assert boot.param_value == 12.0 and boot.param_type == mav2.MAV_PARAM_TYPE_REAL32
+            gcs.conn.mav.param_set_send(1, 1, b"MIS_TAKEOFF_ALT", 20.0, mav2.MAV_PARAM_TYPE_REAL32)
+            echo = gcs.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "MIS_TAKEOFF_ALT")
+            assert echo.param_value == 20.0
+            assert gcs.command(400, 1.0).result == ACCEPTED
+            nan = math.nan
+            assert gcs.command(22, nan, nan, nan, nan, nan, nan, nan).result == ACCEPTED
+            gcs.wait("GLOBAL_POSITION_INT", 20.0, lambda m: m.relative_alt > 19_000)
+            gcs.wait("HEARTBEAT", 3.0, lambda m: m.custom_mode == LOITER)  # take-off done
+            t_done_ms = gcs.last_ms  # then 4 s of vehicle time holding (settles in ~3 s)
+            pos = gcs.wait("GLOBAL_POSITION_INT", 5.0, lambda m: m.time_boot_ms > t_done_ms + 4000)
+            assert pos.relative_alt == pytest.approx(20_000, abs=150), pos
+            assert any("Takeoff complete at 20" in t for t in gcs.texts), gcs.texts
+            assert read_param().param_value == 20.0
+
+            amsl_25 = Home().alt_amsl_m + 25.0
+            assert gcs.command(22, nan, nan, nan, nan, nan, nan, amsl_25).result == ACCEPTED
+            gcs.wait("GLOBAL_POSITION_INT", 20.0, lambda m: m.relative_alt > 24_600)
+            assert read_param().param_value == 20.0  # explicit altitude: parameter unchanged
+            assert ep.counters["param_set"] == 1
+        finally:
+            gcs.close()
+
+
 @pytest.fixture
 def tolerant_gcs_and_vehicle() -> Iterator[tuple[Gcs, SimVehicleEndpoint]]:
     """As gcs_and_vehicle, with a 3 s setpoint-loss timeout (0.3 s of wall time at 10x), so

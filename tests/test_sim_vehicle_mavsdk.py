@@ -83,6 +83,9 @@ def test_mavsdk_telemetry_arm_takeoff_offboard_attitude_land(mavsdk_system) -> N
     _until(lambda: telemetry.position().relative_altitude_m > 7.6, 10.0, "takeoff altitude")
     _until(lambda: telemetry.flight_mode() == FlightMode.HOLD, 3.0, "Hold after takeoff")
     assert telemetry.in_air()
+    time.sleep(4.0 / SPEED)  # the climb overshoots a little; Hold settles on 8 m
+    # MIS_TAKEOFF_ALT as set (8 m), not the vehicle's boot value (10 m)
+    assert telemetry.position().relative_altitude_m == pytest.approx(8.0, abs=0.2)
 
     roll_deg = 10.0
     thrust = 0.5 / math.cos(math.radians(roll_deg))
