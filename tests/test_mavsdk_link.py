@@ -120,6 +120,8 @@ async def test_arm_offboard_hold_land(pair: tuple[TinyAutopilot, Any]) -> None:
     await link.land(timeout_s=3.0)
     assert pilot.of_type("COMMAND_LONG")[-1].command == mavlink2.MAV_CMD_NAV_LAND
     assert link.latest_telemetry().mode == "AUTO.LAND"
+    n = link.counters()  # arm, OFFBOARD start, OFFBOARD stop (hold), land; one setpoint
+    assert (n.commands_sent, n.setpoints_sent, n.commands_failed) == (4, 1, 0)
     with pytest.raises(InputError):
         await link.send_attitude(0.0, math.nan, 0.5)
     assert link.counters().setpoints_rejected == 1

@@ -8,8 +8,11 @@ home, armed, flight mode, battery), ``ActionAsync`` (arm, takeoff, hold, land) a
 
 Differences from the pymavlink link, by MAVSDK's design:
 
-* ``takeoff`` sets the PX4 parameter MIS_TAKEOFF_ALT (``set_takeoff_altitude``), then
-  sends MAV_CMD_NAV_TAKEOFF; so the vehicle must implement the parameter protocol.
+* ``takeoff`` sets the PX4 parameter MIS_TAKEOFF_ALT (``set_takeoff_altitude``: PARAM_SET
+  as REAL32, confirmed by the PARAM_VALUE echo), then sends MAV_CMD_NAV_TAKEOFF with a NaN
+  altitude; so the vehicle must implement the parameter protocol and, as PX4 does, climb
+  to the parameter's current value (sim-vehicle does; its ``--takeoff-alt`` is only the
+  value at boot).
 * MAVSDK keeps streaming the last setpoint until offboard is stopped: the setpoint-age
   guard of the pymavlink link does not exist here (the service's own setpoint task and
   PX4's failsafe remain).
@@ -266,7 +269,10 @@ class MavsdkLink:
             raise
         sp = Attitude(math.degrees(roll_rad), math.degrees(pitch_rad), 0.0, float(thrust01))
         await self._call(
-            "send_attitude", lambda: self._plugin(self._offboard).set_attitude(sp), 1.0
+            "send_attitude",
+            lambda: self._plugin(self._offboard).set_attitude(sp),
+            1.0,
+            command=False,
         )
         self._streaming = True
         self._count(setpoints_sent=1)
@@ -292,11 +298,20 @@ class MavsdkLink:
             raise LinkError("not connected to an autopilot" if not self._closed else "link closed")
         return plugin
 
-    async def _call(self, what: str, fn: Callable[[], Awaitable[T]], timeout_s: float) -> T:
+    async def _call(
+        self,
+        what: str,
+        fn: Callable[[], Awaitable[T]],
+        timeout_s: float,
+        *,
+        command: bool = True,
+    ) -> T:
         """Run one MAVSDK request with a timeout. The request itself runs on in a worker
         thread after a timeout (it cannot be interrupted), so it is kept in ``_in_flight``
-        for ``close`` to wait for before MAVSDK is destroyed under it."""
-        self._count(commands_sent=int(what != "send_attitude"))
+        for ``close`` to wait for before MAVSDK is destroyed under it. ``command=False``
+        (a setpoint) is not counted in ``commands_sent``."""
+        if command:
+            self._count(commands_sent=1)
         task: asyncio.Future[T] = asyncio.ensure_future(fn())
         self._in_flight.add(task)
         task.add_done_callback(self._in_flight.discard)
