@@ -55,6 +55,8 @@ from gcs_tracker.service.ports import (
     MODE_LAND,
     MODE_OFFBOARD,
     TAKEOFF_TIMEOUT_S,
+    TAKEOFF_TOLERANCE_FRAC,
+    TAKEOFF_TOLERANCE_M,
     TELEMETRY_TIMEOUT_S,
     LinkAddress,
     LinkCounters,
@@ -62,6 +64,7 @@ from gcs_tracker.service.ports import (
     check_attitude_setpoint,
     check_takeoff_altitude,
     parse_link_address,
+    takeoff_tolerance_m,
 )
 
 log = logging.getLogger(__name__)
@@ -95,8 +98,8 @@ class MavsdkLinkConfig:
 
     speed: float = 1.0
     prestream_s: float = 1.0
-    takeoff_tolerance_m: float = 0.5
-    takeoff_tolerance_frac: float = 0.05
+    takeoff_tolerance_m: float = TAKEOFF_TOLERANCE_M
+    takeoff_tolerance_frac: float = TAKEOFF_TOLERANCE_FRAC
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed) and self.speed > 0.0):
@@ -235,7 +238,8 @@ class MavsdkLink:
             timeout_s,
         )
         await self._call(f"takeoff to {alt_m:.1f} m", action.takeoff, time_left(deadline))
-        tol_m = max(self.config.takeoff_tolerance_m, self.config.takeoff_tolerance_frac * alt_m)
+        cfg = self.config
+        tol_m = takeoff_tolerance_m(alt_m, cfg.takeoff_tolerance_m, cfg.takeoff_tolerance_frac)
         await self._changes.wait_until(
             lambda: self._snapshot is not None and self._snapshot.height_m >= alt_m - tol_m,
             time_left(deadline),
