@@ -10,7 +10,11 @@ from hypothesis import strategies as st
 
 from gcs_tracker.errors import InputError
 from gcs_tracker.service.fake_link import FakeLink
-from gcs_tracker.service.ports import check_attitude_setpoint, check_takeoff_altitude
+from gcs_tracker.service.ports import (
+    check_attitude_setpoint,
+    check_takeoff_altitude,
+    takeoff_tolerance_m,
+)
 
 HALF_PI = 0.5 * math.pi
 angle_in = st.floats(-HALF_PI, HALF_PI, exclude_min=True, exclude_max=True)
@@ -45,6 +49,13 @@ def test_one_value_out_of_the_box_is_refused(
         vals[which] = 1.0 + 1e-9 + excess if upper else -1e-9 - excess
     with pytest.raises(InputError, match="attitude setpoint out of range"):
         check_attitude_setpoint(*vals)
+
+
+def test_takeoff_tolerance_is_half_a_metre_or_five_percent() -> None:
+    assert takeoff_tolerance_m(5.0) == 0.5  # 5 % of 5 m is 0.25 m
+    assert takeoff_tolerance_m(10.0) == 0.5
+    assert takeoff_tolerance_m(30.0) == pytest.approx(1.5)
+    assert takeoff_tolerance_m(30.0, 2.0, 0.01) == 2.0
 
 
 def test_takeoff_altitude() -> None:

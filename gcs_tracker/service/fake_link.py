@@ -49,6 +49,7 @@ from gcs_tracker.service.ports import (
     VehicleTelemetry,
     check_attitude_setpoint,
     check_takeoff_altitude,
+    takeoff_tolerance_m,
 )
 
 G_M_S2 = 9.80665
@@ -199,7 +200,7 @@ class FakeLink:
             self._refuse("takeoff", "MAV_RESULT_TEMPORARILY_REJECTED (disarmed)")
         self._takeoff_alt_m = alt_m
         self.mode = MODE_TAKEOFF
-        tol_m = max(0.5, 0.05 * alt_m)
+        tol_m = takeoff_tolerance_m(alt_m)
         await self._wait(
             lambda: -self.pos_ned_m[2] >= alt_m - tol_m and self.mode != MODE_TAKEOFF,
             timeout_s,

@@ -61,6 +61,8 @@ from gcs_tracker.service.ports import (
     MODE_LAND,
     MODE_OFFBOARD,
     TAKEOFF_TIMEOUT_S,
+    TAKEOFF_TOLERANCE_FRAC,
+    TAKEOFF_TOLERANCE_M,
     TELEMETRY_TIMEOUT_S,
     LinkAddress,
     LinkCounters,
@@ -68,6 +70,7 @@ from gcs_tracker.service.ports import (
     check_attitude_setpoint,
     check_takeoff_altitude,
     parse_link_address,
+    takeoff_tolerance_m,
 )
 
 log = logging.getLogger(__name__)
@@ -86,8 +89,8 @@ class MavlinkLinkConfig:
     setpoint_hold_s: float = 0.5
     prestream_s: float = 1.0
     command_attempt_s: float = 1.0
-    takeoff_tolerance_m: float = 0.5
-    takeoff_tolerance_frac: float = 0.05
+    takeoff_tolerance_m: float = TAKEOFF_TOLERANCE_M
+    takeoff_tolerance_frac: float = TAKEOFF_TOLERANCE_FRAC
 
     def __post_init__(self) -> None:
         if not (1 <= self.source_system <= 255 and 0 <= self.source_component <= 255):
@@ -278,7 +281,8 @@ class MavlinkLink:
             deadline,
             f"takeoff to {alt_m:.1f} m",
         )
-        tol_m = max(self.config.takeoff_tolerance_m, self.config.takeoff_tolerance_frac * alt_m)
+        cfg = self.config
+        tol_m = takeoff_tolerance_m(alt_m, cfg.takeoff_tolerance_m, cfg.takeoff_tolerance_frac)
 
         def reached() -> bool:
             snap = self._state.snapshot

@@ -47,6 +47,10 @@ COMMAND_TIMEOUT_S = 5.0
 TAKEOFF_TIMEOUT_S = 60.0
 TELEMETRY_TIMEOUT_S = 2.0
 
+# takeoff() returns once the height is within max(0.5 m, 5 % of the target) of it
+TAKEOFF_TOLERANCE_M = 0.5
+TAKEOFF_TOLERANCE_FRAC = 0.05
+
 
 def _finite(name: str, value: float) -> None:
     if not math.isfinite(value):
@@ -144,6 +148,15 @@ def check_attitude_setpoint(roll_rad: float, pitch_rad: float, thrust01: float) 
             f"attitude setpoint out of range: roll {roll_rad!r} rad, pitch {pitch_rad!r} "
             f"rad (|.| < pi/2), thrust {thrust01!r} (0..1)"
         )
+
+
+def takeoff_tolerance_m(
+    alt_m: float,
+    tolerance_m: float = TAKEOFF_TOLERANCE_M,
+    tolerance_frac: float = TAKEOFF_TOLERANCE_FRAC,
+) -> float:
+    """How far below ``alt_m`` a take-off counts as done: ``max(tolerance_m, frac * alt_m)``."""
+    return max(tolerance_m, tolerance_frac * alt_m)
 
 
 def check_takeoff_altitude(alt_m: float) -> None:
