@@ -173,6 +173,7 @@ def test_any_valid_sequence_gives_sane_state(
         est = update_estimate(est, t, (e, n), v, c, PARAMS)
     assert 0.0 <= est.cog_rad < 2 * math.pi
     assert 0.0 <= est.course_acc.mean < 2 * math.pi
+    assert est.course_known or est.cog_rad == 0.0  # finite, 0 rad while unknown
     inp = stack_estimates([est])
     assert np.all(np.isfinite(inp.mean)) and np.all(inp.std >= 0.0)
     assert est.n_fixes == len(steps) + 1

@@ -71,7 +71,8 @@ class TargetEstimate:
     pos_m : ndarray, shape (2,)
         Latest position (east, north) in the local plane; read-only.
     speed_m_s, cog_rad : float
-        Latest ground speed and course over ground (clockwise from north, [0, 2 pi)).
+        Latest ground speed and course over ground (clockwise from north, [0, 2 pi));
+        always finite: 0.0 while unknown (see ``speed_known``, ``course_known``).
     speed_acc, course_acc, a_lon_acc, a_lat_acc
         Accumulators (eq. 2.4-2.6) of speed, course, longitudinal and lateral
         acceleration.

@@ -474,8 +474,7 @@ class Tracker:
             return ()
         ests = [self._estimates[i] for i in cand]
         pos = np.array([e.pos_m for e in ests], dtype=np.float64).reshape(len(cand), 2)
-        cog = np.array([e.cog_rad for e in ests], dtype=np.float64)
-        cog = np.where(np.isfinite(cog), cog, 0.0)  # an unknown course scores as 0 rad
+        cog = np.array([e.cog_rad for e in ests], dtype=np.float64)  # 0 rad while unknown
         active = np.array([i not in self._stale for i in cand], dtype=bool)
         coords = image_coords(
             pos, np.asarray(obs.pos_m, dtype=np.float64), obs.phi_rad, obs.theta_rad, p.camera

@@ -35,7 +35,6 @@ zero-padded so that the Tracker's sorted order is the index order.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -253,7 +252,7 @@ class BatchTracker:
         self._est[run][target] = new
         self._known[run, target] = True
         self._est_pos[run, target] = new.pos_m
-        self._est_cog[run, target] = new.cog_rad if math.isfinite(new.cog_rad) else 0.0
+        self._est_cog[run, target] = new.cog_rad  # 0 rad while unknown (as Tracker)
         self._new_fix[run, target] = True
 
     def _active(self) -> BoolArray:
