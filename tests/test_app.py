@@ -327,6 +327,47 @@ async def test_request_stop_like_sigterm_holds() -> None:
     assert veh.events[-1] == ("mode", MODE_HOLD)
 
 
+@dataclass
+class StallingTracker(RecordingTracker):
+    """Steps normally ``good_steps`` times, then hangs (``hang``) or fails every step."""
+
+    good_steps: int = 5
+    hang: bool = True
+
+    def step(self, obs: Any) -> Out:
+        if len(self.obs) >= self.good_steps:
+            if self.hang:
+                time.sleep(1.5)  # a hung worker (wall seconds, longer than the age limit)
+            raise InputError("the tracker is broken")
+        return super().step(obs)
+
+
+@pytest.mark.parametrize("hang", [True, False])
+async def test_a_stalled_tracker_stops_the_stream_and_holds(hang: bool) -> None:
+    clock = ScaledClock(speed=5.0)
+    veh = ScriptedVehicle(clock)
+    tracker = StallingTracker(hang=hang)
+    config = ServiceConfig(max_duration_s=30.0, max_command_age_s=0.5)
+    link: Any = veh
+    svc = TrackerService(
+        tracker, link, MemoryFixSource(), FixGate(GateConfig()), Sink(), config, clock
+    )
+    reason = await asyncio.wait_for(svc.run(), timeout=10)
+    assert reason is ExitReason.TRACKER_STALLED
+    assert int(reason) == 7
+    assert veh.events[-1] == ("mode", MODE_HOLD)
+    assert svc.counters.stale_commands >= 1
+    # the stale command was re-sent for at most max_command_age (+ one setpoint period)
+    # after the last fresh one, then never again
+    last_good_t = tracker.step_times[-1]
+    sends = [t for t, *_ in veh.setpoints]
+    age_limit_wall = clock.wall_s(0.5) + clock.wall_s(1 / config.setpoint_rate_hz)
+    loop_minus_perf = asyncio.get_running_loop().time() - time.perf_counter()
+    assert max(sends) - (last_good_t + loop_minus_perf) <= age_limit_wall + 0.05
+    kinds = [e[0] for e in veh.events]
+    assert "setpoint" not in kinds[kinds.index("mode", 5) :]  # none after the hold
+
+
 async def test_bad_fixes_are_counted_and_change_nothing() -> None:
     clock = ScaledClock(speed=5.0, anchor_s=time.time())
     veh = ScriptedVehicle(clock)

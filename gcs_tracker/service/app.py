@@ -80,6 +80,7 @@ class ExitReason(enum.IntEnum):
     TELEMETRY_LOST = 4  # no telemetry for telemetry_timeout_s
     LINK_FAILED = 5  # the vehicle link raised while flying
     INTAKE_FAILED = 6  # the fix source ended or failed
+    TRACKER_STALLED = 7  # no fresh command for max_command_age_s: setpoints stopped, held
 
 
 @dataclass(frozen=True)
@@ -126,11 +127,14 @@ class ServiceConfig:
     origin_mode: str = "home"  # "home" (the vehicle's), "first_fix" or "fixed" (origin)
     origin: GeoOrigin | None = None  # the fixed origin (origin_mode "fixed")
     max_duration_s: float | None = None  # stop (cleanly) after this long tracking
+    # A command older than this is never re-sent: the stream stops and the vehicle is held
+    # (a hung or failing tracker must not leave the vehicle flying its last attitude).
+    max_command_age_s: float = 0.5
 
     def __post_init__(self) -> None:
         if not 20.0 <= self.setpoint_rate_hz <= 50.0:
             raise ValueError(f"setpoint_rate_hz must be in [20, 50], got {self.setpoint_rate_hz}")
-        for name in ("control_rate_hz", "status_rate_hz", "start_alt_m"):
+        for name in ("control_rate_hz", "status_rate_hz", "start_alt_m", "max_command_age_s"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if self.on_exit not in ("hold", "land"):
@@ -163,6 +167,7 @@ class ServiceCounters:
     step_errors: int = 0
     setpoints_sent: int = 0
     setpoint_errors: int = 0
+    stale_commands: int = 0  # setpoint slots skipped because the command was too old
     fresh_setpoints: int = 0
     telemetry_msgs: int = 0
     tracker_refusals: int = 0
@@ -256,6 +261,7 @@ class TrackerService:
         self._new_fix = asyncio.Event()
         self._new_command = asyncio.Event()
         self._command: tuple[float, float, float] = frames.paper_to_mavlink_attitude(0.0, 0.0, 0.0)
+        self._command_t = -math.inf  # loop time the command was made (or tracking began)
         self._pending: list[tuple[str, str, tuple[Any, ...]]] = []  # tracker ops, in order
         self.setpoint_lateness_s: deque[float] = deque(maxlen=100_000)  # grid sends (jitter)
         self.fix_to_setpoint_s: deque[float] = deque(maxlen=100_000)  # latency, wall seconds
@@ -404,6 +410,8 @@ class TrackerService:
             log.error("vehicle handshake failed: %s", exc or type(exc).__name__)
             self.request_stop(ExitReason.HANDSHAKE_FAILED)
             return
+        if self.origin is not None:  # steps can start now: the level hover command ages
+            self._command_t = asyncio.get_running_loop().time()
         self.tracking = True
         log.info("tracking: attitude control (%s) engaged", MODE_OFFBOARD)
         if c.max_duration_s is not None:
@@ -527,6 +535,7 @@ class TrackerService:
         self._command = frames.paper_to_mavlink_attitude(
             float(cmd.phi_rad), float(cmd.theta_rad), float(cmd.thrust)
         )
+        self._command_t = asyncio.get_running_loop().time()
         for decision in getattr(out, "rejections", ()) or ():
             self._note_rejection(decision)
         self._new_command.set()
@@ -544,6 +553,7 @@ class TrackerService:
         """SET_ATTITUDE_TARGET on a deadline grid t0 + k * period (no drift); fresh at once."""
         loop = asyncio.get_running_loop()
         period = self.clock.wall_s(1.0 / self.config.setpoint_rate_hz)
+        max_age = self.clock.wall_s(self.config.max_command_age_s)
         deadline = loop.time()
         while True:
             fresh = False
@@ -561,6 +571,20 @@ class TrackerService:
                 if now > deadline:  # fell behind: skip the missed slots, never burst
                     deadline += period * math.ceil((now - deadline) / period)
             if not self.tracking:
+                continue
+            # (until the first step can run -- origin "first_fix" before any fix -- the
+            # level hover command of the handshake is streamed, as the stream began)
+            if self._command_t > -math.inf and now - self._command_t > max_age:
+                # the tracker produced nothing fresh (hung worker, every step failing):
+                # never keep flying a stale attitude; stop the stream and hold
+                self.counters.stale_commands += 1
+                if self.exit_reason is None:
+                    log.error(
+                        "no fresh command for %.2f s (limit %.2f s): setpoints stopped, holding",
+                        self.clock.speed * (now - self._command_t),
+                        self.config.max_command_age_s,
+                    )
+                self.request_stop(ExitReason.TRACKER_STALLED)
                 continue
             try:
                 await self.link.send_attitude(*self._command)
@@ -625,6 +649,7 @@ class TrackerService:
                 "step_ms_p50": _percentile_ms(c.step_wall_s, 50),
                 "step_ms_max": _percentile_ms(c.step_wall_s, 100),
                 "setpoints_sent": c.setpoints_sent,
+                "stale_commands": c.stale_commands,
                 "telemetry_msgs": c.telemetry_msgs,
             },
         }
