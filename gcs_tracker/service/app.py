@@ -129,7 +129,9 @@ class ServiceConfig:
     max_duration_s: float | None = None  # stop (cleanly) after this long tracking
     # A command older than this is never re-sent: the stream stops and the vehicle is held
     # (a hung or failing tracker must not leave the vehicle flying its last attitude).
-    max_command_age_s: float = 0.5
+    max_command_age_s: float = (
+        1.0  # as the autopilot's own offboard-loss timeout (PX4 COM_OF_LOSS_T)
+    )
 
     def __post_init__(self) -> None:
         if not 20.0 <= self.setpoint_rate_hz <= 50.0:
