@@ -26,7 +26,11 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 def _usage() -> str:
     lines = ["usage: gcs-tracker [SUBCOMMAND] [options]", "", "subcommands:"]
     lines += [f"  {name:<13} {text}" for name, (_, text) in SUBCOMMANDS.items()]
-    lines += ["", "Without a subcommand, runs the service: gcs-tracker --link udp:HOST:PORT ..."]
+    lines += [
+        "",
+        "Without a subcommand, runs the service: gcs-tracker --link udp:HOST:PORT ...",
+        "(its options: gcs-tracker run --help; any subcommand: gcs-tracker SUBCOMMAND --help)",
+    ]
     return "\n".join(lines)
 
 
