@@ -64,6 +64,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--gust-sigma", type=float, default=0.0, help="gust standard deviation, m/s per axis"
     )
     ap.add_argument("--takeoff-alt", type=float, default=10.0, help="MIS_TAKEOFF_ALT, m above home")
+    ap.add_argument(
+        "--hover-thrust",
+        type=float,
+        default=0.5,
+        help="thrust01 that hovers (thrust-to-weight 1 / H; a real MPC_THR_HOVER is 0.3-0.6)",
+    )
     ap.add_argument("--offboard-timeout", type=float, default=1.0, help="COM_OF_LOSS_T, s")
     ap.add_argument(
         "--failsafe-land-after", type=float, default=10.0, help="hold this long, then land, s"
@@ -86,8 +92,12 @@ def _settings(args: argparse.Namespace) -> tuple[LinkSpec, Home, AutopilotParams
         mean_ned_m_s=_triple(args.wind, "--wind"),
         gust_sigma_m_s=(args.gust_sigma,) * 3,
     )
+    if not 0.0 < args.hover_thrust < 1.0:  # also False for NaN
+        raise ParamError(f"--hover-thrust must be in (0, 1), got {args.hover_thrust!r}")
+    base = AutopilotParams()
     params = replace(
-        AutopilotParams(),
+        base,
+        hex=replace(base.hex, thrust_to_weight=1.0 / args.hover_thrust),
         takeoff_alt_m=args.takeoff_alt,
         offboard_loss_timeout_s=args.offboard_timeout,
         failsafe_land_after_s=args.failsafe_land_after,

@@ -173,3 +173,30 @@ def test_thrust_mapping_rejects_bad_hover() -> None:
     for bad in (0.0, 0.95, math.nan):
         with pytest.raises(ValueError, match="hover01"):
             frames.paper_thrust_to_thrust01(0.0, bad)
+
+
+def test_settings_reach_the_service_config() -> None:
+    from gcs_tracker.errors import ConfigError
+    from gcs_tracker.service import run
+    from gcs_tracker.service.settings import DEFAULT_CONFIG, load_settings
+
+    default = run.service_config(load_settings(DEFAULT_CONFIG), None)
+    assert default.hover_thrust01 == 0.5
+    assert default.hover_estimator is not None and default.hover_estimator.initial01 == 0.5
+    assert default.hover_estimator.thrust_rate_per_s == 2.0  # the vehicle's tau_T
+    set_04 = load_settings(DEFAULT_CONFIG, ["vehicle.hover_thrust01=0.4"])
+    cfg = run.service_config(set_04, None)
+    assert cfg.hover_thrust01 == 0.4 and cfg.hover_estimator.initial01 == 0.4
+    off = load_settings(DEFAULT_CONFIG, ["vehicle.estimate_hover_thrust=false"])
+    assert run.service_config(off, None).hover_estimator is None
+    with pytest.raises(ConfigError, match=r"vehicle\.hover_thrust01"):
+        load_settings(DEFAULT_CONFIG, ["vehicle.hover_thrust01=0.95"])
+
+
+def test_service_config_checks_the_hover_thrust() -> None:
+    from gcs_tracker.service.app import ServiceConfig
+
+    with pytest.raises(ValueError, match="hover_thrust01"):
+        ServiceConfig(hover_thrust01=0.05)
+    with pytest.raises(ValueError, match="initial01"):
+        ServiceConfig(hover_thrust01=0.4, hover_estimator=HoverThrustConfig(initial01=0.5))

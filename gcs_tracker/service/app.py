@@ -53,6 +53,7 @@ from gcs_tracker.errors import BrokerError, InputError, LinkError
 from gcs_tracker.service.control_grid import ControlGrid
 from gcs_tracker.service.fix_gate import EventKind, FixGate, TargetEvent
 from gcs_tracker.service.fix_schema import TargetFix
+from gcs_tracker.service.hover_thrust import HoverThrustConfig, HoverThrustEstimator
 from gcs_tracker.service.intake import FixIntake, FixSource, RawMessage
 from gcs_tracker.service.ports import (
     MODE_HOLD,
@@ -132,6 +133,10 @@ class ServiceConfig:
     max_command_age_s: float = (
         1.0  # as the autopilot's own offboard-loss timeout (PX4 COM_OF_LOSS_T)
     )
+    # MAVLink thrust01 that hovers: T -> hover01 * (1 + T) (frames); with an estimator
+    # config it is only the start value of the in-flight estimate (service/hover_thrust.py)
+    hover_thrust01: float = frames.HOVER_THRUST01
+    hover_estimator: HoverThrustConfig | None = None  # None: fly hover_thrust01 as set
 
     def __post_init__(self) -> None:
         if not 20.0 <= self.setpoint_rate_hz <= 50.0:
@@ -145,6 +150,12 @@ class ServiceConfig:
             raise ValueError(f"origin_mode must be home, first_fix or fixed: {self.origin_mode!r}")
         if (self.origin_mode == "fixed") != (self.origin is not None):
             raise ValueError("origin_mode 'fixed' needs an origin, and only it uses one")
+        if not frames.HOVER_THRUST01_MIN <= self.hover_thrust01 <= frames.HOVER_THRUST01_MAX:
+            raise ValueError(f"hover_thrust01 must be in [0.1, 0.9], got {self.hover_thrust01!r}")
+        if self.hover_estimator is not None and (
+            self.hover_estimator.initial01 != self.hover_thrust01
+        ):
+            raise ValueError("hover_estimator.initial01 must be hover_thrust01")
 
 
 # ---------------------------------------------------------------- ports this module uses
@@ -262,7 +273,12 @@ class TrackerService:
         self._telemetry_seen = asyncio.Event()
         self._new_fix = asyncio.Event()
         self._new_command = asyncio.Event()
-        self._command: tuple[float, float, float] = frames.paper_to_mavlink_attitude(0.0, 0.0, 0.0)
+        self.hover: HoverThrustEstimator | None = (
+            None if config.hover_estimator is None else HoverThrustEstimator(config.hover_estimator)
+        )
+        self._command: tuple[float, float, float] = frames.paper_to_mavlink_attitude_hover(
+            0.0, 0.0, 0.0, config.hover_thrust01
+        )
         self._command_t = -math.inf  # loop time the command was made (or tracking began)
         self._pending: list[tuple[str, str, tuple[Any, ...]]] = []  # tracker ops, in order
         self.setpoint_lateness_s: deque[float] = deque(maxlen=100_000)  # grid sends (jitter)
@@ -275,6 +291,11 @@ class TrackerService:
         self._rx_in_command: list[float] = []  # ... stepped, their command not yet sent
 
     # ------------------------------------------------------------------ public API
+
+    @property
+    def hover_thrust01(self) -> float:
+        """The thrust01 the commands map T = 0 to: the estimate, or the configured value."""
+        return self.config.hover_thrust01 if self.hover is None else self.hover.estimate01
 
     def request_stop(self, reason: ExitReason = ExitReason.STOPPED) -> None:
         """Ask the service to stop (signal handlers call this); the first reason wins."""
@@ -332,6 +353,14 @@ class TrackerService:
                 return
             self.telemetry = snap
             self.counters.telemetry_msgs += 1
+            if self.hover is not None:  # only while it flies our commands
+                if self.tracking and snap.mode == MODE_OFFBOARD:
+                    self.hover.update(
+                        snap.t_s, snap.vel_ned_m_s[2], snap.roll_rad, snap.pitch_rad,
+                        self._command[2],
+                    )  # fmt: skip
+                else:
+                    self.hover.restart()
             self._telemetry_seen.set()
 
     async def _intake_task(self) -> None:
@@ -534,8 +563,8 @@ class TrackerService:
         self.counters.steps += 1
         self.last_output = out
         cmd = out.command
-        self._command = frames.paper_to_mavlink_attitude(
-            float(cmd.phi_rad), float(cmd.theta_rad), float(cmd.thrust)
+        self._command = frames.paper_to_mavlink_attitude_hover(
+            float(cmd.phi_rad), float(cmd.theta_rad), float(cmd.thrust), self.hover_thrust01
         )
         self._command_t = asyncio.get_running_loop().time()
         for decision in getattr(out, "rejections", ()) or ():
@@ -641,6 +670,8 @@ class TrackerService:
             "desired_alt_m": _finite_or_none(z_plan),
             "actual_alt_m": None if telem is None else _finite_or_none(telem.height_m),
             "predicted_in_frame_share": _finite_or_none(share),
+            "hover_thrust01": round(self.hover_thrust01, 4),
+            "hover_thrust": None if self.hover is None else dict(self.hover.counters),
             "intake": dict(self.intake.counters),
             "fix_rejections": dict(self.intake.rejections),
             "last_rejection": self.intake.last_rejection,

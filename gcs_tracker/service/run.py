@@ -81,6 +81,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
 def service_config(settings: Any, max_duration_s: float | None) -> Any:
     """ServiceConfig from the settings; ConfigError if the rates disagree with the MPC."""
     from gcs_tracker.service.app import ServiceConfig
+    from gcs_tracker.service.hover_thrust import HoverThrustConfig
 
     dt_s = settings.horizon.dt_s
     if abs(settings.rates.control_hz * dt_s - 1.0) > 1e-6:
@@ -89,6 +90,7 @@ def service_config(settings: Any, max_duration_s: float | None) -> Any:
             f"({1.0 / dt_s:g}): the tracker integrates its commands over dt"
         )
     m = settings.mavlink
+    v = settings.vehicle
     try:
         return ServiceConfig(
             setpoint_rate_hz=settings.rates.setpoint_hz,
@@ -103,6 +105,14 @@ def service_config(settings: Any, max_duration_s: float | None) -> Any:
             origin_mode=settings.origin.mode,
             origin=settings.origin.to_geo_origin(),
             max_duration_s=max_duration_s,
+            hover_thrust01=v.hover_thrust01,
+            hover_estimator=HoverThrustConfig(
+                initial01=v.hover_thrust01,
+                thrust_rate_per_s=v.thrust_rate_per_s,  # the lag the MPC assumes too
+                c_dz_g=v.c_dz_g,
+            )
+            if v.estimate_hover_thrust
+            else None,
         )
     except ValueError as exc:
         raise ConfigError(str(exc)) from None

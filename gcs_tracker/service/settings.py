@@ -67,6 +67,10 @@ class VehicleSection(_Section):
     thrust_max: Annotated[float, Field(gt=0.0, le=2.0)] = 1.0
     tilt_max_deg: Annotated[float, Field(gt=0.0, lt=90.0)] = 45.0
     rate_max_deg_s: Annotated[float, Field(gt=0.0, le=720.0)] = 90.0
+    # MAVLink thrust01 that hovers (PX4 MPC_THR_HOVER): the service's start value for its
+    # estimate (service/hover_thrust.py); not a core parameter (the core's T = 0 hovers)
+    hover_thrust01: Annotated[float, Field(ge=0.1, le=0.9)] = 0.5
+    estimate_hover_thrust: bool = True  # false: fly hover_thrust01 as configured
 
     def to_params(self) -> VehicleParams:
         return VehicleParams(
