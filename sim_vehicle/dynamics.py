@@ -67,7 +67,7 @@ class HexParams:
     thrust_rate_per_s: float = 2.0  # tau_T, a rate (time constant 0.5 s)
     thrust01_min: float = 0.1  # T = -0.8 with thrust01 = (1 + T) / 2 (Table 3.1 footnote)
     thrust01_max: float = 1.0  # T = +1
-    thrust_to_weight: float = 2.0  # full thrust is 2 g, so thrust01 = 0.5 hovers
+    thrust_to_weight: float = 2.0  # full thrust is 2 g, so thrust01 = 0.5 hovers (--hover-thrust)
     v_max_m_s: float = 22.0  # terminal horizontal speed at tilt_max
     c_dz_g: float = 0.06  # the paper's c_dz, per m/s in units of g
     g_m_s2: float = G_M_S2
