@@ -24,6 +24,8 @@ def _fly(
     vel_noise_m_s: float = 0.02,
     telem_hz: float = 20.0,
     tilt_rad: float = 0.0,
+    vel_every: int = 1,
+    gust_m_s2: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Vertical flight (1 kHz Euler) under an altitude-holding thrust; (t, estimate) at telemetry.
 
@@ -35,18 +37,23 @@ def _fly(
     z, v, thrust01 = 0.0, 0.0, est.estimate01
     cmd = est.estimate01
     ts, hs = [], []
+    v_meas = 0.0
+    gust = 0.0
     vertical = math.cos(tilt_rad) * math.cos(0.5 * tilt_rad)
     for k in range(round(duration_s / dt)):
         t = k * dt
-        if k % n_sub == 0:
+        if k % (n_sub * vel_every) == 0:  # velocity may arrive less often than snapshots
             v_meas = v + vel_noise_m_s * rng.standard_normal()
+        if k % 100 == 0:  # a vertical gust acceleration, held 0.1 s
+            gust = gust_m_s2 * rng.standard_normal()
+        if k % n_sub == 0:
             h = est.update(t, -v_meas, tilt_rad, 0.5 * tilt_rad, cmd)
             ts.append(t)
             hs.append(h)
             paper_t = -0.3 * z - 0.6 * v  # a PD altitude hold, no integral
             cmd = frames.paper_thrust_to_thrust01(paper_t, h) / vertical
         thrust01 += THRUST_RATE * (cmd - thrust01) * dt
-        acc = G_M_S2 * thrust01 / hover_true * vertical - G_M_S2 - C_DZ_G * G_M_S2 * v
+        acc = G_M_S2 * thrust01 / hover_true * vertical - G_M_S2 - C_DZ_G * G_M_S2 * v + gust
         v += acc * dt
         z += v * dt
     return np.asarray(ts), np.asarray(hs)
@@ -66,6 +73,19 @@ def test_converges_while_tilted() -> None:
     est = HoverThrustEstimator(HoverThrustConfig(initial01=0.5))
     _, h = _fly(0.4, est, np.random.default_rng(2), duration_s=15.0, tilt_rad=0.3)
     assert abs(h[-1] - 0.4) < 0.012
+
+
+@pytest.mark.parametrize(("telem_hz", "vel_every"), [(10.0, 1), (50.0, 1), (50.0, 5)])
+def test_telemetry_rate_and_held_velocity(telem_hz: float, vel_every: int) -> None:
+    est = HoverThrustEstimator()
+    t, h = _fly(0.45, est, np.random.default_rng(6), 12.0, telem_hz=telem_hz, vel_every=vel_every)
+    assert np.all(np.abs(h[t > 8.0] - 0.45) < 0.01)
+
+
+def test_gusts_and_noise_stay_close() -> None:
+    est = HoverThrustEstimator()
+    t, h = _fly(0.4, est, np.random.default_rng(7), 30.0, vel_noise_m_s=0.05, gust_m_s2=1.0)
+    assert np.all(np.abs(h[t > 10.0] - 0.4) < 0.03 * 0.4), (h[t > 10.0].min(), h[t > 10.0].max())
 
 
 def test_rate_limit_and_slow() -> None:

@@ -8,7 +8,9 @@ Tasks (all in one group, so one failure stops them all and nothing is left runni
     framing (``mark_stale``), dropped ones are forgotten (``drop``), both logged.
 ``telemetry``
     the vehicle's telemetry into the latest :class:`VehicleTelemetry`; a silence longer
-    than ``telemetry_timeout_s`` stops the service (exit code ``TELEMETRY_LOST``).
+    than ``telemetry_timeout_s`` stops the service (exit code ``TELEMETRY_LOST``). While
+    our commands are flown (OFFBOARD) it updates the hover-thrust estimate
+    (:mod:`service.hover_thrust`), with which ``control`` maps T to thrust01.
 ``vehicle``
     the handshake (HEARTBEAT, arm, take off to the start altitude, stream setpoints,
     switch to attitude control), then nothing: the control loop flies. The companion
