@@ -680,3 +680,66 @@ def test_grid_validates_its_period() -> None:
         ControlGrid(period_s=0.0, next_t=0.0)
     with pytest.raises(ValueError, match="margin_s"):
         ControlGrid(period_s=0.1, next_t=0.0, margin_s=0.2)
+
+
+def _confirm(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
+class ConfirmingSink:
+    """A status sink that waits for its publication's confirmation as aiomqtt does.
+
+    ``aiomqtt.Client.publish`` awaits the broker's confirmation through
+    ``asyncio.wait_for``; on Python 3.11 that returns (rather than raising) when the
+    task is cancelled in the loop iteration where the confirmation arrives. The first
+    publication here is confirmed exactly then: by a callback on the supervisor task,
+    which runs right after the TaskGroup's own (that cancels every task); later ones
+    are confirmed 10 ms later, as a live broker would.
+    """
+
+    def __init__(self) -> None:
+        self.pending: asyncio.Future[None] | None = None
+        self.n_published = 0
+
+    async def publish(self, status: dict[str, Any]) -> None:
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+        if self.pending is None:
+            self.pending = fut
+        else:
+            loop.call_later(0.01, _confirm, fut)
+        await asyncio.wait_for(fut, timeout=30.0)
+        self.n_published += 1
+
+
+async def test_stop_while_a_status_publication_is_confirmed_still_ends_and_holds() -> None:
+    # the demo's "tracker_exit_code: -9": SIGTERM arrived as a status publication was
+    # confirmed; the status task swallowed the TaskGroup's cancel and kept publishing, the
+    # group never ended, and the vehicle was left to the autopilot's failsafe
+    clock = ScaledClock(speed=5.0)
+    veh = ScriptedVehicle(clock)
+    sink = ConfirmingSink()
+    config = ServiceConfig(max_duration_s=None, status_rate_hz=20.0)
+    link: Any = veh
+    source = MemoryFixSource()
+    svc = TrackerService(
+        RecordingTracker(), link, source, FixGate(GateConfig()), sink, config, clock
+    )
+    task = asyncio.create_task(svc.run())
+    deadline = time.monotonic() + 5.0
+    while not (svc.tracking and sink.pending is not None):
+        assert time.monotonic() < deadline, "the service never started tracking"
+        await asyncio.sleep(0.01)
+    supervisor = next(t for t in asyncio.all_tasks() if t.get_name() == "supervisor")
+    pending = sink.pending
+    supervisor.add_done_callback(lambda _: pending.set_result(None))
+    svc.request_stop()
+    done, _ = await asyncio.wait([task], timeout=5.0)
+    if not done:  # leave nothing running for the next test
+        task.cancel()
+        await asyncio.wait([task], timeout=5.0)
+    assert done, "the service did not stop: a task swallowed the TaskGroup's cancellation"
+    assert task.result() is ExitReason.STOPPED
+    assert pending.done()
+    assert veh.events[-1] == ("mode", MODE_HOLD)

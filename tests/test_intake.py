@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 import time
@@ -14,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs_tracker.errors import BrokerError, ConfigError, FixRejectedError, InputError
+from gcs_tracker.service.cancellation import cancel_and_wait, cancel_safe
 from gcs_tracker.service.fix_gate import EventKind, FixGate, GateConfig, TargetEvent, TargetState
 from gcs_tracker.service.fix_schema import TargetFix, encode_fix
 from gcs_tracker.service.intake import (
@@ -435,3 +437,102 @@ def test_gate_staleness_matches_a_model(steps: list[tuple[str, float, bool]]) ->
             expected = TargetState.STALE if silent_s >= cfg.stale_after_s else TargetState.ACTIVE
             assert gate.targets[target].state is expected
         assert set(gate.targets) == set(last_arrival)
+
+
+# ------------------------------------------- cancellation is never swallowed (shutdown)
+
+
+async def _wait_for_confirmed_as_cancelled(
+    wrap: Callable[[Awaitable[None]], Awaitable[None]],
+) -> tuple[asyncio.Task[None], list[str]]:
+    """A task in ``asyncio.wait_for(fut)`` (as aiomqtt's publish) cancelled in the very
+    callback that completes ``fut``; returns the task and what it did afterwards."""
+    loop = asyncio.get_running_loop()
+    fut: asyncio.Future[None] = loop.create_future()
+    trail: list[str] = []
+
+    async def publisher() -> None:
+        await wrap(asyncio.wait_for(fut, timeout=30.0))
+        trail.append("went on after the cancel")
+
+    task = asyncio.create_task(publisher())
+    await asyncio.sleep(0.01)  # now waiting for the confirmation
+
+    def confirm_and_cancel() -> None:
+        task.cancel()  # the TaskGroup's abort ...
+        fut.set_result(None)  # ... and the broker's confirmation, in one iteration
+
+    loop.call_soon(confirm_and_cancel)
+    await asyncio.wait([task], timeout=2.0)
+    return task, trail
+
+
+async def _plain(aw: Awaitable[None]) -> None:
+    await aw
+
+
+async def test_cancel_safe_reraises_a_cancel_that_wait_for_returned_through() -> None:
+    import sys
+
+    task, trail = await _wait_for_confirmed_as_cancelled(_plain)
+    if sys.version_info < (3, 12):  # the bug this guards against (CPython gh-86296)
+        assert trail == ["went on after the cancel"] and not task.cancelled()
+    task, trail = await _wait_for_confirmed_as_cancelled(cancel_safe)
+    assert trail == [] and task.cancelled()
+
+
+async def test_cancel_safe_keeps_timeouts_and_plain_results() -> None:
+    async def value() -> int:
+        await asyncio.sleep(0)
+        return 7
+
+    assert await cancel_safe(value()) == 7
+    with pytest.raises(TimeoutError):  # an enclosing timeout still becomes TimeoutError
+        async with asyncio.timeout(0.02):
+            await cancel_safe(asyncio.sleep(1.0))
+    assert await cancel_safe(value()) == 7  # and its uncancel left nothing behind
+
+
+async def test_cancel_and_wait_lets_our_own_cancel_through() -> None:
+    async def slow_to_stop() -> None:  # cleans up for a while once cancelled
+        try:
+            await asyncio.sleep(10.0)
+        finally:
+            await asyncio.shield(asyncio.sleep(0.2))
+
+    trail: list[str] = []
+    children: list[asyncio.Task[None]] = []
+
+    async def parent(stop: Callable[[asyncio.Task[None]], Awaitable[None]]) -> None:
+        child = asyncio.create_task(slow_to_stop())
+        children.append(child)
+        await asyncio.sleep(0.01)
+        await stop(child)
+        trail.append("went on after the cancel")
+
+    async def old_pattern(child: asyncio.Task[None]) -> None:
+        child.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await child
+
+    for stop, swallowed in ((old_pattern, True), (cancel_and_wait, False)):
+        trail.clear()
+        task = asyncio.create_task(parent(stop))
+        await asyncio.sleep(0.05)  # the parent waits for its child to stop
+        task.cancel()
+        await asyncio.wait([task], timeout=2.0)
+        assert task.done()
+        assert (trail == ["went on after the cancel"]) is swallowed
+        assert task.cancelled() is not swallowed
+        await asyncio.wait(children, timeout=2.0)
+        assert children[-1].done()  # the child was stopped either way
+
+
+async def test_cancel_and_wait_raises_what_the_task_failed_with() -> None:
+    async def fails() -> None:
+        raise InputError("boom")
+
+    child = asyncio.create_task(fails())
+    await asyncio.sleep(0)
+    with pytest.raises(InputError, match="boom"):
+        await cancel_and_wait(child)

@@ -52,6 +52,7 @@ from gcs_tracker import frames
 from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
 from gcs_tracker.core.tracker import VehicleObservation
 from gcs_tracker.errors import BrokerError, InputError, LinkError
+from gcs_tracker.service.cancellation import cancel_safe
 from gcs_tracker.service.control_grid import ControlGrid
 from gcs_tracker.service.fix_gate import EventKind, FixGate, TargetEvent
 from gcs_tracker.service.fix_schema import TargetFix
@@ -636,7 +637,8 @@ class TrackerService:
         while True:
             await self.clock.sleep(1.0 / self.config.status_rate_hz)
             try:
-                await self.status_sink.publish(self.status())
+                # a sink may swallow our cancel (aiomqtt publish on 3.11): never loop on
+                await cancel_safe(self.status_sink.publish(self.status()))
             except BrokerError as exc:  # the intake reconnects; status waits for it
                 log.debug("status not published: %s", exc)
             except InputError as exc:  # a malformed document is a bug: say so, carry on

@@ -25,7 +25,6 @@ real link.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import time
 from collections.abc import AsyncIterator, Callable
@@ -35,6 +34,7 @@ from typing import Self
 
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
 from gcs_tracker.errors import ConfigError, InputError, LinkError
+from gcs_tracker.service.cancellation import cancel_and_wait
 from gcs_tracker.service.link_signal import ChangeSignal
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
@@ -153,9 +153,7 @@ class FakeLink:
     async def close(self) -> None:
         self._closed = True
         if self._stepper is not None:
-            self._stepper.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._stepper
+            await cancel_and_wait(self._stepper)
         self._changes.notify()
 
     def latest_telemetry(self) -> VehicleTelemetry | None:

@@ -28,6 +28,7 @@ from typing import Protocol
 import aiomqtt
 
 from gcs_tracker.errors import BrokerError, ConfigError, FixRejectedError, InputError
+from gcs_tracker.service.cancellation import cancel_and_wait, cancel_safe
 from gcs_tracker.service.fix_gate import FixGate, TargetEvent
 from gcs_tracker.service.fix_schema import (
     FIX_TOPIC_FILTER,
@@ -190,8 +191,10 @@ class MqttFixSource:
         if client is None:
             raise BrokerError(f"not connected to the MQTT broker; cannot publish on {topic!r}")
         try:
-            await client.publish(
-                topic, payload, qos=0, retain=retain, timeout=self.config.operation_timeout_s
+            await cancel_safe(  # aiomqtt's wait_for may swallow our cancel (3.11)
+                client.publish(
+                    topic, payload, qos=0, retain=retain, timeout=self.config.operation_timeout_s
+                )
             )
         except aiomqtt.MqttError as exc:
             raise BrokerError(f"publish on {topic!r} failed: {exc}") from exc
@@ -302,9 +305,7 @@ class FixIntake:
             async for message in messages:
                 self.handle(message)
         finally:
-            ticker.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await ticker
+            await cancel_and_wait(ticker)
             aclose = getattr(messages, "aclose", None)
             if aclose is not None:  # close the connection now, not at garbage collection
                 await aclose()

@@ -81,8 +81,10 @@ class ChangeSignal:
             if left <= 0.0:
                 raise LinkError(what())
             event = self._event
+            # asyncio.timeout, not wait_for: on 3.11 wait_for may swallow a cancel
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(event.wait(), None if math.isinf(left) else left)
+                async with asyncio.timeout(None if math.isinf(left) else left):
+                    await event.wait()
 
 
 async def until_closed(

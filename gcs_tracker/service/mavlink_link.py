@@ -39,6 +39,7 @@ from typing import Any, Literal, Self
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
+from gcs_tracker.service.cancellation import cancel_and_wait
 from gcs_tracker.service.link_signal import (
     ChangeSignal,
     deadline_after,
@@ -214,8 +215,7 @@ class MavlinkLink:
         for task in self._tasks:
             task.cancel()
         for task in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+            await cancel_and_wait(task)
         self._tasks.clear()
         self._setpoint_task = None
         for fut in self._pending.values():
@@ -324,9 +324,7 @@ class MavlinkLink:
             await asyncio.sleep(self.config.wall_s(self.config.prestream_s))
             await self.set_mode_attitude_control(time_left(deadline))
         finally:
-            refresher.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await refresher
+            await cancel_and_wait(refresher)
         await self.send_attitude(roll_rad, pitch_rad, thrust01)
 
     async def set_mode_attitude_control(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:

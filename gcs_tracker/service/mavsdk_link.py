@@ -26,7 +26,6 @@ Addresses: ``udp:H:P``/``udpout:H:P`` become MAVSDK's ``udpout://H:P`` and
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import math
 import time
@@ -42,6 +41,7 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import ConfigError, InputError, LinkError
+from gcs_tracker.service.cancellation import cancel_and_wait
 from gcs_tracker.service.link_signal import (
     ChangeSignal,
     deadline_after,
@@ -193,8 +193,7 @@ class MavsdkLink:
         for task in self._tasks:
             task.cancel()
         for task in self._tasks:
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+            await cancel_and_wait(task)
         if self._mavsdk is not None:
             self._mavsdk.destroy()
         self._changes.notify()

@@ -21,6 +21,7 @@ import aiomqtt
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from gcs_tracker.errors import BrokerError, InputError
+from gcs_tracker.service.cancellation import cancel_safe
 from gcs_tracker.service.fix_gate import TargetEvent
 
 log = logging.getLogger(__name__)
@@ -120,8 +121,8 @@ class AiomqttPublisher:
 
     async def publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None:
         try:
-            await self._client.publish(
-                topic, payload, qos=0, retain=retain, timeout=self._timeout_s
+            await cancel_safe(  # aiomqtt's wait_for may swallow our cancel (3.11)
+                self._client.publish(topic, payload, qos=0, retain=retain, timeout=self._timeout_s)
             )
         except aiomqtt.MqttError as exc:
             raise BrokerError(f"publish on {topic!r} failed: {exc}") from exc
