@@ -155,10 +155,10 @@ class MqttFixSource:
                         keepalive=cfg.keepalive_s,
                         socket_options=TCP_NODELAY_OPTIONS,
                     )
-                    async with asyncio.timeout(cfg.connect_timeout_s):
-                        await stack.enter_async_context(client)
+                    async with asyncio.timeout(cfg.connect_timeout_s):  # wait_for inside
+                        await cancel_safe(stack.enter_async_context(client))
                         for topic in cfg.topics:
-                            await client.subscribe(topic, qos=0)
+                            await cancel_safe(client.subscribe(topic, qos=0))
                     failures = 0
                     self.connected, self._client = True, client
                     self.n_connects += 1
