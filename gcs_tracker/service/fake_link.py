@@ -29,8 +29,6 @@ import math
 import time
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
-from types import TracebackType
-from typing import Self
 
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
 from gcs_tracker.errors import ConfigError, InputError, LinkError
@@ -45,6 +43,7 @@ from gcs_tracker.service.ports import (
     MODE_TAKEOFF,
     TAKEOFF_TIMEOUT_S,
     TELEMETRY_TIMEOUT_S,
+    ClosingContext,
     LinkCounters,
     VehicleTelemetry,
     check_attitude_setpoint,
@@ -86,7 +85,7 @@ class FakeLinkFaults:
     telemetry_stops_after_s: float | None = None  # vehicle time
 
 
-class FakeLink:
+class FakeLink(ClosingContext):
     """:class:`ports.VehicleLink` in memory (see module doc).
 
     Parameters
@@ -127,17 +126,6 @@ class FakeLink:
         self._stepper: asyncio.Task[None] | None = None
 
     # ------------------------------------------------------------------ the port
-
-    async def __aenter__(self) -> Self:
-        return self
-
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        await self.close()
 
     async def connect(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
         if self._closed:

@@ -33,8 +33,7 @@ import math
 import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass
-from types import TracebackType
-from typing import Any, Literal, Self
+from typing import Any, Literal
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -65,6 +64,7 @@ from gcs_tracker.service.ports import (
     TAKEOFF_TOLERANCE_FRAC,
     TAKEOFF_TOLERANCE_M,
     TELEMETRY_TIMEOUT_S,
+    ClosingContext,
     LinkAddress,
     LinkCounters,
     VehicleTelemetry,
@@ -125,7 +125,7 @@ class _Datagrams(asyncio.DatagramProtocol):
         self._link._on_socket_error(exc)
 
 
-class MavlinkLink:
+class MavlinkLink(ClosingContext):
     """:class:`ports.VehicleLink` over MAVLink 2 / UDP with pymavlink.
 
     Parameters
@@ -158,17 +158,6 @@ class MavlinkLink:
         self._setpoint_task: asyncio.Task[None] | None = None
 
     # ------------------------------------------------------------------ lifecycle
-
-    async def __aenter__(self) -> Self:
-        return self
-
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        await self.close()
 
     async def connect(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
         """Open the socket, start the companion HEARTBEAT, wait for an autopilot's."""

@@ -31,8 +31,7 @@ import math
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
-from types import TracebackType
-from typing import Any, Self, TypeVar
+from typing import Any, TypeVar
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
@@ -58,6 +57,7 @@ from gcs_tracker.service.ports import (
     TAKEOFF_TOLERANCE_FRAC,
     TAKEOFF_TOLERANCE_M,
     TELEMETRY_TIMEOUT_S,
+    ClosingContext,
     LinkAddress,
     LinkCounters,
     VehicleTelemetry,
@@ -108,7 +108,7 @@ class MavsdkLinkConfig:
             raise ConfigError("MavsdkLinkConfig.prestream_s must be finite and > 0")
 
 
-class MavsdkLink:
+class MavsdkLink(ClosingContext):
     """:class:`ports.VehicleLink` over MAVSDK (see module doc)."""
 
     def __init__(self, address: str | LinkAddress, config: MavsdkLinkConfig | None = None):
@@ -133,17 +133,6 @@ class MavsdkLink:
         self._changes = ChangeSignal(lambda: self._closed)  # notified after every update
         self._streaming = False
         self._in_flight: set[asyncio.Future[Any]] = set()
-
-    async def __aenter__(self) -> Self:
-        return self
-
-    async def __aexit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        await self.close()
 
     # ------------------------------------------------------------------ lifecycle
 

@@ -243,6 +243,24 @@ def parse_link_address(text: str) -> LinkAddress:
     return LinkAddress(direction, host or "0.0.0.0", port)
 
 
+class ClosingContext:
+    """``async with`` for an adapter: ``__aexit__`` awaits its ``close()``."""
+
+    async def close(self) -> None:
+        raise NotImplementedError
+
+    async def __aenter__(self) -> Self:
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.close()
+
+
 class VehicleLink(Protocol):
     """An asynchronous link to one autopilot (PX4 conventions).
 
