@@ -253,6 +253,9 @@ def test_heartbeat_identity_and_stream_rates_in_simulated_time(gcs_and_vehicle) 
         mavutil.mavlink.MAV_AUTOPILOT_PX4,
     )
     assert hb.base_mode & 1 and not hb.base_mode & 128 and hb.custom_mode == LOITER
+    # what queued in the socket before the window (fixture set-up) would count as
+    # simulated time in no wall time: read it away first, then measure
+    gcs.drain(0.3)
     wall0 = time.monotonic()
     msgs = gcs.drain(1.5)
     wall = time.monotonic() - wall0
