@@ -57,15 +57,11 @@ def test_unreachable_scheduler_is_config_error() -> None:
 @pytest.mark.integration
 def test_a_study_on_dask_equals_the_local_study() -> None:
     distributed = pytest.importorskip("dask.distributed")
-    from gcs_tracker.errors import TraceError
     from gcs_tracker.sim.closed_loop import SimConfig
     from gcs_tracker.sim.studies import run_study
     from gcs_tracker.sim.traces import load_catalogue
 
-    try:
-        traces = {"walk": load_catalogue("walk")}
-    except TraceError as exc:
-        pytest.skip(f"shared GPS traces unavailable: {exc}")
+    traces = {"walk": load_catalogue("walk")}  # the shipped traces at least
     kw = {"traces_by_kind": traces, "sim": SimConfig(duration_s=20.0), "n_particles": 20}
     local = run_study("fov", 2, 4, workers=1, progress=False, chunk_runs=1, **kw)
     with distributed.LocalCluster(

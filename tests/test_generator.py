@@ -78,10 +78,7 @@ def test_cars_make_sharp_turns(tracks: dict[str, list[Trace]]) -> None:
 
 @pytest.mark.parametrize("kind", ["walk", "car"])
 def test_turn_rates_resemble_real_traces(tracks: dict[str, list[Trace]], kind: str) -> None:
-    try:
-        real = load_catalogue(kind)
-    except TraceError as exc:
-        pytest.skip(str(exc))
+    real = load_catalogue(kind)
     gen = _course_rate_p90_deg_s(tracks[kind])
     ref = _course_rate_p90_deg_s(real)
     assert ref / 3.0 <= gen <= ref * 3.0

@@ -3,7 +3,9 @@ statistics, reproducibility, the rogue, fixes and batching."""
 
 from __future__ import annotations
 
+import logging
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,14 +13,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs_tracker.errors import TraceError
+from gcs_tracker.sim import traces as traces_mod
 from gcs_tracker.sim.scenarios import (
     Perturbation,
     make_scenario,
     make_scenarios,
+    recordings,
+    recordings_scan,
     stack_scenarios,
 )
 from gcs_tracker.sim.trace_cleaning import wrap_pi
-from gcs_tracker.sim.traces import Trace, trace_from_positions
+from gcs_tracker.sim.traces import TRACES_ENV, Trace, trace_from_positions
 
 V_M_S = 2.0
 
@@ -141,11 +146,8 @@ def test_stack_scenarios() -> None:
         stack_scenarios([scs[0], other[0]])
 
 
-def test_real_recordings_when_available() -> None:
-    try:
-        scs = make_scenarios("car", 4, seed=2, source="real", duration_s=300.0)
-    except TraceError as exc:
-        pytest.skip(str(exc))
+def test_real_recordings() -> None:
+    scs = make_scenarios("car", 4, seed=2, source="real", duration_s=300.0)
     assert all(not sc.source.startswith("synthetic") for sc in scs)
     for sc in scs:
         assert np.all(sc.speed_m_s < 50.0) and np.all(np.isfinite(sc.pos_m))
@@ -164,3 +166,26 @@ def test_custom_perturbation_zero_gives_identical_targets() -> None:
     )
     sc = make_scenario("bike", np.random.default_rng(9), 60.0, perturbation=zero)
     assert np.allclose(sc.pos_m, sc.pos_m[:1])
+
+
+def test_recordings_name_their_files_and_real_never_falls_back(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    monkeypatch.delenv(TRACES_ENV, raising=False)
+    traces, scan = recordings_scan("bike", "real")
+    assert scan is not None and traces == scan.traces and traces
+    assert {le.entry.path.split("/")[0] for le in scan.loaded} == {
+        "python-fitparse",
+        "tormoder-fit",
+    }
+    assert recordings_scan("bike", "synthetic") == (None, None)
+    with pytest.raises(ValueError, match="source must be"):
+        recordings_scan("bike", "maybe")
+    monkeypatch.setattr(traces_mod, "VENDORED_DIR", tmp_path / "no-data")
+    with pytest.raises(TraceError, match="no real bike trace found"):
+        recordings_scan("bike", "real")
+    with pytest.raises(TraceError, match="no real bike trace found"):
+        make_scenarios("bike", 1, seed=1, source="real")
+    with caplog.at_level(logging.WARNING, logger="gcs_tracker.sim.scenarios"):
+        assert recordings("bike", "auto") is None  # "auto" only: synthetic, with a warning
+    assert "using synthetic bike tracks instead" in caplog.text

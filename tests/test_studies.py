@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import statistics
 from dataclasses import replace
 from pathlib import Path
@@ -13,6 +14,7 @@ import pytest
 
 from gcs_tracker.errors import ConfigError
 from gcs_tracker.sim import study_cli
+from gcs_tracker.sim import traces as traces_mod
 from gcs_tracker.sim.closed_loop import SimConfig
 from gcs_tracker.sim.studies import (
     ChunkTask,
@@ -22,15 +24,12 @@ from gcs_tracker.sim.studies import (
     run_study,
     study_configs,
 )
-from gcs_tracker.sim.traces import load_catalogue
+from gcs_tracker.sim.traces import TRACES_ENV, load_catalogue
 
 
 @pytest.fixture(scope="module")
 def walk_traces() -> list:  # type: ignore[type-arg]
-    try:
-        return load_catalogue("walk")
-    except Exception as exc:  # the shared data folder is part of the CI set-up
-        pytest.skip(f"shared GPS traces unavailable: {exc}")
+    return load_catalogue("walk")  # the shipped data/traces at least: never skipped
 
 
 def test_reduced_rejection_study_shows_the_effects(walk_traces: list) -> None:  # type: ignore[type-arg]
@@ -105,7 +104,11 @@ def test_study_definitions_follow_the_paper() -> None:
         run_study("rejection", 0, 1, traces_by_kind={})
 
 
-def test_study_cli_writes_rows_table_and_plot(tmp_path: Path, walk_traces: list) -> None:  # type: ignore[type-arg]
+def test_study_cli_writes_rows_table_and_plot(
+    tmp_path: Path,
+    walk_traces: list,  # type: ignore[type-arg]
+    capsys: pytest.CaptureFixture[str],
+) -> None:
     code = study_cli.main(
         [
             "rejection",
@@ -133,6 +136,22 @@ def test_study_cli_writes_rows_table_and_plot(tmp_path: Path, walk_traces: list)
         assert r["camera"] in ("gimbaled", "fixed") and isinstance(r["rejection"], bool)
     md = (tmp_path / "rejection.md").read_text()
     assert "(paper 61)" in md and "The paper's findings, checked" in md
+    # the traces used are named: in the JSON rows, in the report and on stdout
+    out = capsys.readouterr().out
+    shipped = ["python-fitparse/developer-types-sample.fit", "deephaven-examples/ThursMorn.fit"]
+    for r in rows:
+        loaded = {x["file"]: x for x in r["traces"]["loaded"]}
+        assert set(shipped) <= set(loaded) and r["traces"]["kind"] == "walk"
+        assert all(x["folder"] for x in loaded.values())
+        assert r["recordings_drawn"] and set(r["recordings_drawn"]) <= {
+            s for x in loaded.values() for s in x["recordings"]
+        }
+    for f in shipped:
+        assert f"`{f}` (" in md and f"loaded {f} (" in out
+    assert f"drawn in the runs: `{rows[0]['recordings_drawn'][0]}`" in md
+    if not os.environ.get(TRACES_ENV):
+        assert "not found, so not used: `gpsbabel/vitovtt-sample.gpx` (GPL-2.0+)" in md
+        assert "skipped gpsbabel/vitovtt-sample.gpx (GPL-2.0+)" in out
     assert (tmp_path / "rejection.png").stat().st_size > 10_000
 
 
@@ -144,3 +163,16 @@ def test_tracker_params_of_a_configuration() -> None:
     assert p.altitude.z_max_m == 1000.0 and not p.rejection.enabled
     assert p.estimator.n_particles == 77
     assert replace(cfg, camera="gimbaled").tracker_params(10).camera.gimbaled
+
+
+def test_study_cli_without_any_real_trace_fails_clearly(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """No silent fallback to synthetic targets: the study stops and says where it looked."""
+    monkeypatch.delenv(TRACES_ENV, raising=False)
+    monkeypatch.setattr(traces_mod, "VENDORED_DIR", tmp_path / "no-data")
+    code = study_cli.main(["fov", "--runs", "1", "--out", str(tmp_path / "out"), "--no-progress"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "no real walk trace found" in err and TRACES_ENV in err
+    assert not (tmp_path / "out").exists()

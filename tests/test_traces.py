@@ -1,10 +1,14 @@
-"""Trace readers, cleaning and kinematics: on every shared real file, on malformed files,
-and on synthetic arrays with known answers."""
+"""Trace readers, cleaning and kinematics: on every real file of the catalogue that is
+found (the shipped data/traces, plus $GCS_TRACKER_TRACES if set), on malformed files
+and on synthetic arrays with known answers; and where the catalogue's files are looked
+for, and what is reported when some are absent."""
 
 from __future__ import annotations
 
 import json
+import logging
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -15,21 +19,44 @@ from hypothesis import strategies as st
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
 from gcs_tracker.errors import TraceError
 from gcs_tracker.sim import trace_cleaning as tc
+from gcs_tracker.sim import traces as traces_mod
+from gcs_tracker.sim.trace_readers import RawTrack, read_raw
 from gcs_tracker.sim.traces import (
     CATALOGUE,
+    SHIPPABLE_LICENCES,
     TRACES_ENV,
+    VENDORED_DIR,
     CatalogueEntry,
-    RawTrack,
     Trace,
     apply_windows,
+    load_catalogue,
     load_entry,
     make_traces,
-    read_raw,
     read_traces,
-    traces_dir,
+    scan_catalogue,
+    trace_folders,
 )
 
 EARTH_R_M = 6371008.8  # mean radius, for an independent haversine
+SHIPPED = tuple(e for e in CATALOGUE if e.shipped)
+NOT_SHIPPED = tuple(e for e in CATALOGUE if not e.shipped)
+BUS_GPX = "movingpandas/304 to UL 2019-02-18 0745.gpx"
+
+
+def _found() -> tuple[tuple[CatalogueEntry, Path], ...]:
+    """The catalogue files present now: the shipped ones, and more if $GCS_TRACKER_TRACES
+    holds them."""
+    folders = trace_folders()
+    out = []
+    for e in CATALOGUE:
+        hit = next((f.path / e.path for f in folders if (f.path / e.path).is_file()), None)
+        if hit is not None:
+            out.append((e, hit))
+    return tuple(out)
+
+
+FOUND = _found()
+FOUND_ENTRIES = tuple(e for e, _ in FOUND)
 
 
 def haversine_speeds(t_s: np.ndarray, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
@@ -45,17 +72,9 @@ def haversine_speeds(t_s: np.ndarray, lat: np.ndarray, lon: np.ndarray) -> np.nd
 
 
 @pytest.fixture(scope="module")
-def shared_dir() -> Path:
-    try:
-        return traces_dir()
-    except TraceError as exc:
-        pytest.skip(str(exc))
-
-
-@pytest.fixture(scope="module")
-def raw_tracks(shared_dir: Path) -> dict[str, list[RawTrack]]:
-    """Each shared file read once (FIT decoding is the slow part of this module)."""
-    return {e.path: read_raw(shared_dir / e.path) for e in CATALOGUE}
+def raw_tracks() -> dict[str, list[RawTrack]]:
+    """Each file found read once (FIT decoding is the slow part of this module)."""
+    return {e.path: read_raw(path) for e, path in FOUND}
 
 
 @pytest.fixture(scope="module")
@@ -63,24 +82,30 @@ def loaded(raw_tracks: dict[str, list[RawTrack]]) -> dict[str, list[Trace]]:
     """What load_entry gives, built from the cached raw tracks."""
     return {
         e.path: apply_windows(make_traces(raw_tracks[e.path], e.kind), e.windows_s, e.path)
-        for e in CATALOGUE
+        for e in FOUND_ENTRIES
     }
 
 
-def test_load_entry_equals_read_clean_window(
-    shared_dir: Path, loaded: dict[str, list[Trace]]
-) -> None:
-    entry = next(e for e in CATALOGUE if e.path == "gpsbabel/mtk_logger_m241.gpx")
-    direct = load_entry(entry, root=shared_dir)
+def test_load_entry_equals_read_clean_window(loaded: dict[str, list[Trace]]) -> None:
+    entry = next(e for e in CATALOGUE if e.path.endswith("ELEMNT-297E-195-0.fit"))
+    direct = load_entry(entry)
     assert [tr.source for tr in direct] == [tr.source for tr in loaded[entry.path]]
     for a, b in zip(direct, loaded[entry.path], strict=True):
         assert np.array_equal(a.pos_m, b.pos_m)
+    assert all(tr.t_s[0] >= 7200 - 1 and tr.t_s[-1] <= 10800 + 1 for tr in direct)
 
 
-# ------------------------------------------------------------------ shared real traces
+# -------------------------------------------------------------------- real traces
 
 
-@pytest.mark.parametrize("entry", CATALOGUE, ids=lambda e: e.path.split("/")[-1])
+def test_every_shipped_file_is_found() -> None:
+    """The tests below run on at least the shipped files: nothing is skipped for want of
+    data."""
+    assert set(SHIPPED) <= set(FOUND_ENTRIES)
+    assert len(SHIPPED) == 7 and {e.kind for e in SHIPPED} == {"walk", "bike", "car"}
+
+
+@pytest.mark.parametrize("entry", FOUND_ENTRIES, ids=lambda e: e.path.split("/")[-1])
 def test_reader_reproduces_manifest_speeds(
     raw_tracks: dict[str, list[RawTrack]], entry: CatalogueEntry
 ) -> None:
@@ -91,7 +116,7 @@ def test_reader_reproduces_manifest_speeds(
     assert np.percentile(speeds, 95) == pytest.approx(entry.p95_speed_m_s, rel=0.05)
 
 
-@pytest.mark.parametrize("entry", CATALOGUE, ids=lambda e: e.path.split("/")[-1])
+@pytest.mark.parametrize("entry", FOUND_ENTRIES, ids=lambda e: e.path.split("/")[-1])
 def test_cleaned_trace_is_uniform_plausible_and_near_manifest(
     loaded: dict[str, list[Trace]], entry: CatalogueEntry
 ) -> None:
@@ -112,13 +137,16 @@ def test_cleaned_trace_is_uniform_plausible_and_near_manifest(
 
 
 def test_catalogue_structure(loaded: dict[str, list[Trace]]) -> None:
-    assert len(loaded["tracklib/DC_polar_pos.gpx"]) == 10  # one Trace per <trk>
-    mtk = loaded["gpsbabel/mtk_logger_m241.gpx"]
-    assert len(mtk) == 2  # the two driving windows; the walk between is left out
-    assert mtk[0].t_s[-1] <= 600 and mtk[1].t_s[0] >= 1200
-    bus = loaded["movingpandas/304 to UL 2019-02-18 0745.gpx"]
+    bus = loaded[BUS_GPX]
     assert bus[0].report is not None and bus[0].report.max_bridged_gap_s >= 100  # bus stops
     assert np.any(bus[0].flags & tc.FLAG_BRIDGED)
+    # the GPL / CeCILL-C files, when $GCS_TRACKER_TRACES supplies them
+    if "tracklib/DC_polar_pos.gpx" in loaded:
+        assert len(loaded["tracklib/DC_polar_pos.gpx"]) == 10  # one Trace per <trk>
+    if "gpsbabel/mtk_logger_m241.gpx" in loaded:
+        mtk = loaded["gpsbabel/mtk_logger_m241.gpx"]
+        assert len(mtk) == 2  # the two driving windows; the walk between is left out
+        assert mtk[0].t_s[-1] <= 600 and mtk[1].t_s[0] >= 1200
 
 
 def test_walk_glitch_removed(loaded: dict[str, list[Trace]]) -> None:
@@ -147,29 +175,149 @@ def test_car_jump_splits_and_window_applies(loaded: dict[str, list[Trace]]) -> N
     assert tr.t_s[0] >= 0 and tr.t_s[-1] <= 360
 
 
-def test_env_var_overrides_and_missing_dir_is_clear(
+# ------------------------------------------------------------------- where files are found
+
+
+def test_shipped_files_have_their_licence_and_source_and_nothing_else_is_shipped() -> None:
+    """Exactly the permissively licensed files are in data/traces, each folder with its
+    licence text and a SOURCE.txt naming every file, and the MANIFEST describing it."""
+    manifest = (VENDORED_DIR / "MANIFEST.md").read_text()
+    assert {e.licence for e in SHIPPED} <= SHIPPABLE_LICENCES
+    assert {e.licence for e in NOT_SHIPPED} == {"GPL-2.0+", "CeCILL-C"}
+    for e in SHIPPED:
+        folder = (VENDORED_DIR / e.path).parent
+        assert (VENDORED_DIR / e.path).is_file(), e.path
+        assert Path(e.path).name in (folder / "SOURCE.txt").read_text(), e.path
+        licences = [p for p in folder.iterdir() if p.name in ("LICENSE", "LICENSE.txt")]
+        assert licences or e.licence == "public domain", folder
+        assert f"`{e.path}`" in manifest and e.licence in manifest, e.path
+    assert "public domain" in (VENDORED_DIR / "deephaven-examples/README.md").read_text()
+    for e in NOT_SHIPPED:
+        assert not (VENDORED_DIR / e.path).exists(), e.path
+        assert not (VENDORED_DIR / e.path.split("/")[0]).exists(), e.path
+    data_files = {
+        str(p.relative_to(VENDORED_DIR))
+        for p in VENDORED_DIR.rglob("*")
+        if p.suffix.lower() in (".fit", ".gpx", ".json", ".csv")
+    }
+    assert data_files == {e.path for e in SHIPPED}
+
+
+def test_default_search_reads_the_shipped_files_and_names_the_absent(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    monkeypatch.delenv(TRACES_ENV, raising=False)
+    assert [f.label for f in trace_folders()] == ["data/traces"]
+    scan = scan_catalogue()
+    assert [le.entry for le in scan.loaded] == list(SHIPPED)
+    assert list(scan.missing) == list(NOT_SHIPPED)
+    assert all(le.folder.path == VENDORED_DIR for le in scan.loaded)
+    text = scan.summary()
+    assert "7 of 12 catalogue files loaded" in text
+    for e in NOT_SHIPPED:
+        assert f"skipped {e.path} ({e.licence}): not found in data/traces" in text
+    assert f"{TRACES_ENV} is not set" in text
+    with caplog.at_level(logging.WARNING, logger="gcs_tracker.sim.traces"):
+        walks = load_catalogue("walk")
+    assert {tr.source for tr in walks} == {"developer-types-sample.fit", "ThursMorn.fit"}
+    (record,) = caplog.records
+    assert "gpsbabel/vitovtt-sample.gpx (GPL-2.0+)" in record.getMessage()
+    assert "tracklib/DC_polar_pos.gpx (CeCILL-C)" in record.getMessage()
+    assert "bike~gpx" not in record.getMessage()  # a walk scan notes walk files only
+
+
+def test_env_folder_supplies_the_gpl_entries(
     monkeypatch: pytest.MonkeyPatch, tmp_path: Path
 ) -> None:
+    """A GPL entry is read from $GCS_TRACKER_TRACES when the folder holds it (here a copy
+    of the shipped bus trace under the name of gpsbabel's sbn-v13.gpx), with its window;
+    the shipped files still come from data/traces, and what neither holds is noted."""
+    (tmp_path / "gpsbabel").mkdir()
+    shutil.copy(VENDORED_DIR / BUS_GPX, tmp_path / "gpsbabel/sbn-v13.gpx")
     monkeypatch.setenv(TRACES_ENV, str(tmp_path))
-    assert traces_dir() == tmp_path
+    scan = scan_catalogue("car")
+    by_file = {le.entry.path: le for le in scan.loaded}
+    assert set(by_file) == {"barefoot/x0001-001.json", BUS_GPX, "gpsbabel/sbn-v13.gpx"}
+    gpl = by_file["gpsbabel/sbn-v13.gpx"]
+    assert gpl.folder.path == tmp_path.resolve() and gpl.folder.label.startswith(TRACES_ENV)
+    assert all(tr.t_s[0] >= 1800 - 1 and tr.t_s[-1] <= 2700 + 1 for tr in gpl.traces)
+    assert by_file[BUS_GPX].folder.path == VENDORED_DIR
+    assert [e.path for e in scan.missing] == ["gpsbabel/mtk_logger_m241.gpx"]
+    info = json.loads(json.dumps(scan.as_dict()))
+    assert info["kind"] == "car" and info["folders"][1] == "data/traces"
+    row = next(x for x in info["loaded"] if x["file"] == "gpsbabel/sbn-v13.gpx")
+    assert row["licence"] == "GPL-2.0+" and row["folder"] == f"{TRACES_ENV}={tmp_path}"
+    assert row["recordings"] == [tr.source for tr in gpl.traces]
+    assert info["missing"] == [{"file": "gpsbabel/mtk_logger_m241.gpx", "licence": "GPL-2.0+"}]
+    # without the variable the same entry is reported missing, not silently dropped
+    monkeypatch.delenv(TRACES_ENV)
+    again = scan_catalogue("car")
+    assert "gpsbabel/sbn-v13.gpx" in [e.path for e in again.missing]
+    assert "skipped gpsbabel/sbn-v13.gpx (GPL-2.0+)" in again.summary()
+
+
+def test_env_folder_wins_over_the_shipped_copy(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    (tmp_path / "barefoot").mkdir()
+    shutil.copy(VENDORED_DIR / "barefoot/x0001-001.json", tmp_path / "barefoot")
+    monkeypatch.setenv(TRACES_ENV, str(tmp_path))
+    entry = next(e for e in CATALOGUE if e.path == "barefoot/x0001-001.json")
+    (le,) = [le for le in scan_catalogue("car").loaded if le.entry == entry]
+    assert le.folder.path == tmp_path.resolve()
+
+
+def test_env_not_a_folder_is_a_clear_error(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     monkeypatch.setenv(TRACES_ENV, str(tmp_path / "absent"))
+    with pytest.raises(TraceError, match=f"{TRACES_ENV}=.*absent is not a folder"):
+        trace_folders()
     with pytest.raises(TraceError, match=TRACES_ENV):
-        traces_dir()
+        load_catalogue("walk")
+
+
+def test_present_but_unreadable_file_raises_rather_than_being_skipped(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    (tmp_path / "gpsbabel").mkdir()
+    (tmp_path / "gpsbabel/bike~gpx.gpx").write_text("<gpx><trk>cut")
+    monkeypatch.setenv(TRACES_ENV, str(tmp_path))
+    with pytest.raises(TraceError, match=r"bike~gpx\.gpx"):
+        scan_catalogue("bike")
+
+
+def test_no_trace_at_all_is_an_error_naming_where_it_looked(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.delenv(TRACES_ENV, raising=False)
+    monkeypatch.setattr(traces_mod, "VENDORED_DIR", tmp_path / "not-shipped")
+    assert trace_folders() == ()
+    scan = scan_catalogue("walk")
+    assert not scan.loaded and len(scan.missing) == 4
+    with pytest.raises(TraceError, match="no real walk trace found in nowhere"):
+        scan.require()
+    with pytest.raises(TraceError, match=r"no real bike trace found in .*empty"):
+        (tmp_path / "empty").mkdir()
+        load_catalogue("bike", root=tmp_path / "empty")
+    entry = next(e for e in CATALOGUE if e.kind == "car")
+    with pytest.raises(TraceError, match=r"barefoot/x0001-001\.json \(Apache-2\.0\) not found"):
+        load_entry(entry)
+    with pytest.raises(TraceError, match="unknown target kind"):
+        scan_catalogue("boat")
 
 
 # ------------------------------------------------------------------- malformed files
 
 
-def test_truncated_gpx_raises(shared_dir: Path, tmp_path: Path) -> None:
-    text = (shared_dir / "gpsbabel/bike~gpx.gpx").read_text()
+def test_truncated_gpx_raises(tmp_path: Path) -> None:
+    text = (VENDORED_DIR / BUS_GPX).read_text()
     bad = tmp_path / "cut.gpx"
     bad.write_text(text[: len(text) // 2])
     with pytest.raises(TraceError, match=r"cut\.gpx"):
         read_traces(bad, "bike")
 
 
-def test_truncated_fit_raises(shared_dir: Path, tmp_path: Path) -> None:
-    data = (shared_dir / "python-fitparse/developer-types-sample.fit").read_bytes()
+def test_truncated_fit_raises(tmp_path: Path) -> None:
+    data = (VENDORED_DIR / "python-fitparse/developer-types-sample.fit").read_bytes()
     bad = tmp_path / "cut.fit"
     bad.write_bytes(data[:5000])
     with pytest.raises(TraceError, match=r"cut\.fit"):

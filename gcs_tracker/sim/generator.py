@@ -1,7 +1,7 @@
 """Synthetic walking, cycling and driving tracks from a seed.
 
 So the project runs without data files, this module draws tracks whose speed and
-turn statistics resemble the shared real traces (MANIFEST.md): walkers at 1.2-2 m/s
+turn statistics resemble the real traces (data/traces/MANIFEST.md): walkers at 1.2-2 m/s
 with pauses, cyclists at 5-9 m/s with a few stops, cars below 18 m/s with stops at
 junctions and sharp turns. The result is the same :class:`~gcs_tracker.sim.traces.Trace`
 the readers return (kinematics by finite differences of the sampled positions).

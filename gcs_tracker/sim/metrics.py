@@ -1,4 +1,4 @@
-"""The paper's metrics (section 3.4 and PAPER-NOTES "Metrics") from truth arrays.
+"""The paper's metrics (section 3.4; docs/MODEL.md, "Metrics") from truth arrays.
 
 Used by the offline simulator and by ``gcs-tracker score`` (truth logs). Inputs are the
 true vehicle path and attitude in MAVLink convention (roll, pitch; converted to the

@@ -1,7 +1,8 @@
-"""Monte-Carlo target scenarios (section 3.1 and PAPER-NOTES "Simulation set-up").
+"""Monte-Carlo target scenarios (the paper's section 3.1; docs/MODEL.md, "Simulation set-up").
 
-For each run a recording of the chosen kind is drawn at random (the shared real traces
-when available, else a synthetic track from :mod:`gcs_tracker.sim.generator`) and five
+For each run a recording of the chosen kind is drawn at random (the real traces of the
+catalogue, :mod:`gcs_tracker.sim.traces`, or on request a synthetic track from
+:mod:`gcs_tracker.sim.generator`) and five
 targets are made from it by small perturbations, all from one seed:
 
 - heading: the track is rotated about its start by ``N(0, 5 deg)``;
@@ -10,7 +11,7 @@ targets are made from it by small perturbations, all from one seed:
 - start location: offset by ``N(0, 5 m)`` per axis.
 
 Optionally one target is a rogue (the rejection study, Table 3.2): its heading is turned
-by ``U(150, 180) deg`` of random sign against the group, the notes' standard case.
+by ``U(150, 180) deg`` of random sign against the group (our standard case).
 
 Target ``i`` at scenario time ``tau`` sits where the recording is at
 ``b = a + s_i (tau + d_i)`` (``a`` the random start of the recording window), rotated by
@@ -19,6 +20,7 @@ Target ``i`` at scenario time ``tau`` sits where the recording is at
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -29,14 +31,16 @@ import numpy.typing as npt
 from gcs_tracker.errors import TraceError
 from gcs_tracker.sim.generator import generate_trace
 from gcs_tracker.sim.trace_cleaning import KINDS
-from gcs_tracker.sim.traces import Trace, load_catalogue
+from gcs_tracker.sim.traces import CatalogueScan, Trace, scan_catalogue
 
 FloatArray = npt.NDArray[np.float64]
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class Perturbation:
-    """Sizes of the per-target perturbations (PAPER-NOTES defaults)."""
+    """Sizes of the per-target perturbations (docs/MODEL.md, "Simulation set-up")."""
 
     heading_std_rad: float = math.radians(5.0)
     speed_scale_std: float = 0.05
@@ -261,20 +265,36 @@ def make_scenario(
     )
 
 
-def recordings(kind: str, source: str = "auto") -> list[Trace] | None:
-    """Recordings for :func:`make_scenario`: the shared real traces of ``kind``
-    ("real": required; "auto": when present), or None for synthetic ("synthetic", or
-    "auto" without the shared data)."""
+def recordings_scan(
+    kind: str, source: str = "auto"
+) -> tuple[list[Trace] | None, CatalogueScan | None]:
+    """Recordings for :func:`make_scenario` and the catalogue scan they came from.
+
+    ``source``: "real" requires real traces of ``kind`` (TraceError naming where they were
+    looked for if there is none); "auto" uses them when there are any, else synthetic
+    tracks (logged as a warning); "synthetic" always gives ``(None, None)``. The scan says
+    which files were loaded and which were skipped.
+    """
     if source == "synthetic":
-        return None
+        return None, None
     if source not in ("auto", "real"):
         raise ValueError(f"source must be 'auto', 'real' or 'synthetic', got {source!r}")
     try:
-        return load_catalogue(kind)
-    except TraceError:
+        scan = scan_catalogue(kind)
+        traces = scan.require().traces
+    except TraceError as exc:
         if source == "real":
             raise
-        return None
+        _log.warning("%s; using synthetic %s tracks instead", exc, kind)
+        return None, None
+    if scan.missing:
+        _log.info("%s", scan.summary())
+    return traces, scan
+
+
+def recordings(kind: str, source: str = "auto") -> list[Trace] | None:
+    """The recordings of :func:`recordings_scan` (None: synthetic tracks)."""
+    return recordings_scan(kind, source)[0]
 
 
 def make_scenarios(

@@ -21,7 +21,7 @@ from gcs_tracker.core.params import AltitudeParams, CameraParams, RejectionParam
 from gcs_tracker.errors import GcsTrackerError
 from gcs_tracker.sim.closed_loop import SimConfig, simulate
 from gcs_tracker.sim.plots import plot_session
-from gcs_tracker.sim.scenarios import make_scenario, recordings
+from gcs_tracker.sim.scenarios import make_scenario, recordings_scan
 from sim_vehicle.errors import ParamError
 from sim_vehicle.wind import WindParams
 
@@ -51,7 +51,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--wind-north", type=float, default=0.0, help="mean wind to the north (m/s)")
     p.add_argument("--gust", type=float, default=0.0, help="gust sigma per axis (m/s)")
     p.add_argument(
-        "--traces", choices=("auto", "real", "synthetic"), default="auto", help="target source"
+        "--traces",
+        choices=("real", "auto", "synthetic"),
+        default="real",
+        help="target source: real GPS traces (data/traces and $GCS_TRACKER_TRACES; an error "
+        "if there is none), auto (real if any, else synthetic) or synthetic (default: real)",
     )
     p.add_argument("--out", type=Path, default=Path("out/simulate"), help="output directory")
     return p
@@ -81,6 +85,8 @@ def main(argv: list[str]) -> int:
                 gust_sigma_m_s=(args.gust, args.gust, 0.5 * args.gust),
             ),
         )
+        traces, scan = recordings_scan(args.scenario, args.traces)
+        print(scan.summary() if scan is not None else f"synthetic {args.scenario} tracks")
         seq = np.random.SeedSequence(args.seed)
         scn_rng, sim_rng = (np.random.default_rng(s) for s in seq.spawn(2))
         scenario = make_scenario(
@@ -88,7 +94,7 @@ def main(argv: list[str]) -> int:
             scn_rng,
             duration_s=args.duration,
             rogue=args.rogue,
-            traces=recordings(args.scenario, args.traces),
+            traces=traces,
         )
         t0 = time.perf_counter()
         rec = simulate(scenario, sim, sim_rng)
@@ -118,6 +124,7 @@ def main(argv: list[str]) -> int:
             "source": rec.source,
             "rogue_indices": list(rec.rogue_indices),
         },
+        "traces": scan.as_dict() if scan is not None else {"synthetic": args.scenario},
         "metrics": rec.metrics,
         "rejections": [
             {"t_s": t, "target": j, "reason": r}
@@ -141,5 +148,6 @@ def main(argv: list[str]) -> int:
         f"{m['normalized_flight_time_pct']:.1f} %, mean altitude {m['mean_altitude_m']:.1f} m, "
         f"mean tilt {m['mean_tilt_deg']:.1f} deg ({elapsed_s:.2f} s wall)"
     )
+    print(f"targets: perturbed copies of {rec.source}")
     print(f"wrote {out / 'metrics.json'} and {png}")
     return 0

@@ -16,7 +16,7 @@ from gcs_tracker.errors import GcsTrackerError
 from gcs_tracker.sim.closed_loop import SimConfig
 from gcs_tracker.sim.studies import STUDIES, run_study, study_configs
 from gcs_tracker.sim.study_report import STUDY_WRITERS
-from gcs_tracker.sim.traces import load_catalogue
+from gcs_tracker.sim.traces import scan_catalogue
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -40,7 +40,10 @@ def main(argv: list[str]) -> int:
     args = _parser().parse_args(argv)
     try:
         kinds = sorted({c.target_kind for c in study_configs(args.study)})
-        traces = {k: load_catalogue(k) for k in kinds}
+        scans = {k: scan_catalogue(k).require() for k in kinds}  # real traces only
+        for scan in scans.values():
+            print(scan.summary())
+        traces = {k: scan.traces for k, scan in scans.items()}
         t0 = time.perf_counter()
         rows = run_study(
             args.study,
@@ -58,6 +61,9 @@ def main(argv: list[str]) -> int:
     except GcsTrackerError as exc:
         print(f"gcs-tracker study: {exc}", file=sys.stderr)
         return 2
+    for r in rows:  # name the recordings: those loaded, and those the runs drew
+        r["traces"] = scans[r["target_kind"]].as_dict()
+        r["recordings_drawn"] = sorted({s.split("@")[0] for s in r["per_run"]["source"]})
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     json_rows = [{k: v for k, v in r.items() if k != "per_run"} for r in rows]

@@ -27,7 +27,7 @@ PAPER_TABLE_3_2: tuple[Mapping[str, float], ...] = tuple(
 
 _NFT_EXPLAINED = (
     "**Normalised flight time.** The paper's gimbaled 83 % / 91 % comes from a loop that "
-    "manoeuvres very hard (PAPER-NOTES: reproduced only by an MPC whose model omits g "
+    "manoeuvres very hard (docs/MODEL.md: reproduced only by an MPC whose model omits g "
     "against a physical plant). Our linear model is in physical units (accelerations in "
     "m/s^2, drag g tan(45 deg)/22 m/s), so the MPC asks for realistic tilts; the remaining "
     "cost is the climb and 1/cos(tilt) of the lean, hence about 95-98 % for both cameras. "
@@ -59,6 +59,37 @@ def _paired(a: Row, b: Row, metric: str) -> tuple[float, float]:
     return float(d.mean()), se
 
 
+def _drawn(rows: Sequence[Row]) -> list[str]:
+    """The recordings the runs drew (per-run sources without the start offset)."""
+    names: set[str] = set()
+    for r in rows:
+        if "recordings_drawn" in r:
+            names.update(str(s) for s in r["recordings_drawn"])
+        else:
+            names.update(str(s).split("@")[0] for s in r.get("per_run", {}).get("source", ()))
+    return sorted(n for n in names if n)
+
+
+def _targets(rows: Sequence[Row]) -> list[str]:
+    """Where the targets came from: the trace files loaded (and from which folder), the
+    catalogue files absent, and the recordings the runs drew."""
+    drawn = _drawn(rows)
+    synthetic = bool(drawn) and all(n.startswith("synthetic:") for n in drawn)
+    lines = [
+        "Targets: 5 perturbed copies of a recording drawn at random per run, from "
+        + ("synthetic tracks." if synthetic else "real GPS traces (data/traces/MANIFEST.md).")
+    ]
+    scans = {str(r["traces"]["kind"]): r["traces"] for r in rows if "traces" in r}
+    for kind, scan in sorted(scans.items()):
+        loaded = ", ".join(f"`{e['file']}` ({e['licence']}, {e['folder']})" for e in scan["loaded"])
+        lines.append(f"- {kind}: loaded {loaded or 'none'}")
+        if scan["missing"]:
+            absent = ", ".join(f"`{e['file']}` ({e['licence']})" for e in scan["missing"])
+            lines.append(f"- {kind}: not found, so not used: {absent}")
+    lines.append(f"- drawn in the runs: {', '.join(f'`{n}`' for n in drawn) or 'not recorded'}")
+    return lines
+
+
 def _header(title: str, rows: Sequence[Row], elapsed_s: float, settings: str) -> list[str]:
     r0 = rows[0]
     return [
@@ -66,8 +97,9 @@ def _header(title: str, rows: Sequence[Row], elapsed_s: float, settings: str) ->
         "",
         f"{settings} {r0['runs']} runs per configuration, seed {r0['seed']}; 300 s "
         "sessions unless stated, 1 Hz GPS fixes, H = 5 s, dt = 0.1 s, 200 particles per "
-        "target; targets from the shared real GPS traces (5 perturbed copies of a random "
-        f"recording per run). Wall time {elapsed_s:.0f} s. Values are mean ± standard error.",
+        f"target. Wall time {elapsed_s:.0f} s. Values are mean ± standard error.",
+        "",
+        *_targets(rows),
         "",
     ]
 
@@ -81,7 +113,7 @@ def write_rejection(rows: Sequence[Row], out: Path, elapsed_s: float) -> list[Pa
         rows,
         elapsed_s,
         "Walking targets, one of the five a rogue whose heading is turned 150-180 deg "
-        "(either sign) against the group (PAPER-NOTES' standard case), z_max 200 m, "
+        "(either sign) against the group (our standard case, docs/MODEL.md), z_max 200 m, "
         "FOV 70 deg, buffer 0 %.",
     )
     names = [
@@ -165,9 +197,9 @@ def write_rejection(rows: Sequence[Row], out: Path, elapsed_s: float) -> list[Pa
         f"below the paper's 61 %, but the median run ({np.median(oof_off):.0f} %) is close to "
         f"it: in {stay.size} of {oof_off.size} runs the rogue never leaves a 200 m footprint "
         f"for long (out of frame < 10 %); their recordings ({', '.join(sources) or '-'}) wind "
-        "back on themselves (ThursMorn.fit is laps of a 450 m loop, MANIFEST.md), so a copy "
-        "turned 150-180 deg walks the loop the other way and stays within some 300 m of the "
-        "group. The paper's walks went one way (its Fig. 3.6). "
+        "back on themselves (ThursMorn.fit is laps of a 450 m loop, data/traces/MANIFEST.md), "
+        "so a copy turned 150-180 deg walks the loop the other way and stays within some "
+        "300 m of the group. The paper's walks went one way (its Fig. 3.6). "
         f"With rejection on, the rogue is the target rejected in {n_rogue} of {oof_off.size} "
         "runs; in the runs where the rogue stays close, rejection still fires when the ceiling "
         "is approached and costs about 20 % from then on."
@@ -179,7 +211,7 @@ def write_rejection(rows: Sequence[Row], out: Path, elapsed_s: float) -> list[Pa
         "plan is clamped at the ceiling, as in the paper. With rejection every instant after "
         "the rejection counts at least 20 % (one of five targets is gone); the share ends "
         "near or below 20 % only because the rogue was in frame before it was rejected "
-        "(PAPER-NOTES). How far below depends on how fast the rogue diverges, which the paper "
+        "(docs/MODEL.md). How far below depends on how fast the rogue diverges, which the paper "
         "does not give; our standard rogue turns 150-180 deg."
     )
     lines += [
@@ -324,7 +356,7 @@ def write_buffer(rows: Sequence[Row], out: Path, elapsed_s: float) -> list[Path]
     lines += ["", "## Where ours differ from the paper, and why", "", _NFT_EXPLAINED, ""]
     lines += [
         "**Flight time of bikes and cars.** Holding a target's speed v takes a steady lean "
-        "of atan(c_d' v / g) (some 18-22 deg for bikes, 24-37 deg for cars, PAPER-NOTES), "
+        "of atan(c_d' v / g) (some 18-22 deg for bikes, 24-37 deg for cars, docs/MODEL.md), "
         "i.e. 1/cos of it in thrust, and five perturbed copies of a fast track spread apart "
         "(heading N(0, 5 deg), speed N(1, 0.05)), so the plan climbs for the whole session "
         "with z_max 1000 m; every metre per second of climb is held against the vertical "

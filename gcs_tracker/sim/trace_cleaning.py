@@ -1,14 +1,14 @@
 """Cleaning, resampling and kinematics of recorded GPS tracks.
 
-Real consumer-GPS tracks (MANIFEST.md of the shared traces) contain repeated fixes,
+Real consumer-GPS tracks (data/traces/MANIFEST.md) contain repeated fixes,
 single-fix glitches, permanent jumps, gaps and stationary spells. This module turns a
 raw, time-stamped list of local-plane positions into clean segments on a uniform
 time grid, and derives what the paper's estimator measures (section 2.1): ground
 speed, course over ground (0 = north, clockwise), longitudinal acceleration (finite
 difference of speed) and lateral acceleration ``a_lat = v * dpsi/dt`` (finite
-difference of the angle-wrapped course, PAPER-NOTES "Targets and the particle filter").
+difference of the angle-wrapped course, docs/MODEL.md, "Target estimator").
 
-Nothing here reads files: :mod:`gcs_tracker.sim.traces` does the I/O.
+Nothing here reads files: :mod:`gcs_tracker.sim.trace_readers` does the I/O.
 """
 
 from __future__ import annotations

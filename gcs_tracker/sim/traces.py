@@ -1,25 +1,23 @@
-"""Recorded GPS tracks: readers (GPX, Garmin FIT, barefoot JSON, CSV/JSON), ``Trace``
-and the catalogue of the shared real traces.
+"""``Trace`` (a cleaned, uniformly resampled track) and the catalogue of real GPS traces.
 
-A reader turns a file into raw tracks (time, latitude, longitude); :func:`make_traces`
-projects them onto the local plane (origin = the first fix,
-:mod:`gcs_tracker.core.geodesy`), cleans them (:mod:`gcs_tracker.sim.trace_cleaning`),
-resamples to a uniform grid and derives speed, course and accelerations. Every way a
-file can be unreadable ends in :class:`gcs_tracker.errors.TraceError`.
+:mod:`gcs_tracker.sim.trace_readers` turns a file into raw tracks (time, latitude,
+longitude); :func:`make_traces` projects them onto the local plane (origin = the first
+fix, :mod:`gcs_tracker.core.geodesy`), cleans them (:mod:`gcs_tracker.sim.trace_cleaning`),
+resamples to a uniform grid and derives speed, course and accelerations.
 
-The shared traces live outside the repository, at ``<repo>/../shared/data/traces``
-or wherever the environment variable ``GCS_TRACKER_TRACES`` points.
+Where the catalogue's files are found: the folder named by the environment variable
+``GCS_TRACKER_TRACES`` first (if set), then the traces shipped in the repository,
+``data/traces`` (:data:`VENDORED_DIR`, next to the package in a checkout or an editable
+install). Entries found in neither are skipped and reported (:class:`CatalogueScan`);
+:func:`load_catalogue` raises when none of the requested kind is found.
 """
 
 from __future__ import annotations
 
-import csv
-import json
+import logging
 import os
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -36,24 +34,15 @@ from gcs_tracker.sim.trace_cleaning import (
     kinematics,
     resample,
 )
+from gcs_tracker.sim.trace_readers import RawTrack, read_raw
 
 FloatArray = npt.NDArray[np.float64]
 
 TRACES_ENV = "GCS_TRACKER_TRACES"
-_SEMICIRCLE_DEG = 180.0 / 2.0**31  # FIT positions are int32 semicircles
+#: the traces shipped with the repository (``<repo>/data/traces``)
+VENDORED_DIR = Path(__file__).resolve().parents[2] / "data" / "traces"
 
-
-@dataclass(frozen=True)
-class RawTrack:
-    """One track as read from a file: ``t_s`` seconds since ``epoch_s`` (UNIX time of
-    the file's first fix), WGS84 degrees, optional altitude; all shape (n,)."""
-
-    name: str
-    epoch_s: float
-    t_s: FloatArray
-    lat_deg: FloatArray
-    lon_deg: FloatArray
-    alt_m: FloatArray
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -157,186 +146,6 @@ def trace_from_positions(
     )
 
 
-# ----------------------------------------------------------------------------- readers
-
-
-def _raw(
-    name: str,
-    times: Sequence[float],
-    lat: Sequence[float],
-    lon: Sequence[float],
-    alt: Sequence[float] | None = None,
-) -> RawTrack:
-    t = np.asarray(times, dtype=np.float64)
-    if t.size == 0:
-        raise TraceError(f"{name}: no time-stamped position fixes")
-    la = np.asarray(lat, dtype=np.float64)
-    lo = np.asarray(lon, dtype=np.float64)
-    al = np.zeros_like(t) if alt is None else np.asarray(alt, dtype=np.float64)
-    ok = np.isfinite(t) & np.isfinite(la) & np.isfinite(lo)
-    ok &= (np.abs(la) <= 90.0) & (np.abs(lo) <= 180.0)
-    if not np.any(ok):
-        raise TraceError(f"{name}: no fix with a finite, valid latitude/longitude")
-    t, la, lo, al = t[ok], la[ok], lo[ok], al[ok]
-    epoch = float(t[0])
-    return RawTrack(name, epoch, t - epoch, la, lo, np.nan_to_num(al))
-
-
-def read_gpx(path: Path) -> list[RawTrack]:
-    """Each ``<trk>`` of a GPX file (its segments concatenated) as one raw track."""
-    import gpxpy
-    import gpxpy.gpx
-
-    try:
-        with path.open(encoding="utf-8", errors="replace") as fh:
-            gpx = gpxpy.parse(fh)
-    except (gpxpy.gpx.GPXException, ValueError, OSError) as exc:  # GPXXMLSyntaxException too
-        raise TraceError(f"{path.name}: not a readable GPX file ({exc})") from exc
-    tracks = []
-    for k, trk in enumerate(gpx.tracks):
-        pts = [p for seg in trk.segments for p in seg.points if p.time is not None]
-        if not pts:
-            continue
-        tracks.append(
-            _raw(
-                f"{path.name}#trk{k}",
-                [p.time.timestamp() for p in pts if p.time is not None],
-                [p.latitude for p in pts],
-                [p.longitude for p in pts],
-                [np.nan if p.elevation is None else p.elevation for p in pts],
-            )
-        )
-    if not tracks:
-        raise TraceError(f"{path.name}: GPX file holds no time-stamped track points")
-    return tracks
-
-
-def read_fit(path: Path) -> list[RawTrack]:
-    """The ``record`` messages of a Garmin FIT file with a position (semicircles)."""
-    import fitdecode
-
-    times: list[float] = []
-    lat: list[float] = []
-    lon: list[float] = []
-    alt: list[float] = []
-    try:
-        with fitdecode.FitReader(str(path), check_crc=fitdecode.CrcCheck.DISABLED) as fr:
-            for frame in fr:
-                if not (isinstance(frame, fitdecode.FitDataMessage) and frame.name == "record"):
-                    continue
-                vals = {f.name: f.value for f in frame.fields}
-                la, lo, ts = (
-                    vals.get("position_lat"),
-                    vals.get("position_long"),
-                    vals.get("timestamp"),
-                )
-                if la is None or lo is None or not isinstance(ts, datetime):
-                    continue
-                a = vals.get("enhanced_altitude", vals.get("altitude"))
-                times.append(ts.timestamp())
-                lat.append(float(la) * _SEMICIRCLE_DEG)
-                lon.append(float(lo) * _SEMICIRCLE_DEG)
-                alt.append(float(a) if isinstance(a, int | float) else np.nan)
-    except (fitdecode.FitError, OSError, ValueError, TypeError, KeyError) as exc:
-        raise TraceError(f"{path.name}: not a readable FIT file ({exc})") from exc
-    if not times:
-        raise TraceError(f"{path.name}: FIT file holds no record with a position")
-    return [_raw(path.name, times, lat, lon, alt)]
-
-
-_WKT_POINT = re.compile(
-    r"^\s*POINT\s*\(\s*([-+0-9.eE]+)\s+([-+0-9.eE]+)(?:\s+([-+0-9.eE]+))?\s*\)\s*$"
-)
-
-
-def _parse_time(value: Any, name: str) -> float:
-    """ISO-8601 / 'YYYY-mm-dd HH:MM:SS+zzzz' strings (UTC if naive) or numbers -> UNIX s."""
-    if isinstance(value, int | float):
-        return float(value)
-    if not isinstance(value, str):
-        raise TraceError(f"{name}: time {value!r} is neither a number nor a string")
-    text = value.strip().replace("Z", "+00:00")
-    try:
-        ts = datetime.fromisoformat(text)
-    except ValueError:
-        try:
-            ts = datetime.strptime(text, "%Y-%m-%d %H:%M:%S%z")
-        except ValueError as exc:
-            raise TraceError(f"{name}: unreadable time {value!r}") from exc
-    if ts.tzinfo is None:
-        ts = ts.replace(tzinfo=UTC)
-    return ts.timestamp()
-
-
-def _records_to_track(name: str, records: Sequence[dict[str, Any]]) -> RawTrack:
-    """Rows of the simple form (t_s or time, lat_deg, lon_deg[, alt_m]) or barefoot
-    rows (WKT ``point`` "POINT(lon lat)" and ``time``)."""
-    times: list[float] = []
-    lat: list[float] = []
-    lon: list[float] = []
-    alt: list[float] = []
-    for k, rec in enumerate(records):
-        if not isinstance(rec, dict):
-            raise TraceError(f"{name}: row {k} is not an object")
-        try:
-            if "point" in rec:
-                m = _WKT_POINT.match(str(rec["point"]))
-                if m is None:
-                    raise TraceError(f"{name}: row {k}: unreadable WKT point {rec['point']!r}")
-                lo_, la_ = float(m.group(1)), float(m.group(2))
-                al_ = float(m.group(3)) if m.group(3) else np.nan
-            else:
-                la_, lo_ = float(rec["lat_deg"]), float(rec["lon_deg"])
-                al_ = float(rec["alt_m"]) if rec.get("alt_m") not in (None, "") else np.nan
-            t_raw = rec["t_s"] if rec.get("t_s") not in (None, "") else rec["time"]
-        except KeyError as exc:
-            raise TraceError(f"{name}: row {k} lacks the field {exc.args[0]!r}") from exc
-        except (TypeError, ValueError) as exc:
-            raise TraceError(f"{name}: row {k}: {exc}") from exc
-        times.append(_parse_time(t_raw, name))
-        lat.append(la_)
-        lon.append(lo_)
-        alt.append(al_)
-    return _raw(name, times, lat, lon, alt)
-
-
-def read_json(path: Path) -> list[RawTrack]:
-    """A JSON list of rows (barefoot WKT form or the simple form)."""
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise TraceError(f"{path.name}: not a readable JSON file ({exc})") from exc
-    if not isinstance(data, list):
-        raise TraceError(f"{path.name}: expected a JSON list of fixes, got {type(data).__name__}")
-    return [_records_to_track(path.name, data)]
-
-
-def read_csv(path: Path) -> list[RawTrack]:
-    """A CSV with a header: ``t_s`` or ``time`` (ISO), ``lat_deg``, ``lon_deg``[, ``alt_m``]."""
-    try:
-        with path.open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.DictReader(fh))
-    except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise TraceError(f"{path.name}: not a readable CSV file ({exc})") from exc
-    return [_records_to_track(path.name, rows)]
-
-
-_READERS = {".gpx": read_gpx, ".fit": read_fit, ".json": read_json, ".csv": read_csv}
-
-
-def read_raw(path: str | os.PathLike[str]) -> list[RawTrack]:
-    """Read any supported file (by suffix) into raw tracks; TraceError if unreadable."""
-    p = Path(path)
-    reader = _READERS.get(p.suffix.lower())
-    if reader is None:
-        raise TraceError(f"{p.name}: unsupported trace format {p.suffix!r} (gpx, fit, json, csv)")
-    if not p.is_file():
-        raise TraceError(f"{p}: no such trace file")
-    if p.stat().st_size == 0:
-        raise TraceError(f"{p.name}: the file is empty")
-    return reader(p)
-
-
 def make_traces(
     raw_tracks: Sequence[RawTrack],
     kind: str,
@@ -379,64 +188,6 @@ def read_traces(
     return make_traces(read_raw(path), kind, dt_s=dt_s, min_duration_s=min_duration_s)
 
 
-# --------------------------------------------------------------------------- catalogue
-
-
-@dataclass(frozen=True)
-class CatalogueEntry:
-    """One shared trace file (MANIFEST.md): kind, path, good windows, manifest speeds."""
-
-    kind: str
-    path: str  # relative to the traces directory
-    windows_s: tuple[tuple[float, float], ...] | None  # seconds from the first fix; None = whole
-    median_speed_m_s: float
-    p95_speed_m_s: float
-
-
-CATALOGUE: tuple[CatalogueEntry, ...] = (
-    CatalogueEntry("walk", "python-fitparse/developer-types-sample.fit", None, 2.00, 2.50),
-    CatalogueEntry("walk", "deephaven-examples/ThursMorn.fit", None, 1.65, 2.49),
-    CatalogueEntry("walk", "gpsbabel/vitovtt-sample.gpx", None, 1.71, 2.79),
-    CatalogueEntry("walk", "tracklib/DC_polar_pos.gpx", None, 1.39, 1.57),  # each <trk>
-    CatalogueEntry(
-        "bike",
-        "python-fitparse/2019-02-17-062644-ELEMNT-297E-195-0.fit",
-        ((7200.0, 10800.0),),
-        6.35,
-        8.54,
-    ),
-    CatalogueEntry(
-        "bike", "python-fitparse/Edge810-Vector-2013-08-16-15-35-10.fit", None, 8.92, 13.30
-    ),
-    CatalogueEntry("bike", "tormoder-fit/garmin.fit", None, 7.83, 12.19),
-    CatalogueEntry("bike", "gpsbabel/bike~gpx.gpx", None, 5.39, 8.63),
-    CatalogueEntry("car", "barefoot/x0001-001.json", ((0.0, 360.0),), 11.91, 28.79),
-    CatalogueEntry("car", "gpsbabel/sbn-v13.gpx", ((1800.0, 2700.0),), 9.64, 25.20),
-    CatalogueEntry(
-        "car", "gpsbabel/mtk_logger_m241.gpx", ((0.0, 600.0), (1200.0, 1788.0)), 9.39, 16.85
-    ),
-    CatalogueEntry("car", "movingpandas/304 to UL 2019-02-18 0745.gpx", None, 6.17, 11.26),
-)
-
-
-def traces_dir() -> Path:
-    """The shared traces directory: ``$GCS_TRACKER_TRACES`` or ``<repo>/../shared/data/traces``.
-
-    Raises
-    ------
-    TraceError
-        If the directory does not exist (say where it was looked for).
-    """
-    env = os.environ.get(TRACES_ENV)
-    path = Path(env) if env else Path(__file__).resolve().parents[2].parent / "shared/data/traces"
-    if not path.is_dir():
-        raise TraceError(
-            f"shared GPS traces not found at {path}; set {TRACES_ENV} to the folder holding "
-            "MANIFEST.md, or use the synthetic generator (gcs_tracker.sim.generator)"
-        )
-    return path
-
-
 def apply_windows(
     traces: Sequence[Trace], windows_s: tuple[tuple[float, float], ...] | None, name: str = ""
 ) -> list[Trace]:
@@ -457,21 +208,224 @@ def apply_windows(
     return out
 
 
+# --------------------------------------------------------------------------- catalogue
+
+#: licences whose files the repository ships in data/traces (the others need GCS_TRACKER_TRACES)
+SHIPPABLE_LICENCES = frozenset({"MIT", "BSD-3-Clause", "Apache-2.0", "public domain"})
+
+
+@dataclass(frozen=True)
+class CatalogueEntry:
+    """One real trace file (data/traces/MANIFEST.md): kind, path, good windows, speeds, licence."""
+
+    kind: str
+    path: str  # "<source>/<file>", relative to a traces folder
+    windows_s: tuple[tuple[float, float], ...] | None  # seconds from the first fix; None = whole
+    median_speed_m_s: float
+    p95_speed_m_s: float
+    licence: str
+
+    @property
+    def shipped(self) -> bool:
+        """Whether the repository ships this file (its licence allows it)."""
+        return self.licence in SHIPPABLE_LICENCES
+
+
+_FP, _GB = "python-fitparse", "gpsbabel"  # the two sources with several files
+CATALOGUE: tuple[CatalogueEntry, ...] = (
+    CatalogueEntry("walk", f"{_FP}/developer-types-sample.fit", None, 2.00, 2.50, "MIT"),
+    CatalogueEntry("walk", "deephaven-examples/ThursMorn.fit", None, 1.65, 2.49, "public domain"),
+    CatalogueEntry("walk", f"{_GB}/vitovtt-sample.gpx", None, 1.71, 2.79, "GPL-2.0+"),
+    CatalogueEntry("walk", "tracklib/DC_polar_pos.gpx", None, 1.39, 1.57, "CeCILL-C"),  # each <trk>
+    CatalogueEntry(
+        "bike",
+        f"{_FP}/2019-02-17-062644-ELEMNT-297E-195-0.fit",
+        ((7200.0, 10800.0),),
+        6.35,
+        8.54,
+        "MIT",
+    ),
+    CatalogueEntry(
+        "bike", f"{_FP}/Edge810-Vector-2013-08-16-15-35-10.fit", None, 8.92, 13.30, "MIT"
+    ),
+    CatalogueEntry("bike", "tormoder-fit/garmin.fit", None, 7.83, 12.19, "MIT"),
+    CatalogueEntry("bike", f"{_GB}/bike~gpx.gpx", None, 5.39, 8.63, "GPL-2.0+"),
+    CatalogueEntry("car", "barefoot/x0001-001.json", ((0.0, 360.0),), 11.91, 28.79, "Apache-2.0"),
+    CatalogueEntry("car", f"{_GB}/sbn-v13.gpx", ((1800.0, 2700.0),), 9.64, 25.20, "GPL-2.0+"),
+    CatalogueEntry(
+        "car",
+        f"{_GB}/mtk_logger_m241.gpx",
+        ((0.0, 600.0), (1200.0, 1788.0)),
+        9.39,
+        16.85,
+        "GPL-2.0+",
+    ),
+    CatalogueEntry(
+        "car", "movingpandas/304 to UL 2019-02-18 0745.gpx", None, 6.17, 11.26, "BSD-3-Clause"
+    ),
+)
+
+
+@dataclass(frozen=True)
+class TraceFolder:
+    """A folder searched for catalogue files; ``label`` is how reports name it."""
+
+    path: Path
+    label: str
+
+
+def trace_folders() -> tuple[TraceFolder, ...]:
+    """The folders searched, in order: ``$GCS_TRACKER_TRACES`` (if set), then data/traces.
+
+    Raises
+    ------
+    TraceError
+        If ``GCS_TRACKER_TRACES`` is set but names no folder.
+    """
+    folders = []
+    env = os.environ.get(TRACES_ENV, "")
+    if env:
+        path = Path(env).expanduser()
+        if not path.is_dir():
+            raise TraceError(
+                f"{TRACES_ENV}={env} is not a folder; point it at a folder holding extra "
+                "traces as <source>/<file> (the layout of data/traces), or unset it"
+            )
+        folders.append(TraceFolder(path.resolve(), f"{TRACES_ENV}={path}"))
+    if VENDORED_DIR.is_dir() and all(f.path != VENDORED_DIR for f in folders):
+        folders.append(TraceFolder(VENDORED_DIR, "data/traces"))
+    return tuple(folders)
+
+
+def _folders(root: Path | None) -> tuple[TraceFolder, ...]:
+    return trace_folders() if root is None else (TraceFolder(Path(root), str(root)),)
+
+
+def _where(folders: Sequence[TraceFolder]) -> str:
+    names = [f.label for f in folders] or ["nowhere (data/traces is absent)"]
+    unset = "" if os.environ.get(TRACES_ENV) else f"; {TRACES_ENV} is not set"
+    return f"{' or '.join(names)}{unset}"
+
+
+def _locate(entry: CatalogueEntry, folders: Sequence[TraceFolder]) -> TraceFolder | None:
+    return next((f for f in folders if (f.path / entry.path).is_file()), None)
+
+
 def load_entry(entry: CatalogueEntry, dt_s: float = 1.0, root: Path | None = None) -> list[Trace]:
-    """Read one catalogue file and apply its good windows (several Traces possible)."""
-    base = traces_dir() if root is None else root
-    traces = read_traces(base / entry.path, entry.kind, dt_s=dt_s)
+    """Read one catalogue file (from ``root``, else the first folder holding it) and apply
+    its good windows (several Traces possible)."""
+    folders = _folders(root)
+    folder = _locate(entry, folders)
+    if folder is None:
+        raise TraceError(f"{entry.path} ({entry.licence}) not found in {_where(folders)}")
+    traces = read_traces(folder.path / entry.path, entry.kind, dt_s=dt_s)
     return apply_windows(traces, entry.windows_s, entry.path)
+
+
+@dataclass(frozen=True)
+class LoadedEntry:
+    """A catalogue file that was read: from which folder, and the Traces it gave."""
+
+    entry: CatalogueEntry
+    folder: TraceFolder
+    traces: tuple[Trace, ...]
+
+
+@dataclass(frozen=True)
+class CatalogueScan:
+    """What :func:`scan_catalogue` found: the files read, and those absent (skipped)."""
+
+    kind: str | None
+    folders: tuple[TraceFolder, ...]
+    loaded: tuple[LoadedEntry, ...]
+    missing: tuple[CatalogueEntry, ...]
+
+    @property
+    def traces(self) -> list[Trace]:
+        return [tr for le in self.loaded for tr in le.traces]
+
+    def summary(self) -> str:
+        """Which files were loaded from where, and which were skipped (one line each)."""
+        what = f"real {self.kind or 'GPS'} traces"
+        n_all = len(self.loaded) + len(self.missing)
+        lines = [
+            f"{what}: {len(self.loaded)} of {n_all} catalogue files loaded "
+            f"({len(self.traces)} recordings)"
+        ]
+        lines += [
+            f"  loaded {le.entry.path} ({le.entry.licence}) from {le.folder.label}"
+            for le in self.loaded
+        ]
+        lines += [
+            f"  skipped {e.path} ({e.licence}): not found in {_where(self.folders)}"
+            for e in self.missing
+        ]
+        return "\n".join(lines)
+
+    def require(self) -> CatalogueScan:
+        """This scan, or a TraceError if it found no file at all."""
+        if not self.loaded:
+            raise TraceError(
+                f"no real {self.kind or 'GPS'} trace found in {_where(self.folders)} "
+                f"(looked for: {', '.join(e.path for e in self.missing) or 'nothing'}); "
+                f"point {TRACES_ENV} at a folder holding them, or ask for synthetic targets"
+            )
+        return self
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON form for study and session outputs."""
+        return {
+            "kind": self.kind,
+            "folders": [f.label for f in self.folders],
+            "loaded": [
+                {
+                    "file": le.entry.path,
+                    "licence": le.entry.licence,
+                    "folder": le.folder.label,
+                    "recordings": [tr.source for tr in le.traces],
+                }
+                for le in self.loaded
+            ],
+            "missing": [{"file": e.path, "licence": e.licence} for e in self.missing],
+        }
+
+
+def scan_catalogue(
+    kind: str | None = None, dt_s: float = 1.0, root: Path | None = None
+) -> CatalogueScan:
+    """Read every catalogue file (of one kind if given) that a folder holds; note the rest.
+
+    ``root`` searches that one folder instead of :func:`trace_folders`. A file that is
+    present but unreadable raises TraceError: only absent files are skipped.
+    """
+    if kind is not None and kind not in KINDS:
+        raise TraceError(f"unknown target kind {kind!r}; expected one of {KINDS}")
+    folders = _folders(root)
+    loaded, missing = [], []
+    for entry in CATALOGUE:
+        if kind is not None and entry.kind != kind:
+            continue
+        folder = _locate(entry, folders)
+        if folder is None:
+            missing.append(entry)
+            continue
+        traces = read_traces(folder.path / entry.path, entry.kind, dt_s=dt_s)
+        windowed = apply_windows(traces, entry.windows_s, entry.path)
+        loaded.append(LoadedEntry(entry, folder, tuple(windowed)))
+    return CatalogueScan(kind, folders, tuple(loaded), tuple(missing))
 
 
 def load_catalogue(
     kind: str | None = None, dt_s: float = 1.0, root: Path | None = None
 ) -> list[Trace]:
-    """All shared traces (of one kind if given), windows applied."""
-    if kind is not None and kind not in KINDS:
-        raise TraceError(f"unknown target kind {kind!r}; expected one of {KINDS}")
-    out: list[Trace] = []
-    for entry in CATALOGUE:
-        if kind is None or entry.kind == kind:
-            out.extend(load_entry(entry, dt_s=dt_s, root=root))
-    return out
+    """The real traces (of one kind if given), windows applied; absent files are logged
+    as skipped. TraceError if none is found (see :meth:`CatalogueScan.require`)."""
+    scan = scan_catalogue(kind, dt_s=dt_s, root=root).require()
+    if scan.missing:
+        _log.warning(
+            "%d catalogue trace file(s) not found in %s, skipped: %s",
+            len(scan.missing),
+            _where(scan.folders),
+            ", ".join(f"{e.path} ({e.licence})" for e in scan.missing),
+        )
+    return scan.traces
