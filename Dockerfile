@@ -18,7 +18,10 @@ COPY pyproject.toml README.md LICENSE ./
 COPY gcs_tracker ./gcs_tracker
 COPY sim_vehicle ./sim_vehicle
 COPY config ./config
+COPY data ./data
 RUN pip install . && rm -rf build *.egg-info
+# the installed package lives in site-packages, away from /app/data: name the traces folder
+ENV GCS_TRACKER_TRACES=/app/data/traces
 
 USER tracker
 VOLUME ["/data"]

@@ -131,3 +131,7 @@ def test_dockerfile_is_slim_non_root_and_installs_the_package() -> None:
         assert any(ln.startswith("COPY") and what in ln for ln in lines), what
     ignored = (ROOT / ".dockerignore").read_text().split()
     assert {".venv", ".git", "out"} <= set(ignored)
+    # the shipped GPS traces go in too, and the installed package is told where they are
+    assert any(ln.startswith("COPY data") for ln in lines) and "data" not in ignored
+    env = [ln.split(None, 1)[1] for ln in lines if ln.startswith("ENV ")]
+    assert any("GCS_TRACKER_TRACES=/app/data/traces" in e for e in env)
