@@ -211,7 +211,7 @@ def run_benchmarks(quick: bool = False) -> dict[str, float | int | str]:
 def main(argv: list[str]) -> int:
     if argv[:1] == ["--service"]:
         # the live service's benchmark (real broker + UDP); imported lazily: asyncio, MQTT
-        from gcs_tracker.service import latency_bench
+        from gcs_tracker.tools import latency_bench
 
         return latency_bench.main(argv[1:])
     parser = argparse.ArgumentParser(

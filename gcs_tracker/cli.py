@@ -12,14 +12,14 @@ import sys
 
 # subcommand -> (module, one-line help). Each module defines main(argv: list[str]) -> int.
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
-    "run": ("gcs_tracker.service.run", "run the tracker service (the default)"),
+    "run": ("gcs_tracker.config.run", "run the tracker service (the default)"),
     "bench": ("gcs_tracker.bench", "benchmark the numeric core"),
     "simulate": ("gcs_tracker.sim.simulate_cli", "one offline closed-loop session"),
     "study": ("gcs_tracker.sim.study_cli", "reproduce the paper's trade studies"),
-    "replay": ("gcs_tracker.service.replay", "publish a scenario's target fixes over MQTT"),
-    "score": ("gcs_tracker.service.score", "the paper's metrics from truth logs"),
-    "check-config": ("gcs_tracker.service.check_config", "validate a configuration file"),
-    "demo": ("gcs_tracker.service.demo", "broker + sim-vehicle + replay + tracker, then metrics"),
+    "replay": ("gcs_tracker.tools.replay", "publish a scenario's target fixes over MQTT"),
+    "score": ("gcs_tracker.tools.score", "the paper's metrics from truth logs"),
+    "check-config": ("gcs_tracker.config.check_config", "validate a configuration file"),
+    "demo": ("gcs_tracker.tools.demo", "broker + sim-vehicle + replay + tracker, then metrics"),
 }
 
 

@@ -1,4 +1,4 @@
-"""The service wiring (gcs_tracker/service/app.py) with an in-memory link and fix source.
+"""The service wiring (gcs_tracker/service/app/service.py) with an in-memory link and fix source.
 
 The link here is a tiny scripted autopilot (arms, climbs on take-off, reports telemetry,
 records every command and setpoint with its time); the fix source is a list. The
@@ -20,10 +20,10 @@ import pytest
 
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
 from gcs_tracker.errors import InputError, LinkError
-from gcs_tracker.service.app import ExitReason, ScaledClock, ServiceConfig, TrackerService
-from gcs_tracker.service.fix_gate import FixGate, GateConfig
-from gcs_tracker.service.fix_schema import TargetFix, encode_fix
-from gcs_tracker.service.intake import MemoryFixSource
+from gcs_tracker.service.app.service import ExitReason, ScaledClock, ServiceConfig, TrackerService
+from gcs_tracker.service.domain.fix_gate import FixGate, GateConfig
+from gcs_tracker.service.domain.fix_schema import TargetFix, encode_fix
+from gcs_tracker.service.adapters.mqtt.fix_source import MemoryFixSource
 from gcs_tracker.service.ports import MODE_HOLD, MODE_LAND, MODE_OFFBOARD, VehicleTelemetry
 
 HOME = GeoOrigin(47.3977, 8.5456, 488.0)
@@ -271,7 +271,7 @@ async def test_setpoint_stream_is_steady_on_its_deadline_grid() -> None:
     lateness = np.asarray(svc.setpoint_lateness_s)
     assert lateness.size > 40
     # deadline-grid sends: none early, and late by little (the real figure, p99 through
-    # the broker and UDP, is the benchmark's: gcs_tracker/service/latency_bench.py)
+    # the broker and UDP, is the benchmark's: gcs_tracker/tools/latency_bench.py)
     assert lateness.min() >= 0.0
     assert np.median(lateness) < 2e-3 and np.percentile(lateness, 90) < 5e-3
     t = np.array([sp[0] for sp in veh.setpoints])
@@ -496,7 +496,7 @@ async def test_real_tracker_flies_the_fake_vehicle_over_the_targets() -> None:
     and ends above it (the command signs and frames are right end to end)."""
     from gcs_tracker.core.params import EstimatorParams, TrackerParams
     from gcs_tracker.core.tracker import Tracker
-    from gcs_tracker.service.fake_link import FakeLink, FakeVehicleParams
+    from gcs_tracker.service.adapters.fake.link import FakeLink, FakeVehicleParams
 
     speed = 8.0
     clock = ScaledClock(speed=speed, anchor_s=time.time())
@@ -546,7 +546,7 @@ async def test_process_stepper_steps_exactly_as_in_process() -> None:
 
     from gcs_tracker.core.params import EstimatorParams, TrackerParams
     from gcs_tracker.core.tracker import Tracker, VehicleObservation
-    from gcs_tracker.service.tracker_worker import Op, ProcessStepper, ThreadStepper
+    from gcs_tracker.service.app.tracker_worker import Op, ProcessStepper, ThreadStepper
 
     params = TrackerParams(estimator=EstimatorParams(n_particles=20))
     factory = partial(Tracker, params, np.random.default_rng(7))
@@ -598,7 +598,7 @@ async def test_process_stepper_steps_exactly_as_in_process() -> None:
 def test_gcs_tracker_refuses_bad_configuration_with_exit_code_2(
     argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from gcs_tracker.service import run
+    from gcs_tracker.config import run
 
     assert run.main(argv) == 2
     assert message in capsys.readouterr().err
@@ -609,7 +609,7 @@ def test_gcs_tracker_refuses_bad_configuration_with_exit_code_2(
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from gcs_tracker.service.control_grid import ControlGrid  # noqa: E402
+from gcs_tracker.service.domain.control_grid import ControlGrid  # noqa: E402
 
 DT = 0.1
 MARGIN = 0.008

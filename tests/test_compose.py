@@ -77,13 +77,13 @@ def test_sim_vehicle_command_parses_and_listens_for_the_tracker(compose: dict[st
     assert args.link == "udpin:0.0.0.0:14550"
     assert args.log.startswith("/data/")
     # its take-off altitude (MIS_TAKEOFF_ALT) is the tracker's start altitude
-    from gcs_tracker.service.settings import DEFAULT_CONFIG, load_settings
+    from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
 
     assert args.takeoff_alt == load_settings(DEFAULT_CONFIG).altitude.start_alt_m
 
 
 def test_tracker_command_loads_valid_settings(compose: dict[str, Any]) -> None:
-    from gcs_tracker.service import run
+    from gcs_tracker.config import run
 
     svc = compose["services"]["tracker"]
     argv = _argv(svc)
@@ -105,7 +105,7 @@ def test_tracker_command_loads_valid_settings(compose: dict[str, Any]) -> None:
 
 def test_replay_command_parses(compose: dict[str, Any]) -> None:
     from gcs_tracker.cli import SUBCOMMANDS
-    from gcs_tracker.service import replay
+    from gcs_tracker.tools import replay
 
     argv = _argv(compose["services"]["replay"])
     assert argv[0] == "replay" and argv[0] in SUBCOMMANDS

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs_tracker.service.demo import DemoOptions, run_demo
+from gcs_tracker.tools.demo import DemoOptions, run_demo
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(150)]
 
@@ -103,7 +103,7 @@ def test_full_loop_tracks_like_the_offline_simulator(
 def test_two_demos_cannot_share_an_output_directory(tmp_path: Path) -> None:
     import fcntl
 
-    from gcs_tracker.service.demo import DemoError
+    from gcs_tracker.tools.demo import DemoError
 
     out = tmp_path / "shared"
     out.mkdir()

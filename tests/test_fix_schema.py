@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs_tracker.errors import FixRejectedError, InputError
-from gcs_tracker.service.fix_schema import (
+from gcs_tracker.service.domain.fix_schema import (
     MAX_PAYLOAD_BYTES,
     RejectReason,
     TargetFix,

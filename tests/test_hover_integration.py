@@ -20,11 +20,11 @@ from sim_vehicle_process import sim_vehicle
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.core.params import TrackerParams
 from gcs_tracker.core.tracker import Tracker
-from gcs_tracker.service.app import ExitReason, ScaledClock, ServiceConfig, TrackerService
-from gcs_tracker.service.fix_gate import FixGate, GateConfig
-from gcs_tracker.service.hover_thrust import HoverThrustConfig
-from gcs_tracker.service.intake import MemoryFixSource
-from gcs_tracker.service.mavlink_link import MavlinkLink, MavlinkLinkConfig
+from gcs_tracker.service.app.service import ExitReason, ScaledClock, ServiceConfig, TrackerService
+from gcs_tracker.service.domain.fix_gate import FixGate, GateConfig
+from gcs_tracker.service.domain.hover_thrust import HoverThrustConfig
+from gcs_tracker.service.adapters.mqtt.fix_source import MemoryFixSource
+from gcs_tracker.service.adapters.mavlink.link import MavlinkLink, MavlinkLinkConfig
 from sim_vehicle.cli import _settings, build_parser
 from sim_vehicle.errors import ParamError
 

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs_tracker import frames
-from gcs_tracker.service.hover_thrust import G_M_S2, HoverThrustConfig, HoverThrustEstimator
+from gcs_tracker.service.domain.hover_thrust import G_M_S2, HoverThrustConfig, HoverThrustEstimator
 
 C_DZ_G = 0.06
 THRUST_RATE = 2.0
@@ -197,8 +197,8 @@ def test_thrust_mapping_rejects_bad_hover() -> None:
 
 def test_settings_reach_the_service_config() -> None:
     from gcs_tracker.errors import ConfigError
-    from gcs_tracker.service import run
-    from gcs_tracker.service.settings import DEFAULT_CONFIG, load_settings
+    from gcs_tracker.config import run
+    from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
 
     default = run.service_config(load_settings(DEFAULT_CONFIG), None)
     assert default.hover_thrust01 == 0.5
@@ -214,7 +214,7 @@ def test_settings_reach_the_service_config() -> None:
 
 
 def test_service_config_checks_the_hover_thrust() -> None:
-    from gcs_tracker.service.app import ServiceConfig
+    from gcs_tracker.service.app.service import ServiceConfig
 
     with pytest.raises(ValueError, match="hover_thrust01"):
         ServiceConfig(hover_thrust01=0.05)

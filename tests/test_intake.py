@@ -15,10 +15,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs_tracker.errors import BrokerError, ConfigError, FixRejectedError, InputError
-from gcs_tracker.service.cancellation import cancel_and_wait, cancel_safe
-from gcs_tracker.service.fix_gate import EventKind, FixGate, GateConfig, TargetEvent, TargetState
-from gcs_tracker.service.fix_schema import TargetFix, encode_fix
-from gcs_tracker.service.intake import (
+from gcs_tracker.service.adapters.aio.cancellation import cancel_and_wait, cancel_safe
+from gcs_tracker.service.domain.fix_gate import EventKind, FixGate, GateConfig, TargetEvent, TargetState
+from gcs_tracker.service.domain.fix_schema import TargetFix, encode_fix
+from gcs_tracker.service.adapters.mqtt.fix_source import (
     FixIntake,
     MemoryFixSource,
     MqttConfig,

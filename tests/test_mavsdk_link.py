@@ -20,11 +20,11 @@ from sim_vehicle_process import (
 from tiny_autopilot import TinyAutopilot, beat, start_pilot
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
-from gcs_tracker.service.mavlink_messages import px4_custom_mode
+from gcs_tracker.service.adapters.mavlink.messages import px4_custom_mode
 from gcs_tracker.service.ports import LinkAddress, VehicleLink
 
 mavsdk_link = pytest.importorskip(
-    "gcs_tracker.service.mavsdk_link", reason="needs the mavsdk package (native binding)"
+    "gcs_tracker.service.adapters.mavsdk.link", reason="needs the mavsdk package (native binding)"
 )
 pytest.importorskip("mavsdk.asyncio", reason="needs MAVSDK 4 (native binding with mavsdk.asyncio)")
 from mavsdk.plugins.telemetry import FlightMode  # noqa: E402

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gcs_tracker.errors import InputError
-from gcs_tracker.service.fake_link import FakeLink
+from gcs_tracker.service.adapters.fake.link import FakeLink
 from gcs_tracker.service.ports import (
     check_attitude_setpoint,
     check_takeoff_altitude,

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 
 from gcs_tracker.errors import ConfigError
-from gcs_tracker.service.fix_schema import parse_fix
-from gcs_tracker.service.replay import (
+from gcs_tracker.service.domain.fix_schema import parse_fix
+from gcs_tracker.tools.replay import (
     DEFAULT_ORIGIN,
     build_plan,
     main,

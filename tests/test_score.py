@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
-from gcs_tracker.service.score import camera_from_args, main, read_jsonl, score_logs
+from gcs_tracker.tools.score import camera_from_args, main, read_jsonl, score_logs
 
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
 T0 = 1_700_000_000.0

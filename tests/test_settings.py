@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 
 from gcs_tracker.core.params import TrackerParams
 from gcs_tracker.errors import ConfigError
-from gcs_tracker.service import check_config
-from gcs_tracker.service.settings import DEFAULT_CONFIG, Settings, load_settings, parse_overrides
+from gcs_tracker.config import check_config
+from gcs_tracker.config.settings import DEFAULT_CONFIG, Settings, load_settings, parse_overrides
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -230,7 +230,7 @@ def test_degrees_become_radians(fov_h: float, fov_v: float, tilt: float, mount: 
 def test_named_flags_become_overrides_and_set_wins(monkeypatch: pytest.MonkeyPatch) -> None:
     import argparse
 
-    from gcs_tracker.service.settings import (
+    from gcs_tracker.config.settings import (
         add_settings_arguments,
         overrides_from_args,
         settings_from_args,

@@ -11,9 +11,9 @@ import aiomqtt
 import pytest
 
 from gcs_tracker.errors import BrokerError, InputError
-from gcs_tracker.service.fix_gate import EventKind, TargetEvent
-from gcs_tracker.service.intake import MqttConfig, MqttFixSource, RawMessage
-from gcs_tracker.service.status import (
+from gcs_tracker.service.domain.fix_gate import EventKind, TargetEvent
+from gcs_tracker.service.adapters.mqtt.fix_source import MqttConfig, MqttFixSource, RawMessage
+from gcs_tracker.service.domain.status_schema import (
     STATUS_TOPIC,
     AiomqttPublisher,
     MqttStatusSink,

@@ -3,7 +3,7 @@
 Tests and CI use the real Mosquitto; this is only the demo's fallback so that
 ``gcs-tracker demo`` runs on a machine without it. Run it as its own process::
 
-    python -m gcs_tracker.service.embedded_broker --port 1883
+    python -m gcs_tracker.tools.embedded_broker --port 1883
 
 It listens on 127.0.0.1 only and allows anonymous clients (like the demo's Mosquitto
 configuration). Once it accepts connections it prints one line to stdout,

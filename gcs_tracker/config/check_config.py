@@ -15,7 +15,7 @@ import sys
 from typing import Any
 
 from gcs_tracker.errors import ConfigError
-from gcs_tracker.service.settings import Settings, add_settings_arguments, settings_from_args
+from gcs_tracker.config.settings import Settings, add_settings_arguments, settings_from_args
 
 
 def _parser() -> argparse.ArgumentParser:

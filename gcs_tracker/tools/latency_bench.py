@@ -1,6 +1,6 @@
 """Service benchmark: fix-received to setpoint-sent latency and setpoint jitter (not a test).
 
-    python -m gcs_tracker.service.latency_bench [--targets 5 50] [--duration 20]
+    python -m gcs_tracker.tools.latency_bench [--targets 5 50] [--duration 20]
         [--rate 50] [--particles N]
 
 For each target count, a real Mosquitto broker (Debian's; the embedded amqtt one if it is
@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
-from gcs_tracker.service.intake import TCP_NODELAY_OPTIONS
+from gcs_tracker.service.adapters.mqtt.fix_source import TCP_NODELAY_OPTIONS
 
 HOME = GeoOrigin(47.397742, 8.545594, 488.0)
 
@@ -54,8 +54,8 @@ async def publish_targets(
     """N walkers around home, one fix each per GPS second; publish times to ``log_path``."""
     import aiomqtt
 
-    from gcs_tracker.service.fix_schema import TargetFix, encode_fix
-    from gcs_tracker.service.replay import parse_mqtt_url
+    from gcs_tracker.service.domain.fix_schema import TargetFix, encode_fix
+    from gcs_tracker.tools.replay import parse_mqtt_url
 
     host, port = parse_mqtt_url(url)
     rng = np.random.default_rng(seed)
@@ -100,7 +100,7 @@ async def publish_targets(
 
 
 def _start_broker(workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
-    from gcs_tracker.service.demo import _wait_tcp, free_port, mosquitto_binary
+    from gcs_tracker.tools.demo import _wait_tcp, free_port, mosquitto_binary
 
     port = free_port()
     binary = mosquitto_binary()
@@ -112,7 +112,7 @@ def _start_broker(workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
         )
         cmd = [binary, "-c", str(conf)]
     else:
-        cmd = [sys.executable, "-m", "gcs_tracker.service.embedded_broker", "--port", str(port)]
+        cmd = [sys.executable, "-m", "gcs_tracker.tools.embedded_broker", "--port", str(port)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     _wait_tcp(port, proc, 10.0, "the broker")
     return proc, f"mqtt://127.0.0.1:{port}"
@@ -121,7 +121,7 @@ def _start_broker(workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
 def _start_vehicle() -> tuple[subprocess.Popen[bytes], int]:
     import re
 
-    from gcs_tracker.service.demo import _read_line
+    from gcs_tracker.tools.demo import _read_line
 
     cmd = [sys.executable, "-m", "sim_vehicle", "--link", "udpin:127.0.0.1:0"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
@@ -135,7 +135,7 @@ def _start_vehicle() -> tuple[subprocess.Popen[bytes], int]:
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
-    from gcs_tracker.service.demo import _terminate
+    from gcs_tracker.tools.demo import _terminate
 
     _terminate(proc, 10.0)
 
@@ -150,13 +150,13 @@ async def _measure(
     workdir: Path, worker: str,
 ) -> dict[str, Any]:  # fmt: skip
     from gcs_tracker.core.tracker import Tracker
-    from gcs_tracker.service import run
-    from gcs_tracker.service.app import ScaledClock, TrackerService
-    from gcs_tracker.service.fix_gate import FixGate
-    from gcs_tracker.service.intake import MqttFixSource
-    from gcs_tracker.service.settings import DEFAULT_CONFIG, load_settings
-    from gcs_tracker.service.status import MqttStatusSink
-    from gcs_tracker.service.tracker_worker import ProcessStepper, ThreadStepper
+    from gcs_tracker.config import run
+    from gcs_tracker.service.app.service import ScaledClock, TrackerService
+    from gcs_tracker.service.domain.fix_gate import FixGate
+    from gcs_tracker.service.adapters.mqtt.fix_source import MqttFixSource
+    from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
+    from gcs_tracker.service.domain.status_schema import MqttStatusSink
+    from gcs_tracker.service.app.tracker_worker import ProcessStepper, ThreadStepper
 
     overrides = [f"mqtt.url={url}", f"mavlink.link=udp:127.0.0.1:{port}", "origin.mode=home",
                  f"rates.setpoint_hz={rate_hz}", "log_level=WARNING"]  # fmt: skip
@@ -195,7 +195,7 @@ async def _measure(
         service.counters.step_wall_s.clear()
         pub_log = workdir / f"published-{n_targets}.jsonl"
         publisher = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "gcs_tracker.service.latency_bench", "--publisher",
+            sys.executable, "-m", "gcs_tracker.tools.latency_bench", "--publisher",
             "--mqtt", url, "--n", str(n_targets), "--duration", str(duration_s + 2.0),
             "--publish-log", str(pub_log),
         )  # fmt: skip

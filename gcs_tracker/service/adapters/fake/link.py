@@ -32,8 +32,8 @@ from dataclasses import dataclass, field
 
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
 from gcs_tracker.errors import ConfigError, InputError, LinkError
-from gcs_tracker.service.cancellation import cancel_and_wait
-from gcs_tracker.service.link_signal import ChangeSignal
+from gcs_tracker.service.adapters.aio.cancellation import cancel_and_wait
+from gcs_tracker.service.adapters.aio.link_signal import ChangeSignal
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,

@@ -38,9 +38,9 @@ import numpy.typing as npt
 
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
 from gcs_tracker.errors import ConfigError, GcsTrackerError
-from gcs_tracker.service.app import ScaledClock
-from gcs_tracker.service.fix_schema import TargetFix, encode_fix
-from gcs_tracker.service.intake import TCP_NODELAY_OPTIONS
+from gcs_tracker.service.app.service import ScaledClock
+from gcs_tracker.service.domain.fix_schema import TargetFix, encode_fix
+from gcs_tracker.service.adapters.mqtt.fix_source import TCP_NODELAY_OPTIONS
 
 log = logging.getLogger(__name__)
 

@@ -38,14 +38,14 @@ from typing import Any, Literal
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
-from gcs_tracker.service.cancellation import cancel_and_wait
-from gcs_tracker.service.link_signal import (
+from gcs_tracker.service.adapters.aio.cancellation import cancel_and_wait
+from gcs_tracker.service.adapters.aio.link_signal import (
     ChangeSignal,
     deadline_after,
     time_left,
     until_closed,
 )
-from gcs_tracker.service.mavlink_messages import (
+from gcs_tracker.service.adapters.mavlink.messages import (
     ATTITUDE_TYPE_MASK,
     COMMAND_NAMES,
     RESULT_NAMES,

@@ -12,7 +12,7 @@ both parse to one frozen internal value, :class:`TargetFix` (SI units, radians):
 Every refusal raises :class:`gcs_tracker.errors.FixRejectedError` with one of the
 :class:`RejectReason` codes. Checks against the receiver's clock and against earlier
 fixes (``from_future``, ``from_past``, ``duplicate``, ``out_of_order``) live in
-:mod:`gcs_tracker.service.fix_gate`; this module only judges one message on its own.
+:mod:`gcs_tracker.service.domain.fix_gate`; this module only judges one message on its own.
 The payload format is documented in docs/MQTT.md.
 """
 

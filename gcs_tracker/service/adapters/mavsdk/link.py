@@ -40,8 +40,8 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import ConfigError, InputError, LinkError
-from gcs_tracker.service.cancellation import cancel_and_wait
-from gcs_tracker.service.link_signal import (
+from gcs_tracker.service.adapters.aio.cancellation import cancel_and_wait
+from gcs_tracker.service.adapters.aio.link_signal import (
     ChangeSignal,
     deadline_after,
     time_left,

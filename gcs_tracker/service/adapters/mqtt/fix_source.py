@@ -28,9 +28,9 @@ from typing import Protocol
 import aiomqtt
 
 from gcs_tracker.errors import BrokerError, ConfigError, FixRejectedError, InputError
-from gcs_tracker.service.cancellation import cancel_and_wait, cancel_safe
-from gcs_tracker.service.fix_gate import FixGate, TargetEvent
-from gcs_tracker.service.fix_schema import (
+from gcs_tracker.service.adapters.aio.cancellation import cancel_and_wait, cancel_safe
+from gcs_tracker.service.domain.fix_gate import FixGate, TargetEvent
+from gcs_tracker.service.domain.fix_schema import (
     FIX_TOPIC_FILTER,
     MAX_PAYLOAD_BYTES,
     OWNTRACKS_TOPIC_FILTER,

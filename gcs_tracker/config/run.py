@@ -7,7 +7,7 @@ Flags override the configuration file and the environment (``GCS_TRACKER_*``); a
 other setting can be given as ``--set section.key=value``. SIGINT and SIGTERM stop the
 service cleanly (the vehicle is left hovering or landing). The exit code says why it
 stopped: 0 on request, 2 for a configuration error, otherwise
-:class:`gcs_tracker.service.app.ExitReason` (3 handshake failed, 4 telemetry lost,
+:class:`gcs_tracker.service.app.service.ExitReason` (3 handshake failed, 4 telemetry lost,
 5 link failed, 6 fix intake failed).
 """
 
@@ -30,7 +30,7 @@ import numpy as np
 
 from gcs_tracker.errors import ConfigError, GcsTrackerError
 
-log = logging.getLogger("gcs_tracker.service.run")
+log = logging.getLogger("gcs_tracker.config.run")
 
 CONFIG_ERROR_EXIT = 2
 
@@ -55,7 +55,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def settings_from_args(args: argparse.Namespace) -> Any:
     """The validated Settings: file < environment < ``--set`` < dedicated flags."""
-    from gcs_tracker.service.settings import DEFAULT_CONFIG, load_settings
+    from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
 
     overrides = list(args.set)
     for flag, key in (
@@ -69,7 +69,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         if flag is not None:
             overrides.append(f"{key}={flag}")
     if args.origin is not None:
-        from gcs_tracker.service.replay import parse_origin
+        from gcs_tracker.tools.replay import parse_origin
 
         o = parse_origin(args.origin)
         overrides += ["origin.mode=fixed", f"origin.lat_deg={o.lat_deg}"]
@@ -80,8 +80,8 @@ def settings_from_args(args: argparse.Namespace) -> Any:
 
 def service_config(settings: Any, max_duration_s: float | None) -> Any:
     """ServiceConfig from the settings; ConfigError if the rates disagree with the MPC."""
-    from gcs_tracker.service.app import ServiceConfig
-    from gcs_tracker.service.hover_thrust import HoverThrustConfig
+    from gcs_tracker.service.app.service import ServiceConfig
+    from gcs_tracker.service.domain.hover_thrust import HoverThrustConfig
 
     dt_s = settings.horizon.dt_s
     if abs(settings.rates.control_hz * dt_s - 1.0) > 1e-6:
@@ -121,10 +121,10 @@ def service_config(settings: Any, max_duration_s: float | None) -> Any:
 def make_link(settings: Any, speed: float) -> Any:
     """The vehicle link of the configured backend, at the shared clock's speed."""
     if settings.mavlink.backend == "mavsdk":
-        from gcs_tracker.service.mavsdk_link import MavsdkLink, MavsdkLinkConfig
+        from gcs_tracker.service.adapters.mavsdk.link import MavsdkLink, MavsdkLinkConfig
 
         return MavsdkLink(settings.mavlink.link, MavsdkLinkConfig(speed=speed))
-    from gcs_tracker.service.mavlink_link import MavlinkLink, MavlinkLinkConfig
+    from gcs_tracker.service.adapters.mavlink.link import MavlinkLink, MavlinkLinkConfig
 
     # the link's own 20 Hz keep-alive only fills in if the service's stream stalls
     config = MavlinkLinkConfig(speed=speed, heartbeat_period_s=1.0 / settings.rates.heartbeat_hz)
@@ -150,11 +150,11 @@ async def serve(
 ) -> int:
     """Build the parts, install the signal handlers, run; the exit code."""
     from gcs_tracker.core.tracker import Tracker
-    from gcs_tracker.service.app import ScaledClock, TrackerService
-    from gcs_tracker.service.fix_gate import FixGate
-    from gcs_tracker.service.intake import MqttFixSource
-    from gcs_tracker.service.status import MqttStatusSink
-    from gcs_tracker.service.tracker_worker import ProcessStepper
+    from gcs_tracker.service.app.service import ScaledClock, TrackerService
+    from gcs_tracker.service.domain.fix_gate import FixGate
+    from gcs_tracker.service.adapters.mqtt.fix_source import MqttFixSource
+    from gcs_tracker.service.domain.status_schema import MqttStatusSink
+    from gcs_tracker.service.app.tracker_worker import ProcessStepper
 
     config = service_config(settings, max_duration_s)
     params = settings.to_tracker_params()

@@ -52,12 +52,12 @@ from gcs_tracker import frames
 from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
 from gcs_tracker.core.tracker import VehicleObservation
 from gcs_tracker.errors import BrokerError, InputError, LinkError
-from gcs_tracker.service.cancellation import cancel_safe
-from gcs_tracker.service.control_grid import ControlGrid
-from gcs_tracker.service.fix_gate import EventKind, FixGate, TargetEvent
-from gcs_tracker.service.fix_schema import TargetFix
-from gcs_tracker.service.hover_thrust import HoverThrustConfig, HoverThrustEstimator
-from gcs_tracker.service.intake import FixIntake, FixSource, RawMessage
+from gcs_tracker.service.adapters.aio.cancellation import cancel_safe
+from gcs_tracker.service.domain.control_grid import ControlGrid
+from gcs_tracker.service.domain.fix_gate import EventKind, FixGate, TargetEvent
+from gcs_tracker.service.domain.fix_schema import TargetFix
+from gcs_tracker.service.domain.hover_thrust import HoverThrustConfig, HoverThrustEstimator
+from gcs_tracker.service.adapters.mqtt.fix_source import FixIntake, FixSource, RawMessage
 from gcs_tracker.service.ports import (
     MODE_HOLD,
     MODE_LAND,
@@ -65,7 +65,7 @@ from gcs_tracker.service.ports import (
     VehicleLink,
     VehicleTelemetry,
 )
-from gcs_tracker.service.tracker_worker import Stepper, ThreadStepper
+from gcs_tracker.service.app.tracker_worker import Stepper, ThreadStepper
 
 log = logging.getLogger(__name__)
 
@@ -137,7 +137,7 @@ class ServiceConfig:
         1.0  # as the autopilot's own offboard-loss timeout (PX4 COM_OF_LOSS_T)
     )
     # MAVLink thrust01 that hovers: T -> hover01 * (1 + T) (frames); with an estimator
-    # config it is only the start value of the in-flight estimate (service/hover_thrust.py)
+    # config it is only the start value of the in-flight estimate (gcs_tracker/service/domain/hover_thrust.py)
     hover_thrust01: float = frames.HOVER_THRUST01
     hover_estimator: HoverThrustConfig | None = None  # None: fly hover_thrust01 as set
 

@@ -1,7 +1,7 @@
 """``gcs-tracker demo``: the whole loop on one machine, as separate processes over sockets.
 
 1. an MQTT broker: the one at ``--mqtt``, else Debian's ``mosquitto`` on a free loopback
-   port, else the embedded amqtt broker (:mod:`gcs_tracker.service.embedded_broker`);
+   port, else the embedded amqtt broker (:mod:`gcs_tracker.tools.embedded_broker`);
 2. ``sim-vehicle`` (the simulated hexcopter autopilot) on a free UDP port, writing its
    truth log ``DIR/vehicle.jsonl``;
 3. the tracker (``gcs-tracker --link udp:... --mqtt ...``), status in ``DIR/status.jsonl``;
@@ -156,7 +156,7 @@ def start_broker(procs: _Procs, out: Path, url: str | None) -> tuple[str, str]:
         proc = procs.start("broker", [binary, "-c", str(conf)], out)
         kind = "mosquitto"
     else:
-        cmd = [sys.executable, "-m", "gcs_tracker.service.embedded_broker", "--port", str(port)]
+        cmd = [sys.executable, "-m", "gcs_tracker.tools.embedded_broker", "--port", str(port)]
         proc = procs.start("broker", cmd, out)
         kind = "amqtt"
     _wait_tcp(port, proc, 15.0, f"the {kind} broker")
@@ -181,7 +181,7 @@ def start_vehicle(procs: _Procs, out: Path, opts: DemoOptions, anchor: float) ->
 
     Its MIS_TAKEOFF_ALT is the tracker's start altitude (MAVSDK's take-off uses it).
     """
-    from gcs_tracker.service.settings import DEFAULT_CONFIG, load_settings
+    from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
 
     start_alt_m = load_settings(opts.config or DEFAULT_CONFIG).altitude.start_alt_m
     cmd = [sys.executable, "-m", "sim_vehicle", "--link", "udpin:127.0.0.1:0",
@@ -245,7 +245,7 @@ def _exclusive(out: Path) -> Iterator[None]:
 
 
 def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
-    from gcs_tracker.service.score import (
+    from gcs_tracker.tools.score import (
         TARGET_KEYS,
         VEHICLE_KEYS,
         camera_from_args,
@@ -379,7 +379,7 @@ def main(argv: list[str]) -> int:
     except KeyboardInterrupt:  # every child was stopped on the way out (run_demo's finally)
         print(f"gcs-tracker demo: interrupted (logs in {args.out})", file=sys.stderr)
         return 130
-    from gcs_tracker.service.score import format_metrics
+    from gcs_tracker.tools.score import format_metrics
 
     print(format_metrics(metrics))
     print(f"vehicle left    {metrics['final_mode']} at {metrics['final_alt_m']:.1f} m")

@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 from enum import StrEnum
 
 from gcs_tracker.errors import ConfigError, FixRejectedError
-from gcs_tracker.service.fix_schema import RejectReason, TargetFix
+from gcs_tracker.service.domain.fix_schema import RejectReason, TargetFix
 
 
 @dataclass(frozen=True)

@@ -21,8 +21,8 @@ import aiomqtt
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from gcs_tracker.errors import BrokerError, InputError
-from gcs_tracker.service.cancellation import cancel_safe
-from gcs_tracker.service.fix_gate import TargetEvent
+from gcs_tracker.service.adapters.aio.cancellation import cancel_safe
+from gcs_tracker.service.domain.fix_gate import TargetEvent
 
 log = logging.getLogger(__name__)
 
