@@ -38,3 +38,11 @@ class FixRejectedError(InputError):
 
 class BrokerError(GcsTrackerError):
     """The MQTT broker connection failed (refused, lost, or an operation timed out)."""
+
+
+class ToolError(GcsTrackerError):
+    """A tool (demo, latency bench) could not start or run one of its child processes."""
+
+
+class DemoError(ToolError):
+    """A demo process failed to start, or the session produced nothing to score."""

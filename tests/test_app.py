@@ -18,12 +18,15 @@ from typing import Any
 import numpy as np
 import pytest
 
+from gcs_tracker.clock import ScaledClock
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
 from gcs_tracker.errors import InputError, LinkError
-from gcs_tracker.service.app.service import ExitReason, ScaledClock, ServiceConfig, TrackerService
+from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
+from gcs_tracker.service.app.service import TrackerService
+from gcs_tracker.service.app.service_config import ServiceConfig
+from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_gate import FixGate, GateConfig
 from gcs_tracker.service.domain.fix_schema import TargetFix, encode_fix
-from gcs_tracker.service.adapters.mqtt.fix_source import MemoryFixSource
 from gcs_tracker.service.ports import MODE_HOLD, MODE_LAND, MODE_OFFBOARD, VehicleTelemetry
 
 HOME = GeoOrigin(47.3977, 8.5456, 488.0)
@@ -134,9 +137,12 @@ class Cmd:
 
 @dataclass(frozen=True)
 class Out:
+    """The fields of core.tracker.TrackerOutput the service reads."""
+
     command: Cmd
     plan: Any = None
-    predicted_in_frame: float | None = None
+    z_plan_m: float = math.nan
+    predicted_in_frame: float = math.nan
     rejections: tuple[Any, ...] = ()
 
 
@@ -546,7 +552,13 @@ async def test_process_stepper_steps_exactly_as_in_process() -> None:
 
     from gcs_tracker.core.params import EstimatorParams, TrackerParams
     from gcs_tracker.core.tracker import Tracker, VehicleObservation
-    from gcs_tracker.service.app.tracker_worker import Op, ProcessStepper, ThreadStepper
+    from gcs_tracker.service.app.tracker_worker import (
+        AddFix,
+        MarkStale,
+        ProcessStepper,
+        ThreadStepper,
+        TrackerOp,
+    )
 
     params = TrackerParams(estimator=EstimatorParams(n_particles=20))
     factory = partial(Tracker, params, np.random.default_rng(7))
@@ -555,28 +567,29 @@ async def test_process_stepper_steps_exactly_as_in_process() -> None:
     await remote.start()
     try:
         for k in range(5):
-            ops: list[Op] = [
-                ("add_fix", f"t{i}", (100.0 + k, np.array([10.0 * i + k, 5.0]), 1.0, 0.5))
+            ops: list[TrackerOp] = [
+                AddFix(f"t{i}", 100.0 + k, np.array([10.0 * i + k, 5.0]), 1.0, 0.5)
                 for i in range(3)
             ]
             if k == 2:
-                ops.append(("mark_stale", "nobody", ()))
+                ops.append(MarkStale("nobody"))
             obs = VehicleObservation(100.5 + k, np.array([0.0, 0.0, 20.0]), np.zeros(3), 0.0, 0.0)
             a = await local.step(ops, obs)
             b = await remote.step(ops, obs)
             # the same numbers (to rounding: the child's BLAS is single-threaded)
-            ca, cb = a[0].command, b[0].command
+            assert a.output is not None and b.output is not None
+            ca, cb = a.output.command, b.output.command
             np.testing.assert_allclose(
                 [cb.phi_rad, cb.theta_rad, cb.thrust], [ca.phi_rad, ca.theta_rad, ca.thrust],
                 rtol=1e-12, atol=1e-14,
             )  # fmt: skip
-            np.testing.assert_allclose(b[0].reference, a[0].reference, rtol=1e-12)
-            assert b[1] == a[1]
-            assert len(b[1]) == (k == 2)  # marking an unknown target stale is refused
-            assert k != 2 or "nobody" in b[1][0]
+            np.testing.assert_allclose(b.output.reference, a.output.reference, rtol=1e-12)
+            assert b.refusals == a.refusals
+            assert len(b.refusals) == (k == 2)  # marking an unknown target stale is refused
+            assert k != 2 or "nobody" in b.refusals[0]
         bad_obs = VehicleObservation(0.0, np.array([0.0, 0.0, 20.0]), np.zeros(3), 0.0, 0.0)
-        out, _, error = await remote.step([], bad_obs)  # older than the last: refused
-        assert out is None and isinstance(error, InputError)
+        result = await remote.step([], bad_obs)  # older than the last: refused
+        assert result.output is None and isinstance(result.error, InputError)
     finally:
         await remote.close()
         await remote.close()  # idempotent

@@ -13,7 +13,12 @@ from scipy.integrate import solve_ivp
 
 from gcs_tracker import frames
 from gcs_tracker.errors import ConfigError, InputError, LinkError
-from gcs_tracker.service.adapters.fake.link import G_M_S2, FakeLink, FakeLinkFaults, FakeVehicleParams
+from gcs_tracker.service.adapters.fake.link import (
+    G_M_S2,
+    FakeLink,
+    FakeLinkFaults,
+    FakeVehicleParams,
+)
 from gcs_tracker.service.ports import VehicleLink
 
 

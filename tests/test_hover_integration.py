@@ -17,14 +17,17 @@ import numpy as np
 import pytest
 from sim_vehicle_process import sim_vehicle
 
+from gcs_tracker.clock import ScaledClock
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.core.params import TrackerParams
 from gcs_tracker.core.tracker import Tracker
-from gcs_tracker.service.app.service import ExitReason, ScaledClock, ServiceConfig, TrackerService
+from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
+from gcs_tracker.service.adapters.mavlink.link import MavlinkLink, MavlinkLinkConfig
+from gcs_tracker.service.app.service import TrackerService
+from gcs_tracker.service.app.service_config import ServiceConfig
+from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_gate import FixGate, GateConfig
 from gcs_tracker.service.domain.hover_thrust import HoverThrustConfig
-from gcs_tracker.service.adapters.mqtt.fix_source import MemoryFixSource
-from gcs_tracker.service.adapters.mavlink.link import MavlinkLink, MavlinkLinkConfig
 from sim_vehicle.cli import _settings, build_parser
 from sim_vehicle.errors import ParamError
 

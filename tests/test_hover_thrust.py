@@ -196,9 +196,9 @@ def test_thrust_mapping_rejects_bad_hover() -> None:
 
 
 def test_settings_reach_the_service_config() -> None:
-    from gcs_tracker.errors import ConfigError
     from gcs_tracker.config import run
     from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
+    from gcs_tracker.errors import ConfigError
 
     default = run.service_config(load_settings(DEFAULT_CONFIG), None)
     assert default.hover_thrust01 == 0.5
@@ -214,7 +214,7 @@ def test_settings_reach_the_service_config() -> None:
 
 
 def test_service_config_checks_the_hover_thrust() -> None:
-    from gcs_tracker.service.app.service import ServiceConfig
+    from gcs_tracker.service.app.service_config import ServiceConfig
 
     with pytest.raises(ValueError, match="hover_thrust01"):
         ServiceConfig(hover_thrust01=0.05)

@@ -16,15 +16,18 @@ from hypothesis import strategies as st
 
 from gcs_tracker.errors import BrokerError, ConfigError, FixRejectedError, InputError
 from gcs_tracker.service.adapters.aio.cancellation import cancel_and_wait, cancel_safe
-from gcs_tracker.service.domain.fix_gate import EventKind, FixGate, GateConfig, TargetEvent, TargetState
-from gcs_tracker.service.domain.fix_schema import TargetFix, encode_fix
-from gcs_tracker.service.adapters.mqtt.fix_source import (
-    FixIntake,
-    MemoryFixSource,
-    MqttConfig,
-    MqttFixSource,
-    RawMessage,
+from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
+from gcs_tracker.service.adapters.mqtt.fix_source import MqttConfig, MqttFixSource
+from gcs_tracker.service.app.fix_intake import FixIntake
+from gcs_tracker.service.domain.fix_gate import (
+    EventKind,
+    FixGate,
+    GateConfig,
+    TargetEvent,
+    TargetState,
 )
+from gcs_tracker.service.domain.fix_schema import TargetFix, encode_fix
+from gcs_tracker.service.ports import RawMessage
 
 T0 = 1_700_000_000.0
 

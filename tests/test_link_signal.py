@@ -9,7 +9,12 @@ import time
 import pytest
 
 from gcs_tracker.errors import LinkError
-from gcs_tracker.service.adapters.aio.link_signal import ChangeSignal, deadline_after, time_left, until_closed
+from gcs_tracker.service.adapters.aio.link_signal import (
+    ChangeSignal,
+    deadline_after,
+    time_left,
+    until_closed,
+)
 from gcs_tracker.service.ports import LinkCounters
 
 

@@ -11,10 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs_tracker.core.params import TrackerParams
-from gcs_tracker.errors import ConfigError
 from gcs_tracker.config import check_config
 from gcs_tracker.config.settings import DEFAULT_CONFIG, Settings, load_settings, parse_overrides
+from gcs_tracker.core.params import TrackerParams
+from gcs_tracker.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -11,16 +11,15 @@ import aiomqtt
 import pytest
 
 from gcs_tracker.errors import BrokerError, InputError
-from gcs_tracker.service.domain.fix_gate import EventKind, TargetEvent
-from gcs_tracker.service.adapters.mqtt.fix_source import MqttConfig, MqttFixSource, RawMessage
-from gcs_tracker.service.domain.status_schema import (
-    STATUS_TOPIC,
+from gcs_tracker.service.adapters.mqtt.fix_source import MqttConfig, MqttFixSource
+from gcs_tracker.service.adapters.mqtt.status_sink import (
     AiomqttPublisher,
     MqttStatusSink,
-    encode_event,
-    encode_status,
     status_publisher,
 )
+from gcs_tracker.service.domain.fix_gate import EventKind, TargetEvent
+from gcs_tracker.service.domain.status_schema import STATUS_TOPIC, encode_event, encode_status
+from gcs_tracker.service.ports import RawMessage
 
 
 def sample_status(**changes: Any) -> dict[str, Any]:

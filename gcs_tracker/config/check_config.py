@@ -14,8 +14,8 @@ import math
 import sys
 from typing import Any
 
-from gcs_tracker.errors import ConfigError
 from gcs_tracker.config.settings import Settings, add_settings_arguments, settings_from_args
+from gcs_tracker.errors import ConfigError
 
 
 def _parser() -> argparse.ArgumentParser:

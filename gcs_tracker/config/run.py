@@ -69,7 +69,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
         if flag is not None:
             overrides.append(f"{key}={flag}")
     if args.origin is not None:
-        from gcs_tracker.tools.replay import parse_origin
+        from gcs_tracker.config.addresses import parse_origin
 
         o = parse_origin(args.origin)
         overrides += ["origin.mode=fixed", f"origin.lat_deg={o.lat_deg}"]
@@ -80,7 +80,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
 
 def service_config(settings: Any, max_duration_s: float | None) -> Any:
     """ServiceConfig from the settings; ConfigError if the rates disagree with the MPC."""
-    from gcs_tracker.service.app.service import ServiceConfig
+    from gcs_tracker.service.app.service_config import ServiceConfig
     from gcs_tracker.service.domain.hover_thrust import HoverThrustConfig
 
     dt_s = settings.horizon.dt_s
@@ -149,12 +149,13 @@ async def serve(
     settings: Any, speed: float, anchor_s: float, max_duration_s: float | None, status_log: Any
 ) -> int:
     """Build the parts, install the signal handlers, run; the exit code."""
+    from gcs_tracker.clock import ScaledClock
     from gcs_tracker.core.tracker import Tracker
-    from gcs_tracker.service.app.service import ScaledClock, TrackerService
-    from gcs_tracker.service.domain.fix_gate import FixGate
     from gcs_tracker.service.adapters.mqtt.fix_source import MqttFixSource
-    from gcs_tracker.service.domain.status_schema import MqttStatusSink
+    from gcs_tracker.service.adapters.mqtt.status_sink import MqttStatusSink
+    from gcs_tracker.service.app.service import TrackerService
     from gcs_tracker.service.app.tracker_worker import ProcessStepper
+    from gcs_tracker.service.domain.fix_gate import FixGate
 
     config = service_config(settings, max_duration_s)
     params = settings.to_tracker_params()

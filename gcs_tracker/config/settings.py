@@ -41,9 +41,9 @@ from gcs_tracker.core.params import (
     VehicleParams,
 )
 from gcs_tracker.errors import ConfigError
+from gcs_tracker.service.adapters.mqtt.fix_source import MqttConfig
 from gcs_tracker.service.domain.fix_gate import GateConfig
 from gcs_tracker.service.domain.fix_schema import FIX_TOPIC_FILTER, OWNTRACKS_TOPIC_FILTER
-from gcs_tracker.service.adapters.mqtt.fix_source import MqttConfig
 
 ENV_PREFIX = "GCS_TRACKER_"
 DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "config" / "default.toml"
@@ -68,7 +68,7 @@ class VehicleSection(_Section):
     tilt_max_deg: Annotated[float, Field(gt=0.0, lt=90.0)] = 45.0
     rate_max_deg_s: Annotated[float, Field(gt=0.0, le=720.0)] = 90.0
     # MAVLink thrust01 that hovers (PX4 MPC_THR_HOVER): the service's start value for its
-    # estimate (gcs_tracker/service/domain/hover_thrust.py); not a core parameter (the core's T = 0 hovers)
+    # estimate (service/domain/hover_thrust.py); not a core parameter (the core's T = 0 hovers)
     hover_thrust01: Annotated[float, Field(ge=0.1, le=0.9)] = 0.5
     estimate_hover_thrust: bool = True  # false: fly hover_thrust01 as configured
 

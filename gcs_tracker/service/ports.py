@@ -1,8 +1,13 @@
-"""The vehicle port: what the service needs from an autopilot link, and its value types.
+"""The service's ports: what it needs from the vehicle, the fix source and the status sink.
 
-The service codes against :class:`VehicleLink` only. Three adapters implement it:
-``mavlink_link.MavlinkLink`` (pymavlink over UDP), ``mavsdk_link.MavsdkLink`` (the
-native MAVSDK 4 binding) and ``fake_link.FakeLink`` (in memory, for unit tests).
+:class:`VehicleLink` (with its value types :class:`VehicleTelemetry`,
+:class:`LinkCounters`, :class:`LinkAddress`) has three adapters:
+``adapters.mavlink.link.MavlinkLink`` (pymavlink over UDP), ``adapters.mavsdk.link.MavsdkLink``
+(the native MAVSDK 4 binding) and ``adapters.fake.link.FakeLink`` (in memory, for unit
+tests). :class:`FixSource` yields :class:`RawMessage` values (MQTT:
+``adapters.mqtt.fix_source.MqttFixSource``; in memory: ``adapters.fake.fix_source``);
+:class:`StatusSink` receives the status document (``adapters.mqtt.status_sink``) and
+:class:`Publisher` is the bytes-on-a-topic port it publishes through.
 
 Everything crossing this port is in MAVLink's conventions (NED, aerospace roll/pitch/yaw,
 thrust normalised 0..1). The service converts to and from the paper's frame with
@@ -29,7 +34,7 @@ import re
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, replace
 from types import TracebackType
-from typing import Literal, Protocol, Self
+from typing import Any, Literal, Protocol, Self
 
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import ConfigError, InputError
@@ -339,3 +344,34 @@ class VehicleLink(Protocol):
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None: ...
+
+
+# ------------------------------------------------------------- fixes in, status out
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    """One message as received: topic and undecoded payload."""
+
+    topic: str
+    payload: bytes
+
+
+class FixSource(Protocol):
+    """Anything that yields raw messages (the MQTT subscriber, or the in-memory fake)."""
+
+    def messages(self) -> AsyncIterator[RawMessage]:
+        """Yield messages until the source is closed (or forever)."""
+        ...
+
+
+class Publisher(Protocol):
+    """Publishes bytes on a topic; raises :class:`BrokerError` when it cannot."""
+
+    async def publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None: ...
+
+
+class StatusSink(Protocol):
+    """Where status documents go (MQTT ``gcs-tracker/status`` in the service)."""
+
+    async def publish(self, status: dict[str, Any]) -> None: ...

@@ -21,29 +21,28 @@ import argparse
 import contextlib
 import json
 import math
-import os
 import re
-import shutil
 import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
-from gcs_tracker.errors import ConfigError, GcsTrackerError
+from gcs_tracker.errors import ConfigError, DemoError, GcsTrackerError
+from gcs_tracker.tools.processes import (
+    ChildProcesses,
+    drain,
+    free_port,
+    mosquitto_binary,
+    read_line,
+    wait_tcp,
+)
 
-MOSQUITTO_CANDIDATES = ("/usr/sbin/mosquitto", "/usr/local/sbin/mosquitto")
 HOME = "47.397742,8.545594,488.0"  # sim-vehicle's default home; the replay's origin
 TRACKING_TIMEOUT_S = 60.0  # wall seconds for heartbeat, arm, take-off and OFFBOARD
-
-
-class DemoError(GcsTrackerError):
-    """A demo process failed to start, or the session produced nothing to score."""
 
 
 @dataclass(frozen=True)
@@ -69,78 +68,7 @@ class DemoOptions:
             raise ConfigError(f"--speed must be in (0, 50], got {self.speed!r}")
 
 
-@dataclass
-class _Procs:
-    """The demo's child processes, stopped in reverse order of start."""
-
-    running: list[tuple[str, subprocess.Popen[bytes]]] = field(default_factory=list)
-    logs: list[IO[bytes]] = field(default_factory=list)
-
-    def start(self, name: str, cmd: list[str], out_dir: Path, stdout_pipe: bool = False) -> Any:
-        log = (out_dir / f"{name}.log").open("wb")
-        self.logs.append(log)
-        proc = subprocess.Popen(
-            cmd,
-            stdout=subprocess.PIPE if stdout_pipe else log,
-            stderr=log,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-            start_new_session=True,  # Ctrl-C reaches the demo only: it stops them in order
-        )
-        self.running.append((name, proc))
-        return proc
-
-    def stop(self, name: str, timeout_s: float = 15.0) -> int | None:
-        """SIGTERM one process (SIGKILL after ``timeout_s``); its exit code."""
-        for i, (n, proc) in enumerate(self.running):
-            if n == name:
-                del self.running[i]
-                return _terminate(proc, timeout_s)
-        return None
-
-    def stop_all(self) -> None:
-        while self.running:
-            _, proc = self.running.pop()
-            _terminate(proc, 10.0)
-        for log in self.logs:
-            log.close()
-
-
-def _terminate(proc: subprocess.Popen[bytes], timeout_s: float) -> int:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
-    return int(proc.returncode)
-
-
-def free_port(kind: int = socket.SOCK_STREAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as sock:
-        sock.bind(("127.0.0.1", 0))
-        return int(sock.getsockname()[1])
-
-
-def _wait_tcp(port: int, proc: subprocess.Popen[bytes], timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise DemoError(f"{what} exited with code {proc.returncode} while starting")
-        with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), 0.2):
-            return
-        time.sleep(0.05)
-    raise DemoError(f"{what} did not accept connections on port {port} in {timeout_s} s")
-
-
-def mosquitto_binary() -> str | None:
-    for path in MOSQUITTO_CANDIDATES:
-        if os.access(path, os.X_OK):
-            return path
-    return shutil.which("mosquitto")
-
-
-def start_broker(procs: _Procs, out: Path, url: str | None) -> tuple[str, str]:
+def start_broker(procs: ChildProcesses, out: Path, url: str | None) -> tuple[str, str]:
     """The broker URL and what it is: ``external``, ``mosquitto`` or ``amqtt``."""
     if url is not None:
         return url, "external"
@@ -159,24 +87,11 @@ def start_broker(procs: _Procs, out: Path, url: str | None) -> tuple[str, str]:
         cmd = [sys.executable, "-m", "gcs_tracker.tools.embedded_broker", "--port", str(port)]
         proc = procs.start("broker", cmd, out)
         kind = "amqtt"
-    _wait_tcp(port, proc, 15.0, f"the {kind} broker")
+    wait_tcp(port, proc, 15.0, f"the {kind} broker")
     return f"mqtt://127.0.0.1:{port}", kind
 
 
-def _read_line(stream: IO[bytes], timeout_s: float) -> str | None:
-    """One line from a child's stdout, or None after ``timeout_s`` (a reader thread)."""
-    box: list[bytes] = []
-    reader = threading.Thread(target=lambda: box.append(stream.readline()), daemon=True)
-    reader.start()
-    reader.join(timeout_s)
-    return box[0].decode(errors="replace") if box else None
-
-
-def _drain(stream: IO[bytes], sink: IO[bytes]) -> None:
-    threading.Thread(target=lambda: shutil.copyfileobj(stream, sink), daemon=True).start()
-
-
-def start_vehicle(procs: _Procs, out: Path, opts: DemoOptions, anchor: float) -> int:
+def start_vehicle(procs: ChildProcesses, out: Path, opts: DemoOptions, anchor: float) -> int:
     """sim-vehicle on a free UDP port (it binds port 0 and says which); the port.
 
     Its MIS_TAKEOFF_ALT is the tracker's start altitude (MAVSDK's take-off uses it).
@@ -189,11 +104,13 @@ def start_vehicle(procs: _Procs, out: Path, opts: DemoOptions, anchor: float) ->
            "--clock-anchor", repr(anchor), "--home", HOME, "--seed", str(opts.seed),
            "--takeoff-alt", f"{start_alt_m:g}"]  # fmt: skip
     proc = procs.start("sim-vehicle", cmd, out, stdout_pipe=True)
-    line = _read_line(proc.stdout, 20.0)
+    if proc.stdout is None:  # stdout_pipe=True: never
+        raise DemoError("sim-vehicle has no stdout pipe")
+    line = read_line(proc.stdout, 20.0)
     match = re.search(r"udpin:[^:\s]+:(\d+)", line or "")
     if match is None:
         raise DemoError(f"sim-vehicle did not report its port (said {line!r}); see its log")
-    _drain(proc.stdout, procs.logs[-1])
+    drain(proc.stdout, procs.logs[-1])
     return int(match.group(1))
 
 
@@ -256,7 +173,7 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
 
     for name in ("vehicle.jsonl", "targets.jsonl", "status.jsonl", "metrics.json", "demo.png"):
         (out / name).unlink(missing_ok=True)
-    procs = _Procs()
+    procs = ChildProcesses()
     anchor = time.time()
     scaled = [f"--speed={opts.speed:g}", f"--clock-anchor={anchor!r}"]
     try:

@@ -40,7 +40,8 @@ from typing import Any
 import numpy as np
 
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
-from gcs_tracker.service.adapters.mqtt.fix_source import TCP_NODELAY_OPTIONS
+from gcs_tracker.service.adapters.mqtt.socket_options import TCP_NODELAY_OPTIONS
+from gcs_tracker.tools.processes import free_port, mosquitto_binary, read_line, terminate, wait_tcp
 
 HOME = GeoOrigin(47.397742, 8.545594, 488.0)
 
@@ -54,8 +55,8 @@ async def publish_targets(
     """N walkers around home, one fix each per GPS second; publish times to ``log_path``."""
     import aiomqtt
 
+    from gcs_tracker.config.addresses import parse_mqtt_url
     from gcs_tracker.service.domain.fix_schema import TargetFix, encode_fix
-    from gcs_tracker.tools.replay import parse_mqtt_url
 
     host, port = parse_mqtt_url(url)
     rng = np.random.default_rng(seed)
@@ -100,8 +101,6 @@ async def publish_targets(
 
 
 def _start_broker(workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
-    from gcs_tracker.tools.demo import _wait_tcp, free_port, mosquitto_binary
-
     port = free_port()
     binary = mosquitto_binary()
     if binary is not None:
@@ -114,19 +113,17 @@ def _start_broker(workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
     else:
         cmd = [sys.executable, "-m", "gcs_tracker.tools.embedded_broker", "--port", str(port)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _wait_tcp(port, proc, 10.0, "the broker")
+    wait_tcp(port, proc, 10.0, "the broker")
     return proc, f"mqtt://127.0.0.1:{port}"
 
 
 def _start_vehicle() -> tuple[subprocess.Popen[bytes], int]:
     import re
 
-    from gcs_tracker.tools.demo import _read_line
-
     cmd = [sys.executable, "-m", "sim_vehicle", "--link", "udpin:127.0.0.1:0"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
     assert proc.stdout is not None
-    line = _read_line(proc.stdout, 20.0) or ""
+    line = read_line(proc.stdout, 20.0) or ""
     match = re.search(r"udpin:[^:\s]+:(\d+)", line)
     if match is None:
         proc.kill()
@@ -135,9 +132,7 @@ def _start_vehicle() -> tuple[subprocess.Popen[bytes], int]:
 
 
 def _stop(proc: subprocess.Popen[bytes]) -> None:
-    from gcs_tracker.tools.demo import _terminate
-
-    _terminate(proc, 10.0)
+    terminate(proc, 10.0)
 
 
 def _pct_ms(values: Any, q: float) -> float:
@@ -149,14 +144,15 @@ async def _measure(
     url: str, port: int, n_targets: int, duration_s: float, rate_hz: float, particles: int | None,
     workdir: Path, worker: str,
 ) -> dict[str, Any]:  # fmt: skip
-    from gcs_tracker.core.tracker import Tracker
+    from gcs_tracker.clock import ScaledClock
     from gcs_tracker.config import run
-    from gcs_tracker.service.app.service import ScaledClock, TrackerService
-    from gcs_tracker.service.domain.fix_gate import FixGate
-    from gcs_tracker.service.adapters.mqtt.fix_source import MqttFixSource
     from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
-    from gcs_tracker.service.domain.status_schema import MqttStatusSink
+    from gcs_tracker.core.tracker import Tracker
+    from gcs_tracker.service.adapters.mqtt.fix_source import MqttFixSource
+    from gcs_tracker.service.adapters.mqtt.status_sink import MqttStatusSink
+    from gcs_tracker.service.app.service import TrackerService
     from gcs_tracker.service.app.tracker_worker import ProcessStepper, ThreadStepper
+    from gcs_tracker.service.domain.fix_gate import FixGate
 
     overrides = [f"mqtt.url={url}", f"mavlink.link=udp:127.0.0.1:{port}", "origin.mode=home",
                  f"rates.setpoint_hz={rate_hz}", "log_level=WARNING"]  # fmt: skip

@@ -31,16 +31,16 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
-from urllib.parse import urlsplit
 
 import numpy as np
 import numpy.typing as npt
 
+from gcs_tracker.clock import ScaledClock
+from gcs_tracker.config.addresses import parse_mqtt_url, parse_origin
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
 from gcs_tracker.errors import ConfigError, GcsTrackerError
-from gcs_tracker.service.app.service import ScaledClock
+from gcs_tracker.service.adapters.mqtt.socket_options import TCP_NODELAY_OPTIONS
 from gcs_tracker.service.domain.fix_schema import TargetFix, encode_fix
-from gcs_tracker.service.adapters.mqtt.fix_source import TCP_NODELAY_OPTIONS
 
 log = logging.getLogger(__name__)
 
@@ -145,29 +145,6 @@ def truth_lines(plan: ReplayPlan, origin: GeoOrigin, t0_s: float, k: int) -> lis
         )
         for i, tid in enumerate(plan.ids)
     ]
-
-
-def parse_mqtt_url(url: str) -> tuple[str, int]:
-    """``mqtt://HOST[:PORT]`` -> (host, port); ConfigError otherwise."""
-    parts = urlsplit(url)
-    if parts.scheme not in ("mqtt", "tcp") or not parts.hostname:
-        raise ConfigError(f"MQTT URL {url!r} is not mqtt://HOST[:PORT]")
-    try:
-        port = parts.port or 1883
-    except ValueError as exc:
-        raise ConfigError(f"MQTT URL {url!r}: {exc}") from None
-    return parts.hostname, port
-
-
-def parse_origin(text: str) -> GeoOrigin:
-    """``LAT,LON[,ALT]`` in degrees (and metres) -> GeoOrigin; ConfigError otherwise."""
-    try:
-        values = [float(v) for v in text.split(",")]
-        if len(values) not in (2, 3):
-            raise ValueError("need LAT,LON or LAT,LON,ALT")
-        return GeoOrigin(*values)
-    except ValueError as exc:
-        raise ConfigError(f"origin {text!r}: {exc}") from None
 
 
 async def replay(

@@ -3,25 +3,21 @@
 :class:`StatusMessage` is the schema of the JSON the service publishes (retained, so a
 dashboard that connects late sees the latest at once): targets (active, stale, dropped,
 rejected with reasons), desired and actual altitude, the predicted in-frame share,
-counters, and the vehicle's mode and armed flag. :class:`MqttStatusSink` validates a
-status dict against it and publishes it through any :class:`Publisher`: the intake's
-own connection (:class:`intake.MqttFixSource` has ``publish``) or an ``aiomqtt.Client``
-wrapped in :class:`AiomqttPublisher`. :func:`status_publisher` is the periodic loop for
-callers that hold a bare aiomqtt client. Non-finite numbers are published as ``null``.
+counters, and the vehicle's mode and armed flag. :func:`encode_status` validates a
+status dict against it (non-finite numbers become ``null``); :func:`encode_event` is the
+payload of one target event. The MQTT publication is
+:mod:`gcs_tracker.service.adapters.mqtt.status_sink`.
 """
 
 from __future__ import annotations
 
-import asyncio
 import logging
-from collections.abc import Callable, Mapping
-from typing import Annotated, Any, Literal, Protocol
+from collections.abc import Mapping
+from typing import Annotated, Any, Literal
 
-import aiomqtt
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from gcs_tracker.errors import BrokerError, InputError
-from gcs_tracker.service.adapters.aio.cancellation import cancel_safe
+from gcs_tracker.errors import InputError
 from gcs_tracker.service.domain.fix_gate import TargetEvent
 
 log = logging.getLogger(__name__)
@@ -104,84 +100,3 @@ def encode_event(event: TargetEvent) -> bytes:
         .model_dump_json()
         .encode()
     )
-
-
-class Publisher(Protocol):
-    """Publishes bytes on a topic; raises :class:`BrokerError` when it cannot."""
-
-    async def publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None: ...
-
-
-class AiomqttPublisher:
-    """:class:`Publisher` over a connected ``aiomqtt.Client`` (errors become BrokerError)."""
-
-    def __init__(self, client: aiomqtt.Client, timeout_s: float = 5.0) -> None:
-        self._client = client
-        self._timeout_s = timeout_s
-
-    async def publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None:
-        try:
-            await cancel_safe(  # aiomqtt's wait_for may swallow our cancel (3.11)
-                self._client.publish(topic, payload, qos=0, retain=retain, timeout=self._timeout_s)
-            )
-        except aiomqtt.MqttError as exc:
-            raise BrokerError(f"publish on {topic!r} failed: {exc}") from exc
-
-
-class MqttStatusSink:
-    """Publishes status documents (retained) and target events (not retained).
-
-    Implements the service's ``StatusSink`` (``await sink.publish(status_dict)``).
-    """
-
-    def __init__(
-        self,
-        publisher: Publisher,
-        topic: str = STATUS_TOPIC,
-        events_topic: str = EVENTS_TOPIC,
-        retain: bool = True,
-    ) -> None:
-        self._publisher = publisher
-        self.topic = topic
-        self.events_topic = events_topic
-        self._retain = retain
-        self.n_published = 0
-
-    async def publish(self, status: Mapping[str, Any] | StatusMessage) -> None:
-        """Validate and publish; InputError if malformed, BrokerError if not delivered."""
-        payload = encode_status(status)
-        await self._publisher.publish(self.topic, payload, retain=self._retain)
-        self.n_published += 1
-
-    async def publish_event(self, event: TargetEvent) -> None:
-        await self._publisher.publish(self.events_topic, encode_event(event), retain=False)
-
-
-async def status_publisher(
-    client: aiomqtt.Client,
-    snapshot: Callable[[], Mapping[str, Any] | StatusMessage],
-    *,
-    period_s: float = 0.5,
-    topic: str = STATUS_TOPIC,
-    timeout_s: float = 5.0,
-) -> None:
-    """Publish ``snapshot()`` on ``topic`` every ``period_s`` until cancelled.
-
-    Raises
-    ------
-    BrokerError
-        When a publication fails (the client is then unusable; reconnect and restart).
-    """
-    if not period_s > 0:
-        raise ValueError(f"period_s must be > 0, got {period_s!r}")
-    sink = MqttStatusSink(AiomqttPublisher(client, timeout_s), topic=topic)
-    loop = asyncio.get_running_loop()
-    next_t = loop.time()
-    while True:
-        await sink.publish(snapshot())
-        next_t += period_s
-        delay = next_t - loop.time()
-        if delay < 0:  # fell behind: skip missed slots rather than bursting
-            next_t = loop.time()
-            delay = 0.0
-        await asyncio.sleep(delay)

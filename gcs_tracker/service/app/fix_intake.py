@@ -1,0 +1,146 @@
+"""The intake: parse each raw message, gate it, hand the accepted fixes over.
+
+:class:`FixIntake` parses each message (:func:`domain.fix_schema.parse_fix`), admits it
+through a :class:`domain.fix_gate.FixGate`, and hands accepted :class:`TargetFix` values
+to a callback. Every refusal is logged with its reason and counted; bad input never
+stops the intake. It also ticks the gate's staleness clock and reports target events.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections import Counter
+from collections.abc import Callable, Mapping
+
+from gcs_tracker.errors import ConfigError, FixRejectedError, InputError
+from gcs_tracker.service.adapters.aio.cancellation import cancel_and_wait
+from gcs_tracker.service.domain.fix_gate import FixGate, TargetEvent
+from gcs_tracker.service.domain.fix_schema import MAX_PAYLOAD_BYTES, TargetFix, parse_fix
+from gcs_tracker.service.ports import FixSource, RawMessage
+
+log = logging.getLogger(__name__)
+
+REFUSED_BY_TRACKER = "refused_by_tracker"
+
+
+class FixIntake:
+    """Parse, gate and hand over fixes from a :class:`FixSource`.
+
+    Parameters
+    ----------
+    source : FixSource
+        Where raw messages come from.
+    gate : FixGate
+        Per-target ordering and staleness (owns the rejection counters).
+    on_fix : callable
+        Called with each accepted :class:`TargetFix` (e.g. ``tracker_fix_handler`` or
+        ``queue.put_nowait``). If it raises :class:`InputError` the fix is counted as
+        ``refused_by_tracker`` and the intake carries on.
+    on_event : callable, optional
+        Called with each :class:`TargetEvent` (new, stale, recovered, dropped).
+    clock : callable
+        Receiver time in Unix seconds (default :func:`time.time`); tests pass a fake.
+    tick_period_s : float
+        How often :meth:`run` applies staleness.
+    max_payload_bytes : int
+        Larger payloads are refused unread.
+    """
+
+    def __init__(
+        self,
+        source: FixSource,
+        gate: FixGate,
+        on_fix: Callable[[TargetFix], None],
+        *,
+        on_event: Callable[[TargetEvent], None] | None = None,
+        clock: Callable[[], float] = time.time,
+        tick_period_s: float = 0.5,
+        max_payload_bytes: int = MAX_PAYLOAD_BYTES,
+    ) -> None:
+        if not tick_period_s > 0:
+            raise ConfigError(f"tick_period_s must be > 0, got {tick_period_s!r}")
+        self.source = source
+        self.gate = gate
+        self._on_fix = on_fix
+        self._on_event = on_event
+        self._clock = clock
+        self._tick_period_s = tick_period_s
+        self._max_payload_bytes = max_payload_bytes
+        self._counts: Counter[str] = Counter()
+        self.last_rejection: tuple[str, str] | None = None  # (reason, message)
+
+    @property
+    def counters(self) -> Mapping[str, int]:
+        """``received``, ``accepted``, ``rejected`` and ``refused_by_tracker`` counts."""
+        return {
+            k: self._counts[k] for k in ("received", "accepted", "rejected", REFUSED_BY_TRACKER)
+        }
+
+    @property
+    def rejections(self) -> Mapping[str, int]:
+        """Rejection counts per reason code."""
+        return self.gate.rejections
+
+    def handle(self, message: RawMessage) -> TargetFix | None:
+        """Process one message; return the accepted fix, or ``None`` if refused."""
+        self._counts["received"] += 1
+        now_s = self._clock()
+        try:
+            fix = parse_fix(message.topic, message.payload, self._max_payload_bytes)
+        except FixRejectedError as exc:
+            self.gate.count(exc.reason)
+            self._refused(message, exc)
+            return None
+        try:
+            events = self.gate.admit(fix, now_s)
+        except FixRejectedError as exc:
+            self._refused(message, exc)
+            return None
+        self._emit(events)
+        try:
+            self._on_fix(fix)
+        except InputError as exc:
+            self._counts[REFUSED_BY_TRACKER] += 1
+            log.warning("fix on %r refused by the tracker: %s", message.topic[:80], exc)
+            return None
+        self._counts["accepted"] += 1
+        return fix
+
+    def tick(self) -> list[TargetEvent]:
+        """Apply staleness now; report and return the events."""
+        events = self.gate.tick(self._clock())
+        self._emit(events)
+        return events
+
+    async def run(self) -> None:
+        """Consume the source until it ends (the MQTT source never does), ticking staleness."""
+        ticker = asyncio.create_task(self._tick_forever(), name="fix-staleness")
+        messages = self.source.messages()
+        try:
+            async for message in messages:
+                self.handle(message)
+        finally:
+            await cancel_and_wait(ticker)
+            aclose = getattr(messages, "aclose", None)
+            if aclose is not None:  # close the connection now, not at garbage collection
+                await aclose()
+
+    async def _tick_forever(self) -> None:
+        while True:
+            await asyncio.sleep(self._tick_period_s)
+            self.tick()
+
+    def _refused(self, message: RawMessage, exc: FixRejectedError) -> None:
+        self._counts["rejected"] += 1
+        self.last_rejection = (exc.reason, exc.detail)
+        log.warning("fix on %r rejected [%s]: %s", message.topic[:80], exc.reason, exc.detail)
+
+    def _emit(self, events: list[TargetEvent]) -> None:
+        for event in events:
+            log.info(
+                "target %s %s (last fix t=%.3f)", event.target_id, event.kind, event.last_fix_t_s
+            )
+            if self._on_event is not None:
+                self._on_event(event)

@@ -1,0 +1,113 @@
+"""The ``mqtt-intake`` task: admitted fixes and target events into the tracker's queue.
+
+:class:`app.fix_intake.FixIntake` parses and gates the raw messages; this task takes
+what it admits. A fix is turned into the local ENU frame (the geodetic origin is the
+vehicle's home, the first fix, or a fixed point) and queued as an :class:`AddFix` for
+the control task's next step; stale targets are queued as :class:`MarkStale` (they
+leave the framing) and dropped ones as :class:`DropTarget` (forgotten), and both are
+logged and shown in the status. The tracker itself is only ever touched by the
+stepper's worker, so the event loop never waits for numerics.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections.abc import AsyncIterator
+
+import numpy as np
+
+from gcs_tracker.clock import ScaledClock
+from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
+from gcs_tracker.errors import InputError
+from gcs_tracker.service.app.fix_intake import FixIntake
+from gcs_tracker.service.app.state import ServiceState
+from gcs_tracker.service.app.tracker_worker import AddFix, DropTarget, MarkStale
+from gcs_tracker.service.domain.exit_reasons import ExitReason
+from gcs_tracker.service.domain.fix_gate import EventKind, FixGate, TargetEvent
+from gcs_tracker.service.domain.fix_schema import TargetFix
+from gcs_tracker.service.ports import FixSource, RawMessage
+
+log = logging.getLogger(__name__)
+
+
+class YieldingSource:
+    """A fix source that lets the event loop run between messages.
+
+    A burst (50 targets' fixes of one epoch) would otherwise be handled in one go,
+    and the setpoint grid's next send would wait for all of it.
+    """
+
+    def __init__(self, source: FixSource) -> None:
+        self._source = source
+
+    async def messages(self) -> AsyncIterator[RawMessage]:
+        async for message in self._source.messages():
+            yield message
+            await asyncio.sleep(0)
+
+
+class IntakeTask:
+    """Owns the :class:`FixIntake` and feeds the shared state from it."""
+
+    def __init__(
+        self, state: ServiceState, source: FixSource, gate: FixGate, clock: ScaledClock
+    ) -> None:
+        self.state = state
+        self.intake = FixIntake(
+            YieldingSource(source),
+            gate,
+            self.ingest,
+            on_event=self.on_target_event,
+            clock=clock.now_s,
+        )
+
+    async def run(self) -> None:
+        await self.intake.run()
+        log.error("the fix source ended")
+        self.state.request_stop(ExitReason.INTAKE_FAILED)
+
+    def ingest(self, fix: TargetFix) -> None:
+        """An admitted fix into the tracker queue (raises InputError: counted by the intake)."""
+        st = self.state
+        if st.origin is None and st.config.origin_mode == "first_fix":
+            st.origin = GeoOrigin(fix.lat_deg, fix.lon_deg)
+            log.info("geodetic origin: the first fix (of %s) %s", fix.target_id, st.origin)
+        if st.origin is None:
+            raise InputError("no geodetic origin yet (waiting for the vehicle's home)")
+        east, north, _ = geodetic_to_enu(st.origin, fix.lat_deg, fix.lon_deg)
+        tid = fix.target_id
+        st.pending.append(
+            AddFix(tid, fix.t_s, np.array([east, north]), fix.speed_m_s, fix.course_rad)
+        )
+        is_new = tid not in st.targets.state  # then more may be coming: wait for quiet
+        if st.targets.state.get(tid) != "rejected":
+            st.targets.state[tid] = "active"
+            st.targets.reasons.pop(tid, None)
+        st.targets.last_fix_t_s[tid] = fix.t_s
+        st.latency.rx_pending.append(time.perf_counter())
+        st.epoch.note(tid, fix.t_s, is_new)
+        for observer in st.fix_observers:
+            observer(fix)
+        st.new_fix.set()
+
+    def on_target_event(self, event: TargetEvent) -> None:
+        """Stale targets leave the framing; dropped ones are forgotten (and say so).
+
+        This is where a publisher of ``gcs-tracker/events`` would hook in (with the
+        rejections of ``app/control.py``): each event arrives here once, in order.
+        """
+        st = self.state
+        tid = event.target_id
+        silent_s = event.t_s - event.last_fix_t_s
+        if event.kind is EventKind.STALE:
+            st.pending.append(MarkStale(tid))
+            st.targets.state[tid] = "stale"
+            st.targets.reasons[tid] = f"no fix for {silent_s:.1f} s"
+            log.warning("target %s stale: no fix for %.1f s", tid, silent_s)
+        elif event.kind is EventKind.DROPPED:
+            st.pending.append(DropTarget(tid))
+            st.targets.state[tid] = "dropped"
+            st.targets.reasons[tid] = f"no fix for {silent_s:.1f} s"
+            log.warning("target %s dropped from the framing: no fix for %.1f s", tid, silent_s)

@@ -1,0 +1,141 @@
+"""What the service's tasks share: one event loop, so plain fields and asyncio events.
+
+Each task module reads and writes :class:`ServiceState`; who writes what:
+
+* intake (``app/intake.py``): ``pending`` ops, ``targets``, ``epoch``, ``rx_pending``,
+  ``origin`` (origin mode ``first_fix``), ``new_fix``;
+* telemetry (``app/telemetry.py``): ``telemetry``, ``hover``, ``telemetry_seen``;
+* vehicle (``app/vehicle.py``): ``origin`` (mode ``home``), ``airborne``, ``tracking``,
+  ``link_up``, ``command_t`` (when tracking begins);
+* control (``app/control.py``): ``command``, ``command_t``, ``last_output``,
+  ``targets`` (rejections), ``new_command``;
+* setpoints (``app/setpoints.py``): the setpoint counters and latencies;
+* any task: :meth:`ServiceState.request_stop`, which the supervisor waits for.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+from gcs_tracker import frames
+from gcs_tracker.core.geodesy import GeoOrigin
+from gcs_tracker.core.tracker import TrackerOutput
+from gcs_tracker.service.app.service_config import ServiceConfig
+from gcs_tracker.service.app.tracker_worker import TrackerOp
+from gcs_tracker.service.domain.exit_reasons import ExitReason
+from gcs_tracker.service.domain.fix_schema import TargetFix
+from gcs_tracker.service.domain.hover_thrust import HoverThrustEstimator
+from gcs_tracker.service.ports import VehicleTelemetry
+
+TargetStateName = Literal["active", "stale", "dropped", "rejected"]
+GPS_EPOCH_S = 1.0  # receivers fix on the GPS second (1 Hz)
+
+
+@dataclass
+class ServiceCounters:
+    """Counts the status document reports (``service``), and the step durations."""
+
+    steps: int = 0
+    step_errors: int = 0
+    setpoints_sent: int = 0
+    setpoint_errors: int = 0
+    stale_commands: int = 0  # setpoint slots skipped because the command was too old
+    fresh_setpoints: int = 0
+    telemetry_msgs: int = 0
+    tracker_refusals: int = 0
+    step_wall_s: deque[float] = field(default_factory=lambda: deque(maxlen=10_000))
+
+
+@dataclass
+class TargetBook:
+    """What the status reports per target: state and why (stale, dropped, rejected)."""
+
+    last_fix_t_s: dict[str, float] = field(default_factory=dict)
+    state: dict[str, TargetStateName] = field(default_factory=dict)
+    reasons: dict[str, str] = field(default_factory=dict)
+
+    def active_ids(self) -> set[str]:
+        return {tid for tid, state in self.state.items() if state == "active"}
+
+
+@dataclass
+class FixEpoch:
+    """The GPS epoch being received: its first fix's time and who has sent theirs."""
+
+    t_s: float = -math.inf  # GPS time of the current epoch's first fix
+    ids: set[str] = field(default_factory=set)  # targets that sent their fix of this epoch
+    has_new: bool = False  # ... and whether one of them was new
+
+    def note(self, target_id: str, t_s: float, is_new: bool) -> None:
+        """A fix at GPS time ``t_s``: a new epoch if over half an epoch after the first."""
+        if t_s > self.t_s + 0.5 * GPS_EPOCH_S:
+            self.t_s = t_s
+            self.ids = set()
+            self.has_new = False
+        self.ids.add(target_id)
+        self.has_new |= is_new
+
+    def complete(self, active_ids: set[str]) -> bool:
+        """Every active target has sent its fix of this epoch (and none was new)."""
+        if self.has_new:  # a target we did not know: others may be new too
+            return False
+        return active_ids <= self.ids
+
+
+@dataclass
+class LatencyBook:
+    """Fix receipt to first setpoint sent (wall s), and the setpoint grid's lateness."""
+
+    rx_pending: list[float] = field(default_factory=list)  # perf_counter() receipts, unstepped
+    rx_in_command: list[float] = field(default_factory=list)  # stepped, command not yet sent
+    fix_to_setpoint_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
+    setpoint_lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=100_000))
+
+
+class ServiceState:
+    """The state the tasks share; created by :class:`app.service.TrackerService`."""
+
+    def __init__(self, config: ServiceConfig) -> None:
+        self.config = config
+        self.counters = ServiceCounters()
+        self.targets = TargetBook()
+        self.epoch = FixEpoch()
+        self.latency = LatencyBook()
+        self.origin: GeoOrigin | None = config.origin
+        self.origin_is_home = False
+        self.telemetry: VehicleTelemetry | None = None
+        self.last_output: TrackerOutput | None = None
+        self.exit_reason: ExitReason | None = None
+        self.tracking = False  # True once the vehicle is in attitude-control mode
+        self.airborne = False  # True once we armed it (so the exit must hold or land)
+        self.stop_requested = asyncio.Event()
+        self.link_up = asyncio.Event()
+        self.telemetry_seen = asyncio.Event()
+        self.new_fix = asyncio.Event()
+        self.new_command = asyncio.Event()
+        self.hover: HoverThrustEstimator | None = (
+            None if config.hover_estimator is None else HoverThrustEstimator(config.hover_estimator)
+        )
+        # the MAVLink (roll, pitch, thrust01) streamed; level hover until the first step
+        self.command: tuple[float, float, float] = frames.paper_to_mavlink_attitude_hover(
+            0.0, 0.0, 0.0, config.hover_thrust01
+        )
+        self.command_t = -math.inf  # loop time the command was made (or tracking began)
+        self.pending: list[TrackerOp] = []  # tracker operations for the next step, in order
+        self.fix_observers: list[Callable[[TargetFix], None]] = []  # e.g. a benchmark's
+
+    @property
+    def hover_thrust01(self) -> float:
+        """The thrust01 the commands map T = 0 to: the estimate, or the configured value."""
+        return self.config.hover_thrust01 if self.hover is None else self.hover.estimate01
+
+    def request_stop(self, reason: ExitReason = ExitReason.STOPPED) -> None:
+        """Ask the service to stop; the first reason wins."""
+        if self.exit_reason is None:
+            self.exit_reason = reason
+        self.stop_requested.set()

@@ -1,0 +1,46 @@
+"""The ``telemetry`` task: the vehicle's telemetry into the shared state.
+
+A silence longer than ``telemetry_timeout_s`` (scaled) stops the service with
+``TELEMETRY_LOST``. While our commands are flown (OFFBOARD) each sample updates the
+hover-thrust estimate (:mod:`gcs_tracker.service.domain.hover_thrust`), with which the
+control task maps the paper's T to MAVLink thrust01; in any other mode it restarts.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+
+from gcs_tracker.clock import ScaledClock
+from gcs_tracker.service.app.state import ServiceState
+from gcs_tracker.service.domain.exit_reasons import ExitReason
+from gcs_tracker.service.ports import MODE_OFFBOARD, VehicleLink
+
+log = logging.getLogger(__name__)
+
+
+async def run_telemetry(state: ServiceState, link: VehicleLink, clock: ScaledClock) -> None:
+    """Follow the link's telemetry until it falls silent (then request the stop)."""
+    await state.link_up.wait()  # the handshake times the connection itself
+    timeout_s = state.config.telemetry_timeout_s
+    timeout_wall_s = clock.wall_s(timeout_s)
+    it = aiter(link.telemetry())
+    while True:
+        try:
+            async with asyncio.timeout(timeout_wall_s):
+                snap = await anext(it)
+        except (TimeoutError, StopAsyncIteration):
+            log.error("no telemetry for %.1f s: stopping", timeout_s)
+            state.request_stop(ExitReason.TELEMETRY_LOST)
+            return
+        state.telemetry = snap
+        state.counters.telemetry_msgs += 1
+        if state.hover is not None:  # only while it flies our commands
+            if state.tracking and snap.mode == MODE_OFFBOARD:
+                state.hover.update(
+                    snap.t_s, snap.vel_ned_m_s[2], snap.roll_rad, snap.pitch_rad,
+                    state.command[2],
+                )  # fmt: skip
+            else:
+                state.hover.restart()
+        state.telemetry_seen.set()

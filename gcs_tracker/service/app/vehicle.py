@@ -1,0 +1,105 @@
+"""The ``vehicle`` task: the handshake, then the exit that leaves the vehicle safe.
+
+Handshake: HEARTBEAT, telemetry, the geodetic origin (origin mode ``home``), arm, take
+off to the start altitude, stream setpoints, switch to attitude control (OFFBOARD);
+then the control loop flies. The companion HEARTBEAT at 1 Hz is sent by the link itself
+from ``connect`` on (ports.py). Any failure stops the service with
+``HANDSHAKE_FAILED``. With ``max_duration_s`` the task then requests a clean stop.
+
+:func:`leave_vehicle_safe` runs after every task of the group has ended: hold
+(AUTO.LOITER) or land, so the stop command is never sent in the middle of a command.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Callable
+from typing import TypeVar
+
+from gcs_tracker.clock import ScaledClock
+from gcs_tracker.errors import LinkError
+from gcs_tracker.service.app.state import ServiceState
+from gcs_tracker.service.domain.exit_reasons import ExitReason
+from gcs_tracker.service.ports import (
+    MODE_HOLD,
+    MODE_LAND,
+    MODE_OFFBOARD,
+    VehicleLink,
+    VehicleTelemetry,
+)
+
+log = logging.getLogger(__name__)
+
+T = TypeVar("T")
+
+
+async def wait_for_telemetry(
+    state: ServiceState, clock: ScaledClock, pick: Callable[[VehicleTelemetry], T | None],
+    timeout_s: float,
+) -> T:  # fmt: skip
+    """Poll the telemetry until ``pick(telemetry)`` is truthy; scaled timeout."""
+    async with asyncio.timeout(clock.wall_s(timeout_s)):
+        while True:
+            if state.telemetry is not None and (value := pick(state.telemetry)):
+                return value
+            await clock.sleep(0.05)
+
+
+async def run_handshake(state: ServiceState, link: VehicleLink, clock: ScaledClock) -> None:
+    """The handshake; any failure stops the service with HANDSHAKE_FAILED."""
+    c = state.config
+    wall = clock.wall_s
+    try:
+        await link.connect(timeout_s=wall(c.heartbeat_timeout_s))
+        state.link_up.set()
+        async with asyncio.timeout(wall(c.heartbeat_timeout_s)):
+            await state.telemetry_seen.wait()
+        if c.origin_mode == "home":
+            state.origin = await wait_for_telemetry(
+                state, clock, lambda t: t.home, c.heartbeat_timeout_s
+            )
+            state.origin_is_home = True
+            log.info("geodetic origin: the vehicle's home %s", state.origin)
+        telem = state.telemetry
+        if telem is not None and telem.armed and telem.height_m > 0.9 * c.start_alt_m:
+            log.info("vehicle already airborne at %.1f m", telem.height_m)
+            state.airborne = True
+        else:
+            await link.arm(timeout_s=wall(c.command_timeout_s))
+            state.airborne = True
+            await link.takeoff(c.start_alt_m, timeout_s=wall(c.takeoff_timeout_s))
+        # PX4 needs a setpoint stream before OFFBOARD: the link streams level hover
+        await link.start_attitude_control(*state.command, timeout_s=wall(c.command_timeout_s))
+    except (LinkError, TimeoutError) as exc:
+        log.error("vehicle handshake failed: %s", exc or type(exc).__name__)
+        state.request_stop(ExitReason.HANDSHAKE_FAILED)
+        return
+    if state.origin is not None:  # steps can start now: the level hover command ages
+        state.command_t = asyncio.get_running_loop().time()
+    state.tracking = True
+    log.info("tracking: attitude control (%s) engaged", MODE_OFFBOARD)
+    if c.max_duration_s is not None:
+        await clock.sleep(c.max_duration_s)
+        log.info("tracked for %.1f s: stopping", c.max_duration_s)
+        state.request_stop(ExitReason.STOPPED)
+
+
+async def leave_vehicle_safe(state: ServiceState, link: VehicleLink, clock: ScaledClock) -> None:
+    """After every task has ended: hold or land (best effort if the link is gone)."""
+    if not state.airborne:
+        return
+    on_exit = state.config.on_exit
+    wall_timeout = clock.wall_s(state.config.command_timeout_s)
+    try:
+        if on_exit == "land":
+            await link.land(timeout_s=wall_timeout)
+        else:
+            await link.hold(timeout_s=wall_timeout)
+        log.info("vehicle left in %s", MODE_LAND if on_exit == "land" else MODE_HOLD)
+    except (LinkError, TimeoutError) as exc:
+        log.error(
+            "could not %s (%s); the autopilot's setpoint-loss failsafe takes over",
+            on_exit,
+            exc or type(exc).__name__,
+        )

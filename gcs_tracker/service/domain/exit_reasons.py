@@ -1,0 +1,20 @@
+"""Why the service stopped: each reason is the process exit code."""
+
+from __future__ import annotations
+
+import enum
+
+
+class ExitReason(enum.IntEnum):
+    """Why the service stopped; the value is the process exit code.
+
+    Code 2 (a configuration error, before the service starts) is the command line's:
+    :data:`gcs_tracker.config.run.CONFIG_ERROR_EXIT`.
+    """
+
+    STOPPED = 0  # signal or requested stop: vehicle left hovering or landing
+    HANDSHAKE_FAILED = 3  # no heartbeat, or arm / take-off / mode switch refused
+    TELEMETRY_LOST = 4  # no telemetry for telemetry_timeout_s
+    LINK_FAILED = 5  # the vehicle link raised while flying
+    INTAKE_FAILED = 6  # the fix source ended or failed
+    TRACKER_STALLED = 7  # no fresh command for max_command_age_s: setpoints stopped, held
