@@ -22,7 +22,8 @@ from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.core.params import TrackerParams
 from gcs_tracker.core.tracker import Tracker
 from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
-from gcs_tracker.service.adapters.mavlink.link import MavlinkLink, MavlinkLinkConfig
+from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
+from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
 from gcs_tracker.service.app.service import TrackerService
 from gcs_tracker.service.app.service_config import ServiceConfig
 from gcs_tracker.service.domain.exit_reasons import ExitReason

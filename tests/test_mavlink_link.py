@@ -29,7 +29,8 @@ from sim_vehicle_process import (
 from tiny_autopilot import AUTOPILOT, TinyAutopilot, beat, start_pilot
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
-from gcs_tracker.service.adapters.mavlink.link import MavlinkLink, MavlinkLinkConfig
+from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
+from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
 from gcs_tracker.service.adapters.mavlink.messages import (
     ATTITUDE_TYPE_MASK,
     DatagramDecoder,

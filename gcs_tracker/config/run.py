@@ -7,8 +7,9 @@ Flags override the configuration file and the environment (``GCS_TRACKER_*``); a
 other setting can be given as ``--set section.key=value``. SIGINT and SIGTERM stop the
 service cleanly (the vehicle is left hovering or landing). The exit code says why it
 stopped: 0 on request, 2 for a configuration error, otherwise
-:class:`gcs_tracker.service.app.service.ExitReason` (3 handshake failed, 4 telemetry lost,
-5 link failed, 6 fix intake failed).
+:class:`gcs_tracker.service.domain.exit_reasons.ExitReason` (3 handshake failed,
+4 telemetry lost, 5 link failed, 6 fix intake failed, 7 tracker stalled: no fresh
+command for ``max_command_age_s``, setpoints stopped and the vehicle held).
 """
 
 from __future__ import annotations
@@ -124,7 +125,8 @@ def make_link(settings: Any, speed: float) -> Any:
         from gcs_tracker.service.adapters.mavsdk.link import MavsdkLink, MavsdkLinkConfig
 
         return MavsdkLink(settings.mavlink.link, MavsdkLinkConfig(speed=speed))
-    from gcs_tracker.service.adapters.mavlink.link import MavlinkLink, MavlinkLinkConfig
+    from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
+    from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
 
     # the link's own 20 Hz keep-alive only fills in if the service's stream stalls
     config = MavlinkLinkConfig(speed=speed, heartbeat_period_s=1.0 / settings.rates.heartbeat_hz)

@@ -169,11 +169,6 @@ class HoverThrustEstimator:
         """The current hover thrust01, always within ``[min01, max01]``."""
         return self._h
 
-    @property
-    def std01(self) -> float:
-        """The filter's standard deviation of the estimate."""
-        return math.sqrt(self._p)
-
     def restart(self) -> None:
         """Forget the previous sample (e.g. the commands were not ours); keep the estimate."""
         self._sig = None

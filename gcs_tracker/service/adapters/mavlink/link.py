@@ -18,6 +18,10 @@ Sent: the companion HEARTBEAT at 1 Hz; COMMAND_LONG (arm, take-off, land, set mo
 re-sent with an incremented ``confirmation`` until a COMMAND_ACK arrives;
 SET_ATTITUDE_TARGET (quaternion from roll/pitch, yaw 0; body rates ignored; thrust 0..1).
 
+The command exchange (``commands.py``) and the setpoint keep-alive
+(``setpoint_stream.py``) are parts of their own; this module owns the socket, the
+companion HEARTBEAT and the handshake steps.
+
 Timing: ``timeout_s`` arguments are wall-clock seconds. The periods in
 :class:`MavlinkLinkConfig` are vehicle seconds and divided by ``speed`` (a simulated
 vehicle run ``--speed N`` times faster than real time) so that the vehicle sees the
@@ -27,17 +31,15 @@ same setpoint and heartbeat rates whatever the speed.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import math
 import time
 from collections.abc import AsyncIterator
-from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_tracker.errors import ConfigError, InputError, LinkError
+from gcs_tracker.errors import InputError, LinkError
 from gcs_tracker.service.adapters.aio.cancellation import cancel_and_wait
 from gcs_tracker.service.adapters.aio.link_signal import (
     ChangeSignal,
@@ -45,15 +47,15 @@ from gcs_tracker.service.adapters.aio.link_signal import (
     time_left,
     until_closed,
 )
+from gcs_tracker.service.adapters.mavlink.commands import CommandExchange
+from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
 from gcs_tracker.service.adapters.mavlink.messages import (
-    ATTITUDE_TYPE_MASK,
     COMMAND_NAMES,
-    RESULT_NAMES,
     DatagramDecoder,
     VehicleState,
-    euler_to_quaternion,
     px4_custom_mode,
 )
+from gcs_tracker.service.adapters.mavlink.setpoint_stream import SetpointStream
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
@@ -61,8 +63,6 @@ from gcs_tracker.service.ports import (
     MODE_LAND,
     MODE_OFFBOARD,
     TAKEOFF_TIMEOUT_S,
-    TAKEOFF_TOLERANCE_FRAC,
-    TAKEOFF_TOLERANCE_M,
     TELEMETRY_TIMEOUT_S,
     ClosingContext,
     LinkAddress,
@@ -75,43 +75,6 @@ from gcs_tracker.service.ports import (
 )
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class MavlinkLinkConfig:
-    """Identity and timing of the link (periods in vehicle seconds, see module doc)."""
-
-    source_system: int = 255
-    source_component: int = mavlink2.MAV_COMP_ID_MISSIONPLANNER
-    companion_type: Literal["gcs", "onboard"] = "gcs"
-    speed: float = 1.0
-    heartbeat_period_s: float = 1.0
-    setpoint_period_s: float = 0.05
-    setpoint_hold_s: float = 0.5
-    prestream_s: float = 1.0
-    command_attempt_s: float = 1.0
-    takeoff_tolerance_m: float = TAKEOFF_TOLERANCE_M
-    takeoff_tolerance_frac: float = TAKEOFF_TOLERANCE_FRAC
-
-    def __post_init__(self) -> None:
-        if not (1 <= self.source_system <= 255 and 0 <= self.source_component <= 255):
-            raise ConfigError("MAVLink source system must be 1..255, component 0..255")
-        if not (math.isfinite(self.speed) and self.speed > 0.0):
-            raise ConfigError(f"link speed must be finite and > 0, got {self.speed!r}")
-        for name in (
-            "heartbeat_period_s",
-            "setpoint_period_s",
-            "setpoint_hold_s",
-            "prestream_s",
-            "command_attempt_s",
-        ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ConfigError(f"MavlinkLinkConfig.{name} must be finite and > 0")
-
-    def wall_s(self, vehicle_s: float) -> float:
-        """A vehicle-time interval in wall-clock seconds."""
-        return vehicle_s / self.speed
 
 
 class _Datagrams(asyncio.DatagramProtocol):
@@ -148,13 +111,14 @@ class MavlinkLink(ClosingContext):
         self._state = VehicleState()  # telemetry assembled from the messages
         self._decoder = DatagramDecoder(self._mav)
         self._changes = ChangeSignal(lambda: self._closed)  # notified after every datagram
-        self._pending: dict[int, asyncio.Future[Any]] = {}
-        self._command_lock = asyncio.Lock()
-        self._setpoint: tuple[float, float, float] | None = None
-        self._setpoint_set_at = -math.inf
-        self._setpoint_sent_at = -math.inf
-        self._stale = False
-        self._streaming = False
+        cfg = self.config
+        self._commands = CommandExchange(
+            self._mav, self._state, self._send, self._count, cfg.wall_s(cfg.command_attempt_s)
+        )
+        self._stream = SetpointStream(
+            self._mav, self._state, self._send, self._count, self._t0,
+            cfg.wall_s(cfg.setpoint_period_s), cfg.wall_s(cfg.setpoint_hold_s),
+        )  # fmt: skip
         self._setpoint_task: asyncio.Task[None] | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -195,11 +159,8 @@ class MavlinkLink(ClosingContext):
         """
         if self._closed:
             return
-        if self._command_lock.locked():
-            grace_s = self.config.wall_s(2.0 * self.config.command_attempt_s)
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(grace_s), self._command_lock:
-                    pass
+        if self._commands.busy():
+            await self._commands.wait_idle(self.config.wall_s(2.0 * self.config.command_attempt_s))
         self._closed = True
         for task in self._tasks:
             task.cancel()
@@ -207,9 +168,7 @@ class MavlinkLink(ClosingContext):
             await cancel_and_wait(task)
         self._tasks.clear()
         self._setpoint_task = None
-        for fut in self._pending.values():
-            if not fut.done():
-                fut.set_exception(LinkError("the link was closed"))
+        self._commands.fail_pending("the link was closed")
         if self._transport is not None:
             self._transport.close()
         self._changes.notify()
@@ -245,7 +204,7 @@ class MavlinkLink(ClosingContext):
 
     async def arm(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         deadline = deadline_after(timeout_s)
-        await self._command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), deadline, "arm")
+        await self._commands.run(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), deadline, "arm")
         await self._changes.wait_until(
             lambda: self._state.armed,
             time_left(deadline),
@@ -264,7 +223,7 @@ class MavlinkLink(ClosingContext):
         if home_amsl_m is None:
             raise LinkError("takeoff: no HOME_POSITION or GLOBAL_POSITION_INT yet (home altitude)")
         nan = math.nan
-        await self._command(
+        await self._commands.run(
             mavlink2.MAV_CMD_NAV_TAKEOFF,
             (0.0, 0.0, 0.0, nan, nan, nan, home_amsl_m + alt_m),
             deadline,
@@ -317,18 +276,18 @@ class MavlinkLink(ClosingContext):
         await self.send_attitude(roll_rad, pitch_rad, thrust01)
 
     async def set_mode_attitude_control(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        if not self._streaming:
+        if not self._stream.streaming:
             raise LinkError("OFFBOARD: no setpoint stream (send_attitude first)")
         await self._set_mode(MODE_OFFBOARD, deadline_after(timeout_s))
 
     async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         await self._set_mode(MODE_HOLD, deadline_after(timeout_s))
-        self._stop_stream()
+        self._stream.stop()
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         deadline = deadline_after(timeout_s)
         nan = math.nan
-        result = await self._command(
+        result = await self._commands.run(
             mavlink2.MAV_CMD_NAV_LAND,
             (0.0, 0.0, 0.0, nan, nan, nan, nan),
             deadline,
@@ -342,7 +301,7 @@ class MavlinkLink(ClosingContext):
             time_left(deadline),
             lambda: f"land: accepted but HEARTBEAT shows {self._state.mode}",
         )
-        self._stop_stream()
+        self._stream.stop()
 
     async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
         """SET_ATTITUDE_TARGET now, and keep it streaming for ``setpoint_hold_s``."""
@@ -353,13 +312,9 @@ class MavlinkLink(ClosingContext):
             raise
         if self._state.target is None:
             raise LinkError("send_attitude: not connected to an autopilot")
-        self._setpoint = (roll_rad, pitch_rad, thrust01)
-        self._setpoint_set_at = time.monotonic()
-        self._stale = False
-        self._send_setpoint()
-        self._streaming = True
+        self._stream.update(roll_rad, pitch_rad, thrust01)
         if self._setpoint_task is None or self._setpoint_task.done():
-            self._setpoint_task = asyncio.create_task(self._setpoint_loop(), name="mav-setpoints")
+            self._setpoint_task = asyncio.create_task(self._stream.run(), name="mav-setpoints")
             self._tasks = [t for t in self._tasks if not t.done()] + [self._setpoint_task]
 
     # ------------------------------------------------------------------ internals: sending
@@ -377,44 +332,6 @@ class MavlinkLink(ClosingContext):
             self._transport.sendto(buf)
         return True
 
-    def _send_setpoint(self) -> None:
-        assert self._setpoint is not None and self._state.target is not None
-        roll, pitch, thrust01 = self._setpoint
-        t_ms = int(1000.0 * (time.monotonic() - self._t0)) & 0xFFFFFFFF
-        msg = self._mav.set_attitude_target_encode(
-            t_ms,
-            *self._state.target,
-            ATTITUDE_TYPE_MASK,
-            euler_to_quaternion(roll, pitch, 0.0),
-            0.0,
-            0.0,
-            0.0,
-            thrust01,
-        )
-        if self._send(msg):
-            self._setpoint_sent_at = time.monotonic()
-            self._count(setpoints_sent=1)
-
-    def _stop_stream(self) -> None:
-        self._setpoint = None
-        self._streaming = False
-
-    async def _setpoint_loop(self) -> None:
-        cfg = self.config
-        period, hold = cfg.wall_s(cfg.setpoint_period_s), cfg.wall_s(cfg.setpoint_hold_s)
-        while self._streaming:
-            await asyncio.sleep(period)
-            now = time.monotonic()
-            if self._setpoint is None or now - self._setpoint_sent_at < 0.9 * period:
-                continue
-            if now - self._setpoint_set_at > hold:
-                if not self._stale:
-                    self._stale = True
-                    self._count(setpoints_stale=1)
-                    log.warning("no new setpoint for %.2f s: keep-alive stream paused", hold)
-                continue
-            self._send_setpoint()
-
     async def _heartbeat_loop(self) -> None:
         kind = (
             mavlink2.MAV_TYPE_GCS
@@ -431,7 +348,7 @@ class MavlinkLink(ClosingContext):
 
     async def _set_mode(self, name: str, deadline: float) -> None:
         main, sub = px4_custom_mode(name)
-        await self._command(
+        await self._commands.run(
             mavlink2.MAV_CMD_DO_SET_MODE,
             (float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)),
             deadline,
@@ -442,65 +359,6 @@ class MavlinkLink(ClosingContext):
             time_left(deadline),
             lambda: f"switch to {name}: accepted but HEARTBEAT shows {self._state.mode}",
         )
-
-    async def _command(
-        self,
-        command: int,
-        params: tuple[float, ...],
-        deadline: float,
-        what: str,
-        tolerate: tuple[int, ...] = (),
-    ) -> int:
-        """COMMAND_LONG, re-sent every ``command_attempt_s`` until ACK or deadline.
-
-        Returns the MAV_RESULT: ACCEPTED, or one of ``tolerate``; any other result
-        raises LinkError naming it (and the vehicle's STATUSTEXT, if it just sent one).
-        """
-        if self._state.target is None:
-            raise LinkError(f"{what}: not connected to an autopilot")
-        p = (*params, *(0.0,) * (7 - len(params)))
-        loop = asyncio.get_running_loop()
-        attempt_s = self.config.wall_s(self.config.command_attempt_s)
-        async with self._command_lock:
-            attempt, in_progress = 0, False
-            fut: asyncio.Future[Any] = loop.create_future()
-            self._pending[command] = fut
-            try:
-                while True:
-                    left = time_left(deadline)
-                    if left <= 0.0:
-                        self._count(commands_failed=1)
-                        state = "IN_PROGRESS" if in_progress else f"no COMMAND_ACK ({attempt} sent)"
-                        raise LinkError(f"{what}: timed out, {state}")
-                    if not in_progress:
-                        msg = self._mav.command_long_encode(
-                            *self._state.target, command, min(attempt, 255), *p
-                        )
-                        self._send(msg)
-                        self._count(commands_sent=1, command_retries=int(attempt > 0))
-                        attempt += 1
-                    done, _ = await asyncio.wait({fut}, timeout=min(attempt_s, left))
-                    if not done:
-                        continue
-                    ack = fut.result()
-                    if ack.result == mavlink2.MAV_RESULT_IN_PROGRESS:
-                        in_progress = True
-                        fut = loop.create_future()
-                        self._pending[command] = fut
-                        continue
-                    if ack.result == mavlink2.MAV_RESULT_ACCEPTED or ack.result in tolerate:
-                        return int(ack.result)
-                    self._count(commands_failed=1)
-                    raise LinkError(f"{what}: refused, {self._refusal(ack.result)}")
-            finally:
-                self._pending.pop(command, None)
-
-    def _refusal(self, result: int) -> str:
-        text = str(RESULT_NAMES.get(result, f"MAV_RESULT {result}"))
-        said = self._state.status_text
-        if said is not None and time.monotonic() - said[0] < 2.0:
-            text += f" (vehicle says: {said[1]!r})"
-        return text
 
     # ------------------------------------------------------------------ internals: waiting
 
@@ -550,8 +408,5 @@ class MavlinkLink(ClosingContext):
             return  # an answer to another ground station
         if self._state.target is None or msg.get_srcSystem() != self._state.target[0]:
             return
-        fut = self._pending.get(msg.command)
-        if fut is not None and not fut.done():
-            fut.set_result(msg)
-        elif fut is None:
+        if not self._commands.on_ack(msg):
             log.debug("unexpected COMMAND_ACK for %s", COMMAND_NAMES.get(msg.command, msg.command))

@@ -1,0 +1,273 @@
+"""The sections (TOML tables) of the service configuration, each a frozen pydantic model.
+
+Defaults are the paper's Table 3.1 with the unit fixes of PAPER-NOTES.md; angles are
+degrees here and converted to radians by each ``to_params``. :mod:`config.settings`
+assembles them into :class:`config.settings.Settings`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+from urllib.parse import urlsplit
+
+from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
+
+from gcs_tracker.core.geodesy import GeoOrigin
+from gcs_tracker.core.params import CameraParams, VehicleParams
+from gcs_tracker.service.adapters.mqtt.fix_source import MqttConfig
+from gcs_tracker.service.domain.fix_gate import GateConfig
+from gcs_tracker.service.domain.fix_schema import FIX_TOPIC_FILTER, OWNTRACKS_TOPIC_FILTER
+
+Pos = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+NonNeg = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+
+
+class Section(BaseModel):
+    """A table of the configuration file: unknown keys are errors, values are frozen."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class VehicleSection(Section):
+    """Hexcopter model and limits (Table 3.1)."""
+
+    att_rate_per_s: Pos = 5.0  # tau_phi = tau_theta, a rate (notes)
+    thrust_rate_per_s: Pos = 2.0  # tau_T
+    v_max_m_s: Pos = 22.0
+    c_dz_g: Pos = 0.06
+    thrust_min: Annotated[float, Field(gt=-1.0, lt=0.0)] = -0.8
+    thrust_max: Annotated[float, Field(gt=0.0, le=2.0)] = 1.0
+    tilt_max_deg: Annotated[float, Field(gt=0.0, lt=90.0)] = 45.0
+    rate_max_deg_s: Annotated[float, Field(gt=0.0, le=720.0)] = 90.0
+    # MAVLink thrust01 that hovers (PX4 MPC_THR_HOVER): the service's start value for its
+    # estimate (service/domain/hover_thrust.py); not a core parameter (the core's T = 0 hovers)
+    hover_thrust01: Annotated[float, Field(ge=0.1, le=0.9)] = 0.5
+    estimate_hover_thrust: bool = True  # false: fly hover_thrust01 as configured
+
+    def to_params(self) -> VehicleParams:
+        return VehicleParams(
+            att_rate_per_s=self.att_rate_per_s,
+            thrust_rate_per_s=self.thrust_rate_per_s,
+            v_max_m_s=self.v_max_m_s,
+            c_dz_g=self.c_dz_g,
+            thrust_min=self.thrust_min,
+            thrust_max=self.thrust_max,
+            tilt_max_rad=math.radians(self.tilt_max_deg),
+            rate_max_rad_s=math.radians(self.rate_max_deg_s),
+        )
+
+
+class CameraSection(Section):
+    """Downward camera: ``gimbaled`` (nadir) or ``fixed`` (body-fixed)."""
+
+    mount: Literal["gimbaled", "fixed"] = "gimbaled"
+    fov_h_deg: Annotated[float, Field(gt=0.0, lt=180.0)] = 70.0
+    fov_v_deg: Annotated[float, Field(gt=0.0, lt=180.0)] = 70.0
+    buffer: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.0
+
+    def to_params(self) -> CameraParams:
+        return CameraParams(
+            gimbaled=self.mount == "gimbaled",
+            fov_h_rad=math.radians(self.fov_h_deg),
+            fov_v_rad=math.radians(self.fov_v_deg),
+            buffer=self.buffer,
+        )
+
+
+class HorizonSection(Section):
+    horizon_s: Pos = 5.0
+    dt_s: Pos = 0.1
+
+
+class EstimatorSection(Section):
+    window_n: Annotated[int, Field(ge=2, le=10_000)] = 10
+    n_particles: Annotated[int, Field(ge=1, le=100_000)] = 200
+    min_speed_m_s: NonNeg = 0.05
+
+
+class AltitudeSection(Section):
+    z_min_m: Pos = 10.0
+    z_max_m: Pos = 200.0
+    n_bands: Annotated[int, Field(ge=1, le=100)] = 10
+    start_alt_m: Pos = 30.0  # take-off altitude before tracking starts
+
+    @model_validator(mode="after")
+    def _ordered(self) -> AltitudeSection:
+        if not self.z_min_m < self.z_max_m:
+            raise ValueError(f"z_min_m ({self.z_min_m}) must be below z_max_m ({self.z_max_m})")
+        if not self.z_min_m <= self.start_alt_m <= self.z_max_m:
+            raise ValueError(
+                f"start_alt_m ({self.start_alt_m}) must lie in [z_min_m, z_max_m] = "
+                f"[{self.z_min_m}, {self.z_max_m}]"
+            )
+        return self
+
+
+class WeightsSection(Section):
+    """Per-step Q and R diagonals (eq. 2.22); PAPER-NOTES tuning."""
+
+    q_xy: NonNeg = 1.0
+    q_z: NonNeg = 0.3
+    q_att: NonNeg = 5.0
+    q_cam: NonNeg = 0.02
+    r_rate: Pos = 2.0
+    r_thrust: Pos = 20.0
+
+
+class MpcSection(Section):
+    mode: Literal["gain", "qp"] = "gain"  # the paper's k_min + saturation, or the box QP
+
+
+class RejectionSection(Section):
+    enabled: bool = True
+    ceiling_fraction: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.10
+    dwell_s: NonNeg = 2.0
+    w_distance: NonNeg = 1.0
+    w_course: NonNeg = 1.0
+    w_edge: NonNeg = 1.0
+    edge_fraction: Annotated[float, Field(gt=0.0, le=1.0)] = 0.9
+    min_active: Annotated[int, Field(ge=1)] = 2
+
+
+class MqttSection(Section):
+    """Broker, topics and connection behaviour."""
+
+    url: str = "mqtt://127.0.0.1:1883"
+    client_id: str = "gcs-tracker"
+    username: str | None = None
+    password: SecretStr | None = None
+    fix_topic: str = FIX_TOPIC_FILTER
+    owntracks_enabled: bool = True
+    owntracks_topic: str = OWNTRACKS_TOPIC_FILTER
+    status_topic: str = "gcs-tracker/status"
+    events_topic: str = "gcs-tracker/events"
+    max_payload_bytes: Annotated[int, Field(ge=64, le=1_048_576)] = 4096
+    connect_timeout_s: Pos = 5.0
+    operation_timeout_s: Pos = 5.0
+    keepalive_s: Annotated[int, Field(ge=1, le=3600)] = 10
+    reconnect_min_s: Pos = 0.2
+    reconnect_max_s: Pos = 10.0
+
+    @model_validator(mode="after")
+    def _check(self) -> MqttSection:
+        self.host_port()  # raises ValueError with a clear message
+        if self.reconnect_min_s > self.reconnect_max_s:
+            raise ValueError("reconnect_min_s must not exceed reconnect_max_s")
+        for name in ("status_topic", "events_topic"):
+            topic = getattr(self, name)
+            if not topic or "+" in topic or "#" in topic:
+                raise ValueError(f"{name} {topic!r} must be a concrete topic (no wildcards)")
+        return self
+
+    def host_port(self) -> tuple[str, int]:
+        """Broker host and port from ``url`` (``mqtt://host[:port]``, default port 1883)."""
+        parts = urlsplit(self.url)
+        if parts.scheme not in ("mqtt", "tcp") or not parts.hostname:
+            raise ValueError(f"url {self.url!r} must look like mqtt://HOST[:PORT]")
+        try:
+            port = parts.port or 1883
+        except ValueError as exc:
+            raise ValueError(f"url {self.url!r}: {exc}") from None
+        return parts.hostname, port
+
+    def topics(self) -> tuple[str, ...]:
+        """Topic filters to subscribe to."""
+        return (self.fix_topic, self.owntracks_topic) if self.owntracks_enabled else (
+            self.fix_topic,
+        )  # fmt: skip
+
+    def to_mqtt_config(self) -> MqttConfig:
+        host, port = self.host_port()
+        return MqttConfig(
+            hostname=host,
+            port=port,
+            topics=self.topics(),
+            identifier=self.client_id,
+            username=self.username,
+            password=None if self.password is None else self.password.get_secret_value(),
+            connect_timeout_s=self.connect_timeout_s,
+            operation_timeout_s=self.operation_timeout_s,
+            keepalive_s=self.keepalive_s,
+            backoff_min_s=self.reconnect_min_s,
+            backoff_max_s=self.reconnect_max_s,
+        )
+
+
+class MavlinkSection(Section):
+    """Vehicle link: ``udp:HOST:PORT`` (we send to a listening vehicle) or ``udpin:...``."""
+
+    backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
+    link: str = "udp:127.0.0.1:14550"
+    heartbeat_timeout_s: Pos = 10.0
+    command_timeout_s: Pos = 5.0
+    takeoff_timeout_s: Pos = 60.0
+    telemetry_timeout_s: Pos = 3.0
+    on_exit: Literal["hold", "land"] = "hold"
+
+
+class RatesSection(Section):
+    control_hz: Annotated[float, Field(gt=0.0, le=100.0)] = 10.0  # MPC step
+    setpoint_hz: Annotated[float, Field(ge=20.0, le=50.0)] = 50.0  # SET_ATTITUDE_TARGET
+    heartbeat_hz: Annotated[float, Field(gt=0.0, le=10.0)] = 1.0
+    status_hz: Annotated[float, Field(gt=0.0, le=50.0)] = 2.0
+
+    @model_validator(mode="after")
+    def _setpoints_faster(self) -> RatesSection:
+        if self.setpoint_hz < self.control_hz:
+            raise ValueError(
+                f"setpoint_hz ({self.setpoint_hz}) must be at least control_hz ({self.control_hz})"
+            )
+        return self
+
+
+class TargetsSection(Section):
+    """Fix admission and staleness (:class:`fix_gate.GateConfig`)."""
+
+    stale_after_s: NonNeg = 5.0
+    drop_after_s: Pos = 60.0
+    future_tolerance_s: NonNeg = 2.0
+    max_age_s: Pos = 30.0
+    max_targets: Annotated[int, Field(ge=1, le=10_000)] = 64
+
+    @model_validator(mode="after")
+    def _ordered(self) -> TargetsSection:
+        if not self.drop_after_s > self.stale_after_s:
+            raise ValueError(
+                f"drop_after_s ({self.drop_after_s}) must exceed stale_after_s "
+                f"({self.stale_after_s})"
+            )
+        return self
+
+    def to_gate_config(self) -> GateConfig:
+        return GateConfig(
+            future_tolerance_s=self.future_tolerance_s,
+            max_age_s=self.max_age_s,
+            stale_after_s=self.stale_after_s,
+            drop_after_s=self.drop_after_s,
+            max_targets=self.max_targets,
+        )
+
+
+class OriginSection(Section):
+    """Origin of the local plane: a fixed point, the first fix, or the vehicle's home."""
+
+    mode: Literal["first_fix", "home", "fixed"] = "first_fix"
+    lat_deg: Annotated[float, Field(ge=-90.0, le=90.0)] | None = None
+    lon_deg: Annotated[float, Field(ge=-180.0, le=180.0)] | None = None
+    alt_m: float = 0.0
+
+    @model_validator(mode="after")
+    def _fixed_needs_point(self) -> OriginSection:
+        given = (self.lat_deg is not None, self.lon_deg is not None)
+        if self.mode == "fixed" and not all(given):
+            raise ValueError("mode 'fixed' needs both lat_deg and lon_deg")
+        if self.mode != "fixed" and any(given):
+            raise ValueError(f"lat_deg/lon_deg are only used with mode 'fixed', not {self.mode!r}")
+        return self
+
+    def to_geo_origin(self) -> GeoOrigin | None:
+        """The fixed origin, or ``None`` for ``first_fix``/``home`` (decided at run time)."""
+        if self.lat_deg is None or self.lon_deg is None:
+            return None
+        return GeoOrigin(self.lat_deg, self.lon_deg, self.alt_m)

@@ -1,0 +1,48 @@
+"""Identity and timing of the MAVLink link (periods in vehicle seconds, see ``link.py``)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs_tracker.errors import ConfigError
+from gcs_tracker.service.ports import TAKEOFF_TOLERANCE_FRAC, TAKEOFF_TOLERANCE_M
+
+
+@dataclass(frozen=True)
+class MavlinkLinkConfig:
+    """Identity and timing of the link (periods in vehicle seconds, see module doc)."""
+
+    source_system: int = 255
+    source_component: int = mavlink2.MAV_COMP_ID_MISSIONPLANNER
+    companion_type: Literal["gcs", "onboard"] = "gcs"
+    speed: float = 1.0
+    heartbeat_period_s: float = 1.0
+    setpoint_period_s: float = 0.05
+    setpoint_hold_s: float = 0.5
+    prestream_s: float = 1.0
+    command_attempt_s: float = 1.0
+    takeoff_tolerance_m: float = TAKEOFF_TOLERANCE_M
+    takeoff_tolerance_frac: float = TAKEOFF_TOLERANCE_FRAC
+
+    def __post_init__(self) -> None:
+        if not (1 <= self.source_system <= 255 and 0 <= self.source_component <= 255):
+            raise ConfigError("MAVLink source system must be 1..255, component 0..255")
+        if not (math.isfinite(self.speed) and self.speed > 0.0):
+            raise ConfigError(f"link speed must be finite and > 0, got {self.speed!r}")
+        for name, value in (
+            ("heartbeat_period_s", self.heartbeat_period_s),
+            ("setpoint_period_s", self.setpoint_period_s),
+            ("setpoint_hold_s", self.setpoint_hold_s),
+            ("prestream_s", self.prestream_s),
+            ("command_attempt_s", self.command_attempt_s),
+        ):
+            if not (math.isfinite(value) and value > 0.0):
+                raise ConfigError(f"MavlinkLinkConfig.{name} must be finite and > 0")
+
+    def wall_s(self, vehicle_s: float) -> float:
+        """A vehicle-time interval in wall-clock seconds."""
+        return vehicle_s / self.speed
