@@ -120,8 +120,17 @@ class CommandExchange:
             text += f" (vehicle says: {said[1]!r})"
         return text
 
-    def on_ack(self, msg: Any) -> bool:
-        """Hand a COMMAND_ACK (already filtered to ours) to its exchange; False if none."""
+    def on_ack(self, msg: Any, our_system: int) -> bool:
+        """Hand a COMMAND_ACK to its exchange; False if it answers nothing we sent.
+
+        An ACK addressed to another ground station, or from another system than our
+        autopilot, is ignored (and counts as answered, so it is not reported).
+        """
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, our_system):
+            return True  # an answer to another ground station
+        if self._state.target is None or msg.get_srcSystem() != self._state.target[0]:
+            return True
         fut = self._pending.get(msg.command)
         if fut is not None and not fut.done():
             fut.set_result(msg)

@@ -34,7 +34,7 @@ import asyncio
 import logging
 import math
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -75,6 +75,28 @@ from gcs_tracker.service.ports import (
 )
 
 log = logging.getLogger(__name__)
+
+
+async def heartbeat_loop(
+    mav: Any, send: Callable[[Any], bool], count: Callable[..., None],
+    companion_type: str, period_wall_s: float,
+) -> None:  # fmt: skip
+    """The companion HEARTBEAT (GCS or onboard controller) every ``period_wall_s``."""
+    kind = (
+        mavlink2.MAV_TYPE_GCS if companion_type == "gcs" else mavlink2.MAV_TYPE_ONBOARD_CONTROLLER
+    )
+    while True:
+        msg = mav.heartbeat_encode(
+            kind, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE
+        )
+        if send(msg):
+            count(heartbeats_sent=1)
+        await asyncio.sleep(period_wall_s)
+
+
+def height_text(snap: VehicleTelemetry | None) -> str:
+    """The height above home for a message (``unknown`` before any telemetry)."""
+    return "unknown" if snap is None else f"{snap.height_m:.1f} m"
 
 
 class _Datagrams(asyncio.DatagramProtocol):
@@ -130,19 +152,21 @@ class MavlinkLink(ClosingContext):
         if self._transport is None:
             loop = asyncio.get_running_loop()
             a = self.address
+            out = a.direction == "out"
             try:
-                if a.direction == "out":
-                    transport, _ = await loop.create_datagram_endpoint(
-                        lambda: _Datagrams(self), remote_addr=(a.host, a.port)
-                    )
-                else:
-                    transport, _ = await loop.create_datagram_endpoint(
-                        lambda: _Datagrams(self), local_addr=(a.host, a.port)
-                    )
+                transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _Datagrams(self),
+                    local_addr=None if out else (a.host, a.port),
+                    remote_addr=(a.host, a.port) if out else None,
+                )
             except OSError as exc:
                 raise LinkError(f"connect: cannot open UDP socket for {a}: {exc}") from exc
             self._transport = transport
-            self._tasks.append(asyncio.create_task(self._heartbeat_loop(), name="mav-heartbeat"))
+            beat = heartbeat_loop(
+                self._mav, self._send, self._count, self.config.companion_type,
+                self.config.wall_s(self.config.heartbeat_period_s),
+            )  # fmt: skip
+            self._tasks.append(asyncio.create_task(beat, name="mav-heartbeat"))
         await self._changes.wait_until(
             lambda: self._state.target is not None,
             timeout_s,
@@ -241,7 +265,7 @@ class MavlinkLink(ClosingContext):
             time_left(deadline),
             lambda: (
                 f"takeoff: {alt_m:.1f} m not reached in {timeout_s} s "
-                f"(height {self._height_text()})"
+                f"(height {height_text(self._state.snapshot)})"
             ),
         )
 
@@ -332,20 +356,6 @@ class MavlinkLink(ClosingContext):
             self._transport.sendto(buf)
         return True
 
-    async def _heartbeat_loop(self) -> None:
-        kind = (
-            mavlink2.MAV_TYPE_GCS
-            if self.config.companion_type == "gcs"
-            else (mavlink2.MAV_TYPE_ONBOARD_CONTROLLER)
-        )
-        while True:
-            msg = self._mav.heartbeat_encode(
-                kind, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE
-            )
-            if self._send(msg):
-                self._count(heartbeats_sent=1)
-            await asyncio.sleep(self.config.wall_s(self.config.heartbeat_period_s))
-
     async def _set_mode(self, name: str, deadline: float) -> None:
         main, sub = px4_custom_mode(name)
         await self._commands.run(
@@ -360,16 +370,10 @@ class MavlinkLink(ClosingContext):
             lambda: f"switch to {name}: accepted but HEARTBEAT shows {self._state.mode}",
         )
 
-    # ------------------------------------------------------------------ internals: waiting
-
-    def _height_text(self) -> str:
-        snap = self._state.snapshot
-        return "unknown" if snap is None else f"{snap.height_m:.1f} m"
+    # ------------------------------------------------------------------ internals: receiving
 
     def _count(self, **increments: int) -> None:
         self._n = self._n.plus(**increments)
-
-    # ------------------------------------------------------------------ internals: receiving
 
     def _on_socket_error(self, exc: Exception) -> None:
         self._count(socket_errors=1)
@@ -403,10 +407,5 @@ class MavlinkLink(ClosingContext):
         log.debug("bad packet from %s: %s", self.address, reason)
 
     def _on_command_ack(self, msg: Any) -> None:
-        target = getattr(msg, "target_system", 0)
-        if target not in (0, self.config.source_system):
-            return  # an answer to another ground station
-        if self._state.target is None or msg.get_srcSystem() != self._state.target[0]:
-            return
-        if not self._commands.on_ack(msg):
+        if not self._commands.on_ack(msg, self.config.source_system):
             log.debug("unexpected COMMAND_ACK for %s", COMMAND_NAMES.get(msg.command, msg.command))
