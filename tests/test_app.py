@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from virtual_time import LoopClock, run_virtual
 
 from gcs_tracker.clock import ScaledClock
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
@@ -24,6 +25,7 @@ from gcs_tracker.errors import InputError, LinkError
 from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
 from gcs_tracker.service.app.service import TrackerService
 from gcs_tracker.service.app.service_config import ServiceConfig
+from gcs_tracker.service.app.tracker_worker import apply_and_step
 from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_gate import FixGate, GateConfig
 from gcs_tracker.service.domain.fix_schema import TargetFix, encode_fix
@@ -438,47 +440,200 @@ def test_config_is_validated() -> None:
         ServiceConfig(origin_mode="fixed")
 
 
+class InlineStepper:
+    """A Stepper that applies and steps on the event loop itself (the stand-in tracker
+    is instant), so a virtual-time loop sees every step at its scheduled instant."""
+
+    def __init__(self, tracker: Any) -> None:
+        self.tracker = tracker
+
+    async def start(self) -> None:
+        return None
+
+    async def step(self, ops: Any, obs: Any) -> Any:
+        return apply_and_step(self.tracker, ops, obs)
+
+    async def close(self) -> None:
+        return None
+
+
+@dataclass
+class LoopTimedTracker(RecordingTracker):
+    """The recording stand-in, with its step and fix times read from the loop's clock."""
+
+    def add_fix(self, target_id: str, t_s: float, pos_m: Any, **kw: Any) -> None:
+        super().add_fix(target_id, t_s, pos_m, **kw)
+        self.fix_times[-1] = asyncio.get_running_loop().time()
+
+    def step(self, obs: Any) -> Out:
+        out = super().step(obs)
+        self.step_times[-1] = asyncio.get_running_loop().time()
+        return out
+
+
 @pytest.mark.parametrize("on_gps_second", [False, True])
-async def test_control_grid_phase_locks_to_fix_epochs(on_gps_second: bool) -> None:
-    """Fixes of one GPS epoch arrive together once a second: a step follows within ms,
-    and the steps stay about dt apart (never closer than dt / 2). Fixes on the GPS
-    second find the grid locked from the first epoch on."""
-    clock = ScaledClock(speed=1.0, anchor_s=time.time())
-    veh = ScriptedVehicle(clock)
-    svc, tracker, _, source = _service(veh, clock, max_duration_s=3.2)
+def test_control_grid_phase_locks_to_fix_epochs(on_gps_second: bool) -> None:
+    """The step schedule against the fix epochs, on virtual time (tests/virtual_time.py):
+    fixes of one GPS epoch arrive together once a second; the epoch is stepped on as
+    soon as it is in (coalescing: FIX_QUIET_S for an epoch with a new target, none once
+    every active target has sent), and the steps stay dt apart (never closer than
+    dt / 2). Fixes on the GPS second find the grid locked from the first epoch on; at
+    an arbitrary phase the first epoch may wait up to dt / 2, the next ones do not.
+    The fresh command goes out at once: the setpoint carrying an epoch is sent at its
+    step's instant. Every number here is the schedule's, none the machine's."""
+    from gcs_tracker.service.app.control import FIX_COALESCE_MAX_S, FIX_QUIET_S
 
-    async def epochs() -> None:
-        while not svc.tracking:
-            await asyncio.sleep(0.01)
-        if on_gps_second:
-            await asyncio.sleep(1.0 - time.time() % 1.0 + 0.001)  # 1 ms after the second
-        else:
-            await asyncio.sleep(0.037)  # an arbitrary phase against the control grid
-        for k in range(3):
-            now = clock.now_s()
-            for tid in ("a", "b", "c"):
-                source.put(*encode_fix(_fix_at(tid, now, 10.0 * k, 0.0)))
-            await asyncio.sleep(1.0)
+    dt_s = 0.1
+    schedule: dict[str, Any] = {}
 
-    feeder = asyncio.create_task(epochs())
-    await asyncio.wait_for(svc.run(), timeout=10)
-    feeder.cancel()
-    steps = np.array(tracker.step_times)
+    async def scenario() -> None:
+        clock = LoopClock(speed=1.0)
+        veh = ScriptedVehicle(clock)
+        tracker = LoopTimedTracker()
+        source = MemoryFixSource()
+        config = ServiceConfig(max_duration_s=3.2)
+        link: Any = veh
+        svc = TrackerService(
+            tracker, link, source, FixGate(GateConfig()), Sink(), config, clock,
+            stepper=InlineStepper(tracker),
+        )  # fmt: skip
+        loop = asyncio.get_running_loop()
+        epochs: list[float] = []
+
+        async def feed() -> None:
+            while not svc.tracking:
+                await asyncio.sleep(0.01)
+            if on_gps_second:
+                await asyncio.sleep(1.0 - clock.now_s() % 1.0 + 0.001)  # 1 ms after it
+            else:
+                await asyncio.sleep(0.037)  # an arbitrary phase against the control grid
+            for k in range(3):
+                epochs.append(loop.time())
+                for tid in ("a", "b", "c"):
+                    source.put(*encode_fix(_fix_at(tid, clock.now_s(), 10.0 * k, 0.0)))
+                await asyncio.sleep(1.0)
+
+        feeder = asyncio.create_task(feed())
+        reason = await svc.run()
+        feeder.cancel()
+        schedule.update(
+            reason=reason, epochs=epochs, steps=tracker.step_times, fixes=tracker.fix_times,
+            setpoints=[t for t, *_ in veh.setpoints], n_fixes=len(tracker.fixes),
+        )  # fmt: skip
+
+    run_virtual(scenario())
+    assert schedule["reason"] is ExitReason.STOPPED
+    assert schedule["n_fixes"] == 9
+    steps = np.array(schedule["steps"])
     gaps = np.diff(steps)
-    assert gaps.min() > 0.05 - 0.01  # (step times are taken in the worker thread)
-    assert np.median(gaps) == pytest.approx(0.1, abs=0.005)
-    epoch_starts = np.array(tracker.fix_times[::3])
-    assert epoch_starts.size == 3
-    delays = [steps[steps >= t_fix][0] - t_fix for t_fix in epoch_starts]
-    # the first epoch may land just after a step (then it waits at most dt / 2); once
-    # locked, every epoch's fixes reach a step at once
-    # (bounds with room for a loaded CI machine: unlocked, a fix waits 50-100 ms)
-    assert delays[0] < (0.02 if on_gps_second else 0.05 + 0.01)
-    assert max(delays[1:]) < 0.02
-    latency = np.asarray(svc.fix_to_setpoint_s)  # per fix: receipt -> first setpoint sent
-    assert latency.size == 9
-    # all but (perhaps) the first epoch's three
-    assert np.sum(latency < 0.03) >= (9 if on_gps_second else 6)
+    assert gaps.min() >= 0.5 * dt_s - 1e-9  # never two steps closer than dt / 2
+    assert np.median(gaps) == pytest.approx(dt_s, abs=0.001)  # (+ the lock's 0.8 ms)
+    epochs = np.array(schedule["epochs"])
+    assert epochs.size == 3
+    carrying = [steps[steps >= t][0] for t in epochs]  # the step each epoch's fixes reach
+    delays = np.array(carrying) - epochs
+    # the first epoch brings new targets: stepped after FIX_QUIET_S of quiet (or at
+    # dt / 2 after the last step, unlocked); then all are known: stepped at once
+    assert delays[0] == pytest.approx(FIX_QUIET_S, abs=1e-6) or (
+        not on_gps_second and FIX_QUIET_S < delays[0] <= 0.5 * dt_s + FIX_COALESCE_MAX_S
+    )
+    np.testing.assert_allclose(delays[1:], 0.0, atol=1e-6)
+    # each epoch's fixes were applied just before its step, none earlier than it arrived
+    fixes = np.array(schedule["fixes"]).reshape(3, 3)
+    assert np.all(fixes >= epochs[:, None]) and np.all(fixes <= np.array(carrying)[:, None])
+    # the fresh command is sent at the step, not at the next setpoint slot
+    sends = np.array(schedule["setpoints"])
+    first_send = np.array([sends[sends >= t][0] for t in carrying])
+    np.testing.assert_allclose(first_send, carrying, atol=1e-6)
+
+
+# ------------------------------------------------ the stale-command limit (virtual time)
+
+
+def test_the_stale_command_limit_defaults_to_one_second() -> None:
+    """1 s, the autopilot's own offboard-loss timeout (PX4 COM_OF_LOSS_T): in the
+    service's defaults and in the service as the shipped configuration builds it."""
+    from gcs_tracker.config import run
+    from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
+
+    assert ServiceConfig().max_command_age_s == 1.0
+    shipped = run.service_config(load_settings(DEFAULT_CONFIG), max_duration_s=None)
+    assert shipped.max_command_age_s == 1.0
+
+
+class HangingStepper(InlineStepper):
+    """Steps ``good_steps`` times, then never answers again (a hung worker)."""
+
+    def __init__(self, tracker: Any, good_steps: int = 5) -> None:
+        super().__init__(tracker)
+        self.good_steps = good_steps
+
+    async def step(self, ops: Any, obs: Any) -> Any:
+        if obs is not None and len(self.tracker.obs) >= self.good_steps:
+            await asyncio.sleep(3600.0)
+        return await super().step(ops, obs)
+
+
+@dataclass
+class WatchingVehicle(ScriptedVehicle):
+    """Records, with each setpoint, the age of the service's command and its exit reason."""
+
+    service: Any = None
+    sends: list[tuple[float, float, Any]] = field(default_factory=list)
+    hold_t: float | None = None
+
+    async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
+        t = asyncio.get_running_loop().time()
+        self.sends.append((t, self.service.state.command_t, self.service.exit_reason))
+        await super().send_attitude(roll_rad, pitch_rad, thrust01)
+
+    async def hold(self, timeout_s: float = 5.0) -> None:
+        self.hold_t = asyncio.get_running_loop().time()
+        await super().hold(timeout_s)
+
+
+@pytest.mark.parametrize("failure", ["hung", "failing"])
+def test_no_stale_setpoint_leaves_and_none_after_tracker_stalled(failure: str) -> None:
+    """With the default limit, a tracker that stops producing commands (hung, or every
+    step failing) stops the stream exactly when the command turns 1 s old: every
+    setpoint sent carries a command at most 1 s old, none is sent once TRACKER_STALLED
+    is decided, and the vehicle is held within one setpoint period of the limit."""
+    out: dict[str, Any] = {}
+
+    async def scenario() -> None:
+        clock = LoopClock(speed=1.0)
+        veh = WatchingVehicle(clock)
+        tracker: RecordingTracker
+        if failure == "hung":
+            tracker = LoopTimedTracker()
+            stepper: Any = HangingStepper(tracker)
+        else:
+            tracker = StallingTracker(hang=False)
+            stepper = InlineStepper(tracker)
+        config = ServiceConfig(max_duration_s=30.0)  # the default max_command_age_s
+        link: Any = veh
+        svc = TrackerService(
+            tracker, link, MemoryFixSource(), FixGate(GateConfig()), Sink(), config, clock,
+            stepper=stepper,
+        )  # fmt: skip
+        veh.service = svc
+        out.update(reason=await svc.run(), veh=veh, svc=svc, config=config)
+
+    run_virtual(scenario())
+    veh, svc, config = out["veh"], out["svc"], out["config"]
+    assert out["reason"] is ExitReason.TRACKER_STALLED
+    max_age_s = 1.0  # the default limit, pinned (not read back from the config)
+    period_s = 1.0 / config.setpoint_rate_hz
+    assert svc.counters.steps == 5  # five good commands, then none
+    last_command_t = svc.state.command_t
+    ages = np.array([t - made for t, made, _ in veh.sends])
+    assert ages.max() <= max_age_s + 1e-9  # no stale setpoint left
+    assert ages.max() > max_age_s - period_s  # the last command was streamed up to the limit
+    assert all(reason is None for *_, reason in veh.sends)  # none after TRACKER_STALLED
+    assert veh.hold_t is not None
+    assert max_age_s < veh.hold_t - last_command_t <= max_age_s + period_s + 1e-9
+    assert svc.counters.stale_commands == 1
+    assert veh.events[-1] == ("mode", MODE_HOLD)
 
 
 async def test_first_fix_origin_mode() -> None:
