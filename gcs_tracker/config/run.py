@@ -25,11 +25,18 @@ import sys
 import time
 from functools import partial
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
 from gcs_tracker.errors import ConfigError, GcsTrackerError
+
+if TYPE_CHECKING:  # the modules themselves load lazily: --help stays fast
+    from gcs_tracker.config.settings import Settings
+    from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
+    from gcs_tracker.service.adapters.mavsdk.link import MavsdkLink
+    from gcs_tracker.service.app.service_config import ServiceConfig
+    from gcs_tracker.service.ports import StatusSink
 
 log = logging.getLogger("gcs_tracker.config.run")
 
@@ -54,7 +61,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def settings_from_args(args: argparse.Namespace) -> Any:
+def settings_from_args(args: argparse.Namespace) -> Settings:
     """The validated Settings: file < environment < ``--set`` < dedicated flags."""
     from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
 
@@ -79,7 +86,7 @@ def settings_from_args(args: argparse.Namespace) -> Any:
     return load_settings(config, overrides)
 
 
-def service_config(settings: Any, max_duration_s: float | None) -> Any:
+def service_config(settings: Settings, max_duration_s: float | None) -> ServiceConfig:
     """ServiceConfig from the settings; ConfigError if the rates disagree with the MPC."""
     from gcs_tracker.service.app.service_config import ServiceConfig
     from gcs_tracker.service.domain.hover_thrust import HoverThrustConfig
@@ -119,7 +126,7 @@ def service_config(settings: Any, max_duration_s: float | None) -> Any:
         raise ConfigError(str(exc)) from None
 
 
-def make_link(settings: Any, speed: float) -> Any:
+def make_link(settings: Settings, speed: float) -> MavlinkLink | MavsdkLink:
     """The vehicle link of the configured backend, at the shared clock's speed."""
     if settings.mavlink.backend == "mavsdk":
         from gcs_tracker.service.adapters.mavsdk.link import MavsdkLink, MavsdkLinkConfig
@@ -136,7 +143,7 @@ def make_link(settings: Any, speed: float) -> Any:
 class _TeeStatus:
     """The MQTT status sink, and optionally a JSONL file of every document."""
 
-    def __init__(self, sink: Any, fh: IO[str] | None) -> None:
+    def __init__(self, sink: StatusSink, fh: IO[str] | None) -> None:
         self._sink = sink
         self._fh = fh
 
@@ -148,7 +155,11 @@ class _TeeStatus:
 
 
 async def serve(
-    settings: Any, speed: float, anchor_s: float, max_duration_s: float | None, status_log: Any
+    settings: Settings,
+    speed: float,
+    anchor_s: float,
+    max_duration_s: float | None,
+    status_log: Path | None,
 ) -> int:
     """Build the parts, install the signal handlers, run; the exit code."""
     from gcs_tracker.clock import ScaledClock
@@ -170,7 +181,8 @@ async def serve(
         fh = None
         if status_log is not None:
             fh = stack.enter_context(open(status_log, "a", encoding="utf-8"))  # noqa: SIM115
-        link = await stack.enter_async_context(make_link(settings, speed))
+        link = make_link(settings, speed)
+        await stack.enter_async_context(link)  # closed when the stack unwinds
         service = TrackerService(
             None,
             link,

@@ -1,1 +1,4 @@
-"""The real-time service: MQTT intake, vehicle links, settings and wiring (asyncio)."""
+"""The real-time service in layers.
+
+domain/ (pure), ports.py (Protocols), adapters/ (by technology), app/ (the tasks).
+"""

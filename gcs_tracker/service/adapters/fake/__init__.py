@@ -1,0 +1,1 @@
+"""In-memory adapters for tests: a PX4-like vehicle and a fix source."""

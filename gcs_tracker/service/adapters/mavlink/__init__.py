@@ -1,0 +1,1 @@
+"""MAVLink 2 over UDP with pymavlink (PX4 conventions)."""

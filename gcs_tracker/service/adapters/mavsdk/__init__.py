@@ -1,0 +1,1 @@
+"""The vehicle link through MAVSDK 4 (the second backend)."""

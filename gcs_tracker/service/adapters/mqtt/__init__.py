@@ -1,0 +1,1 @@
+"""MQTT (aiomqtt): the fix subscriber and the status publisher."""
