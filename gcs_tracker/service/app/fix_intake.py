@@ -12,7 +12,7 @@ import asyncio
 import logging
 import time
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import AsyncGenerator, Callable, Mapping
 
 from gcs_tracker.errors import ConfigError, FixRejectedError, InputError
 from gcs_tracker.service.adapters.aio.cancellation import cancel_and_wait
@@ -123,9 +123,8 @@ class FixIntake:
                 self.handle(message)
         finally:
             await cancel_and_wait(ticker)
-            aclose = getattr(messages, "aclose", None)
-            if aclose is not None:  # close the connection now, not at garbage collection
-                await aclose()
+            if isinstance(messages, AsyncGenerator):  # close the connection now, not at GC
+                await messages.aclose()
 
     async def _tick_forever(self) -> None:
         while True:
