@@ -1,0 +1,411 @@
+"""The vehicle link over MAVLink 2 and UDP, with pymavlink's codec (PX4 conventions).
+
+The socket is an asyncio datagram endpoint, so nothing blocks the event loop and no
+thread is needed; pymavlink's ``common`` MAVLink 2 dialect packs and parses the bytes
+(CRC, framing). The v20 dialect module is imported directly, which fixes MAVLink 2
+whatever ``MAVLINK20`` says (that variable only steers ``mavutil``, not used here).
+
+Addresses are typed as users type them (``ports.parse_link_address``):
+``--link udp:127.0.0.1:14550`` means the vehicle listens at 127.0.0.1:14550 and we send
+to it; ``udpin:HOST:PORT`` means we listen and the vehicle sends to us.
+
+Received: HEARTBEAT (armed flag, PX4 custom mode), ATTITUDE, LOCAL_POSITION_NED,
+GLOBAL_POSITION_INT, SYS_STATUS, HOME_POSITION, COMMAND_ACK, STATUSTEXT. A datagram that
+does not decode, fails its CRC or carries impossible values is counted in
+``LinkCounters.bad_packets`` and skipped; it changes no state.
+
+Sent: the companion HEARTBEAT at 1 Hz; COMMAND_LONG (arm, take-off, land, set mode),
+re-sent with an incremented ``confirmation`` until a COMMAND_ACK arrives;
+SET_ATTITUDE_TARGET (quaternion from roll/pitch, yaw 0; body rates ignored; thrust 0..1).
+
+The command exchange (``commands.py``) and the setpoint keep-alive
+(``setpoint_stream.py``) are parts of their own; this module owns the socket, the
+companion HEARTBEAT and the handshake steps.
+
+Timing: ``timeout_s`` arguments are wall-clock seconds. The periods in
+:class:`MavlinkLinkConfig` are vehicle seconds and divided by ``speed`` (a simulated
+vehicle run ``--speed N`` times faster than real time) so that the vehicle sees the
+same setpoint and heartbeat rates whatever the speed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections.abc import AsyncIterator, Callable
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs_tracker.errors import InputError, LinkError
+from gcs_tracker.service.adapters.aio.cancellation import cancel_and_wait
+from gcs_tracker.service.adapters.aio.link_signal import (
+    ChangeSignal,
+    deadline_after,
+    time_left,
+    until_closed,
+)
+from gcs_tracker.service.adapters.mavlink.commands import CommandExchange
+from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
+from gcs_tracker.service.adapters.mavlink.messages import (
+    COMMAND_NAMES,
+    DatagramDecoder,
+    VehicleState,
+    px4_custom_mode,
+)
+from gcs_tracker.service.adapters.mavlink.setpoint_stream import SetpointStream
+from gcs_tracker.service.ports import (
+    COMMAND_TIMEOUT_S,
+    CONNECT_TIMEOUT_S,
+    MODE_HOLD,
+    MODE_LAND,
+    MODE_OFFBOARD,
+    TAKEOFF_TIMEOUT_S,
+    TELEMETRY_TIMEOUT_S,
+    ClosingContext,
+    LinkAddress,
+    LinkCounters,
+    VehicleTelemetry,
+    check_attitude_setpoint,
+    check_takeoff_altitude,
+    parse_link_address,
+    takeoff_tolerance_m,
+)
+
+log = logging.getLogger(__name__)
+
+
+async def heartbeat_loop(
+    mav: Any, send: Callable[[Any], bool], count: Callable[..., None],
+    companion_type: str, period_wall_s: float,
+) -> None:  # fmt: skip
+    """The companion HEARTBEAT (GCS or onboard controller) every ``period_wall_s``."""
+    kind = (
+        mavlink2.MAV_TYPE_GCS if companion_type == "gcs" else mavlink2.MAV_TYPE_ONBOARD_CONTROLLER
+    )
+    while True:
+        msg = mav.heartbeat_encode(
+            kind, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE
+        )
+        if send(msg):
+            count(heartbeats_sent=1)
+        await asyncio.sleep(period_wall_s)
+
+
+def height_text(snap: VehicleTelemetry | None) -> str:
+    """The height above home for a message (``unknown`` before any telemetry)."""
+    return "unknown" if snap is None else f"{snap.height_m:.1f} m"
+
+
+class _Datagrams(asyncio.DatagramProtocol):
+    def __init__(self, link: MavlinkLink) -> None:
+        self._link = link
+
+    def datagram_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
+        self._link._on_datagram(data, addr)
+
+    def error_received(self, exc: Exception) -> None:
+        self._link._on_socket_error(exc)
+
+
+class MavlinkLink(ClosingContext):
+    """:class:`ports.VehicleLink` over MAVLink 2 / UDP with pymavlink.
+
+    Parameters
+    ----------
+    address : str or LinkAddress
+        ``udp:HOST:PORT`` (= ``udpout``: send to the vehicle there) or ``udpin:HOST:PORT``.
+    config : MavlinkLinkConfig, optional
+    """
+
+    def __init__(self, address: str | LinkAddress, config: MavlinkLinkConfig | None = None):
+        self.address = address if isinstance(address, LinkAddress) else parse_link_address(address)
+        self.config = config or MavlinkLinkConfig()
+        self._mav = mavlink2.MAVLink(None, self.config.source_system, self.config.source_component)
+        self._transport: asyncio.DatagramTransport | None = None
+        self._peer: tuple[Any, ...] | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self._closed = False
+        self._t0 = time.monotonic()
+        self._n = LinkCounters()
+        self._state = VehicleState()  # telemetry assembled from the messages
+        self._decoder = DatagramDecoder(self._mav)
+        self._changes = ChangeSignal(lambda: self._closed)  # notified after every datagram
+        cfg = self.config
+        self._commands = CommandExchange(
+            self._mav, self._state, self._send, self._count, cfg.wall_s(cfg.command_attempt_s)
+        )
+        self._stream = SetpointStream(
+            self._mav, self._state, self._send, self._count, self._t0,
+            cfg.wall_s(cfg.setpoint_period_s), cfg.wall_s(cfg.setpoint_hold_s),
+        )  # fmt: skip
+        self._setpoint_task: asyncio.Task[None] | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+
+    async def connect(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+        """Open the socket, start the companion HEARTBEAT, wait for an autopilot's."""
+        if self._closed:
+            raise LinkError("connect: the link is closed")
+        if self._transport is None:
+            loop = asyncio.get_running_loop()
+            a = self.address
+            out = a.direction == "out"
+            try:
+                transport, _ = await loop.create_datagram_endpoint(
+                    lambda: _Datagrams(self),
+                    local_addr=None if out else (a.host, a.port),
+                    remote_addr=(a.host, a.port) if out else None,
+                )
+            except OSError as exc:
+                raise LinkError(f"connect: cannot open UDP socket for {a}: {exc}") from exc
+            self._transport = transport
+            beat = heartbeat_loop(
+                self._mav, self._send, self._count, self.config.companion_type,
+                self.config.wall_s(self.config.heartbeat_period_s),
+            )  # fmt: skip
+            self._tasks.append(asyncio.create_task(beat, name="mav-heartbeat"))
+        await self._changes.wait_until(
+            lambda: self._state.target is not None,
+            timeout_s,
+            lambda: f"connect: no HEARTBEAT from an autopilot at {self.address} in {timeout_s} s",
+        )
+        log.info("autopilot %s found at %s", self._state.target, self.address)
+
+    async def close(self) -> None:
+        """Stop the tasks, fail pending commands, close the socket. Idempotent.
+
+        A command exchange in progress (COMMAND_LONG sent, no ACK yet) is given up to two
+        attempt periods to finish first, so that closing does not leave the vehicle
+        mid-command.
+        """
+        if self._closed:
+            return
+        if self._commands.busy():
+            await self._commands.wait_idle(self.config.wall_s(2.0 * self.config.command_attempt_s))
+        self._closed = True
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            await cancel_and_wait(task)
+        self._tasks.clear()
+        self._setpoint_task = None
+        self._commands.fail_pending("the link was closed")
+        if self._transport is not None:
+            self._transport.close()
+        self._changes.notify()
+
+    # ------------------------------------------------------------------ telemetry
+
+    def latest_telemetry(self) -> VehicleTelemetry | None:
+        return self._state.snapshot
+
+    async def next_telemetry(self, timeout_s: float = TELEMETRY_TIMEOUT_S) -> VehicleTelemetry:
+        seq = self._state.seq
+        await self._changes.wait_until(
+            lambda: self._state.seq != seq,
+            timeout_s,
+            lambda: f"telemetry: nothing new from {self.address} in {timeout_s} s",
+        )
+        assert self._state.snapshot is not None  # seq only moves with a snapshot
+        return self._state.snapshot
+
+    def telemetry(self) -> AsyncIterator[VehicleTelemetry]:
+        """Each new snapshot; a slow consumer skips to the newest. Ends when closed."""
+        return until_closed(self.next_telemetry, lambda: self._closed)
+
+    def counters(self) -> LinkCounters:
+        return self._n
+
+    @property
+    def target(self) -> tuple[int, int] | None:
+        """(system id, component id) of the autopilot, once its HEARTBEAT was seen."""
+        return self._state.target
+
+    # ------------------------------------------------------------------ commands
+
+    async def arm(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        deadline = deadline_after(timeout_s)
+        await self._commands.run(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), deadline, "arm")
+        await self._changes.wait_until(
+            lambda: self._state.armed,
+            time_left(deadline),
+            lambda: "arm: accepted but HEARTBEAT not armed",
+        )
+
+    async def takeoff(self, alt_m: float, timeout_s: float = TAKEOFF_TIMEOUT_S) -> None:
+        """MAV_CMD_NAV_TAKEOFF to ``alt_m`` above home; returns once it is reached.
+
+        PX4 takes param7 as an AMSL altitude, so the home altitude is needed: from
+        HOME_POSITION, else from GLOBAL_POSITION_INT (alt - relative_alt).
+        """
+        check_takeoff_altitude(alt_m)
+        deadline = deadline_after(timeout_s)
+        home_amsl_m = self._state.home_amsl_m
+        if home_amsl_m is None:
+            raise LinkError("takeoff: no HOME_POSITION or GLOBAL_POSITION_INT yet (home altitude)")
+        nan = math.nan
+        await self._commands.run(
+            mavlink2.MAV_CMD_NAV_TAKEOFF,
+            (0.0, 0.0, 0.0, nan, nan, nan, home_amsl_m + alt_m),
+            deadline,
+            f"takeoff to {alt_m:.1f} m",
+        )
+        cfg = self.config
+        tol_m = takeoff_tolerance_m(alt_m, cfg.takeoff_tolerance_m, cfg.takeoff_tolerance_frac)
+
+        def reached() -> bool:
+            snap = self._state.snapshot
+            return snap is not None and snap.height_m >= alt_m - tol_m
+
+        await self._changes.wait_until(
+            reached,
+            time_left(deadline),
+            lambda: (
+                f"takeoff: {alt_m:.1f} m not reached in {timeout_s} s "
+                f"(height {height_text(self._state.snapshot)})"
+            ),
+        )
+
+    async def start_attitude_control(
+        self,
+        roll_rad: float = 0.0,
+        pitch_rad: float = 0.0,
+        thrust01: float = 0.5,
+        timeout_s: float = COMMAND_TIMEOUT_S,
+    ) -> None:
+        """Stream this setpoint for ``prestream_s`` (PX4 needs a stream), then OFFBOARD.
+
+        The setpoint is refreshed (as if the caller sent it) until the switch is confirmed,
+        so the stream cannot pause mid-switch; the ``setpoint_hold_s`` window for the
+        caller's own setpoints starts when this returns.
+        """
+        deadline = deadline_after(timeout_s)
+        period = self.config.wall_s(self.config.setpoint_period_s)
+        await self.send_attitude(roll_rad, pitch_rad, thrust01)  # validates, starts the stream
+
+        async def refresh() -> None:
+            while True:
+                await asyncio.sleep(period)
+                await self.send_attitude(roll_rad, pitch_rad, thrust01)
+
+        refresher = asyncio.create_task(refresh(), name="mav-prestream")
+        try:
+            await asyncio.sleep(self.config.wall_s(self.config.prestream_s))
+            await self.set_mode_attitude_control(time_left(deadline))
+        finally:
+            await cancel_and_wait(refresher)
+        await self.send_attitude(roll_rad, pitch_rad, thrust01)
+
+    async def set_mode_attitude_control(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        if not self._stream.streaming:
+            raise LinkError("OFFBOARD: no setpoint stream (send_attitude first)")
+        await self._set_mode(MODE_OFFBOARD, deadline_after(timeout_s))
+
+    async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        await self._set_mode(MODE_HOLD, deadline_after(timeout_s))
+        self._stream.stop()
+
+    async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        deadline = deadline_after(timeout_s)
+        nan = math.nan
+        result = await self._commands.run(
+            mavlink2.MAV_CMD_NAV_LAND,
+            (0.0, 0.0, 0.0, nan, nan, nan, nan),
+            deadline,
+            "land",
+            tolerate=(mavlink2.MAV_RESULT_UNSUPPORTED,),
+        )
+        if result == mavlink2.MAV_RESULT_UNSUPPORTED:  # no NAV_LAND: switch to AUTO.LAND
+            await self._set_mode(MODE_LAND, deadline)
+        await self._changes.wait_until(
+            lambda: self._state.mode == MODE_LAND,
+            time_left(deadline),
+            lambda: f"land: accepted but HEARTBEAT shows {self._state.mode}",
+        )
+        self._stream.stop()
+
+    async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
+        """SET_ATTITUDE_TARGET now, and keep it streaming for ``setpoint_hold_s``."""
+        try:
+            check_attitude_setpoint(roll_rad, pitch_rad, thrust01)
+        except InputError:
+            self._count(setpoints_rejected=1)
+            raise
+        if self._state.target is None:
+            raise LinkError("send_attitude: not connected to an autopilot")
+        self._stream.update(roll_rad, pitch_rad, thrust01)
+        if self._setpoint_task is None or self._setpoint_task.done():
+            self._setpoint_task = asyncio.create_task(self._stream.run(), name="mav-setpoints")
+            self._tasks = [t for t in self._tasks if not t.done()] + [self._setpoint_task]
+
+    # ------------------------------------------------------------------ internals: sending
+
+    def _send(self, msg: Any) -> bool:
+        if self._transport is None or self._transport.is_closing():
+            return False
+        if self.address.direction == "in" and self._peer is None:
+            return False  # the vehicle has not spoken yet: nowhere to send
+        buf = msg.pack(self._mav)
+        self._mav.seq = (self._mav.seq + 1) % 256
+        if self.address.direction == "in":
+            self._transport.sendto(buf, self._peer)
+        else:
+            self._transport.sendto(buf)
+        return True
+
+    async def _set_mode(self, name: str, deadline: float) -> None:
+        main, sub = px4_custom_mode(name)
+        await self._commands.run(
+            mavlink2.MAV_CMD_DO_SET_MODE,
+            (float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)),
+            deadline,
+            f"switch to {name}",
+        )
+        await self._changes.wait_until(
+            lambda: self._state.mode == name,
+            time_left(deadline),
+            lambda: f"switch to {name}: accepted but HEARTBEAT shows {self._state.mode}",
+        )
+
+    # ------------------------------------------------------------------ internals: receiving
+
+    def _count(self, **increments: int) -> None:
+        self._n = self._n.plus(**increments)
+
+    def _on_socket_error(self, exc: Exception) -> None:
+        self._count(socket_errors=1)
+        log.debug("UDP error on %s: %s", self.address, exc)
+
+    def _on_datagram(self, data: bytes, addr: tuple[Any, ...]) -> None:
+        self._count(packets_received=1)
+        if self.address.direction == "in":
+            self._peer = addr
+        msgs, bad = self._decoder.decode(data)
+        for reason in bad:
+            self._bad(reason)
+        seq, beats = self._state.seq, self._state.heartbeats
+        for msg in msgs:
+            if msg.get_type() == "COMMAND_ACK":
+                self._on_command_ack(msg)
+                continue
+            try:
+                if self._state.handle(msg) and msg.get_type() == "STATUSTEXT":
+                    log.info("vehicle: %s", msg.text)
+            except InputError as exc:
+                self._bad(str(exc))
+        self._count(
+            telemetry_updates=self._state.seq - seq,
+            heartbeats_received=self._state.heartbeats - beats,
+        )
+        self._changes.notify()
+
+    def _bad(self, reason: str) -> None:
+        self._count(bad_packets=1)
+        log.debug("bad packet from %s: %s", self.address, reason)
+
+    def _on_command_ack(self, msg: Any) -> None:
+        if not self._commands.on_ack(msg, self.config.source_system):
+            log.debug("unexpected COMMAND_ACK for %s", COMMAND_NAMES.get(msg.command, msg.command))

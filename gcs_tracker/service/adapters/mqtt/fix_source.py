@@ -1,0 +1,148 @@
+"""MQTT intake of target fixes: :class:`MqttFixSource`, the real :class:`ports.FixSource`.
+
+aiomqtt 2.x; it reconnects with exponential backoff when the broker is lost, every wait
+is bounded by a timeout, and aiomqtt/paho errors are re-raised as
+:class:`gcs_tracker.errors.BrokerError`. Its connection also publishes (the status).
+Parsing and gating are the application's (:mod:`gcs_tracker.service.app.fix_intake`); the
+in-memory source beside it is :class:`adapters.fake.fix_source.MemoryFixSource`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import AsyncIterator
+from dataclasses import dataclass
+
+import aiomqtt
+
+from gcs_tracker.errors import BrokerError, ConfigError
+from gcs_tracker.service.adapters.aio.cancellation import cancel_safe
+from gcs_tracker.service.adapters.mqtt.socket_options import TCP_NODELAY_OPTIONS
+from gcs_tracker.service.domain.fix_schema import FIX_TOPIC_FILTER, OWNTRACKS_TOPIC_FILTER
+from gcs_tracker.service.ports import RawMessage
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class MqttConfig:
+    """Connection parameters of :class:`MqttFixSource` (seconds)."""
+
+    hostname: str = "127.0.0.1"
+    port: int = 1883
+    topics: tuple[str, ...] = (FIX_TOPIC_FILTER, OWNTRACKS_TOPIC_FILTER)
+    identifier: str | None = None
+    username: str | None = None
+    password: str | None = None
+    connect_timeout_s: float = 5.0
+    operation_timeout_s: float = 5.0
+    keepalive_s: int = 10
+    backoff_min_s: float = 0.2
+    backoff_max_s: float = 10.0
+    max_failures: int | None = None  # consecutive failed connects before BrokerError; None = never
+
+    def __post_init__(self) -> None:
+        if not 0 < self.port < 65536:
+            raise ConfigError(f"MQTT port must be in 1..65535, got {self.port}")
+        if not self.topics:
+            raise ConfigError("at least one MQTT topic filter is needed")
+        if not 0.0 < self.backoff_min_s <= self.backoff_max_s:
+            raise ConfigError("need 0 < backoff_min_s <= backoff_max_s")
+        if not (self.connect_timeout_s > 0 and self.operation_timeout_s > 0):
+            raise ConfigError("MQTT timeouts must be > 0")
+
+    def backoff_s(self, failures: int) -> float:
+        """Delay before the next connect after ``failures`` consecutive failures."""
+        return min(self.backoff_max_s, self.backoff_min_s * 2.0 ** max(failures - 1, 0))
+
+
+class MqttFixSource:
+    """Subscribes to the fix topics and yields raw messages, reconnecting on loss.
+
+    Parameters
+    ----------
+    config : MqttConfig
+        Broker address, topic filters, timeouts and backoff.
+
+    Notes
+    -----
+    Messages published while the connection is down are lost (a clean session each
+    time): fixes are perishable, and the gate refuses stale ones anyway.
+    """
+
+    def __init__(self, config: MqttConfig) -> None:
+        self.config = config
+        self.connected = False
+        self.n_connects = 0
+        self.n_connection_losses = 0
+        self._client: aiomqtt.Client | None = None
+
+    async def messages(self) -> AsyncIterator[RawMessage]:
+        cfg = self.config
+        failures = 0
+        while True:
+            try:
+                async with contextlib.AsyncExitStack() as stack:
+                    client = aiomqtt.Client(
+                        cfg.hostname,
+                        cfg.port,
+                        identifier=cfg.identifier,
+                        username=cfg.username,
+                        password=cfg.password,
+                        timeout=cfg.operation_timeout_s,
+                        keepalive=cfg.keepalive_s,
+                        socket_options=TCP_NODELAY_OPTIONS,
+                    )
+                    async with asyncio.timeout(cfg.connect_timeout_s):  # wait_for inside
+                        await cancel_safe(stack.enter_async_context(client))
+                        for topic in cfg.topics:
+                            await cancel_safe(client.subscribe(topic, qos=0))
+                    failures = 0
+                    self.connected, self._client = True, client
+                    self.n_connects += 1
+                    log.info("MQTT connected to %s:%d, subscribed to %s", cfg.hostname, cfg.port,
+                             ", ".join(cfg.topics))  # fmt: skip
+                    async for message in client.messages:
+                        yield RawMessage(message.topic.value, _payload_bytes(message.payload))
+            except (aiomqtt.MqttError, TimeoutError, OSError) as exc:
+                was_connected = self.connected
+                self.connected, self._client = False, None
+                failures += 1
+                if was_connected:
+                    self.n_connection_losses += 1
+                if cfg.max_failures is not None and failures >= cfg.max_failures:
+                    raise BrokerError(
+                        f"MQTT broker {cfg.hostname}:{cfg.port} unreachable after "
+                        f"{failures} attempts: {exc or type(exc).__name__}"
+                    ) from exc
+                delay_s = cfg.backoff_s(failures)
+                log.warning("MQTT %s (%s); retrying in %.1f s",
+                            "connection lost" if was_connected else "connect failed",
+                            exc or type(exc).__name__, delay_s)  # fmt: skip
+                await asyncio.sleep(delay_s)
+            finally:
+                self.connected, self._client = False, None
+
+    async def publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None:
+        """Publish on the subscriber's connection; :class:`BrokerError` if it is down."""
+        client = self._client
+        if client is None:
+            raise BrokerError(f"not connected to the MQTT broker; cannot publish on {topic!r}")
+        try:
+            await cancel_safe(  # aiomqtt's wait_for may swallow our cancel (3.11)
+                client.publish(
+                    topic, payload, qos=0, retain=retain, timeout=self.config.operation_timeout_s
+                )
+            )
+        except aiomqtt.MqttError as exc:
+            raise BrokerError(f"publish on {topic!r} failed: {exc}") from exc
+
+
+def _payload_bytes(payload: object) -> bytes:
+    if isinstance(payload, bytes | bytearray):
+        return bytes(payload)
+    if payload is None:
+        return b""
+    return str(payload).encode()

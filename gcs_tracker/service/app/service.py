@@ -1,0 +1,204 @@
+"""The real-time service: one ``asyncio.TaskGroup`` of named tasks over a shared state.
+
+Tasks (all in one group, so one failure stops them all and nothing is left running),
+one module each:
+
+``mqtt-intake`` (``app/intake.py``)
+    raw MQTT messages parsed and gated (:class:`app.fix_intake.FixIntake`: GPS-time
+    order, staleness on the scaled clock) into the tracker's queue; stale targets leave
+    the framing, dropped ones are forgotten, both logged.
+``telemetry`` (``app/telemetry.py``)
+    the vehicle's telemetry, a silence watchdog (``TELEMETRY_LOST``) and the in-flight
+    hover-thrust estimate.
+``vehicle`` (``app/vehicle.py``)
+    the handshake (HEARTBEAT, arm, take off, stream setpoints, attitude control).
+``control`` (``app/control.py``)
+    ``Tracker.step`` at the MPC rate (10 Hz), phase-locked to the GPS fix epochs, off
+    the event loop (``app/tracker_worker.py``).
+``setpoints`` (``app/setpoints.py``)
+    SET_ATTITUDE_TARGET at a steady rate (20-50 Hz) from the latest command; a command
+    older than ``max_command_age_s`` is never sent (``TRACKER_STALLED``).
+``status`` (``app/status.py``)
+    the status document to a :class:`ports.StatusSink`.
+``supervisor`` (``app/supervisor.py``)
+    waits for a stop request (signal, lost telemetry, duration) and ends the group.
+
+After the group ends the vehicle is left hovering (AUTO.LOITER) or landing: the stop
+command is sent only after every task has finished, so never in the middle of a command.
+All durations are in the scaled clock (``--speed``): every peer runs the same clock.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+from gcs_tracker.clock import ScaledClock
+from gcs_tracker.core.geodesy import GeoOrigin
+from gcs_tracker.core.tracker import TrackerOutput
+from gcs_tracker.errors import BrokerError, ConfigError, LinkError
+from gcs_tracker.service.app.control import ControlTask
+from gcs_tracker.service.app.fix_intake import FixIntake
+from gcs_tracker.service.app.intake import IntakeTask
+from gcs_tracker.service.app.service_config import ServiceConfig
+from gcs_tracker.service.app.setpoints import run_setpoints
+from gcs_tracker.service.app.state import ServiceCounters, ServiceState
+from gcs_tracker.service.app.status import run_status, status_document
+from gcs_tracker.service.app.supervisor import StopService, run_supervisor
+from gcs_tracker.service.app.telemetry import run_telemetry
+from gcs_tracker.service.app.tracker_worker import SteppableTracker, Stepper, ThreadStepper
+from gcs_tracker.service.app.vehicle import leave_vehicle_safe, run_handshake
+from gcs_tracker.service.domain.exit_reasons import ExitReason
+from gcs_tracker.service.domain.fix_gate import FixGate
+from gcs_tracker.service.domain.fix_schema import TargetFix
+from gcs_tracker.service.domain.hover_thrust import HoverThrustEstimator
+from gcs_tracker.service.ports import FixSource, StatusSink, VehicleLink, VehicleTelemetry
+
+log = logging.getLogger(__name__)
+
+
+class TrackerService:
+    """Wires the tasks over one :class:`ServiceState`; :meth:`run` returns the ExitReason.
+
+    Parameters
+    ----------
+    tracker : SteppableTracker or None
+        The pure tracking core (``core.tracker.Tracker``), stepped in a worker thread;
+        None when ``stepper`` builds its own (the service's ``ProcessStepper``).
+    link : ports.VehicleLink
+        The vehicle (pymavlink, MAVSDK, or the in-memory fake). The link sends the
+        companion HEARTBEAT at 1 Hz itself once connected.
+    source : ports.FixSource
+        Raw MQTT messages (``MqttFixSource``) or ``MemoryFixSource`` in tests.
+    gate : domain.fix_gate.FixGate
+        Per-target ordering by GPS time and staleness, on the scaled clock.
+    status : ports.StatusSink
+        Receives the status document at ``status_rate_hz``.
+    config : ServiceConfig
+    clock : ScaledClock
+    stepper : tracker_worker.Stepper, optional
+        Where the tracker runs (by default ``tracker`` in a worker thread).
+    """
+
+    def __init__(
+        self,
+        tracker: SteppableTracker | None,
+        link: VehicleLink,
+        source: FixSource,
+        gate: FixGate,
+        status: StatusSink,
+        config: ServiceConfig,
+        clock: ScaledClock,
+        stepper: Stepper | None = None,
+    ) -> None:
+        if stepper is None:
+            if tracker is None:
+                raise ConfigError("TrackerService needs a tracker or a stepper")
+            stepper = ThreadStepper(tracker)
+        self.tracker = tracker
+        self.stepper: Stepper = stepper
+        self.link = link
+        self.status_sink = status
+        self.config = config
+        self.clock = clock
+        self.state = ServiceState(config)
+        self._intake = IntakeTask(self.state, source, gate, clock)
+        self._control = ControlTask(self.state, self.stepper, clock)
+
+    # ------------------------------------------------------------ what callers read
+
+    @property
+    def intake(self) -> FixIntake:
+        return self._intake.intake
+
+    @property
+    def counters(self) -> ServiceCounters:
+        return self.state.counters
+
+    @property
+    def tracking(self) -> bool:
+        return self.state.tracking
+
+    @property
+    def origin(self) -> GeoOrigin | None:
+        return self.state.origin
+
+    @property
+    def telemetry(self) -> VehicleTelemetry | None:
+        return self.state.telemetry
+
+    @property
+    def last_output(self) -> TrackerOutput | None:
+        return self.state.last_output
+
+    @property
+    def exit_reason(self) -> ExitReason | None:
+        return self.state.exit_reason
+
+    @property
+    def hover(self) -> HoverThrustEstimator | None:
+        return self.state.hover
+
+    @property
+    def hover_thrust01(self) -> float:
+        """The thrust01 the commands map T = 0 to: the estimate, or the configured value."""
+        return self.state.hover_thrust01
+
+    @property
+    def setpoint_lateness_s(self) -> deque[float]:
+        """Each grid send's lateness behind its deadline (wall s): the stream's jitter."""
+        return self.state.latency.setpoint_lateness_s
+
+    @property
+    def fix_to_setpoint_s(self) -> deque[float]:
+        """Per fix: receipt to the first setpoint carrying its command (wall s)."""
+        return self.state.latency.fix_to_setpoint_s
+
+    @property
+    def fix_observers(self) -> list[Callable[[TargetFix], None]]:
+        """Called with each admitted fix (a benchmark records its receipt)."""
+        return self.state.fix_observers
+
+    def status(self) -> dict[str, Any]:
+        """The status document published on ``gcs-tracker/status`` (JSON-ready)."""
+        return status_document(self.state, self.intake, self.clock.now_s())
+
+    # ------------------------------------------------------------------ running
+
+    def request_stop(self, reason: ExitReason = ExitReason.STOPPED) -> None:
+        """Ask the service to stop (signal handlers call this); the first reason wins."""
+        self.state.request_stop(reason)
+
+    async def run(self) -> ExitReason:
+        """Run every task in one TaskGroup, then leave the vehicle hovering or landing."""
+        try:
+            await self.stepper.start()
+        except LinkError as exc:
+            log.error("the tracker could not start: %s", exc)
+            return ExitReason.LINK_FAILED
+        st, link, clock = self.state, self.link, self.clock
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(run_supervisor(st), name="supervisor")
+                tg.create_task(run_telemetry(st, link, clock), name="telemetry")
+                tg.create_task(self._intake.run(), name="mqtt-intake")
+                tg.create_task(run_handshake(st, link, clock), name="vehicle")
+                tg.create_task(self._control.run(), name="control")
+                tg.create_task(run_setpoints(st, link, clock), name="setpoints")
+                tg.create_task(run_status(st, self.intake, self.status_sink, clock), name="status")
+        except* StopService:
+            pass
+        except* LinkError as eg:
+            log.error("vehicle link failed: %s", eg.exceptions[0])
+            st.request_stop(ExitReason.LINK_FAILED)
+        except* BrokerError as eg:
+            log.error("MQTT broker lost: %s", eg.exceptions[0])
+            st.request_stop(ExitReason.INTAKE_FAILED)
+        reason = st.exit_reason if st.exit_reason is not None else ExitReason.STOPPED
+        await leave_vehicle_safe(st, link, clock)
+        await self.stepper.close()
+        log.info("service stopped: %s (exit code %d)", reason.name, int(reason))
+        return reason
