@@ -37,9 +37,11 @@ from dataclasses import dataclass  # noqa: E402
 import numpy as np  # noqa: E402
 from threadpoolctl import threadpool_info, threadpool_limits  # noqa: E402
 
-from gcs_tracker.core.mpc import MpcTables, QpMpc, build_mpc, mpc_gain_step  # noqa: E402
+from gcs_tracker.core.mpc import MpcTables, build_mpc, mpc_gain_step  # noqa: E402
 from gcs_tracker.core.params import TrackerParams  # noqa: E402
-from gcs_tracker.core.particle_predictor import predict_particles, predict_summary  # noqa: E402
+from gcs_tracker.core.particle_predictor import predict_particles  # noqa: E402
+from gcs_tracker.core.prediction_summary import predict_summary  # noqa: E402
+from gcs_tracker.core.qp_mpc import QpMpc  # noqa: E402
 from gcs_tracker.core.target_estimator import ParticleInputs  # noqa: E402
 from gcs_tracker.core.trajectory import plan_trajectory, reference_vector  # noqa: E402
 

@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 from gcs_tracker.core.mpc import (
     AttitudeCommand,
     MpcTables,
-    QpMpc,
     apply_limits,
     build_mpc,
     lean_rad,
@@ -21,6 +20,7 @@ from gcs_tracker.core.mpc import (
     vertical_thrust,
 )
 from gcs_tracker.core.params import AltitudeParams, CameraParams, TrackerParams, VehicleParams
+from gcs_tracker.core.qp_mpc import QpMpc
 from gcs_tracker.core.vehicle_model import NX, PHI, PHI_C, THETA_C, X, Y, Z
 
 VEH = VehicleParams()

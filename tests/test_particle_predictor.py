@@ -15,10 +15,10 @@ from gcs_tracker.core.particle_predictor import (
     course_rad,
     expected_positions,
     predict_particles,
-    predict_summary,
     standard_draws,
     trapezoid_weights,
 )
+from gcs_tracker.core.prediction_summary import predict_summary
 from gcs_tracker.core.target_estimator import ParticleInputs
 from gcs_tracker.errors import InputError
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from plan_reference import particle_plan, summary_plan
 
 from gcs_tracker.core.camera import image_coords, inside_buffer
 from gcs_tracker.core.params import AltitudeParams, CameraParams, HorizonParams
@@ -59,7 +60,7 @@ def test_centre_is_bounding_rectangle_of_expected_positions() -> None:
     rng = np.random.default_rng(0)
     p = _particles(rng, 4, 50, 3.0)
     active = np.array([True, True, False, True])
-    plan = plan_trajectory(p, active, _cam(), WIDE)
+    plan = summary_plan(p, active, _cam(), WIDE)
     assert plan.xy_m.shape == (HZ.n_points, 2)
     for s in range(HZ.n_points):
         pts = [p[i, :, s].astype(np.float64).mean(axis=0) for i in range(4) if active[i]]
@@ -82,29 +83,29 @@ def test_altitude_is_minimum_framing_all_active_particles(n_t, n_p, buffer, seed
     active = rng.random(n_t) < 0.7
     active[rng.integers(n_t)] = True
     cam = _cam(buffer, gimbaled)
-    plan = plan_trajectory(p, active, cam, WIDE)
+    plan = summary_plan(p, active, cam, WIDE)
     end = p[active, :, -1].reshape(-1, 2).astype(np.float64)
     z_ref = _brute_force_altitude(end, plan.xy_m[-1], cam)
     assert float(plan.z_unclamped_m) == pytest.approx(z_ref, rel=1e-6, abs=1e-6)
     assert float(plan.z_m) == pytest.approx(np.clip(z_ref, WIDE.z_min_m, WIDE.z_max_m), rel=1e-6)
     # inactive targets do not raise the altitude
-    plan_all = plan_trajectory(p, np.ones(n_t, bool), cam, WIDE)
+    plan_all = summary_plan(p, np.ones(n_t, bool), cam, WIDE)
     if np.array_equal(plan_all.xy_m[-1], plan.xy_m[-1]):
         assert float(plan_all.z_m) >= float(plan.z_m) - 1e-9
     # a wider buffer never lowers the altitude
     if buffer < 0.5:
-        assert float(plan_trajectory(p, active, _cam(buffer + 0.1), WIDE).z_m) >= float(plan.z_m)
+        assert float(summary_plan(p, active, _cam(buffer + 0.1), WIDE).z_m) >= float(plan.z_m)
 
 
 def test_altitude_clamped_to_allowed_range() -> None:
     rng = np.random.default_rng(1)
     close = np.zeros((2, 5, HZ.n_points, 2), np.float32)  # targets on one spot
     alt = AltitudeParams(z_min_m=10.0, z_max_m=200.0)
-    plan = plan_trajectory(close, np.ones(2, bool), _cam(), alt)
+    plan = summary_plan(close, np.ones(2, bool), _cam(), alt)
     assert float(plan.z_m) == 10.0 and float(plan.z_unclamped_m) == 0.0
     far = _particles(rng, 2, 5, 0.0)
     far[1] += 5000.0
-    plan = plan_trajectory(far, np.ones(2, bool), _cam(), alt)
+    plan = summary_plan(far, np.ones(2, bool), _cam(), alt)
     assert float(plan.z_m) == 200.0 and float(plan.z_unclamped_m) > 200.0
 
 
@@ -112,12 +113,12 @@ def test_batch_dims_equal_loop() -> None:
     rng = np.random.default_rng(2)
     p = np.stack([_particles(rng, 3, 20, 4.0) for _ in range(4)])  # (R, T, P, S, 2)
     active = np.array([[1, 1, 1], [1, 0, 1], [0, 1, 0], [1, 1, 0]], bool)
-    plan = plan_trajectory(p, active, _cam(0.2), WIDE)
+    plan = summary_plan(p, active, _cam(0.2), WIDE)
     assert plan.xy_m.shape == (4, HZ.n_points, 2) and plan.z_m.shape == (4,)
     ref = reference_vector(plan, _cam(0.2), HZ)
     assert ref.shape == (4, HZ.n_steps * NY_GIMBALED)
     for r in range(4):
-        one = plan_trajectory(p[r], active[r], _cam(0.2), WIDE)
+        one = summary_plan(p[r], active[r], _cam(0.2), WIDE)
         np.testing.assert_allclose(plan.xy_m[r], one.xy_m)
         assert float(plan.z_m[r]) == pytest.approx(float(one.z_m))
         np.testing.assert_allclose(ref[r], reference_vector(one, _cam(0.2), HZ))
@@ -150,10 +151,40 @@ def test_hold_reference_hovers_in_place_eq_2_8() -> None:
 
 
 def test_bad_inputs() -> None:
-    p = np.zeros((2, 3, HZ.n_points, 2), np.float32)
-    with pytest.raises(InputError):
-        plan_trajectory(p, np.zeros(2, bool), _cam(), WIDE)
-    with pytest.raises(InputError):
-        plan_trajectory(p, np.ones(3, bool), _cam(), WIDE)
-    with pytest.raises(InputError):
-        plan_trajectory(np.zeros((3, 2)), np.ones(3, bool), _cam(), WIDE)
+    means = np.zeros((2, HZ.n_points, 2))
+    ext = np.zeros((2, 2))
+    with pytest.raises(InputError):  # no active target
+        plan_trajectory(means, ext, ext, np.zeros(2, bool), _cam(), WIDE)
+    with pytest.raises(InputError):  # active disagrees with the targets
+        plan_trajectory(means, ext, ext, np.ones(3, bool), _cam(), WIDE)
+    with pytest.raises(InputError):  # extremes of the wrong shape
+        plan_trajectory(means, np.zeros((3, 2)), ext, np.ones(2, bool), _cam(), WIDE)
+    with pytest.raises(InputError):  # no horizon axis
+        plan_trajectory(np.zeros((3, 2)), ext, ext, np.ones(3, bool), _cam(), WIDE)
+
+
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(1, 4),
+    st.floats(0.0, 0.6),
+    st.booleans(),
+)
+@settings(max_examples=40, deadline=None)
+def test_summary_plan_equals_the_plan_from_every_particle(
+    seed: int, n_t: int, buffer: float, gimbaled: bool
+) -> None:
+    """Means + per-axis extremes at t = H give the plan of every particle, bit for bit."""
+    rng = np.random.default_rng(seed)
+    g, p, s = 2, 17, 9
+    parts = (rng.normal(0, 30, (g, n_t, p, s, 2)) + rng.normal(0, 200, (g, n_t, 1, 1, 2))).astype(
+        np.float32
+    )
+    active = rng.random((g, n_t)) < 0.7
+    active[:, 0] = True
+    cam = CameraParams(gimbaled=gimbaled, buffer=buffer)
+    alt = AltitudeParams()
+    ref = particle_plan(parts, active, cam, alt)
+    got = summary_plan(parts, active, cam, alt)
+    np.testing.assert_array_equal(got.xy_m, ref.xy_m)
+    np.testing.assert_array_equal(got.z_m, ref.z_m)
+    np.testing.assert_array_equal(got.z_unclamped_m, ref.z_unclamped_m)

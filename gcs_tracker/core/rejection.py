@@ -270,3 +270,101 @@ def update_rejection(
         reason=reason,
     )
     return RejectionState(0.0, edge_counts, rejected), decision
+
+
+@dataclass(frozen=True)
+class RunRejection:
+    """A decision of :func:`update_rejection_runs`: run ``run`` rejected target ``target``.
+
+    ``decision.target_index`` indexes ``candidates``, the targets it chose from.
+    """
+
+    run: int
+    target: int
+    candidates: tuple[int, ...]
+    decision: RejectionDecision
+
+
+def update_rejection_runs(
+    near_ceiling_s: FloatArray,
+    edge_counts: IntArray,
+    candidate: BoolArray,
+    active: BoolArray,
+    t_s: float,
+    dt_s: float,
+    z_vehicle_m: FloatArray,
+    z_planned_m: FloatArray,
+    z_max_m: float,
+    at_edge: BoolArray,
+    pos_m: FloatArray,
+    cog_rad: FloatArray,
+    params: RejectionParams,
+) -> tuple[FloatArray, IntArray, tuple[RunRejection, ...]]:
+    """:func:`update_rejection` for ``B`` runs of ``T`` targets, one step. (batch)
+
+    The per-step bookkeeping (edge counts, the dwell near the ceiling) is done for all
+    runs at once with the same arithmetic; :func:`update_rejection` itself runs only for
+    a run where a decision is possible (dwell nearly run out, enough active targets),
+    from that run's state before this step, so the result is that of calling it per run.
+
+    Parameters
+    ----------
+    near_ceiling_s : ndarray, shape (B,)
+    edge_counts : ndarray of int, shape (B, T)
+    candidate : ndarray of bool, shape (B, T)
+        Per run the targets that may be rejected (tracked, not yet rejected); all False
+        for a run without a plan this step, whose dwell restarts from 0.
+    active : ndarray of bool, shape (B, T)
+        The candidates currently planned for (not stale): only these are counted at the
+        edge and scored.
+    t_s, dt_s : float
+    z_vehicle_m, z_planned_m : ndarray, shape (B,)
+    z_max_m : float
+    at_edge : ndarray of bool, shape (B, T)
+    pos_m : ndarray, shape (B, T, 2)
+    cog_rad : ndarray, shape (B, T)
+    params : RejectionParams
+
+    Returns
+    -------
+    (near_ceiling_s (B,), edge_counts (B, T), decisions)
+        New arrays (the inputs are not modified).
+    """
+    planned = candidate.any(axis=1)
+    act = active & candidate
+    near = np.where(planned, near_ceiling_s, 0.0)
+    counts = edge_counts.copy()
+    dwell = ceiling_dwell_s(near, z_vehicle_m, z_planned_m, z_max_m, dt_s, params)
+    # conservative: the per-run function decides wherever a decision is at all possible
+    may_fire = (
+        planned
+        & params.enabled
+        & (dwell >= params.dwell_s - 0.5 * dt_s)
+        & (act.sum(axis=1) >= params.min_active)
+    )
+    quiet = planned & ~may_fire
+    counts[quiet] += (at_edge & act)[quiet]
+    near[quiet] = dwell[quiet]
+    out = []
+    for b in np.flatnonzero(may_fire).tolist():
+        ii = np.flatnonzero(candidate[b])
+        state = RejectionState(float(near[b]), counts[b, ii], np.zeros(ii.size, dtype=np.bool_))
+        state, decision = update_rejection(
+            state,
+            t_s,
+            dt_s,
+            float(z_vehicle_m[b]),
+            float(z_planned_m[b]),
+            z_max_m,
+            at_edge[b, ii],
+            pos_m[b, ii],
+            cog_rad[b, ii],
+            params,
+            active[b, ii],
+        )
+        near[b] = state.near_ceiling_s
+        counts[b, ii] = state.edge_counts
+        if decision is not None:
+            cands = tuple(ii.tolist())
+            out.append(RunRejection(b, cands[decision.target_index], cands, decision))
+    return near, counts, tuple(out)

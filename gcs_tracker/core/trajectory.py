@@ -47,19 +47,28 @@ class Plan:
 
 
 def plan_trajectory(
-    particles: npt.NDArray[np.floating],
+    expected_m: npt.ArrayLike,
+    final_lo_m: npt.ArrayLike,
+    final_hi_m: npt.ArrayLike,
     active: npt.ArrayLike,
     camera: CameraParams,
     altitude: AltitudeParams,
 ) -> Plan:
-    """Bounding-rectangle centres and the constant framing altitude. (batch)
+    """Bounding-rectangle centres (eq. 2.7) and the constant framing altitude. (batch)
+
+    The altitude frames every active particle at ``t = H`` about the centre there. The
+    largest ``|particle - centre|`` per axis is attained at the particles' per-axis
+    minimum or maximum, and rounding is monotonic, so the extremes alone give the same
+    altitude as every particle (``tests/plan_reference.py`` checks this on particles).
 
     Parameters
     ----------
-    particles : ndarray, shape (..., T, P, S, 2)
-        Predicted particle positions (``predict_particles``).
+    expected_m : array_like, shape (..., T, S, 2)
+        Expected positions (particle means) at ``t_now + [0, dt, ..., H]`` (Fig. 2.2).
+    final_lo_m, final_hi_m : array_like, shape (..., T, 2)
+        Per-axis minimum and maximum of each target's particles at ``t = H``.
     active : array_like of bool, shape (..., T)
-        Targets still tracked (not rejected, not stale).
+        Targets planned for (not rejected, not stale); at least one per batch element.
     camera : CameraParams
         Field of view and buffer.
     altitude : AltitudeParams
@@ -68,35 +77,37 @@ def plan_trajectory(
     Returns
     -------
     Plan
+        ``xy_m`` (..., S, 2), ``z_m`` (...) clamped to ``[z_min, z_max]`` and
+        ``z_unclamped_m`` (...) before the clamp.
 
     Raises
     ------
     InputError
         For malformed shapes or when a batch element has no active target.
     """
-    p = np.asarray(particles)
-    if p.ndim < 4 or p.shape[-1] != 2:
-        raise InputError(f"particles must have shape (..., T, P, S, 2), got {p.shape}")
-    act = np.asarray(active, dtype=bool)
-    if act.shape != p.shape[:-3]:
-        raise InputError(f"active must have shape {p.shape[:-3]}, got {act.shape}")
+    means = np.asarray(expected_m, dtype=np.float64)
+    lo_h = np.asarray(final_lo_m, dtype=np.float64)
+    hi_h = np.asarray(final_hi_m, dtype=np.float64)
+    act = np.asarray(active, dtype=np.bool_)
+    if means.ndim < 3 or means.shape[-1] != 2 or act.shape != means.shape[:-2]:
+        raise InputError(
+            f"expected_m must be (..., T, S, 2) with active (..., T), got {means.shape}, "
+            f"{act.shape}"
+        )
+    if lo_h.shape != (*act.shape, 2) or hi_h.shape != lo_h.shape:
+        raise InputError(f"final_lo_m and final_hi_m must have shape {(*act.shape, 2)}")
     if not np.all(np.any(act, axis=-1)):
         raise InputError("no active target to plan for")
-
-    # expected positions: particle means, (..., T, S, 2) in float64 (Fig. 2.2)
-    expected = p.mean(axis=-3, dtype=np.float64)
     mask = act[..., None, None]
-    lo = np.min(np.where(mask, expected, np.inf), axis=-3)
-    hi = np.max(np.where(mask, expected, -np.inf), axis=-3)
-    centre = 0.5 * (lo + hi)  # (..., S, 2) bounding-rectangle centre per horizon point
-
-    # altitude from all active particles at t = H about the centre at t = H
-    end = p[..., -1, :].astype(np.float64)  # (..., T, P, 2)
-    offsets = np.where(act[..., None, None], end - centre[..., None, None, -1, :], 0.0)
-    flat = offsets.reshape((*offsets.shape[:-3], -1, 2))
-    z_need = required_altitude_m(flat, camera)
+    lo = np.where(mask, means, np.inf).min(axis=-3)
+    hi = np.where(mask, means, -np.inf).max(axis=-3)
+    xy = 0.5 * (lo + hi)  # eq. 2.7: bounding-rectangle centre per horizon point
+    centre_h = xy[..., None, -1, :]  # (..., 1, 2): the centre at t = H
+    ext = np.concatenate([lo_h - centre_h, hi_h - centre_h], axis=-2)  # (..., 2T, 2)
+    ext = np.where(np.concatenate([act, act], axis=-1)[..., None], ext, 0.0)
+    z_need = np.asarray(required_altitude_m(ext, camera), dtype=np.float64)
     z = np.clip(z_need, altitude.z_min_m, altitude.z_max_m)
-    return Plan(xy_m=centre, z_m=np.asarray(z, dtype=np.float64), z_unclamped_m=z_need)
+    return Plan(xy_m=xy, z_m=z, z_unclamped_m=z_need)
 
 
 def reference_vector(plan: Plan, camera: CameraParams, horizon: HorizonParams) -> FloatArray:

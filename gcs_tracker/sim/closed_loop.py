@@ -8,7 +8,7 @@ the MPC's step). Per step, for a batch of ``B`` Monte-Carlo runs at once:
    Gaussian noise, and *delivered* ``gps_latency_s`` later, at the first control step at
    or after the arrival time. A fix the estimator refuses (``InputError``) is counted in
    ``SessionRecord.bad_fixes`` and changes nothing.
-2. **Tracker.** The controller sees what a real one sees: the delivered fixes and the
+2. **Controller.** The controller sees what a real one sees: the delivered fixes and the
    vehicle's observed position, velocity and attitude (truth, converted from the truth
    model's NED/aerospace frame to the paper's frame by :mod:`gcs_tracker.frames`). It
    predicts particles at fix arrivals, plans, runs the MPC and the rejection, and returns
@@ -20,10 +20,10 @@ the MPC's step). Per step, for a batch of ``B`` Monte-Carlo runs at once:
    footprint (the exact projection of the tilted frustum, :func:`camera.image_coords`);
    rejected targets count as outside (section 3.4.2).
 
-Two controllers drive the same loop: ``engine="batch"`` (:class:`batch_tracker.BatchTracker`,
-the core's batched functions over all runs at once: the fast path for studies) and
-``engine="tracker"`` (one :class:`gcs_tracker.core.tracker.Tracker` per run: the service's
-own code path, the reference the batch path is tested against).
+The controller is :class:`gcs_tracker.core.tracking_cycle.TrackingCycle` over all runs
+at once, the same cycle the live :class:`gcs_tracker.core.tracker.Tracker` runs for one
+vehicle. Its stored predictions reach one fix interval beyond the horizon
+(``E = 1 / gps_rate_hz``).
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -40,6 +40,7 @@ from threadpoolctl import threadpool_limits
 from gcs_tracker import frames
 from gcs_tracker.core.camera import image_coords, in_frame
 from gcs_tracker.core.params import CameraParams, TrackerParams
+from gcs_tracker.core.tracking_cycle import TrackingCycle
 from gcs_tracker.errors import ConfigError, InputError
 from gcs_tracker.sim.metrics import summarize, tilt_rad
 from gcs_tracker.sim.scenarios import Scenario
@@ -117,48 +118,9 @@ class SimConfig:
         return round(self.duration_s / self.dt_s)
 
 
-@dataclass(frozen=True)
-class StepCommand:
-    """What a controller returns for the ``B`` runs at one control step (paper frame).
-
-    ``phi_rad``, ``theta_rad``, ``thrust`` (B,): the attitude/thrust command (T = 0 hovers);
-    ``planned_z_m`` (B,) and ``planned_xy_m`` (B, 2): the plan's altitude and its centre
-    now (NaN before the first plan); ``rejected`` (B, T) bool; ``decisions``: the
-    rejections made at this step as ``(run, target, t_s, reason)``.
-    """
-
-    phi_rad: FloatArray
-    theta_rad: FloatArray
-    thrust: FloatArray
-    planned_z_m: FloatArray
-    planned_xy_m: FloatArray
-    rejected: BoolArray
-    decisions: tuple[tuple[int, int, float, str], ...] = ()
-
-
-class BatchController(Protocol):
-    """A tracker for ``B`` runs of ``T`` targets (the batch path and the per-run Tracker bank)."""
-
-    def add_fix(
-        self,
-        run: int,
-        target: int,
-        t_s: float,
-        pos_m: FloatArray,
-        speed_m_s: float | None,
-        cog_rad: float | None,
-    ) -> None:
-        """Deliver one fix; raises ``InputError`` (state unchanged) for a refused fix."""
-
-    def step(
-        self,
-        t_s: float,
-        pos_m: FloatArray,
-        vel_m_s: FloatArray,
-        phi_rad: FloatArray,
-        theta_rad: FloatArray,
-    ) -> StepCommand:
-        """One control step from the observed vehicle states (ENU (B, 3), paper angles (B,))."""
+def target_label(j: int) -> str:
+    """How a rejection reason names target ``j`` of a run."""
+    return f"target{j:03d}"
 
 
 @dataclass(frozen=True)
@@ -257,37 +219,10 @@ def _draw_fixes(
     return _Deliveries(by_step, t_fix, pos, speed, cog)
 
 
-def make_controller(
-    engine: str,
-    sim: SimConfig,
-    n_targets: int,
-    rngs: Sequence[np.random.Generator],
-    prediction: str = "fix",
-) -> BatchController:
-    """The batch path (``"batch"``) or one core Tracker per run (``"tracker"``)."""
-    from gcs_tracker.sim.batch_tracker import BatchTracker, TrackerBank
-
-    if engine == "batch":
-        return BatchTracker(
-            sim.params, n_targets, rngs, prediction, fix_interval_s=1.0 / sim.gps_rate_hz
-        )
-    if engine == "tracker":
-        # the same stored-prediction length E as the batch path: the same numbers
-        return TrackerBank(sim.params, n_targets, rngs, prediction_cache_s=1.0 / sim.gps_rate_hz)
-    raise ConfigError(f"engine must be 'batch' or 'tracker', got {engine!r}")
-
-
-def run_generators(rng: np.random.Generator, n_runs: int) -> list[np.random.Generator]:
-    """One independent generator per run, spawned from ``rng``."""
-    return list(rng.spawn(n_runs))
-
-
 def simulate_batch(
     scenarios: Sequence[Scenario],
     sim: SimConfig,
     rngs: Sequence[np.random.Generator],
-    engine: str = "batch",
-    prediction: str = "fix",
 ) -> list[SessionRecord]:
     """Simulate ``B = len(scenarios)`` sessions at once; one record per scenario.
 
@@ -299,12 +234,6 @@ def simulate_batch(
     rngs : sequence of numpy.random.Generator
         One per run, its only randomness (fix noise first, then the particles): a run's
         result does not depend on the other runs of the batch.
-    engine : {"batch", "tracker"}
-        Controller implementation (see the module docstring).
-    prediction : {"fix", "step"}
-        When the batch path draws particles (:mod:`gcs_tracker.sim.batch_tracker`):
-        at fixes (``"fix"``, as the Tracker path) or at every step. The Tracker path
-        always predicts at fixes.
 
     Returns
     -------
@@ -317,19 +246,15 @@ def simulate_batch(
         raise ConfigError("all scenarios of a batch must have the same number of targets")
     if len(rngs) != len(scenarios):
         raise ConfigError(f"need one generator per scenario: {len(rngs)} for {len(scenarios)}")
-    import gcs_tracker.sim.batch_tracker  # noqa: F401  (load every BLAS before limiting it)
-
     # small matrix products: BLAS threads only contend (a 2-core machine ran 10x slower)
     with threadpool_limits(limits=1, user_api="blas"):
-        return _simulate_batch(scenarios, sim, rngs, engine, prediction)
+        return _simulate_batch(scenarios, sim, rngs)
 
 
 def _simulate_batch(
     scenarios: Sequence[Scenario],
     sim: SimConfig,
     rngs: Sequence[np.random.Generator],
-    engine: str,
-    prediction: str,
 ) -> list[SessionRecord]:
     n_t = scenarios[0].n_targets
     params = sim.params
@@ -345,7 +270,7 @@ def _simulate_batch(
         for rng in rngs:  # a gust stream per run, seeded from the run's generator
             g = np.random.default_rng(int(rng.integers(2**63)))
             gusts.append((g, initial_wind(1, sim.wind, g)))
-    ctrl = make_controller(engine, sim, n_t, rngs, prediction)
+    ctrl = TrackingCycle(params, n_t, rngs, prediction_cache_s=1.0 / sim.gps_rate_hz)
 
     start_xy = truth[:, 0].mean(axis=1) + np.asarray(sim.start_offset_m)
     state = dynamics.hover_state(n_b, sim.start_alt_m, sim.hex)
@@ -386,22 +311,23 @@ def _simulate_batch(
             state.roll_rad, state.pitch_rad, state.thrust01
         )
         out = ctrl.step(t, pos, vel, phi, theta)
-        for b, j, t_rej, reason in out.decisions:
-            decisions[b].append((t_rej, j, reason))
+        for r in out.rejections:
+            decisions[r.run].append((t, r.target, r.decision.reason_for(target_label(r.target))))
         rec_pos[:, k] = pos
         rec_vel[:, k] = vel
         rec_phi[:, k] = phi
         rec_theta[:, k] = theta
         rec_thrust01[:, k] = state.thrust01
         rec_tilt[:, k] = tilt_rad(state.roll_rad, state.pitch_rad)
-        rec_cmd[:, k, 0] = out.phi_rad
-        rec_cmd[:, k, 1] = out.theta_rad
-        rec_cmd[:, k, 2] = out.thrust
-        rec_plan_z[:, k] = out.planned_z_m
-        rec_plan_xy[:, k] = out.planned_xy_m
-        rec_rej[:, k] = out.rejected
+        cmd = out.command
+        rec_cmd[:, k, 0] = cmd.phi_rad
+        rec_cmd[:, k, 1] = cmd.theta_rad
+        rec_cmd[:, k, 2] = cmd.thrust
+        rec_plan_z[:, k] = out.z_plan_m
+        rec_plan_xy[:, k] = out.plan_xy_m[:, 0]
+        rec_rej[:, k] = ctrl.rejected
         roll_c, pitch_c, thrust01_c = frames.paper_to_mavlink_attitude_array(
-            out.phi_rad, out.theta_rad, out.thrust
+            cmd.phi_rad, cmd.theta_rad, cmd.thrust
         )
         wind = None
         if sim.wind is not None:
@@ -448,91 +374,6 @@ def _simulate_batch(
     return records
 
 
-def simulate(
-    scenario: Scenario,
-    sim: SimConfig,
-    rng: np.random.Generator,
-    engine: str = "batch",
-    prediction: str = "fix",
-) -> SessionRecord:
+def simulate(scenario: Scenario, sim: SimConfig, rng: np.random.Generator) -> SessionRecord:
     """One session (a batch of one, with ``rng`` as its generator)."""
-    return simulate_batch([scenario], sim, [rng], engine, prediction)[0]
-
-
-def time_sessions(
-    n_runs: int = 35,
-    duration_s: float = 300.0,
-    n_particles: int = 200,
-    seed: int = 1,
-    engine: str = "batch",
-    config_index: int = 0,
-) -> dict[str, float | int | str]:
-    """CPU seconds per session of one batch of walking sessions (a benchmark, not a test).
-
-    The runs are those of the rejection study's configuration ``config_index`` (walking
-    targets with the rogue, 200 m ceiling; 0 = gimbaled without rejection), simulated as
-    one batch (:func:`simulate_batch`, BLAS on one thread), on the real traces where
-    they are available.
-    """
-    import time
-
-    from gcs_tracker.sim import studies
-    from gcs_tracker.sim.scenarios import recordings
-
-    cfg = studies.study_configs("rejection")[config_index]
-    traces = recordings(cfg.target_kind)
-    scenarios = [
-        studies.scenario_for_run(cfg, seed, r, traces or (), duration_s) for r in range(n_runs)
-    ]
-    rngs = [studies.particle_generator(seed, config_index, r) for r in range(n_runs)]
-    sim = SimConfig(params=cfg.tracker_params(n_particles), duration_s=duration_s)
-    cpu0, wall0 = time.process_time(), time.perf_counter()
-    records = simulate_batch(scenarios, sim, rngs, engine=engine)
-    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
-    return {
-        "cpu_s_per_session": cpu / n_runs,
-        "wall_s_per_session": wall / n_runs,
-        "runs": n_runs,
-        "duration_s": duration_s,
-        "particles": n_particles,
-        "engine": engine,
-        "config": f"{cfg.camera}, rejection={cfg.rejection}, {cfg.target_kind}",
-        "source": records[0].source,
-        "mean_out_of_frame_pct": float(np.mean([r.metrics["out_of_frame_pct"] for r in records])),
-    }
-
-
-def _main(argv: Sequence[str] | None = None) -> int:
-    import argparse
-    import json
-
-    parser = argparse.ArgumentParser(
-        prog="python -m gcs_tracker.sim.closed_loop",
-        description="time one batch of offline sessions (CPU seconds per session)",
-    )
-    parser.add_argument("--time", action="store_true", required=True, help="run the timing")
-    parser.add_argument("--runs", type=int, default=35)
-    parser.add_argument("--duration", type=float, default=300.0)
-    parser.add_argument("--particles", type=int, default=200)
-    parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--engine", choices=("batch", "tracker"), default="batch")
-    parser.add_argument("--config", type=int, default=0, help="rejection-study configuration")
-    parser.add_argument("--json", action="store_true")
-    args = parser.parse_args(argv)
-    res = time_sessions(
-        args.runs, args.duration, args.particles, args.seed, args.engine, args.config
-    )
-    if args.json:
-        print(json.dumps(res))
-    else:
-        print(
-            f"{res['runs']} x {res['duration_s']:.0f} s sessions ({res['config']}, "
-            f"{res['particles']} particles, engine {res['engine']}, {res['source']}): "
-            f"{res['cpu_s_per_session']:.3f} s CPU per session "
-            f"({res['wall_s_per_session']:.3f} s wall)"
-        )
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(_main())
+    return simulate_batch([scenario], sim, [rng])[0]

@@ -1,0 +1,442 @@
+"""The tracking cycle for ``B`` runs of ``T`` target slots at once (no clocks, no I/O).
+
+The one implementation of the controller: the live service's
+:class:`gcs_tracker.core.tracker.Tracker` is the case ``B = 1`` behind string ids, and
+the offline Monte-Carlo closed loop (:mod:`gcs_tracker.sim.closed_loop`) drives ``B``
+runs through it directly. Each run has its own ``numpy.random.Generator``, so a run's
+result does not depend on which other runs share the batch.
+
+One :meth:`TrackingCycle.step` per control period ``horizon.dt_s``, for every run:
+
+1. the controller's state ``x_k`` (eq. 2.9): ``phi``, ``theta``, position and velocity
+   from the observation; ``T`` from the model's first-order response
+   (``Tdot = tau_T (T_d - T)``, eq. 2.11) to the thrust the controller commanded; the
+   commanded angles ``phi_c``, ``theta_c`` from the controller's own memory;
+2. the prediction of every active target (eq. 2.1-2.3), stored at its fix and sliced
+   at later steps (:mod:`gcs_tracker.core.prediction_store`); the bounding-rectangle
+   plan and its altitude (eq. 2.7, Fig. 2.2, :func:`trajectory.plan_trajectory`); the
+   stacked reference ``[Y~]`` (eq. 2.8);
+3. the MPC (eq. 2.27 gain, gain-scheduled on the altitude, or the box-constrained QP,
+   by ``params.mpc_mode``) and :func:`gcs_tracker.core.mpc.apply_limits`; the limited
+   command is the controller's memory (eq. 2.12 integrated after the limits: no wind-up);
+4. rejection (section 2.5) with the edge flags of the camera model applied to the
+   targets' latest positions at the current vehicle pose;
+5. optionally (``keep_particles``) the predicted in-frame share: the fraction of the
+   active targets' particles at ``t + H`` inside a level camera frame at the planned
+   centre and altitude there (below 1 when the altitude is clamped at the ceiling).
+
+A slot is *active* when it has an estimate and is neither stale nor rejected. A run with
+no active target holds the position and altitude it had when its last target went away
+(hover). ``step`` must be called every ``horizon.dt_s``: the rate commands are
+integrated over that period.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from gcs_tracker.core.camera import edge_or_out, image_coords, in_frame
+from gcs_tracker.core.mpc import (
+    AttitudeCommand,
+    apply_limits,
+    build_mpc,
+    mpc_gain_step,
+    vertical_thrust,
+)
+from gcs_tracker.core.params import TrackerParams
+from gcs_tracker.core.prediction_store import (
+    DEFAULT_PREDICTION_CACHE_S,
+    PredictionStore,
+    grow_targets,
+)
+from gcs_tracker.core.qp_mpc import QpMpc
+from gcs_tracker.core.rejection import RunRejection, update_rejection_runs
+from gcs_tracker.core.target_estimator import TargetEstimate, new_estimate, update_estimate
+from gcs_tracker.core.trajectory import hold_reference, plan_trajectory, reference_vector
+from gcs_tracker.core.vehicle_model import (
+    NX,
+    PHI,
+    PHI_C,
+    THETA,
+    THETA_C,
+    THRUST,
+    band_index,
+    thrust_response,
+)
+from gcs_tracker.errors import InputError
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class CycleOutput:
+    """What one step produced for the ``B`` runs (paper frame).
+
+    Attributes
+    ----------
+    t_s : float
+    x_k : ndarray, shape (B, 11)
+        The state the MPC used (eq. 2.9).
+    u_raw : ndarray, shape (B, 3)
+        The MPC's unlimited ``[phidot_c, thetadot_c, T_d]``.
+    command : AttitudeCommand
+        The limited command, arrays of shape (B,), thrust with the 1/cos feed-forward.
+    reference : ndarray, shape (B, K*ny)
+        ``[Y~]`` (eq. 2.8).
+    hovering : ndarray of bool, shape (B,)
+        No active target: holding position.
+    plan_xy_m : ndarray, shape (B, S, 2)
+        The plan's centres (eq. 2.7); NaN where hovering.
+    z_plan_m : ndarray, shape (B,)
+        The planned altitude (the hold altitude where hovering).
+    z_unclamped_m : ndarray, shape (B,)
+        The altitude the targets need before the clamp; NaN where hovering.
+    band : ndarray of int, shape (B,)
+        The gain-scheduling band in use.
+    rejections : tuple of RunRejection
+        The rejections made at this step.
+    predicted_in_frame : ndarray, shape (B,)
+        Predicted share of the active targets' particles in frame; NaN where hovering or
+        when the cycle keeps no particles.
+    """
+
+    t_s: float
+    x_k: FloatArray
+    u_raw: FloatArray
+    command: AttitudeCommand
+    reference: FloatArray
+    hovering: BoolArray
+    plan_xy_m: FloatArray
+    z_plan_m: FloatArray
+    z_unclamped_m: FloatArray
+    band: npt.NDArray[np.intp]
+    rejections: tuple[RunRejection, ...]
+    predicted_in_frame: FloatArray
+
+
+class TrackingCycle:
+    """Estimation, prediction, planning, MPC, limits and rejection for ``B`` runs.
+
+    Parameters
+    ----------
+    params : TrackerParams
+    n_targets : int
+        ``T``, slots per run (more with :meth:`add_slots`).
+    rngs : sequence of numpy.random.Generator
+        One per run: the run's particles come from it alone.
+    prediction_cache_s : float
+        ``E``: a target's prediction is integrated over ``H + E`` at its fix and sliced
+        for ``E`` seconds; set it to the longest fix interval expected.
+    keep_particles : bool
+        Keep the particles at ``t + H`` and report ``predicted_in_frame``.
+
+    Attributes
+    ----------
+    n_bad_fixes : ndarray of int, shape (B,)
+        Fixes refused with :class:`InputError` (the state was left unchanged).
+    """
+
+    def __init__(
+        self,
+        params: TrackerParams,
+        n_targets: int,
+        rngs: Sequence[np.random.Generator],
+        *,
+        prediction_cache_s: float = DEFAULT_PREDICTION_CACHE_S,
+        keep_particles: bool = False,
+    ) -> None:
+        self.params = params
+        self._rngs = list(rngs)
+        n_b = len(self._rngs)
+        self.n_runs = n_b
+        self.tables = build_mpc(params)
+        self._store = PredictionStore(
+            n_b,
+            n_targets,
+            params.horizon,
+            params.estimator.n_particles,
+            prediction_cache_s,
+            keep_particles,
+        )
+        self._qp = (
+            [QpMpc(self.tables, params) for _ in range(n_b)] if params.mpc_mode == "qp" else None
+        )
+        self._est: list[list[TargetEstimate | None]] = [[None] * n_targets for _ in range(n_b)]
+        self._known: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
+        self._stale: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
+        self._rejected: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
+        self._est_pos: FloatArray = np.zeros((n_b, n_targets, 2))  # latest fix positions
+        self._est_cog: FloatArray = np.zeros(
+            (n_b, n_targets)
+        )  # latest courses (0 rad: unknown)
+        self._edge_counts: npt.NDArray[np.int64] = np.zeros((n_b, n_targets), dtype=np.int64)
+        self._near_ceiling_s = np.zeros(n_b)
+        self._phi_c = np.zeros(n_b)
+        self._theta_c = np.zeros(n_b)
+        self._thrust_est = np.zeros(n_b)  # model T at the last step
+        self._thrust_cmd = np.zeros(n_b)  # model-frame T_d held since the last step
+        self._last_t_s: float | None = None
+        self._hold = np.full((n_b, 3), np.nan)
+        self.n_bad_fixes = np.zeros(n_b, dtype=np.int64)
+
+    # ------------------------------------------------------------------ slots
+    @property
+    def n_targets(self) -> int:
+        return int(self._known.shape[1])
+
+    def add_slots(self, n_new: int) -> None:
+        """``n_new`` more target slots in every run (empty: no estimate)."""
+        for row in self._est:
+            row.extend([None] * n_new)
+        self._known = grow_targets(self._known, n_new, False)
+        self._stale = grow_targets(self._stale, n_new, False)
+        self._rejected = grow_targets(self._rejected, n_new, False)
+        self._est_pos = grow_targets(self._est_pos, n_new, 0.0)
+        self._est_cog = grow_targets(self._est_cog, n_new, 0.0)
+        self._edge_counts = grow_targets(self._edge_counts, n_new, 0)
+        self._store.add_targets(n_new)
+
+    def add_fix(
+        self,
+        run: int,
+        target: int,
+        t_s: float,
+        pos_m: npt.ArrayLike,
+        speed_m_s: float | None = None,
+        cog_rad: float | None = None,
+    ) -> None:
+        """One GPS fix (ENU metres) for a slot; a stale slot becomes active again.
+
+        Raises
+        ------
+        InputError
+            For a malformed fix or one not newer than the slot's last; counted in
+            ``n_bad_fixes[run]``; the state is unchanged.
+        """
+        est_p = self.params.estimator
+        est = self._est[run][target]
+        try:
+            p = np.asarray(pos_m, dtype=np.float64)
+            if p.shape != (2,) or not np.all(np.isfinite(p)):
+                raise InputError(f"a fix position must be 2 finite numbers, got {pos_m!r}")
+            if est is None:
+                if not math.isfinite(t_s):
+                    raise InputError(f"a fix time must be finite, got {t_s!r}")
+                new = new_estimate(t_s, p, speed_m_s, cog_rad, est_p)
+            else:
+                new = update_estimate(est, t_s, p, speed_m_s, cog_rad, est_p)
+        except InputError:
+            self.n_bad_fixes[run] += 1
+            raise
+        self._est[run][target] = new
+        self._known[run, target] = True
+        self._stale[run, target] = False
+        self._est_pos[run, target] = new.pos_m
+        self._est_cog[run, target] = new.cog_rad  # 0 rad while unknown
+        self._store.forget(run, target)  # regenerated at the next step (section 2.1)
+
+    def set_stale(self, run: int, target: int) -> None:
+        """Stop planning for a slot (no recent fixes) until its next fix."""
+        self._stale[run, target] = True
+
+    def clear(self, run: int, target: int) -> None:
+        """Forget a slot's target (estimate, prediction, edge count); rejection stays."""
+        self._est[run][target] = None
+        self._known[run, target] = False
+        self._stale[run, target] = False
+        self._est_pos[run, target] = 0.0
+        self._est_cog[run, target] = 0.0
+        self._edge_counts[run, target] = 0
+        self._store.forget(run, target)
+
+    def estimate(self, run: int, target: int) -> TargetEstimate | None:
+        return self._est[run][target]
+
+    @property
+    def known(self) -> BoolArray:
+        """(B, T): slots with an estimate."""
+        return self._known.copy()
+
+    @property
+    def stale(self) -> BoolArray:
+        return self._stale.copy()
+
+    @property
+    def rejected(self) -> BoolArray:
+        """(B, T): slots rejected this session (section 2.5)."""
+        return self._rejected.copy()
+
+    @property
+    def edge_counts(self) -> npt.NDArray[np.int64]:
+        """(B, T): steps each slot has spent at (or beyond) the frame edge."""
+        return self._edge_counts.copy()
+
+    def active(self) -> BoolArray:
+        """(B, T): has an estimate, not stale, not rejected."""
+        return self._known & ~self._stale & ~self._rejected
+
+    # ------------------------------------------------------------------- step
+    def _state(
+        self,
+        t_s: float,
+        pos_m: FloatArray,
+        vel_m_s: FloatArray,
+        phi_rad: FloatArray,
+        theta_rad: FloatArray,
+    ) -> FloatArray:
+        """``x_k`` (eq. 2.9), (B, 11); raises InputError for a bad observation."""
+        n_b = self.n_runs
+        pos, vel = np.asarray(pos_m, np.float64), np.asarray(vel_m_s, np.float64)
+        phi, theta = np.asarray(phi_rad, np.float64), np.asarray(theta_rad, np.float64)
+        if pos.shape != (n_b, 3) or vel.shape != (n_b, 3) or {phi.shape, theta.shape} != {(n_b,)}:
+            raise InputError(f"vehicle observations must be (B, 3) and (B,) for B = {n_b}")
+        if not (math.isfinite(t_s) and all(np.all(np.isfinite(a)) for a in (pos, vel, phi, theta))):
+            raise InputError("vehicle observation has non-finite time, position or attitude")
+        if self._last_t_s is not None and t_s < self._last_t_s:
+            raise InputError(
+                f"vehicle observation at t={t_s} s is older than the last ({self._last_t_s} s)"
+            )
+        p = self.params
+        elapsed_s = p.horizon.dt_s if self._last_t_s is None else t_s - self._last_t_s
+        # eq. 2.11 row 3 integrated over the elapsed time with the held command
+        t_est = thrust_response(self._thrust_est, self._thrust_cmd, elapsed_s, p.vehicle)
+        x = np.empty((n_b, NX))
+        x[:, PHI], x[:, THETA], x[:, THRUST] = phi, theta, t_est
+        x[:, 3:6], x[:, 6:9] = pos, vel
+        x[:, PHI_C], x[:, THETA_C] = self._phi_c, self._theta_c
+        return x
+
+    def step(
+        self,
+        t_s: float,
+        pos_m: FloatArray,
+        vel_m_s: FloatArray,
+        phi_rad: FloatArray,
+        theta_rad: FloatArray,
+    ) -> CycleOutput:
+        """One control cycle of every run (module docstring).
+
+        Parameters
+        ----------
+        t_s : float
+        pos_m, vel_m_s : ndarray, shape (B, 3)
+            Observed ENU position (z = altitude) and velocity.
+        phi_rad, theta_rad : ndarray, shape (B,)
+            Observed roll and paper-pitch.
+
+        Raises
+        ------
+        InputError
+            For a malformed or out-of-order observation (the state is unchanged).
+        """
+        x = self._state(t_s, pos_m, vel_m_s, phi_rad, theta_rad)
+        p = self.params
+        hz = p.horizon
+        n_b = self.n_runs
+        active = self.active()
+        has: BoolArray = np.asarray(active.any(axis=1), dtype=np.bool_)
+        runs = np.flatnonzero(has)
+        y_ref = np.empty((n_b, hz.n_steps * self.tables.ny))
+        z_plan = np.empty(n_b)
+        z_need = np.full(n_b, np.nan)
+        xy = np.full((n_b, hz.n_points, 2), np.nan)
+        share = np.full(n_b, np.nan)
+        if runs.size:
+            self._hold[runs] = np.nan
+            means, lo, hi = self._store.summaries(t_s, runs, active, self._est, self._rngs)
+            plan = plan_trajectory(means, lo, hi, active[runs], p.camera, p.altitude)
+            y_ref[runs] = reference_vector(plan, p.camera, hz)  # eq. 2.8
+            z_plan[runs] = plan.z_m
+            z_need[runs] = plan.z_unclamped_m
+            xy[runs] = plan.xy_m
+            share[runs] = self._predicted_share(runs, active[runs], plan.xy_m[:, -1], plan.z_m)
+        idle: BoolArray = ~has
+        if np.any(idle):
+            start = idle & np.isnan(self._hold[:, 0])  # hover where the last target went
+            self._hold[start] = x[start, 3:6]
+            y_ref[idle] = hold_reference(self._hold[idle], p.camera, hz)
+            z_plan[idle] = self._hold[idle, 2]
+        z_now = x[:, 5]
+        if self._qp is not None:
+            u = np.stack([self._qp[b].solve(x[b], y_ref[b], float(z_now[b])) for b in range(n_b)])
+        else:
+            u = mpc_gain_step(self.tables, x, y_ref, z_now)  # eq. 2.27, gain-scheduled on z
+        lim = apply_limits(u, self._phi_c, self._theta_c, hz.dt_s, p.vehicle)
+        cmd = AttitudeCommand(
+            np.asarray(lim.phi_rad, dtype=np.float64),
+            np.asarray(lim.theta_rad, dtype=np.float64),
+            np.asarray(lim.thrust, dtype=np.float64),
+        )
+        # controller memory (eq. 2.12 integrated, after the limits: no wind-up)
+        self._phi_c, self._theta_c = cmd.phi_rad.copy(), cmd.theta_rad.copy()
+        self._thrust_est = x[:, THRUST].copy()
+        self._thrust_cmd = vertical_thrust(cmd)
+        self._last_t_s = t_s
+        rejections = self._update_rejection(t_s, x, z_plan, has)
+        return CycleOutput(
+            t_s=t_s,
+            x_k=x,
+            u_raw=np.asarray(u, dtype=np.float64),
+            command=cmd,
+            reference=y_ref,
+            hovering=idle,
+            plan_xy_m=xy,
+            z_plan_m=z_plan,
+            z_unclamped_m=z_need,
+            band=band_index(z_now, self.tables.edges),
+            rejections=rejections,
+            predicted_in_frame=share,
+        )
+
+    def _predicted_share(
+        self,
+        runs: npt.NDArray[np.intp],
+        active: BoolArray,
+        xy_h_m: FloatArray,
+        z_m: FloatArray,
+    ) -> FloatArray:
+        """Share of the active particles at ``t + H`` in a level frame on the plan there."""
+        ends = self._store.particles_at_h(runs)  # (R, T, P, 2)
+        if ends is None:
+            return np.full(runs.size, np.nan)
+        n_r, n_t, n_p = ends.shape[:3]
+        pts = ends.reshape(n_r, n_t * n_p, 2).astype(np.float64)
+        veh = np.column_stack([xy_h_m, z_m])
+        zero = np.zeros(n_r)
+        inside = in_frame(image_coords(pts, veh, zero, zero, self.params.camera))
+        mask = np.repeat(active, n_p, axis=1)  # (R, T*P)
+        out: FloatArray = (inside & mask).sum(axis=1) / mask.sum(axis=1)
+        return out
+
+    def _update_rejection(
+        self, t_s: float, x: FloatArray, z_plan: FloatArray, planned: BoolArray
+    ) -> tuple[RunRejection, ...]:
+        """Section 2.5 for the runs with a plan; the others restart their dwell."""
+        p = self.params
+        coords = image_coords(self._est_pos, x[:, 3:6], x[:, PHI], x[:, THETA], p.camera)
+        edge = edge_or_out(coords, p.rejection.edge_fraction)
+        cand = self._known & ~self._rejected & planned[:, None]
+        self._near_ceiling_s, self._edge_counts, decisions = update_rejection_runs(
+            self._near_ceiling_s,
+            self._edge_counts,
+            cand,
+            cand & ~self._stale,
+            t_s,
+            p.horizon.dt_s,
+            x[:, 5],
+            z_plan,
+            p.altitude.z_max_m,
+            edge,
+            self._est_pos,
+            self._est_cog,
+            p.rejection,
+        )
+        for d in decisions:
+            self._rejected[d.run, d.target] = True
+        return decisions
