@@ -1,5 +1,6 @@
-"""The offline closed loop: it frames walking targets; batch path == Tracker path; batching
-is invisible to a run."""
+"""The offline closed loop and the batched tracking cycle it drives: it frames walking
+targets, rejects the rogue, batching is invisible to a run, and the live Tracker is the
+cycle's one-run case."""
 
 from __future__ import annotations
 
@@ -19,11 +20,11 @@ from gcs_tracker.core.params import (
     HorizonParams,
     TrackerParams,
 )
-from gcs_tracker.core.particle_predictor import expected_positions, predict_particles
+from gcs_tracker.core.particle_predictor import predict_particles
 from gcs_tracker.core.target_estimator import new_estimate, stack_estimates, update_estimate
-from gcs_tracker.core.trajectory import plan_trajectory
+from gcs_tracker.core.tracker import Tracker, VehicleObservation
+from gcs_tracker.core.tracking_cycle import TrackingCycle
 from gcs_tracker.errors import ConfigError, InputError
-from gcs_tracker.sim.batch_tracker import BatchTracker, TrackerBank, plan_from_summaries
 from gcs_tracker.sim.closed_loop import SimConfig, simulate, simulate_batch
 from gcs_tracker.sim.scenarios import make_scenario
 
@@ -86,23 +87,24 @@ def test_closed_loop_reaches_and_frames_walking_targets() -> None:
 
 
 @pytest.mark.parametrize("gimbaled", [True, False])
-def test_batch_path_equals_the_tracker_path(gimbaled: bool) -> None:
-    # a rogue and a low ceiling so that rejection fires inside the short session
+def test_the_rogue_is_rejected_near_a_low_ceiling(gimbaled: bool) -> None:
+    """A rogue walking away drives the plan to a low ceiling; after the dwell the cycle
+    rejects it (section 2.5), the reason names it, and it counts as out of frame."""
     sc = _walk(11, 90.0, rogue=True)
-    params = replace(_params(gimbaled, z_max_m=60.0, n_particles=30))
+    params = _params(gimbaled, z_max_m=60.0, n_particles=30)
     sim = SimConfig(params=params, duration_s=90.0, gps_noise_m=1.0)
-    # the default modes: both regenerate particles at fixes and slice them in between
-    ref = simulate(sc, sim, np.random.default_rng(7), engine="tracker")
-    got = simulate(sc, sim, np.random.default_rng(7), engine="batch")
-    assert ref.rejections, "the scenario should trigger a rejection"
-    assert got.rejections == ref.rejections
-    assert got.reasons == ref.reasons
-    np.testing.assert_allclose(got.vehicle_pos_m, ref.vehicle_pos_m, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(got.cmd_thrust, ref.cmd_thrust, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(got.planned_z_m, ref.planned_z_m, rtol=1e-9)
-    assert np.array_equal(got.in_frame, ref.in_frame)
-    for k, v in ref.metrics.items():
-        np.testing.assert_allclose(got.metrics[k], v, rtol=1e-9, err_msg=k)
+    rec = simulate(sc, sim, np.random.default_rng(7))
+    assert sc.rogue is not None and rec.rogue_indices == (int(sc.rogue),)
+    assert [j for _, j in rec.rejections] == [int(sc.rogue)]
+    t_rej = rec.rejections[0][0]
+    assert f"target{int(sc.rogue):03d} rejected" in rec.reasons[0]
+    after = rec.t_s >= t_rej
+    assert np.all(rec.rejected[after, int(sc.rogue)]) and not np.any(rec.rejected[~after])
+    assert not np.any(rec.in_frame[after, int(sc.rogue)])
+    # the dwell: the vehicle was near the ceiling for dwell_s before the decision
+    near = rec.t_s[(rec.t_s < t_rej) & (rec.t_s >= t_rej - params.rejection.dwell_s + 0.05)]
+    z_near = rec.vehicle_pos_m[np.isin(rec.t_s, near), 2]
+    assert np.all(z_near >= (1.0 - params.rejection.ceiling_fraction) * 60.0 - 1e-9)
 
 
 def test_a_run_does_not_depend_on_its_batch() -> None:
@@ -134,15 +136,16 @@ def test_sliced_trajectories_equal_a_fresh_integration() -> None:
 
 
 def test_refused_fix_is_counted_and_changes_nothing() -> None:
-    bt = BatchTracker(_params(True), 2, [np.random.default_rng(0)])
-    bt.add_fix(0, 0, 1.0, np.array([0.0, 0.0]), 1.0, 0.0)
-    before = bt._est[0][0]
+    cyc = TrackingCycle(_params(True), 2, [np.random.default_rng(0)])
+    cyc.add_fix(0, 0, 1.0, np.array([0.0, 0.0]), 1.0, 0.0)
+    before = cyc.estimate(0, 0)
     with pytest.raises(InputError):
-        bt.add_fix(0, 0, 1.0, np.array([5.0, 5.0]), 1.0, 0.0)  # not newer
+        cyc.add_fix(0, 0, 1.0, np.array([5.0, 5.0]), 1.0, 0.0)  # not newer
     with pytest.raises(InputError):
-        bt.add_fix(0, 1, 2.0, np.array([math.nan, 0.0]), 1.0, 0.0)
-    assert bt.n_bad_fixes.tolist() == [2]
-    assert bt._est[0][0] is before and bt._est[0][1] is None
+        cyc.add_fix(0, 1, 2.0, np.array([math.nan, 0.0]), 1.0, 0.0)
+    assert cyc.n_bad_fixes.tolist() == [2]
+    assert cyc.estimate(0, 0) is before and cyc.estimate(0, 1) is None
+    assert cyc.known.tolist() == [[True, False]]
 
 
 def test_bad_configuration_is_a_config_error() -> None:
@@ -153,43 +156,10 @@ def test_bad_configuration_is_a_config_error() -> None:
     sim = SimConfig(duration_s=5.0)
     with pytest.raises(ConfigError):
         simulate_batch([_walk(1, 5.0)], sim, [])
-    with pytest.raises(ConfigError):
-        simulate(_walk(1, 5.0), sim, np.random.default_rng(0), engine="nope")
     rngs = [np.random.default_rng(0)]
     for bad_e in (0.0, -1.0, math.nan, math.inf):
         with pytest.raises(ConfigError, match="prediction cache"):
-            BatchTracker(_params(True, n_particles=10), 2, rngs, fix_interval_s=bad_e)
-    with pytest.raises(ConfigError, match="prediction must be"):
-        BatchTracker(_params(True, n_particles=10), 2, rngs, prediction="every")
-
-
-@given(
-    st.integers(0, 2**32 - 1),
-    st.integers(1, 4),
-    st.floats(0.0, 0.6),
-    st.booleans(),
-)
-@settings(max_examples=40, deadline=None)
-def test_plan_from_summaries_equals_plan_trajectory(
-    seed: int, n_t: int, buffer: float, gimbaled: bool
-) -> None:
-    """The fast plan (means + extremes at t = H) is the core's plan_trajectory, exactly."""
-    rng = np.random.default_rng(seed)
-    g, p, s = 2, 17, 9
-    parts = (rng.normal(0, 30, (g, n_t, p, s, 2)) + rng.normal(0, 200, (g, n_t, 1, 1, 2))).astype(
-        np.float32
-    )
-    active = rng.random((g, n_t)) < 0.7
-    active[:, 0] = True
-    params = TrackerParams(camera=CameraParams(gimbaled=gimbaled, buffer=buffer))
-    ref = plan_trajectory(parts, active, params.camera, params.altitude)
-    means = expected_positions(parts)
-    end = parts[:, :, :, -1]
-    xy, z = plan_from_summaries(
-        means, end.min(axis=2).astype(float), end.max(axis=2).astype(float), active, params
-    )
-    np.testing.assert_array_equal(xy, ref.xy_m)
-    np.testing.assert_array_equal(z, ref.z_m)
+            TrackingCycle(_params(True, n_particles=10), 2, rngs, prediction_cache_s=bad_e)
 
 
 def test_steady_wind_is_held_with_the_lean_drag_predicts() -> None:
@@ -211,83 +181,59 @@ def test_steady_wind_is_held_with_the_lean_drag_predicts() -> None:
     assert np.mean(rec.in_frame[late]) > 0.95
 
 
-def test_fix_mode_flies_like_the_trackers_every_step_prediction() -> None:
-    """Particles drawn at fixes and sliced (the default, as the Tracker) vs redrawn every
-    step (the Tracker's former behaviour, the batch path's "step" mode): the same
-    scenario flies to nearly the same metrics (paired, fixed camera, a bike)."""
-    sc = make_scenario("bike", np.random.default_rng(8), duration_s=120.0, traces=None)
-    sim = SimConfig(params=_params(False, z_max_m=1000.0, n_particles=100), duration_s=120.0)
-    fast = simulate(sc, sim, np.random.default_rng(3), prediction="fix").metrics
-    step = simulate(sc, sim, np.random.default_rng(3), prediction="step").metrics
-    assert fast["out_of_frame_pct"] == pytest.approx(step["out_of_frame_pct"], abs=1.5)
-    assert fast["normalized_flight_time_pct"] == pytest.approx(
-        step["normalized_flight_time_pct"], abs=1.0
-    )
-    assert fast["mean_altitude_m"] == pytest.approx(step["mean_altitude_m"], rel=0.05)
-    assert fast["mean_tilt_deg"] == pytest.approx(step["mean_tilt_deg"], abs=1.0)
-
-
-def test_batch_path_equals_the_tracker_path_with_the_qp_mpc() -> None:
-    sc = _walk(4, 20.0)
+def test_qp_runs_do_not_depend_on_their_batch() -> None:
+    """With the QP MPC each run keeps its own warm-started solver: a run of a batch flies
+    as it does alone."""
+    scs = [_walk(s, 20.0) for s in (4, 5)]
     sim = SimConfig(params=replace(_params(False, n_particles=30), mpc_mode="qp"), duration_s=20.0)
-    ref = simulate(sc, sim, np.random.default_rng(1), engine="tracker")
-    got = simulate(sc, sim, np.random.default_rng(1), engine="batch")
-    np.testing.assert_allclose(got.vehicle_pos_m, ref.vehicle_pos_m, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(got.cmd_phi_rad, ref.cmd_phi_rad, rtol=0, atol=1e-9)
+    batch = simulate_batch(scs, sim, [np.random.default_rng(s) for s in (1, 2)])
+    for sc, s, rec in zip(scs, (1, 2), batch, strict=True):
+        alone = simulate(sc, sim, np.random.default_rng(s))
+        np.testing.assert_array_equal(rec.vehicle_pos_m, alone.vehicle_pos_m)
+        np.testing.assert_array_equal(rec.cmd_phi_rad, alone.cmd_phi_rad)
+    tilt = np.radians(45.0) + 1e-9
+    assert np.all(np.abs(batch[0].cmd_phi_rad) <= tilt)
 
 
-def test_many_runs_batch_equals_one_tracker_per_run_with_latency() -> None:
-    """Several runs at once with GPS latency (fix ages > 0: Simpson sub-steps up to t_now),
-    simulated in closed loop: the batch path equals one Tracker per run exactly."""
-    scs = [_walk(s, 40.0, rogue=s == 31) for s in (30, 31, 32)]
-    sim = SimConfig(
-        params=_params(False, z_max_m=70.0, n_particles=25),
-        duration_s=40.0,
-        gps_latency_s=0.35,
-        gps_rate_hz=0.5,  # 2 s between fixes: E = 2 s
-    )
-    seeds = (3, 4, 5)
-    ref = simulate_batch(scs, sim, [np.random.default_rng(s) for s in seeds], engine="tracker")
-    got = simulate_batch(scs, sim, [np.random.default_rng(s) for s in seeds], engine="batch")
-    for r, g in zip(ref, got, strict=True):
-        np.testing.assert_array_equal(g.vehicle_pos_m, r.vehicle_pos_m)
-        np.testing.assert_array_equal(g.planned_z_m, r.planned_z_m)
-        np.testing.assert_array_equal(g.planned_xy_m, r.planned_xy_m)
-        assert g.rejections == r.rejections
-
-
-def test_batch_equals_tracker_bank_when_predictions_run_out() -> None:
-    """Fixes every 2 s with E = 1 s: predictions run out between fixes and are re-made
-    from the latest estimates; targets get fixes at different steps. Open loop (the
-    same vehicle states to both), so only the controllers are compared: exactly equal."""
+def test_the_tracker_is_the_cycle_for_one_run() -> None:
+    """The live Tracker (string ids, given out of order, one dropped and its slot reused)
+    flies the numbers of the cycle it wraps, fed the same fixes in slot order. Fixes
+    every 2 s with E = 1 s: predictions run out between fixes and are re-made from the
+    latest estimates. Open loop: the same vehicle states to both."""
     params = _params(True, z_max_m=90.0, n_particles=20)
-    n_b, n_t = 3, 3
-    bank = TrackerBank(params, n_t, [np.random.default_rng(s) for s in range(n_b)], 1.0)
-    batch = BatchTracker(params, n_t, [np.random.default_rng(s) for s in range(n_b)], "fix", 1.0)
+    tracker = Tracker(params, np.random.default_rng(3), prediction_cache_s=1.0)
+    cyc = TrackingCycle(params, 3, [np.random.default_rng(3)], prediction_cache_s=1.0)
+    ids = ["zulu", "alpha", "mike"]  # slots 0, 1, 2 in the order of their first fixes
     rng = np.random.default_rng(99)
-    pos = np.column_stack([rng.normal(0, 10, (n_b, 2)), np.full(n_b, 40.0)])
-    vel = rng.normal(0, 1, (n_b, 3))
-    att = rng.normal(0, 0.05, (2, n_b))
+    pos = np.array([0.0, 5.0, 40.0])
+    vel = rng.normal(0, 1, 3)
     for k in range(120):
         t = 0.1 * k
-        for b in range(n_b):
-            for j in range(n_t):
-                if (k + 3 * j + b) % 20 == 0:  # each target's own 2 s fix cycle
-                    p_fix = np.array([2.0 * t + 10.0 * j, 1.0 * t - 5.0 * b])
-                    args = (b, j, t - 0.05, p_fix, 2.2, 1.1)
-                    bank.add_fix(*args)
-                    batch.add_fix(*args)
-        ra = bank.step(t, pos, vel, att[0], att[1])
-        rb = batch.step(t, pos, vel, att[0], att[1])
-        for name in ("phi_rad", "theta_rad", "thrust", "planned_z_m", "planned_xy_m"):
-            np.testing.assert_array_equal(getattr(rb, name), getattr(ra, name), err_msg=name)
+        if k == 60:  # "alpha" leaves and "bravo" takes its slot
+            tracker.drop("alpha")
+            cyc.clear(0, 1)
+            ids[1] = "bravo"
+        for j in range(3):
+            if (k + 3 * j) % 20 == 0:
+                p_fix = np.array([2.0 * t + 10.0 * j, 1.0 * t - 5.0])
+                tracker.add_fix(ids[j], t - 0.05, p_fix, 2.2, 1.1)
+                cyc.add_fix(0, j, t - 0.05, p_fix, 2.2, 1.1)
+        out = tracker.step(VehicleObservation(t, pos, vel, 0.01, -0.02))
+        ref = cyc.step(t, pos[None], vel[None], np.array([0.01]), np.array([-0.02]))
+        assert out.command.phi_rad == ref.command.phi_rad[0]
+        assert out.command.thrust == ref.command.thrust[0]
+        assert out.z_plan_m == ref.z_plan_m[0]
+        if k > 0:
+            assert out.plan is not None
+            np.testing.assert_array_equal(out.plan.xy_m, ref.plan_xy_m[0])
+    assert tracker.active_ids() == ("bravo", "mike", "zulu")
 
 
 def test_predictions_are_made_at_fixes_and_when_they_run_out() -> None:
-    """The batch path draws only at a target's first step after a fix, or when its stored
+    """The cycle draws only at a target's first step after a fix, or when its stored
     prediction no longer reaches t + H (E = 1 s: 11 offsets)."""
     rng = np.random.default_rng(0)
-    bt = BatchTracker(_params(True, n_particles=10), 2, [rng], fix_interval_s=1.0)
+    cyc = TrackingCycle(_params(True, n_particles=10), 2, [rng], prediction_cache_s=1.0)
     pos = np.array([[0.0, 0.0, 30.0]])
     vel = np.zeros((1, 3))
     zero = np.zeros(1)
@@ -295,22 +241,43 @@ def test_predictions_are_made_at_fixes_and_when_they_run_out() -> None:
     def state() -> object:
         return rng.bit_generator.state["state"]["state"]
 
-    bt.add_fix(0, 0, 0.0, np.array([0.0, 0.0]), 1.0, 0.3)
-    bt.add_fix(0, 1, 0.0, np.array([5.0, 0.0]), 1.0, 0.3)
+    cyc.add_fix(0, 0, 0.0, np.array([0.0, 0.0]), 1.0, 0.3)
+    cyc.add_fix(0, 1, 0.0, np.array([5.0, 0.0]), 1.0, 0.3)
     s0 = state()
-    bt.step(0.0, pos, vel, zero, zero)
+    cyc.step(0.0, pos, vel, zero, zero)
     s1 = state()
     assert s1 != s0  # drew at the fix
     for k in range(1, 11):  # offsets 1 .. 10: sliced, no draw
-        bt.step(0.1 * k, pos, vel, zero, zero)
+        cyc.step(0.1 * k, pos, vel, zero, zero)
         assert state() == s1
-    bt.add_fix(0, 1, 0.95, np.array([6.0, 0.0]), 1.0, 0.3)  # target 1 only
-    bt.step(1.0, pos, vel, zero, zero)  # target 0 at offset 10: still sliced
+    cyc.add_fix(0, 1, 0.95, np.array([6.0, 0.0]), 1.0, 0.3)  # target 1 only
+    probe = np.random.default_rng()
+    probe.bit_generator.state = rng.bit_generator.state
+    probe.standard_normal((4, 1, 10), dtype=np.float32)  # one target's draws
+    cyc.step(1.0, pos, vel, zero, zero)  # target 0 at offset 10: still sliced
     s2 = state()
-    assert s2 != s1
-    assert bt._t_pred[0].tolist() == [0.0, 1.0]
-    bt.step(1.1, pos, vel, zero, zero)  # target 0 has run out (offset 11 > 10)
-    assert state() != s2 and bt._t_pred[0].tolist() == [1.1, 1.0]
+    assert s2 == probe.bit_generator.state["state"]["state"]
+    probe.standard_normal((4, 1, 10), dtype=np.float32)
+    cyc.step(1.1, pos, vel, zero, zero)  # target 0 has run out (offset 11 > 10)
+    assert state() == probe.bit_generator.state["state"]["state"]
+
+
+def test_hovering_runs_hold_where_their_last_target_went() -> None:
+    """A run without targets holds its position and altitude; a run with targets plans."""
+    params = _params(True, n_particles=10)
+    cyc = TrackingCycle(params, 1, [np.random.default_rng(s) for s in (0, 1)])
+    cyc.add_fix(1, 0, 0.0, np.array([30.0, -10.0]), 1.0, 0.3)
+    pos = np.array([[5.0, 6.0, 22.0], [0.0, 0.0, 30.0]])
+    zero = np.zeros(2)
+    out = cyc.step(0.0, pos, np.zeros((2, 3)), zero, zero)
+    assert out.hovering.tolist() == [True, False]
+    ref = out.reference.reshape(2, params.horizon.n_steps, -1)
+    np.testing.assert_array_equal(ref[0, :, :3], np.broadcast_to(pos[0], (ref.shape[1], 3)))
+    assert out.z_plan_m[0] == 22.0 and np.all(np.isnan(out.plan_xy_m[0]))
+    assert np.all(np.isfinite(out.plan_xy_m[1])) and np.isnan(out.predicted_in_frame[1])
+    moved = pos + 3.0  # still held at the first hover point
+    out = cyc.step(0.1, moved, np.zeros((2, 3)), zero, zero)
+    assert out.reference[0, :3].tolist() == pos[0].tolist()
 
 
 def test_session_starts_hovering_at_the_offset_from_the_targets_centroid() -> None:

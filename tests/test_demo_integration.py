@@ -43,7 +43,7 @@ def _offline_metrics() -> dict[str, float]:
     )
     sim = SimConfig(params=params, duration_s=DURATION_S, start_alt_m=30.0)
     with threadpool_limits(limits=1, user_api="blas"):
-        rec = simulate(scenario, sim, np.random.default_rng(SEED), engine="tracker")
+        rec = simulate(scenario, sim, np.random.default_rng(SEED))
     return rec.metrics
 
 

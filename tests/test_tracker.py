@@ -318,12 +318,12 @@ def test_particles_are_regenerated_only_at_fixes_or_when_the_prediction_runs_out
 
 
 def test_plan_between_fixes_is_the_sliced_prediction_from_the_fix() -> None:
-    """The plan m steps after a fix == plan_trajectory on nodes m..m+K of the particles
+    """The plan m steps after a fix == the plan from every particle on nodes m..m+K of the particles
     integrated at the fix over H + E (predict_particles, the same draws)."""
     from gcs_tracker.core.params import HorizonParams
     from gcs_tracker.core.particle_predictor import predict_particles, standard_draws
     from gcs_tracker.core.target_estimator import stack_estimates
-    from gcs_tracker.core.trajectory import plan_trajectory
+    from plan_reference import particle_plan
 
     params = _params(altitude=AltitudeParams(z_min_m=10.0, z_max_m=400.0))
     rng = np.random.default_rng(5)
@@ -345,7 +345,7 @@ def test_plan_between_fixes_is_the_sliced_prediction_from_the_fix() -> None:
     for m in (0, 1, 7, 20):
         out = tracker.step(plant.observe(1.2 + m * DT))
         assert out.plan is not None
-        ref = plan_trajectory(
+        ref = particle_plan(
             full[:, :, m : m + hz.n_points], np.ones(3, bool), params.camera, params.altitude
         )
         np.testing.assert_allclose(out.plan.xy_m, ref.xy_m, rtol=0, atol=1e-4)
@@ -371,7 +371,7 @@ def test_predicted_share_counts_the_particles_at_t_plus_h_in_the_level_frame() -
     for t_fix in (0.0, 1.0):
         for i, tg in enumerate(targets):
             tracker.add_fix(f"t{i}", t_fix, tg.pos(t_fix), tg.speed_m_s, tg.cog_rad)
-    from gcs_tracker.core.particle_predictor import predict_summary
+    from gcs_tracker.core.prediction_summary import predict_summary
 
     twin = _copy(rng)
     out = tracker.step(plant.observe(1.0))
