@@ -10,8 +10,10 @@ Measures, on one core (BLAS limited to one thread, see below):
   particle and integration node, 5 and 50 targets;
 - one MPC step in microseconds: the paper's precomputed gain (eq. 2.27) and the
   box-constrained OSQP variant (warm-started, as in the loop);
-- one full planning cycle in ms: every target's prediction, the trajectory (eq. 2.7-2.8)
-  and the gain MPC step.
+- one full planning cycle in ms: every target's prediction (its summary, as at a fix),
+  the trajectory (eq. 2.7-2.8) and the gain MPC step;
+- with ``--sim``: CPU seconds per offline closed-loop session (:func:`time_sessions`), a
+  batch of the rejection study's walking sessions through the tracking cycle.
 
 Every figure is the median of repeated runs. ``--json`` prints one JSON object.
 
@@ -40,10 +42,10 @@ from threadpoolctl import threadpool_info, threadpool_limits  # noqa: E402
 from gcs_tracker.core.mpc import MpcTables, build_mpc, mpc_gain_step  # noqa: E402
 from gcs_tracker.core.params import TrackerParams  # noqa: E402
 from gcs_tracker.core.particle_predictor import predict_particles  # noqa: E402
-from gcs_tracker.core.prediction_summary import predict_summary  # noqa: E402
+from gcs_tracker.core.prediction_summary import PredictionSummary, predict_summary  # noqa: E402
 from gcs_tracker.core.qp_mpc import QpMpc  # noqa: E402
 from gcs_tracker.core.target_estimator import ParticleInputs  # noqa: E402
-from gcs_tracker.core.trajectory import plan_trajectory, reference_vector  # noqa: E402
+from gcs_tracker.core.trajectory import Plan, plan_trajectory, reference_vector  # noqa: E402
 
 N_PARTICLES = 1000
 SEED = 20260
@@ -130,14 +132,24 @@ def _bench_summary(n_targets: int, params: TrackerParams, reps: Repeats) -> floa
     return seconds / (n_targets * N_PARTICLES * (h.n_points + n_offsets - 1)) * 1e9
 
 
+def _plan(
+    summary: PredictionSummary, params: TrackerParams, active: np.ndarray | None = None
+) -> Plan:
+    """The plan (eq. 2.7) from a fresh prediction's summary, every target active."""
+    ends = summary.endpoints_m[:, :, 0]  # (T, P, 2): the particles at t + H
+    act = np.ones(ends.shape[0], bool) if active is None else active
+    return plan_trajectory(
+        summary.mean_m, ends.min(axis=1), ends.max(axis=1), act, params.camera, params.altitude
+    )
+
+
 def _mpc_case(
     params: TrackerParams, tables: MpcTables
 ) -> tuple[MpcTables, np.ndarray, np.ndarray, float]:
     """A representative state and reference (hover at 100 m, 20 m off the plan)."""
     rng = np.random.default_rng(SEED)
     inputs = synthetic_inputs(5, rng, t_now_s=0.0)
-    particles = predict_particles(inputs, 0.0, params.horizon, 200, rng)
-    plan = plan_trajectory(particles, np.ones(5, bool), params.camera, params.altitude)
+    plan = _plan(predict_summary(inputs, 0.0, params.horizon, 200, rng), params)
     y_ref = reference_vector(plan, params.camera, params.horizon)
     x_k = np.zeros(11)
     x_k[3:6] = [float(plan.xy_m[0, 0]) + 20.0, float(plan.xy_m[0, 1]), 100.0]
@@ -173,8 +185,8 @@ def _bench_cycle(n_targets: int, params: TrackerParams, tables: MpcTables, reps:
     x_k[5] = 100.0
 
     def cycle() -> object:
-        particles = predict_particles(inputs, 1000.0, params.horizon, N_PARTICLES, rng)
-        plan = plan_trajectory(particles, active, params.camera, params.altitude)
+        summary = predict_summary(inputs, 1000.0, params.horizon, N_PARTICLES, rng)
+        plan = _plan(summary, params, active)
         y_ref = reference_vector(plan, params.camera, params.horizon)
         return mpc_gain_step(tables, x_k, y_ref, float(plan.z_m))
 
@@ -210,17 +222,86 @@ def run_benchmarks(quick: bool = False) -> dict[str, float | int | str]:
     return res
 
 
+def time_sessions(
+    n_runs: int = 35,
+    duration_s: float = 300.0,
+    n_particles: int = 200,
+    seed: int = 1,
+    config_index: int = 0,
+) -> dict[str, float | int | str]:
+    """CPU seconds per session of one batch of walking sessions.
+
+    The runs are those of the rejection study's configuration ``config_index`` (walking
+    targets with the rogue, 200 m ceiling; 0 = gimbaled without rejection), simulated as
+    one batch (:func:`gcs_tracker.sim.closed_loop.simulate_batch`, BLAS on one thread),
+    on the real traces where they are available.
+    """
+    from gcs_tracker.sim import studies
+    from gcs_tracker.sim.closed_loop import SimConfig, simulate_batch
+    from gcs_tracker.sim.scenarios import recordings
+
+    cfg = studies.study_configs("rejection")[config_index]
+    traces = recordings(cfg.target_kind)
+    scenarios = [
+        studies.scenario_for_run(cfg, seed, r, traces or (), duration_s) for r in range(n_runs)
+    ]
+    rngs = [studies.particle_generator(seed, config_index, r) for r in range(n_runs)]
+    sim = SimConfig(params=cfg.tracker_params(n_particles), duration_s=duration_s)
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    records = simulate_batch(scenarios, sim, rngs)
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    return {
+        "cpu_s_per_session": cpu / n_runs,
+        "wall_s_per_session": wall / n_runs,
+        "runs": n_runs,
+        "duration_s": duration_s,
+        "particles": n_particles,
+        "config": f"{cfg.camera}, rejection={cfg.rejection}, {cfg.target_kind}",
+        "source": records[0].source,
+        "mean_out_of_frame_pct": float(np.mean([r.metrics["out_of_frame_pct"] for r in records])),
+    }
+
+
+def _sim_main(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="gcs-tracker bench --sim",
+        description="time one batch of offline sessions (CPU seconds per session)",
+    )
+    parser.add_argument("--runs", type=int, default=35, help="sessions in the batch")
+    parser.add_argument("--duration", type=float, default=300.0, help="session length (s)")
+    parser.add_argument("--particles", type=int, default=200, help="particles per target")
+    parser.add_argument("--seed", type=int, default=1, help="seed of the study runs")
+    parser.add_argument("--config", type=int, default=0, help="rejection-study configuration")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args(argv)
+    res = time_sessions(args.runs, args.duration, args.particles, args.seed, args.config)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(
+            f"{res['runs']} x {res['duration_s']:.0f} s sessions ({res['config']}, "
+            f"{res['particles']} particles, {res['source']}): "
+            f"{res['cpu_s_per_session']:.3f} s CPU per session "
+            f"({res['wall_s_per_session']:.3f} s wall)"
+        )
+    return 0
+
+
 def main(argv: list[str]) -> int:
     if argv[:1] == ["--service"]:
         # the live service's benchmark (real broker + UDP); imported lazily: asyncio, MQTT
         from gcs_tracker.service import latency_bench
 
         return latency_bench.main(argv[1:])
+    if argv[:1] == ["--sim"]:
+        return _sim_main(argv[1:])
     parser = argparse.ArgumentParser(
         prog="gcs-tracker bench",
         description=__doc__.split("\n")[0],
         epilog="gcs-tracker bench --service [--targets 5 50 ...]: fix-to-setpoint latency and "
-        "setpoint jitter through a real Mosquitto and UDP to sim-vehicle.",
+        "setpoint jitter through a real Mosquitto and UDP to sim-vehicle. "
+        "gcs-tracker bench --sim [--runs 35 --duration 300 ...]: CPU seconds per offline "
+        "closed-loop session.",
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--quick", action="store_true", help="few repeats (smoke test)")

@@ -26,3 +26,12 @@ def test_bench_json_quick(capsys: pytest.CaptureFixture[str]) -> None:
         assert isinstance(value, float) and math.isfinite(value) and value > 0.0, key
     assert res["blas_threads"] == "1"
     assert res["particles_per_target"] == 1000 and res["horizon_points"] == 51
+
+
+def test_bench_sim_times_a_batch_of_sessions(capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["--sim", "--runs", "2", "--duration", "3", "--particles", "10", "--json"]
+    assert main(args) == 0
+    res = json.loads(capsys.readouterr().out)
+    assert res["runs"] == 2 and res["duration_s"] == 3.0 and res["particles"] == 10
+    assert res["cpu_s_per_session"] > 0.0 and math.isfinite(res["wall_s_per_session"])
+    assert 0.0 <= res["mean_out_of_frame_pct"] <= 100.0

@@ -85,9 +85,7 @@ class PredictionStore:
         self.n_offsets = prediction_offsets(cache_s, horizon.dt_s)
         n_off, k = self.n_offsets, horizon.n_steps
         self._mean: FloatArray = np.zeros((n_runs, n_targets, k + n_off, 2))  # means over H + E
-        self._lo: FloatArray = np.zeros(
-            (n_runs, n_targets, n_off, 2)
-        )  # extremes at later t + H
+        self._lo: FloatArray = np.zeros((n_runs, n_targets, n_off, 2))  # extremes at later t + H
         self._hi: FloatArray = np.zeros((n_runs, n_targets, n_off, 2))
         self._t_pred: FloatArray = np.full((n_runs, n_targets), np.nan)  # NaN: no prediction
         self._ends: F32 | None = None

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from gcs_tracker.core.camera import edge_or_out, image_coords, in_frame
+from gcs_tracker.core.camera import edge_or_out, image_coords
 from gcs_tracker.core.mpc import (
     AttitudeCommand,
     apply_limits,
@@ -57,7 +57,12 @@ from gcs_tracker.core.prediction_store import (
 from gcs_tracker.core.qp_mpc import QpMpc
 from gcs_tracker.core.rejection import RunRejection, update_rejection_runs
 from gcs_tracker.core.target_estimator import TargetEstimate, new_estimate, update_estimate
-from gcs_tracker.core.trajectory import hold_reference, plan_trajectory, reference_vector
+from gcs_tracker.core.trajectory import (
+    hold_reference,
+    plan_trajectory,
+    predicted_share,
+    reference_vector,
+)
 from gcs_tracker.core.vehicle_model import (
     NX,
     PHI,
@@ -120,6 +125,27 @@ class CycleOutput:
     predicted_in_frame: FloatArray
 
 
+def _checked_observation(
+    n_b: int,
+    t_s: float,
+    last_t_s: float | None,
+    pos_m: npt.ArrayLike,
+    vel_m_s: npt.ArrayLike,
+    phi_rad: npt.ArrayLike,
+    theta_rad: npt.ArrayLike,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """The observations of ``n_b`` runs as float arrays; InputError if malformed or old."""
+    pos, vel = np.asarray(pos_m, np.float64), np.asarray(vel_m_s, np.float64)
+    phi, theta = np.asarray(phi_rad, np.float64), np.asarray(theta_rad, np.float64)
+    if pos.shape != (n_b, 3) or vel.shape != (n_b, 3) or {phi.shape, theta.shape} != {(n_b,)}:
+        raise InputError(f"vehicle observations must be (B, 3) and (B,) for B = {n_b}")
+    if not (math.isfinite(t_s) and all(np.all(np.isfinite(a)) for a in (pos, vel, phi, theta))):
+        raise InputError("vehicle observation has non-finite time, position or attitude")
+    if last_t_s is not None and t_s < last_t_s:
+        raise InputError(f"vehicle observation at t={t_s} s is older than the last ({last_t_s} s)")
+    return pos, vel, phi, theta
+
+
 class TrackingCycle:
     """Estimation, prediction, planning, MPC, limits and rejection for ``B`` runs.
 
@@ -172,9 +198,7 @@ class TrackingCycle:
         self._stale: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
         self._rejected: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
         self._est_pos: FloatArray = np.zeros((n_b, n_targets, 2))  # latest fix positions
-        self._est_cog: FloatArray = np.zeros(
-            (n_b, n_targets)
-        )  # latest courses (0 rad: unknown)
+        self._est_cog: FloatArray = np.zeros((n_b, n_targets))  # latest courses (0 rad: unknown)
         self._edge_counts: npt.NDArray[np.int64] = np.zeros((n_b, n_targets), dtype=np.int64)
         self._near_ceiling_s = np.zeros(n_b)
         self._phi_c = np.zeros(n_b)
@@ -292,16 +316,9 @@ class TrackingCycle:
     ) -> FloatArray:
         """``x_k`` (eq. 2.9), (B, 11); raises InputError for a bad observation."""
         n_b = self.n_runs
-        pos, vel = np.asarray(pos_m, np.float64), np.asarray(vel_m_s, np.float64)
-        phi, theta = np.asarray(phi_rad, np.float64), np.asarray(theta_rad, np.float64)
-        if pos.shape != (n_b, 3) or vel.shape != (n_b, 3) or {phi.shape, theta.shape} != {(n_b,)}:
-            raise InputError(f"vehicle observations must be (B, 3) and (B,) for B = {n_b}")
-        if not (math.isfinite(t_s) and all(np.all(np.isfinite(a)) for a in (pos, vel, phi, theta))):
-            raise InputError("vehicle observation has non-finite time, position or attitude")
-        if self._last_t_s is not None and t_s < self._last_t_s:
-            raise InputError(
-                f"vehicle observation at t={t_s} s is older than the last ({self._last_t_s} s)"
-            )
+        pos, vel, phi, theta = _checked_observation(
+            n_b, t_s, self._last_t_s, pos_m, vel_m_s, phi_rad, theta_rad
+        )
         p = self.params
         elapsed_s = p.horizon.dt_s if self._last_t_s is None else t_s - self._last_t_s
         # eq. 2.11 row 3 integrated over the elapsed time with the held command
@@ -355,7 +372,9 @@ class TrackingCycle:
             z_plan[runs] = plan.z_m
             z_need[runs] = plan.z_unclamped_m
             xy[runs] = plan.xy_m
-            share[runs] = self._predicted_share(runs, active[runs], plan.xy_m[:, -1], plan.z_m)
+            ends = self._store.particles_at_h(runs)  # (R, T, P, 2), or None
+            if ends is not None:
+                share[runs] = predicted_share(ends, active[runs], plan, p.camera)
         idle: BoolArray = ~has
         if np.any(idle):
             start = idle & np.isnan(self._hold[:, 0])  # hover where the last target went
@@ -393,26 +412,6 @@ class TrackingCycle:
             rejections=rejections,
             predicted_in_frame=share,
         )
-
-    def _predicted_share(
-        self,
-        runs: npt.NDArray[np.intp],
-        active: BoolArray,
-        xy_h_m: FloatArray,
-        z_m: FloatArray,
-    ) -> FloatArray:
-        """Share of the active particles at ``t + H`` in a level frame on the plan there."""
-        ends = self._store.particles_at_h(runs)  # (R, T, P, 2)
-        if ends is None:
-            return np.full(runs.size, np.nan)
-        n_r, n_t, n_p = ends.shape[:3]
-        pts = ends.reshape(n_r, n_t * n_p, 2).astype(np.float64)
-        veh = np.column_stack([xy_h_m, z_m])
-        zero = np.zeros(n_r)
-        inside = in_frame(image_coords(pts, veh, zero, zero, self.params.camera))
-        mask = np.repeat(active, n_p, axis=1)  # (R, T*P)
-        out: FloatArray = (inside & mask).sum(axis=1) / mask.sum(axis=1)
-        return out
 
     def _update_rejection(
         self, t_s: float, x: FloatArray, z_plan: FloatArray, planned: BoolArray

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from gcs_tracker.core.camera import required_altitude_m
+from gcs_tracker.core.camera import image_coords, in_frame, required_altitude_m
 from gcs_tracker.core.params import AltitudeParams, CameraParams, HorizonParams
 from gcs_tracker.errors import InputError
 
@@ -108,6 +108,38 @@ def plan_trajectory(
     z_need = np.asarray(required_altitude_m(ext, camera), dtype=np.float64)
     z = np.clip(z_need, altitude.z_min_m, altitude.z_max_m)
     return Plan(xy_m=xy, z_m=z, z_unclamped_m=z_need)
+
+
+def predicted_share(
+    particles_h_m: npt.ArrayLike, active: npt.ArrayLike, plan: Plan, camera: CameraParams
+) -> FloatArray:
+    """Share of the active targets' particles at ``t + H`` that the plan frames. (batch)
+
+    The frame is that of a level camera at the plan's centre and altitude at ``t + H``
+    (below 1 when the altitude is clamped at the ceiling).
+
+    Parameters
+    ----------
+    particles_h_m : array_like, shape (R, T, P, 2)
+        Every particle at ``t + H``.
+    active : array_like of bool, shape (R, T)
+        The targets planned for (at least one per row).
+    plan : Plan
+        ``xy_m`` (R, S, 2) and ``z_m`` (R,).
+    camera : CameraParams
+
+    Returns
+    -------
+    ndarray, shape (R,)
+    """
+    pts = np.asarray(particles_h_m, dtype=np.float64)
+    n_r, n_t, n_p = pts.shape[:3]
+    veh = np.column_stack([np.asarray(plan.xy_m)[:, -1], np.asarray(plan.z_m)])
+    zero = np.zeros(n_r)
+    inside = in_frame(image_coords(pts.reshape(n_r, n_t * n_p, 2), veh, zero, zero, camera))
+    mask = np.repeat(np.asarray(active, dtype=np.bool_), n_p, axis=1)  # (R, T*P)
+    out: FloatArray = (inside & mask).sum(axis=1) / mask.sum(axis=1)
+    return out
 
 
 def reference_vector(plan: Plan, camera: CameraParams, horizon: HorizonParams) -> FloatArray:
