@@ -18,6 +18,7 @@ from gcs_tracker.core.trajectory import (
     Plan,
     hold_reference,
     plan_trajectory,
+    predicted_share,
     reference_vector,
 )
 from gcs_tracker.errors import InputError
@@ -188,3 +189,22 @@ def test_summary_plan_equals_the_plan_from_every_particle(
     np.testing.assert_array_equal(got.xy_m, ref.xy_m)
     np.testing.assert_array_equal(got.z_m, ref.z_m)
     np.testing.assert_array_equal(got.z_unclamped_m, ref.z_unclamped_m)
+
+
+def test_predicted_share_frames_the_particles_at_h_on_the_centre_there() -> None:
+    """By hand: a level nadir frame of half-width z tan(fov / 2) on the plan's centre at
+    t + H (not now); inactive targets' particles are left out."""
+    rng = np.random.default_rng(5)
+    cam = _cam()
+    ends = rng.uniform(-40.0, 40.0, (2, 3, 50, 2))  # (R, T, P, 2) particles at t + H
+    active = np.array([[True, True, False], [False, True, True]])
+    xy = np.zeros((2, HZ.n_points, 2))
+    xy[:, -1] = [[10.0, -5.0], [-15.0, 20.0]]  # the centre at H; at t it is (0, 0)
+    z = np.array([25.0, 40.0])
+    got = predicted_share(ends, active, Plan(xy_m=xy, z_m=z), cam)
+    for r in range(2):
+        half = z[r] * np.tan([cam.fov_h_rad / 2, cam.fov_v_rad / 2])
+        pts = ends[r, active[r]].reshape(-1, 2)
+        inside = np.all(np.abs(pts - xy[r, -1]) <= half, axis=1)
+        assert got[r] == pytest.approx(float(np.mean(inside)), abs=1e-12)
+    assert got.min() > 0.0 and got.max() < 1.0
