@@ -320,10 +320,11 @@ def test_particles_are_regenerated_only_at_fixes_or_when_the_prediction_runs_out
 def test_plan_between_fixes_is_the_sliced_prediction_from_the_fix() -> None:
     """The plan m steps after a fix == the plan from every particle on nodes m..m+K of the particles
     integrated at the fix over H + E (predict_particles, the same draws)."""
+    from plan_reference import particle_plan
+
     from gcs_tracker.core.params import HorizonParams
     from gcs_tracker.core.particle_predictor import predict_particles, standard_draws
     from gcs_tracker.core.target_estimator import stack_estimates
-    from plan_reference import particle_plan
 
     params = _params(altitude=AltitudeParams(z_min_m=10.0, z_max_m=400.0))
     rng = np.random.default_rng(5)
