@@ -42,6 +42,7 @@ from gcs_tracker.core.params import TrackerParams  # noqa: E402
 from gcs_tracker.core.particle_predictor import predict_particles, predict_summary  # noqa: E402
 from gcs_tracker.core.target_estimator import ParticleInputs  # noqa: E402
 from gcs_tracker.core.trajectory import plan_trajectory, reference_vector  # noqa: E402
+from gcs_tracker.flags import add_flags, parser  # noqa: E402
 
 N_PARTICLES = 1000
 SEED = 20260
@@ -208,21 +209,25 @@ def run_benchmarks(quick: bool = False) -> dict[str, float | int | str]:
     return res
 
 
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``gcs-tracker bench``."""
+    p = parser(
+        "gcs-tracker bench",
+        "Timings of the numeric core on one core (a benchmark, not a test).",
+        epilog="gcs-tracker bench --service [--n-targets 5 50 ...]: fix-to-setpoint latency "
+        "and setpoint jitter through a real Mosquitto and UDP to sim-vehicle.",
+    )
+    add_flags(p, ["--json", "--quick", "--service"])
+    return p
+
+
 def main(argv: list[str]) -> int:
-    if argv[:1] == ["--service"]:
+    if "--service" in argv:
         # the live service's benchmark (real broker + UDP); imported lazily: asyncio, MQTT
         from gcs_tracker.tools import latency_bench
 
-        return latency_bench.main(argv[1:])
-    parser = argparse.ArgumentParser(
-        prog="gcs-tracker bench",
-        description=__doc__.split("\n")[0],
-        epilog="gcs-tracker bench --service [--targets 5 50 ...]: fix-to-setpoint latency and "
-        "setpoint jitter through a real Mosquitto and UDP to sim-vehicle.",
-    )
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--quick", action="store_true", help="few repeats (smoke test)")
-    args = parser.parse_args(argv)
+        return latency_bench.main([a for a in argv if a != "--service"])
+    args = build_parser().parse_args(argv)
     res = run_benchmarks(quick=args.quick)
     if args.json:
         print(json.dumps(res))

@@ -2,15 +2,21 @@
 
 ``gcs-tracker [run options]`` runs the real-time service; ``gcs-tracker SUBCOMMAND ...``
 runs one of the tools below. Subcommand modules are imported lazily so that
-``gcs-tracker bench`` does not pay for asyncio/MQTT imports and vice versa.
+``gcs-tracker bench`` does not pay for asyncio/MQTT imports and vice versa. Every
+subcommand's options come from one table, :data:`gcs_tracker.flags.FLAGS`.
 """
 
 from __future__ import annotations
 
 import importlib
 import sys
+from typing import TYPE_CHECKING
 
-# subcommand -> (module, one-line help). Each module defines main(argv: list[str]) -> int.
+if TYPE_CHECKING:
+    import argparse
+
+# subcommand -> (module, one-line help). Each module defines main(argv: list[str]) -> int
+# and build_parser() -> argparse.ArgumentParser (its options, from gcs_tracker.flags).
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("gcs_tracker.config.run", "run the tracker service (the default)"),
     "bench": ("gcs_tracker.bench", "benchmark the numeric core"),
@@ -32,6 +38,13 @@ def _usage() -> str:
         "(its options: gcs-tracker run --help; any subcommand: gcs-tracker SUBCOMMAND --help)",
     ]
     return "\n".join(lines)
+
+
+def subcommand_parser(name: str) -> argparse.ArgumentParser:
+    """The argument parser of subcommand ``name`` (its module is imported now)."""
+    module = importlib.import_module(SUBCOMMANDS[name][0])
+    p: argparse.ArgumentParser = module.build_parser()
+    return p
 
 
 def main(argv: list[str] | None = None) -> int:

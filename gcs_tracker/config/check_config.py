@@ -1,8 +1,9 @@
 """``gcs-tracker check-config [FILE] [--set section.key=value ...] [--camera fixed ...] [--json]``.
 
 Loads a configuration exactly as the service would (file, then ``GCS_TRACKER_*``
-environment variables, then ``--set`` overrides), prints the validated settings and the
-derived core parameters, or prints every problem and exits with status 1.
+environment variables, then the settings flags ``run`` takes, then ``--set``), prints the
+validated settings and the derived core parameters, or prints every problem and exits
+with status 1.
 """
 
 from __future__ import annotations
@@ -12,20 +13,24 @@ import dataclasses
 import json
 import math
 import sys
+from pathlib import Path
 from typing import Any
 
-from gcs_tracker.config.settings import Settings, add_settings_arguments, settings_from_args
+from gcs_tracker.config.settings import Settings, configured_values, settings_from_args
 from gcs_tracker.errors import ConfigError
+from gcs_tracker.flags import SETTINGS_FLAGS, add_flags, parser
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="gcs-tracker check-config",
-        description="Validate a gcs-tracker configuration file and show the result.",
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``gcs-tracker check-config``: ``run``'s settings flags and ``--json``."""
+    p = parser(
+        "gcs-tracker check-config",
+        "Validate a gcs-tracker configuration as the service would load it (the file, the "
+        "environment, the flags below and --set) and show the result.",
     )
-    p.add_argument("file", nargs="?", default=None, help="TOML file (same as --config)")
-    add_settings_arguments(p)
-    p.add_argument("--json", action="store_true", help="print machine-readable JSON")
+    p.add_argument("file", nargs="?", type=Path, help="TOML file (instead of --config)")
+    add_flags(p, SETTINGS_FLAGS, configured=configured_values)
+    add_flags(p, ["--json"])
     return p
 
 
@@ -70,7 +75,7 @@ def _text(settings: Settings) -> str:
 
 
 def main(argv: list[str]) -> int:
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
         if args.file is not None:
             args.config = args.file

@@ -3,10 +3,11 @@
 ``gcs-tracker --link udp:127.0.0.1:14550 --mqtt mqtt://127.0.0.1:1883
 [--config config/default.toml] [--backend pymavlink|mavsdk] [--speed N]``
 
-Flags override the configuration file and the environment (``GCS_TRACKER_*``); any
-other setting can be given as ``--set section.key=value``. SIGINT and SIGTERM stop the
-service cleanly (the vehicle is left hovering or landing). The exit code says why it
-stopped: 0 on request, 2 for a configuration error, otherwise
+The settings flags (:data:`gcs_tracker.flags.SETTINGS_FLAGS`, the same as
+``check-config``'s) override the configuration file and the environment
+(``GCS_TRACKER_*``); ``--set section.key=value`` sets any setting and wins over them.
+SIGINT and SIGTERM stop the service cleanly (the vehicle is left hovering or landing).
+The exit code says why it stopped: 0 on request, 2 for a configuration error, otherwise
 :class:`gcs_tracker.service.domain.exit_reasons.ExitReason` (3 handshake failed,
 4 telemetry lost, 5 link failed, 6 fix intake failed, 7 tracker stalled: no fresh
 command for ``max_command_age_s``, setpoints stopped and the vehicle held).
@@ -30,6 +31,7 @@ from typing import IO, TYPE_CHECKING, Any
 import numpy as np
 
 from gcs_tracker.errors import ConfigError, GcsTrackerError
+from gcs_tracker.flags import SETTINGS_FLAGS, add_flags, parser
 
 if TYPE_CHECKING:  # the modules themselves load lazily: --help stays fast
     from gcs_tracker.config.settings import Settings
@@ -43,47 +45,23 @@ log = logging.getLogger("gcs_tracker.config.run")
 CONFIG_ERROR_EXIT = 2
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="gcs-tracker", description=__doc__.split("\n")[0])
-    p.add_argument("--link", default=None, help="udp:HOST:PORT (vehicle listens) or udpin:...")
-    p.add_argument("--mqtt", default=None, help="mqtt://HOST[:PORT] of the broker")
-    p.add_argument("--config", type=Path, default=None, help="TOML file (config/default.toml)")
-    p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default=None)
-    p.add_argument("--speed", type=float, default=1.0, help="clock scale, as every peer's")
-    p.add_argument("--clock-anchor", type=float, default=None, help="Unix s where clocks agree")
-    p.add_argument("--camera", choices=("gimbaled", "fixed"), default=None)
-    p.add_argument("--origin", default=None, help="fixed geodetic origin LAT,LON[,ALT]")
-    p.add_argument("--on-exit", choices=("hold", "land"), default=None)
-    p.add_argument("--max-duration", type=float, default=None, help="stop after S tracking")
-    p.add_argument("--status-log", type=Path, default=None, help="also append status JSONL")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
-    p.add_argument("--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"), default=None)
+def _configured() -> dict[str, object]:
+    from gcs_tracker.config.settings import configured_values
+
+    return configured_values()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``gcs-tracker [run]``: the settings flags and the clock's."""
+    p = parser(
+        "gcs-tracker",
+        "Run the tracker service. Settings come from the file (--config), the environment "
+        "(GCS_TRACKER_SECTION__KEY), the flags below and --set, each winning over the one "
+        "before.",
+    )
+    add_flags(p, SETTINGS_FLAGS, configured=_configured)
+    add_flags(p, ["--speed", "--clock-anchor-s", "--max-duration-s", "--status-log"])
     return p
-
-
-def settings_from_args(args: argparse.Namespace) -> Settings:
-    """The validated Settings: file < environment < ``--set`` < dedicated flags."""
-    from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
-
-    overrides = list(args.set)
-    for flag, key in (
-        (args.link, "mavlink.link"),
-        (args.mqtt, "mqtt.url"),
-        (args.backend, "mavlink.backend"),
-        (args.camera, "camera.mount"),
-        (args.on_exit, "mavlink.on_exit"),
-        (args.log_level, "log_level"),
-    ):
-        if flag is not None:
-            overrides.append(f"{key}={flag}")
-    if args.origin is not None:
-        from gcs_tracker.config.addresses import parse_origin
-
-        o = parse_origin(args.origin)
-        overrides += ["origin.mode=fixed", f"origin.lat_deg={o.lat_deg}"]
-        overrides += [f"origin.lon_deg={o.lon_deg}", f"origin.alt_m={o.alt_m}"]
-    config = args.config if args.config is not None else DEFAULT_CONFIG
-    return load_settings(config, overrides)
 
 
 def service_config(settings: Settings, max_duration_s: float | None) -> ServiceConfig:
@@ -203,12 +181,14 @@ async def serve(
 
 def main(argv: list[str]) -> int:
     """Run the tracker service until a signal, lost telemetry or a failure."""
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
         if not (math.isfinite(args.speed) and args.speed > 0):
             raise ConfigError(f"--speed must be a number > 0, got {args.speed!r}")
+        from gcs_tracker.config.settings import settings_from_args
+
         settings = settings_from_args(args)
-        service_config(settings, args.max_duration)  # fail early, before any socket
+        service_config(settings, args.max_duration_s)  # fail early, before any socket
     except GcsTrackerError as exc:
         print(f"gcs-tracker: {exc}", file=sys.stderr)
         return CONFIG_ERROR_EXIT
@@ -219,16 +199,16 @@ def main(argv: list[str]) -> int:
     # the control step runs in a worker thread; a short GIL switch interval keeps the
     # event loop (setpoint stream, telemetry) from waiting up to 5 ms for it
     sys.setswitchinterval(0.0005)
-    anchor_s = time.time() if args.clock_anchor is None else float(args.clock_anchor)
-    if args.clock_anchor is None and args.speed != 1.0:
-        log.warning("--speed without --clock-anchor: fix times will not match this clock")
+    anchor_s = time.time() if args.clock_anchor_s is None else float(args.clock_anchor_s)
+    if args.clock_anchor_s is None and args.speed != 1.0:
+        log.warning("--speed without --clock-anchor-s: fix times will not match this clock")
     from threadpoolctl import threadpool_limits
 
     try:
         # the tracker's matrix products are small: BLAS threads only contend on few cores
         with threadpool_limits(limits=1, user_api="blas"):
             return asyncio.run(
-                serve(settings, args.speed, anchor_s, args.max_duration, args.status_log)
+                serve(settings, args.speed, anchor_s, args.max_duration_s, args.status_log)
             )
     except GcsTrackerError as exc:
         print(f"gcs-tracker: {exc}", file=sys.stderr)

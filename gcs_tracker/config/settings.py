@@ -51,6 +51,7 @@ from gcs_tracker.core.params import (
     TrackerParams,
 )
 from gcs_tracker.errors import ConfigError
+from gcs_tracker.flags import SETTINGS_FLAGS, setting_overrides
 from gcs_tracker.service.adapters.mqtt.fix_source import MqttConfig
 from gcs_tracker.service.domain.fix_gate import GateConfig
 
@@ -212,59 +213,26 @@ def load_settings(
         raise ConfigError(f"invalid settings{where}:\n{format_validation_error(exc)}") from None
 
 
-# Named command-line flags -> dotted overrides. Shared by `run` and `check-config`.
-_FLAG_OVERRIDES: tuple[tuple[str, str, str], ...] = (
-    # (flag, dotted key, help)
-    ("--link", "mavlink.link", "vehicle link, udp:HOST:PORT or udpin:HOST:PORT"),
-    ("--backend", "mavlink.backend", "pymavlink or mavsdk"),
-    ("--mqtt-url", "mqtt.url", "broker, mqtt://HOST[:PORT]"),
-    ("--camera", "camera.mount", "gimbaled or fixed"),
-    ("--fov-h-deg", "camera.fov_h_deg", "horizontal field of view, degrees"),
-    ("--fov-v-deg", "camera.fov_v_deg", "vertical field of view, degrees"),
-    ("--buffer", "camera.buffer", "buffer-zone fraction of the half-frame, [0, 1)"),
-    ("--z-max-m", "altitude.z_max_m", "ceiling, metres"),
-    ("--start-alt-m", "altitude.start_alt_m", "take-off altitude, metres"),
-    ("--mpc", "mpc.mode", "gain (the paper) or qp (box-constrained)"),
-    ("--seed", "seed", "random seed of the particle filter"),
-)
-
-
-def add_settings_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--config``, ``--set`` and the named flags above to ``parser``."""
-    parser.add_argument("--config", default=str(DEFAULT_CONFIG), help="TOML configuration file")
-    parser.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="SECTION.KEY=VALUE",
-        help="override one setting (repeatable); wins over the file and the environment",
-    )
-    for flag, key, text in _FLAG_OVERRIDES:
-        parser.add_argument(
-            flag, dest=_dest(flag), default=None, metavar="VALUE", help=f"{text} ({key})"
-        )
-    parser.add_argument(
-        "--no-rejection", action="store_true", help="disable target rejection (rejection.enabled)"
-    )
-
-
-def _dest(flag: str) -> str:
-    return "flag_" + flag.removeprefix("--").replace("-", "_")
-
-
-def overrides_from_args(args: argparse.Namespace) -> list[str]:
-    """Dotted overrides from parsed :func:`add_settings_arguments` flags (``--set`` last)."""
-    out = [
-        f"{key}={value}"
-        for flag, key, _ in _FLAG_OVERRIDES
-        if (value := getattr(args, _dest(flag), None)) is not None
-    ]
-    if getattr(args, "no_rejection", False):
-        out.append("rejection.enabled=false")
-    return out + list(getattr(args, "overrides", []))
-
-
 def settings_from_args(args: argparse.Namespace) -> Settings:
-    """Load the settings named by parsed :func:`add_settings_arguments` flags."""
-    return load_settings(args.config, overrides_from_args(args))
+    """The validated settings named by parsed :data:`gcs_tracker.flags.SETTINGS_FLAGS`.
+
+    Precedence, highest first: ``--set``, the named flags (``--z-max-m``, ...), the
+    environment, the file (``--config``, default ``config/default.toml``).
+    """
+    config = args.config if args.config is not None else DEFAULT_CONFIG
+    return load_settings(config, setting_overrides(args, SETTINGS_FLAGS))
+
+
+def configured_values() -> dict[str, object]:
+    """The default configuration's values by dotted key, for ``--help`` (empty if invalid)."""
+    try:
+        values = load_settings(DEFAULT_CONFIG).model_dump(mode="json")
+    except ConfigError:
+        return {}
+    flat: dict[str, object] = {}
+    for key, value in values.items():
+        if isinstance(value, dict):
+            flat.update({f"{key}.{k}": v for k, v in value.items()})
+        else:
+            flat[key] = value
+    return flat

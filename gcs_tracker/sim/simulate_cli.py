@@ -19,6 +19,7 @@ import numpy as np
 
 from gcs_tracker.core.params import AltitudeParams, CameraParams, RejectionParams, TrackerParams
 from gcs_tracker.errors import GcsTrackerError
+from gcs_tracker.flags import add_flags, parser
 from gcs_tracker.sim.closed_loop import SimConfig, simulate
 from gcs_tracker.sim.plots import plot_session
 from gcs_tracker.sim.scenarios import make_scenario, recordings_scan
@@ -26,73 +27,52 @@ from sim_vehicle.errors import ParamError
 from sim_vehicle.wind import WindParams
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="gcs-tracker simulate", description="Run one offline closed-loop tracking session."
-    )
-    p.add_argument("--scenario", choices=("walk", "bike", "car"), default="walk")
-    p.add_argument("--camera", choices=("gimbaled", "fixed"), default="gimbaled")
-    p.add_argument("--rogue", action="store_true", help="one target turned 150-180 deg away")
-    p.add_argument(
-        "--rejection",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="allow target rejection (default on)",
-    )
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--duration", type=float, default=300.0, help="session length (s)")
-    p.add_argument("--z-max", type=float, default=200.0, help="altitude ceiling (m)")
-    p.add_argument("--fov", type=float, default=70.0, help="camera field of view (deg)")
-    p.add_argument("--buffer", type=float, default=0.0, help="frame buffer fraction [0, 1)")
-    p.add_argument("--gps-rate", type=float, default=1.0, help="fix rate (Hz)")
-    p.add_argument("--gps-noise", type=float, default=0.0, help="fix position noise (m, 1 sigma)")
-    p.add_argument("--gps-latency", type=float, default=0.0, help="fix latency (s)")
-    p.add_argument("--wind-east", type=float, default=0.0, help="mean wind to the east (m/s)")
-    p.add_argument("--wind-north", type=float, default=0.0, help="mean wind to the north (m/s)")
-    p.add_argument("--gust", type=float, default=0.0, help="gust sigma per axis (m/s)")
-    p.add_argument(
-        "--traces",
-        choices=("real", "auto", "synthetic"),
-        default="real",
-        help="target source: real GPS traces (data/traces and $GCS_TRACKER_TRACES; an error "
-        "if there is none), auto (real if any, else synthetic) or synthetic (default: real)",
-    )
-    p.add_argument("--out", type=Path, default=Path("out/simulate"), help="output directory")
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``gcs-tracker simulate``."""
+    p = parser("gcs-tracker simulate", "Run one offline closed-loop tracking session.")
+    own = {"--camera": "gimbaled", "--rejection": True, "--seed": 1, "--z-max-m": 200.0,
+           "--fov-deg": 70.0, "--buffer": 0.0, "--source": "real",
+           "--out": Path("out/simulate")}  # fmt: skip
+    names = ["--scenario", "--camera", "--rogue", "--rejection", "--seed", "--duration-s",
+             "--z-max-m", "--fov-deg", "--buffer", "--gps-rate-hz", "--gps-noise-m",
+             "--gps-latency-s", "--wind-east-m-s", "--wind-north-m-s", "--gust-sigma-m-s",
+             "--source", "--out"]  # fmt: skip
+    add_flags(p, names, own)
     return p
 
 
 def main(argv: list[str]) -> int:
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
-        fov = math.radians(args.fov)
+        fov = math.radians(args.fov_deg)
         params = TrackerParams(
             camera=CameraParams(
                 gimbaled=args.camera == "gimbaled", fov_h_rad=fov, fov_v_rad=fov, buffer=args.buffer
             ),
-            altitude=replace(AltitudeParams(), z_max_m=args.z_max),
+            altitude=replace(AltitudeParams(), z_max_m=args.z_max_m),
             rejection=replace(RejectionParams(), enabled=args.rejection),
         )
         sim = SimConfig(
             params=params,
-            duration_s=args.duration,
-            gps_rate_hz=args.gps_rate,
-            gps_noise_m=args.gps_noise,
-            gps_latency_s=args.gps_latency,
+            duration_s=args.duration_s,
+            gps_rate_hz=args.gps_rate_hz,
+            gps_noise_m=args.gps_noise_m,
+            gps_latency_s=args.gps_latency_s,
             wind=None
-            if args.wind_east == args.wind_north == args.gust == 0.0
+            if args.wind_east_m_s == args.wind_north_m_s == args.gust_sigma_m_s == 0.0
             else WindParams(
-                mean_ned_m_s=(args.wind_north, args.wind_east, 0.0),
-                gust_sigma_m_s=(args.gust, args.gust, 0.5 * args.gust),
+                mean_ned_m_s=(args.wind_north_m_s, args.wind_east_m_s, 0.0),
+                gust_sigma_m_s=(*(args.gust_sigma_m_s,) * 2, 0.5 * args.gust_sigma_m_s),
             ),
         )
-        traces, scan = recordings_scan(args.scenario, args.traces)
+        traces, scan = recordings_scan(args.scenario, args.source)
         print(scan.summary() if scan is not None else f"synthetic {args.scenario} tracks")
         seq = np.random.SeedSequence(args.seed)
         scn_rng, sim_rng = (np.random.default_rng(s) for s in seq.spawn(2))
         scenario = make_scenario(
             args.scenario,
             scn_rng,
-            duration_s=args.duration,
+            duration_s=args.duration_s,
             rogue=args.rogue,
             traces=traces,
         )
@@ -111,16 +91,16 @@ def main(argv: list[str]) -> int:
             "rogue": args.rogue,
             "rejection": args.rejection,
             "seed": args.seed,
-            "duration_s": args.duration,
-            "z_max_m": args.z_max,
-            "fov_deg": args.fov,
+            "duration_s": args.duration_s,
+            "z_max_m": args.z_max_m,
+            "fov_deg": args.fov_deg,
             "buffer": args.buffer,
-            "gps_rate_hz": args.gps_rate,
-            "gps_noise_m": args.gps_noise,
-            "gps_latency_s": args.gps_latency,
-            "wind_east_m_s": args.wind_east,
-            "wind_north_m_s": args.wind_north,
-            "gust_sigma_m_s": args.gust,
+            "gps_rate_hz": args.gps_rate_hz,
+            "gps_noise_m": args.gps_noise_m,
+            "gps_latency_s": args.gps_latency_s,
+            "wind_east_m_s": args.wind_east_m_s,
+            "wind_north_m_s": args.wind_north_m_s,
+            "gust_sigma_m_s": args.gust_sigma_m_s,
             "source": rec.source,
             "rogue_indices": list(rec.rogue_indices),
         },

@@ -13,31 +13,26 @@ import time
 from pathlib import Path
 
 from gcs_tracker.errors import GcsTrackerError
+from gcs_tracker.flags import add_flags, parser
 from gcs_tracker.sim.closed_loop import SimConfig
 from gcs_tracker.sim.studies import STUDIES, run_study, study_configs
 from gcs_tracker.sim.study_report import STUDY_WRITERS
 from gcs_tracker.sim.traces import scan_catalogue
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="gcs-tracker study", description="Reproduce one of the paper's trade studies."
-    )
-    p.add_argument("study", choices=STUDIES)
-    p.add_argument("--runs", type=int, default=35, help="Monte-Carlo runs per configuration")
-    p.add_argument("--out", type=Path, default=Path("out/studies"), help="output directory")
-    p.add_argument("--seed", type=int, default=1, help="seed of the whole study")
-    p.add_argument("--workers", type=int, default=None, help="local processes (default: cores)")
-    p.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
-    p.add_argument("--duration", type=float, default=300.0, help="session length (s)")
-    p.add_argument("--particles", type=int, default=200, help="particles per target")
-    p.add_argument("--chunk", type=int, default=35, help="runs simulated together per task")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``gcs-tracker study``."""
+    p = parser("gcs-tracker study", "Reproduce one of the paper's trade studies.")
+    p.add_argument("study", choices=STUDIES, help="the study: %(choices)s")
+    own = {"--out": Path("out/studies"), "--seed": 1, "--particles": 200}
+    names = ["--runs", "--out", "--seed", "--workers", "--scheduler", "--duration-s",
+             "--particles", "--chunk", "--no-progress"]  # fmt: skip
+    add_flags(p, names, own)
     return p
 
 
 def main(argv: list[str]) -> int:
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
         kinds = sorted({c.target_kind for c in study_configs(args.study)})
         scans = {k: scan_catalogue(k).require() for k in kinds}  # real traces only
@@ -50,7 +45,7 @@ def main(argv: list[str]) -> int:
             args.runs,
             args.seed,
             traces_by_kind=traces,
-            sim=SimConfig(duration_s=args.duration),
+            sim=SimConfig(duration_s=args.duration_s),
             n_particles=args.particles,
             chunk_runs=args.chunk,
             workers=args.workers,

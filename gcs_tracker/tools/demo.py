@@ -6,9 +6,10 @@
    truth log ``DIR/vehicle.jsonl``;
 3. the tracker (``gcs-tracker --link udp:... --mqtt ...``), status in ``DIR/status.jsonl``;
 4. once the tracker is tracking, ``gcs-tracker replay`` publishes the scenario's targets
-   for ``--duration`` simulated seconds and writes ``DIR/targets.jsonl``.
+   for ``--duration-s`` simulated seconds and writes ``DIR/targets.jsonl``.
 
-Every process runs the same scaled clock (``--speed``, one ``--clock-anchor``). Then it
+Every process runs the same scaled clock (``--speed``, one ``--clock-anchor-s``; sim-vehicle
+names it ``--clock-anchor``). Then it
 shuts down cleanly, tracker first (the vehicle is left hovering in AUTO.LOITER), then
 the vehicle, then the broker; scores the truth logs with ``gcs-tracker score``'s code
 (:mod:`gcs_tracker.sim.metrics`), prints the metrics and writes ``DIR/metrics.json`` and
@@ -32,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from gcs_tracker.errors import ConfigError, DemoError, GcsTrackerError
+from gcs_tracker.flags import Default, add_flags, parser
 from gcs_tracker.tools.processes import (
     ChildProcesses,
     drain,
@@ -63,7 +65,7 @@ class DemoOptions:
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
-            raise ConfigError(f"--duration must be > 0, got {self.duration_s!r}")
+            raise ConfigError(f"--duration-s must be > 0, got {self.duration_s!r}")
         if not (math.isfinite(self.speed) and 0 < self.speed <= 50):
             raise ConfigError(f"--speed must be in (0, 50], got {self.speed!r}")
 
@@ -175,7 +177,7 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         (out / name).unlink(missing_ok=True)
     procs = ChildProcesses()
     anchor = time.time()
-    scaled = [f"--speed={opts.speed:g}", f"--clock-anchor={anchor!r}"]
+    scaled = [f"--speed={opts.speed:g}", f"--clock-anchor-s={anchor!r}"]  # gcs-tracker's
     try:
         url, broker_kind = start_broker(procs, out, opts.mqtt)
         print(f"demo: broker {broker_kind} at {url}", flush=True)
@@ -184,11 +186,9 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         tracker_cmd = [sys.executable, "-m", "gcs_tracker.cli", f"--link=udp:127.0.0.1:{port}",
                        f"--mqtt={url}", *scaled, f"--camera={opts.camera}",
                        f"--status-log={out / 'status.jsonl'}", "--set=origin.mode=home",
-                       f"--set=camera.fov_h_deg={opts.fov_deg}",
-                       f"--set=camera.fov_v_deg={opts.fov_deg}",
-                       f"--backend={opts.backend}"]  # fmt: skip
+                       f"--fov-deg={opts.fov_deg}", f"--backend={opts.backend}"]  # fmt: skip
         if opts.particles is not None:
-            tracker_cmd.append(f"--set=estimator.n_particles={opts.particles}")
+            tracker_cmd.append(f"--particles={opts.particles}")
         if opts.config is not None:
             tracker_cmd.append(f"--config={opts.config}")
         tracker = procs.start("tracker", tracker_cmd, out)
@@ -196,8 +196,9 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         print("demo: tracker took off and is tracking; replaying targets", flush=True)
         replay_cmd = [sys.executable, "-m", "gcs_tracker.cli", "replay",
                       f"--scenario={opts.scenario}", f"--seed={opts.seed}", *scaled,
-                      f"--mqtt={url}", f"--origin={HOME}", f"--truth={out / 'targets.jsonl'}",
-                      f"--duration={opts.duration_s:g}", f"--source={opts.source}"]  # fmt: skip
+                      f"--mqtt={url}", f"--origin={HOME}",
+                      f"--targets-log={out / 'targets.jsonl'}",
+                      f"--duration-s={opts.duration_s:g}", f"--source={opts.source}"]  # fmt: skip
         if opts.rogue:
             replay_cmd.append("--rogue")
         replay = procs.start("replay", replay_cmd, out)
@@ -218,7 +219,7 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         procs.stop_all()
     vehicle = read_jsonl(out / "vehicle.jsonl", VEHICLE_KEYS)
     targets = read_jsonl(out / "targets.jsonl", TARGET_KEYS)
-    camera = camera_from_args(opts.camera, f"{opts.fov_deg:g}", 0.0)
+    camera = camera_from_args(opts.camera, opts.fov_deg, opts.fov_deg, 0.0)
     rejected = rejection_times(out / "status.jsonl")
     metrics = score_logs(vehicle.rows, targets.rows, camera, rejected_at=rejected)
     last = vehicle.rows[-1]
@@ -244,36 +245,41 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="gcs-tracker demo", description=__doc__.split("\n")[0])
-    p.add_argument("--duration", type=float, default=120.0, help="simulated seconds of targets")
-    p.add_argument("--speed", type=float, default=4.0, help="clock scale for every process")
-    p.add_argument("--scenario", choices=("walk", "bike", "car"), default="walk")
-    p.add_argument("--camera", choices=("gimbaled", "fixed"), default="gimbaled")
-    p.add_argument("--fov-deg", type=float, default=70.0)
-    p.add_argument("--mqtt", default=None, help="use this broker instead of starting one")
-    p.add_argument("--out", type=Path, default=Path("out/demo"))
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--rogue", action="store_true", help="one target diverges (rejection)")
-    p.add_argument("--source", choices=("auto", "real", "synthetic"), default="auto")
-    p.add_argument("--config", type=Path, default=None, help="tracker configuration file")
-    p.add_argument("--backend", choices=("pymavlink", "mavsdk"), default="pymavlink")
-    p.add_argument(
-        "--particles",
-        type=int,
-        default=None,
-        help="particles per target (default: the configuration's; the tracker's step "
-        "must fit in 1 / (10 Hz x speed))",
+def _configured() -> dict[str, object]:
+    from gcs_tracker.config.settings import configured_values
+
+    return configured_values()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``gcs-tracker demo``."""
+    p = parser(
+        "gcs-tracker demo",
+        "The whole loop on one machine, as separate processes over sockets: an MQTT broker, "
+        "sim-vehicle, the tracker and the replayed targets; then the metrics, in --out.",
     )
+    own = {
+        "--duration-s": 120.0,
+        "--speed": 4.0,
+        "--camera": "gimbaled",
+        "--fov-deg": 70.0,
+        "--mqtt": Default(None, "start one on a free loopback port"),
+        "--out": Path("out/demo"),
+        "--seed": 0,
+        "--backend": "pymavlink",
+    }
+    names = ["--duration-s", "--speed", "--scenario", "--camera", "--fov-deg", "--mqtt", "--out",
+             "--seed", "--rogue", "--source", "--config", "--backend", "--particles"]  # fmt: skip
+    add_flags(p, names, own, configured=_configured)
     return p
 
 
 def main(argv: list[str]) -> int:
     """Run the demo and print the metrics; 0 on success, 1 if a step failed."""
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
         opts = DemoOptions(
-            duration_s=args.duration,
+            duration_s=args.duration_s,
             speed=args.speed,
             scenario=args.scenario,
             camera=args.camera,

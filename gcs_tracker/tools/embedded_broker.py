@@ -20,6 +20,8 @@ import signal
 import sys
 from typing import Any
 
+from gcs_tracker.flags import add_flags, parser
+
 
 def broker_config(host: str, port: int) -> dict[str, Any]:
     """amqtt configuration: one TCP listener, anonymous clients, no $SYS topics."""
@@ -42,11 +44,15 @@ async def serve(host: str, port: int, stop: asyncio.Event) -> None:
         await broker.shutdown()
 
 
+def build_parser() -> argparse.ArgumentParser:
+    """The options of the embedded broker."""
+    p = parser("embedded-broker", __doc__.split("\n")[0])
+    add_flags(p, ["--host", "--port"])
+    return p
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="embedded-broker", description=__doc__.split("\n")[0])
-    p.add_argument("--host", default="127.0.0.1")
-    p.add_argument("--port", type=int, default=1883)
-    args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     logging.basicConfig(level=logging.WARNING)
     try:
         import amqtt  # noqa: F401

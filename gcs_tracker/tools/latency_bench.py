@@ -1,7 +1,7 @@
 """Service benchmark: fix-received to setpoint-sent latency and setpoint jitter (not a test).
 
-    python -m gcs_tracker.tools.latency_bench [--targets 5 50] [--duration 20]
-        [--rate 50] [--particles N]
+    gcs-tracker bench --service [--n-targets 5 50] [--duration-s 20]
+        [--setpoint-rate-hz 50] [--particles N] [--worker process|thread] [--json]
 
 For each target count, a real Mosquitto broker (Debian's; the embedded amqtt one if it is
 missing) and a real ``sim-vehicle`` (UDP, real time) run as their own processes; the
@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
+from gcs_tracker.flags import add_flags, parser
 from gcs_tracker.service.adapters.mqtt.socket_options import TCP_NODELAY_OPTIONS
 from gcs_tracker.tools.processes import free_port, mosquitto_binary, read_line, terminate, wait_tcp
 
@@ -192,7 +193,7 @@ async def _measure(
         pub_log = workdir / f"published-{n_targets}.jsonl"
         publisher = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "gcs_tracker.tools.latency_bench", "--publisher",
-            "--mqtt", url, "--n", str(n_targets), "--duration", str(duration_s + 2.0),
+            "--mqtt", url, "--n-targets", str(n_targets), "--duration-s", str(duration_s + 2.0),
             "--publish-log", str(pub_log),
         )  # fmt: skip
         while not rx_by_key:  # warm-up: the publisher's first epoch is not measured
@@ -286,26 +287,32 @@ def _format(r: dict[str, Any]) -> str:
     )
 
 
+def _configured() -> dict[str, object]:
+    from gcs_tracker.config.settings import configured_values
+
+    return configured_values()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``gcs-tracker bench --service`` (and of its fix publisher)."""
+    p = parser("gcs-tracker bench --service", __doc__.split("\n")[0])
+    names = ["--n-targets", "--duration-s", "--setpoint-rate-hz", "--particles", "--worker",
+             "--json", "--publisher", "--mqtt", "--publish-log"]  # fmt: skip
+    own = {"--duration-s": 20.0, "--setpoint-rate-hz": 50.0}
+    hidden = ["--publisher", "--mqtt", "--publish-log"]
+    add_flags(p, names, own, hidden=hidden, configured=_configured)
+    return p
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
-        prog="gcs-tracker bench --service", description=__doc__.split("\n")[0]
-    )
-    p.add_argument("--targets", type=int, nargs="+", default=[5, 50])
-    p.add_argument("--duration", type=float, default=20.0, help="seconds of fixes per run")
-    p.add_argument("--rate", type=float, default=50.0, help="setpoint rate, Hz")
-    p.add_argument("--particles", type=int, default=None, help="default: the configuration's")
-    p.add_argument("--worker", choices=("process", "thread"), default="process",
-                   help="where the tracker steps (the service: process)")  # fmt: skip
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--publisher", action="store_true", help=argparse.SUPPRESS)
-    p.add_argument("--mqtt", help=argparse.SUPPRESS)
-    p.add_argument("--n", type=int, help=argparse.SUPPRESS)
-    p.add_argument("--publish-log", type=Path, help=argparse.SUPPRESS)
-    args = p.parse_args(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     if args.publisher:
-        asyncio.run(publish_targets(args.mqtt, args.n, args.duration, 1, args.publish_log))
+        n_targets = args.n_targets[0]
+        asyncio.run(publish_targets(args.mqtt, n_targets, args.duration_s, 1, args.publish_log))
         return 0
-    results = bench(args.targets, args.duration, args.rate, args.particles, args.worker)
+    results = bench(
+        args.n_targets, args.duration_s, args.setpoint_rate_hz, args.particles, args.worker
+    )
     for r in results:
         print(json.dumps(r) if args.json else _format(r))
     return 0

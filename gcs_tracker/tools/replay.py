@@ -6,13 +6,14 @@ ones; perturbed as in the studies), so the offline simulator can fly the very sa
 targets. The group is recentred so the targets' initial centroid sits on the geodetic
 origin (the vehicle's home): the vehicle starts above the group, as in the offline loop.
 
-Each target's fix is published at the GPS rate (1 Hz) on ``gcs-tracker/targets/{id}/fix``
-as the versioned v1 payload (:func:`fix_schema.encode_fix`). Scenario time ``tau``
-maps to the scaled clock as ``t = t0 + tau`` (``t0`` the scaled time at the start plus
-``--start-delay``), and a fix's GPS time stamp is that scaled time, so every peer
-sharing the clock (``--speed``, ``--clock-anchor``) agrees on it.
+Each target's fix is published at the GPS rate (``--gps-rate-hz``, 1 Hz) on
+``gcs-tracker/targets/{id}/fix`` as the versioned v1 payload
+(:func:`fix_schema.encode_fix`). Scenario time ``tau`` maps to the scaled clock as
+``t = t0 + tau`` (``t0`` the scaled time at the start plus ``--start-delay-s``), and a
+fix's GPS time stamp is that scaled time, so every peer sharing the clock (``--speed``,
+``--clock-anchor-s``) agrees on it.
 
-The truth log (``--truth``, JSONL) holds one object per target and scenario grid point,
+The truth log (``--targets-log``, JSONL) holds one object per target and scenario grid point,
 written as the replay goes: ``t_s`` (scaled clock), ``tau_s`` (scenario time), ``id``,
 ``lat_deg``, ``lon_deg``, ``east_m``, ``north_m`` (around the origin), ``rogue``.
 """
@@ -29,7 +30,6 @@ import signal
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
-from pathlib import Path
 from typing import IO
 
 import numpy as np
@@ -39,6 +39,7 @@ from gcs_tracker.clock import ScaledClock
 from gcs_tracker.config.addresses import parse_mqtt_url, parse_origin
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
 from gcs_tracker.errors import ConfigError, GcsTrackerError
+from gcs_tracker.flags import add_flags, parser
 from gcs_tracker.service.adapters.mqtt.socket_options import TCP_NODELAY_OPTIONS
 from gcs_tracker.service.domain.fix_schema import TargetFix, encode_fix
 
@@ -192,46 +193,43 @@ async def replay(
     return n_sent
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="gcs-tracker replay", description=__doc__.split("\n")[0])
-    p.add_argument("--scenario", choices=("walk", "bike", "car"), default="walk")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--rogue", action="store_true", help="one target diverges (Table 3.2)")
-    p.add_argument("--speed", type=float, default=1.0, help="clock scale (every peer the same)")
-    p.add_argument("--clock-anchor", type=float, default=None, help="Unix s where clocks agree")
-    p.add_argument("--mqtt", default="mqtt://127.0.0.1:1883")
-    p.add_argument("--origin", default=None, help="LAT,LON[,ALT] of the vehicle's home")
-    p.add_argument("--truth", type=Path, default=None, help="truth log (JSONL) to write")
-    p.add_argument("--duration", type=float, default=300.0, help="scenario length (s)")
-    p.add_argument("--source", choices=("auto", "real", "synthetic"), default="auto")
-    p.add_argument("--rate-hz", type=float, default=1.0, help="GPS fix rate")
-    p.add_argument("--noise-m", type=float, default=0.0, help="GPS noise per axis (m)")
-    p.add_argument("--start-delay", type=float, default=0.0, help="scaled s before the first fix")
-    p.add_argument("-v", "--verbose", action="store_true")
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``gcs-tracker replay``."""
+    p = parser(
+        "gcs-tracker replay",
+        "Publish a scenario's targets as GPS fixes over MQTT, on the shared scaled clock, "
+        "and write their truth log.",
+    )
+    home = f"{DEFAULT_ORIGIN.lat_deg},{DEFAULT_ORIGIN.lon_deg},{DEFAULT_ORIGIN.alt_m:g}"
+    own = {"--seed": 0, "--mqtt": "mqtt://127.0.0.1:1883", "--origin": home}
+    names = ["--scenario", "--seed", "--rogue", "--source", "--duration-s", "--speed",
+             "--clock-anchor-s", "--start-delay-s", "--mqtt", "--origin", "--targets-log",
+             "--gps-rate-hz", "--gps-noise-m", "--verbose"]  # fmt: skip
+    add_flags(p, names, own)
     return p
 
 
 def main(argv: list[str]) -> int:
     """Run the replayer; 0 when every fix was published, 2 for bad arguments."""
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(asctime)s replay %(levelname)s %(message)s",
     )
     try:
         host, port = parse_mqtt_url(args.mqtt)
-        origin = DEFAULT_ORIGIN if args.origin is None else parse_origin(args.origin)
-        clock = ScaledClock(args.speed, _anchor(args.clock_anchor, args.speed))
-        if not (args.duration > 0 and args.rate_hz > 0 and args.noise_m >= 0):
-            raise ConfigError("need --duration > 0, --rate-hz > 0 and --noise-m >= 0")
+        origin = parse_origin(args.origin)
+        clock = ScaledClock(args.speed, _anchor(args.clock_anchor_s, args.speed))
+        if not (args.duration_s > 0 and args.gps_rate_hz > 0 and args.gps_noise_m >= 0):
+            raise ConfigError("need --duration-s > 0, --gps-rate-hz > 0 and --gps-noise-m >= 0")
         plan = build_plan(
             args.scenario,
             args.seed,
             rogue=args.rogue,
-            duration_s=args.duration,
+            duration_s=args.duration_s,
             source=args.source,
-            rate_hz=args.rate_hz,
-            noise_m=args.noise_m,
+            rate_hz=args.gps_rate_hz,
+            noise_m=args.gps_noise_m,
         )
     except (GcsTrackerError, ValueError) as exc:
         print(f"gcs-tracker replay: {exc}", file=sys.stderr)
@@ -244,7 +242,7 @@ def _anchor(anchor: float | None, speed: float) -> float:
 
     if anchor is None:
         if speed != 1.0:
-            log.warning("--speed without --clock-anchor: peers will not share a clock")
+            log.warning("--speed without --clock-anchor-s: peers will not share a clock")
         return time.time()
     return float(anchor)
 
@@ -266,10 +264,10 @@ async def _run(
             loop.add_signal_handler(sig, stop.set)
     truth = None
     try:
-        if args.truth is not None:
-            args.truth.parent.mkdir(parents=True, exist_ok=True)
-            truth = args.truth.open("w", encoding="utf-8")
-        await replay(plan, host, port, origin, clock, truth, args.start_delay, stop)
+        if args.targets_log is not None:
+            args.targets_log.parent.mkdir(parents=True, exist_ok=True)
+            truth = args.targets_log.open("w", encoding="utf-8")
+        await replay(plan, host, port, origin, clock, truth, args.start_delay_s, stop)
     except (aiomqtt.MqttError, OSError) as exc:
         print(f"gcs-tracker replay: MQTT broker {host}:{port}: {exc}", file=sys.stderr)
         return 1

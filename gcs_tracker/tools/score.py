@@ -1,10 +1,11 @@
 """``gcs-tracker score``: the paper's metrics from the truth logs of a live session.
 
-Reads the simulated vehicle's truth log (sim-vehicle ``--log``: JSONL with ``t_s``,
-``lat_deg``, ``lon_deg``, ``alt_m``, ``roll_rad``, ``pitch_rad``, ``thrust`` (0..1),
-``mode``, ``armed``) and the replayer's target truth log (``t_s``, ``id``, ``lat_deg``,
-``lon_deg``), and computes the metrics with :func:`gcs_tracker.sim.metrics.compute_metrics`,
-the very code the offline simulator scores with.
+Reads the simulated vehicle's truth log (``--vehicle-log``, written by sim-vehicle's
+``--log``: JSONL with ``t_s``, ``lat_deg``, ``lon_deg``, ``alt_m``, ``roll_rad``,
+``pitch_rad``, ``thrust`` (0..1), ``mode``, ``armed``) and the replayer's target truth log
+(``--targets-log``: ``t_s``, ``id``, ``lat_deg``, ``lon_deg``), and computes the metrics
+with :func:`gcs_tracker.sim.metrics.compute_metrics`, the very code the offline simulator
+scores with.
 
 Both logs must share one clock: the replayer writes the scaled clock (Unix seconds at
 ``--speed 1``), and the vehicle log's ``t_unix_s`` is used when present (else its
@@ -13,7 +14,8 @@ armed; ``--window all`` for every armed sample) inside the targets' time span ar
 Positions are converted to one local east/north plane around the vehicle's first scored
 sample (the plane's origin does not change a metric). Rejections are not in the truth
 logs: give their times (``--status-log``, the tracker's status JSONL) to count a rejected
-target as out of frame from then on, as the offline simulator does.
+target as out of frame from then on, as the offline simulator does. ``--out DIR`` also
+writes the metrics to ``DIR/metrics.json``.
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import numpy.typing as npt
 from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
 from gcs_tracker.core.params import CameraParams
 from gcs_tracker.errors import GcsTrackerError, InputError
+from gcs_tracker.flags import Default, add_flags, parser
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -218,23 +221,15 @@ def rejection_times(status_path: Path) -> dict[str, float]:
     return out
 
 
-def camera_from_args(camera: str, fov: str | None, buffer: float) -> CameraParams:
-    """``--camera`` and ``--fov-deg H[,V]`` -> CameraParams (default FOV: the config's 70)."""
-    if fov is None:
-        h = v = 70.0
-    else:
-        try:
-            parts = [float(x) for x in fov.split(",")]
-        except ValueError:
-            raise InputError(f"--fov-deg {fov!r} is not H or H,V in degrees") from None
-        if len(parts) not in (1, 2):
-            raise InputError(f"--fov-deg {fov!r} is not H or H,V in degrees")
-        h, v = parts[0], parts[-1]
+def camera_from_args(
+    camera: str, fov_h_deg: float, fov_v_deg: float, buffer: float
+) -> CameraParams:
+    """``--camera``, ``--fov-h-deg``, ``--fov-v-deg`` and ``--buffer`` -> CameraParams."""
     try:
         return CameraParams(
             gimbaled=camera == "gimbaled",
-            fov_h_rad=math.radians(h),
-            fov_v_rad=math.radians(v),
+            fov_h_rad=math.radians(fov_h_deg),
+            fov_v_rad=math.radians(fov_v_deg),
             buffer=buffer,
         )
     except ValueError as exc:
@@ -255,27 +250,37 @@ def format_metrics(m: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="gcs-tracker score", description=__doc__.split("\n")[0])
-    p.add_argument("--vehicle", type=Path, required=True, help="sim-vehicle truth log (JSONL)")
-    p.add_argument("--targets", type=Path, required=True, help="replayer truth log (JSONL)")
-    p.add_argument("--camera", choices=("gimbaled", "fixed"), default="gimbaled")
-    p.add_argument("--fov-deg", default=None, help="H or H,V full field of view (70)")
-    p.add_argument("--buffer", type=float, default=0.0)
-    p.add_argument("--window", choices=("tracking", "all"), default="tracking")
-    p.add_argument("--status-log", type=Path, default=None, help="tracker status JSONL")
-    p.add_argument("--json", action="store_true", help="print the metrics as JSON")
-    p.add_argument("--out", type=Path, default=None, help="also write the JSON here")
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``gcs-tracker score``."""
+    p = parser(
+        "gcs-tracker score",
+        "The paper's metrics from the truth logs of a live session (sim-vehicle's and the "
+        "replay's), scored as the offline simulator scores.",
+    )
+    own = {
+        "--camera": "gimbaled",
+        "--fov-deg": 70.0,
+        "--fov-h-deg": Default(None, "the --fov-deg value"),
+        "--fov-v-deg": Default(None, "the --fov-deg value"),
+        "--buffer": 0.0,
+        "--status-log": Default(None, "none: rejections not counted"),
+        "--out": Default(None, "none: print only"),
+    }
+    names = ["--vehicle-log", "--targets-log", "--camera", "--fov-deg", "--fov-h-deg",
+             "--fov-v-deg", "--buffer", "--window", "--status-log", "--json", "--out"]  # fmt: skip
+    add_flags(p, names, own, required=["--vehicle-log", "--targets-log"])
     return p
 
 
 def main(argv: list[str]) -> int:
     """Score a session; 0 on success, 2 for unusable input (with the reason on stderr)."""
-    args = _parser().parse_args(argv)
+    args = build_parser().parse_args(argv)
     try:
-        camera = camera_from_args(args.camera, args.fov_deg, args.buffer)
-        vehicle = read_jsonl(args.vehicle, VEHICLE_KEYS)
-        targets = read_jsonl(args.targets, TARGET_KEYS)
+        fov_h_deg = args.fov_deg if args.fov_h_deg is None else args.fov_h_deg
+        fov_v_deg = args.fov_deg if args.fov_v_deg is None else args.fov_v_deg
+        camera = camera_from_args(args.camera, fov_h_deg, fov_v_deg, args.buffer)
+        vehicle = read_jsonl(args.vehicle_log, VEHICLE_KEYS)
+        targets = read_jsonl(args.targets_log, TARGET_KEYS)
         rejected = None if args.status_log is None else rejection_times(args.status_log)
         metrics = score_logs(vehicle.rows, targets.rows, camera, args.window, rejected)
     except GcsTrackerError as exc:
@@ -290,7 +295,7 @@ def main(argv: list[str]) -> int:
             )
     metrics["bad_lines"] = {"vehicle": vehicle.n_bad, "targets": targets.n_bad}
     if args.out is not None:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", "utf-8")
     print(json.dumps(metrics, indent=2) if args.json else format_metrics(metrics))
     return 0
