@@ -1,8 +1,8 @@
 # The whole loop in containers: broker, simulated hexcopter, tracker, replayed targets.
 #   docker compose up --build        (or Debian's docker-compose 1.29: docker-compose up)
 # Truth logs land in the "data" volume (/data/vehicle.jsonl, /data/targets.jsonl); score
-# them with: docker compose run --rm tracker score --vehicle /data/vehicle.jsonl \
-#   --targets /data/targets.jsonl
+# them with: docker compose run --rm tracker score --vehicle-log /data/vehicle.jsonl \
+#   --targets-log /data/targets.jsonl
 # Everything runs in real time (--speed 1): all peers share the wall clock.
 
 x-image: &image
@@ -62,9 +62,9 @@ services:
       - "0"
       - "--mqtt"
       - "mqtt://mosquitto:1883"
-      - "--truth"
+      - "--targets-log"
       - "/data/targets.jsonl"
-      - "--start-delay"
+      - "--start-delay-s"
       - "30"
       - "--source"
       - "synthetic"

@@ -272,8 +272,10 @@ class _Configured:
 
 
 def parser(prog: str, description: str, *, epilog: str | None = None) -> argparse.ArgumentParser:
-    """An ``argparse`` parser for :func:`add_flags`."""
-    return argparse.ArgumentParser(prog=prog, description=description, epilog=epilog)
+    """An ``argparse`` parser for :func:`add_flags`; no abbreviations (``--fov`` is no flag)."""
+    return argparse.ArgumentParser(
+        prog=prog, description=description, epilog=epilog, allow_abbrev=False
+    )
 
 
 def add_flags(

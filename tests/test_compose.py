@@ -84,13 +84,14 @@ def test_sim_vehicle_command_parses_and_listens_for_the_tracker(compose: dict[st
 
 def test_tracker_command_loads_valid_settings(compose: dict[str, Any]) -> None:
     from gcs_tracker.config import run
+    from gcs_tracker.config.settings import settings_from_args
 
     svc = compose["services"]["tracker"]
     argv = _argv(svc)
-    args = run._parser().parse_args(argv)
+    args = run.build_parser().parse_args(argv)
     assert args.config == Path("/app/config/default.toml")
     args.config = ROOT / "config" / "default.toml"  # the same file, as copied into /app
-    settings = run.settings_from_args(args)
+    settings = settings_from_args(args)
     run.service_config(settings, None)  # rates consistent with the MPC
     assert settings.mavlink.link == "udp:sim-vehicle:14550"
     assert settings.mqtt.host_port() == ("mosquitto", 1883)
@@ -109,10 +110,10 @@ def test_replay_command_parses(compose: dict[str, Any]) -> None:
 
     argv = _argv(compose["services"]["replay"])
     assert argv[0] == "replay" and argv[0] in SUBCOMMANDS
-    args = replay._parser().parse_args(argv[1:])
+    args = replay.build_parser().parse_args(argv[1:])
     assert replay.parse_mqtt_url(args.mqtt) == ("mosquitto", 1883)
-    assert str(args.truth).startswith("/data/")
-    assert args.start_delay > 0  # let the vehicle take off first
+    assert str(args.targets_log).startswith("/data/")
+    assert args.start_delay_s > 0  # let the vehicle take off first
 
 
 def test_dockerfile_is_slim_non_root_and_installs_the_package() -> None:

@@ -63,9 +63,9 @@ async def test_replay_publishes_parseable_fixes_at_scaled_pace(
     truth_path = tmp_path / "targets.jsonl"
     speed, duration = 20.0, 10.0
     anchor = time.time()
-    argv = ["--scenario", "walk", "--seed", "3", "--speed", str(speed), "--clock-anchor",
-            str(anchor), "--mqtt", f"mqtt://{host}:{port}", "--duration", str(duration),
-            "--truth", str(truth_path), "--source", "synthetic"]  # fmt: skip
+    argv = ["--scenario", "walk", "--seed", "3", "--speed", str(speed), "--clock-anchor-s",
+            str(anchor), "--mqtt", f"mqtt://{host}:{port}", "--duration-s", str(duration),
+            "--targets-log", str(truth_path), "--source", "synthetic"]  # fmt: skip
     t_start = time.time()
     code = await asyncio.to_thread(main, argv)
     wall = time.time() - t_start
@@ -123,9 +123,9 @@ def test_same_seed_same_targets_and_the_rogue_diverges() -> None:
 
 
 def test_bad_arguments_are_clear_errors(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["--mqtt", "http://x", "--duration", "5"]) == 2
+    assert main(["--mqtt", "http://x", "--duration-s", "5"]) == 2
     assert "mqtt://HOST" in capsys.readouterr().err
-    assert main(["--origin", "95,8", "--duration", "5"]) == 2
+    assert main(["--origin", "95,8", "--duration-s", "5"]) == 2
     assert "latitude" in capsys.readouterr().err
     assert parse_mqtt_url("mqtt://broker:1884") == ("broker", 1884)
     assert parse_origin("47.1,8.2").lat_deg == 47.1
@@ -137,7 +137,8 @@ def test_unreachable_broker_fails_with_code_1(
     capsys: pytest.CaptureFixture[str], free_tcp_port: int
 ) -> None:
     port = free_tcp_port  # nothing listens there
-    code = main(["--mqtt", f"mqtt://127.0.0.1:{port}", "--duration", "3", "--source", "synthetic"])
+    argv = ["--mqtt", f"mqtt://127.0.0.1:{port}", "--duration-s", "3", "--source", "synthetic"]
+    code = main(argv)
     assert code == 1
     assert "MQTT broker" in capsys.readouterr().err
 

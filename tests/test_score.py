@@ -85,7 +85,7 @@ def test_gimbaled_metrics_match_plane_geometry(tmp_path: Path) -> None:
     m = score_logs(
         read_jsonl(vp, ["t_s"]).rows,
         read_jsonl(tp, ["t_s"]).rows,
-        camera_from_args("gimbaled", None, 0.0),
+        camera_from_args("gimbaled", 70.0, 70.0, 0.0),
     )
     half = ALT * math.tan(math.radians(35.0))
     cross_in = 2 * half / 280.0
@@ -105,7 +105,7 @@ def test_fixed_camera_sees_where_the_roll_points_it(tmp_path: Path) -> None:
     m = score_logs(
         read_jsonl(vp, ["t_s"]).rows,
         read_jsonl(tp, ["t_s"]).rows,
-        camera_from_args("fixed", "70", 0.0),
+        camera_from_args("fixed", 70.0, 70.0, 0.0),
     )
     lo = -ALT * math.tan(math.radians(35.0) + ROLL)
     hi = ALT * math.tan(math.radians(35.0) - ROLL)
@@ -123,14 +123,15 @@ def test_cli_json_and_out_file_and_bad_lines(
         fh.write("{broken\n")
         fh.write(json.dumps({"t_s": T0 + 200, "lat_deg": "x"}) + "\n")
         fh.write(json.dumps({"t_s": float("nan")}) + "\n")
-    out = tmp_path / "m.json"
-    assert main(["--vehicle", str(vp), "--targets", str(tp), "--json", "--out", str(out)]) == 0
+    out = tmp_path / "scored"
+    argv = ["--vehicle-log", str(vp), "--targets-log", str(tp), "--json", "--out", str(out)]
+    assert main(argv) == 0
     captured = capsys.readouterr()
     printed = json.loads(captured.out)
-    assert printed == json.loads(out.read_text())
+    assert printed == json.loads((out / "metrics.json").read_text())
     assert printed["bad_lines"] == {"vehicle": 3, "targets": 0}
     assert "skipped 3 bad line(s)" in captured.err
-    assert main(["--vehicle", str(vp), "--targets", str(tp)]) == 0
+    assert main(["--vehicle-log", str(vp), "--targets-log", str(tp)]) == 0
     assert "out of frame" in capsys.readouterr().out
 
 
@@ -138,24 +139,32 @@ def test_unusable_logs_are_clear_errors(tmp_path: Path, capsys: pytest.CaptureFi
     vp, tp = _write_logs(tmp_path)
     empty = tmp_path / "empty.jsonl"
     empty.write_text("\n")
-    assert main(["--vehicle", str(empty), "--targets", str(tp)]) == 2
+    assert main(["--vehicle-log", str(empty), "--targets-log", str(tp)]) == 2
     assert "no usable line" in capsys.readouterr().err
-    assert main(["--vehicle", str(tmp_path / "missing.jsonl"), "--targets", str(tp)]) == 2
+    assert main(["--vehicle-log", str(tmp_path / "missing.jsonl"), "--targets-log", str(tp)]) == 2
     assert "cannot read" in capsys.readouterr().err
     # targets on another clock: no overlap with the vehicle's samples
     shifted = tmp_path / "shifted.jsonl"
     rows = [json.loads(x) for x in tp.read_text().splitlines()]
     shifted.write_text("\n".join(json.dumps({**r, "t_s": r["t_s"] - T0}) for r in rows))
-    assert main(["--vehicle", str(vp), "--targets", str(shifted)]) == 2
+    assert main(["--vehicle-log", str(vp), "--targets-log", str(shifted)]) == 2
     assert "share a clock" in capsys.readouterr().err
-    assert main(["--vehicle", str(vp), "--targets", str(tp), "--fov-deg", "abc"]) == 2
-    assert main(["--vehicle", str(vp), "--targets", str(tp), "--fov-deg", "200"]) == 2
+    logs = ["--vehicle-log", str(vp), "--targets-log", str(tp)]
+    with pytest.raises(SystemExit) as exc:  # not a number: argparse's usage error
+        main([*logs, "--fov-deg", "abc"])
+    assert exc.value.code == 2
+    assert main([*logs, "--fov-deg", "200"]) == 2
+    assert "fov" in capsys.readouterr().err
+    # one axis: --fov-h-deg wins over --fov-deg for that axis only
+    assert main([*logs, "--fov-deg", "60", "--fov-h-deg", "80", "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert (printed["fov_h_deg"], printed["fov_v_deg"]) == pytest.approx((80.0, 60.0))
 
 
 def test_the_window_option_scores_every_armed_sample(tmp_path: Path) -> None:
     vp, tp = _write_logs(tmp_path)
     rows_v, rows_t = read_jsonl(vp, ["t_s"]).rows, read_jsonl(tp, ["t_s"]).rows
-    cam = camera_from_args("gimbaled", None, 0.0)
+    cam = camera_from_args("gimbaled", 70.0, 70.0, 0.0)
     # take-off samples precede the targets' first time: still outside the span
     assert score_logs(rows_v, rows_t, cam, "all")["n_samples"] == int(DURATION * 10) + 1
     early = [{**r, "mode": "AUTO.LOITER"} if r["t_s"] < T0 + 10 else r for r in rows_v]
@@ -194,7 +203,7 @@ def test_metrics_do_not_depend_on_the_clock_origin_or_the_target_order(
         for k in range(0, n, 5):
             lat, lon = _geo(*(p + 0.3 * k))
             tgt.append({"t_s": t[k], "id": f"x{i}", "lat_deg": lat, "lon_deg": lon})
-    cam = camera_from_args(camera, "60,45", 0.0)
+    cam = camera_from_args(camera, 60.0, 45.0, 0.0)
     a = score_logs(veh, tgt, cam)
     shifted_v = [{**r, "t_s": r["t_s"] + shift_s} for r in veh]
     renamed = {f"x{i}": f"y{n_t - i}" for i in range(n_t)}  # reverses the sorted order

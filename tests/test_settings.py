@@ -228,26 +228,23 @@ def test_degrees_become_radians(fov_h: float, fov_v: float, tilt: float, mount: 
 
 
 def test_named_flags_become_overrides_and_set_wins(monkeypatch: pytest.MonkeyPatch) -> None:
-    import argparse
+    from gcs_tracker.config.settings import settings_from_args
+    from gcs_tracker.flags import SETTINGS_FLAGS, add_flags, parser, setting_overrides
 
-    from gcs_tracker.config.settings import (
-        add_settings_arguments,
-        overrides_from_args,
-        settings_from_args,
-    )
-
-    parser = argparse.ArgumentParser()
-    add_settings_arguments(parser)
+    p = parser("x", "x")
+    add_flags(p, SETTINGS_FLAGS)
     monkeypatch.setenv("GCS_TRACKER_MAVLINK__LINK", "udp:10.0.0.1:14550")
-    args = parser.parse_args(
+    args = p.parse_args(
         ["--camera", "fixed", "--link", "udpin:0.0.0.0:14551", "--no-rejection",
          "--fov-h-deg", "80", "--set", "camera.fov_h_deg=85", "--backend", "mavsdk"]
     )  # fmt: skip
-    assert overrides_from_args(args)[-1] == "camera.fov_h_deg=85"
+    assert setting_overrides(args, SETTINGS_FLAGS)[-1] == "camera.fov_h_deg=85"
     s = settings_from_args(args)
     assert s.config_file == DEFAULT_CONFIG
     assert (s.camera.mount, s.camera.fov_h_deg, s.rejection.enabled) == ("fixed", 85.0, False)
     assert (s.mavlink.link, s.mavlink.backend) == ("udpin:0.0.0.0:14551", "mavsdk")  # flag > env
-    assert settings_from_args(parser.parse_args([])).mavlink.link == "udp:10.0.0.1:14550"
+    assert settings_from_args(p.parse_args([])).mavlink.link == "udp:10.0.0.1:14550"
+    with pytest.raises(SystemExit):  # not one of the choices: argparse refuses it
+        p.parse_args(["--camera", "sideways"])
     with pytest.raises(ConfigError, match=r"camera\.mount"):
-        settings_from_args(parser.parse_args(["--camera", "sideways"]))
+        settings_from_args(p.parse_args(["--set", "camera.mount=sideways"]))

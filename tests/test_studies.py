@@ -114,7 +114,7 @@ def test_study_cli_writes_rows_table_and_plot(
             "rejection",
             "--runs",
             "1",
-            "--duration",
+            "--duration-s",
             "30",
             "--particles",
             "20",
