@@ -24,6 +24,7 @@ commands use it without loading the configuration or the service.
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -309,6 +310,7 @@ def add_flags(
         default for a flag not added.
     """
     own = dict(defaults or {})
+    values = None if configured is None else functools.cache(configured)  # once per --help
     for name in names:
         f = FLAGS[name]
         default = own.pop(name, f.default)
@@ -316,7 +318,7 @@ def add_flags(
         if isinstance(default, Default):
             default, shown = default.value, default.shown
         elif default is None and f.setting is not None:
-            shown = _Configured(f.setting, configured)
+            shown = _Configured(f.setting, values)
         elif default is None or (isinstance(default, tuple | list) and not default):
             shown = f.shown or "none"
         opts = [f.short, f.name] if f.short else [f.name]

@@ -9,11 +9,11 @@
    for ``--duration-s`` simulated seconds and writes ``DIR/targets.jsonl``.
 
 Every process runs the same scaled clock (``--speed``, one ``--clock-anchor-s``; sim-vehicle
-names it ``--clock-anchor``). Then it
-shuts down cleanly, tracker first (the vehicle is left hovering in AUTO.LOITER), then
-the vehicle, then the broker; scores the truth logs with ``gcs-tracker score``'s code
-(:mod:`gcs_tracker.sim.metrics`), prints the metrics and writes ``DIR/metrics.json`` and
-the plot ``DIR/demo.png``. Each process's output is in ``DIR/<name>.log``.
+names it ``--clock-anchor``). Then it shuts down cleanly, tracker first (the vehicle is
+left hovering in AUTO.LOITER), then the vehicle, then the broker; scores the truth logs
+with ``gcs-tracker score``'s code (:mod:`gcs_tracker.sim.metrics`), prints the metrics
+and writes ``DIR/metrics.json`` and the plot ``DIR/demo.png``. Each process's output is
+in ``DIR/<name>.log``.
 """
 
 from __future__ import annotations
