@@ -46,6 +46,7 @@ from gcs_tracker.core.prediction_summary import PredictionSummary, predict_summa
 from gcs_tracker.core.qp_mpc import QpMpc  # noqa: E402
 from gcs_tracker.core.target_estimator import ParticleInputs  # noqa: E402
 from gcs_tracker.core.trajectory import Plan, plan_trajectory, reference_vector  # noqa: E402
+from gcs_tracker.flags import add_flags, parser  # noqa: E402
 
 N_PARTICLES = 1000
 SEED = 20260
@@ -262,19 +263,23 @@ def time_sessions(
     }
 
 
-def _sim_main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(
-        prog="gcs-tracker bench --sim",
-        description="time one batch of offline sessions (CPU seconds per session)",
+def build_sim_parser() -> argparse.ArgumentParser:
+    """The options of ``gcs-tracker bench --sim``."""
+    p = parser(
+        "gcs-tracker bench --sim",
+        "CPU seconds per offline closed-loop session, one batch of the rejection study's runs.",
     )
-    parser.add_argument("--runs", type=int, default=35, help="sessions in the batch")
-    parser.add_argument("--duration", type=float, default=300.0, help="session length (s)")
-    parser.add_argument("--particles", type=int, default=200, help="particles per target")
-    parser.add_argument("--seed", type=int, default=1, help="seed of the study runs")
-    parser.add_argument("--config", type=int, default=0, help="rejection-study configuration")
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    args = parser.parse_args(argv)
-    res = time_sessions(args.runs, args.duration, args.particles, args.seed, args.config)
+    add_flags(
+        p,
+        ["--sim", "--runs", "--duration-s", "--particles", "--seed", "--study-config", "--json"],
+        {"--seed": 1, "--particles": 200},
+    )
+    return p
+
+
+def _sim_main(argv: list[str]) -> int:
+    args = build_sim_parser().parse_args(argv)
+    res = time_sessions(args.runs, args.duration_s, args.particles, args.seed, args.study_config)
     if args.json:
         print(json.dumps(res))
     else:
@@ -287,25 +292,29 @@ def _sim_main(argv: list[str]) -> int:
     return 0
 
 
+def build_parser() -> argparse.ArgumentParser:
+    """The options of ``gcs-tracker bench``."""
+    p = parser(
+        "gcs-tracker bench",
+        "Timings of the numeric core on one core (a benchmark, not a test).",
+        epilog="gcs-tracker bench --service [--n-targets 5 50 ...]: fix-to-setpoint latency "
+        "and setpoint jitter through a real Mosquitto and UDP to sim-vehicle. "
+        "gcs-tracker bench --sim [--runs 35 --duration-s 300 ...]: CPU seconds per offline "
+        "closed-loop session.",
+    )
+    add_flags(p, ["--json", "--quick", "--service", "--sim"])
+    return p
+
+
 def main(argv: list[str]) -> int:
-    if argv[:1] == ["--service"]:
+    if "--service" in argv:
         # the live service's benchmark (real broker + UDP); imported lazily: asyncio, MQTT
         from gcs_tracker.tools import latency_bench
 
-        return latency_bench.main(argv[1:])
-    if argv[:1] == ["--sim"]:
-        return _sim_main(argv[1:])
-    parser = argparse.ArgumentParser(
-        prog="gcs-tracker bench",
-        description=__doc__.split("\n")[0],
-        epilog="gcs-tracker bench --service [--targets 5 50 ...]: fix-to-setpoint latency and "
-        "setpoint jitter through a real Mosquitto and UDP to sim-vehicle. "
-        "gcs-tracker bench --sim [--runs 35 --duration 300 ...]: CPU seconds per offline "
-        "closed-loop session.",
-    )
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--quick", action="store_true", help="few repeats (smoke test)")
-    args = parser.parse_args(argv)
+        return latency_bench.main([a for a in argv if a != "--service"])
+    if "--sim" in argv:
+        return _sim_main(argv)
+    args = build_parser().parse_args(argv)
     res = run_benchmarks(quick=args.quick)
     if args.json:
         print(json.dumps(res))

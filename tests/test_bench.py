@@ -29,7 +29,7 @@ def test_bench_json_quick(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_bench_sim_times_a_batch_of_sessions(capsys: pytest.CaptureFixture[str]) -> None:
-    args = ["--sim", "--runs", "2", "--duration", "3", "--particles", "10", "--json"]
+    args = ["--sim", "--runs", "2", "--duration-s", "3", "--particles", "10", "--json"]
     assert main(args) == 0
     res = json.loads(capsys.readouterr().out)
     assert res["runs"] == 2 and res["duration_s"] == 3.0 and res["particles"] == 10
