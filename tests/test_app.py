@@ -23,6 +23,7 @@ from gcs_tracker.clock import ScaledClock
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
 from gcs_tracker.errors import InputError, LinkError
 from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
+from gcs_tracker.service.adapters.fake.status_sink import MemoryStatusSink
 from gcs_tracker.service.app.service import TrackerService
 from gcs_tracker.service.app.service_config import ServiceConfig
 from gcs_tracker.service.app.tracker_worker import apply_and_step
@@ -187,12 +188,7 @@ async def _feed(svc: TrackerService, source: MemoryFixSource, fixes: list[Target
         source.put(*encode_fix(fix))
 
 
-class Sink:
-    def __init__(self) -> None:
-        self.docs: list[dict[str, Any]] = []
-
-    async def publish(self, status: dict[str, Any]) -> None:
-        self.docs.append(status)
+Sink = MemoryStatusSink
 
 
 def _service(
@@ -879,6 +875,9 @@ class ConfirmingSink:
             loop.call_later(0.01, _confirm, fut)
         await asyncio.wait_for(fut, timeout=30.0)
         self.n_published += 1
+
+    async def publish_event(self, event: Any) -> None:
+        pass
 
 
 async def test_stop_while_a_status_publication_is_confirmed_still_ends_and_holds() -> None:

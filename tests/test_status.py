@@ -17,8 +17,8 @@ from gcs_tracker.service.adapters.mqtt.status_sink import (
     MqttStatusSink,
     status_publisher,
 )
-from gcs_tracker.service.domain.fix_gate import EventKind, TargetEvent
-from gcs_tracker.service.domain.status_schema import STATUS_TOPIC, encode_event, encode_status
+from gcs_tracker.service.domain.service_event import ServiceEvent, ServiceEventKind
+from gcs_tracker.service.domain.status_schema import STATUS_TOPIC, encode_status
 from gcs_tracker.service.ports import RawMessage
 
 
@@ -77,17 +77,6 @@ def test_malformed_status_is_refused(changes: dict[str, Any], field: str) -> Non
         encode_status(sample_status(**changes))
 
 
-def test_event_encoding() -> None:
-    event = TargetEvent(12.5, "alice/phone", EventKind.STALE, 7.0)
-    assert json.loads(encode_event(event)) == {
-        "version": 1,
-        "t_s": 12.5,
-        "target_id": "alice/phone",
-        "kind": "stale",
-        "last_fix_t_s": 7.0,
-    }
-
-
 async def next_message(client: aiomqtt.Client, timeout_s: float = 5.0) -> aiomqtt.Message:
     async with asyncio.timeout(timeout_s):
         async for message in client.messages:
@@ -138,18 +127,19 @@ async def test_status_and_events_over_the_intake_connection(
     try:
         async with aiomqtt.Client(host, port, timeout=2.0) as sub:
             await sub.subscribe("test/status/intake")
-            await sub.subscribe("test/events")
+            await sub.subscribe("test/events", qos=1)
             async with asyncio.timeout(5):
                 while not source.connected:
                     await asyncio.sleep(0.01)
             await sink.publish(sample_status())
-            await sink.publish_event(TargetEvent(3.0, "a", EventKind.DROPPED, 1.0))
+            await sink.publish_event(ServiceEvent(ServiceEventKind.DROPPED, 3.0, "a"))
             messages = [await next_message(sub), await next_message(sub)]
             got = {str(m.topic): json.loads(payload_of(m)) for m in messages}
     finally:
         consume.cancel()
     assert got["test/status/intake"]["targets"][1]["state"] == "stale"
     assert got["test/events"]["kind"] == "dropped"
+    assert {str(m.topic): m.qos for m in messages}["test/events"] == 1
     async with aiomqtt.Client(host, port, timeout=2.0) as cleanup:
         await cleanup.publish("test/status/intake", b"", retain=True)
 

@@ -36,6 +36,7 @@ if TYPE_CHECKING:  # the modules themselves load lazily: --help stays fast
     from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
     from gcs_tracker.service.adapters.mavsdk.link import MavsdkLink
     from gcs_tracker.service.app.service_config import ServiceConfig
+    from gcs_tracker.service.domain.service_event import ServiceEvent
     from gcs_tracker.service.ports import StatusSink
 
 log = logging.getLogger("gcs_tracker.config.run")
@@ -153,6 +154,9 @@ class _TeeStatus:
             self._fh.flush()
         await self._sink.publish(status)
 
+    async def publish_event(self, event: ServiceEvent) -> None:
+        await self._sink.publish_event(event)
+
 
 async def serve(
     settings: Settings,
@@ -175,7 +179,9 @@ async def serve(
     # the core runs in a process of its own: the event loop keeps the setpoint timing
     stepper = ProcessStepper(partial(Tracker, params, np.random.default_rng(settings.seed)))
     source = MqttFixSource(settings.to_mqtt_config())
-    status = MqttStatusSink(source, topic=settings.mqtt.status_topic)
+    status = MqttStatusSink(
+        source, topic=settings.mqtt.status_topic, events_topic=settings.mqtt.events_topic
+    )
     clock = ScaledClock(speed=speed, anchor_s=anchor_s)
     async with contextlib.AsyncExitStack() as stack:
         fh = None

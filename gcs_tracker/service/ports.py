@@ -6,7 +6,8 @@
 (the native MAVSDK 4 binding) and ``adapters.fake.link.FakeLink`` (in memory, for unit
 tests). :class:`FixSource` yields :class:`RawMessage` values (MQTT:
 ``adapters.mqtt.fix_source.MqttFixSource``; in memory: ``adapters.fake.fix_source``);
-:class:`StatusSink` receives the status document (``adapters.mqtt.status_sink``) and
+:class:`StatusSink` receives the status document and the service events
+(``adapters.mqtt.status_sink``; in memory: ``adapters.fake.status_sink``) and
 :class:`Publisher` is the bytes-on-a-topic port it publishes through.
 
 Everything crossing this port is in MAVLink's conventions (NED, aerospace roll/pitch/yaw,
@@ -38,6 +39,7 @@ from typing import Any, Literal, Protocol, Self
 
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import ConfigError, InputError
+from gcs_tracker.service.domain.service_event import ServiceEvent
 
 # PX4 flight-mode names as the adapters report them in VehicleTelemetry.mode.
 MODE_OFFBOARD = "OFFBOARD"
@@ -366,12 +368,25 @@ class FixSource(Protocol):
 
 
 class Publisher(Protocol):
-    """Publishes bytes on a topic; raises :class:`BrokerError` when it cannot."""
+    """Publishes bytes on a topic; raises :class:`BrokerError` when it cannot.
 
-    async def publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None: ...
+    ``qos`` is the MQTT quality of service (0 at most once, 1 at least once: returns
+    once the broker has acknowledged it).
+    """
+
+    async def publish(
+        self, topic: str, payload: bytes, *, retain: bool = False, qos: int = 0
+    ) -> None: ...
 
 
 class StatusSink(Protocol):
-    """Where status documents go (MQTT ``gcs-tracker/status`` in the service)."""
+    """Where status documents and service events go (MQTT ``gcs-tracker/status`` and
+    ``gcs-tracker/events`` in the service).
+
+    Both raise :class:`BrokerError` when the broker cannot be reached (the service
+    carries on) and :class:`InputError` for a malformed document.
+    """
 
     async def publish(self, status: dict[str, Any]) -> None: ...
+
+    async def publish_event(self, event: ServiceEvent) -> None: ...

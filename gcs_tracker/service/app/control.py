@@ -26,6 +26,7 @@ from gcs_tracker.errors import InputError
 from gcs_tracker.service.app.state import GPS_EPOCH_S, ServiceState
 from gcs_tracker.service.app.tracker_worker import Stepper
 from gcs_tracker.service.domain.control_grid import ControlGrid
+from gcs_tracker.service.domain.service_event import ServiceEventKind
 from gcs_tracker.service.ports import VehicleTelemetry
 
 log = logging.getLogger(__name__)
@@ -160,7 +161,7 @@ class ControlTask:
         st.new_command.set()
 
     def note_rejection(self, rejection: TrackerRejection) -> None:
-        """A target the core rejected is reported as rejected (with its reason), once."""
+        """A target the core rejected is reported (status and one event, with its reason)."""
         tid = rejection.target_id
         targets = self.state.targets
         if targets.state.get(tid) == "rejected":
@@ -168,3 +169,4 @@ class ControlTask:
         targets.state[tid] = "rejected"
         targets.reasons[tid] = rejection.reason
         log.warning("target %s rejected: %s", tid, rejection.reason)
+        self.state.emit(ServiceEventKind.REJECTED, tid, rejection.reason)

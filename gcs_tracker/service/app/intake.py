@@ -4,8 +4,9 @@
 what it admits. A fix is turned into the local ENU frame (the geodetic origin is the
 vehicle's home, the first fix, or a fixed point) and queued as an :class:`AddFix` for
 the control task's next step; stale targets are queued as :class:`MarkStale` (they
-leave the framing) and dropped ones as :class:`DropTarget` (forgotten), and both are
-logged and shown in the status. The tracker itself is only ever touched by the
+leave the framing) and dropped ones as :class:`DropTarget` (forgotten); each of these
+transitions, and a target becoming active (first seen, or back), is logged, shown in the
+status and emitted as a service event. The tracker itself is only ever touched by the
 stepper's worker, so the event loop never waits for numerics.
 """
 
@@ -27,6 +28,7 @@ from gcs_tracker.service.app.tracker_worker import AddFix, DropTarget, MarkStale
 from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_gate import EventKind, FixGate, TargetEvent
 from gcs_tracker.service.domain.fix_schema import TargetFix
+from gcs_tracker.service.domain.service_event import ServiceEventKind
 from gcs_tracker.service.ports import FixSource, RawMessage
 
 log = logging.getLogger(__name__)
@@ -81,10 +83,12 @@ class IntakeTask:
         st.pending.append(
             AddFix(tid, fix.t_s, np.array([east, north]), fix.speed_m_s, fix.course_rad)
         )
-        is_new = tid not in st.targets.state  # then more may be coming: wait for quiet
-        if st.targets.state.get(tid) != "rejected":
+        previous = st.targets.state.get(tid)
+        is_new = previous is None  # then more may be coming: wait for quiet
+        if previous not in ("rejected", "active"):  # first seen, or back: framed again
             st.targets.state[tid] = "active"
             st.targets.reasons.pop(tid, None)
+            st.emit(ServiceEventKind.ACTIVE, tid, previous=previous, last_fix_t_s=fix.t_s)
         st.targets.last_fix_t_s[tid] = fix.t_s
         st.latency.rx_pending.append(time.perf_counter())
         st.epoch.note(tid, fix.t_s, is_new)
@@ -95,8 +99,8 @@ class IntakeTask:
     def on_target_event(self, event: TargetEvent) -> None:
         """Stale targets leave the framing; dropped ones are forgotten (and say so).
 
-        This is where a publisher of ``gcs-tracker/events`` would hook in (with the
-        rejections of ``app/control.py``): each event arrives here once, in order.
+        Each transition arrives here once, in order, and is emitted as one service
+        event (``stale``, ``dropped``) for ``gcs-tracker/events``.
         """
         st = self.state
         tid = event.target_id
@@ -106,8 +110,12 @@ class IntakeTask:
             st.targets.state[tid] = "stale"
             st.targets.reasons[tid] = f"no fix for {silent_s:.1f} s"
             log.warning("target %s stale: no fix for %.1f s", tid, silent_s)
+            st.emit(ServiceEventKind.STALE, tid, st.targets.reasons[tid],
+                    last_fix_t_s=event.last_fix_t_s)  # fmt: skip
         elif event.kind is EventKind.DROPPED:
             st.pending.append(DropTarget(tid))
             st.targets.state[tid] = "dropped"
             st.targets.reasons[tid] = f"no fix for {silent_s:.1f} s"
             log.warning("target %s dropped from the framing: no fix for %.1f s", tid, silent_s)
+            st.emit(ServiceEventKind.DROPPED, tid, st.targets.reasons[tid],
+                    last_fix_t_s=event.last_fix_t_s)  # fmt: skip

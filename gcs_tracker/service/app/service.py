@@ -20,8 +20,12 @@ one module each:
     older than ``max_command_age_s`` is never sent (``TRACKER_STALLED``).
 ``status`` (``app/status.py``)
     the status document to a :class:`ports.StatusSink`.
+``events`` (``app/events.py``)
+    service events (targets stale, dropped, active, rejected; tracking started and
+    stopped) from a bounded queue to the same sink, in order.
 ``supervisor`` (``app/supervisor.py``)
-    waits for a stop request (signal, lost telemetry, duration) and ends the group.
+    waits for a stop request (signal, lost telemetry, duration), gives the events
+    task a moment to publish ``tracking_stopped``, and ends the group.
 
 After the group ends the vehicle is left hovering (AUTO.LOITER) or landing: the stop
 command is sent only after every task has finished, so never in the middle of a command.
@@ -41,6 +45,7 @@ from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.core.tracker import TrackerOutput
 from gcs_tracker.errors import BrokerError, ConfigError, LinkError
 from gcs_tracker.service.app.control import ControlTask
+from gcs_tracker.service.app.events import run_events
 from gcs_tracker.service.app.fix_intake import FixIntake
 from gcs_tracker.service.app.intake import IntakeTask
 from gcs_tracker.service.app.service_config import ServiceConfig
@@ -76,7 +81,7 @@ class TrackerService:
     gate : domain.fix_gate.FixGate
         Per-target ordering by GPS time and staleness, on the scaled clock.
     status : ports.StatusSink
-        Receives the status document at ``status_rate_hz``.
+        Receives the status document at ``status_rate_hz`` and every service event.
     config : ServiceConfig
     clock : ScaledClock
     stepper : tracker_worker.Stepper, optional
@@ -104,7 +109,7 @@ class TrackerService:
         self.status_sink = status
         self.config = config
         self.clock = clock
-        self.state = ServiceState(config)
+        self.state = ServiceState(config, clock.now_s)
         self._intake = IntakeTask(self.state, source, gate, clock)
         self._control = ControlTask(self.state, self.stepper, clock)
 
@@ -189,6 +194,7 @@ class TrackerService:
                 tg.create_task(self._control.run(), name="control")
                 tg.create_task(run_setpoints(st, link, clock), name="setpoints")
                 tg.create_task(run_status(st, self.intake, self.status_sink, clock), name="status")
+                tg.create_task(run_events(st.events, self.status_sink), name="events")
         except* StopService:
             pass
         except* LinkError as eg:

@@ -10,13 +10,17 @@ Each task module reads and writes :class:`ServiceState`; who writes what:
 * control (``app/control.py``): ``command``, ``command_t``, ``last_output``,
   ``targets`` (rejections), ``new_command``;
 * setpoints (``app/setpoints.py``): the setpoint counters and latencies;
-* any task: :meth:`ServiceState.request_stop`, which the supervisor waits for.
+* any task: :meth:`ServiceState.request_stop`, which the supervisor waits for, and
+  :meth:`ServiceState.emit` into ``events`` (published by the events task,
+  ``app/events.py``). Setting ``tracking`` to True emits ``tracking_started``; the first
+  stop request emits ``tracking_stopped`` with the exit reason.
 """
 
 from __future__ import annotations
 
 import asyncio
 import math
+import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -25,11 +29,13 @@ from typing import Literal
 from gcs_tracker import frames
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.core.tracker import TrackerOutput
+from gcs_tracker.service.app.events import EventQueue
 from gcs_tracker.service.app.service_config import ServiceConfig
 from gcs_tracker.service.app.tracker_worker import TrackerOp
 from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_schema import TargetFix
 from gcs_tracker.service.domain.hover_thrust import HoverThrustEstimator
+from gcs_tracker.service.domain.service_event import DetailValue, ServiceEvent, ServiceEventKind
 from gcs_tracker.service.ports import VehicleTelemetry
 
 TargetStateName = Literal["active", "stale", "dropped", "rejected"]
@@ -98,10 +104,15 @@ class LatencyBook:
 
 
 class ServiceState:
-    """The state the tasks share; created by :class:`app.service.TrackerService`."""
+    """The state the tasks share; created by :class:`app.service.TrackerService`.
 
-    def __init__(self, config: ServiceConfig) -> None:
+    ``now_s`` is the service's clock (scaled, Unix seconds): the time of its events.
+    """
+
+    def __init__(self, config: ServiceConfig, now_s: Callable[[], float] = time.time) -> None:
         self.config = config
+        self.now_s = now_s
+        self.events = EventQueue()
         self.counters = ServiceCounters()
         self.targets = TargetBook()
         self.epoch = FixEpoch()
@@ -111,7 +122,7 @@ class ServiceState:
         self.telemetry: VehicleTelemetry | None = None
         self.last_output: TrackerOutput | None = None
         self.exit_reason: ExitReason | None = None
-        self.tracking = False  # True once the vehicle is in attitude-control mode
+        self._tracking = False  # True once the vehicle is in attitude-control mode
         self.airborne = False  # True once we armed it (so the exit must hold or land)
         self.stop_requested = asyncio.Event()
         self.link_up = asyncio.Event()
@@ -130,12 +141,40 @@ class ServiceState:
         self.fix_observers: list[Callable[[TargetFix], None]] = []  # e.g. a benchmark's
 
     @property
+    def tracking(self) -> bool:
+        """The vehicle is under the tracker's attitude control (OFFBOARD)."""
+        return self._tracking
+
+    @tracking.setter
+    def tracking(self, on: bool) -> None:
+        if on and not self._tracking:
+            self.emit(ServiceEventKind.TRACKING_STARTED, on_exit=self.config.on_exit)
+        self._tracking = on
+
+    def emit(
+        self,
+        kind: ServiceEventKind,
+        target_id: str | None = None,
+        reason: str | None = None,
+        **details: DetailValue,
+    ) -> None:
+        """Queue one event, stamped now (never waits; see :class:`app.events.EventQueue`)."""
+        self.events.emit(ServiceEvent(kind, self.now_s(), target_id, reason, details))
+
+    @property
     def hover_thrust01(self) -> float:
         """The thrust01 the commands map T = 0 to: the estimate, or the configured value."""
         return self.config.hover_thrust01 if self.hover is None else self.hover.estimate01
 
     def request_stop(self, reason: ExitReason = ExitReason.STOPPED) -> None:
-        """Ask the service to stop; the first reason wins."""
+        """Ask the service to stop; the first reason wins (and is the one event)."""
         if self.exit_reason is None:
             self.exit_reason = reason
+            self.emit(
+                ServiceEventKind.TRACKING_STOPPED,
+                reason=reason.name,
+                exit_code=int(reason),
+                was_tracking=self._tracking,
+                on_exit=self.config.on_exit if self.airborne else None,
+            )
         self.stop_requested.set()

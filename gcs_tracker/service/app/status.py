@@ -70,6 +70,7 @@ def status_document(state: ServiceState, intake: FixIntake, now_s: float) -> dic
         "intake": dict(intake.counters),
         "fix_rejections": dict(intake.rejections),
         "last_rejection": intake.last_rejection,
+        "events": state.events.counters(),
         "service": {
             "steps": c.steps,
             "step_errors": c.step_errors,

@@ -1,11 +1,11 @@
-"""The status document on MQTT ``gcs-tracker/status``, and target events.
+"""The status document on MQTT ``gcs-tracker/status``.
 
 :class:`StatusMessage` is the schema of the JSON the service publishes (retained, so a
 dashboard that connects late sees the latest at once): targets (active, stale, dropped,
 rejected with reasons), desired and actual altitude, the predicted in-frame share,
 counters, and the vehicle's mode and armed flag. :func:`encode_status` validates a
-status dict against it (non-finite numbers become ``null``); :func:`encode_event` is the
-payload of one target event. The MQTT publication is
+status dict against it (non-finite numbers become ``null``). Events (``EVENTS_TOPIC``)
+are :mod:`gcs_tracker.service.domain.service_event`. The MQTT publication is
 :mod:`gcs_tracker.service.adapters.mqtt.status_sink`.
 """
 
@@ -18,7 +18,6 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from gcs_tracker.errors import InputError
-from gcs_tracker.service.domain.fix_gate import TargetEvent
 
 log = logging.getLogger(__name__)
 
@@ -74,29 +73,3 @@ def encode_status(status: Mapping[str, Any] | StatusMessage) -> bytes:
         )
         raise InputError(f"status document is malformed: {problems}") from None
     return msg.model_dump_json().encode()
-
-
-class StatusEvent(BaseModel):
-    """One target transition (new, stale, recovered, dropped, rejected)."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    version: Literal[1] = 1
-    t_s: float
-    target_id: str
-    kind: str
-    last_fix_t_s: float | None = None
-
-
-def encode_event(event: TargetEvent) -> bytes:
-    """A target event as JSON for ``gcs-tracker/events``."""
-    return (
-        StatusEvent(
-            t_s=event.t_s,
-            target_id=event.target_id,
-            kind=event.kind.value,
-            last_fix_t_s=event.last_fix_t_s,
-        )
-        .model_dump_json()
-        .encode()
-    )

@@ -125,7 +125,9 @@ class MqttFixSource:
             finally:
                 self.connected, self._client = False, None
 
-    async def publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None:
+    async def publish(
+        self, topic: str, payload: bytes, *, retain: bool = False, qos: int = 0
+    ) -> None:
         """Publish on the subscriber's connection; :class:`BrokerError` if it is down."""
         client = self._client
         if client is None:
@@ -133,7 +135,7 @@ class MqttFixSource:
         try:
             await cancel_safe(  # aiomqtt's wait_for may swallow our cancel (3.11)
                 client.publish(
-                    topic, payload, qos=0, retain=retain, timeout=self.config.operation_timeout_s
+                    topic, payload, qos=qos, retain=retain, timeout=self.config.operation_timeout_s
                 )
             )
         except aiomqtt.MqttError as exc:

@@ -1,4 +1,4 @@
-"""The status document and target events on MQTT.
+"""The status document and service events on MQTT.
 
 :class:`MqttStatusSink` (the service's :class:`ports.StatusSink`) validates a status
 dict against :class:`domain.status_schema.StatusMessage` and publishes it, retained,
@@ -18,15 +18,16 @@ import aiomqtt
 
 from gcs_tracker.errors import BrokerError
 from gcs_tracker.service.adapters.aio.cancellation import cancel_safe
-from gcs_tracker.service.domain.fix_gate import TargetEvent
+from gcs_tracker.service.domain.service_event import ServiceEvent, encode_event
 from gcs_tracker.service.domain.status_schema import (
     EVENTS_TOPIC,
     STATUS_TOPIC,
     StatusMessage,
-    encode_event,
     encode_status,
 )
 from gcs_tracker.service.ports import Publisher
+
+EVENT_QOS = 1  # an event is said once: the broker acknowledges it (status is re-sent: 0)
 
 
 class AiomqttPublisher:
@@ -36,19 +37,24 @@ class AiomqttPublisher:
         self._client = client
         self._timeout_s = timeout_s
 
-    async def publish(self, topic: str, payload: bytes, *, retain: bool = False) -> None:
+    async def publish(
+        self, topic: str, payload: bytes, *, retain: bool = False, qos: int = 0
+    ) -> None:
         try:
             await cancel_safe(  # aiomqtt's wait_for may swallow our cancel (3.11)
-                self._client.publish(topic, payload, qos=0, retain=retain, timeout=self._timeout_s)
+                self._client.publish(
+                    topic, payload, qos=qos, retain=retain, timeout=self._timeout_s
+                )
             )
         except aiomqtt.MqttError as exc:
             raise BrokerError(f"publish on {topic!r} failed: {exc}") from exc
 
 
 class MqttStatusSink:
-    """Publishes status documents (retained) and target events (not retained).
+    """Publishes status documents (retained, QoS 0) and service events (QoS 1, not retained).
 
-    Implements the service's ``StatusSink`` (``await sink.publish(status_dict)``).
+    Implements the service's ``StatusSink`` (``await sink.publish(status_dict)``,
+    ``await sink.publish_event(event)``).
     """
 
     def __init__(
@@ -63,6 +69,7 @@ class MqttStatusSink:
         self.events_topic = events_topic
         self._retain = retain
         self.n_published = 0
+        self.n_events_published = 0
 
     async def publish(self, status: Mapping[str, Any] | StatusMessage) -> None:
         """Validate and publish; InputError if malformed, BrokerError if not delivered."""
@@ -70,8 +77,12 @@ class MqttStatusSink:
         await self._publisher.publish(self.topic, payload, retain=self._retain)
         self.n_published += 1
 
-    async def publish_event(self, event: TargetEvent) -> None:
-        await self._publisher.publish(self.events_topic, encode_event(event), retain=False)
+    async def publish_event(self, event: ServiceEvent) -> None:
+        """One event on the events topic: QoS 1 (acknowledged), not retained."""
+        await self._publisher.publish(
+            self.events_topic, encode_event(event), retain=False, qos=EVENT_QOS
+        )
+        self.n_events_published += 1
 
 
 async def status_publisher(
