@@ -27,6 +27,7 @@ from gcs_tracker.service.adapters.mqtt.status_sink import MqttStatusSink
 from gcs_tracker.service.app.events import EventQueue, run_events
 from gcs_tracker.service.app.service import TrackerService
 from gcs_tracker.service.app.service_config import ServiceConfig
+from gcs_tracker.service.app.state import ServiceState
 from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_gate import FixGate, GateConfig
 from gcs_tracker.service.domain.fix_schema import encode_fix
@@ -109,12 +110,16 @@ async def test_events_wait_out_a_broker_outage_in_order_and_emit_never_blocks() 
 
 @dataclass
 class RejectingTracker(RecordingTracker):
-    """The recording stand-in whose core rejects ``bad`` at every step once it has a fix."""
+    """The recording stand-in whose core rejects ``bad`` at its first step with a fix of
+    it (as core.tracker does, a rejection is reported at the step that makes it)."""
+
+    rejected: bool = False
 
     def step(self, obs: Any) -> Out:
         out = super().step(obs)
-        if not any(f[0] == "bad" for f in self.fixes) or "bad" in self.stale:
-            return out  # (the core rejects among the targets it frames)
+        if self.rejected or not any(f[0] == "bad" for f in self.fixes):
+            return out
+        self.rejected = True
         rejection = TrackerRejection("bad", 0.0, "too far from the group", ("bad",), None)  # type: ignore[arg-type]
         return Out(out.command, predicted_in_frame=0.8, rejections=(rejection,))
 
@@ -248,3 +253,20 @@ async def test_events_arrive_in_order_over_a_real_broker_qos1_not_retained(
     assert rejected["reason"] == "too far from the group"
     assert [d["t_s"] for d in docs] == sorted(d["t_s"] for d in docs)
     assert svc.state.events.counters()["published"] == 9
+
+
+async def test_only_the_first_stop_request_is_an_event_and_tracking_starts_once() -> None:
+    state = ServiceState(ServiceConfig(), now_s=lambda: 42.0)
+    state.tracking = True
+    state.tracking = True  # no change: no second event
+    state.airborne = True
+    state.request_stop(ExitReason.TRACKER_STALLED)
+    state.request_stop(ExitReason.STOPPED)  # the setpoint task asks on every slot
+    events = [state.events.peek()]
+    assert len(state.events) == 2
+    state.events.done(events[0])  # type: ignore[arg-type]
+    stop = state.events.peek()
+    assert events[0] is not None and events[0].kind is K.TRACKING_STARTED
+    assert stop is not None and stop.kind is K.TRACKING_STOPPED and stop.t_s == 42.0
+    assert stop.reason == "TRACKER_STALLED"
+    assert dict(stop.details) == {"exit_code": 7, "was_tracking": True, "on_exit": "hold"}
