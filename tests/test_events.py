@@ -134,6 +134,7 @@ async def test_each_transition_publishes_exactly_one_event_in_order() -> None:
     t = clock.now_s()
     fixes = [_fix_at("quiet", t + 0.2, 0.0, 0.0), _fix_at("bad", t + 0.4, 900.0, 0.0)]
     fixes += [_fix_at("bad", t + 0.6 + 0.2 * i, 900.0, 0.0) for i in range(3)]
+    fixes += [_fix_at("steady", t + 1.2 + 0.2 * i, 5.0, 0.0) for i in range(4)]
 
     async def comeback() -> None:  # "quiet" returns once it was dropped
         while not any(e.kind is K.DROPPED for e in sink.events):
@@ -149,6 +150,7 @@ async def test_each_transition_publishes_exactly_one_event_in_order() -> None:
     bad = [k for k, tid in got if tid == "bad"]
     assert quiet == [K.ACTIVE, K.STALE, K.DROPPED, K.ACTIVE]
     assert bad == [K.ACTIVE, K.REJECTED, K.STALE, K.DROPPED]
+    assert [k for k, tid in got if tid == "steady"] == [K.ACTIVE, K.STALE, K.DROPPED]
     assert got[0] == (K.TRACKING_STARTED, None) and got[-1] == (K.TRACKING_STOPPED, None)
     by_kind = {(e.kind, e.target_id): e for e in sink.events}
     rejected = by_kind[(K.REJECTED, "bad")]
