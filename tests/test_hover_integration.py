@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import time
-from typing import Any
 
 import numpy as np
 import pytest
@@ -22,6 +21,7 @@ from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.core.params import TrackerParams
 from gcs_tracker.core.tracker import Tracker
 from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
+from gcs_tracker.service.adapters.fake.status_sink import MemoryStatusSink
 from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
 from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
 from gcs_tracker.service.app.service import TrackerService
@@ -41,12 +41,7 @@ SETTLED_S = 16.0  # ... judged after this long
 HOME = GeoOrigin(47.397742, 8.545594, 488.0)  # sim-vehicle's default home
 
 
-class _Sink:
-    def __init__(self) -> None:
-        self.docs: list[dict[str, Any]] = []
-
-    async def publish(self, status: dict[str, Any]) -> None:
-        self.docs.append(status)
+_Sink = MemoryStatusSink
 
 
 async def _hover_hold(estimate: bool) -> tuple[np.ndarray, np.ndarray, TrackerService, _Sink]:

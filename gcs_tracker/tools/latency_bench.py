@@ -174,7 +174,9 @@ async def _measure(
             link,
             source,
             FixGate(settings.to_gate_config()),
-            MqttStatusSink(source, topic=settings.mqtt.status_topic),
+            MqttStatusSink(
+                source, topic=settings.mqtt.status_topic, events_topic=settings.mqtt.events_topic
+            ),
             config,
             ScaledClock(),
             stepper=stepper,
