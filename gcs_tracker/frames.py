@@ -1,4 +1,4 @@
-"""The one place where the paper's frame meets MAVLink's (PAPER-NOTES "Frames and signs").
+"""The one place where the paper's frame meets MAVLink's (docs/ARCHITECTURE.md, "Frames").
 
 Paper/core: x east, y north, z up; phi > 0 accelerates +x (east), theta > 0 accelerates
 +y (north); thrust T is non-dimensional with gravity removed (0 hovers, [-0.8, 1]).

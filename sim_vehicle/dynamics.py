@@ -16,8 +16,8 @@ Model (per run; every array carries a leading batch dimension ``B``)::
 with ``k_att = 5 1/s``, ``rate_max = 90 deg/s``, commanded tilt limited to 45 deg,
 ``k_T = 2 1/s``, thrust-to-weight ratio ``TW = 2`` (thrust01 = 0.5 hovers),
 ``D = diag(c_d, c_d, c_dz)``, ``c_d = g tan(45 deg) / 22 m/s`` (a 22 m/s terminal speed
-at 45 deg of lean while holding altitude; eq. 3.2 in physical units, PAPER-NOTES
-"The linear model") and ``c_dz = 0.06 g`` in 1/s; ``w`` is the wind (air-relative drag).
+at 45 deg of lean while holding altitude; eq. 3.2 in physical units, docs/MODEL.md,
+"Linear vehicle model") and ``c_dz = 0.06 g`` in 1/s; ``w`` is the wind (air-relative drag).
 
 Integration, exact where the model allows it:
 
@@ -54,7 +54,7 @@ G_M_S2 = 9.80665
 class HexParams:
     """Hexcopter truth-model parameters; defaults are the paper's Table 3.1.
 
-    The Table's "time constants" 5 and 2 are rates in 1/s (PAPER-NOTES); drag is in
+    The Table's "time constants" 5 and 2 are rates in 1/s (docs/MODEL.md); drag is in
     physical units (1/s) so that accelerations are in m/s^2.
     """
 

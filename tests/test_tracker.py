@@ -132,7 +132,7 @@ def _run(
 
 
 def _expected_altitude(half_m: float, camera: CameraParams) -> float:
-    """A square group of half-width ``half_m`` framed with the buffer (PAPER-NOTES)."""
+    """A square group of half-width ``half_m`` framed with the buffer (docs/MODEL.md)."""
     return half_m / ((1 - camera.buffer) * math.tan(camera.fov_h_rad / 2))
 
 

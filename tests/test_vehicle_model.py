@@ -38,7 +38,7 @@ VEH = VehicleParams()
 
 
 def _rhs(x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """The model's equations written out longhand (PAPER-NOTES), independent of A/B."""
+    """The model's equations written out longhand (docs/MODEL.md), independent of A/B."""
     g, cd, cdz = G_M_S2, G_M_S2 * math.tan(math.radians(45)) / 22.0, G_M_S2 * 0.06
     d = np.zeros(NX)
     d[PHI] = 5.0 * (x[PHI_C] - x[PHI])
@@ -63,7 +63,7 @@ def test_continuous_model_matches_longhand_equations() -> None:
 
 def test_drag_gives_the_papers_terminal_speed() -> None:
     # steady state of xddot = g phi - c_d' xdot at the tilt limit, with tan(phi) for phi
-    # (PAPER-NOTES: c_d' = g tan(phi_max) / v_max makes v_max the terminal speed)
+    # (docs/MODEL.md: c_d' = g tan(phi_max) / v_max makes v_max the terminal speed)
     assert VEH.c_d_per_s == pytest.approx(0.4458, abs=1e-3)
     assert G_M_S2 * math.tan(VEH.tilt_max_rad) / VEH.c_d_per_s == pytest.approx(22.0)
     a, _ = continuous_model(VEH)

@@ -1,6 +1,6 @@
 """The sections (TOML tables) of the service configuration, each a frozen pydantic model.
 
-Defaults are the paper's Table 3.1 with the unit fixes of PAPER-NOTES.md; angles are
+Defaults are the paper's Table 3.1 with the unit fixes of docs/MODEL.md; angles are
 degrees here and converted to radians by each ``to_params``. :mod:`config.settings`
 assembles them into :class:`config.settings.Settings`.
 """
@@ -105,7 +105,7 @@ class AltitudeSection(Section):
 
 
 class WeightsSection(Section):
-    """Per-step Q and R diagonals (eq. 2.22); PAPER-NOTES tuning."""
+    """Per-step Q and R diagonals (eq. 2.22); our tuning (docs/MODEL.md, "Weights")."""
 
     q_xy: NonNeg = 1.0
     q_z: NonNeg = 0.3

@@ -3,7 +3,7 @@
 Precedence, highest first: CLI overrides (``section.key=value`` strings), environment
 variables (``GCS_TRACKER_SECTION__KEY``, e.g. ``GCS_TRACKER_CAMERA__FOV_H_DEG=60``), the
 TOML file (``config/default.toml``), then the defaults below (the paper's Table 3.1 with
-the unit fixes of PAPER-NOTES.md). Angles are degrees in the file and radians inside:
+the unit fixes of docs/MODEL.md). Angles are degrees in the file and radians inside:
 :meth:`Settings.to_tracker_params` builds :class:`gcs_tracker.core.params.TrackerParams`.
 Unknown keys are errors (a typo must not silently fall back to a default), and
 :func:`load_settings` turns every problem into one :class:`ConfigError` listing all of

@@ -3,7 +3,7 @@
 The paper's accumulators are Welford-style running statistics that, once more than
 ``N`` samples have been seen, turn into exponentially weighted ones: the mean
 forgets with weight ``1/N`` (eq. 2.4) and the sum of squares decays by
-``1 - 1/(N+1)`` (eq. 2.5, read as in PAPER-NOTES.md).
+``1 - 1/(N+1)`` (eq. 2.5, read as in docs/MODEL.md, "Target estimator").
 
 Departure from the printed text, and why
 ----------------------------------------
@@ -160,7 +160,7 @@ class CircularAccumulator:
         if self.n == 0:
             return replace(self, n=1, mean=wrap_2pi(xf), m=0.0, last_offset_rad=0.0)
         last_unwrapped = self.mean + self.last_offset_rad
-        # unwrap the difference against the previous value (PAPER-NOTES, course is circular)
+        # unwrap the difference against the previous value (course is circular, docs/MODEL.md)
         x_unwrapped = last_unwrapped + wrap_pi(xf - last_unwrapped)
         n, mean, m = _welford_forgetting(self.window_n, self.n, self.mean, self.m, x_unwrapped)
         return replace(self, n=n, mean=wrap_2pi(mean), m=m, last_offset_rad=x_unwrapped - mean)

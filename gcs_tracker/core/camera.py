@@ -1,7 +1,7 @@
 """Camera geometry: exact projection of ground points for a tilted body-fixed camera.
 
-Frame and rotation (PAPER-NOTES "Frames and signs", ARCHITECTURE "Frames")
--------------------------------------------------------------------------
+Frame and rotation (docs/MODEL.md, introduction; docs/ARCHITECTURE.md, "Frames and units")
+------------------------------------------------------------------------------------------
 Paper frame: x east, y north, z up, ground at z = 0, yaw held at 0. The attitude is
 the aerospace ZYX (yaw-pitch-roll) Euler rotation in NED with yaw 0,
 ``R_nb = R_y(pitch) R_x(roll)``, with MAVLink ``roll = phi`` and ``pitch = -theta``.
@@ -199,7 +199,7 @@ def required_altitude_m(offsets_m: npt.ArrayLike, camera: CameraParams) -> Float
     """Lowest nadir altitude that frames every offset with the buffer. (batch)
 
     ``z = max_i max(|dx_i| / ((1 - b) tan(h / 2)), |dy_i| / ((1 - b) tan(v / 2)))``
-    (PAPER-NOTES "Trajectory generation", rectangular FOV).
+    (docs/MODEL.md, "Trajectory and camera geometry"; rectangular FOV).
 
     Parameters
     ----------

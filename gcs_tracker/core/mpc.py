@@ -12,7 +12,7 @@ repeated per step. Its minimiser (eq. 2.26) is ``[u] = [k]([Y~] - kca x_k)`` wit
 ``[k] = (kcab' Q kcab + R)^-1 kcab' Q``, computed by a Cholesky solve (never an
 inverse); only the first block row ``k_min`` is applied (eq. 2.27).
 
-Tuning (``MpcWeights`` defaults, PAPER-NOTES "The MPC"): per step ``q_xy = 1``,
+Tuning (``MpcWeights`` defaults, docs/MODEL.md "Weights"): per step ``q_xy = 1``,
 ``q_z = 0.3``, ``q_att = 5``, ``q_cam = 0.02``, ``r_rate = 2``, ``r_thrust = 20``. The
 gravity-removed model makes ``T = 0`` hover, so the thrust reference is implicitly 0 and
 ``r_thrust`` pulls the thrust command towards hover. No terminal cost is used: with
@@ -301,7 +301,7 @@ def apply_limits(
     1. clamp the commanded rates to ``rate_max`` (90 deg/s);
     2. integrate them over ``dt_s`` into ``phi_c``, ``theta_c`` (eq. 2.12);
     3. clamp each angle to ``tilt_max`` (45 deg), then scale both together so the total
-       lean ``acos(cos phi cos theta)`` is at most ``tilt_max`` (PAPER-NOTES: separate
+       lean ``acos(cos phi cos theta)`` is at most ``tilt_max`` (docs/MODEL.md: separate
        clamps allow ~55 deg of lean; autopilots limit the total);
     4. thrust: clamp ``T_d`` to the limits, add the **1/cos(tilt) feed-forward**
        ``T = (1 + T_d) / (cos phi cos theta) - 1`` so the vertical component of thrust is

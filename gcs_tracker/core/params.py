@@ -1,6 +1,6 @@
 """Parameters of the algorithm as small frozen dataclasses (SI units, radians).
 
-Defaults are the paper's Table 3.1 with the unit fixes of PAPER-NOTES.md:
+Defaults are the paper's Table 3.1 with the unit fixes of docs/MODEL.md ("Linear vehicle model"):
 the attitude and thrust "time constants" 5 and 2 are rates in 1/s, and the drag
 coefficients are converted to physical units so that accelerations are in m/s^2:
 c_d' = g * tan(phi_max) / v_max (about 0.446 1/s) and c_dz' = g * c_dz.
@@ -127,7 +127,7 @@ class AltitudeParams:
 
 @dataclass(frozen=True)
 class MpcWeights:
-    """Diagonal Q and R per horizon step (eq. 2.22); values from PAPER-NOTES.md tuning."""
+    """Diagonal Q and R per horizon step (eq. 2.22); our tuning (docs/MODEL.md, "Weights")."""
 
     q_xy: float = 1.0
     q_z: float = 0.3

@@ -9,7 +9,7 @@ cumulative trapezoid from its target's latest fix to ``t_now + [0, dt, ..., H]``
     psi(t) = psi0 + (a_lat / a_lon) ln((v0 + a_lon t) / v0)   # eq. 2.3, a_lon != 0
     psi(t) = psi0 + a_lat t / v0                              # eq. 2.3, a_lon ~ 0
 
-Guards (PAPER-NOTES "Targets and the particle filter"):
+Guards (docs/MODEL.md, "Particle predictor", departures):
 
 - a sampled ``v0 < 0`` is clamped to 0 (speed is a magnitude);
 - speed ``v0 + a_lon t`` is clamped at 0: a stopping target stops, it never reverses;

@@ -2,9 +2,9 @@
 
 Trigger: the vehicle has been within ``ceiling_fraction`` (10 %) of ``z_max`` for
 ``dwell_s`` (2 s). The dwell is counted only while the altitude *planned* for the
-remaining targets is also within 10 % of the ceiling (PAPER-NOTES): once a target has
-been rejected the plan drops and the dwell stops, so the vehicle is not made to reject a
-second target while it is still descending.
+remaining targets is also within 10 % of the ceiling (docs/MODEL.md, "Target
+rejection"): once a target has been rejected the plan drops and the dwell stops, so the
+vehicle is not made to reject a second target while it is still descending.
 
 Score of each active target ``j``, the weighted sum of three metrics, each divided by
 its maximum over the active targets (so each lies in [0, 1]) before weighting:
@@ -175,7 +175,7 @@ def ceiling_dwell_s(
 
     It grows by ``dt_s`` while the vehicle *and* the altitude planned for the active
     targets are within ``ceiling_fraction`` of ``z_max_m``, and restarts from 0
-    otherwise (PAPER-NOTES "Target rejection": the plan condition keeps a second
+    otherwise (docs/MODEL.md, "Target rejection": the plan condition keeps a second
     rejection from firing while the vehicle still descends after the first).
 
     Parameters

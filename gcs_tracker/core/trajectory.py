@@ -5,7 +5,7 @@ of the bounding rectangle of the active targets' expected positions (particle me
 Fig. 2.2). The desired altitude ``z~`` is one constant over the horizon: the lowest
 altitude at which a nadir footprint centred on ``(x~, y~)(H)`` holds every particle of
 every active target at ``t = H`` inside the frame shrunk by the buffer, clamped to
-``[z_min, z_max]`` (section 2.2 and PAPER-NOTES "Trajectory generation"). The planned
+``[z_min, z_max]`` (section 2.2; docs/MODEL.md, "Trajectory and camera geometry"). The planned
 altitude depends only on the targets, so it is the same for both camera kinds.
 """
 

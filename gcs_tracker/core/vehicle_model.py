@@ -1,4 +1,4 @@
-"""Linear multirotor model of the paper (eq. 2.9-2.20) with the PAPER-NOTES fixes.
+"""Linear multirotor model of the paper (eq. 2.9-2.20), corrected as in docs/MODEL.md.
 
 State (eq. 2.9), ``NX = 11``::
 
@@ -6,7 +6,7 @@ State (eq. 2.9), ``NX = 11``::
 
 Control (eq. 2.10), ``NU = 3``: ``u = [phidot_c, thetadot_c, T_d]``.
 
-Continuous dynamics (eq. 2.11-2.12 as corrected in PAPER-NOTES "The linear model")::
+Continuous dynamics (eq. 2.11-2.12 as corrected in docs/MODEL.md, "Linear vehicle model")::
 
     phidot   = tau_phi   * (phi_c - phi)            tau_phi = tau_theta = 5 1/s
     thetadot = tau_theta * (theta_c - theta)

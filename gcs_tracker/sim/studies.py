@@ -12,7 +12,7 @@ runs*, so their differences are paired); the particle noise of a chunk comes fro
 ``SeedSequence([s, config_index, first_run, 1])``. Chunks never depend on the number of
 workers or on the scheduler, so the output is a function of the seed alone.
 
-Paper settings (PAPER-NOTES "Simulation set-up"): 5 targets per run from one recording
+Paper settings (docs/MODEL.md, "Simulation set-up"): 5 targets per run from one recording
 of the chosen kind; 300 s sessions; 1 Hz fixes; H = 5 s; dt = 0.1 s.
 
 - ``rejection`` (Table 3.2): walking targets plus one rogue whose heading is turned by

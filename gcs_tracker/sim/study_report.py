@@ -27,8 +27,8 @@ PAPER_TABLE_3_2: tuple[Mapping[str, float], ...] = tuple(
 
 _NFT_EXPLAINED = (
     "**Normalised flight time.** The paper's gimbaled 83 % / 91 % comes from a loop that "
-    "manoeuvres very hard (docs/MODEL.md: reproduced only by an MPC whose model omits g "
-    "against a physical plant). Our linear model is in physical units (accelerations in "
+    'manoeuvres very hard (docs/MODEL.md, "Metrics": reproduced only by an MPC whose model '
+    "omits g against a physical plant). Our linear model is in physical units (accelerations in "
     "m/s^2, drag g tan(45 deg)/22 m/s), so the MPC asks for realistic tilts; the remaining "
     "cost is the climb and 1/cos(tilt) of the lean, hence about 95-98 % for both cameras. "
     "The mean tilt column shows the controller is not flailing. Higher is better; we do "
@@ -113,8 +113,8 @@ def write_rejection(rows: Sequence[Row], out: Path, elapsed_s: float) -> list[Pa
         rows,
         elapsed_s,
         "Walking targets, one of the five a rogue whose heading is turned 150-180 deg "
-        "(either sign) against the group (our standard case, docs/MODEL.md), z_max 200 m, "
-        "FOV 70 deg, buffer 0 %.",
+        '(either sign) against the group (our standard case, docs/MODEL.md, "Simulation '
+        'set-up"), z_max 200 m, FOV 70 deg, buffer 0 %.',
     )
     names = [
         "Gimbaled, no rejection",
@@ -211,8 +211,8 @@ def write_rejection(rows: Sequence[Row], out: Path, elapsed_s: float) -> list[Pa
         "plan is clamped at the ceiling, as in the paper. With rejection every instant after "
         "the rejection counts at least 20 % (one of five targets is gone); the share ends "
         "near or below 20 % only because the rogue was in frame before it was rejected "
-        "(docs/MODEL.md). How far below depends on how fast the rogue diverges, which the paper "
-        "does not give; our standard rogue turns 150-180 deg."
+        '(docs/MODEL.md, "Metrics"). How far below depends on how fast the rogue diverges, '
+        "which the paper does not give; our standard rogue turns 150-180 deg."
     )
     lines += [
         "",

@@ -1,10 +1,11 @@
 """``gcs-tracker replay``: publish a scenario's targets as GPS fixes over MQTT.
 
 The scenario is :func:`gcs_tracker.sim.scenarios.make_scenarios` with the given kind,
-seed and rogue flag (real recordings when the shared traces are present, else synthetic
-ones; perturbed as in the studies), so the offline simulator can fly the very same
-targets. The group is recentred so the targets' initial centroid sits on the geodetic
-origin (the vehicle's home): the vehicle starts above the group, as in the offline loop.
+seed and rogue flag (real recordings of the trace catalogue, from ``GCS_TRACKER_TRACES``
+and data/traces, or synthetic ones, by ``--source``; perturbed as in the studies), so
+the offline simulator can fly the very same targets. The group is recentred so the
+targets' initial centroid sits on the geodetic origin (the vehicle's home): the vehicle
+starts above the group, as in the offline loop.
 
 Each target's fix is published at the GPS rate (1 Hz) on ``gcs-tracker/targets/{id}/fix``
 as the versioned v1 payload (:func:`fix_schema.encode_fix`). Scenario time ``tau``

@@ -2,7 +2,7 @@
 
 The fake is a small PX4-like vehicle: modes AUTO.LOITER (hold), AUTO.TAKEOFF, OFFBOARD,
 AUTO.LAND, arming, and a simple first-order response in OFFBOARD (MAVLink conventions,
-NED; the linear model of PAPER-NOTES with accelerations in m/s^2)::
+NED; the linear model of docs/MODEL.md with accelerations in m/s^2)::
 
     roll'  = (roll_c  - roll)  / tau_att         pitch' = (pitch_c - pitch) / tau_att
     T'     = (T_c - T) / tau_T,  T = 2 thrust01 - 1 (thrust-to-weight 2: 0.5 hovers)
@@ -59,7 +59,7 @@ class FakeVehicleParams:
     """The fake vehicle's response (vehicle seconds, SI units)."""
 
     dt_s: float = 0.05
-    attitude_tau_s: float = 0.2  # PAPER-NOTES: tau_phi = 5 1/s
+    attitude_tau_s: float = 0.2  # tau_phi = 5 1/s (docs/MODEL.md)
     thrust_tau_s: float = 0.5  # tau_T = 2 1/s
     drag_1_s: float = G_M_S2 * math.tan(math.radians(45.0)) / 22.0  # c_d' (eq. 3.2, in SI)
     drag_z_1_s: float = 1.0
