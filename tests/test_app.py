@@ -261,7 +261,7 @@ async def test_frames_observation_and_command_conversion() -> None:
     np.testing.assert_allclose(obs.pos_m, [12.0, -7.0, ServiceConfig().start_alt_m], atol=0.01)
     # NED velocity (1.5 north, -0.5 east, 0.2 down) -> ENU (-0.5, 1.5, -0.2)
     np.testing.assert_allclose(obs.vel_m_s, [-0.5, 1.5, -0.2])
-    # paper phi = roll, theta = -pitch (docs/ARCHITECTURE.md, "Frames and units")
+    # paper phi = roll, theta = -pitch (docs/ARCHITECTURE.md, "Frames")
     assert obs.phi_rad == pytest.approx(0.1)
     assert obs.theta_rad == pytest.approx(0.05)
     assert abs(obs.t_s - clock.now_s()) < 2.0  # the scaled clock, same as the fixes'

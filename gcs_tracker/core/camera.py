@@ -1,7 +1,7 @@
 """Camera geometry: exact projection of ground points for a tilted body-fixed camera.
 
-Frame and rotation (docs/MODEL.md, introduction; docs/ARCHITECTURE.md, "Frames and units")
-------------------------------------------------------------------------------------------
+Frame and rotation (docs/MODEL.md, introduction; docs/ARCHITECTURE.md, "Frames")
+--------------------------------------------------------------------------------
 Paper frame: x east, y north, z up, ground at z = 0, yaw held at 0. The attitude is
 the aerospace ZYX (yaw-pitch-roll) Euler rotation in NED with yaw 0,
 ``R_nb = R_y(pitch) R_x(roll)``, with MAVLink ``roll = phi`` and ``pitch = -theta``.
