@@ -194,6 +194,17 @@ def aggregate(config: StudyConfig, runs: list[dict[str, Any]], seed: int) -> dic
     return row
 
 
+def session_settings(sim: SimConfig, params: TrackerParams) -> dict[str, float]:
+    """What every session of a row ran with; the report states it from the row."""
+    return {
+        "duration_s": sim.duration_s,
+        "gps_rate_hz": sim.gps_rate_hz,
+        "horizon_s": params.horizon.horizon_s,
+        "dt_s": params.horizon.dt_s,
+        "n_particles": params.estimator.n_particles,
+    }
+
+
 def run_study(
     study: str,
     runs: int,
@@ -228,6 +239,12 @@ def run_study(
     workers, scheduler : see :func:`runner.run_tasks`.
     progress : bool
         Show a progress bar.
+
+    Returns
+    -------
+    list of dict
+        One row per configuration: its settings, the session settings
+        (:func:`session_settings`), then mean and standard error per metric.
     """
     if runs < 1:
         raise ConfigError(f"runs must be >= 1, got {runs}")
@@ -258,4 +275,7 @@ def run_study(
     per_config: list[list[dict[str, Any]]] = [[] for _ in configs]
     for task, res in zip(tasks, results, strict=True):
         per_config[task.config_index].extend(res)
-    return [aggregate(cfg, res, seed) for cfg, res in zip(configs, per_config, strict=True)]
+    return [
+        aggregate(cfg, res, seed) | session_settings(base, cfg.tracker_params(n_particles))
+        for cfg, res in zip(configs, per_config, strict=True)
+    ]

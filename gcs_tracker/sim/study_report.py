@@ -90,14 +90,33 @@ def _targets(rows: Sequence[Row]) -> list[str]:
     return lines
 
 
+#: the session settings a row records (studies.session_settings), as the header states them
+_SESSION_TEXT: tuple[tuple[str, str], ...] = (
+    ("duration_s", "{} s sessions"),
+    ("gps_rate_hz", "{} Hz GPS fixes"),
+    ("horizon_s", "H = {} s"),
+    ("dt_s", "dt = {} s"),
+    ("n_particles", "{} particles per target"),
+)
+
+
+def session_text(rows: Sequence[Row]) -> str:
+    """The session settings the rows ran with (every distinct value; "not recorded" if absent)."""
+    parts = []
+    for key, text in _SESSION_TEXT:
+        values = sorted({float(r[key]) for r in rows if key in r})
+        shown = " / ".join(f"{v:g}" for v in values)
+        parts.append(text.format(shown) if values else f"{key} not recorded")
+    return ", ".join(parts)
+
+
 def _header(title: str, rows: Sequence[Row], elapsed_s: float, settings: str) -> list[str]:
     r0 = rows[0]
     return [
         f"# {title}",
         "",
-        f"{settings} {r0['runs']} runs per configuration, seed {r0['seed']}; 300 s "
-        "sessions unless stated, 1 Hz GPS fixes, H = 5 s, dt = 0.1 s, 200 particles per "
-        f"target. Wall time {elapsed_s:.0f} s. Values are mean ± standard error.",
+        f"{settings} {r0['runs']} runs per configuration, seed {r0['seed']}; "
+        f"{session_text(rows)}. Wall time {elapsed_s:.0f} s. Values are mean ± standard error.",
         "",
         *_targets(rows),
         "",
