@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from gcs_tracker.sim.closed_loop import SimConfig
-from gcs_tracker.sim.studies import run_study
-from gcs_tracker.sim.study_report import session_text, write_rejection
+from gcs_tracker.sim.studies import run_study, session_text
+from gcs_tracker.sim.study_report import write_rejection
 from gcs_tracker.sim.traces import load_catalogue
 
 

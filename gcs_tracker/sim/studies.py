@@ -26,7 +26,7 @@ of the chosen kind; 300 s sessions; 1 Hz fixes; H = 5 s; dt = 0.1 s.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
@@ -203,6 +203,26 @@ def session_settings(sim: SimConfig, params: TrackerParams) -> dict[str, float]:
         "dt_s": params.horizon.dt_s,
         "n_particles": params.estimator.n_particles,
     }
+
+
+#: the session settings a row records (:func:`session_settings`), as reports state them
+_SESSION_TEXT: tuple[tuple[str, str], ...] = (
+    ("duration_s", "{} s sessions"),
+    ("gps_rate_hz", "{} Hz GPS fixes"),
+    ("horizon_s", "H = {} s"),
+    ("dt_s", "dt = {} s"),
+    ("n_particles", "{} particles per target"),
+)
+
+
+def session_text(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The session settings the rows ran with (every distinct value; "not recorded" if absent)."""
+    parts = []
+    for key, text in _SESSION_TEXT:
+        values = sorted({float(r[key]) for r in rows if key in r})
+        shown = " / ".join(f"{v:g}" for v in values)
+        parts.append(text.format(shown) if values else f"{key} not recorded")
+    return ", ".join(parts)
 
 
 def run_study(

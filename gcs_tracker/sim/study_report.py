@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from gcs_tracker.sim.plots import plot_bars, plot_sweep
+from gcs_tracker.sim.studies import session_text
 
 Row = Mapping[str, Any]
 
@@ -88,26 +89,6 @@ def _targets(rows: Sequence[Row]) -> list[str]:
             lines.append(f"- {kind}: not found, so not used: {absent}")
     lines.append(f"- drawn in the runs: {', '.join(f'`{n}`' for n in drawn) or 'not recorded'}")
     return lines
-
-
-#: the session settings a row records (studies.session_settings), as the header states them
-_SESSION_TEXT: tuple[tuple[str, str], ...] = (
-    ("duration_s", "{} s sessions"),
-    ("gps_rate_hz", "{} Hz GPS fixes"),
-    ("horizon_s", "H = {} s"),
-    ("dt_s", "dt = {} s"),
-    ("n_particles", "{} particles per target"),
-)
-
-
-def session_text(rows: Sequence[Row]) -> str:
-    """The session settings the rows ran with (every distinct value; "not recorded" if absent)."""
-    parts = []
-    for key, text in _SESSION_TEXT:
-        values = sorted({float(r[key]) for r in rows if key in r})
-        shown = " / ".join(f"{v:g}" for v in values)
-        parts.append(text.format(shown) if values else f"{key} not recorded")
-    return ", ".join(parts)
 
 
 def _header(title: str, rows: Sequence[Row], elapsed_s: float, settings: str) -> list[str]:
