@@ -21,6 +21,18 @@ class LinkError(GcsTrackerError):
     """The vehicle link failed (no heartbeat, command refused, timeout)."""
 
 
+class CommandLostError(LinkError):
+    """The vehicle left our attitude control (another mode, or disarmed) after we took it.
+
+    ``reason`` says what the vehicle now reports (``"mode AUTO.LOITER"``, ``"disarmed"``).
+    The link has stopped streaming setpoints and commands nothing more by itself.
+    """
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(f"command lost: {reason}")
+        self.reason = reason
+
+
 class FixRejectedError(InputError):
     """A target fix was refused at the input edge.
 

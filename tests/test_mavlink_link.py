@@ -157,9 +157,13 @@ async def test_connect_finds_the_autopilot_and_we_send_heartbeats(
     pilot, link = pair
     assert link.target == AUTOPILOT
     hb = pilot.of_type("HEARTBEAT")
-    assert hb and hb[0].type == mavlink2.MAV_TYPE_GCS
+    # a companion (onboard controller, 1:191), never QGroundControl's 255:190
+    assert hb and hb[0].type == mavlink2.MAV_TYPE_ONBOARD_CONTROLLER
     assert hb[0].autopilot == mavlink2.MAV_AUTOPILOT_INVALID
-    assert hb[0].get_srcSystem() == 255
+    assert (hb[0].get_srcSystem(), hb[0].get_srcComponent()) == (
+        1,
+        mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER,
+    )
     assert all(m.get_header().mlen >= 9 and m.get_msgbuf()[0] == 0xFD for m in hb)  # MAVLink 2
     assert link.counters().heartbeats_sent >= 1
 

@@ -28,6 +28,8 @@ class TinyAutopilot(asyncio.DatagramProtocol):
     custom_mode: int = (4 << 16) | (3 << 24)  # AUTO.LOITER
     armed: bool = False
     home_alt_m: float = 100.0
+    autopilot: int = mavlink2.MAV_AUTOPILOT_PX4  # what its HEARTBEAT says it is
+    foreign_ack_first: tuple[int, int] | None = None  # first answer each command to these
     received: list[Any] = field(default_factory=list)
     bytes_received: list[bytes] = field(default_factory=list)
     peer: tuple[Any, ...] | None = None
@@ -54,6 +56,12 @@ class TinyAutopilot(asyncio.DatagramProtocol):
         self.attempts[msg.command] = n + 1
         if n < self.ack_after:
             return
+        if self.foreign_ack_first is not None:  # another ground station's command, refused
+            self.send(
+                self.mav.command_ack_encode(
+                    msg.command, mavlink2.MAV_RESULT_DENIED, 0, 0, *self.foreign_ack_first
+                )
+            )
         if msg.command in self.results:
             self.send(self.mav.command_ack_encode(msg.command, self.results[msg.command]))
             return
@@ -89,7 +97,7 @@ class TinyAutopilot(asyncio.DatagramProtocol):
         self.send(
             self.mav.heartbeat_encode(
                 mavlink2.MAV_TYPE_HEXAROTOR,
-                mavlink2.MAV_AUTOPILOT_PX4,
+                self.autopilot,
                 base,
                 self.custom_mode,
                 mavlink2.MAV_STATE_STANDBY,

@@ -178,6 +178,8 @@ class LinkCounters:
     impossible values: each was skipped and changed no state. ``setpoints_stale`` counts
     the times the keep-alive stream stopped because the caller stopped sending;
     ``setpoints_rejected`` the setpoints refused for non-finite or out-of-range values.
+    With signing on, each refused packet is counted by reason (``*_refused``) and also
+    in ``bad_packets``.
     """
 
     packets_received: int = 0
@@ -192,6 +194,9 @@ class LinkCounters:
     setpoints_rejected: int = 0
     heartbeats_sent: int = 0
     socket_errors: int = 0
+    unsigned_refused: int = 0  # MAVLink 2 signing on: packets without a signature
+    bad_signature_refused: int = 0  # ... signed with another key, or altered
+    replayed_refused: int = 0  # ... a timestamp not newer than the stream's last
 
     def plus(self, **increments: int) -> LinkCounters:
         """These counters with ``increments`` added (``plus(bad_packets=1)``)."""

@@ -4,7 +4,8 @@ On a deadline grid ``t0 + k / rate`` (20-50 Hz, never drifting, missed slots ski
 rather than burst); a fresh command is sent at once. A command older than
 ``max_command_age_s`` (scaled) is never sent: the stream stops and the service stops
 with ``TRACKER_STALLED``, so the vehicle is held rather than left flying a stale
-attitude.
+attitude. If the link says command was lost (``CommandLostError``), tracking ends
+(``COMMAND_LOST``) and nothing more is sent.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import math
 import time
 
 from gcs_tracker.clock import ScaledClock
-from gcs_tracker.errors import InputError
+from gcs_tracker.errors import CommandLostError, InputError
 from gcs_tracker.service.app.state import ServiceState
 from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.ports import VehicleLink
@@ -63,6 +64,10 @@ async def run_setpoints(state: ServiceState, link: VehicleLink, clock: ScaledClo
             continue
         try:
             await link.send_attitude(*state.command)
+        except CommandLostError as exc:  # the link saw it first: same path as telemetry
+            log.error("%s: setpoints stopped, not taking command back", exc)
+            state.lose_command(exc.reason)
+            continue
         except InputError as exc:  # the link refuses an out-of-range setpoint
             counters.setpoint_errors += 1
             log.error("setpoint not sent: %s", exc)

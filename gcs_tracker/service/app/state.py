@@ -7,6 +7,8 @@ Each task module reads and writes :class:`ServiceState`; who writes what:
 * telemetry (``app/telemetry.py``): ``telemetry``, ``hover``, ``telemetry_seen``;
 * vehicle (``app/vehicle.py``): ``origin`` (mode ``home``), ``airborne``, ``tracking``,
   ``link_up``, ``command_t`` (when tracking begins);
+* telemetry and setpoints: :meth:`ServiceState.lose_command` (``tracking`` back to
+  False, ``tracking_reason``) when the vehicle leaves our control;
 * control (``app/control.py``): ``command``, ``command_t``, ``last_output``,
   ``targets`` (rejections), ``new_command``;
 * setpoints (``app/setpoints.py``): the setpoint counters and latencies;
@@ -111,7 +113,8 @@ class ServiceState:
         self.telemetry: VehicleTelemetry | None = None
         self.last_output: TrackerOutput | None = None
         self.exit_reason: ExitReason | None = None
-        self.tracking = False  # True once the vehicle is in attitude-control mode
+        self.tracking = False  # True while the vehicle flies our attitude setpoints
+        self.tracking_reason: str | None = None  # why tracking ended, when it did
         self.airborne = False  # True once we armed it (so the exit must hold or land)
         self.stop_requested = asyncio.Event()
         self.link_up = asyncio.Event()
@@ -133,6 +136,17 @@ class ServiceState:
     def hover_thrust01(self) -> float:
         """The thrust01 the commands map T = 0 to: the estimate, or the configured value."""
         return self.config.hover_thrust01 if self.hover is None else self.hover.estimate01
+
+    def lose_command(self, reason: str) -> None:
+        """The vehicle left our control: stop tracking and stop with ``COMMAND_LOST``.
+
+        Nothing is commanded on this path (someone else has command).
+        """
+        if not self.tracking:
+            return
+        self.tracking = False
+        self.tracking_reason = f"command lost: {reason}"
+        self.request_stop(ExitReason.COMMAND_LOST)
 
     def request_stop(self, reason: ExitReason = ExitReason.STOPPED) -> None:
         """Ask the service to stop; the first reason wins."""

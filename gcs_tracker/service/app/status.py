@@ -56,6 +56,7 @@ def status_document(state: ServiceState, intake: FixIntake, now_s: float) -> dic
         "version": 1,
         "t_s": now_s,
         "tracking": state.tracking,
+        "tracking_reason": state.tracking_reason,
         "mode": None if telem is None else telem.mode,
         "armed": None if telem is None else telem.armed,
         "targets": targets,

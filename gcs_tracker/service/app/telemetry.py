@@ -4,6 +4,11 @@ A silence longer than ``telemetry_timeout_s`` (scaled) stops the service with
 ``TELEMETRY_LOST``. While our commands are flown (OFFBOARD) each sample updates the
 hover-thrust estimate (:mod:`gcs_tracker.service.domain.hover_thrust`), with which the
 control task maps the paper's T to MAVLink thrust01; in any other mode it restarts.
+
+Command authority: while tracking, a snapshot that is not armed and in OFFBOARD means
+someone or something else took command (a pilot, another ground station, a failsafe):
+tracking ends at once (``ServiceState.lose_command``, exit ``COMMAND_LOST``) and the
+service commands nothing more.
 """
 
 from __future__ import annotations
@@ -35,6 +40,10 @@ async def run_telemetry(state: ServiceState, link: VehicleLink, clock: ScaledClo
             return
         state.telemetry = snap
         state.counters.telemetry_msgs += 1
+        if state.tracking and not (snap.armed and snap.mode == MODE_OFFBOARD):
+            reason = "disarmed" if not snap.armed else f"mode {snap.mode}"
+            log.error("command lost (%s): setpoints stopped, not taking command back", reason)
+            state.lose_command(reason)
         if state.hover is not None:  # only while it flies our commands
             if state.tracking and snap.mode == MODE_OFFBOARD:
                 state.hover.update(

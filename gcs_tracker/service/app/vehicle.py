@@ -7,7 +7,8 @@ from ``connect`` on (ports.py). Any failure stops the service with
 ``HANDSHAKE_FAILED``. With ``max_duration_s`` the task then requests a clean stop.
 
 :func:`leave_vehicle_safe` runs after every task of the group has ended: hold
-(AUTO.LOITER) or land, so the stop command is never sent in the middle of a command.
+(AUTO.LOITER) or land, so the stop command is never sent in the middle of a command;
+after ``COMMAND_LOST`` it commands nothing (whoever took command keeps it).
 """
 
 from __future__ import annotations
@@ -88,6 +89,9 @@ async def run_handshake(state: ServiceState, link: VehicleLink, clock: ScaledClo
 async def leave_vehicle_safe(state: ServiceState, link: VehicleLink, clock: ScaledClock) -> None:
     """After every task has ended: hold or land (best effort if the link is gone)."""
     if not state.airborne:
+        return
+    if state.exit_reason is ExitReason.COMMAND_LOST:
+        log.warning("%s: not commanding hold or land", state.tracking_reason)
         return
     on_exit = state.config.on_exit
     wall_timeout = clock.wall_s(state.config.command_timeout_s)

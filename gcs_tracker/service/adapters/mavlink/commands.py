@@ -76,6 +76,9 @@ class CommandExchange:
         """
         if self._state.target is None:
             raise LinkError(f"{what}: not connected to an autopilot")
+        refusal = self._state.unsupported_autopilot()
+        if refusal is not None:
+            raise LinkError(f"{what}: {refusal}")
         p = (*params, *(0.0,) * (7 - len(params)))
         loop = asyncio.get_running_loop()
         async with self._lock:
@@ -120,14 +123,16 @@ class CommandExchange:
             text += f" (vehicle says: {said[1]!r})"
         return text
 
-    def on_ack(self, msg: Any, our_system: int) -> bool:
+    def on_ack(self, msg: Any, ours: tuple[int, int]) -> bool:
         """Hand a COMMAND_ACK to its exchange; False if it answers nothing we sent.
 
-        An ACK addressed to another ground station, or from another system than our
-        autopilot, is ignored (and counts as answered, so it is not reported).
+        ``ours`` is our (system, component). An ACK whose target system or component is
+        another's (0 is a broadcast, as from a MAVLink 1 autopilot), or from another
+        system than our autopilot, is ignored (and counts as answered, so it is not
+        reported): a ground station on the same link cannot take our ACKs.
         """
-        target = getattr(msg, "target_system", 0)
-        if target not in (0, our_system):
+        target = (getattr(msg, "target_system", 0), getattr(msg, "target_component", 0))
+        if target[0] not in (0, ours[0]) or target[1] not in (0, ours[1]):
             return True  # an answer to another ground station
         if self._state.target is None or msg.get_srcSystem() != self._state.target[0]:
             return True

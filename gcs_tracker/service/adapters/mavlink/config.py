@@ -1,9 +1,16 @@
-"""Identity and timing of the MAVLink link (periods in vehicle seconds, see ``link.py``)."""
+"""Identity and timing of the MAVLink link (periods in vehicle seconds, see ``link.py``).
+
+Identity: by default the tracker is a companion of the vehicle (system id 1, component
+MAV_COMP_ID_ONBOARD_COMPUTER = 191, HEARTBEAT MAV_TYPE_ONBOARD_CONTROLLER with
+MAV_AUTOPILOT_INVALID), never QGroundControl's 255:190, so that COMMAND_ACKs addressed
+to a ground station on the same link are not taken for ours. ``signing_key`` (32 bytes)
+turns on MAVLink 2 signing (``signing.py``).
+"""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -16,9 +23,11 @@ from gcs_tracker.service.ports import TAKEOFF_TOLERANCE_FRAC, TAKEOFF_TOLERANCE_
 class MavlinkLinkConfig:
     """Identity and timing of the link (periods in vehicle seconds, see module doc)."""
 
-    source_system: int = 255
-    source_component: int = mavlink2.MAV_COMP_ID_MISSIONPLANNER
-    companion_type: Literal["gcs", "onboard"] = "gcs"
+    source_system: int = 1
+    source_component: int = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER
+    companion_type: Literal["gcs", "onboard"] = "onboard"
+    signing_key: bytes | None = field(default=None, repr=False)  # never in a repr or log
+    signing_link_id: int = 0
     speed: float = 1.0
     heartbeat_period_s: float = 1.0
     setpoint_period_s: float = 0.05
@@ -31,6 +40,10 @@ class MavlinkLinkConfig:
     def __post_init__(self) -> None:
         if not (1 <= self.source_system <= 255 and 0 <= self.source_component <= 255):
             raise ConfigError("MAVLink source system must be 1..255, component 0..255")
+        if self.signing_key is not None and len(self.signing_key) != 32:
+            raise ConfigError(f"MAVLink signing key must be 32 bytes, got {len(self.signing_key)}")
+        if not 0 <= self.signing_link_id <= 255:
+            raise ConfigError("MAVLink signing link id must be 0..255")
         if not (math.isfinite(self.speed) and self.speed > 0.0):
             raise ConfigError(f"link speed must be finite and > 0, got {self.speed!r}")
         for name, value in (

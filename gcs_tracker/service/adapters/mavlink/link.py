@@ -9,10 +9,26 @@ Addresses are typed as users type them (``ports.parse_link_address``):
 ``--link udp:127.0.0.1:14550`` means the vehicle listens at 127.0.0.1:14550 and we send
 to it; ``udpin:HOST:PORT`` means we listen and the vehicle sends to us.
 
-Received: HEARTBEAT (armed flag, PX4 custom mode), ATTITUDE, LOCAL_POSITION_NED,
+Received: HEARTBEAT (armed flag, PX4 custom mode, autopilot kind), ATTITUDE, LOCAL_POSITION_NED,
 GLOBAL_POSITION_INT, SYS_STATUS, HOME_POSITION, COMMAND_ACK, STATUSTEXT. A datagram that
 does not decode, fails its CRC or carries impossible values is counted in
 ``LinkCounters.bad_packets`` and skipped; it changes no state.
+
+Identity (``config.py``): by default a companion, 1:191, HEARTBEAT
+MAV_TYPE_ONBOARD_CONTROLLER. A COMMAND_ACK is ours only if its target system and
+component are ours (or 0, a broadcast) and it comes from our autopilot.
+
+Only PX4 is flown: an autopilot whose HEARTBEAT names another firmware (ArduPilot's
+flight modes and take-off differ) fails ``connect`` with a LinkError saying so, and no
+command or setpoint is ever sent to it.
+
+Command authority (``authority.py``): when the vehicle leaves OFFBOARD or disarms
+without our asking, the setpoint stream stops in the same datagram callback,
+``command_lost`` says why, and ``send_attitude`` raises
+:class:`gcs_tracker.errors.CommandLostError`; the link never takes command back.
+
+Signing: with ``config.signing_key`` every message sent is signed and every message
+received must be signed with the same key (``signing.py``); refusals are counted.
 
 Sent: the companion HEARTBEAT at 1 Hz; COMMAND_LONG (arm, take-off, land, set mode),
 re-sent with an incremented ``confirmation`` until a COMMAND_ACK arrives;
@@ -34,12 +50,12 @@ import asyncio
 import logging
 import math
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs_tracker.errors import InputError, LinkError
+from gcs_tracker.errors import CommandLostError, InputError, LinkError
 from gcs_tracker.service.adapters.aio.cancellation import cancel_and_wait
 from gcs_tracker.service.adapters.aio.link_signal import (
     ChangeSignal,
@@ -47,7 +63,9 @@ from gcs_tracker.service.adapters.aio.link_signal import (
     time_left,
     until_closed,
 )
+from gcs_tracker.service.adapters.mavlink.authority import CommandAuthority
 from gcs_tracker.service.adapters.mavlink.commands import CommandExchange
+from gcs_tracker.service.adapters.mavlink.companion import heartbeat_loop, height_text
 from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
 from gcs_tracker.service.adapters.mavlink.messages import (
     COMMAND_NAMES,
@@ -56,6 +74,7 @@ from gcs_tracker.service.adapters.mavlink.messages import (
     px4_custom_mode,
 )
 from gcs_tracker.service.adapters.mavlink.setpoint_stream import SetpointStream
+from gcs_tracker.service.adapters.mavlink.signing import SignedMavlink
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
@@ -75,28 +94,6 @@ from gcs_tracker.service.ports import (
 )
 
 log = logging.getLogger(__name__)
-
-
-async def heartbeat_loop(
-    mav: Any, send: Callable[[Any], bool], count: Callable[..., None],
-    companion_type: str, period_wall_s: float,
-) -> None:  # fmt: skip
-    """The companion HEARTBEAT (GCS or onboard controller) every ``period_wall_s``."""
-    kind = (
-        mavlink2.MAV_TYPE_GCS if companion_type == "gcs" else mavlink2.MAV_TYPE_ONBOARD_CONTROLLER
-    )
-    while True:
-        msg = mav.heartbeat_encode(
-            kind, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE
-        )
-        if send(msg):
-            count(heartbeats_sent=1)
-        await asyncio.sleep(period_wall_s)
-
-
-def height_text(snap: VehicleTelemetry | None) -> str:
-    """The height above home for a message (``unknown`` before any telemetry)."""
-    return "unknown" if snap is None else f"{snap.height_m:.1f} m"
 
 
 class _Datagrams(asyncio.DatagramProtocol):
@@ -123,7 +120,15 @@ class MavlinkLink(ClosingContext):
     def __init__(self, address: str | LinkAddress, config: MavlinkLinkConfig | None = None):
         self.address = address if isinstance(address, LinkAddress) else parse_link_address(address)
         self.config = config or MavlinkLinkConfig()
-        self._mav = mavlink2.MAVLink(None, self.config.source_system, self.config.source_component)
+        cfg = self.config
+        self._signed: SignedMavlink | None = None
+        if cfg.signing_key is not None:
+            self._signed = SignedMavlink(
+                cfg.source_system, cfg.source_component, cfg.signing_key, cfg.signing_link_id
+            )
+            self._mav: Any = self._signed
+        else:
+            self._mav = mavlink2.MAVLink(None, cfg.source_system, cfg.source_component)
         self._transport: asyncio.DatagramTransport | None = None
         self._peer: tuple[Any, ...] | None = None
         self._tasks: list[asyncio.Task[None]] = []
@@ -133,7 +138,7 @@ class MavlinkLink(ClosingContext):
         self._state = VehicleState()  # telemetry assembled from the messages
         self._decoder = DatagramDecoder(self._mav)
         self._changes = ChangeSignal(lambda: self._closed)  # notified after every datagram
-        cfg = self.config
+        self._authority = CommandAuthority(self._on_command_lost)
         self._commands = CommandExchange(
             self._mav, self._state, self._send, self._count, cfg.wall_s(cfg.command_attempt_s)
         )
@@ -172,6 +177,9 @@ class MavlinkLink(ClosingContext):
             timeout_s,
             lambda: f"connect: no HEARTBEAT from an autopilot at {self.address} in {timeout_s} s",
         )
+        refusal = self._state.unsupported_autopilot()
+        if refusal is not None:
+            raise LinkError(f"connect: {refusal}")
         log.info("autopilot %s found at %s", self._state.target, self.address)
 
     async def close(self) -> None:
@@ -218,6 +226,11 @@ class MavlinkLink(ClosingContext):
 
     def counters(self) -> LinkCounters:
         return self._n
+
+    @property
+    def command_lost(self) -> str | None:
+        """Why the vehicle left our control after we took it (None while it has not)."""
+        return self._authority.lost
 
     @property
     def target(self) -> tuple[int, int] | None:
@@ -303,12 +316,15 @@ class MavlinkLink(ClosingContext):
         if not self._stream.streaming:
             raise LinkError("OFFBOARD: no setpoint stream (send_attitude first)")
         await self._set_mode(MODE_OFFBOARD, deadline_after(timeout_s))
+        self._authority.taken(self._state.armed, self._state.mode)
 
     async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        self._authority.release()  # the mode change that follows is ours
         await self._set_mode(MODE_HOLD, deadline_after(timeout_s))
         self._stream.stop()
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        self._authority.release()
         deadline = deadline_after(timeout_s)
         nan = math.nan
         result = await self._commands.run(
@@ -334,8 +350,12 @@ class MavlinkLink(ClosingContext):
         except InputError:
             self._count(setpoints_rejected=1)
             raise
+        if self._authority.lost is not None:
+            raise CommandLostError(self._authority.lost)
         if self._state.target is None:
             raise LinkError("send_attitude: not connected to an autopilot")
+        if (refusal := self._state.unsupported_autopilot()) is not None:
+            raise LinkError(f"send_attitude: {refusal}")
         self._stream.update(roll_rad, pitch_rad, thrust01)
         if self._setpoint_task is None or self._setpoint_task.done():
             self._setpoint_task = asyncio.create_task(self._stream.run(), name="mav-setpoints")
@@ -348,6 +368,8 @@ class MavlinkLink(ClosingContext):
             return False
         if self.address.direction == "in" and self._peer is None:
             return False  # the vehicle has not spoken yet: nowhere to send
+        if self._signed is not None:
+            self._signed.advance_clock()
         buf = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         if self.address.direction == "in":
@@ -383,9 +405,13 @@ class MavlinkLink(ClosingContext):
         self._count(packets_received=1)
         if self.address.direction == "in":
             self._peer = addr
+        before = dict(self._signed.refused) if self._signed is not None else {}
         msgs, bad = self._decoder.decode(data)
         for reason in bad:
             self._bad(reason)
+        if self._signed is not None:
+            now = self._signed.refused
+            self._count(**{f"{k}_refused": now[k] - before[k] for k in now if now[k] != before[k]})
         seq, beats = self._state.seq, self._state.heartbeats
         for msg in msgs:
             if msg.get_type() == "COMMAND_ACK":
@@ -400,12 +426,19 @@ class MavlinkLink(ClosingContext):
             telemetry_updates=self._state.seq - seq,
             heartbeats_received=self._state.heartbeats - beats,
         )
+        if self._state.heartbeats != beats:
+            self._authority.check(self._state.armed, self._state.mode)
         self._changes.notify()
+
+    def _on_command_lost(self, reason: str) -> None:
+        self._stream.stop()  # not one more setpoint from the keep-alive
+        log.warning("command lost (%s): setpoints stopped; not taking command back", reason)
 
     def _bad(self, reason: str) -> None:
         self._count(bad_packets=1)
         log.debug("bad packet from %s: %s", self.address, reason)
 
     def _on_command_ack(self, msg: Any) -> None:
-        if not self._commands.on_ack(msg, self.config.source_system):
+        ours = (self.config.source_system, self.config.source_component)
+        if not self._commands.on_ack(msg, ours):
             log.debug("unexpected COMMAND_ACK for %s", COMMAND_NAMES.get(msg.command, msg.command))

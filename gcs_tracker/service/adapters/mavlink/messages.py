@@ -31,6 +31,7 @@ ATTITUDE_TYPE_MASK = (
 )
 RESULT_NAMES: Mapping[int, str] = {k: e.name for k, e in mavlink2.enums["MAV_RESULT"].items()}
 COMMAND_NAMES: Mapping[int, str] = {k: e.name for k, e in mavlink2.enums["MAV_CMD"].items()}
+AUTOPILOT_NAMES: Mapping[int, str] = {k: e.name for k, e in mavlink2.enums["MAV_AUTOPILOT"].items()}
 _NOT_AN_AUTOPILOT = (mavlink2.MAV_TYPE_GCS, mavlink2.MAV_TYPE_ONBOARD_CONTROLLER)
 
 # PX4 custom_mode: bits 16-23 main mode, bits 24-31 sub mode (px4_custom_mode.h).
@@ -142,6 +143,7 @@ class VehicleState:
 
     def __init__(self) -> None:
         self.target: tuple[int, int] | None = None
+        self.autopilot: int | None = None  # HEARTBEAT.autopilot (MAV_AUTOPILOT) of the target
         self.armed = False
         self.mode = "UNKNOWN"
         self.home: GeoOrigin | None = None
@@ -153,6 +155,16 @@ class VehicleState:
         self._att: tuple[int, float, float, float] | None = None  # t_ms, roll, pitch, yaw
         self._lpos: tuple[int, tuple[float, float, float], tuple[float, float, float]] | None = None
         self._gpos: tuple[int, float, float, float, float] | None = None  # t_ms lat lon rel amsl
+
+    def unsupported_autopilot(self) -> str | None:
+        """Why the target's firmware is not flown (only PX4 is), or None if it is PX4."""
+        if self.autopilot is None or self.autopilot == mavlink2.MAV_AUTOPILOT_PX4:
+            return None
+        name = AUTOPILOT_NAMES.get(self.autopilot, f"MAV_AUTOPILOT {self.autopilot}")
+        return (
+            f"the autopilot {self.target} is {name}, not MAV_AUTOPILOT_PX4: only PX4's "
+            "modes and commands are implemented, so it is neither armed nor commanded"
+        )
 
     @property
     def home_amsl_m(self) -> float | None:
@@ -185,6 +197,7 @@ class VehicleState:
             self.target = (msg.get_srcSystem(), msg.get_srcComponent())
         elif msg.get_srcSystem() != self.target[0]:
             return False
+        self.autopilot = int(msg.autopilot)
         self.heartbeats += 1
         self.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
         custom = msg.base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED

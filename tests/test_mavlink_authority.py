@@ -1,0 +1,126 @@
+"""MavlinkLink's identity, ACK addressing, command authority and autopilot check, against
+the tiny pymavlink autopilot over real UDP loopback (``tiny_autopilot.py``)."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink2
+from tiny_autopilot import TinyAutopilot, beat, start_pilot
+
+from gcs_tracker.errors import CommandLostError, LinkError
+from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
+from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
+from gcs_tracker.service.adapters.mavlink.messages import px4_custom_mode
+
+FAST = MavlinkLinkConfig(command_attempt_s=0.15, prestream_s=0.2, setpoint_hold_s=0.3)
+QGC = (255, mavlink2.MAV_COMP_ID_MISSIONPLANNER)  # QGroundControl's identity
+
+
+@pytest.fixture
+async def flying(
+    request: pytest.FixtureRequest,
+) -> AsyncIterator[tuple[TinyAutopilot, MavlinkLink]]:
+    """Armed and in OFFBOARD at the link's request: the link has command."""
+    pilot, port = await start_pilot()
+    link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
+    beating = asyncio.create_task(beat(pilot))
+    await link.connect(timeout_s=2.0)
+    await link.arm(timeout_s=2.0)
+    await link.start_attitude_control(0.0, 0.0, 0.5, timeout_s=2.0)
+    yield pilot, link
+    beating.cancel()
+    await link.close()
+    pilot.transport.close()
+
+
+async def _until(pred: Any, timeout_s: float = 2.0) -> None:
+    async with asyncio.timeout(timeout_s):
+        while not pred():
+            await asyncio.sleep(0.005)
+
+
+def _mode(name: str) -> int:
+    main, sub = px4_custom_mode(name)
+    return (main << 16) | (sub << 24)
+
+
+@pytest.mark.parametrize("ours", [(255, mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER), None])
+async def test_an_ack_for_another_ground_station_is_not_ours(ours: tuple[int, int] | None) -> None:
+    """QGC (255:190) on the same link: its refused ARM must not answer our ARM.
+
+    Run with our default identity and with the same system id as QGC (255:191), where
+    only the target component tells the ACKs apart.
+    """
+    pilot, port = await start_pilot(foreign_ack_first=QGC)
+    cfg = FAST if ours is None else MavlinkLinkConfig(
+        source_system=ours[0], source_component=ours[1], command_attempt_s=0.15
+    )  # fmt: skip
+    link = MavlinkLink(f"udp:127.0.0.1:{port}", cfg)
+    beating = asyncio.create_task(beat(pilot))
+    try:
+        await link.connect(timeout_s=2.0)
+        await link.arm(timeout_s=2.0)  # the DENIED addressed to QGC came first
+        assert pilot.armed
+        cmd = pilot.of_type("COMMAND_LONG")[0]
+        assert (cmd.get_srcSystem(), cmd.get_srcComponent()) == (
+            cfg.source_system,
+            cfg.source_component,
+        )
+    finally:
+        beating.cancel()
+        await link.close()
+        pilot.transport.close()
+
+
+@pytest.mark.parametrize("change", ["mode", "disarm"])
+async def test_command_taken_stops_the_stream_at_once_and_is_never_taken_back(
+    flying: tuple[TinyAutopilot, MavlinkLink], change: str
+) -> None:
+    pilot, link = flying
+    await link.send_attitude(0.05, 0.0, 0.5)
+    assert link.command_lost is None
+    if change == "mode":  # a pilot or another station switched to hold
+        pilot.custom_mode = _mode("AUTO.LOITER")
+    else:
+        pilot.armed = False
+    n_cmds = len(pilot.of_type("COMMAND_LONG"))
+    pilot.heartbeat()
+    await _until(lambda: link.command_lost is not None)
+    assert link.command_lost == ("mode AUTO.LOITER" if change == "mode" else "disarmed")
+    with pytest.raises(CommandLostError, match="command lost"):
+        await link.send_attitude(0.05, 0.0, 0.5)
+    await asyncio.sleep(0.1)  # datagrams already in flight
+    n = len(pilot.of_type("SET_ATTITUDE_TARGET"))
+    await asyncio.sleep(0.5)  # longer than the keep-alive's hold window
+    assert len(pilot.of_type("SET_ATTITUDE_TARGET")) == n
+    assert len(pilot.of_type("COMMAND_LONG")) == n_cmds  # no mode or arm command sent
+
+
+async def test_our_own_hold_is_not_a_loss(flying: tuple[TinyAutopilot, MavlinkLink]) -> None:
+    pilot, link = flying
+    await link.hold(timeout_s=2.0)
+    pilot.heartbeat()
+    await asyncio.sleep(0.1)
+    assert link.command_lost is None
+
+
+async def test_a_non_px4_autopilot_is_refused_before_any_command() -> None:
+    pilot, port = await start_pilot(autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA)
+    link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
+    beating = asyncio.create_task(beat(pilot))
+    try:
+        with pytest.raises(LinkError, match="ARDUPILOTMEGA, not MAV_AUTOPILOT_PX4"):
+            await link.connect(timeout_s=2.0)
+        with pytest.raises(LinkError, match="neither armed nor commanded"):
+            await link.arm(timeout_s=1.0)
+        with pytest.raises(LinkError, match="neither armed nor commanded"):
+            await link.send_attitude(0.0, 0.0, 0.5)
+        assert not pilot.of_type("COMMAND_LONG") and not pilot.of_type("SET_ATTITUDE_TARGET")
+    finally:
+        beating.cancel()
+        await link.close()
+        pilot.transport.close()
