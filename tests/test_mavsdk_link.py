@@ -29,6 +29,10 @@ mavsdk_link = pytest.importorskip(
 pytest.importorskip("mavsdk.asyncio", reason="needs MAVSDK 4 (native binding with mavsdk.asyncio)")
 from mavsdk.plugins.telemetry import FlightMode  # noqa: E402
 
+from gcs_tracker.service.adapters.mavsdk.telemetry_state import (  # noqa: E402
+    px4_mode_from_mavsdk,
+)
+
 MavsdkLink = mavsdk_link.MavsdkLink
 MavsdkLinkConfig = mavsdk_link.MavsdkLinkConfig
 
@@ -39,12 +43,12 @@ def test_urls_and_mode_names() -> None:
     )
     assert mavsdk_link.mavsdk_url(LinkAddress("in", "0.0.0.0", 14540)) == "udpin://0.0.0.0:14540"
     for mode in FlightMode:
-        name = mavsdk_link.px4_mode_from_mavsdk(mode.name)
+        name = px4_mode_from_mavsdk(mode.name)
         if mode is FlightMode.UNKNOWN:
             assert name == "UNKNOWN"
         elif mode is not FlightMode.READY:
             px4_custom_mode(name)  # every other name is one the pymavlink link knows too
-    assert mavsdk_link.px4_mode_from_mavsdk("HOLD") == "AUTO.LOITER"
+    assert px4_mode_from_mavsdk("HOLD") == "AUTO.LOITER"
     with pytest.raises(ConfigError):
         MavsdkLinkConfig(speed=-1.0)
 
@@ -199,14 +203,14 @@ async def test_a_bad_position_update_is_counted_and_keeps_the_last_good_one() ->
         return gen
 
     pv = PositionVelocityNed(PositionNed(1.0, 2.0, -5.0), VelocityNed(0.0, 0.0, 0.0))
-    await link._consume(updates(EulerAngle(0.0, 0.0, 0.0, 1_000_000)), link._on_attitude)
-    await link._consume(updates(pv), link._on_position_velocity)
-    await link._consume(updates(Position(47.0, 8.0, 505.0, 5.0)), link._on_position)
+    await link._consume(updates(EulerAngle(0.0, 0.0, 0.0, 1_000_000)), link._tm.on_attitude)
+    await link._consume(updates(pv), link._tm.on_position_velocity)
+    await link._consume(updates(Position(47.0, 8.0, 505.0, 5.0)), link._tm.on_position)
     bad = [Position(95.0, 8.0, 505.0, 5.0), Position(47.0, 181.0, 505.0, 5.0)]
     bad.append(Position(47.0, 8.0, 505.0, math.inf))
-    await link._consume(updates(*bad), link._on_position)
+    await link._consume(updates(*bad), link._tm.on_position)
     assert link.counters().bad_packets == 3
-    await link._consume(updates(EulerAngle(5.7, 0.0, 0.0, 2_000_000)), link._on_attitude)
+    await link._consume(updates(EulerAngle(5.7, 0.0, 0.0, 2_000_000)), link._tm.on_attitude)
     snap = link.latest_telemetry()
     assert snap is not None and snap.t_s == pytest.approx(2.0)  # later updates still publish
     assert (snap.lat_deg, snap.lon_deg, snap.alt_m) == (47.0, 8.0, 5.0)

@@ -9,7 +9,9 @@ service cleanly (the vehicle is left hovering or landing). The exit code says wh
 stopped: 0 on request, 2 for a configuration error, otherwise
 :class:`gcs_tracker.service.domain.exit_reasons.ExitReason` (3 handshake failed,
 4 telemetry lost, 5 link failed, 6 fix intake failed, 7 tracker stalled: no fresh
-command for ``max_command_age_s``, setpoints stopped and the vehicle held).
+command for ``max_command_age_s``, setpoints stopped and the vehicle held; 8 command
+lost: the vehicle left OFFBOARD or disarmed without our asking, setpoints stopped and
+nothing commanded, since someone else has command).
 """
 
 from __future__ import annotations
@@ -131,13 +133,24 @@ def make_link(settings: Settings, speed: float) -> MavlinkLink | MavsdkLink:
     if settings.mavlink.backend == "mavsdk":
         from gcs_tracker.service.adapters.mavsdk.link import MavsdkLink, MavsdkLinkConfig
 
-        return MavsdkLink(settings.mavlink.link, MavsdkLinkConfig(speed=speed))
+        m = settings.mavlink
+        ids = {"source_system": m.system_id, "source_component": m.component_id}
+        return MavsdkLink(m.link, MavsdkLinkConfig(speed=speed, **ids))
     from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
     from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
+    from gcs_tracker.service.adapters.mavlink.signing import read_signing_key
 
+    m = settings.mavlink
+    key = None if m.signing_key_file is None else read_signing_key(m.signing_key_file)
     # the link's own 20 Hz keep-alive only fills in if the service's stream stalls
-    config = MavlinkLinkConfig(speed=speed, heartbeat_period_s=1.0 / settings.rates.heartbeat_hz)
-    return MavlinkLink(settings.mavlink.link, config)
+    config = MavlinkLinkConfig(
+        source_system=m.system_id,
+        source_component=m.component_id,
+        signing_key=key,
+        speed=speed,
+        heartbeat_period_s=1.0 / settings.rates.heartbeat_hz,
+    )
+    return MavlinkLink(m.link, config)
 
 
 class _TeeStatus:

@@ -8,6 +8,7 @@ assembles them into :class:`config.settings.Settings`.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Annotated, Literal
 from urllib.parse import urlsplit
 
@@ -195,15 +196,34 @@ class MqttSection(Section):
 
 
 class MavlinkSection(Section):
-    """Vehicle link: ``udp:HOST:PORT`` (we send to a listening vehicle) or ``udpin:...``."""
+    """Vehicle link: ``udp:HOST:PORT`` (we send to a listening vehicle) or ``udpin:...``.
+
+    ``system_id`` / ``component_id``: the tracker's MAVLink identity, by default a
+    companion of the vehicle (1:191, MAV_COMP_ID_ONBOARD_COMPUTER), never a ground
+    station's. ``signing_key_file``: a 32-byte key (raw, or 64 hex digits) that turns on
+    MAVLink 2 signing (env ``GCS_TRACKER_MAVLINK__SIGNING_KEY_FILE``); pymavlink backend
+    only (MAVSDK cannot sign). The key itself is never logged.
+    """
 
     backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
     link: str = "udp:127.0.0.1:14550"
+    system_id: Annotated[int, Field(ge=1, le=255)] = 1
+    component_id: Annotated[int, Field(ge=1, le=255)] = 191
+    signing_key_file: Path | None = None
     heartbeat_timeout_s: Pos = 10.0
     command_timeout_s: Pos = 5.0
     takeoff_timeout_s: Pos = 60.0
     telemetry_timeout_s: Pos = 3.0
     on_exit: Literal["hold", "land"] = "hold"
+
+    @model_validator(mode="after")
+    def _signing_needs_pymavlink(self) -> MavlinkSection:
+        if self.signing_key_file is not None and self.backend == "mavsdk":
+            raise ValueError(
+                "mavlink.signing_key_file is set but the mavsdk backend cannot sign "
+                "MAVLink 2 messages: use backend pymavlink, or no key"
+            )
+        return self
 
 
 class RatesSection(Section):

@@ -22,7 +22,7 @@ Only PX4 is flown: an autopilot whose HEARTBEAT names another firmware (ArduPilo
 flight modes and take-off differ) fails ``connect`` with a LinkError saying so, and no
 command or setpoint is ever sent to it.
 
-Command authority (``authority.py``): when the vehicle leaves OFFBOARD or disarms
+Command authority (``domain/command_authority.py``): when the vehicle leaves OFFBOARD or disarms
 without our asking, the setpoint stream stops in the same datagram callback,
 ``command_lost`` says why, and ``send_attitude`` raises
 :class:`gcs_tracker.errors.CommandLostError`; the link never takes command back.
@@ -63,18 +63,18 @@ from gcs_tracker.service.adapters.aio.link_signal import (
     time_left,
     until_closed,
 )
-from gcs_tracker.service.adapters.mavlink.authority import CommandAuthority
 from gcs_tracker.service.adapters.mavlink.commands import CommandExchange
 from gcs_tracker.service.adapters.mavlink.companion import heartbeat_loop, height_text
 from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
 from gcs_tracker.service.adapters.mavlink.messages import (
-    COMMAND_NAMES,
     DatagramDecoder,
     VehicleState,
     px4_custom_mode,
 )
+from gcs_tracker.service.adapters.mavlink.receiver import Receiver
 from gcs_tracker.service.adapters.mavlink.setpoint_stream import SetpointStream
-from gcs_tracker.service.adapters.mavlink.signing import SignedMavlink
+from gcs_tracker.service.adapters.mavlink.signing import signing_codec
+from gcs_tracker.service.domain.command_authority import CommandAuthority
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
@@ -104,7 +104,8 @@ class _Datagrams(asyncio.DatagramProtocol):
         self._link._on_datagram(data, addr)
 
     def error_received(self, exc: Exception) -> None:
-        self._link._on_socket_error(exc)
+        self._link._count(socket_errors=1)
+        log.debug("UDP error on %s: %s", self._link.address, exc)
 
 
 class MavlinkLink(ClosingContext):
@@ -121,14 +122,11 @@ class MavlinkLink(ClosingContext):
         self.address = address if isinstance(address, LinkAddress) else parse_link_address(address)
         self.config = config or MavlinkLinkConfig()
         cfg = self.config
-        self._signed: SignedMavlink | None = None
-        if cfg.signing_key is not None:
-            self._signed = SignedMavlink(
-                cfg.source_system, cfg.source_component, cfg.signing_key, cfg.signing_link_id
-            )
-            self._mav: Any = self._signed
-        else:
-            self._mav = mavlink2.MAVLink(None, cfg.source_system, cfg.source_component)
+        ids = (cfg.source_system, cfg.source_component)
+        self._signed = signing_codec(*ids, cfg.signing_key, cfg.signing_link_id)
+        self._mav: Any = self._signed or mavlink2.MAVLink(
+            None, cfg.source_system, cfg.source_component
+        )
         self._transport: asyncio.DatagramTransport | None = None
         self._peer: tuple[Any, ...] | None = None
         self._tasks: list[asyncio.Task[None]] = []
@@ -136,9 +134,8 @@ class MavlinkLink(ClosingContext):
         self._t0 = time.monotonic()
         self._n = LinkCounters()
         self._state = VehicleState()  # telemetry assembled from the messages
-        self._decoder = DatagramDecoder(self._mav)
         self._changes = ChangeSignal(lambda: self._closed)  # notified after every datagram
-        self._authority = CommandAuthority(self._on_command_lost)
+        self._authority = CommandAuthority(self._on_command_lost, MODE_OFFBOARD)
         self._commands = CommandExchange(
             self._mav, self._state, self._send, self._count, cfg.wall_s(cfg.command_attempt_s)
         )
@@ -147,6 +144,11 @@ class MavlinkLink(ClosingContext):
             cfg.wall_s(cfg.setpoint_period_s), cfg.wall_s(cfg.setpoint_hold_s),
         )  # fmt: skip
         self._setpoint_task: asyncio.Task[None] | None = None
+        ours = (cfg.source_system, cfg.source_component)
+        self._receiver = Receiver(
+            DatagramDecoder(self._mav), self._state, self._commands, self._authority,
+            self._signed, ours, self._count,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -397,48 +399,13 @@ class MavlinkLink(ClosingContext):
     def _count(self, **increments: int) -> None:
         self._n = self._n.plus(**increments)
 
-    def _on_socket_error(self, exc: Exception) -> None:
-        self._count(socket_errors=1)
-        log.debug("UDP error on %s: %s", self.address, exc)
-
     def _on_datagram(self, data: bytes, addr: tuple[Any, ...]) -> None:
         self._count(packets_received=1)
         if self.address.direction == "in":
             self._peer = addr
-        before = dict(self._signed.refused) if self._signed is not None else {}
-        msgs, bad = self._decoder.decode(data)
-        for reason in bad:
-            self._bad(reason)
-        if self._signed is not None:
-            now = self._signed.refused
-            self._count(**{f"{k}_refused": now[k] - before[k] for k in now if now[k] != before[k]})
-        seq, beats = self._state.seq, self._state.heartbeats
-        for msg in msgs:
-            if msg.get_type() == "COMMAND_ACK":
-                self._on_command_ack(msg)
-                continue
-            try:
-                if self._state.handle(msg) and msg.get_type() == "STATUSTEXT":
-                    log.info("vehicle: %s", msg.text)
-            except InputError as exc:
-                self._bad(str(exc))
-        self._count(
-            telemetry_updates=self._state.seq - seq,
-            heartbeats_received=self._state.heartbeats - beats,
-        )
-        if self._state.heartbeats != beats:
-            self._authority.check(self._state.armed, self._state.mode)
+        self._receiver.on_datagram(data)
         self._changes.notify()
 
     def _on_command_lost(self, reason: str) -> None:
         self._stream.stop()  # not one more setpoint from the keep-alive
         log.warning("command lost (%s): setpoints stopped; not taking command back", reason)
-
-    def _bad(self, reason: str) -> None:
-        self._count(bad_packets=1)
-        log.debug("bad packet from %s: %s", self.address, reason)
-
-    def _on_command_ack(self, msg: Any) -> None:
-        ours = (self.config.source_system, self.config.source_component)
-        if not self._commands.on_ack(msg, ours):
-            log.debug("unexpected COMMAND_ACK for %s", COMMAND_NAMES.get(msg.command, msg.command))

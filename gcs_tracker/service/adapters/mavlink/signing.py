@@ -122,3 +122,10 @@ class SignedMavlink(mavlink2.MAVLink):  # type: ignore[misc]
         self._failure = None
         self.refused[reason] += 1
         return False
+
+
+def signing_codec(
+    src_system: int, src_component: int, key: bytes | None, link_id: int = 0
+) -> SignedMavlink | None:
+    """The signing codec for this identity, or None without a key (no signing)."""
+    return None if key is None else SignedMavlink(src_system, src_component, key, link_id)

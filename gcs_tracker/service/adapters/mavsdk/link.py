@@ -1,7 +1,8 @@
 """The vehicle link over MAVSDK 4 (the native binding, ``mavsdk.asyncio``): a second backend.
 
-Same port as :mod:`mavlink_link`, with MAVSDK doing the MAVLink: ``Mavsdk`` with a
-ground-station configuration, ``add_any_connection`` and ``first_autopilot``; then the
+Same port as :mod:`mavlink_link`, with MAVSDK doing the MAVLink: ``Mavsdk`` with our
+identity (``Configuration.create_manual``: by default the companion 1:191, as the
+pymavlink link), ``add_any_connection`` and ``first_autopilot``; then the
 per-system plugins ``TelemetryAsync`` (attitude, position/velocity NED, global position,
 home, armed, flight mode, battery), ``ActionAsync`` (arm, takeoff, hold, land) and
 ``OffboardAsync`` (attitude setpoints; MAVSDK re-sends the latest at 20 Hz itself).
@@ -18,6 +19,13 @@ Differences from the pymavlink link, by MAVSDK's design:
   PX4's failsafe remain).
 * Garbled packets are dropped inside MAVSDK, unseen: ``bad_packets`` stays 0.
 * ``hold`` leaves offboard with ``Offboard.stop`` (PX4 then holds), else ``Action.hold``.
+* No MAVLink 2 signing: the settings refuse a signing key with this backend.
+* Only PX4 is flown: ``connect`` fails unless ``System.autopilot_type()`` is PX4.
+* Command authority as in the pymavlink link (``domain/command_authority.py``): when the
+  vehicle leaves OFFBOARD or disarms without our asking, ``send_attitude`` raises
+  ``CommandLostError`` and nothing more is sent by us; MAVSDK's own 20 Hz re-send of the
+  last setpoint is not stopped with ``Offboard.stop`` (that would command HOLD, taking
+  command back).
 
 Addresses: ``udp:H:P``/``udpout:H:P`` become MAVSDK's ``udpout://H:P`` and
 ``udpin:H:P`` its ``udpin://H:P``. Timeouts are wall-clock seconds.
@@ -28,18 +36,16 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
+from mavsdk.asyncio import Autopilot, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from gcs_tracker.core.geodesy import GeoOrigin
-from gcs_tracker.errors import ConfigError, InputError, LinkError
+from gcs_tracker.errors import CommandLostError, ConfigError, InputError, LinkError
 from gcs_tracker.service.adapters.aio.cancellation import cancel_and_wait
 from gcs_tracker.service.adapters.aio.link_signal import (
     ChangeSignal,
@@ -47,6 +53,8 @@ from gcs_tracker.service.adapters.aio.link_signal import (
     time_left,
     until_closed,
 )
+from gcs_tracker.service.adapters.mavsdk.telemetry_state import MavsdkTelemetry
+from gcs_tracker.service.domain.command_authority import CommandAuthority
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
@@ -70,22 +78,6 @@ from gcs_tracker.service.ports import (
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 
-# MAVSDK's FlightMode names -> PX4's mode names (as mavlink_link reports them).
-_MODE_NAMES = {
-    "READY": "AUTO.READY",
-    "TAKEOFF": "AUTO.TAKEOFF",
-    "HOLD": "AUTO.LOITER",
-    "MISSION": "AUTO.MISSION",
-    "RETURN_TO_LAUNCH": "AUTO.RTL",
-    "LAND": "AUTO.LAND",
-    "FOLLOW_ME": "AUTO.FOLLOW_TARGET",
-}
-
-
-def px4_mode_from_mavsdk(mode_name: str) -> str:
-    """``FlightMode.HOLD.name`` -> ``"AUTO.LOITER"``; unchanged for OFFBOARD, POSCTL, ..."""
-    return _MODE_NAMES.get(mode_name, mode_name)
-
 
 def mavsdk_url(address: LinkAddress) -> str:
     """Our address -> MAVSDK's connection URL (``udpout://H:P`` or ``udpin://H:P``)."""
@@ -98,6 +90,8 @@ class MavsdkLinkConfig:
 
     speed: float = 1.0
     prestream_s: float = 1.0
+    source_system: int = 1
+    source_component: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
     takeoff_tolerance_m: float = TAKEOFF_TOLERANCE_M
     takeoff_tolerance_frac: float = TAKEOFF_TOLERANCE_FRAC
 
@@ -106,6 +100,8 @@ class MavsdkLinkConfig:
             raise ConfigError(f"link speed must be finite and > 0, got {self.speed!r}")
         if not (math.isfinite(self.prestream_s) and self.prestream_s > 0.0):
             raise ConfigError("MavsdkLinkConfig.prestream_s must be finite and > 0")
+        if not (1 <= self.source_system <= 255 and 1 <= self.source_component <= 255):
+            raise ConfigError("MAVLink source system and component must be 1..255")
 
 
 class MavsdkLink(ClosingContext):
@@ -121,18 +117,12 @@ class MavsdkLink(ClosingContext):
         self._tasks: list[asyncio.Task[None]] = []
         self._closed = False
         self._n = LinkCounters()
-        self._att: tuple[float, float, float, float] | None = None  # t_s, roll, pitch, yaw
-        self._pv: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
-        self._gpos: tuple[float, float, float] = (math.nan, math.nan, math.nan)
-        self._home: GeoOrigin | None = None
-        self._armed = False
-        self._mode = "UNKNOWN"
-        self._battery_frac = math.nan
-        self._snapshot: VehicleTelemetry | None = None
-        self._seq = 0
+        self._tm = MavsdkTelemetry(self._on_vehicle_state)  # the updates folded together
         self._changes = ChangeSignal(lambda: self._closed)  # notified after every update
         self._streaming = False
         self._in_flight: set[asyncio.Future[Any]] = set()
+        self._refusal: str | None = None  # why this autopilot is not flown
+        self._authority = CommandAuthority(self._on_command_lost, MODE_OFFBOARD)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -140,7 +130,8 @@ class MavsdkLink(ClosingContext):
         if self._closed:
             raise LinkError("connect: the link is closed")
         if self._mavsdk is None:
-            cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+            c = self.config
+            cfg = Configuration.create_manual(c.source_system, c.source_component, True)
             self._mavsdk = Mavsdk(cfg)
             try:
                 await self._mavsdk.add_any_connection(mavsdk_url(self.address))
@@ -151,18 +142,25 @@ class MavsdkLink(ClosingContext):
             raise LinkError(
                 f"connect: no HEARTBEAT from an autopilot at {self.address} in {timeout_s} s"
             )
+        kind = await system.autopilot_type()
+        if kind != Autopilot.PX4:
+            self._refusal = (
+                f"the autopilot is {getattr(kind, 'name', kind)}, not PX4: only PX4's modes "
+                "and commands are implemented, so it is neither armed nor commanded"
+            )
+            raise LinkError(f"connect: {self._refusal}")
         self._telemetry = TelemetryAsync(system)
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
         t = self._telemetry
         for name, gen, handler in (
-            ("attitude", t.subscribe_attitude_euler, self._on_attitude),
-            ("pos-vel", t.subscribe_position_velocity_ned, self._on_position_velocity),
-            ("position", t.subscribe_position, self._on_position),
-            ("home", t.subscribe_home, self._on_home),
-            ("armed", t.subscribe_armed, self._on_armed),
-            ("mode", t.subscribe_flight_mode, self._on_mode),
-            ("battery", t.subscribe_battery, self._on_battery),
+            ("attitude", t.subscribe_attitude_euler, self._tm.on_attitude),
+            ("pos-vel", t.subscribe_position_velocity_ned, self._tm.on_position_velocity),
+            ("position", t.subscribe_position, self._tm.on_position),
+            ("home", t.subscribe_home, self._tm.on_home),
+            ("armed", t.subscribe_armed, self._tm.on_armed),
+            ("mode", t.subscribe_flight_mode, self._tm.on_mode),
+            ("battery", t.subscribe_battery, self._tm.on_battery),
         ):
             self._tasks.append(
                 asyncio.create_task(self._consume(gen, handler), name=f"mavsdk-{name}")
@@ -190,15 +188,15 @@ class MavsdkLink(ClosingContext):
     # ------------------------------------------------------------------ telemetry
 
     def latest_telemetry(self) -> VehicleTelemetry | None:
-        return self._snapshot
+        return self._tm.snapshot
 
     async def next_telemetry(self, timeout_s: float = TELEMETRY_TIMEOUT_S) -> VehicleTelemetry:
-        seq = self._seq
+        seq = self._tm.seq
         await self._changes.wait_until(
-            lambda: self._seq != seq, timeout_s, lambda: "telemetry: nothing new"
+            lambda: self._tm.seq != seq, timeout_s, lambda: "telemetry: nothing new"
         )
-        assert self._snapshot is not None
-        return self._snapshot
+        assert self._tm.snapshot is not None
+        return self._tm.snapshot
 
     def telemetry(self) -> AsyncIterator[VehicleTelemetry]:
         """Each new snapshot; a slow consumer skips to the newest. Ends when closed."""
@@ -213,7 +211,7 @@ class MavsdkLink(ClosingContext):
         deadline = deadline_after(timeout_s)
         await self._call("arm", self._plugin(self._action).arm, timeout_s)
         await self._changes.wait_until(
-            lambda: self._armed, time_left(deadline), lambda: "arm: not armed"
+            lambda: self._tm.armed, time_left(deadline), lambda: "arm: not armed"
         )
 
     async def takeoff(self, alt_m: float, timeout_s: float = TAKEOFF_TIMEOUT_S) -> None:
@@ -229,7 +227,7 @@ class MavsdkLink(ClosingContext):
         cfg = self.config
         tol_m = takeoff_tolerance_m(alt_m, cfg.takeoff_tolerance_m, cfg.takeoff_tolerance_frac)
         await self._changes.wait_until(
-            lambda: self._snapshot is not None and self._snapshot.height_m >= alt_m - tol_m,
+            lambda: self._tm.snapshot is not None and self._tm.snapshot.height_m >= alt_m - tol_m,
             time_left(deadline),
             lambda: f"takeoff: {alt_m:.1f} m not reached in {timeout_s} s",
         )
@@ -252,6 +250,21 @@ class MavsdkLink(ClosingContext):
         deadline = deadline_after(timeout_s)
         await self._call("switch to OFFBOARD", self._plugin(self._offboard).start, timeout_s)
         await self._wait_mode(MODE_OFFBOARD, deadline)
+        self._authority.taken(self._tm.armed, self._tm.mode)
+
+    @property
+    def command_lost(self) -> str | None:
+        """Why the vehicle left our control after we took it (None while it has not)."""
+        return self._authority.lost
+
+    def _on_vehicle_state(self, published: bool) -> None:
+        """After each update: count a new snapshot, check who has command."""
+        if published:
+            self._count(telemetry_updates=1)
+        self._authority.check(self._tm.armed, self._tm.mode)
+
+    def _on_command_lost(self, reason: str) -> None:
+        log.warning("command lost (%s): no more setpoints; not taking command back", reason)
 
     async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
         try:
@@ -259,6 +272,8 @@ class MavsdkLink(ClosingContext):
         except InputError:
             self._count(setpoints_rejected=1)
             raise
+        if self._authority.lost is not None:
+            raise CommandLostError(self._authority.lost)
         sp = Attitude(math.degrees(roll_rad), math.degrees(pitch_rad), 0.0, float(thrust01))
         await self._call(
             "send_attitude",
@@ -270,8 +285,9 @@ class MavsdkLink(ClosingContext):
         self._count(setpoints_sent=1)
 
     async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        self._authority.release()
         deadline = deadline_after(timeout_s)
-        if self._streaming and self._mode == MODE_OFFBOARD:
+        if self._streaming and self._tm.mode == MODE_OFFBOARD:
             await self._call("stop OFFBOARD (hold)", self._plugin(self._offboard).stop, timeout_s)
         else:
             await self._call("hold", self._plugin(self._action).hold, timeout_s)
@@ -279,6 +295,7 @@ class MavsdkLink(ClosingContext):
         await self._wait_mode(MODE_HOLD, deadline)
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        self._authority.release()
         deadline = deadline_after(timeout_s)
         await self._call("land", self._plugin(self._action).land, timeout_s)
         await self._wait_mode(MODE_LAND, deadline)
@@ -286,6 +303,8 @@ class MavsdkLink(ClosingContext):
     # ------------------------------------------------------------------ internals
 
     def _plugin(self, plugin: Any) -> Any:
+        if self._refusal is not None:
+            raise LinkError(self._refusal)
         if plugin is None or self._closed:
             raise LinkError("not connected to an autopilot" if not self._closed else "link closed")
         return plugin
@@ -318,9 +337,9 @@ class MavsdkLink(ClosingContext):
 
     async def _wait_mode(self, mode: str, deadline: float) -> None:
         await self._changes.wait_until(
-            lambda: self._mode == mode,
+            lambda: self._tm.mode == mode,
             time_left(deadline),
-            lambda: f"switch to {mode}: accepted but the vehicle reports {self._mode}",
+            lambda: f"switch to {mode}: accepted but the vehicle reports {self._tm.mode}",
         )
 
     async def _consume(
@@ -336,72 +355,6 @@ class MavsdkLink(ClosingContext):
                 self._changes.notify()
         except MavsdkError as exc:  # a subscription died: say so, the others go on
             log.error("MAVSDK subscription %s ended: %s", getattr(subscribe, "__name__", "?"), exc)
-
-    def _on_attitude(self, e: Any) -> None:
-        vals = (math.radians(e.roll_deg), math.radians(e.pitch_deg), math.radians(e.yaw_deg))
-        if not all(math.isfinite(v) for v in vals):
-            raise InputError(f"attitude not finite: {vals}")
-        self._att = (e.timestamp_us * 1e-6, *vals)
-        self._publish()
-
-    def _on_position_velocity(self, pv: Any) -> None:
-        p, v = pv.position, pv.velocity
-        pos = (float(p.north_m), float(p.east_m), float(p.down_m))
-        vel = (float(v.north_m_s), float(v.east_m_s), float(v.down_m_s))
-        if not all(math.isfinite(x) for x in (*pos, *vel)):
-            raise InputError(f"position/velocity not finite: {pos}, {vel}")
-        self._pv = (pos, vel)
-        self._publish()
-
-    def _on_position(self, p: Any) -> None:
-        lat, lon = float(p.latitude_deg), float(p.longitude_deg)
-        rel = float(p.relative_altitude_m)
-        # checked before it is kept (NaN: unknown, as VehicleTelemetry allows): a stored
-        # bad position would make every later snapshot fail
-        ok_lat = math.isnan(lat) or -90.0 <= lat <= 90.0
-        ok_lon = math.isnan(lon) or -180.0 <= lon <= 180.0
-        if not (ok_lat and ok_lon and not math.isinf(rel)):
-            raise InputError(f"position out of range: lat {lat}, lon {lon}, relative alt {rel}")
-        self._gpos = (lat, lon, rel)
-        self._publish()
-
-    def _on_home(self, h: Any) -> None:
-        self._home = GeoOrigin(h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
-
-    def _on_armed(self, armed: Any) -> None:
-        self._armed = bool(armed)
-        self._publish()
-
-    def _on_mode(self, mode: Any) -> None:
-        self._mode = px4_mode_from_mavsdk(mode.name)
-        self._publish()
-
-    def _on_battery(self, b: Any) -> None:
-        pct = float(b.remaining_percent)
-        self._battery_frac = pct / 100.0 if math.isfinite(pct) and 0 <= pct <= 100 else math.nan
-
-    def _publish(self) -> None:
-        if self._att is None or self._pv is None:
-            return
-        lat, lon, rel = self._gpos
-        self._snapshot = VehicleTelemetry(
-            t_s=self._att[0],
-            pos_ned_m=self._pv[0],
-            vel_ned_m_s=self._pv[1],
-            roll_rad=self._att[1],
-            pitch_rad=self._att[2],
-            yaw_rad=self._att[3],
-            lat_deg=lat,
-            lon_deg=lon,
-            alt_m=rel,
-            armed=self._armed,
-            mode=self._mode,
-            received_monotonic_s=time.monotonic(),
-            battery_remaining_frac=self._battery_frac,
-            home=self._home,
-        )
-        self._seq += 1
-        self._count(telemetry_updates=1)
 
     def _count(self, **increments: int) -> None:
         self._n = self._n.plus(**increments)
