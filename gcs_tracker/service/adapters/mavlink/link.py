@@ -144,10 +144,9 @@ class MavlinkLink(ClosingContext):
             cfg.wall_s(cfg.setpoint_period_s), cfg.wall_s(cfg.setpoint_hold_s),
         )  # fmt: skip
         self._setpoint_task: asyncio.Task[None] | None = None
-        ours = (cfg.source_system, cfg.source_component)
         self._receiver = Receiver(
             DatagramDecoder(self._mav), self._state, self._commands, self._authority,
-            self._signed, ours, self._count,
+            self._signed, ids, self._count,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ lifecycle
