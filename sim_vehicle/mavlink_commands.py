@@ -6,6 +6,13 @@ addressed to this vehicle gets exactly one COMMAND_ACK (ACCEPTED, TEMPORARILY_RE
 DENIED or UNSUPPORTED); a refusal also yields a STATUSTEXT with the reason, as PX4 does.
 Messages addressed to another system or component are ignored (and counted).
 
+Trust: with a set of trusted system ids, a command (COMMAND_LONG, COMMAND_INT,
+SET_MODE, SET_ATTITUDE_TARGET, SET_POSITION_TARGET_*, PARAM_SET) from any other system
+is not obeyed: a COMMAND_LONG / COMMAND_INT / SET_MODE addressed to us gets COMMAND_ACK
+DENIED, the rest are dropped, and each is counted (``rx_untrusted_<kind>``). Without the
+set everyone is trusted, as PX4 without signing (with signing on, the endpoint has
+already refused whatever was not signed with the key).
+
 Commands served: COMPONENT_ARM_DISARM (400; force = param2 21196), NAV_TAKEOFF (22;
 param7 AMSL altitude, NaN = MIS_TAKEOFF_ALT), NAV_LAND (21; lands where it is),
 DO_SET_MODE (176; PX4 custom main/sub mode in param2/param3), REQUEST_MESSAGE (512),
@@ -65,6 +72,19 @@ MASK_ATTITUDE_IGNORE = 128
 FRAME_GLOBAL_RELATIVE_ALT = 3
 FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 
+# what makes the vehicle act: only obeyed from trusted systems
+COMMAND_KINDS = frozenset(
+    {
+        "COMMAND_LONG",
+        "COMMAND_INT",
+        "SET_MODE",
+        "SET_ATTITUDE_TARGET",
+        "SET_POSITION_TARGET_LOCAL_NED",
+        "SET_POSITION_TARGET_GLOBAL_INT",
+        "PARAM_SET",
+    }
+)
+
 PARAM_TYPE_REAL32 = 9
 SEVERITY_WARNING = 4
 
@@ -95,6 +115,7 @@ class CommandHandler:
         schedule: StreamSchedule,
         counters: dict[str, int],
         component_id: int = 1,
+        trusted_sysids: frozenset[int] | None = None,
     ) -> None:
         self.ap = ap
         self.home = home
@@ -103,6 +124,7 @@ class CommandHandler:
         self.counters = counters
         self.system_id = int(mav.srcSystem)
         self.component_id = component_id
+        self.trusted_sysids = trusted_sysids
         self._notices: list[str] = []
         p = ap.params
         self._params = [
@@ -150,6 +172,8 @@ class CommandHandler:
     def handle(self, msg: Any) -> list[Message]:
         """Replies to one decoded message (possibly none)."""
         kind = msg.get_type()
+        if kind in COMMAND_KINDS and not self.trusts(msg.get_srcSystem()):
+            return self._untrusted(msg, kind)
         handler = {
             "COMMAND_LONG": self._command_long,
             "COMMAND_INT": self._command_int,
@@ -170,6 +194,18 @@ class CommandHandler:
                 return [self._text("Position setpoints unsupported: use attitude")]
         else:
             self._count(f"rx_unhandled_{kind.lower()}")
+        return []
+
+    def trusts(self, system_id: int) -> bool:
+        """Whether commands from ``system_id`` are obeyed."""
+        return self.trusted_sysids is None or system_id in self.trusted_sysids
+
+    def _untrusted(self, msg: Any, kind: str) -> list[Message]:
+        self._count(f"rx_untrusted_{kind.lower()}")
+        if kind in ("COMMAND_LONG", "COMMAND_INT", "SET_MODE") and self._for_us(msg):
+            command = CMD_DO_SET_MODE if kind == "SET_MODE" else int(msg.command)
+            reason = f"Command from system {msg.get_srcSystem()} refused: not trusted"
+            return self._ack(msg, command, self._refuse(CommandResult.DENIED, reason))
         return []
 
     def _command_long(self, msg: Any) -> list[Message]:
@@ -277,6 +313,7 @@ class CommandHandler:
     def _set_attitude_target(self, msg: Any) -> list[Message]:
         if not self._for_us(msg):
             return []
+        self._count("rx_setpoints")  # every trusted setpoint for us, applied or not
         mask = int(msg.type_mask)
         if mask & MASK_THRUST_BODY_SET:
             self._count("setpoint_thrust_body_unsupported")

@@ -10,10 +10,25 @@ If the host cannot keep up, the simulation slows down (it never skips physics); 
 of more than 0.5 s of wall time is dropped rather than caught up in a burst, and counted
 (``clock_resyncs``).
 
-Links: ``udpin`` binds HOST:PORT and replies to the sender of the latest datagram;
-``udpout`` sends to HOST:PORT. Each datagram is parsed on its own: a garbled or
-truncated datagram is counted (``rx_garbled_datagrams``, ``rx_bad_data``) and cannot
-corrupt the next one.
+Links: ``udpin`` binds HOST:PORT and keeps a table of peers (``peers.py``): every
+address that sent valid MAVLink gets all telemetry, at the configured rates, and every
+reply, until it has been silent for ``peer_timeout_wall_s`` (wall clock: a peer's
+presence is the network's, not the simulation's); ``udpout`` sends to
+HOST:PORT only. Telemetry is scheduled by the physics loop, never by what arrives.
+Each sender has a receive budget (``peer_rate_hz`` datagrams per simulated second,
+burst ``peer_burst``), checked before parsing: a flood is dropped cheaply and counted
+(``rx_rate_limited``), and cannot starve another peer. Each datagram is parsed on its
+own: a garbled or truncated datagram is counted (``rx_garbled_datagrams``,
+``rx_bad_data``) and cannot corrupt the next one.
+
+Whose commands are obeyed: ``trusted_sysids`` (``mavlink_commands.py``); with
+``signing_key`` everything sent is signed and only packets signed with the key are
+accepted (``signing.py``; refusals counted as ``rx_signing_<reason>``).
+
+A HEARTBEAT goes out at once when the flight mode or the armed state changes (besides
+the 1 Hz stream), so a ground station learns of a mode change without waiting a second.
+``autopilot`` is the MAV_AUTOPILOT the HEARTBEAT names (12, PX4; 3 pretends to be
+ArduPilot, for tests of ground stations that must refuse it).
 """
 
 from __future__ import annotations
@@ -30,8 +45,10 @@ from sim_vehicle.errors import ParamError
 from sim_vehicle.geo import Home
 from sim_vehicle.link_spec import LinkSpec
 from sim_vehicle.mavlink_commands import CommandHandler
+from sim_vehicle.peers import PeerTable, ReceiveBudget
+from sim_vehicle.signing import SigningCodec
 from sim_vehicle.stream_schedule import StreamSchedule
-from sim_vehicle.telemetry import STREAMS
+from sim_vehicle.telemetry import MAV_AUTOPILOT_PX4, STREAMS, heartbeat
 from sim_vehicle.truth_log import TruthLog
 
 _log = logging.getLogger(__name__)
@@ -78,6 +95,17 @@ class SimVehicleEndpoint:
         MAVLink identity (PX4: 1 and MAV_COMP_ID_AUTOPILOT1 = 1).
     truth_log : TruthLog, optional
         Written from the physics loop.
+    clock_anchor_s : float, optional
+        Where the scaled clock agrees with Unix time (default: now).
+    trusted_sysids : frozenset of int, optional
+        Whose commands are obeyed (default: everyone's).
+    signing_key : bytes, optional
+        32-byte MAVLink 2 signing key (default: no signing).
+    peer_timeout_wall_s, peer_rate_hz, peer_burst : float
+        Peer ageing (wall s) and the per-sender receive budget (datagrams per
+        simulated s, and at once).
+    autopilot : int
+        MAV_AUTOPILOT in the HEARTBEAT.
     """
 
     def __init__(
@@ -90,6 +118,12 @@ class SimVehicleEndpoint:
         component_id: int = 1,
         truth_log: TruthLog | None = None,
         clock_anchor_s: float | None = None,
+        trusted_sysids: frozenset[int] | None = None,
+        signing_key: bytes | None = None,
+        peer_timeout_wall_s: float = 5.0,
+        peer_rate_hz: float = 200.0,
+        peer_burst: float = 100.0,
+        autopilot: int = MAV_AUTOPILOT_PX4,
     ) -> None:
         if not speed > 0.0:
             raise ParamError(f"speed must be > 0, got {speed!r}")
@@ -102,20 +136,25 @@ class SimVehicleEndpoint:
         self.counters: dict[str, int] = {}
         self._system_id = system_id
         self._component_id = component_id
-        self._tx = mavlink.MAVLink(
-            _DatagramWriter(self), srcSystem=system_id, srcComponent=component_id
+        self.autopilot = autopilot
+        self._key = signing_key
+        writer = _DatagramWriter(self)
+        self._tx = (
+            mavlink.MAVLink(writer, srcSystem=system_id, srcComponent=component_id)
+            if signing_key is None
+            else SigningCodec(writer, system_id, component_id, signing_key)
         )
         self._rx = self._new_parser()
+        self.peers = PeerTable(peer_timeout_wall_s)
+        self.budget = ReceiveBudget(peer_rate_hz * speed, peer_burst)
+        self._announced: tuple[object, bool] | None = None  # (mode, armed) last heartbeat
         self.schedule = StreamSchedule(
             {msg_id: interval for msg_id, (_, interval) in STREAMS.items()}, ap.params.physics_dt_s
         )
         self.handler = CommandHandler(
-            ap, self.home, self._tx, self.schedule, self.counters, component_id
+            ap, self.home, self._tx, self.schedule, self.counters, component_id, trusted_sysids
         )
         self._transport: asyncio.DatagramTransport | None = None
-        self._peer: tuple[str, int] | None = (
-            (link.host, link.port) if link.kind == "udpout" else None
-        )
         self.local_address: tuple[str, int] | None = None
 
     def scaled_unix_s(self) -> float:
@@ -123,9 +162,20 @@ class SimVehicleEndpoint:
         return self.clock_anchor_s + self.speed * (time.time() - self.clock_anchor_s)
 
     def _new_parser(self) -> mavlink.MAVLink:
-        rx = mavlink.MAVLink(None, srcSystem=self._system_id, srcComponent=self._component_id)
+        sid, cid = self._system_id, self._component_id
+        rx = (
+            mavlink.MAVLink(None, srcSystem=sid, srcComponent=cid)
+            if self._key is None
+            else SigningCodec(None, sid, cid, self._key)
+        )
         rx.robust_parsing = True
         return rx
+
+    def _reset_parser(self) -> None:
+        """Drop a partial frame; the signing streams' timestamps are kept (no replay)."""
+        rx = self._rx
+        rx.buf, rx.buf_index = bytearray(), 0
+        rx.expected_length = mavlink.HEADER_LEN_V1 + 2
 
     def _count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
@@ -154,14 +204,21 @@ class SimVehicleEndpoint:
             self._transport = None
 
     def _send_bytes(self, buf: bytes) -> None:
-        if self._transport is None or self._peer is None:
+        if self._transport is None:
             self._count("tx_no_peer")
             return
         if self.link.kind == "udpout":
             self._transport.sendto(buf)
-        else:
-            self._transport.sendto(buf, self._peer)
+            self._count("tx_messages")
+            return
+        peers = self.peers.live(time.monotonic())
+        if not peers:
+            self._count("tx_no_peer")
+            return
+        for address in peers:
+            self._transport.sendto(buf, address)
         self._count("tx_messages")
+        self._count("tx_datagrams", len(peers))
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
         """Pack and send one message to the peer (dropped and counted if there is none)."""
@@ -171,23 +228,33 @@ class SimVehicleEndpoint:
     def on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         """Parse one datagram, act on its messages, reply. Never raises."""
         self._count("rx_datagrams")
-        if self.link.kind == "udpin":
-            self._peer = addr
+        now = time.monotonic()
+        if self.link.kind == "udpin" and not self.budget.allow(addr, now):
+            self._count("rx_rate_limited")  # before parsing: a flood costs next to nothing
+            return
+        refused = dict(self._rx.refused) if self._key is not None else None
         try:
             msgs = self._rx.parse_buffer(data) or []
         except Exception as exc:  # pymavlink raises assorted errors on hostile input
             self._count("rx_parse_errors")
             _log.debug("unparseable datagram from %s: %r", addr, exc)
-            self._rx = self._new_parser()
+            self._reset_parser()
             return
         if self._rx.buf_len() > 0:  # a truncated frame: do not let it swallow the next datagram
             self._count("rx_truncated_datagrams")
-            self._rx = self._new_parser()
+            self._reset_parser()
+        if refused is not None:
+            for reason, n in self._rx.refused.items():
+                if n != refused[reason]:
+                    self._count(f"rx_signing_{reason}", n - refused[reason])
         good = [m for m in msgs if m.get_type() != "BAD_DATA"]
         if len(good) < len(msgs):
             self._count("rx_bad_data", len(msgs) - len(good))
         if not good:
             self._count("rx_garbled_datagrams")
+            return
+        if self.link.kind == "udpin":  # valid MAVLink: its sender is a peer
+            self.peers.heard(addr, good[0].get_srcSystem(), good[0].get_srcComponent(), now)
         for msg in good:
             self._count("rx_messages")
             try:
@@ -207,10 +274,22 @@ class SimVehicleEndpoint:
 
     # ------------------------------------------------------------------- loop
     def _emit_due(self) -> None:
-        for msg_id in self.schedule.due(self.ap.t_s):
+        ap = self.ap
+        due = self.schedule.due(ap.t_s)
+        now = (ap.mode, ap.armed)
+        if now != self._announced and mavlink.MAVLINK_MSG_ID_HEARTBEAT not in due:
+            due.insert(0, mavlink.MAVLINK_MSG_ID_HEARTBEAT)  # a change: say so at once
+        for msg_id in due:
+            if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                self._announced = now
+                self.send(heartbeat(self._tx, ap, self.home, self.autopilot))
+                continue
             builder, _ = STREAMS[msg_id]
-            self.send(builder(self._tx, self.ap, self.home))
+            self.send(builder(self._tx, ap, self.home))
         self._send_events()
+
+    def _truth_extra(self) -> dict[str, int]:
+        return {"setpoints_rx": self.counters.get("rx_setpoints", 0), "peers": len(self.peers)}
 
     async def run(self, stop: asyncio.Event, duration_s: float | None = None) -> None:
         """Step the physics in scaled real time until ``stop`` is set (or ``duration_s``).
@@ -225,7 +304,7 @@ class SimVehicleEndpoint:
         try:
             self._emit_due()
             if self.truth_log is not None:
-                self.truth_log.maybe_write(self.ap, self.scaled_unix_s)
+                self.truth_log.maybe_write(self.ap, self.scaled_unix_s, self._truth_extra())
             while not stop.is_set():
                 if duration_s is not None and self.ap.t_s >= duration_s - 1e-9:
                     break
@@ -233,7 +312,7 @@ class SimVehicleEndpoint:
                 ticks += 1
                 self._emit_due()
                 if self.truth_log is not None:
-                    self.truth_log.maybe_write(self.ap, self.scaled_unix_s)
+                    self.truth_log.maybe_write(self.ap, self.scaled_unix_s, self._truth_extra())
                 delay = wall0 + ticks * wall_dt - loop.time()
                 if delay < -_MAX_LAG_WALL_S:
                     wall0 -= delay

@@ -73,14 +73,16 @@ def _i16(x: float) -> int:
     return max(-32768, min(32767, round(x)))
 
 
-def heartbeat(mav: mavlink.MAVLink, ap: Autopilot, home: Home) -> mavlink.MAVLink_message:
+def heartbeat(
+    mav: mavlink.MAVLink, ap: Autopilot, home: Home, autopilot: int = MAV_AUTOPILOT_PX4
+) -> mavlink.MAVLink_message:
     if ap.failsafe_active:
         status = MAV_STATE_CRITICAL
     else:
         status = MAV_STATE_ACTIVE if ap.armed else MAV_STATE_STANDBY
     return mav.heartbeat_encode(
         MAV_TYPE_HEXAROTOR,
-        MAV_AUTOPILOT_PX4,
+        autopilot,
         ap.mode.base_mode(ap.armed),
         ap.mode.custom_mode,
         status,

@@ -6,7 +6,9 @@ Fields (SI units, radians; attitude exactly as ATTITUDE reports it):
 above ground (= above home; the paper's z); ``alt_amsl_m``; ``north_m``, ``east_m``,
 ``down_m`` relative to home; ``vn_m_s``, ``ve_m_s``, ``vd_m_s``; ``roll_rad``,
 ``pitch_rad``, ``yaw_rad``; ``thrust`` actual normalised thrust 0..1 (0.5 hovers);
-``mode`` PX4 label (e.g. ``OFFBOARD``); ``armed``; ``failsafe``; and, when the endpoint
+``mode`` PX4 label (e.g. ``OFFBOARD``); ``armed``; ``failsafe``; from the MAVLink endpoint
+``setpoints_rx`` (SET_ATTITUDE_TARGETs received so far from trusted peers) and
+``peers`` (live peers); and, when the endpoint
 runs on a wall clock, ``t_unix_s``: the shared scaled clock at that instant,
 ``anchor + speed * (unix_now - anchor)`` (Unix time at ``--speed 1``), the same clock
 the gcs-tracker replayer and service use with the same ``--clock-anchor``.
@@ -74,14 +76,22 @@ class TruthLog:
         self.lines = 0
         self._file: IO[str] | None = self.path.open("w", encoding="utf-8")
 
-    def maybe_write(self, ap: Autopilot, clock: Callable[[], float] | None = None) -> None:
+    def maybe_write(
+        self,
+        ap: Autopilot,
+        clock: Callable[[], float] | None = None,
+        extra: dict[str, Any] | None = None,
+    ) -> None:
         """Write a line if one is due at the autopilot's current time.
 
-        ``clock`` returns the shared scaled Unix time (logged as ``t_unix_s``).
+        ``clock`` returns the shared scaled Unix time (logged as ``t_unix_s``); ``extra``
+        fields are added (the endpoint's ``setpoints_rx``, ``peers``).
         """
         if self._file is None or ap.t_s + 1e-9 < self._next_t_s:
             return
         record = truth_record(ap, self.home, None if clock is None else clock())
+        if extra:
+            record.update(extra)
         self._file.write(json.dumps(record, separators=(",", ":")) + "\n")
         self.lines += 1
         # Next due time on the fixed grid, skipping any missed slots.

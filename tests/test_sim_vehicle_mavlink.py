@@ -54,10 +54,16 @@ LOSS_S = 3.0  # setpoint-loss timeout of the tolerant fixture, simulated s
 
 
 @contextlib.contextmanager
-def running_vehicle(speed: float = SPEED, **params: Any) -> Iterator[SimVehicleEndpoint]:
-    """The endpoint on an ephemeral loopback port, run by a private event loop thread."""
+def running_vehicle(
+    speed: float = SPEED, endpoint: dict[str, Any] | None = None, **params: Any
+) -> Iterator[SimVehicleEndpoint]:
+    """The endpoint on an ephemeral loopback port, run by a private event loop thread.
+
+    ``endpoint``: keyword arguments of SimVehicleEndpoint (peer budget, trust, signing).
+    """
     ap = Autopilot(replace(AutopilotParams(), **params), np.random.default_rng(1))
-    ep = SimVehicleEndpoint(ap, LinkSpec("udpin", "127.0.0.1", 0), Home(), speed=speed)
+    link = LinkSpec("udpin", "127.0.0.1", 0)
+    ep = SimVehicleEndpoint(ap, link, Home(), speed=speed, **(endpoint or {}))
     loop = asyncio.new_event_loop()
     started = threading.Event()
     box: dict[str, asyncio.Event] = {}
@@ -472,8 +478,18 @@ def test_type_mask_handling(tolerant_gcs_and_vehicle) -> None:
     assert 0.05 < rolls[-1] < 0.3 and rolls[-1] > rolls[0]
 
 
-def test_garbled_packets_are_counted_and_survived(gcs_and_vehicle) -> None:
-    gcs, ep = gcs_and_vehicle
+def test_garbled_packets_are_counted_and_survived() -> None:
+    # a budget for the whole burst: this is about the parser, not the receive budget
+    with running_vehicle(endpoint={"peer_burst": 1000.0}) as ep:
+        assert ep.local_address is not None
+        gcs = Gcs(ep.local_address[1])
+        try:
+            _garbled_packets_are_counted_and_survived(gcs, ep)
+        finally:
+            gcs.close()
+
+
+def _garbled_packets_are_counted_and_survived(gcs: Gcs, ep: SimVehicleEndpoint) -> None:
     rng = np.random.default_rng(42)
     good = mav2.MAVLink(None, 255, 190).command_long_encode(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0)
     frame = bytearray(good.pack(mav2.MAVLink(None, 255, 190)))
