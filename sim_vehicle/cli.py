@@ -10,6 +10,15 @@ port is bound. Once the socket is open one line is printed to stdout::
 
     sim-vehicle: listening udpin:127.0.0.1:40123 sysid 1 speed 10x
 
+Security: ``--trusted-sysids 1,245`` obeys commands only from those MAVLink system
+ids (default: everyone's, as PX4 without signing); ``--signing-key FILE`` (32 raw bytes
+or 64 hex digits) signs everything sent and refuses whatever is not signed with the key.
+Every address that sends valid MAVLink is a peer and gets all telemetry until silent
+for ``--peer-timeout`` wall seconds; each may send ``--peer-rate`` datagrams per
+simulated second (burst ``--peer-burst``), the rest are dropped and counted.
+``--autopilot ardupilotmega`` makes the HEARTBEAT claim ArduPilot (for testing ground
+stations that must refuse it; the behaviour stays PX4's).
+
 SIGINT / SIGTERM stop it cleanly (the truth log is flushed and closed); the counters
 are printed to stderr on exit.
 """
@@ -23,6 +32,7 @@ import json
 import signal
 import sys
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -31,6 +41,7 @@ from sim_vehicle.errors import ParamError, SimVehicleError
 from sim_vehicle.geo import Home
 from sim_vehicle.link_spec import LinkSpec, parse_link
 from sim_vehicle.mavlink_endpoint import SimVehicleEndpoint
+from sim_vehicle.signing import load_key
 from sim_vehicle.truth_log import TruthLog
 from sim_vehicle.wind import WindParams
 
@@ -78,7 +89,46 @@ def build_parser() -> argparse.ArgumentParser:
         "--clock-anchor", type=float, help="Unix s where the scaled clocks agree (default: now)"
     )
     ap.add_argument("--duration", type=float, help="stop after this much simulated time, s")
+    ap.add_argument(
+        "--trusted-sysids", help="comma-separated system ids whose commands are obeyed (all)"
+    )
+    ap.add_argument("--signing-key", help="MAVLink 2 signing key file (32 bytes or 64 hex)")
+    ap.add_argument("--peer-timeout", type=float, default=5.0, help="peer ageing, wall s")
+    ap.add_argument(
+        "--peer-rate", type=float, default=200.0, help="datagrams per simulated s per sender"
+    )
+    ap.add_argument("--peer-burst", type=float, default=100.0, help="datagrams at once per sender")
+    ap.add_argument("--autopilot", choices=sorted(AUTOPILOTS), default="px4")
     return ap
+
+
+AUTOPILOTS = {"px4": 12, "ardupilotmega": 3}  # MAV_AUTOPILOT the HEARTBEAT names
+
+
+def _trusted(text: str | None) -> frozenset[int] | None:
+    if text is None:
+        return None
+    try:
+        ids = frozenset(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ParamError(f"--trusted-sysids wants comma-separated integers, got {text!r}") from None
+    if not ids or not all(1 <= i <= 255 for i in ids):
+        raise ParamError(f"--trusted-sysids must list system ids in 1..255, got {text!r}")
+    return ids
+
+
+def _endpoint_options(args: argparse.Namespace) -> dict[str, object]:
+    """SimVehicleEndpoint keyword arguments for trust, signing, peers (ParamError if bad)."""
+    if not (args.peer_timeout > 0 and args.peer_rate > 0 and args.peer_burst >= 1):
+        raise ParamError("--peer-timeout and --peer-rate must be > 0, --peer-burst >= 1")
+    return {
+        "trusted_sysids": _trusted(args.trusted_sysids),
+        "signing_key": None if args.signing_key is None else load_key(args.signing_key),
+        "peer_timeout_wall_s": args.peer_timeout,
+        "peer_rate_hz": args.peer_rate,
+        "peer_burst": args.peer_burst,
+        "autopilot": AUTOPILOTS[args.autopilot],
+    }
 
 
 def _settings(args: argparse.Namespace) -> tuple[LinkSpec, Home, AutopilotParams]:
@@ -107,7 +157,11 @@ def _settings(args: argparse.Namespace) -> tuple[LinkSpec, Home, AutopilotParams
 
 
 async def _serve(
-    args: argparse.Namespace, link: LinkSpec, home: Home, params: AutopilotParams
+    args: argparse.Namespace,
+    link: LinkSpec,
+    home: Home,
+    params: AutopilotParams,
+    options: dict[str, Any],
 ) -> int:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -117,8 +171,9 @@ async def _serve(
     with contextlib.ExitStack() as stack:
         log = stack.enter_context(TruthLog(args.log, home, args.log_rate)) if args.log else None
         endpoint = SimVehicleEndpoint(
-            autopilot, link, home, args.speed, args.sysid, args.compid, log, args.clock_anchor
-        )
+            autopilot, link, home, args.speed, args.sysid, args.compid, log, args.clock_anchor,
+            **options,
+        )  # fmt: skip
         try:
             await endpoint.start()
         except OSError as exc:
@@ -142,7 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     try:
         link, home, params = _settings(args)
+        options = _endpoint_options(args)
     except SimVehicleError as exc:
         print(f"sim-vehicle: {exc}", file=sys.stderr)
         return 2
-    return asyncio.run(_serve(args, link, home, params))
+    return asyncio.run(_serve(args, link, home, params, options))

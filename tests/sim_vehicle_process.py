@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import importlib.util
+import json
 import sys
 from collections.abc import AsyncIterator
 
@@ -23,8 +24,13 @@ def require_sim_vehicle() -> None:
 
 
 @contextlib.asynccontextmanager
-async def sim_vehicle(speed: float = SPEED, *extra: str) -> AsyncIterator[int]:
-    """Start ``python -m sim_vehicle --link udpin:127.0.0.1:0``; yield the port it bound."""
+async def sim_vehicle(
+    speed: float = SPEED, *extra: str, counters: dict[str, int] | None = None
+) -> AsyncIterator[int]:
+    """Start ``python -m sim_vehicle --link udpin:127.0.0.1:0``; yield the port it bound.
+
+    ``counters``, if given, is filled with the counters sim-vehicle prints on exit.
+    """
     require_sim_vehicle()
     proc = await asyncio.create_subprocess_exec(
         sys.executable,
@@ -51,7 +57,9 @@ async def sim_vehicle(speed: float = SPEED, *extra: str) -> AsyncIterator[int]:
         if proc.returncode is None:
             proc.terminate()
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(proc.wait(), 10.0)
+                _, err = await asyncio.wait_for(proc.communicate(), 10.0)
+                if counters is not None and b"counters " in err:
+                    counters.update(json.loads(err.rsplit(b"counters ", 1)[1]))
             if proc.returncode is None:
                 proc.kill()
                 await proc.wait()
