@@ -21,6 +21,8 @@ from gcs_tracker.clock import ScaledClock
 from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
 from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
 from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
+from gcs_tracker.service.adapters.mavlink.messages import euler_to_quaternion
+from gcs_tracker.service.adapters.mavlink.signing import SignedMavlink
 from gcs_tracker.service.app.service import TrackerService
 from gcs_tracker.service.app.service_config import ServiceConfig
 from gcs_tracker.service.domain.exit_reasons import ExitReason
@@ -138,3 +140,60 @@ async def test_a_stranger_takes_command_and_the_tracker_stops_at_once(
         assert rows[-1]["mode"] == "POSCTL", rows[-1]
     else:
         assert rows[-1]["armed"] is False
+
+
+async def test_with_signing_a_strangers_commands_and_setpoints_are_refused(
+    tmp_path: Path,
+) -> None:
+    """Both ends signed: an unsigned stranger and one with a wrong key try SET_MODE, a
+    forced disarm and 80 deg setpoints; none is obeyed, each is counted, tracking goes
+    on; a replayed signed command is refused too."""
+    key_file = tmp_path / "mavlink.key"
+    key_file.write_bytes(KEY)
+    anchor = time.time()
+    clock = ScaledClock(speed=SPEED, anchor_s=anchor)
+    log = tmp_path / "truth.jsonl"
+    counters: dict[str, int] = {}
+    extra = ("--signing-key", str(key_file), "--log", str(log), "--clock-anchor", str(anchor))
+    async with sim_vehicle(SPEED, *extra, counters=counters) as port:
+        svc, run = await _fly(port, clock, KEY)
+        wrong = SignedMavlink(78, 190, bytes(32))  # a key, not the key
+        friend = SignedMavlink(79, 190, KEY)  # the key: its replays must still fail
+        unsigned, beat_u = await station(port, 77)
+        forged, beat_f = await station(port, 78, mav=wrong)
+        signed, beat_s = await station(port, 79, mav=friend)
+        try:
+            q80 = euler_to_quaternion(1.4, 0.0, 0.0)
+            for st in (unsigned, forged):
+                st.send(st.mav.set_mode_encode(1, 1, POSCTL))
+                st.send(st.mav.command_long_encode(1, 1, 400, 0, 0.0, FORCE_DISARM, 0, 0, 0, 0, 0))
+                for _ in range(20):
+                    st.send(st.mav.set_attitude_target_encode(0, 1, 1, 7, q80, 0, 0, 0, 1.0))
+            # a genuine signed request, then the same bytes again (a replay)
+            once = signed.send(signed.mav.command_long_encode(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0))
+            await clock.sleep(0.5)
+            signed.transport.sendto(once)
+            await clock.sleep(2.0)
+            assert svc.tracking and svc.state.tracking_reason is None
+            snap = svc.telemetry
+            assert snap is not None and snap.mode == "OFFBOARD" and snap.armed
+            assert max(abs(snap.roll_rad), abs(snap.pitch_rad)) < 0.2  # no 80 deg flown
+            acks = [m for m in signed.received if m.get_type() == "COMMAND_ACK"]
+            assert [a.command for a in acks if a.target_system == 79] == [512]  # once only
+            assert not any(m.get_type() == "COMMAND_ACK" for m in unsigned.received)
+            link_counts = svc.link.counters()  # type: ignore[attr-defined]
+            svc.request_stop()
+            assert await asyncio.wait_for(run, 30.0) is ExitReason.STOPPED
+        finally:
+            for task in (beat_u, beat_f, beat_s):
+                task.cancel()
+            for st in (unsigned, forged, signed):
+                st.transport.close()
+    # the vehicle refused and counted them all; the tracker refused theirs to it too
+    assert counters.get("rx_signing_unsigned", 0) >= 22, counters
+    assert counters.get("rx_signing_bad_signature", 0) >= 22, counters
+    assert counters.get("rx_signing_replayed", 0) >= 1, counters
+    assert "rx_untrusted_set_mode" not in counters  # refused before any handler saw them
+    rows = _truth(log)
+    assert all(r["mode"] != "POSCTL" for r in rows)
+    assert link_counts.unsigned_refused == 0  # sim-vehicle only speaks signed

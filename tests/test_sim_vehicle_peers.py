@@ -41,8 +41,8 @@ print(n, n / secs)
 class Station(asyncio.DatagramProtocol):
     """A ground station on pymavlink: heartbeats, counts what it receives by type."""
 
-    def __init__(self, system_id: int, component_id: int = 190) -> None:
-        self.mav = mavlink2.MAVLink(None, system_id, component_id)
+    def __init__(self, system_id: int, component_id: int = 190, mav: Any = None) -> None:
+        self.mav = mav if mav is not None else mavlink2.MAVLink(None, system_id, component_id)
         self.mav.robust_parsing = True
         self.counts: dict[str, int] = {}
         self.boot_ms: list[int] = []  # time_boot_ms of each ATTITUDE
@@ -57,9 +57,11 @@ class Station(asyncio.DatagramProtocol):
             if kind == "ATTITUDE":
                 self.boot_ms.append(msg.time_boot_ms)
 
-    def send(self, msg: Any) -> None:
-        self.transport.sendto(msg.pack(self.mav))
+    def send(self, msg: Any) -> bytes:
+        buf = bytes(msg.pack(self.mav))
+        self.transport.sendto(buf)
         self.mav.seq = (self.mav.seq + 1) % 256
+        return buf
 
     async def beat(self, period_s: float = 0.2) -> None:
         while True:
@@ -72,9 +74,10 @@ class Station(asyncio.DatagramProtocol):
         return 1000.0 * (len(ms) - 1) / (ms[-1] - ms[0]) if len(ms) > 1 else 0.0
 
 
-async def station(port: int, system_id: int) -> tuple[Station, asyncio.Task[None]]:
+async def station(port: int, system_id: int, mav: Any = None) -> tuple[Station, asyncio.Task[None]]:
+    """A heartbeating Station talking to the vehicle at ``port`` (``mav``: its codec)."""
     loop = asyncio.get_running_loop()
-    st = Station(system_id)
+    st = Station(system_id, mav=mav)
     st.transport, _ = await loop.create_datagram_endpoint(
         lambda: st, remote_addr=("127.0.0.1", port)
     )
