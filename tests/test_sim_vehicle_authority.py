@@ -18,6 +18,7 @@ from sim_vehicle_process import sim_vehicle
 from test_sim_vehicle_peers import station
 
 from gcs_tracker.clock import ScaledClock
+from gcs_tracker.errors import LinkError
 from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
 from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
 from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
@@ -197,3 +198,35 @@ async def test_with_signing_a_strangers_commands_and_setpoints_are_refused(
     rows = _truth(log)
     assert all(r["mode"] != "POSCTL" for r in rows)
     assert link_counts.unsigned_refused == 0  # sim-vehicle only speaks signed
+
+
+async def test_an_ardupilot_vehicle_is_refused_before_arming() -> None:
+    """pymavlink backend, the whole service: HANDSHAKE_FAILED naming the autopilot, and
+    the vehicle never saw a command or a setpoint."""
+    counters: dict[str, int] = {}
+    async with sim_vehicle(SPEED, "--autopilot", "ardupilotmega", counters=counters) as port:
+        clock = ScaledClock(speed=SPEED, anchor_s=time.time())
+        link = MavlinkLink(f"udp:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
+        svc = TrackerService(
+            HoverTracker(), link, MemoryFixSource(), FixGate(GateConfig()), _Sink(),
+            ServiceConfig(start_alt_m=10.0), clock,
+        )  # fmt: skip
+        assert await asyncio.wait_for(svc.run(), 30.0) is ExitReason.HANDSHAKE_FAILED
+        await link.close()
+    assert not [k for k in counters if k.startswith("cmd_")], counters
+    assert "rx_setpoints" not in counters
+
+
+async def test_the_mavsdk_backend_refuses_an_ardupilot_vehicle_too() -> None:
+    mavsdk_link = pytest.importorskip("gcs_tracker.service.adapters.mavsdk.link")
+    counters: dict[str, int] = {}
+    async with sim_vehicle(SPEED, "--autopilot", "ardupilotmega", counters=counters) as port:
+        link = mavsdk_link.MavsdkLink(f"udp:127.0.0.1:{port}")
+        try:
+            with pytest.raises(LinkError, match="not PX4"):
+                await link.connect(timeout_s=10.0)
+            with pytest.raises(LinkError, match="neither armed nor commanded"):
+                await link.arm(timeout_s=2.0)
+        finally:
+            await link.close()
+    assert "cmd_400_accepted" not in counters
