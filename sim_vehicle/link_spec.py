@@ -1,7 +1,7 @@
 """Connection strings in pymavlink's syntax: ``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``udp:``.
 
-``udpin`` (and ``udp``, as in ``mavutil``) listens on HOST:PORT and replies to whoever
-sent the last datagram; ``udpout`` sends to HOST:PORT from an ephemeral port. Port 0
+``udpin`` (and ``udp``, as in ``mavutil``) listens on HOST:PORT and talks to every peer
+that sent it valid MAVLink (``peers.py``); ``udpout`` sends to HOST:PORT from an ephemeral port. Port 0
 with ``udpin`` binds an ephemeral port (the CLI prints the one it got).
 """
 

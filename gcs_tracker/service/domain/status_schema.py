@@ -49,7 +49,6 @@ class StatusMessage(BaseModel):
     version: Literal[1] = 1
     t_s: float  # receiver time, Unix seconds
     tracking: bool = False  # the vehicle is under attitude control by the tracker
-    tracking_reason: str | None = None  # why tracking ended (e.g. "command lost: disarmed")
     mode: str | None = None  # autopilot flight mode, None before telemetry
     armed: bool | None = None
     targets: list[TargetStatus] = Field(default_factory=list)
