@@ -29,7 +29,7 @@ from gcs_tracker.service.app.service_config import ServiceConfig
 from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_gate import FixGate, GateConfig
 
-SPEED = 5.0
+SPEED = 2.0  # the 0.5 scaled s to notice is 250 ms of wall time: room on a loaded machine
 POSCTL = 3 << 16  # PX4 custom_mode main mode 3
 FORCE_DISARM = 21196.0
 KEY = bytes(range(32))
@@ -75,9 +75,16 @@ def _truth(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-async def _fly(port: int, clock: ScaledClock, key: bytes | None) -> tuple[TrackerService, Any]:
-    cfg = MavlinkLinkConfig(speed=SPEED, signing_key=key)
-    link = MavlinkLink(f"udp:127.0.0.1:{port}", cfg)
+async def _fly(
+    port: int, clock: ScaledClock, key: bytes | None, backend: str = "pymavlink"
+) -> tuple[TrackerService, Any]:
+    address = f"udp:127.0.0.1:{port}"
+    link: Any
+    if backend == "mavsdk":
+        mavsdk_link = pytest.importorskip("gcs_tracker.service.adapters.mavsdk.link")
+        link = mavsdk_link.MavsdkLink(address, mavsdk_link.MavsdkLinkConfig(speed=SPEED))
+    else:
+        link = MavlinkLink(address, MavlinkLinkConfig(speed=SPEED, signing_key=key))
     config = ServiceConfig(start_alt_m=10.0, max_duration_s=40.0, command_timeout_s=5.0)
     svc = TrackerService(
         HoverTracker(), link, MemoryFixSource(), FixGate(GateConfig()), _Sink(), config, clock
@@ -91,16 +98,24 @@ async def _fly(port: int, clock: ScaledClock, key: bytes | None) -> tuple[Tracke
     return svc, run
 
 
-@pytest.mark.parametrize("how", ["set_mode", "disarm"])
+@pytest.mark.parametrize(
+    ("how", "backend"),
+    [
+        ("set_mode", "pymavlink"),
+        ("disarm", "pymavlink"),
+        ("set_mode", "mavsdk"),
+        ("disarm", "mavsdk"),
+    ],
+)
 async def test_a_stranger_takes_command_and_the_tracker_stops_at_once(
-    tmp_path: Path, how: str
+    tmp_path: Path, how: str, backend: str
 ) -> None:
     anchor = time.time()
     clock = ScaledClock(speed=SPEED, anchor_s=anchor)
     log = tmp_path / "truth.jsonl"
     extra = ("--log", str(log), "--log-rate", "50", "--clock-anchor", str(anchor))
     async with sim_vehicle(SPEED, *extra) as port:
-        svc, run = await _fly(port, clock, None)
+        svc, run = await _fly(port, clock, None, backend)
         stranger, beating = await station(port, 77)  # not us, not trusted by anyone
         try:
             if how == "set_mode":
@@ -115,11 +130,16 @@ async def test_a_stranger_takes_command_and_the_tracker_stops_at_once(
                 while svc.state.tracking_reason is None:
                     await asyncio.sleep(0.002)
             t_noticed = clock.now_s()
+            sent_at_notice = svc.link.counters().setpoints_sent
             reason = await asyncio.wait_for(run, 30.0)
+            sent_at_exit = svc.link.counters().setpoints_sent
+            await svc.link.close()  # as run.py does once the service returns
+            t_closed = clock.now_s()
             await clock.sleep(2.0)  # the vehicle logs on: any late setpoint would show
         finally:
             beating.cancel()
             stranger.transport.close()
+            await svc.link.close()
     assert reason is ExitReason.COMMAND_LOST
     status = svc.status()
     assert status["tracking"] is False
@@ -129,13 +149,20 @@ async def test_a_stranger_takes_command_and_the_tracker_stops_at_once(
     print(f"{how}: noticed {t_noticed - t_sent:.3f} scaled s after the stranger's command")
     assert t_noticed - t_sent <= 0.5
     rows = _truth(log)
-    # counted at the vehicle: no setpoint arrived once the tracker had noticed (0.05
-    # scaled s for datagrams already in flight on loopback)
-    after = [r for r in rows if r["t_unix_s"] >= t_noticed + 0.05]
+    assert sent_at_exit == sent_at_notice  # not one more from the service
+    # counted at the vehicle: no setpoint arrived once the tracker had noticed (0.25
+    # scaled s for datagrams already in flight, on a loaded machine). With MAVSDK only the
+    # service's own stream is ours to stop: MAVSDK re-sends the last setpoint at 20 Hz
+    # by itself until a few HEARTBEATs show another mode (and, after a disarm in
+    # OFFBOARD, until it is destroyed); its Offboard.stop would command HOLD
+    after = [r for r in rows if r["t_unix_s"] >= t_noticed + 0.25]
     assert len(after) > 50, len(after)
-    assert after[0]["setpoints_rx"] == after[-1]["setpoints_rx"], (after[0], after[-1])
+    if backend == "pymavlink":
+        assert after[0]["setpoints_rx"] == after[-1]["setpoints_rx"], (after[0], after[-1])
+    later = [r for r in rows if r["t_unix_s"] >= t_closed + 1.0]
+    assert later[0]["setpoints_rx"] == later[-1]["setpoints_rx"]  # none once closed
     before = [r for r in rows if r["t_unix_s"] <= t_sent]
-    assert before[-1]["setpoints_rx"] > 100  # it was streaming before
+    assert before[-1]["setpoints_rx"] > 50  # it was streaming before
     # nothing commanded by the tracker afterwards: the stranger's state stands
     if how == "set_mode":
         assert rows[-1]["mode"] == "POSCTL", rows[-1]

@@ -23,9 +23,10 @@ Differences from the pymavlink link, by MAVSDK's design:
 * Only PX4 is flown: ``connect`` fails unless ``System.autopilot_type()`` is PX4.
 * Command authority as in the pymavlink link (``domain/command_authority.py``): when the
   vehicle leaves OFFBOARD or disarms without our asking, ``send_attitude`` raises
-  ``CommandLostError`` and nothing more is sent by us; MAVSDK's own 20 Hz re-send of the
-  last setpoint is not stopped with ``Offboard.stop`` (that would command HOLD, taking
-  command back).
+  ``CommandLostError`` and nothing more is sent by us. MAVSDK's own 20 Hz re-send of
+  the last setpoint is not stopped with ``Offboard.stop`` (that would command HOLD,
+  taking command back): MAVSDK stops it itself a few HEARTBEATs after the vehicle left
+  OFFBOARD, and after a disarm in OFFBOARD only when it is destroyed (``close``).
 
 Addresses: ``udp:H:P``/``udpout:H:P`` become MAVSDK's ``udpout://H:P`` and
 ``udpin:H:P`` its ``udpin://H:P``. Timeouts are wall-clock seconds.
