@@ -1,8 +1,8 @@
 """Connection strings in pymavlink's syntax: ``udpin:HOST:PORT``, ``udpout:HOST:PORT``, ``udp:``.
 
 ``udpin`` (and ``udp``, as in ``mavutil``) listens on HOST:PORT and talks to every peer
-that sent it valid MAVLink (``peers.py``); ``udpout`` sends to HOST:PORT from an ephemeral port. Port 0
-with ``udpin`` binds an ephemeral port (the CLI prints the one it got).
+that sent it valid MAVLink (``peers.py``); ``udpout`` sends to HOST:PORT from an
+ephemeral port. Port 0 with ``udpin`` binds an ephemeral port (the CLI prints the one it got).
 """
 
 from __future__ import annotations
