@@ -18,11 +18,20 @@ from hypothesis import strategies as st
 from gcs_tracker.errors import FixRejectedError
 from gcs_tracker.service.domain.fix_gate import EventKind, FixGate, GateConfig, TargetState
 from gcs_tracker.service.domain.fix_schema import TargetFix
+from gcs_tracker.service.domain.target_conflict import ConflictConfig
 
 T0 = 1_700_000_000.0
 # drop_after_s > max_age_s + future_tolerance_s: a fix old enough to predate a dropped
 # target's newest is refused as from_past, so ordering holds across a drop too
-CONFIG = GateConfig(stale_after_s=2.0, drop_after_s=12.0, max_age_s=8.0, future_tolerance_s=2.0)
+# every id trusted and conflict detection off: this pins ordering and staleness alone
+CONFIG = GateConfig(
+    allow=("*",),
+    stale_after_s=2.0,
+    drop_after_s=12.0,
+    max_age_s=8.0,
+    future_tolerance_s=2.0,
+    conflict=ConflictConfig(n_evidence=1_000_000),
+)
 
 # one operation:
 #   ("fix", target, k): GPS time now + k / 2 s (fresh, late, or from the future);

@@ -133,7 +133,6 @@ def test_size_cap_is_exact() -> None:
         "gcs-tracker/targets/a/b/fix",
         "gcs-tracker/targets/a/pos",
         "gcs-tracker/targets//fix",
-        "gcs-tracker/targets/" + "x" * 65 + "/fix",
         "gcs-tracker/targets/bad id/fix",
         "owntracks/alice",
         "owntracks/alice/phone/event",
@@ -143,6 +142,43 @@ def test_size_cap_is_exact() -> None:
 )
 def test_bad_topics(topic: str) -> None:
     assert reason_of(topic, native()) == RejectReason.BAD_TOPIC
+
+
+@pytest.mark.parametrize(
+    ("topic", "limit"),
+    [
+        ("gcs-tracker/targets/" + "x" * 65 + "/fix", 64),
+        ("gcs-tracker/targets/" + "x" * 60_000 + "/fix", 64),
+        ("gcs-tracker/targets/abcdef/fix", 5),
+        ("owntracks/" + "u" * 40 + "/" + "d" * 30, 64),  # user/device: 71 characters
+    ],
+)
+def test_ids_longer_than_the_limit_are_refused_with_their_own_reason(
+    topic: str, limit: int
+) -> None:
+    with pytest.raises(FixRejectedError) as info:
+        parse_fix(topic, native(), max_id_chars=limit)
+    assert info.value.reason == RejectReason.ID_TOO_LONG
+    assert len(str(info.value)) < 200  # the message quotes a bounded part of the id
+
+
+def test_an_id_at_the_limit_is_accepted() -> None:
+    fix = parse_fix("gcs-tracker/targets/" + "x" * 64 + "/fix", native())
+    assert fix.target_id == "x" * 64
+    assert parse_fix("gcs-tracker/targets/abcde/fix", native(), max_id_chars=5).target_id == "abcde"
+
+
+@pytest.mark.parametrize("kind", ["walk", "bike", "car"])
+def test_a_fix_declares_its_kind(kind: str) -> None:
+    assert parse_fix(TOPIC, native(kind=kind)).kind == kind
+    topic, payload = encode_fix(parse_fix(TOPIC, native(kind=kind)))
+    assert parse_fix(topic, payload).kind == kind
+
+
+@pytest.mark.parametrize("kind", ["jet", 1, "WALK"])
+def test_an_unknown_kind_is_a_schema_error(kind: object) -> None:
+    assert reason_of(TOPIC, native(kind=kind)) == RejectReason.SCHEMA
+    assert parse_fix(TOPIC, native()).kind is None  # absent: undeclared
 
 
 def test_topic_ids() -> None:

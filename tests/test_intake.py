@@ -27,7 +27,12 @@ from gcs_tracker.service.domain.fix_gate import (
     TargetState,
 )
 from gcs_tracker.service.domain.fix_schema import TargetFix, encode_fix
+from gcs_tracker.service.domain.target_conflict import ConflictConfig
 from gcs_tracker.service.ports import RawMessage
+
+# these tests pin ordering and staleness: every id trusted, conflict detection off
+TRUST_ALL = ("*",)
+NO_CONFLICT = ConflictConfig(n_evidence=1_000_000)
 
 T0 = 1_700_000_000.0
 
@@ -54,7 +59,7 @@ def gate_reason(gate: FixGate, fix: TargetFix, now_s: float) -> str:
 
 
 def test_gate_orders_by_gps_time_not_arrival() -> None:
-    gate = FixGate(GateConfig())
+    gate = FixGate(GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT))
     assert gate.admit(fx("a", T0), T0) == [TargetEvent(T0, "a", EventKind.NEW, T0)]
     assert gate.admit(fx("a", T0 + 1.0), T0 + 0.5) == []
     assert gate_reason(gate, fx("a", T0 + 1.0, lat_deg=1.0), T0 + 1.1) == "duplicate"
@@ -68,7 +73,9 @@ def test_gate_orders_by_gps_time_not_arrival() -> None:
 
 
 def test_gate_future_and_past_limits_are_inclusive_tolerances() -> None:
-    gate = FixGate(GateConfig(future_tolerance_s=2.0, max_age_s=30.0))
+    gate = FixGate(
+        GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT, future_tolerance_s=2.0, max_age_s=30.0)
+    )
     assert gate_reason(gate, fx("a", T0 + 2.5), T0) == "from_future"
     assert gate_reason(gate, fx("a", T0 - 30.5), T0) == "from_past"
     assert gate.targets == {}  # nothing recorded by refused fixes
@@ -78,7 +85,7 @@ def test_gate_future_and_past_limits_are_inclusive_tolerances() -> None:
 
 
 def test_gate_limits_number_of_targets() -> None:
-    gate = FixGate(GateConfig(max_targets=2))
+    gate = FixGate(GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT, max_targets=2))
     gate.admit(fx("a", T0), T0)
     gate.admit(fx("b", T0), T0)
     assert gate_reason(gate, fx("c", T0), T0) == "too_many_targets"
@@ -86,7 +93,9 @@ def test_gate_limits_number_of_targets() -> None:
 
 
 def test_gate_staleness_transitions_with_fake_clock() -> None:
-    gate = FixGate(GateConfig(stale_after_s=5.0, drop_after_s=20.0))
+    gate = FixGate(
+        GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT, stale_after_s=5.0, drop_after_s=20.0)
+    )
     gate.admit(fx("a", T0), T0)
     gate.admit(fx("b", T0), T0)
     assert gate.tick(T0 + 4.9) == []
@@ -110,7 +119,9 @@ def test_gate_staleness_transitions_with_fake_clock() -> None:
 
 
 def test_gate_reports_stale_before_drop_when_ticked_late() -> None:
-    gate = FixGate(GateConfig(stale_after_s=5.0, drop_after_s=20.0))
+    gate = FixGate(
+        GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT, stale_after_s=5.0, drop_after_s=20.0)
+    )
     gate.admit(fx("a", T0), T0)
     assert [e.kind for e in gate.tick(T0 + 100.0)] == [EventKind.STALE, EventKind.DROPPED]
 
@@ -139,7 +150,9 @@ def test_gate_config_validation(kwargs: dict[str, float]) -> None:
 @settings(max_examples=200, deadline=None)
 def test_gate_accepts_exactly_the_running_maxima(arrivals: list[tuple[str, int]]) -> None:
     """Independent model: a fix passes iff its time exceeds every earlier one of its target."""
-    gate = FixGate(GateConfig(max_age_s=1e6, future_tolerance_s=1e6))
+    gate = FixGate(
+        GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT, max_age_s=1e6, future_tolerance_s=1e6)
+    )
     newest: dict[str, int] = {}
     expected_rejections = 0
     for i, (target, t) in enumerate(arrivals):
@@ -177,8 +190,8 @@ async def test_intake_over_memory_source_counts_every_reason() -> None:
     source = MemoryFixSource()
     accepted: list[TargetFix] = []
     events: list[TargetEvent] = []
-    intake = FixIntake(source, FixGate(GateConfig()), accepted.append, on_event=events.append,
-                       clock=clock)  # fmt: skip
+    gate = FixGate(GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT, future_tolerance_s=2.0))
+    intake = FixIntake(source, gate, accepted.append, on_event=events.append, clock=clock)
     source.put(TOPIC, payload(T0))
     source.put(TOPIC, b"{not json")
     source.put(TOPIC, payload(T0, colour="red"))
@@ -220,7 +233,12 @@ async def test_intake_survives_a_tracker_that_refuses_a_fix() -> None:
             raise InputError("tracker says no")
         seen.append(fix.t_s)
 
-    intake = FixIntake(source, FixGate(GateConfig()), on_fix, clock=FakeClock())
+    intake = FixIntake(
+        source,
+        FixGate(GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT, future_tolerance_s=2.0)),
+        on_fix,
+        clock=FakeClock(),
+    )
     for k in range(3):
         source.put(TOPIC, payload(T0 + k))
     source.close()
@@ -233,7 +251,9 @@ async def test_intake_ticks_staleness_while_running() -> None:
     clock = FakeClock()
     source = MemoryFixSource()
     events: list[TargetEvent] = []
-    gate = FixGate(GateConfig(stale_after_s=1.0, drop_after_s=2.0))
+    gate = FixGate(
+        GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT, stale_after_s=1.0, drop_after_s=2.0)
+    )
     intake = FixIntake(source, gate, lambda f: None, on_event=events.append, clock=clock,
                        tick_period_s=0.01)  # fmt: skip
     task = asyncio.create_task(intake.run())
@@ -277,7 +297,9 @@ async def run_intake(
 ) -> FixIntake:
     source = MqttFixSource(fast_config(host, port))
     accepted: list[TargetFix] = []
-    intake = FixIntake(source, FixGate(GateConfig()), accepted.append)
+    intake = FixIntake(
+        source, FixGate(GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT)), accepted.append
+    )
     task = asyncio.create_task(intake.run())
     try:
         await wait_until(lambda: source.connected)
@@ -362,7 +384,9 @@ async def test_reconnects_after_broker_restart(mosquitto_process: object) -> Non
     host, port = broker.host, broker.port  # type: ignore[attr-defined]
     source = MqttFixSource(fast_config(host, port))
     accepted: list[TargetFix] = []
-    intake = FixIntake(source, FixGate(GateConfig()), accepted.append)
+    intake = FixIntake(
+        source, FixGate(GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT)), accepted.append
+    )
     task = asyncio.create_task(intake.run())
     try:
         await wait_until(lambda: source.connected)
@@ -386,7 +410,9 @@ async def test_reconnects_after_broker_restart(mosquitto_process: object) -> Non
 @pytest.mark.integration
 async def test_gives_up_with_broker_error_when_configured(free_tcp_port: int) -> None:
     source = MqttFixSource(fast_config("127.0.0.1", free_tcp_port, max_failures=3))
-    intake = FixIntake(source, FixGate(GateConfig()), lambda f: None)
+    intake = FixIntake(
+        source, FixGate(GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT)), lambda f: None
+    )
     with pytest.raises(BrokerError, match="unreachable after 3 attempts"):
         await asyncio.wait_for(intake.run(), timeout=10)
 
@@ -412,7 +438,14 @@ def test_raw_message_is_a_value() -> None:
 @settings(max_examples=200, deadline=None)
 def test_gate_staleness_matches_a_model(steps: list[tuple[str, float, bool]]) -> None:
     """Independent model: state follows from the time since each target's last arrival."""
-    cfg = GateConfig(stale_after_s=3.0, drop_after_s=7.0, max_age_s=1e6, future_tolerance_s=1e6)
+    cfg = GateConfig(
+        allow=TRUST_ALL,
+        conflict=NO_CONFLICT,
+        stale_after_s=3.0,
+        drop_after_s=7.0,
+        max_age_s=1e6,
+        future_tolerance_s=1e6,
+    )
     gate = FixGate(cfg)
     now_s = T0
     last_arrival: dict[str, float] = {}

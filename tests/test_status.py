@@ -37,6 +37,7 @@ def sample_status(**changes: Any) -> dict[str, Any]:
         "stale": ["b"],
         "dropped": [],
         "rejected": {"c": "score 2.1 (distance)"},
+        "conflict": {},
         "desired_alt_m": 84.5,
         "actual_alt_m": 80.25,
         "predicted_in_frame_share": 0.8,

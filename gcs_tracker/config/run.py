@@ -113,6 +113,8 @@ def service_config(settings: Settings, max_duration_s: float | None) -> ServiceC
             origin_mode=settings.origin.mode,
             origin=settings.origin.to_geo_origin(),
             max_duration_s=max_duration_s,
+            status_forget_s=settings.targets.status_forget_s,
+            log_interval_s=settings.targets.log_interval_s,
             hover_thrust01=v.hover_thrust01,
             hover_estimator=HoverThrustConfig(
                 initial01=v.hover_thrust01,

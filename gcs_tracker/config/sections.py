@@ -17,7 +17,13 @@ from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.core.params import CameraParams, VehicleParams
 from gcs_tracker.service.adapters.mqtt.fix_source import MqttConfig
 from gcs_tracker.service.domain.fix_gate import GateConfig
-from gcs_tracker.service.domain.fix_schema import FIX_TOPIC_FILTER, OWNTRACKS_TOPIC_FILTER
+from gcs_tracker.service.domain.fix_plausibility import PlausibilityConfig
+from gcs_tracker.service.domain.fix_schema import (
+    FIX_TOPIC_FILTER,
+    ID_CHARS_LIMIT,
+    OWNTRACKS_TOPIC_FILTER,
+)
+from gcs_tracker.service.domain.target_conflict import ConflictConfig
 
 Pos = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
@@ -222,13 +228,35 @@ class RatesSection(Section):
 
 
 class TargetsSection(Section):
-    """Fix admission and staleness (:class:`fix_gate.GateConfig`)."""
+    """Fix admission, plausibility, conflict and staleness (:class:`fix_gate.GateConfig`).
+
+    ``allow``: glob patterns of the trusted ids (empty: any id, once a second fix
+    confirms it; ``["*"]`` trusts every id from its first fix). Speeds in m/s per
+    declared kind (``max_speed_m_s`` when undeclared); ``max_distance_m`` from the
+    origin (or the vehicle's home), ``0`` turns that check off.
+    """
 
     stale_after_s: NonNeg = 5.0
     drop_after_s: Pos = 60.0
-    future_tolerance_s: NonNeg = 2.0
+    future_tolerance_s: NonNeg = 0.5
     max_age_s: Pos = 30.0
     max_targets: Annotated[int, Field(ge=1, le=10_000)] = 64
+    allow: tuple[Annotated[str, Field(min_length=1, max_length=ID_CHARS_LIMIT)], ...] = ()
+    max_id_chars: Annotated[int, Field(ge=1, le=ID_CHARS_LIMIT)] = 64
+    walk_max_speed_m_s: Pos = 8.0
+    bike_max_speed_m_s: Pos = 25.0
+    car_max_speed_m_s: Pos = 70.0
+    max_speed_m_s: Pos = 70.0
+    position_slack_m: NonNeg = 10.0
+    max_distance_m: NonNeg = 5_000.0
+    candidate_slots: Annotated[int, Field(ge=1, le=1_048_576)] = 16_384
+    candidate_ttl_s: Pos = 5.0
+    conflict_evidence: Annotated[int, Field(ge=1, le=1000)] = 3
+    conflict_window_s: Pos = 5.0
+    conflict_reversal_m: Pos = 10.0
+    conflict_release_s: Pos | None = None  # None: a conflicting id stays refused
+    status_forget_s: Pos = 120.0  # dropped/conflicting targets leave the status then
+    log_interval_s: Pos = 10.0  # one rejection warning per reason per interval
 
     @model_validator(mode="after")
     def _ordered(self) -> TargetsSection:
@@ -246,6 +274,24 @@ class TargetsSection(Section):
             stale_after_s=self.stale_after_s,
             drop_after_s=self.drop_after_s,
             max_targets=self.max_targets,
+            max_id_chars=self.max_id_chars,
+            allow=tuple(self.allow),
+            candidate_slots=self.candidate_slots,
+            candidate_ttl_s=self.candidate_ttl_s,
+            plausibility=PlausibilityConfig(
+                walk_max_speed_m_s=self.walk_max_speed_m_s,
+                bike_max_speed_m_s=self.bike_max_speed_m_s,
+                car_max_speed_m_s=self.car_max_speed_m_s,
+                max_speed_m_s=self.max_speed_m_s,
+                position_slack_m=self.position_slack_m,
+                max_distance_m=self.max_distance_m or None,
+            ),
+            conflict=ConflictConfig(
+                n_evidence=self.conflict_evidence,
+                window_s=self.conflict_window_s,
+                reversal_min_m=self.conflict_reversal_m,
+                release_after_s=self.conflict_release_s,
+            ),
         )
 
 

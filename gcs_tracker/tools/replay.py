@@ -40,7 +40,7 @@ from gcs_tracker.config.addresses import parse_mqtt_url, parse_origin
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
 from gcs_tracker.errors import ConfigError, GcsTrackerError
 from gcs_tracker.service.adapters.mqtt.socket_options import TCP_NODELAY_OPTIONS
-from gcs_tracker.service.domain.fix_schema import TargetFix, encode_fix
+from gcs_tracker.service.domain.fix_schema import TargetFix, TargetKind, encode_fix
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +56,8 @@ class ReplayPlan:
 
     ``ids`` (T,); ``t_fix_s`` (m,) fix times; ``fix_pos_m`` (T, m, 2) east/north around
     the origin; ``speed_m_s``, ``cog_rad`` (T, m); ``t_truth_s`` (n,) and
-    ``truth_pos_m`` (T, n, 2); ``rogue`` index or None.
+    ``truth_pos_m`` (T, n, 2); ``rogue`` index or None; ``kind`` what every fix
+    declares (the scenario's kind: walk, bike or car), which sets its speed limit.
     """
 
     ids: tuple[str, ...]
@@ -68,6 +69,7 @@ class ReplayPlan:
     truth_pos_m: FloatArray
     rogue: int | None
     source: str
+    kind: TargetKind | None = None
 
 
 def build_plan(
@@ -100,6 +102,7 @@ def build_plan(
         truth_pos_m=scenario.pos_m - centre,
         rogue=scenario.rogue,
         source=scenario.source,
+        kind=TargetKind(scenario.kind) if scenario.kind in set(TargetKind) else None,
     )
 
 
@@ -121,6 +124,7 @@ def plan_fixes(plan: ReplayPlan, origin: GeoOrigin, t0_s: float) -> Iterator[lis
                 lon_deg=float(lon[i, k]),
                 speed_m_s=float(min(plan.speed_m_s[i, k], 150.0)),
                 course_rad=float(plan.cog_rad[i, k] % (2 * math.pi)),
+                kind=plan.kind,
             )
             for i, tid in enumerate(plan.ids)
         ]

@@ -2,8 +2,11 @@
 
 :class:`FixIntake` parses each message (:func:`domain.fix_schema.parse_fix`), admits it
 through a :class:`domain.fix_gate.FixGate`, and hands accepted :class:`TargetFix` values
-to a callback. Every refusal is logged with its reason and counted; bad input never
-stops the intake. It also ticks the gate's staleness clock and reports target events.
+to a callback. Every refusal is counted under its reason and logged, at most one line
+per reason per ``log_interval_s`` (:class:`app.rejection_log.RateLimitedLog`); bad input
+never stops the intake. It also ticks the gate's staleness clock and reports target
+events (and hands over the held first fix of a newly confirmed target before the one
+that confirmed it).
 """
 
 from __future__ import annotations
@@ -16,8 +19,14 @@ from collections.abc import AsyncGenerator, Callable, Mapping
 
 from gcs_tracker.errors import ConfigError, FixRejectedError, InputError
 from gcs_tracker.service.adapters.aio.cancellation import cancel_and_wait
-from gcs_tracker.service.domain.fix_gate import FixGate, TargetEvent
-from gcs_tracker.service.domain.fix_schema import MAX_PAYLOAD_BYTES, TargetFix, parse_fix
+from gcs_tracker.service.app.rejection_log import RateLimitedLog
+from gcs_tracker.service.domain.fix_gate import EventKind, FixGate, TargetEvent
+from gcs_tracker.service.domain.fix_schema import (
+    MAX_PAYLOAD_BYTES,
+    TargetFix,
+    parse_fix,
+    quote,
+)
 from gcs_tracker.service.ports import FixSource, RawMessage
 
 log = logging.getLogger(__name__)
@@ -46,6 +55,10 @@ class FixIntake:
         How often :meth:`run` applies staleness.
     max_payload_bytes : int
         Larger payloads are refused unread.
+    reference : callable, optional
+        The point (lat, lon) the gate's radius is measured from, or None (yet).
+    log_interval_s : float
+        At most one warning line per rejection reason per this many clock seconds.
     """
 
     def __init__(
@@ -58,6 +71,8 @@ class FixIntake:
         clock: Callable[[], float] = time.time,
         tick_period_s: float = 0.5,
         max_payload_bytes: int = MAX_PAYLOAD_BYTES,
+        reference: Callable[[], tuple[float, float] | None] | None = None,
+        log_interval_s: float = 10.0,
     ) -> None:
         if not tick_period_s > 0:
             raise ConfigError(f"tick_period_s must be > 0, got {tick_period_s!r}")
@@ -68,6 +83,9 @@ class FixIntake:
         self._clock = clock
         self._tick_period_s = tick_period_s
         self._max_payload_bytes = max_payload_bytes
+        self._max_id_chars = gate.config.max_id_chars
+        self._reference = reference
+        self.warnings = RateLimitedLog(log, log_interval_s, clock)
         self._counts: Counter[str] = Counter()
         self.last_rejection: tuple[str, str] | None = None  # (reason, message)
 
@@ -88,30 +106,43 @@ class FixIntake:
         self._counts["received"] += 1
         now_s = self._clock()
         try:
-            fix = parse_fix(message.topic, message.payload, self._max_payload_bytes)
+            fix = parse_fix(
+                message.topic, message.payload, self._max_payload_bytes, self._max_id_chars
+            )
         except FixRejectedError as exc:
             self.gate.count(exc.reason)
             self._refused(message, exc)
             return None
+        reference = None if self._reference is None else self._reference()
         try:
-            events = self.gate.admit(fix, now_s)
+            events = self.gate.admit(fix, now_s, reference)
         except FixRejectedError as exc:
             self._refused(message, exc)
+            self._emit(self.gate.drain_events())  # e.g. the target is now in conflict
             return None
         self._emit(events)
+        for event in events:  # a confirmed newcomer: its held first fix goes first
+            if event.kind is EventKind.NEW and event.first_fix is not None:
+                self._hand_over(message, event.first_fix)
+        return fix if self._hand_over(message, fix) else None
+
+    def _hand_over(self, message: RawMessage, fix: TargetFix) -> bool:
         try:
             self._on_fix(fix)
         except InputError as exc:
             self._counts[REFUSED_BY_TRACKER] += 1
-            log.warning("fix on %r refused by the tracker: %s", message.topic[:80], exc)
-            return None
+            self.warnings.warn(
+                REFUSED_BY_TRACKER, f"fix on {quote(message.topic)} refused by the tracker: {exc}"
+            )
+            return False
         self._counts["accepted"] += 1
-        return fix
+        return True
 
     def tick(self) -> list[TargetEvent]:
         """Apply staleness now; report and return the events."""
         events = self.gate.tick(self._clock())
         self._emit(events)
+        self.warnings.flush()
         return events
 
     async def run(self) -> None:
@@ -134,12 +165,18 @@ class FixIntake:
     def _refused(self, message: RawMessage, exc: FixRejectedError) -> None:
         self._counts["rejected"] += 1
         self.last_rejection = (exc.reason, exc.detail)
-        log.warning("fix on %r rejected [%s]: %s", message.topic[:80], exc.reason, exc.detail)
+        self.warnings.warn(
+            exc.reason, f"fix on {quote(message.topic)} rejected [{exc.reason}]: {exc.detail}"
+        )
 
     def _emit(self, events: list[TargetEvent]) -> None:
         for event in events:
             log.info(
-                "target %s %s (last fix t=%.3f)", event.target_id, event.kind, event.last_fix_t_s
+                "target %s %s (last fix t=%.3f)%s",
+                event.target_id,
+                event.kind,
+                event.last_fix_t_s,
+                "" if event.reason is None else f": {event.reason}",
             )
             if self._on_event is not None:
                 self._on_event(event)

@@ -4,8 +4,10 @@
 what it admits. A fix is turned into the local ENU frame (the geodetic origin is the
 vehicle's home, the first fix, or a fixed point) and queued as an :class:`AddFix` for
 the control task's next step; stale targets are queued as :class:`MarkStale` (they
-leave the framing) and dropped ones as :class:`DropTarget` (forgotten), and both are
-logged and shown in the status. The tracker itself is only ever touched by the
+leave the framing), dropped and conflicting ones as :class:`DropTarget` (forgotten by
+the tracker; a conflicting one is never followed again, see ``domain/fix_gate.py``),
+and all are logged and shown in the status. The gate measures its radius from the
+geodetic origin, or before there is one from the vehicle's home. The tracker itself is only ever touched by the
 stepper's worker, so the event loop never waits for numerics.
 """
 
@@ -61,7 +63,17 @@ class IntakeTask:
             self.ingest,
             on_event=self.on_target_event,
             clock=clock.now_s,
+            reference=self.reference,
+            log_interval_s=state.config.log_interval_s,
         )
+
+    def reference(self) -> tuple[float, float] | None:
+        """Where the gate's radius is measured from: the origin, else the vehicle's home."""
+        st = self.state
+        point = st.origin
+        if point is None and st.telemetry is not None:
+            point = st.telemetry.home
+        return None if point is None else (point.lat_deg, point.lon_deg)
 
     async def run(self) -> None:
         await self.intake.run()
@@ -87,7 +99,9 @@ class IntakeTask:
             st.targets.reasons.pop(tid, None)
         st.targets.last_fix_t_s[tid] = fix.t_s
         st.latency.rx_pending.append(time.perf_counter())
+        st.targets.changed_t_s.pop(tid, None)
         st.epoch.note(tid, fix.t_s, is_new)
+        st.fix_admitted.set()
         for observer in st.fix_observers:
             observer(fix)
         st.new_fix.set()
@@ -111,3 +125,10 @@ class IntakeTask:
             st.targets.state[tid] = "dropped"
             st.targets.reasons[tid] = f"no fix for {silent_s:.1f} s"
             log.warning("target %s dropped from the framing: no fix for %.1f s", tid, silent_s)
+        elif event.kind is EventKind.CONFLICT:
+            st.pending.append(DropTarget(tid))
+            st.targets.state[tid] = "conflict"
+            st.targets.reasons[tid] = event.reason or "two inconsistent streams"
+            log.warning("target %s in conflict, out of the framing: %s", tid, event.reason)
+        if event.kind in (EventKind.DROPPED, EventKind.CONFLICT):
+            st.targets.changed_t_s[tid] = event.t_s  # leaves the status status_forget_s later

@@ -34,6 +34,8 @@ class ServiceConfig:
     # config it is only the start value of the in-flight estimate (domain/hover_thrust.py)
     hover_thrust01: float = frames.HOVER_THRUST01
     hover_estimator: HoverThrustConfig | None = None  # None: fly hover_thrust01 as set
+    status_forget_s: float = 120.0  # dropped and conflicting targets leave the status then
+    log_interval_s: float = 10.0  # at most one rejection warning per reason per interval
 
     def __post_init__(self) -> None:
         if not 20.0 <= self.setpoint_rate_hz <= 50.0:
@@ -43,6 +45,8 @@ class ServiceConfig:
             ("status_rate_hz", self.status_rate_hz),
             ("start_alt_m", self.start_alt_m),
             ("max_command_age_s", self.max_command_age_s),
+            ("status_forget_s", self.status_forget_s),
+            ("log_interval_s", self.log_interval_s),
         ):
             if not value > 0.0:
                 raise ValueError(f"{name} must be > 0, got {value!r}")

@@ -32,7 +32,7 @@ from gcs_tracker.service.domain.fix_schema import TargetFix
 from gcs_tracker.service.domain.hover_thrust import HoverThrustEstimator
 from gcs_tracker.service.ports import VehicleTelemetry
 
-TargetStateName = Literal["active", "stale", "dropped", "rejected"]
+TargetStateName = Literal["active", "stale", "dropped", "rejected", "conflict"]
 GPS_EPOCH_S = 1.0  # receivers fix on the GPS second (1 Hz)
 
 
@@ -58,9 +58,16 @@ class TargetBook:
     last_fix_t_s: dict[str, float] = field(default_factory=dict)
     state: dict[str, TargetStateName] = field(default_factory=dict)
     reasons: dict[str, str] = field(default_factory=dict)
+    changed_t_s: dict[str, float] = field(default_factory=dict)  # dropped/conflict since
 
     def active_ids(self) -> set[str]:
         return {tid for tid, state in self.state.items() if state == "active"}
+
+    def forget_before(self, t_s: float) -> None:
+        """Remove the dropped and conflicting targets that became so before ``t_s``."""
+        for tid in [k for k, t in self.changed_t_s.items() if t < t_s]:
+            for book in (self.last_fix_t_s, self.state, self.reasons, self.changed_t_s):
+                book.pop(tid, None)
 
 
 @dataclass
@@ -117,6 +124,7 @@ class ServiceState:
         self.link_up = asyncio.Event()
         self.telemetry_seen = asyncio.Event()
         self.new_fix = asyncio.Event()
+        self.fix_admitted = asyncio.Event()  # set at the first admitted fix, never cleared
         self.new_command = asyncio.Event()
         self.hover: HoverThrustEstimator | None = (
             None if config.hover_estimator is None else HoverThrustEstimator(config.hover_estimator)

@@ -1,8 +1,11 @@
 """The ``status`` task: the status document, at ``status_rate_hz``, to a StatusSink.
 
 The document (schema: :class:`domain.status_schema.StatusMessage`) holds the targets
-(active, stale, dropped, rejected with reasons), desired and actual altitude, the
-predicted in-frame share, the hover-thrust estimate and the counters.
+(active, stale, dropped, rejected, conflict with reasons; a conflict with its evidence
+counts), desired and actual altitude, the predicted in-frame share, the hover-thrust
+estimate and the counters. It stays small whatever arrives: dropped and conflicting
+targets leave it ``status_forget_s`` after they became so, per-target strings are cut
+to ``MAX_TEXT_CHARS``, and ids never exceed the gate's ``max_id_chars``.
 """
 
 from __future__ import annotations
@@ -23,6 +26,15 @@ from gcs_tracker.service.ports import StatusSink
 
 log = logging.getLogger(__name__)
 
+MAX_TEXT_CHARS = 160  # a reason or message in the status is cut to this length
+
+
+def cut(text: str | None, limit: int = MAX_TEXT_CHARS) -> str | None:
+    """``text`` cut to ``limit`` characters (ending in ``...`` when cut)."""
+    if text is None or len(text) <= limit:
+        return text
+    return text[: limit - 3] + "..."
+
 
 def finite_or_none(value: float | None) -> float | None:
     """A finite float, or None (JSON has no NaN)."""
@@ -42,15 +54,21 @@ def status_document(state: ServiceState, intake: FixIntake, now_s: float) -> dic
     out = state.last_output
     telem = state.telemetry
     book = state.targets
-    targets = [
-        {
+    forget_before_s = now_s - state.config.status_forget_s
+    targets: list[dict[str, Any]] = []
+    for tid, t_fix in sorted(book.last_fix_t_s.items()):
+        if book.changed_t_s.get(tid, now_s) < forget_before_s:
+            continue
+        entry: dict[str, Any] = {
             "id": tid,
             "state": book.state.get(tid, "active"),
             "age_s": round(now_s - t_fix, 3),
-            "reason": book.reasons.get(tid),
+            "reason": cut(book.reasons.get(tid)),
         }
-        for tid, t_fix in sorted(book.last_fix_t_s.items())
-    ]
+        if entry["state"] == "conflict":
+            entry["counts"] = dict(intake.gate.conflict_counts(tid))
+        targets.append(entry)
+    last = intake.last_rejection
     c = state.counters
     return {
         "version": 1,
@@ -62,6 +80,7 @@ def status_document(state: ServiceState, intake: FixIntake, now_s: float) -> dic
         "stale": [t["id"] for t in targets if t["state"] == "stale"],
         "dropped": [t["id"] for t in targets if t["state"] == "dropped"],
         "rejected": {t["id"]: t["reason"] for t in targets if t["state"] == "rejected"},
+        "conflict": {t["id"]: t["reason"] for t in targets if t["state"] == "conflict"},
         "desired_alt_m": None if out is None else finite_or_none(out.z_plan_m),
         "actual_alt_m": None if telem is None else finite_or_none(telem.height_m),
         "predicted_in_frame_share": None if out is None else finite_or_none(out.predicted_in_frame),
@@ -69,7 +88,7 @@ def status_document(state: ServiceState, intake: FixIntake, now_s: float) -> dic
         "hover_thrust": None if state.hover is None else dict(state.hover.counters),
         "intake": dict(intake.counters),
         "fix_rejections": dict(intake.rejections),
-        "last_rejection": intake.last_rejection,
+        "last_rejection": None if last is None else (last[0], cut(last[1])),
         "service": {
             "steps": c.steps,
             "step_errors": c.step_errors,
@@ -89,6 +108,7 @@ async def run_status(
     """Publish the status document every ``1 / status_rate_hz`` scaled seconds."""
     while True:
         await clock.sleep(1.0 / state.config.status_rate_hz)
+        state.targets.forget_before(clock.now_s() - state.config.status_forget_s)
         try:
             # a sink may swallow our cancel (aiomqtt publish on 3.11): never loop on
             await cancel_safe(sink.publish(status_document(state, intake, clock.now_s())))

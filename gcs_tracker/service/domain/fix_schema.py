@@ -32,11 +32,38 @@ FIX_TOPIC_PREFIX = "gcs-tracker/targets"
 FIX_TOPIC_FILTER = f"{FIX_TOPIC_PREFIX}/+/fix"
 OWNTRACKS_TOPIC_FILTER = "owntracks/+/+"
 MAX_PAYLOAD_BYTES = 4096
+MAX_ID_CHARS = 64  # default limit of a target id's length (configurable up to ID_CHARS_LIMIT)
+ID_CHARS_LIMIT = 256  # no configuration admits a longer id
+QUOTE_CHARS = 40  # an id or topic quoted in a message is cut to this many characters
 MAX_SPEED_M_S = 150.0  # anything faster is not a ground target
 MAX_ACCURACY_M = 100_000.0
 KMH_TO_M_S = 1000.0 / 3600.0
 
-_ID_PATTERN = re.compile(r"[A-Za-z0-9_.\-]{1,64}")
+_ID_PATTERN = re.compile(r"[A-Za-z0-9_.\-]+")
+
+
+class TargetKind(StrEnum):
+    """What a target declares it is (payload ``kind``); it sets its speed limit."""
+
+    WALK = "walk"
+    BIKE = "bike"
+    CAR = "car"
+
+
+def quote(text: str, limit: int = QUOTE_CHARS) -> str:
+    """``repr`` of ``text`` cut to ``limit`` characters (with its full length if cut).
+
+    Messages, logs and the status quote ids and topics from the wire through this, so
+    a 60 kB topic never becomes a 60 kB log line.
+
+    >>> quote("alice")
+    "'alice'"
+    >>> quote("x" * 100, limit=4)
+    "'xxxx'... (100 chars)"
+    """
+    if len(text) <= limit:
+        return repr(text)
+    return f"{text[:limit]!r}... ({len(text)} chars)"
 
 
 class RejectReason(StrEnum):
@@ -55,6 +82,13 @@ class RejectReason(StrEnum):
     DUPLICATE = "duplicate"
     OUT_OF_ORDER = "out_of_order"
     TOO_MANY_TARGETS = "too_many_targets"
+    ID_TOO_LONG = "id_too_long"  # longer than the configured max_id_chars
+    NOT_ALLOWED = "not_allowed"  # not on the allow-list (targets.allow)
+    UNCONFIRMED = "unconfirmed"  # first fix of an unlisted id, held until a second confirms it
+    TOO_FAR = "too_far"  # farther than max_distance_m from the reference point
+    IMPLAUSIBLE_SPEED = "implausible_speed"  # faster than its kind allows since its last fix
+    KIND_CHANGED = "kind_changed"  # declares another kind than its first accepted fix
+    CONFLICT = "conflict"  # the target is in conflict (two inconsistent streams)
 
 
 @dataclass(frozen=True)
@@ -78,6 +112,8 @@ class TargetFix:
         Course over ground, radians clockwise from north in [0, 2 pi), if measured.
     accuracy_m : float or None
         Horizontal accuracy radius, if reported.
+    kind : TargetKind or None
+        What the target declared it is (sets its speed limit), if it did.
     """
 
     target_id: str
@@ -88,10 +124,18 @@ class TargetFix:
     speed_m_s: float | None = None
     course_rad: float | None = None
     accuracy_m: float | None = None
+    kind: TargetKind | None = None
 
     def __post_init__(self) -> None:
+        if len(self.target_id) > ID_CHARS_LIMIT:
+            raise FixRejectedError(
+                RejectReason.ID_TOO_LONG,
+                f"target id {quote(self.target_id)} exceeds {ID_CHARS_LIMIT} characters",
+            )
         if not _ID_PATTERN.fullmatch(self.target_id) and not _is_owntracks_id(self.target_id):
-            raise FixRejectedError(RejectReason.BAD_TOPIC, f"invalid target id {self.target_id!r}")
+            raise FixRejectedError(
+                RejectReason.BAD_TOPIC, f"invalid target id {quote(self.target_id)}"
+            )
         _check_finite_range("t_s", self.t_s, 0.0, 1e11)
         _check_finite_range("lat_deg", self.lat_deg, -90.0, 90.0)
         _check_finite_range("lon_deg", self.lon_deg, -180.0, 180.0)
@@ -140,6 +184,7 @@ class FixPayloadV1(BaseModel):
     speed_m_s: Annotated[float, Field(ge=0.0, le=MAX_SPEED_M_S)] | None = None
     course_deg: Annotated[float, Field(ge=0.0, le=360.0)] | None = None
     accuracy_m: Annotated[float, Field(ge=0.0, le=MAX_ACCURACY_M)] | None = None
+    kind: TargetKind | None = None
 
     @model_validator(mode="after")
     def _one_time(self) -> FixPayloadV1:
@@ -160,6 +205,7 @@ class FixPayloadV1(BaseModel):
             speed_m_s=self.speed_m_s,
             course_rad=course,
             accuracy_m=self.accuracy_m,
+            kind=self.kind,
         )
 
 
@@ -243,8 +289,14 @@ def _rejection_from(exc: ValidationError, where: str) -> FixRejectedError:
     return FixRejectedError(reason, f"{where}: " + "; ".join(parts))
 
 
-def target_id_from_topic(topic: str) -> tuple[str, Literal["native", "owntracks"]]:
-    """Target id and wire format of a topic; raises ``FixRejectedError(bad_topic)``.
+def target_id_from_topic(
+    topic: str, max_id_chars: int = MAX_ID_CHARS
+) -> tuple[str, Literal["native", "owntracks"]]:
+    """Target id and wire format of a topic; raises ``FixRejectedError``.
+
+    ``bad_topic`` for a topic of neither format or an id with other characters than
+    ``[A-Za-z0-9_.-]``; ``id_too_long`` for an id (``user/device`` for OwnTracks) of
+    more than ``max_id_chars`` characters.
 
     >>> target_id_from_topic("gcs-tracker/targets/t1/fix")
     ('t1', 'native')
@@ -253,26 +305,41 @@ def target_id_from_topic(topic: str) -> tuple[str, Literal["native", "owntracks"
     """
     parts = topic.split("/")
     if len(parts) == 4 and "/".join(parts[:2]) == FIX_TOPIC_PREFIX and parts[3] == "fix":
+        _check_id_length(parts[2], max_id_chars)
         if _ID_PATTERN.fullmatch(parts[2]):
             return parts[2], "native"
         raise FixRejectedError(
             RejectReason.BAD_TOPIC,
-            f"target id {parts[2]!r} in {topic!r} must match [A-Za-z0-9_.-]{{1,64}}",
+            f"target id {quote(parts[2])} in {quote(topic)} must match [A-Za-z0-9_.-]+",
         )
     if len(parts) == 3 and parts[0] == "owntracks":
         target_id = f"{parts[1]}/{parts[2]}"
+        _check_id_length(target_id, max_id_chars)
         if _is_owntracks_id(target_id):
             return target_id, "owntracks"
         raise FixRejectedError(
-            RejectReason.BAD_TOPIC, f"invalid OwnTracks user/device in {topic!r}"
+            RejectReason.BAD_TOPIC, f"invalid OwnTracks user/device in {quote(topic)}"
         )
     raise FixRejectedError(
         RejectReason.BAD_TOPIC,
-        f"topic {topic!r} is neither {FIX_TOPIC_FILTER!r} nor {OWNTRACKS_TOPIC_FILTER!r}",
+        f"topic {quote(topic)} is neither {FIX_TOPIC_FILTER!r} nor {OWNTRACKS_TOPIC_FILTER!r}",
     )
 
 
-def parse_fix(topic: str, payload: bytes, max_payload_bytes: int = MAX_PAYLOAD_BYTES) -> TargetFix:
+def _check_id_length(target_id: str, max_id_chars: int) -> None:
+    if len(target_id) > max_id_chars:
+        raise FixRejectedError(
+            RejectReason.ID_TOO_LONG,
+            f"target id {quote(target_id)} is longer than {max_id_chars} characters",
+        )
+
+
+def parse_fix(
+    topic: str,
+    payload: bytes,
+    max_payload_bytes: int = MAX_PAYLOAD_BYTES,
+    max_id_chars: int = MAX_ID_CHARS,
+) -> TargetFix:
     """Parse one MQTT message into a :class:`TargetFix`.
 
     Parameters
@@ -283,6 +350,8 @@ def parse_fix(topic: str, payload: bytes, max_payload_bytes: int = MAX_PAYLOAD_B
         The raw payload (UTF-8 JSON).
     max_payload_bytes : int
         Larger payloads are refused unread (``too_large``).
+    max_id_chars : int
+        Longer target ids are refused (``id_too_long``).
 
     Raises
     ------
@@ -293,17 +362,17 @@ def parse_fix(topic: str, payload: bytes, max_payload_bytes: int = MAX_PAYLOAD_B
         raise FixRejectedError(
             RejectReason.TOO_LARGE, f"payload of {len(payload)} bytes exceeds {max_payload_bytes}"
         )
-    target_id, kind = target_id_from_topic(topic)
+    target_id, kind = target_id_from_topic(topic, max_id_chars)
     if kind == "native":
         try:
             native = FixPayloadV1.model_validate_json(payload)
         except ValidationError as exc:
-            raise _rejection_from(exc, f"fix for {target_id!r}") from None
+            raise _rejection_from(exc, f"fix for {quote(target_id)}") from None
         return native.to_fix(target_id)
     try:
         kind_only = _OwnTracksType.model_validate_json(payload)
     except ValidationError as exc:
-        raise _rejection_from(exc, f"OwnTracks message from {target_id!r}") from None
+        raise _rejection_from(exc, f"OwnTracks message from {quote(target_id)}") from None
     if kind_only.type_ != "location":
         raise FixRejectedError(
             RejectReason.IGNORED_TYPE, f"OwnTracks _type {kind_only.type_[:32]!r} is not a location"
@@ -311,14 +380,14 @@ def parse_fix(topic: str, payload: bytes, max_payload_bytes: int = MAX_PAYLOAD_B
     try:
         location = OwnTracksLocation.model_validate_json(payload)
     except ValidationError as exc:
-        raise _rejection_from(exc, f"OwnTracks location from {target_id!r}") from None
+        raise _rejection_from(exc, f"OwnTracks location from {quote(target_id)}") from None
     return location.to_fix(target_id)
 
 
 def fix_topic(target_id: str) -> str:
     """The native topic of a target (``gcs-tracker/targets/{id}/fix``)."""
     if not _ID_PATTERN.fullmatch(target_id):
-        raise FixRejectedError(RejectReason.BAD_TOPIC, f"invalid target id {target_id!r}")
+        raise FixRejectedError(RejectReason.BAD_TOPIC, f"invalid target id {quote(target_id)}")
     return f"{FIX_TOPIC_PREFIX}/{target_id}/fix"
 
 
@@ -336,5 +405,6 @@ def encode_fix(fix: TargetFix) -> tuple[str, bytes]:
         speed_m_s=fix.speed_m_s,
         course_deg=None if fix.course_rad is None else math.degrees(fix.course_rad) % 360.0,
         accuracy_m=fix.accuracy_m,
+        kind=fix.kind,
     )
     return fix_topic(fix.target_id), body.model_dump_json(exclude_none=True).encode()

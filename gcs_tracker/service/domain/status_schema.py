@@ -3,7 +3,8 @@
 :class:`StatusMessage` is the schema of the JSON the service publishes (retained, so a
 dashboard that connects late sees the latest at once): targets (active, stale, dropped,
 rejected with reasons), desired and actual altitude, the predicted in-frame share,
-counters, and the vehicle's mode and armed flag. :func:`encode_status` validates a
+counters, and the vehicle's mode and armed flag; targets in conflict (two inconsistent
+streams of fixes under one id) with the reason and the evidence counts. :func:`encode_status` validates a
 status dict against it (non-finite numbers become ``null``); :func:`encode_event` is the
 payload of one target event. The MQTT publication is
 :mod:`gcs_tracker.service.adapters.mqtt.status_sink`.
@@ -32,9 +33,10 @@ class TargetStatus(BaseModel):
     model_config = ConfigDict(extra="allow", frozen=True)
 
     id: str
-    state: Literal["active", "stale", "dropped", "rejected"]
+    state: Literal["active", "stale", "dropped", "rejected", "conflict"]
     age_s: float | None = None  # receiver time minus the GPS time of its newest fix
-    reason: str | None = None  # why it is stale/dropped/rejected
+    reason: str | None = None  # why it is stale/dropped/rejected/in conflict
+    # a target in conflict also carries "counts": {evidence kind: count} (an extra key)
 
 
 class StatusMessage(BaseModel):
@@ -55,6 +57,7 @@ class StatusMessage(BaseModel):
     stale: list[str] = Field(default_factory=list)
     dropped: list[str] = Field(default_factory=list)
     rejected: dict[str, str | None] = Field(default_factory=dict)  # id -> reason
+    conflict: dict[str, str | None] = Field(default_factory=dict)  # id -> reason
     desired_alt_m: float | None = None  # the planner's z~ (eq. 2.8)
     actual_alt_m: float | None = None
     predicted_in_frame_share: Annotated[float, Field(ge=0.0, le=1.0)] | None = None
@@ -77,7 +80,7 @@ def encode_status(status: Mapping[str, Any] | StatusMessage) -> bytes:
 
 
 class StatusEvent(BaseModel):
-    """One target transition (new, stale, recovered, dropped, rejected)."""
+    """One target transition (new, stale, recovered, dropped, conflict, rejected)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
