@@ -1,10 +1,8 @@
 """The ``vehicle`` task: the handshake, then the exit that leaves the vehicle safe.
 
-Handshake: HEARTBEAT, telemetry, the geodetic origin (origin mode ``home``), the first
-admitted fix (no flight without a target: until then the vehicle stays on the ground,
-or if already airborne in whatever mode its autopilot holds), arm, take off to the
-start altitude, stream setpoints, switch to attitude control (OFFBOARD); then the
-control loop flies. The companion HEARTBEAT at 1 Hz is sent by the link itself
+Handshake: HEARTBEAT, telemetry, the geodetic origin (origin mode ``home``), arm, take
+off to the start altitude, stream setpoints, switch to attitude control (OFFBOARD);
+then the control loop flies. The companion HEARTBEAT at 1 Hz is sent by the link itself
 from ``connect`` on (ports.py). Any failure stops the service with
 ``HANDSHAKE_FAILED``. With ``max_duration_s`` the task then requests a clean stop.
 
@@ -63,9 +61,6 @@ async def run_handshake(state: ServiceState, link: VehicleLink, clock: ScaledClo
             )
             state.origin_is_home = True
             log.info("geodetic origin: the vehicle's home %s", state.origin)
-        if not state.fix_admitted.is_set():
-            log.info("waiting for the first admitted fix before taking command")
-            await state.fix_admitted.wait()
         telem = state.telemetry
         if telem is not None and telem.armed and telem.height_m > 0.9 * c.start_alt_m:
             log.info("vehicle already airborne at %.1f m", telem.height_m)
