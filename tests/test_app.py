@@ -206,7 +206,9 @@ def _service(
     source = MemoryFixSource()
     config = ServiceConfig(**{"max_duration_s": 3.0, **cfg})
     link: Any = vehicle  # the part of ports.VehicleLink the service uses
-    svc = TrackerService(tracker, link, source, FixGate(gate or GateConfig()), sink, config, clock)
+    svc = TrackerService(
+        tracker, link, source, FixGate(gate or GateConfig(allow=TRUST_ALL)), sink, config, clock
+    )
     return svc, tracker, sink, source
 
 
@@ -358,7 +360,13 @@ async def test_a_stalled_tracker_stops_the_stream_and_holds(hang: bool) -> None:
     config = ServiceConfig(max_duration_s=30.0, max_command_age_s=0.5)
     link: Any = veh
     svc = TrackerService(
-        tracker, link, MemoryFixSource(), FixGate(GateConfig()), Sink(), config, clock
+        tracker,
+        link,
+        MemoryFixSource(),
+        FixGate(GateConfig(allow=TRUST_ALL)),
+        Sink(),
+        config,
+        clock,
     )
     reason = await asyncio.wait_for(svc.run(), timeout=10)
     assert reason is ExitReason.TRACKER_STALLED
@@ -401,7 +409,10 @@ async def test_silent_target_goes_stale_then_dropped_and_says_so() -> None:
     clock = ScaledClock(speed=10.0, anchor_s=time.time())
     veh = ScriptedVehicle(clock)
     svc, tracker, _, source = _service(
-        veh, clock, GateConfig(stale_after_s=2.0, drop_after_s=6.0), max_duration_s=12.0
+        veh,
+        clock,
+        GateConfig(allow=TRUST_ALL, stale_after_s=2.0, drop_after_s=6.0),
+        max_duration_s=12.0,
     )
     status_seen: list[dict[str, Any]] = []
 
@@ -494,7 +505,7 @@ def test_control_grid_phase_locks_to_fix_epochs(on_gps_second: bool) -> None:
         config = ServiceConfig(max_duration_s=3.2)
         link: Any = veh
         svc = TrackerService(
-            tracker, link, source, FixGate(GateConfig()), Sink(), config, clock,
+            tracker, link, source, FixGate(GateConfig(allow=TRUST_ALL)), Sink(), config, clock,
             stepper=InlineStepper(tracker),
         )  # fmt: skip
         loop = asyncio.get_running_loop()
@@ -612,9 +623,9 @@ def test_no_stale_setpoint_leaves_and_none_after_tracker_stalled(failure: str) -
             stepper = InlineStepper(tracker)
         config = ServiceConfig(max_duration_s=30.0)  # the default max_command_age_s
         link: Any = veh
+        gate = FixGate(GateConfig(allow=TRUST_ALL))
         svc = TrackerService(
-            tracker, link, MemoryFixSource(), FixGate(GateConfig()), Sink(), config, clock,
-            stepper=stepper,
+            tracker, link, MemoryFixSource(), gate, Sink(), config, clock, stepper=stepper,
         )  # fmt: skip
         veh.service = svc
         out.update(reason=await svc.run(), veh=veh, svc=svc, config=config)
@@ -670,7 +681,7 @@ async def test_real_tracker_flies_the_fake_vehicle_over_the_targets() -> None:
         tracker,
         link,
         source,
-        FixGate(GateConfig()),
+        FixGate(GateConfig(allow=TRUST_ALL)),
         Sink(),
         ServiceConfig(start_alt_m=20.0, max_duration_s=25.0),
         clock,
@@ -778,6 +789,8 @@ from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from gcs_tracker.service.domain.control_grid import ControlGrid  # noqa: E402
+
+TRUST_ALL = ("*",)  # every id trusted from its first fix: these tests are about the loop
 
 DT = 0.1
 MARGIN = 0.008
@@ -892,7 +905,7 @@ async def test_stop_while_a_status_publication_is_confirmed_still_ends_and_holds
     link: Any = veh
     source = MemoryFixSource()
     svc = TrackerService(
-        RecordingTracker(), link, source, FixGate(GateConfig()), sink, config, clock
+        RecordingTracker(), link, source, FixGate(GateConfig(allow=TRUST_ALL)), sink, config, clock
     )
     task = asyncio.create_task(svc.run())
     deadline = time.monotonic() + 5.0

@@ -32,6 +32,8 @@ from gcs_tracker.service.domain.hover_thrust import HoverThrustConfig
 from sim_vehicle.cli import _settings, build_parser
 from sim_vehicle.errors import ParamError
 
+TRUST_ALL = ("*",)  # every id trusted from its first fix: these tests are about the loop
+
 SPEED = 4.0
 HOVER_TRUE = 0.4
 START_ALT_M = 15.0
@@ -69,7 +71,7 @@ async def _hover_hold(estimate: bool) -> tuple[np.ndarray, np.ndarray, TrackerSe
                 tracker,
                 link,
                 MemoryFixSource(),
-                FixGate(GateConfig()),
+                FixGate(GateConfig(allow=TRUST_ALL)),
                 sink,
                 config,
                 ScaledClock(speed=SPEED, anchor_s=time.time()),
