@@ -26,6 +26,7 @@ from gcs_tracker.service.domain.fix_schema import (
     TargetFix,
     parse_fix,
     quote,
+    target_id_from_topic,
 )
 from gcs_tracker.service.ports import FixSource, RawMessage
 
@@ -105,6 +106,17 @@ class FixIntake:
         """Process one message; return the accepted fix, or ``None`` if refused."""
         self._counts["received"] += 1
         now_s = self._clock()
+        try:
+            target_id, _ = target_id_from_topic(message.topic, self._max_id_chars)
+        except FixRejectedError as exc:
+            self.gate.count(exc.reason)
+            self._refused(message, exc)
+            return None
+        try:
+            self.gate.check_allowed(target_id)  # an unknown id: its payload is never read
+        except FixRejectedError as exc:
+            self._refused(message, exc)
+            return None
         try:
             fix = parse_fix(
                 message.topic, message.payload, self._max_payload_bytes, self._max_id_chars

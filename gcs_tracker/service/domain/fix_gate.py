@@ -219,6 +219,18 @@ class FixGate:
         """The allow-list names ``target_id`` (False when there is none)."""
         return self._allow is not None and self._allow.fullmatch(target_id) is not None
 
+    def check_allowed(self, target_id: str) -> None:
+        """Refuse (``not_allowed``, counted) an id the allow-list does not name.
+
+        The intake asks this from the topic alone, before it parses the payload, so an
+        unknown id costs a topic split and a pattern match.
+        """
+        if self._allow is not None and self._allow.fullmatch(target_id) is None:
+            self._rejections[RejectReason.NOT_ALLOWED] += 1
+            raise FixRejectedError(
+                RejectReason.NOT_ALLOWED, f"target id {quote(target_id)} is not on the allow-list"
+            )
+
     def count(self, reason: str) -> None:
         """Count a rejection decided elsewhere (e.g. a parse error) under ``reason``."""
         self._rejections[str(reason)] += 1
