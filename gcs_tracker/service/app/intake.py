@@ -7,8 +7,9 @@ the control task's next step; stale targets are queued as :class:`MarkStale` (th
 leave the framing), dropped and conflicting ones as :class:`DropTarget` (forgotten by
 the tracker; a conflicting one is never followed again, see ``domain/fix_gate.py``),
 and all are logged and shown in the status. The gate measures its radius from the
-geodetic origin, or before there is one from the vehicle's home. The tracker itself is only ever touched by the
-stepper's worker, so the event loop never waits for numerics.
+geodetic origin, or before there is one from the vehicle's home. The tracker itself
+is only ever touched by the stepper's worker, so the event loop never waits for
+numerics.
 """
 
 from __future__ import annotations
