@@ -5,8 +5,8 @@ dashboard that connects late sees the latest at once): targets (active, stale, d
 rejected with reasons), desired and actual altitude, the predicted in-frame share,
 counters, and the vehicle's mode and armed flag; targets in conflict (two inconsistent
 streams of fixes under one id) with the reason and the evidence counts.
-:func:`encode_status` validates a status dict against it (non-finite numbers become ``null``); :func:`encode_event` is the
-payload of one target event. The MQTT publication is
+:func:`encode_status` validates a status dict against it (non-finite numbers become
+``null``); :func:`encode_event` is the payload of one target event. The MQTT publication is
 :mod:`gcs_tracker.service.adapters.mqtt.status_sink`.
 """
 
