@@ -375,3 +375,31 @@ def test_rejection_warnings_are_one_line_per_reason_per_interval(
     counted = sum(int(s.split()[0]) for s in summaries)
     nan_first = sum(1 for r in first_lines if int(r.getMessage().split()[1]) % 2)
     assert counted + nan_first == 50_000  # every rejection is in some line's count
+
+
+# ------------------------------------------------------------------ status, bounded
+
+
+def test_dropped_and_conflicting_targets_leave_the_status_and_strings_are_cut() -> None:
+    from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
+    from gcs_tracker.service.app.fix_intake import FixIntake
+    from gcs_tracker.service.app.service_config import ServiceConfig
+    from gcs_tracker.service.app.state import ServiceState
+    from gcs_tracker.service.app.status import MAX_TEXT_CHARS, status_document
+
+    state = ServiceState(ServiceConfig(status_forget_s=10.0))
+    intake = FixIntake(MemoryFixSource(), FixGate(GateConfig(allow=("*",))), lambda f: None)
+    book = state.targets
+    for tid, st_name in (("gone", "dropped"), ("spoofed", "conflict"), ("here", "active")):
+        book.last_fix_t_s[tid] = T0
+        book.state[tid] = st_name  # type: ignore[assignment]
+        book.reasons[tid] = "x" * 10_000
+    book.changed_t_s.update(gone=T0, spoofed=T0 + 5.0)
+    doc = status_document(state, intake, T0 + 9.0)
+    assert [t["id"] for t in doc["targets"]] == ["gone", "here", "spoofed"]
+    assert all(len(t["reason"]) <= MAX_TEXT_CHARS for t in doc["targets"])
+    assert doc["conflict"] == {"spoofed": doc["targets"][2]["reason"]}
+    doc = status_document(state, intake, T0 + 11.0)  # "gone" was dropped 11 s ago
+    assert [t["id"] for t in doc["targets"]] == ["here", "spoofed"]
+    book.forget_before(T0 + 16.0 - 10.0)  # what the status task does: memory, too
+    assert set(book.last_fix_t_s) == set(book.state) == {"here"}
