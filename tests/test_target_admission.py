@@ -263,9 +263,9 @@ def test_alternating_positions_that_each_pass_are_a_conflict() -> None:
     gate = FixGate(GateConfig(allow=("*",)), salt=1)
     results = []
     for k in range(12):
-        east = 0.0 if k % 2 == 0 else 15.0  # 15 m apart, 0.5 s apart: each jump passes
+        east = 0.0 if k % 2 == 0 else 25.0  # 25 m apart, 0.5 s apart: each jump passes
         results.append(
-            refusal(gate, at("a", T0 + 0.5 * k, east, 0.0, TargetKind.BIKE), T0 + 0.5 * k)
+            refusal(gate, at("a", T0 + 0.5 * k, east, 0.0, TargetKind.CAR), T0 + 0.5 * k)
         )
     assert "conflict" in results
     assert gate.targets["a"].state is TargetState.CONFLICT
@@ -297,7 +297,7 @@ def test_conflict_release_after_a_quiet_time_when_configured() -> None:
     cfg = GateConfig(allow=("*",), conflict=ConflictConfig(release_after_s=30.0))
     gate = FixGate(cfg, salt=1)
     for k in range(12):
-        refusal(gate, at("a", T0 + 0.5 * k, 0.0 if k % 2 else 15.0, 0.0), T0 + 0.5 * k)
+        refusal(gate, at("a", T0 + 0.5 * k, 0.0 if k % 2 else 25.0, 0.0), T0 + 0.5 * k)
     assert gate.targets["a"].state is TargetState.CONFLICT
     assert [e.kind for e in gate.drain_events()] == [EventKind.CONFLICT]
     assert gate.tick(T0 + 20) == []

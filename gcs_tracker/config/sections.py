@@ -253,7 +253,7 @@ class TargetsSection(Section):
     candidate_ttl_s: Pos = 5.0
     conflict_evidence: Annotated[int, Field(ge=1, le=1000)] = 3
     conflict_window_s: Pos = 5.0
-    conflict_reversal_m: Pos = 10.0
+    conflict_reversal_m: Pos = 20.0
     conflict_release_s: Pos | None = None  # None: a conflicting id stays refused
     status_forget_s: Pos = 120.0  # dropped/conflicting targets leave the status then
     log_interval_s: Pos = 10.0  # one rejection warning per reason per interval

@@ -46,7 +46,7 @@ class ConflictConfig:
 
     n_evidence: int = 3
     window_s: float = 5.0
-    reversal_min_m: float = 10.0
+    reversal_min_m: float = 20.0
     release_after_s: float | None = None
 
     def __post_init__(self) -> None:
