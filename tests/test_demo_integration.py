@@ -86,7 +86,8 @@ def test_full_loop_tracks_like_the_offline_simulator(
     assert metrics["final_alt_m"] > 5.0 or metrics["final_mode"] == "AUTO.LAND"
     status = [json.loads(line) for line in (out / "status.jsonl").read_text().splitlines()]
     assert status[-1]["intake"]["accepted"] >= 5 * DURATION_S * 0.95
-    assert status[-1]["intake"]["rejected"] == 0
+    # no allow-list in the demo: each target's first fix is held until its second confirms it
+    assert status[-1]["fix_rejections"] == {"unconfirmed": 5}
     assert status[-1]["service"]["step_errors"] == 0
 
     # the same scenario offline: within a few points, and similar altitude and effort

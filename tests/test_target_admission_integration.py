@@ -39,7 +39,7 @@ from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_gate import FixGate, GateConfig, TargetState
 from gcs_tracker.service.domain.fix_schema import TargetFix, TargetKind, encode_fix
 
-SPEED = 2.0
+SPEED = 1.0  # real time: a loaded machine must not stall the tracker (1 s command age)
 HOME = FakeVehicleParams().home
 WALKERS = {"walker-0": (38.0, 28.0), "walker-1": (38.0, 32.0),
            "walker-2": (42.0, 28.0), "walker-3": (42.0, 32.0)}  # fmt: skip
