@@ -40,6 +40,7 @@ class ServiceEventKind(StrEnum):
     STALE = "stale"  # a target fell silent: kept, out of the framing
     DROPPED = "dropped"  # a target silent for long: forgotten
     REJECTED = "rejected"  # the core's rejection removed a target (reason: why)
+    CONFLICT = "conflict"  # two inconsistent streams under one id: never followed again
 
 
 TARGET_KINDS = frozenset(
@@ -48,6 +49,7 @@ TARGET_KINDS = frozenset(
         ServiceEventKind.STALE,
         ServiceEventKind.DROPPED,
         ServiceEventKind.REJECTED,
+        ServiceEventKind.CONFLICT,
     }
 )
 
