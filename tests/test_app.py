@@ -271,22 +271,42 @@ async def test_frames_observation_and_command_conversion() -> None:
     assert thrust01 == pytest.approx(0.65)
 
 
-async def test_setpoint_stream_is_steady_on_its_deadline_grid() -> None:
-    clock = ScaledClock(speed=1.0)
-    veh = ScriptedVehicle(clock)
-    svc, _, _, source = _service(veh, clock, setpoint_rate_hz=40.0, max_duration_s=1.5)
-    await _run(svc, source, [])
-    lateness = np.asarray(svc.setpoint_lateness_s)
+def test_setpoint_stream_is_steady_on_its_deadline_grid() -> None:
+    """The send schedule on virtual time (tests/virtual_time.py): with no fresh command,
+    a setpoint at every slot of the 40 Hz grid t0 + k / rate (none early, none late,
+    no drift); the control loop's fresh commands (10 Hz) go out at once, in between.
+    (The real lateness through the broker and UDP is the benchmark's figure:
+    gcs_tracker/tools/latency_bench.py.)"""
+    rate_hz, out = 40.0, {}
+
+    async def scenario() -> None:
+        clock = LoopClock(speed=1.0)
+        veh = ScriptedVehicle(clock)
+        tracker = LoopTimedTracker()
+        config = ServiceConfig(setpoint_rate_hz=rate_hz, max_duration_s=1.5)
+        link: Any = veh
+        svc = TrackerService(
+            tracker, link, MemoryFixSource(), FixGate(GateConfig()), Sink(), config, clock,
+            stepper=InlineStepper(tracker),
+        )  # fmt: skip
+        out.update(reason=await svc.run(), svc=svc, veh=veh, tracker=tracker)
+
+    run_virtual(scenario())
+    assert out["reason"] is ExitReason.STOPPED
+    lateness = np.asarray(out["svc"].setpoint_lateness_s)
     assert lateness.size > 40
-    # deadline-grid sends: none early, and late by little (the real figure, p99 through
-    # the broker and UDP, is the benchmark's: gcs_tracker/tools/latency_bench.py)
-    assert lateness.min() >= 0.0
-    assert np.median(lateness) < 2e-3 and np.percentile(lateness, 90) < 5e-3
-    t = np.array([sp[0] for sp in veh.setpoints])
-    t = t[t > t[0] + 0.1]
-    rate = (t.size - 1) / (t[-1] - t[0])
-    # grid at 40 Hz, plus the control loop's fresh commands (10 Hz) sent at once
-    assert 40.0 * 0.95 <= rate <= (40.0 + 10.0) * 1.05
+    np.testing.assert_allclose(lateness, 0.0, atol=1e-9)  # every slot on its deadline
+    sends = np.array([t for t, *_ in out["veh"].setpoints])
+    steps = np.array(out["tracker"].step_times)
+    assert steps.size >= 10
+    # each fresh command is sent at its step's instant
+    np.testing.assert_allclose([sends[sends >= t][0] for t in steps], steps, atol=1e-9)
+    # the rest sit exactly on the grid t0 + k / rate, one per slot, none skipped
+    fresh = np.isin(np.round(sends, 9), np.round(steps, 9))
+    grid = sends[~fresh]
+    k = (grid - grid[0]) * rate_hz
+    np.testing.assert_allclose(k, np.round(k), atol=1e-6)
+    np.testing.assert_array_equal(np.diff(np.round(k)), 1)
 
 
 async def test_refused_arm_is_a_handshake_failure_and_nothing_is_flown() -> None:
@@ -307,20 +327,33 @@ async def test_no_heartbeat_is_a_handshake_failure() -> None:
     assert await _run(svc, source, []) is ExitReason.HANDSHAKE_FAILED
 
 
-async def test_lost_telemetry_stops_and_lands_when_configured() -> None:
-    clock = ScaledClock(speed=5.0)
-    veh = ScriptedVehicle(clock, telemetry_stops_after_s=2.5)
-    svc, _, _, source = _service(
-        veh, clock, max_duration_s=30.0, telemetry_timeout_s=1.0, on_exit="land"
-    )
-    loop = asyncio.get_running_loop()
-    t0 = loop.time()
-    reason = await _run(svc, source, [])
+def test_lost_telemetry_stops_and_lands_when_configured() -> None:
+    """On virtual time: telemetry goes silent 2.5 scaled s after it began; the service
+    stops TELEMETRY_LOST telemetry_timeout (1 s) later, not before, and lands."""
+    out: dict[str, Any] = {}
+
+    async def scenario() -> None:
+        clock = LoopClock(speed=5.0)
+        veh = ScriptedVehicle(clock, telemetry_stops_after_s=2.5)
+        tracker = LoopTimedTracker()
+        config = ServiceConfig(max_duration_s=30.0, telemetry_timeout_s=1.0, on_exit="land")
+        link: Any = veh
+        svc = TrackerService(
+            tracker, link, MemoryFixSource(), FixGate(GateConfig()), Sink(), config, clock,
+            stepper=InlineStepper(tracker),
+        )  # fmt: skip
+        t0 = asyncio.get_running_loop().time()
+        reason = await svc.run()
+        scaled_s = clock.speed * (asyncio.get_running_loop().time() - t0)
+        out.update(reason=reason, veh=veh, scaled_s=scaled_s)
+
+    run_virtual(scenario())
+    reason, veh = out["reason"], out["veh"]
     assert reason is ExitReason.TELEMETRY_LOST
     assert int(reason) == 4
     assert veh.events[-1] == ("mode", MODE_LAND)
-    # stopped about telemetry_timeout after the silence began (scaled 2.5 + 1.0 s)
-    assert loop.time() - t0 < (2.5 + 1.0) / 5.0 + 1.0
+    # the last sample came at 2.5 scaled s (one every 0.05 s); stopped 1 s after it
+    assert out["scaled_s"] == pytest.approx(2.5 + 1.0, abs=0.06)
 
 
 async def test_request_stop_like_sigterm_holds() -> None:
@@ -328,8 +361,10 @@ async def test_request_stop_like_sigterm_holds() -> None:
     veh = ScriptedVehicle(clock)
     svc, _, _, _ = _service(veh, clock, max_duration_s=None)
     task = asyncio.create_task(svc.run())
-    await asyncio.sleep(1.0)
-    assert svc.tracking
+    deadline = asyncio.get_running_loop().time() + 30.0  # a guard: tracking is awaited
+    while not svc.tracking:
+        assert not task.done() and asyncio.get_running_loop().time() < deadline
+        await asyncio.sleep(0.01)
     svc.request_stop()
     assert await asyncio.wait_for(task, timeout=5) is ExitReason.STOPPED
     assert veh.events[-1] == ("mode", MODE_HOLD)
@@ -365,13 +400,11 @@ async def test_a_stalled_tracker_stops_the_stream_and_holds(hang: bool) -> None:
     assert int(reason) == 7
     assert veh.events[-1] == ("mode", MODE_HOLD)
     assert svc.counters.stale_commands >= 1
-    # the stale command was re-sent for at most max_command_age (+ one setpoint period)
-    # after the last fresh one, then never again
-    last_good_t = tracker.step_times[-1]
+    # the stale command was re-sent for at most max_command_age after the last fresh
+    # one reached the loop (both on the loop's clock: the worker thread's scheduling
+    # does not enter), then never again
     sends = [t for t, *_ in veh.setpoints]
-    age_limit_wall = clock.wall_s(0.5) + clock.wall_s(1 / config.setpoint_rate_hz)
-    loop_minus_perf = asyncio.get_running_loop().time() - time.perf_counter()
-    assert max(sends) - (last_good_t + loop_minus_perf) <= age_limit_wall + 0.05
+    assert max(sends) - svc.state.command_t <= clock.wall_s(0.5) + 1e-9
     kinds = [e[0] for e in veh.events]
     assert "setpoint" not in kinds[kinds.index("mode", 5) :]  # none after the hold
 

@@ -1,12 +1,18 @@
 """The whole loop over real sockets: Mosquitto, sim-vehicle, replay and tracker processes.
 
-A walking scenario at four times real time for 120 simulated seconds, through
+A walking scenario at twice real time for 120 simulated seconds, through
 ``gcs-tracker demo`` (each part its own process, MQTT over TCP, MAVLink over UDP, one
 scaled clock). The vehicle must take off, track, and end hovering (or landing); and the
 live session's metrics must agree with the offline simulator's (gcs_tracker/sim/
 closed_loop.py, the core Tracker against the same truth model) on the same scenario and
 seed: the live loop adds real sockets, a real autopilot's handshake, telemetry
 sampling and scheduling, not different physics or control.
+
+The speed is one this shared 2-core machine holds under load. Every limit of the loop
+is in scaled time and stays so: at 4x the tracker's 1 s stale-command limit is 0.25 s
+of wall time, and a loaded machine that keeps the tracker's worker off a core that long
+has really left the simulated vehicle flying a 1 s old attitude, so the service rightly
+stops (TRACKER_STALLED); that limit is tested on virtual time in tests/test_app.py.
 """
 
 from __future__ import annotations
@@ -20,10 +26,11 @@ import pytest
 
 from gcs_tracker.tools.demo import DemoOptions, run_demo
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(150)]
+pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(300)]
 
 SEED = 0
 DURATION_S = 120.0
+SPEED = 2.0  # 60 s of wall time; the stale-command limit is 0.5 wall s at this speed
 FOV_DEG = 40.0  # narrower than the default 70: the planner climbs, the altitudes say more
 PARTICLES = 200  # the configuration's
 
@@ -55,7 +62,7 @@ def test_full_loop_tracks_like_the_offline_simulator(
     metrics = run_demo(
         DemoOptions(
             duration_s=DURATION_S,
-            speed=4.0,
+            speed=SPEED,
             scenario="walk",
             camera="gimbaled",
             fov_deg=FOV_DEG,

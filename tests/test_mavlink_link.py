@@ -11,6 +11,7 @@ import os
 from collections.abc import AsyncIterator
 from typing import Any
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -130,7 +131,7 @@ def test_config_validates() -> None:
 FAST = MavlinkLinkConfig(command_attempt_s=0.15, prestream_s=0.2, setpoint_hold_s=0.3)
 
 
-async def _until(pred: Any, timeout_s: float = 2.0) -> None:
+async def _until(pred: Any, timeout_s: float = 10.0) -> None:
     """Poll ``pred`` (the machine is shared: never trust one fixed sleep)."""
     async with asyncio.timeout(timeout_s):
         while not pred():
@@ -317,17 +318,32 @@ async def test_attitude_setpoint_as_pymavlink_decodes_it(
     assert link.counters().setpoints_rejected == 2
 
 
-async def test_keep_alive_stream_stops_when_the_caller_stops(
-    pair: tuple[TinyAutopilot, MavlinkLink],
-) -> None:
-    pilot, link = pair
-    await link.send_attitude(0.0, 0.0, 0.5)
-    await asyncio.sleep(0.7)  # hold is 0.3 s at 20 Hz: about 6 sends, then silence
-    n = len(pilot.of_type("SET_ATTITUDE_TARGET"))
-    assert 2 <= n <= 9
-    assert link.counters().setpoints_stale == 1
-    await asyncio.sleep(0.2)
-    assert len(pilot.of_type("SET_ATTITUDE_TARGET")) == n
+async def test_keep_alive_stream_stops_when_the_caller_stops() -> None:
+    """One setpoint is repeated every period for setpoint_hold_s, then the stream falls
+    silent and says so. Checked on the setpoints' own send stamps (time_boot_ms, the
+    link's monotonic clock), so a loaded machine that delays the loop cannot fail it;
+    the hold (2 s) is long enough that two sends need only two loop wake-ups in it."""
+    period_s, hold_s = 0.05, 2.0
+    cfg = MavlinkLinkConfig(setpoint_period_s=period_s, setpoint_hold_s=hold_s)
+    pilot, port = await start_pilot()
+    link = MavlinkLink(f"udp:127.0.0.1:{port}", cfg)
+    beating = asyncio.create_task(beat(pilot))
+    try:
+        await link.connect(timeout_s=10.0)
+        await link.send_attitude(0.0, 0.0, 0.5)
+        await _until(lambda: link.counters().setpoints_stale == 1, timeout_s=30.0)
+        await asyncio.sleep(0.2)  # let datagrams already in flight arrive
+        sent = [m.time_boot_ms for m in pilot.of_type("SET_ATTITUDE_TARGET")]
+        assert len(sent) >= 2  # it was repeated
+        gaps_ms = np.diff(sent)
+        assert gaps_ms.min() >= 0.9 * period_s * 1000 - 1  # on its period, never a burst
+        assert sent[-1] - sent[0] <= hold_s * 1000 + 1  # nothing sent past the hold
+        await asyncio.sleep(0.3)
+        assert len(pilot.of_type("SET_ATTITUDE_TARGET")) == len(sent)  # and silent since
+    finally:
+        beating.cancel()
+        await link.close()
+        pilot.transport.close()
 
 
 @pytest.mark.parametrize("pair", [{"ack_after": 2}], indirect=True)

@@ -66,24 +66,34 @@ async def test_replay_publishes_parseable_fixes_at_scaled_pace(
     argv = ["--scenario", "walk", "--seed", "3", "--speed", str(speed), "--clock-anchor-s",
             str(anchor), "--mqtt", f"mqtt://{host}:{port}", "--duration-s", str(duration),
             "--targets-log", str(truth_path), "--source", "synthetic"]  # fmt: skip
-    t_start = time.time()
     code = await asyncio.to_thread(main, argv)
-    wall = time.time() - t_start
-    await asyncio.sleep(0.3)
+    deadline = time.monotonic() + 30.0  # a guard: the last fixes may still be in flight
+    while len(got) < 5 * 11 and time.monotonic() < deadline:
+        await asyncio.sleep(0.05)
+    await asyncio.sleep(0.1)  # (and nothing more comes)
     sub.cancel()
     assert code == 0
-    # 5 targets x 11 epochs (t = 0..10 s), published over ~10 / 20 s of wall time
+    # 5 targets x 11 epochs (t = 0..10 s)
     assert len(got) == 5 * 11
-    assert wall < 3.0
     fixes = [parse_fix(topic, payload) for _, topic, payload in got]
     assert {f.target_id for f in fixes} == {f"t{i}" for i in range(5)}
     t_gps = np.array(sorted({f.t_s for f in fixes}))
     np.testing.assert_allclose(np.diff(t_gps), 1.0, atol=1e-6)  # 1 Hz in the scaled clock
-    # GPS time ~ the scaled clock at publication (anchor + speed * (wall - anchor))
+    # published at the scaled pace: never before its GPS time on the scaled clock
+    # (anchor + speed * (wall - anchor)); and not drifting behind it. The delivery
+    # latency of one message is the machine's (a loaded broker can hold one back), so
+    # the pace is judged on each epoch's first delivery, by medians over epochs: a
+    # replay at a fraction of the speed falls further behind epoch after epoch (at half
+    # speed the later epochs lag the earlier ones by about 5 scaled s).
+    lag_s: dict[float, float] = {}
     for rx, _, payload in got:
         t_fix = json.loads(payload)["t_gps_s"]
-        scaled_rx = anchor + speed * (rx - anchor)
-        assert -0.05 * speed <= scaled_rx - t_fix <= 0.1 * speed
+        lag = anchor + speed * (rx - anchor) - t_fix
+        assert lag >= -0.05 * speed
+        lag_s[t_fix] = min(lag, lag_s.get(t_fix, math.inf))
+    lags = np.array([lag_s[t] for t in sorted(lag_s)])
+    assert np.median(lags) <= 0.25 * speed
+    assert np.median(lags[6:]) - np.median(lags[:5]) <= 2.0
     # truth log: every target at every grid second, fixes exactly on it (no noise)
     lines = [json.loads(line) for line in truth_path.read_text().splitlines()]
     assert len(lines) == 5 * 11

@@ -89,6 +89,7 @@ class Gcs:
         self.texts: list[str] = []
         self.last_ms = 0
         self._pending: list[Any] = []  # read while checking for duplicate ACKs
+        self.vehicle_started_before_s = -math.inf  # wall (monotonic) s, set by the fixture
         self.heartbeat_now()
         self.hb = self.wait("HEARTBEAT", 5.0)
 
@@ -117,6 +118,23 @@ class Gcs:
             if msg is not None and msg.get_type() == kind and (cond is None or cond(msg)):
                 return msg
         raise AssertionError(f"no {kind} within {timeout_s} s")
+
+    def drain_sim(self, sim_s: float, wall_limit_s: float = 60.0) -> list[Any]:
+        """Messages until their ``time_boot_ms`` span ``sim_s`` simulated seconds (the
+        generous wall limit only guards against a vehicle that stopped)."""
+        out: list[Any] = []
+        first_ms: int | None = None
+        deadline = time.monotonic() + wall_limit_s
+        while time.monotonic() < deadline:
+            msg = self.recv(0.05)
+            if msg is None:
+                continue
+            out.append(msg)
+            if hasattr(msg, "time_boot_ms"):
+                first_ms = msg.time_boot_ms if first_ms is None else first_ms
+                if msg.time_boot_ms - first_ms >= sim_s * 1000.0:
+                    return out
+        raise AssertionError(f"{sim_s} simulated s did not pass within {wall_limit_s} wall s")
 
     def drain(self, wall_s: float) -> list[Any]:
         out, deadline = [], time.monotonic() + wall_s
@@ -160,9 +178,11 @@ class Gcs:
 
 @pytest.fixture
 def gcs_and_vehicle() -> Iterator[tuple[Gcs, SimVehicleEndpoint]]:
+    started_before_s = time.monotonic()
     with running_vehicle() as ep:
         assert ep.local_address is not None
         gcs = Gcs(ep.local_address[1])
+        gcs.vehicle_started_before_s = started_before_s
         try:
             yield gcs, ep
         finally:
@@ -253,19 +273,21 @@ def test_heartbeat_identity_and_stream_rates_in_simulated_time(gcs_and_vehicle) 
         mavutil.mavlink.MAV_AUTOPILOT_PX4,
     )
     assert hb.base_mode & 1 and not hb.base_mode & 128 and hb.custom_mode == LOITER
-    # what queued in the socket before the window (fixture set-up) would count as
-    # simulated time in no wall time: read it away first, then measure
+    # what queued in the socket before the window (fixture set-up) is read away first
     gcs.drain(0.3)
-    wall0 = time.monotonic()
-    msgs = gcs.drain(1.5)
-    wall = time.monotonic() - wall0
+    msgs = gcs.drain_sim(4.0)  # however long the machine takes to simulate 4 s
+    received_by_s = time.monotonic()
     stamps: dict[str, list[int]] = {}
     for m in msgs:
         if hasattr(m, "time_boot_ms"):
             stamps.setdefault(m.get_type(), []).append(m.time_boot_ms)
     sim_s = (max(stamps["ATTITUDE"]) - min(stamps["ATTITUDE"])) / 1000.0
-    # Never faster than asked; about 10x unless the machine is overloaded.
-    assert sim_s > 3.0 and 0.3 * SPEED < sim_s / wall < 1.1 * SPEED
+    # Never faster than asked: a message received by now was simulated by now, and the
+    # vehicle started after started_before_s; a loaded machine only makes it slower.
+    # (slack: one physics tick and the loop's 1 ms stepping window, at SPEED)
+    wall_since_start_s = received_by_s - gcs.vehicle_started_before_s
+    newest_sim_s = max(m.time_boot_ms for m in msgs if hasattr(m, "time_boot_ms")) / 1000.0
+    assert newest_sim_s <= SPEED * wall_since_start_s + 0.02 + SPEED * 0.002
     counts = {k: len(v) for k, v in stamps.items()}
     assert counts["ATTITUDE"] == pytest.approx(50 * sim_s, rel=0.05)
     assert counts["LOCAL_POSITION_NED"] == pytest.approx(25 * sim_s, rel=0.05)
@@ -465,8 +487,10 @@ def test_type_mask_handling(tolerant_gcs_and_vehicle) -> None:
     rate_sp()
     assert gcs.command(176, 1, 6, 0).result == ACCEPTED
     rolls = []
-    deadline = time.monotonic() + 0.15  # ~1.5 s simulated
-    while time.monotonic() < deadline:
+    start_ms = gcs.last_ms
+    deadline = time.monotonic() + 30.0  # a guard only: the span is 1.5 s simulated
+    while gcs.last_ms - start_ms < 1500:
+        assert time.monotonic() < deadline, "the vehicle stopped simulating"
         rate_sp()
         rolls += [m.roll for m in gcs.drain(0.01) if m.get_type() == "ATTITUDE"]
     assert 0.05 < rolls[-1] < 0.3 and rolls[-1] > rolls[0]

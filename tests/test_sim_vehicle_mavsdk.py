@@ -83,7 +83,8 @@ def test_mavsdk_telemetry_arm_takeoff_offboard_attitude_land(mavsdk_system) -> N
     _until(lambda: telemetry.position().relative_altitude_m > 7.6, 10.0, "takeoff altitude")
     _until(lambda: telemetry.flight_mode() == FlightMode.HOLD, 3.0, "Hold after takeoff")
     assert telemetry.in_air()
-    time.sleep(4.0 / SPEED)  # the climb overshoots a little; Hold settles on 8 m
+    settle_from_s = ep.ap.t_s  # the climb overshoots a little; Hold settles on 8 m in 4 s
+    _until(lambda: ep.ap.t_s >= settle_from_s + 4.0, 60.0, "4 simulated s")
     # MIS_TAKEOFF_ALT as set (8 m), not the vehicle's boot value (10 m)
     assert telemetry.position().relative_altitude_m == pytest.approx(8.0, abs=0.2)
 
