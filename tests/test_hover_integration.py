@@ -2,7 +2,8 @@
 
 ``sim-vehicle --hover-thrust 0.4`` (thrust-to-weight 2.5) as a subprocess, the service
 (the real core Tracker, MavlinkLink, no targets: the tracker holds the position it was at)
-at four times real time. With the hover-thrust estimate the altitude stays within 1 m of
+at twice real time (a speed this shared machine holds: the service's 1 s stale-command
+limit is 0.5 s of wall time here, see tests/test_demo_integration.py). With the hover-thrust estimate the altitude stays within 1 m of
 the held one and the estimate within 0.03 of 0.4; with it off (flying 0.5 as configured)
 the same run sits metres above the held altitude -- so the test can fail.
 """
@@ -32,7 +33,7 @@ from gcs_tracker.service.domain.hover_thrust import HoverThrustConfig
 from sim_vehicle.cli import _settings, build_parser
 from sim_vehicle.errors import ParamError
 
-SPEED = 4.0
+SPEED = 2.0
 HOVER_TRUE = 0.4
 START_ALT_M = 15.0
 TRACK_S = 36.0  # simulated seconds of hover hold under our commands
