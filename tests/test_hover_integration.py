@@ -3,9 +3,10 @@
 ``sim-vehicle --hover-thrust 0.4`` (thrust-to-weight 2.5) as a subprocess, the service
 (the real core Tracker, MavlinkLink, no targets: the tracker holds the position it was at)
 at twice real time (a speed this shared machine holds: the service's 1 s stale-command
-limit is 0.5 s of wall time here, see tests/test_demo_integration.py). With the hover-thrust estimate the altitude stays within 1 m of
-the held one and the estimate within 0.03 of 0.4; with it off (flying 0.5 as configured)
-the same run sits metres above the held altitude -- so the test can fail.
+limit is 0.5 s of wall time here, see tests/test_demo_integration.py). With the
+hover-thrust estimate the altitude stays within 1 m of the held one and the estimate
+within 0.03 of 0.4; with it off (flying 0.5 as configured) the same run sits metres
+above the held altitude -- so the test can fail.
 """
 
 from __future__ import annotations
