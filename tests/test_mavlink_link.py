@@ -411,9 +411,13 @@ async def test_offboard_needs_a_stream_and_setpoints_precede_the_switch(
     with pytest.raises(LinkError, match="no setpoint stream"):
         await link.set_mode_attitude_control(timeout_s=0.5)
     await link.start_attitude_control(0.0, 0.0, 0.5, timeout_s=2.0)
-    kinds = [m.get_type() for m in pilot.received if m.get_type() != "HEARTBEAT"]
-    first_cmd = kinds.index("COMMAND_LONG")
-    assert kinds[:first_cmd].count("SET_ATTITUDE_TARGET") >= 4  # 0.2 s at 20 Hz
+    received = [m for m in pilot.received if m.get_type() != "HEARTBEAT"]
+    first_cmd = [m.get_type() for m in received].index("COMMAND_LONG")
+    prestream = [m.time_boot_ms for m in received[:first_cmd]]
+    # the stream ran for prestream_s (0.2 s, on the setpoints' own send stamps) before
+    # the mode command, refreshed every period (as many as the loop could wake for)
+    assert len(prestream) >= 2
+    assert prestream[-1] - prestream[0] >= (0.2 - FAST.setpoint_period_s) * 1000 - 1
     cmd = pilot.of_type("COMMAND_LONG")[0]
     assert cmd.command == mavlink2.MAV_CMD_DO_SET_MODE
     assert (cmd.param1, cmd.param2, cmd.param3) == (1, 6, 0)
