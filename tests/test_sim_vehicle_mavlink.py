@@ -473,7 +473,17 @@ def test_type_mask_handling(tolerant_gcs_and_vehicle) -> None:
     mav.set_attitude_target_send(0, 1, 1, MASK_USE_ATTITUDE, bad_q, 0, 0, 0, 0.5)
     mav.set_attitude_target_send(0, 1, 1, MASK_USE_ATTITUDE | 32, (1, 0, 0, 0), 0, 0, 0, 0.5)
     mav.set_attitude_target_send(0, 1, 1, 0b1000_0111, (1, 0, 0, 0), 0, 0, 0, 0.5)  # nothing
-    gcs.drain(0.2)
+    # the vehicle's thread counts them when it gets to them: wait for the third (or the
+    # guard), then check each was counted once
+    counted = ("setpoint_rejected_bad_quaternion", "setpoint_thrust_body_unsupported",
+               "setpoint_rejected_no_attitude_no_rates")  # fmt: skip
+    deadline = time.monotonic() + 30.0
+    while sum(ep.counters.get(k, 0) for k in counted) < 3 or not any(
+        "thrust_body unsupported" in t for t in gcs.texts
+    ):
+        assert time.monotonic() < deadline, "the setpoints were not counted"
+        gcs.drain(0.05)
+    gcs.drain(0.05)
     assert ep.counters["setpoint_rejected_bad_quaternion"] == 1
     assert ep.counters["setpoint_thrust_body_unsupported"] == 1
     assert ep.counters["setpoint_rejected_no_attitude_no_rates"] == 1
