@@ -27,8 +27,8 @@ One :meth:`TrackingCycle.step` per control period ``horizon.dt_s``, for every ru
 
 A slot is *active* when it has an estimate and is neither stale nor rejected. A run with
 no active target holds the position and altitude it had when its last target went away
-(hover). ``step`` must be called every ``horizon.dt_s``: the rate commands are
-integrated over that period.
+(hover). ``step`` must be called every ``horizon.dt_s`` (the rate commands are
+integrated over that period); with link delays it predicts ``x_k`` over them first.
 """
 
 from __future__ import annotations
@@ -41,6 +41,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gcs_tracker.core.camera import edge_or_out, image_coords
+from gcs_tracker.core.delay_compensation import DelayCompensator
 from gcs_tracker.core.mpc import (
     AttitudeCommand,
     apply_limits,
@@ -207,6 +208,7 @@ class TrackingCycle:
         self._thrust_cmd = np.zeros(n_b)  # model-frame T_d held since the last step
         self._last_t_s: float | None = None
         self._hold = np.full((n_b, 3), np.nan)
+        self._delay = DelayCompensator(n_b, params.vehicle)
         self.n_bad_fixes = np.zeros(n_b, dtype=np.int64)
 
     # ------------------------------------------------------------------ slots
@@ -336,6 +338,9 @@ class TrackingCycle:
         vel_m_s: FloatArray,
         phi_rad: FloatArray,
         theta_rad: FloatArray,
+        *,
+        obs_age_s: float = 0.0,  # delay compensation: gcs_tracker.core.delay_compensation
+        cmd_delay_s: float = 0.0,
     ) -> CycleOutput:
         """One control cycle of every run (module docstring).
 
@@ -346,13 +351,16 @@ class TrackingCycle:
             Observed ENU position (z = altitude) and velocity.
         phi_rad, theta_rad : ndarray, shape (B,)
             Observed roll and paper-pitch.
+        obs_age_s, cmd_delay_s : float
+            Link delays: the MPC starts from the state at ``t_s + cmd_delay_s``.
 
         Raises
         ------
         InputError
             For a malformed or out-of-order observation (the state is unchanged).
         """
-        x = self._state(t_s, pos_m, vel_m_s, phi_rad, theta_rad)
+        x_obs = self._state(t_s, pos_m, vel_m_s, phi_rad, theta_rad)
+        x = self._delay.state_at_action(x_obs, t_s, obs_age_s, cmd_delay_s)
         p = self.params
         hz = p.horizon
         n_b = self.n_runs
@@ -378,7 +386,7 @@ class TrackingCycle:
         idle: BoolArray = ~has
         if np.any(idle):
             start = idle & np.isnan(self._hold[:, 0])  # hover where the last target went
-            self._hold[start] = x[start, 3:6]
+            self._hold[start] = x_obs[start, 3:6]
             y_ref[idle] = hold_reference(self._hold[idle], p.camera, hz)
             z_plan[idle] = self._hold[idle, 2]
         z_now = x[:, 5]
@@ -396,8 +404,9 @@ class TrackingCycle:
         self._phi_c, self._theta_c = cmd.phi_rad.copy(), cmd.theta_rad.copy()
         self._thrust_est = x[:, THRUST].copy()
         self._thrust_cmd = vertical_thrust(cmd)
+        self._delay.history.record(t_s, self._phi_c, self._theta_c, self._thrust_cmd)
         self._last_t_s = t_s
-        rejections = self._update_rejection(t_s, x, z_plan, has)
+        rejections = self._update_rejection(t_s, x_obs, z_plan, has)
         return CycleOutput(
             t_s=t_s,
             x_k=x,

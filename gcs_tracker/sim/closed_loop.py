@@ -29,6 +29,7 @@ vehicle. Its stored predictions reach one fix interval beyond the horizon
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -83,6 +84,13 @@ class SimConfig:
     wind : WindParams, optional
         Steady wind with Gauss-Markov gusts acting on the truth model (None: still air).
         Each run's gusts come from its own generator.
+    link_delay_s : float
+        One-way delay of the vehicle link, both ways, in whole control steps (rounded):
+        the controller sees the vehicle as it was that long ago, and its command reaches
+        the vehicle that much later (a level hover command until the first arrives).
+    delay_compensation : bool
+        Tell the controller the delay (it predicts its state over it, as the live tracker
+        does with the measured delay); False flies the delay blind.
     """
 
     params: TrackerParams = field(default_factory=TrackerParams)
@@ -97,13 +105,21 @@ class SimConfig:
     start_alt_m: float = 20.0
     hex: HexParams = field(default_factory=HexParams)
     wind: WindParams | None = None
+    link_delay_s: float = 0.0
+    delay_compensation: bool = True
 
     def __post_init__(self) -> None:
         if not (self.duration_s > 0 and math.isfinite(self.duration_s)):
             raise ConfigError(f"duration_s must be finite and > 0, got {self.duration_s!r}")
         if not self.gps_rate_hz > 0:
             raise ConfigError(f"gps_rate_hz must be > 0, got {self.gps_rate_hz!r}")
-        for name in ("gps_noise_m", "gps_speed_noise_m_s", "gps_course_noise_rad", "gps_latency_s"):
+        for name in (
+            "gps_noise_m",
+            "gps_speed_noise_m_s",
+            "gps_course_noise_rad",
+            "gps_latency_s",
+            "link_delay_s",
+        ):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if not self.start_alt_m >= 0:
@@ -116,6 +132,10 @@ class SimConfig:
     @property
     def n_steps(self) -> int:
         return round(self.duration_s / self.dt_s)
+
+    @property
+    def link_delay_steps(self) -> int:
+        return round(self.link_delay_s / self.dt_s)
 
 
 def target_label(j: int) -> str:
@@ -289,6 +309,11 @@ def _simulate_batch(
     rec_rej = np.empty((n_b, n, n_t), dtype=np.bool_)
     bad_fixes = np.zeros(n_b, dtype=np.int64)
     decisions: list[list[tuple[float, int, str]]] = [[] for _ in range(n_b)]
+    n_d = sim.link_delay_steps
+    d_s = n_d * dt if sim.delay_compensation else 0.0  # the delay the controller is told
+    seen: deque[tuple[FloatArray, ...]] = deque(maxlen=n_d + 1)  # observations in flight
+    sent: deque[tuple[FloatArray, ...]] = deque(maxlen=n_d + 1)  # commands in flight
+    level = frames.paper_to_mavlink_attitude_array(np.zeros(n_b), np.zeros(n_b), np.zeros(n_b))
 
     for k in range(n):
         t = float(t_grid[k])
@@ -310,7 +335,8 @@ def _simulate_batch(
         phi, theta, _ = frames.mavlink_to_paper_attitude_array(
             state.roll_rad, state.pitch_rad, state.thrust01
         )
-        out = ctrl.step(t, pos, vel, phi, theta)
+        seen.append((pos, vel, phi, theta))
+        out = ctrl.step(t, *seen[0], obs_age_s=d_s, cmd_delay_s=d_s)
         for r in out.rejections:
             decisions[r.run].append((t, r.target, r.decision.reason_for(target_label(r.target))))
         rec_pos[:, k] = pos
@@ -326,9 +352,8 @@ def _simulate_batch(
         rec_plan_z[:, k] = out.z_plan_m
         rec_plan_xy[:, k] = out.plan_xy_m[:, 0]
         rec_rej[:, k] = ctrl.rejected
-        roll_c, pitch_c, thrust01_c = frames.paper_to_mavlink_attitude_array(
-            cmd.phi_rad, cmd.theta_rad, cmd.thrust
-        )
+        sent.append(frames.paper_to_mavlink_attitude_array(cmd.phi_rad, cmd.theta_rad, cmd.thrust))
+        roll_c, pitch_c, thrust01_c = sent[0] if len(sent) > n_d else level
         wind = None
         if sim.wind is not None:
             wind = np.concatenate([wind_ned_m_s(ws, sim.wind) for _, ws in gusts])
