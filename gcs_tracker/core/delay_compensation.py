@@ -108,9 +108,7 @@ class DelayPredictor:
                 self._zoh[key] = hit
         return hit
 
-    def predict(
-        self, x: FloatArray, pieces: list[tuple[float, FloatArray | None]]
-    ) -> FloatArray:
+    def predict(self, x: FloatArray, pieces: list[tuple[float, FloatArray | None]]) -> FloatArray:
         """``x`` (B, 11) carried through ``pieces`` (:meth:`CommandHistory.pieces`).
 
         In a piece with a command, ``phi_c, theta_c`` are set to it and ``T_d`` is its
