@@ -31,6 +31,7 @@ from gcs_tracker.core.vehicle_model import (
     continuous_model,
     discretize_zoh,
 )
+from gcs_tracker.errors import InputError
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -188,6 +189,8 @@ class DelayCompensator:
         """
         if obs_age_s == 0.0 and cmd_delay_s == 0.0:
             return x
+        if not (0.0 <= obs_age_s < math.inf and 0.0 <= cmd_delay_s < math.inf):
+            raise InputError(f"link delays must be finite and >= 0: {obs_age_s!r}, {cmd_delay_s!r}")
         out = predict_state(x, self.history, t_s, obs_age_s, cmd_delay_s, self._predictor)
         out[:, 2], out[:, PHI_C], out[:, THETA_C] = x[:, 2], x[:, PHI_C], x[:, THETA_C]
         return out

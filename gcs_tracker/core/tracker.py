@@ -53,6 +53,9 @@ class VehicleObservation:
     vel_m_s : ndarray, shape (3,)
     phi_rad, theta_rad : float
         Roll and paper-pitch (theta > 0 accelerates north).
+    obs_age_s, cmd_delay_s : float
+        The link's delays: how old the observation is at ``t_s``, and how long a command
+        sent at ``t_s`` takes to act; the step predicts its state over them.
     """
 
     t_s: float
@@ -60,6 +63,8 @@ class VehicleObservation:
     vel_m_s: FloatArray
     phi_rad: float
     theta_rad: float
+    obs_age_s: float = 0.0
+    cmd_delay_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -266,6 +271,8 @@ class Tracker:
                 vel[None],
                 np.array([obs.phi_rad], dtype=np.float64),
                 np.array([obs.theta_rad], dtype=np.float64),
+                obs_age_s=obs.obs_age_s,
+                cmd_delay_s=obs.cmd_delay_s,
             )
         except InputError:
             self.n_bad_observations += 1

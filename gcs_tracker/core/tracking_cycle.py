@@ -338,7 +338,6 @@ class TrackingCycle:
         vel_m_s: FloatArray,
         phi_rad: FloatArray,
         theta_rad: FloatArray,
-        *,
         obs_age_s: float = 0.0,  # delay compensation: gcs_tracker.core.delay_compensation
         cmd_delay_s: float = 0.0,
     ) -> CycleOutput:

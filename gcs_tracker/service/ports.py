@@ -300,6 +300,10 @@ class VehicleLink(Protocol):
         """Counts of packets, bad packets, commands, retries and setpoints."""
         ...
 
+    def round_trip_s(self) -> float | None:
+        """The link's measured round-trip time (wall s), None if unmeasured or unsupported."""
+        ...
+
     async def arm(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         """Arm the motors; returns once the HEARTBEAT shows the vehicle armed."""
         ...

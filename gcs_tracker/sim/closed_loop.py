@@ -336,7 +336,8 @@ def _simulate_batch(
             state.roll_rad, state.pitch_rad, state.thrust01
         )
         seen.append((pos, vel, phi, theta))
-        out = ctrl.step(t, *seen[0], obs_age_s=d_s, cmd_delay_s=d_s)
+        o_pos, o_vel, o_phi, o_theta = seen[0]  # what the link delivers now
+        out = ctrl.step(t, o_pos, o_vel, o_phi, o_theta, obs_age_s=d_s, cmd_delay_s=d_s)
         for r in out.rejections:
             decisions[r.run].append((t, r.target, r.decision.reason_for(target_label(r.target))))
         rec_pos[:, k] = pos

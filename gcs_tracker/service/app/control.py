@@ -15,6 +15,7 @@ import contextlib
 import logging
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -23,9 +24,11 @@ from gcs_tracker.clock import ScaledClock
 from gcs_tracker.core.geodesy import geodetic_to_enu
 from gcs_tracker.core.tracker import TrackerRejection, VehicleObservation
 from gcs_tracker.errors import InputError
+from gcs_tracker.service.app.link_health import degraded_reason, step_delays
 from gcs_tracker.service.app.state import GPS_EPOCH_S, ServiceState
 from gcs_tracker.service.app.tracker_worker import Stepper
 from gcs_tracker.service.domain.control_grid import ControlGrid
+from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.service_event import ServiceEventKind
 from gcs_tracker.service.ports import VehicleTelemetry
 
@@ -124,10 +127,15 @@ class ControlTask:
         or process, so the setpoint stream and the telemetry keep their timing.
         """
         st = self.state
+        if st.tracking and self.link_degraded():
+            return
         obs = None
         if st.tracking and st.telemetry is not None and st.origin is not None:
             try:
                 obs = observation(st, st.telemetry, self.clock.now_s())
+                if st.config.delay_compensation:
+                    age_s, delay_s = step_delays(st.link, time.monotonic(), self.clock.speed)
+                    obs = replace(obs, obs_age_s=age_s, cmd_delay_s=delay_s)
             except InputError as exc:
                 st.counters.step_errors += 1
                 log.warning("no observation for the step: %s", exc)
@@ -159,6 +167,21 @@ class ControlTask:
         for rejection in out.rejections:
             self.note_rejection(rejection)
         st.new_command.set()
+
+    def link_degraded(self) -> bool:
+        """Beyond the link's limits: say why (status, event) and stop (the exit holds)."""
+        st, cfg = self.state, self.state.config
+        why = degraded_reason(
+            st.link, time.monotonic(), self.clock.speed, cfg.max_delay_s, cfg.max_telemetry_age_s
+        )
+        if why is None:
+            return False
+        if st.link.degraded is None:
+            st.link.degraded = why
+            log.error("link degraded: %s: stopping, the vehicle is held", why)
+            st.emit(ServiceEventKind.LINK_DEGRADED, reason=why)
+            st.request_stop(ExitReason.LINK_DEGRADED)
+        return True
 
     def note_rejection(self, rejection: TrackerRejection) -> None:
         """A target the core rejected is reported (status and one event, with its reason)."""

@@ -34,6 +34,10 @@ class ServiceConfig:
     # config it is only the start value of the in-flight estimate (domain/hover_thrust.py)
     hover_thrust01: float = frames.HOVER_THRUST01
     hover_estimator: HoverThrustConfig | None = None  # None: fly hover_thrust01 as set
+    # predict the state over the measured link delay (app/link_health.py); False: blind
+    delay_compensation: bool = True
+    max_delay_s: float = 0.6  # one-way (half the median round trip): beyond it, stop and hold
+    max_telemetry_age_s: float = 1.5  # newest telemetry older than this: stop and hold
 
     def __post_init__(self) -> None:
         if not 20.0 <= self.setpoint_rate_hz <= 50.0:
@@ -43,6 +47,8 @@ class ServiceConfig:
             ("status_rate_hz", self.status_rate_hz),
             ("start_alt_m", self.start_alt_m),
             ("max_command_age_s", self.max_command_age_s),
+            ("max_delay_s", self.max_delay_s),
+            ("max_telemetry_age_s", self.max_telemetry_age_s),
         ):
             if not value > 0.0:
                 raise ValueError(f"{name} must be > 0, got {value!r}")

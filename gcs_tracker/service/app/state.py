@@ -4,7 +4,7 @@ Each task module reads and writes :class:`ServiceState`; who writes what:
 
 * intake (``app/intake.py``): ``pending`` ops, ``targets``, ``epoch``, ``rx_pending``,
   ``origin`` (origin mode ``first_fix``), ``new_fix``;
-* telemetry (``app/telemetry.py``): ``telemetry``, ``hover``, ``telemetry_seen``;
+* telemetry (``app/telemetry.py``): ``telemetry``, ``link``, ``hover``, ``telemetry_seen``;
 * vehicle (``app/vehicle.py``): ``origin`` (mode ``home``), ``airborne``, ``tracking``,
   ``link_up``, ``command_t`` (when tracking begins);
 * control (``app/control.py``): ``command``, ``command_t``, ``last_output``,
@@ -30,6 +30,7 @@ from gcs_tracker import frames
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.core.tracker import TrackerOutput
 from gcs_tracker.service.app.events import EventQueue
+from gcs_tracker.service.app.link_health import LinkHealth
 from gcs_tracker.service.app.service_config import ServiceConfig
 from gcs_tracker.service.app.tracker_worker import TrackerOp
 from gcs_tracker.service.domain.exit_reasons import ExitReason
@@ -120,6 +121,7 @@ class ServiceState:
         self.origin: GeoOrigin | None = config.origin
         self.origin_is_home = False
         self.telemetry: VehicleTelemetry | None = None
+        self.link = LinkHealth()  # telemetry task: round trip and snapshot arrival
         self.last_output: TrackerOutput | None = None
         self.exit_reason: ExitReason | None = None
         self._tracking = False  # True once the vehicle is in attitude-control mode

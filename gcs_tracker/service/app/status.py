@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections import deque
 from typing import Any
 
@@ -18,6 +19,7 @@ from gcs_tracker.clock import ScaledClock
 from gcs_tracker.errors import BrokerError, InputError
 from gcs_tracker.service.adapters.aio.cancellation import cancel_safe
 from gcs_tracker.service.app.fix_intake import FixIntake
+from gcs_tracker.service.app.link_health import link_status
 from gcs_tracker.service.app.state import ServiceState
 from gcs_tracker.service.ports import StatusSink
 
@@ -71,6 +73,7 @@ def status_document(state: ServiceState, intake: FixIntake, now_s: float) -> dic
         "fix_rejections": dict(intake.rejections),
         "last_rejection": intake.last_rejection,
         "events": state.events.counters(),
+        "link": link_status(state.link, time.monotonic()),
         "service": {
             "steps": c.steps,
             "step_errors": c.step_errors,

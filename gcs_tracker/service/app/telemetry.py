@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import time
 
 from gcs_tracker.clock import ScaledClock
 from gcs_tracker.service.app.state import ServiceState
@@ -34,6 +35,8 @@ async def run_telemetry(state: ServiceState, link: VehicleLink, clock: ScaledClo
             state.request_stop(ExitReason.TELEMETRY_LOST)
             return
         state.telemetry = snap
+        state.link.telemetry_rx_t = time.monotonic()
+        state.link.rtt_s = link.round_trip_s()
         state.counters.telemetry_msgs += 1
         if state.hover is not None:  # only while it flies our commands
             if state.tracking and snap.mode == MODE_OFFBOARD:

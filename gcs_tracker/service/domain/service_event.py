@@ -40,6 +40,7 @@ class ServiceEventKind(StrEnum):
     STALE = "stale"  # a target fell silent: kept, out of the framing
     DROPPED = "dropped"  # a target silent for long: forgotten
     REJECTED = "rejected"  # the core's rejection removed a target (reason: why)
+    LINK_DEGRADED = "link_degraded"  # link delay or telemetry age beyond its limit (why)
 
 
 TARGET_KINDS = frozenset(

@@ -61,6 +61,8 @@ class StatusMessage(BaseModel):
     fix_rejections: dict[str, int] = Field(default_factory=dict)  # per reason code
     last_rejection: tuple[str, str] | None = None  # (reason, message)
     service: dict[str, float] = Field(default_factory=dict)
+    # rtt_ms, one_way_delay_ms, telemetry_age_ms (wall ms, null where unmeasured), degraded
+    link: dict[str, float | str | None] = Field(default_factory=dict)
 
 
 def encode_status(status: Mapping[str, Any] | StatusMessage) -> bytes:

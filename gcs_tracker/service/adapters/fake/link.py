@@ -173,6 +173,9 @@ class FakeLink(ClosingContext):
     def counters(self) -> LinkCounters:
         return self._n
 
+    def round_trip_s(self) -> float | None:
+        return None  # the fake has no link to time
+
     async def arm(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         self._command("arm")
         if self.mode == MODE_LAND:

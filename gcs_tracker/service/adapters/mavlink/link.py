@@ -56,6 +56,7 @@ from gcs_tracker.service.adapters.mavlink.messages import (
     px4_custom_mode,
 )
 from gcs_tracker.service.adapters.mavlink.setpoint_stream import SetpointStream
+from gcs_tracker.service.adapters.mavlink.timesync import PERIOD_WALL_S, timesync_loop
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
@@ -92,6 +93,21 @@ async def heartbeat_loop(
         if send(msg):
             count(heartbeats_sent=1)
         await asyncio.sleep(period_wall_s)
+
+
+def companion_tasks(
+    mav: Any, send: Callable[[Any], bool], count: Callable[..., None],
+    config: MavlinkLinkConfig, state: VehicleState,
+) -> list[asyncio.Task[None]]:  # fmt: skip
+    """The link's own tasks: the companion HEARTBEAT and the TIMESYNC requests."""
+    beat = heartbeat_loop(
+        mav, send, count, config.companion_type, config.wall_s(config.heartbeat_period_s)
+    )
+    sync = timesync_loop(mav, send, state.rtt, PERIOD_WALL_S)
+    return [
+        asyncio.create_task(beat, name="mav-heartbeat"),
+        asyncio.create_task(sync, name="mav-timesync"),
+    ]
 
 
 def height_text(snap: VehicleTelemetry | None) -> str:
@@ -162,11 +178,9 @@ class MavlinkLink(ClosingContext):
             except OSError as exc:
                 raise LinkError(f"connect: cannot open UDP socket for {a}: {exc}") from exc
             self._transport = transport
-            beat = heartbeat_loop(
-                self._mav, self._send, self._count, self.config.companion_type,
-                self.config.wall_s(self.config.heartbeat_period_s),
-            )  # fmt: skip
-            self._tasks.append(asyncio.create_task(beat, name="mav-heartbeat"))
+            self._tasks += companion_tasks(
+                self._mav, self._send, self._count, self.config, self._state
+            )
         await self._changes.wait_until(
             lambda: self._state.target is not None,
             timeout_s,
@@ -218,6 +232,9 @@ class MavlinkLink(ClosingContext):
 
     def counters(self) -> LinkCounters:
         return self._n
+
+    def round_trip_s(self) -> float | None:
+        return self._state.rtt.rtt_s
 
     @property
     def target(self) -> tuple[int, int] | None:

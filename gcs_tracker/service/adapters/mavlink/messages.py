@@ -21,6 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import InputError, LinkError
+from gcs_tracker.service.adapters.mavlink.timesync import RttEstimator, monotonic_ns
 from gcs_tracker.service.ports import VehicleTelemetry
 
 # SET_ATTITUDE_TARGET: ignore the three body rates, use the quaternion and the thrust.
@@ -150,6 +151,7 @@ class VehicleState:
         self.heartbeats = 0
         self.snapshot: VehicleTelemetry | None = None
         self.seq = 0
+        self.rtt = RttEstimator()  # TIMESYNC answers of the target (timesync.py)
         self._att: tuple[int, float, float, float] | None = None  # t_ms, roll, pitch, yaw
         self._lpos: tuple[int, tuple[float, float, float], tuple[float, float, float]] | None = None
         self._gpos: tuple[int, float, float, float, float] | None = None  # t_ms lat lon rel amsl
@@ -228,8 +230,12 @@ class VehicleState:
         self.status_text = (time.monotonic(), text)
         return True
 
+    def _timesync(self, msg: Any) -> bool:
+        return self.rtt.on_answer(msg.tc1, msg.ts1, monotonic_ns())
+
     _HANDLERS: ClassVar[Mapping[str, Callable[[VehicleState, Any], bool]]] = {
         "HEARTBEAT": _heartbeat,
+        "TIMESYNC": _timesync,
         "ATTITUDE": _attitude,
         "LOCAL_POSITION_NED": _local_position,
         "GLOBAL_POSITION_INT": _global_position,

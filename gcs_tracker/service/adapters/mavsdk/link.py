@@ -207,6 +207,9 @@ class MavsdkLink(ClosingContext):
     def counters(self) -> LinkCounters:
         return self._n
 
+    def round_trip_s(self) -> float | None:
+        return None  # MAVSDK does not expose its TIMESYNC round trip
+
     # ------------------------------------------------------------------ commands
 
     async def arm(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
