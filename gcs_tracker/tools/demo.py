@@ -62,12 +62,16 @@ class DemoOptions:
     config: Path | None = None
     particles: int | None = None  # None: the configuration's (200)
     backend: str = "pymavlink"
+    link_delay_ms: float = 0.0  # one-way, each way (sim_vehicle.link_delay relay), scaled ms
+    tracker_settings: tuple[str, ...] = ()  # --set KEY=VALUE for the tracker
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
             raise ConfigError(f"--duration-s must be > 0, got {self.duration_s!r}")
         if not (math.isfinite(self.speed) and 0 < self.speed <= 50):
             raise ConfigError(f"--speed must be in (0, 50], got {self.speed!r}")
+        if not (math.isfinite(self.link_delay_ms) and self.link_delay_ms >= 0):
+            raise ConfigError(f"link_delay_ms must be >= 0, got {self.link_delay_ms!r}")
 
 
 def start_broker(procs: ChildProcesses, out: Path, url: str | None) -> tuple[str, str]:
@@ -113,6 +117,20 @@ def start_vehicle(procs: ChildProcesses, out: Path, opts: DemoOptions, anchor: f
     if match is None:
         raise DemoError(f"sim-vehicle did not report its port (said {line!r}); see its log")
     drain(proc.stdout, procs.logs[-1])
+    return int(match.group(1))
+
+
+def start_link_delay(procs: ChildProcesses, out: Path, port: int, opts: DemoOptions) -> int:
+    """A relay delaying the vehicle link ``link_delay_ms`` each way; its port."""
+    cmd = [sys.executable, "-m", "sim_vehicle.link_delay", f"--to=127.0.0.1:{port}",
+           f"--delay-ms={opts.link_delay_ms:g}", f"--speed={opts.speed:g}"]  # fmt: skip
+    proc = procs.start("link-delay", cmd, out, stdout_pipe=True)
+    line = read_line(proc.stdout, 20.0) if proc.stdout is not None else None
+    match = re.search(r"udpin:[^:\s]+:(\d+)", line or "")
+    if match is None or proc.stdout is None:
+        raise DemoError(f"the link-delay relay did not report its port (said {line!r})")
+    drain(proc.stdout, procs.logs[-1])
+    print(f"demo: link delayed {opts.link_delay_ms:g} ms each way", flush=True)
     return int(match.group(1))
 
 
@@ -183,10 +201,13 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         print(f"demo: broker {broker_kind} at {url}", flush=True)
         port = start_vehicle(procs, out, opts, anchor)
         print(f"demo: sim-vehicle on udp 127.0.0.1:{port}, speed {opts.speed:g}x", flush=True)
+        if opts.link_delay_ms > 0:
+            port = start_link_delay(procs, out, port, opts)
         tracker_cmd = [sys.executable, "-m", "gcs_tracker.cli", f"--link=udp:127.0.0.1:{port}",
                        f"--mqtt={url}", *scaled, f"--camera={opts.camera}",
                        f"--status-log={out / 'status.jsonl'}", "--set=origin.mode=home",
                        f"--fov-deg={opts.fov_deg}", f"--backend={opts.backend}"]  # fmt: skip
+        tracker_cmd += [f"--set={kv}" for kv in opts.tracker_settings]
         if opts.particles is not None:
             tracker_cmd.append(f"--particles={opts.particles}")
         if opts.config is not None:
