@@ -82,6 +82,9 @@ class ScriptedVehicle:
     def latest_telemetry(self) -> VehicleTelemetry:
         return self._snapshot()
 
+    def round_trip_s(self) -> float | None:
+        return None  # an in-memory link: no delay to measure
+
     async def telemetry(self) -> Any:
         t0 = asyncio.get_running_loop().time()
         while True:

@@ -38,6 +38,8 @@ FloatArray = npt.NDArray[np.float64]
 #: Commands kept at most (at 10 Hz: 12.8 s, far beyond any delay the tracker flies).
 MAX_HISTORY = 128
 _EPS_S = 1e-9
+QUANTUM_S = 1e-3  # pieces are integrated in whole milliseconds (exact powers of one step)
+MAX_CACHED = 4096
 
 
 class CommandHistory:
@@ -88,7 +90,7 @@ class CommandHistory:
 
 
 class DelayPredictor:
-    """Integrates the linear model over the delay window (:func:`predict_state` cached).
+    """Integrates the linear model over the delay window (transitions cached per duration).
 
     Parameters
     ----------
@@ -96,17 +98,21 @@ class DelayPredictor:
     """
 
     def __init__(self, vehicle: VehicleParams) -> None:
-        self._a, self._b = continuous_model(vehicle)
+        a, b = continuous_model(vehicle)
+        # x -> [x, T_d]: one augmented step of QUANTUM_S with T_d held (exact ZOH)
+        ad, bd = discretize_zoh(a, b, QUANTUM_S)
+        self._step = np.eye(NX + 1)
+        self._step[:NX, :NX], self._step[:NX, NX] = ad, bd[:, U_THRUST]
         self._zoh: dict[int, tuple[FloatArray, FloatArray]] = {}
 
-    def _transition(self, h_s: float) -> tuple[FloatArray, FloatArray]:
-        key = round(h_s * 1e9)  # ns: the pieces repeat (whole control periods)
-        hit = self._zoh.get(key)
+    def _transition(self, n_quanta: int) -> tuple[FloatArray, FloatArray]:
+        """``(Ad, Bd[:, T_d])`` over ``n_quanta * QUANTUM_S`` (powers of the exact step)."""
+        hit = self._zoh.get(n_quanta)
         if hit is None:
-            ad, bd = discretize_zoh(self._a, self._b, h_s)
-            hit = (ad, bd[:, U_THRUST].copy())
-            if len(self._zoh) < 256:
-                self._zoh[key] = hit
+            m = np.linalg.matrix_power(self._step, n_quanta)
+            hit = (np.ascontiguousarray(m[:NX, :NX]), m[:NX, NX].copy())
+            if len(self._zoh) < MAX_CACHED:
+                self._zoh[n_quanta] = hit
         return hit
 
     def predict(self, x: FloatArray, pieces: list[tuple[float, FloatArray | None]]) -> FloatArray:
@@ -114,15 +120,17 @@ class DelayPredictor:
 
         In a piece with a command, ``phi_c, theta_c`` are set to it and ``T_d`` is its
         thrust; in a piece without one, the state's ``phi_c, theta_c`` are held and
-        ``T_d`` is the state's ``T`` (no change asked). Returns a new array.
+        ``T_d`` is the state's ``T`` (no change asked). Durations are rounded to whole
+        ``QUANTUM_S``. Returns a new array.
         """
         out = np.array(x, dtype=np.float64, copy=True)
         if out.ndim != 2 or out.shape[1] != NX:
             raise ValueError(f"x must have shape (B, {NX}), got {out.shape}")
         for h_s, cmd in pieces:
-            if not (math.isfinite(h_s) and h_s > 0.0):
+            n_quanta = round(h_s / QUANTUM_S) if math.isfinite(h_s) else 0
+            if n_quanta <= 0:
                 continue
-            ad, bd_t = self._transition(h_s)
+            ad, bd_t = self._transition(n_quanta)
             if cmd is None:
                 t_d = out[:, 2].copy()
             else:
