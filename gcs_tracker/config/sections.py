@@ -206,7 +206,7 @@ class MavlinkSection(Section):
     on_exit: Literal["hold", "land"] = "hold"
     delay_compensation: bool = True  # predict the state over the measured link delay
     max_delay_ms: Pos = 600.0  # one-way delay (TIMESYNC) beyond which the tracker holds
-    max_telemetry_age_ms: Pos = 1500.0  # telemetry older than this: the tracker holds
+    max_telemetry_age_ms: Pos = 2000.0  # telemetry older than this: the tracker holds
 
 
 class RatesSection(Section):

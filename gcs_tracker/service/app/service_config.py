@@ -37,7 +37,7 @@ class ServiceConfig:
     # predict the state over the measured link delay (app/link_health.py); False: blind
     delay_compensation: bool = True
     max_delay_s: float = 0.6  # one-way (half the median round trip): beyond it, stop and hold
-    max_telemetry_age_s: float = 1.5  # newest telemetry older than this: stop and hold
+    max_telemetry_age_s: float = 2.0  # newest telemetry older than this: stop and hold
 
     def __post_init__(self) -> None:
         if not 20.0 <= self.setpoint_rate_hz <= 50.0:
