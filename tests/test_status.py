@@ -44,6 +44,12 @@ def sample_status(**changes: Any) -> dict[str, Any]:
         "fix_rejections": {"nan": 1, "duplicate": 1},
         "last_rejection": ["duplicate", "fix of 'a' at t=1 was already accepted"],
         "service": {"steps": 120, "setpoints_sent": 600},
+        "link": {
+            "rtt_ms": 12.5,
+            "one_way_delay_ms": 6.2,
+            "telemetry_age_ms": 9.0,
+            "degraded": None,
+        },
     }
     status.update(changes)
     return status
