@@ -415,9 +415,10 @@ async def test_offboard_needs_a_stream_and_setpoints_precede_the_switch(
     with pytest.raises(LinkError, match="no setpoint stream"):
         await link.set_mode_attitude_control(timeout_s=0.5)
     await link.start_attitude_control(0.0, 0.0, 0.5, timeout_s=2.0)
-    received = [m for m in pilot.received if m.get_type() != "HEARTBEAT"]
+    received = [m for m in pilot.received if m.get_type() not in ("HEARTBEAT", "TIMESYNC")]
     first_cmd = [m.get_type() for m in received].index("COMMAND_LONG")
     prestream = [m.time_boot_ms for m in received[:first_cmd]]
+    assert {m.get_type() for m in received[:first_cmd]} == {"SET_ATTITUDE_TARGET"}
     # the stream ran for prestream_s (0.2 s, on the setpoints' own send stamps) before
     # the mode command, refreshed every period (as many as the loop could wake for)
     assert len(prestream) >= 2

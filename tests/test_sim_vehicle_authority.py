@@ -70,6 +70,9 @@ class _Sink:
     async def publish(self, status: dict[str, Any]) -> None:
         pass
 
+    async def publish_event(self, event: object) -> None:
+        pass
+
 
 def _truth(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]

@@ -36,6 +36,10 @@ class ServiceConfig:
     hover_estimator: HoverThrustConfig | None = None  # None: fly hover_thrust01 as set
     status_forget_s: float = 120.0  # dropped and conflicting targets leave the status then
     log_interval_s: float = 10.0  # at most one rejection warning per reason per interval
+    # predict the state over the measured link delay (app/link_health.py); False: blind
+    delay_compensation: bool = True
+    max_delay_s: float = 0.6  # one-way (half the median round trip): beyond it, stop and hold
+    max_telemetry_age_s: float = 2.0  # newest telemetry older than this: stop and hold
 
     def __post_init__(self) -> None:
         if not 20.0 <= self.setpoint_rate_hz <= 50.0:
@@ -47,6 +51,8 @@ class ServiceConfig:
             ("max_command_age_s", self.max_command_age_s),
             ("status_forget_s", self.status_forget_s),
             ("log_interval_s", self.log_interval_s),
+            ("max_delay_s", self.max_delay_s),
+            ("max_telemetry_age_s", self.max_telemetry_age_s),
         ):
             if not value > 0.0:
                 raise ValueError(f"{name} must be > 0, got {value!r}")

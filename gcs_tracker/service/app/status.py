@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections import deque
 from typing import Any
 
@@ -21,6 +22,7 @@ from gcs_tracker.clock import ScaledClock
 from gcs_tracker.errors import BrokerError, InputError
 from gcs_tracker.service.adapters.aio.cancellation import cancel_safe
 from gcs_tracker.service.app.fix_intake import FixIntake
+from gcs_tracker.service.app.link_health import link_status
 from gcs_tracker.service.app.state import ServiceState
 from gcs_tracker.service.ports import StatusSink
 
@@ -91,6 +93,7 @@ def status_document(state: ServiceState, intake: FixIntake, now_s: float) -> dic
         "fix_rejections": dict(intake.rejections),
         "last_rejection": None if last is None else (last[0], cut(last[1])),
         "events": state.events.counters(),
+        "link": link_status(state.link, time.monotonic()),
         "service": {
             "steps": c.steps,
             "step_errors": c.step_errors,

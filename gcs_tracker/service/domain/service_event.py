@@ -41,6 +41,7 @@ class ServiceEventKind(StrEnum):
     DROPPED = "dropped"  # a target silent for long: forgotten
     REJECTED = "rejected"  # the core's rejection removed a target (reason: why)
     CONFLICT = "conflict"  # two inconsistent streams under one id: never followed again
+    LINK_DEGRADED = "link_degraded"  # link delay or telemetry age beyond its limit (why)
 
 
 TARGET_KINDS = frozenset(

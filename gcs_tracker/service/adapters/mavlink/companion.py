@@ -1,4 +1,5 @@
-"""The companion's own HEARTBEAT, and small texts the link's messages use."""
+"""The companion's own tasks (HEARTBEAT, TIMESYNC requests), and small texts the link's
+messages use."""
 
 from __future__ import annotations
 
@@ -8,6 +9,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
+from gcs_tracker.service.adapters.mavlink.messages import VehicleState
+from gcs_tracker.service.adapters.mavlink.timesync import PERIOD_WALL_S, timesync_loop
 from gcs_tracker.service.ports import VehicleTelemetry
 
 
@@ -26,6 +30,21 @@ async def heartbeat_loop(
         if send(msg):
             count(heartbeats_sent=1)
         await asyncio.sleep(period_wall_s)
+
+
+def companion_tasks(
+    mav: Any, send: Callable[[Any], bool], count: Callable[..., None],
+    config: MavlinkLinkConfig, state: VehicleState,
+) -> list[asyncio.Task[None]]:  # fmt: skip
+    """The link's own tasks: the companion HEARTBEAT and the TIMESYNC requests."""
+    beat = heartbeat_loop(
+        mav, send, count, config.companion_type, config.wall_s(config.heartbeat_period_s)
+    )
+    sync = timesync_loop(mav, send, state.rtt, PERIOD_WALL_S)
+    return [
+        asyncio.create_task(beat, name="mav-heartbeat"),
+        asyncio.create_task(sync, name="mav-timesync"),
+    ]
 
 
 def height_text(snap: VehicleTelemetry | None) -> str:

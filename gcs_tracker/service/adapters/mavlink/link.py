@@ -64,7 +64,7 @@ from gcs_tracker.service.adapters.aio.link_signal import (
     until_closed,
 )
 from gcs_tracker.service.adapters.mavlink.commands import CommandExchange
-from gcs_tracker.service.adapters.mavlink.companion import heartbeat_loop, height_text
+from gcs_tracker.service.adapters.mavlink.companion import companion_tasks, height_text
 from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
 from gcs_tracker.service.adapters.mavlink.messages import (
     DatagramDecoder,
@@ -124,9 +124,7 @@ class MavlinkLink(ClosingContext):
         cfg = self.config
         ids = (cfg.source_system, cfg.source_component)
         self._signed = signing_codec(*ids, cfg.signing_key, cfg.signing_link_id)
-        self._mav: Any = self._signed or mavlink2.MAVLink(
-            None, cfg.source_system, cfg.source_component
-        )
+        self._mav: Any = self._signed or mavlink2.MAVLink(None, *ids)
         self._transport: asyncio.DatagramTransport | None = None
         self._peer: tuple[Any, ...] | None = None
         self._tasks: list[asyncio.Task[None]] = []
@@ -168,11 +166,9 @@ class MavlinkLink(ClosingContext):
             except OSError as exc:
                 raise LinkError(f"connect: cannot open UDP socket for {a}: {exc}") from exc
             self._transport = transport
-            beat = heartbeat_loop(
-                self._mav, self._send, self._count, self.config.companion_type,
-                self.config.wall_s(self.config.heartbeat_period_s),
-            )  # fmt: skip
-            self._tasks.append(asyncio.create_task(beat, name="mav-heartbeat"))
+            self._tasks += companion_tasks(
+                self._mav, self._send, self._count, self.config, self._state
+            )
         await self._changes.wait_until(
             lambda: self._state.target is not None,
             timeout_s,
@@ -227,6 +223,9 @@ class MavlinkLink(ClosingContext):
 
     def counters(self) -> LinkCounters:
         return self._n
+
+    def round_trip_s(self) -> float | None:
+        return self._state.rtt.rtt_s
 
     @property
     def command_lost(self) -> str | None:
