@@ -26,6 +26,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "score": ("gcs_tracker.tools.score", "the paper's metrics from truth logs"),
     "check-config": ("gcs_tracker.config.check_config", "validate a configuration file"),
     "demo": ("gcs_tracker.tools.demo", "broker + sim-vehicle + replay + tracker, then metrics"),
+    "fuzz": ("gcs_tracker.tools.fuzz", "fuzz the fix intake and the MAVLink receive paths"),
 }
 
 

@@ -1,7 +1,7 @@
 """One flag vocabulary for every command of gcs-tracker.
 
 Every command-line option of ``gcs-tracker`` (``run``, ``demo``, ``simulate``, ``study``,
-``replay``, ``score``, ``check-config``, ``bench``, ``bench --service``) and of the
+``replay``, ``score``, ``check-config``, ``bench``, ``bench --service``, ``fuzz``) and of the
 embedded broker is declared once, in :data:`FLAGS`: its name (with the unit in it where
 the value has one, as in the settings keys: ``--z-max-m``, ``--fov-deg``,
 ``--duration-s``), its type, its help line and, for an option that sets a configuration
@@ -219,6 +219,11 @@ FLAGS: Mapping[str, Flag] = _table(
          "rejection)", int, 0, metavar="INDEX"),
     Flag("--worker", "where the tracker steps (the service: process)",
          choices=("process", "thread"), default="process"),
+    # ------------------------------------------------------------ fuzzing
+    Flag("--n-inputs", "generated inputs per fuzz target", int, 100_000),
+    Flag("--target", "what to fuzz: the fix path, the tracker's or sim-vehicle's MAVLink "
+         "receive path, or all three", choices=("fix", "mavlink-tracker", "mavlink-vehicle", "all"),
+         default="all"),
     # ------------------------------------------------------------ files and output
     Flag("--out", "output directory", Path, metavar=DIR),
     Flag("--vehicle-log", "the vehicle's truth log, JSONL (sim-vehicle --log)", Path, metavar=FILE),

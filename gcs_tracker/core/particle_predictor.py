@@ -59,6 +59,8 @@ A_LON_EPS = 1e-9
 _A_LON_EPS_F64 = 1e-13
 #: elements (targets x particles x points) per block of the horizon integration
 _BLOCK_ELEMENTS = 1 << 16
+#: the least clamp of ``k t``: the float32 just above -1, where log1p is still finite
+_LO_MIN_F32 = np.nextafter(np.float32(-1.0), np.float32(0.0))
 #: default speed floor of the turn-rate guard, m/s (EstimatorParams.min_speed_m_s)
 DEFAULT_MIN_SPEED_M_S = 0.05
 
@@ -149,7 +151,8 @@ class ParticleCoefficients:
         f32 = np.float32
         return cls(
             k=(a_eff / v0e).astype(f32, copy=False),
-            lo=(f32(v_floor) / v0e - f32(1.0)).astype(f32, copy=False),
+            # above -1 in float32 whatever v0 (log1p(-1) = -inf would make the course NaN)
+            lo=np.maximum(f32(v_floor) / v0e - f32(1.0), _LO_MIN_F32).astype(f32, copy=False),
             g=(a_lat / a_eff).astype(f32, copy=False),
             psi0=psi0,
             v0=v0c,

@@ -195,6 +195,10 @@ class VehicleState:
     def _attitude(self, msg: Any) -> bool:
         vals = (msg.roll, msg.pitch, msg.yaw)
         _require_finite("ATTITUDE", vals)
+        if not (
+            abs(msg.roll) <= _PI_F32 and abs(msg.pitch) <= _PI_F32 / 2 and abs(msg.yaw) <= _PI_F32
+        ):
+            raise InputError(f"ATTITUDE angles {vals} outside [-pi, pi] (pitch [-pi/2, pi/2])")
         self._att = (msg.time_boot_ms, *vals)
         self._publish()
         return True
@@ -202,6 +206,13 @@ class VehicleState:
     def _local_position(self, msg: Any) -> bool:
         vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
         _require_finite("LOCAL_POSITION_NED", vals)
+        if (
+            max(map(abs, vals[:3])) > MAX_LOCAL_POSITION_M
+            or max(map(abs, vals[3:])) > MAX_SPEED_M_S
+        ):
+            raise InputError(
+                f"LOCAL_POSITION_NED {vals} beyond {MAX_LOCAL_POSITION_M} m or {MAX_SPEED_M_S} m/s"
+            )
         self._lpos = (msg.time_boot_ms, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
         self._publish()
         return True
@@ -261,6 +272,13 @@ class VehicleState:
             home=self.home,
         )
         self.seq += 1
+
+
+#: pi as ATTITUDE carries it (float32 rounds it up), with a float32 step to spare
+_PI_F32 = math.pi + 1e-6
+#: further from the local origin than this, or faster, is no vehicle (impossible values)
+MAX_LOCAL_POSITION_M = 1e7
+MAX_SPEED_M_S = 1e3
 
 
 def _require_finite(kind: str, values: tuple[float, ...]) -> None:
