@@ -37,6 +37,10 @@ from gcs_tracker.service.domain.service_event import (
     encode_event,
 )
 
+#: these runs test events, not the stale-command stop (pinned at 1 s in test_app): the limit
+#: is widened so that a loaded machine starving the loop cannot end a run early
+STALL_LIMIT_S = 5.0
+
 K = ServiceEventKind
 
 
@@ -125,11 +129,11 @@ class RejectingTracker(RecordingTracker):
 
 
 async def test_each_transition_publishes_exactly_one_event_in_order() -> None:
-    clock = ScaledClock(speed=10.0, anchor_s=time.time())
+    clock = ScaledClock(speed=4.0, anchor_s=time.time())
     veh = ScriptedVehicle(clock)
     sink, source, link = MemoryStatusSink(), MemoryFixSource(), veh
     gate = FixGate(GateConfig(stale_after_s=2.0, drop_after_s=5.0))
-    config = ServiceConfig(max_duration_s=12.0)
+    config = ServiceConfig(max_duration_s=12.0, max_command_age_s=STALL_LIMIT_S)
     svc = TrackerService(RejectingTracker(), link, source, gate, sink, config, clock)  # type: ignore[arg-type]
     t = clock.now_s()
     fixes = [_fix_at("quiet", t + 0.2, 0.0, 0.0), _fix_at("bad", t + 0.4, 900.0, 0.0)]
@@ -148,7 +152,10 @@ async def test_each_transition_publishes_exactly_one_event_in_order() -> None:
     got = [(e.kind, e.target_id) for e in sink.events]
     quiet = [k for k, tid in got if tid == "quiet"]
     bad = [k for k, tid in got if tid == "bad"]
-    assert quiet == [K.ACTIVE, K.STALE, K.DROPPED, K.ACTIVE]
+    # after its comeback "quiet" may go stale (and be dropped) again before the run ends:
+    # how far it gets depends on when the handshake let tracking start, not on the events
+    assert quiet[:4] == [K.ACTIVE, K.STALE, K.DROPPED, K.ACTIVE]
+    assert quiet[4:] in ([], [K.STALE], [K.STALE, K.DROPPED])
     assert bad == [K.ACTIVE, K.REJECTED, K.STALE, K.DROPPED]
     assert [k for k, tid in got if tid == "steady"] == [K.ACTIVE, K.STALE, K.DROPPED]
     assert got[0] == (K.TRACKING_STARTED, None) and got[-1] == (K.TRACKING_STOPPED, None)
@@ -158,13 +165,13 @@ async def test_each_transition_publishes_exactly_one_event_in_order() -> None:
     stale = next(e for e in sink.events if e.kind is K.STALE)
     assert stale.reason is not None and stale.reason.startswith("no fix for")
     assert stale.details["last_fix_t_s"] == pytest.approx(t + 0.2)
-    comeback_event = [e for e in sink.events if e.target_id == "quiet"][-1]
+    comeback_event = [e for e in sink.events if e.target_id == "quiet"][3]
     assert comeback_event.details["previous"] == "dropped"
     first = next(e for e in sink.events if e.target_id == "quiet")
     assert first.details["previous"] is None
     stop = sink.events[-1]
     assert stop.reason == "STOPPED" and stop.details == {
-        "exit_code": 0, "was_tracking": True, "on_exit": "hold",
+        "exit_code": 0, "was_tracking": True, "on_exit": "hold", "tracking_reason": None,
     }  # fmt: skip
     times = [e.t_s for e in sink.events]
     assert times == sorted(times)
@@ -181,10 +188,14 @@ async def test_a_failed_handshake_still_says_why_the_service_stopped() -> None:
 
 
 async def test_a_broker_outage_neither_stops_nor_slows_the_service() -> None:
-    clock = ScaledClock(speed=10.0, anchor_s=time.time())
+    clock = ScaledClock(speed=4.0, anchor_s=time.time())
     veh = ScriptedVehicle(clock)
     svc, _, sink, source = _service(
-        veh, clock, GateConfig(stale_after_s=1.0, drop_after_s=3.0), max_duration_s=6.0
+        veh,
+        clock,
+        GateConfig(stale_after_s=1.0, drop_after_s=3.0),
+        max_duration_s=6.0,
+        max_command_age_s=STALL_LIMIT_S,
     )
     sink.broker_up = False
     reason = await _run(svc, source, [_fix_at("quiet", clock.now_s() + 0.2, 0.0, 0.0)])
@@ -210,7 +221,8 @@ async def test_events_arrive_in_order_over_a_real_broker_qos1_not_retained(
     gate = FixGate(GateConfig(stale_after_s=2.0, drop_after_s=5.0))
     svc = TrackerService(
         RejectingTracker(), FakeLink(speed=speed), source, gate, sink,  # type: ignore[arg-type]
-        ServiceConfig(start_alt_m=10.0, max_duration_s=12.0), clock,
+        ServiceConfig(start_alt_m=10.0, max_duration_s=12.0, max_command_age_s=STALL_LIMIT_S),
+        clock,
     )  # fmt: skip
     got: list[aiomqtt.Message] = []
 
@@ -271,4 +283,6 @@ async def test_only_the_first_stop_request_is_an_event_and_tracking_starts_once(
     assert events[0] is not None and events[0].kind is K.TRACKING_STARTED
     assert stop is not None and stop.kind is K.TRACKING_STOPPED and stop.t_s == 42.0
     assert stop.reason == "TRACKER_STALLED"
-    assert dict(stop.details) == {"exit_code": 7, "was_tracking": True, "on_exit": "hold"}
+    assert dict(stop.details) == {
+        "exit_code": 7, "was_tracking": True, "on_exit": "hold", "tracking_reason": None,
+    }  # fmt: skip

@@ -12,7 +12,7 @@ runs*, so their differences are paired); the particle noise of a chunk comes fro
 ``SeedSequence([s, config_index, first_run, 1])``. Chunks never depend on the number of
 workers or on the scheduler, so the output is a function of the seed alone.
 
-Paper settings (PAPER-NOTES "Simulation set-up"): 5 targets per run from one recording
+Paper settings (docs/MODEL.md, "Simulation set-up"): 5 targets per run from one recording
 of the chosen kind; 300 s sessions; 1 Hz fixes; H = 5 s; dt = 0.1 s.
 
 - ``rejection`` (Table 3.2): walking targets plus one rogue whose heading is turned by
@@ -26,7 +26,7 @@ of the chosen kind; 300 s sessions; 1 Hz fixes; H = 5 s; dt = 0.1 s.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
@@ -194,6 +194,37 @@ def aggregate(config: StudyConfig, runs: list[dict[str, Any]], seed: int) -> dic
     return row
 
 
+def session_settings(sim: SimConfig, params: TrackerParams) -> dict[str, float]:
+    """What every session of a row ran with; the report states it from the row."""
+    return {
+        "duration_s": sim.duration_s,
+        "gps_rate_hz": sim.gps_rate_hz,
+        "horizon_s": params.horizon.horizon_s,
+        "dt_s": params.horizon.dt_s,
+        "n_particles": params.estimator.n_particles,
+    }
+
+
+#: the session settings a row records (:func:`session_settings`), as reports state them
+_SESSION_TEXT: tuple[tuple[str, str], ...] = (
+    ("duration_s", "{} s sessions"),
+    ("gps_rate_hz", "{} Hz GPS fixes"),
+    ("horizon_s", "H = {} s"),
+    ("dt_s", "dt = {} s"),
+    ("n_particles", "{} particles per target"),
+)
+
+
+def session_text(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The session settings the rows ran with (every distinct value; "not recorded" if absent)."""
+    parts = []
+    for key, text in _SESSION_TEXT:
+        values = sorted({float(r[key]) for r in rows if key in r})
+        shown = " / ".join(f"{v:g}" for v in values)
+        parts.append(text.format(shown) if values else f"{key} not recorded")
+    return ", ".join(parts)
+
+
 def run_study(
     study: str,
     runs: int,
@@ -228,6 +259,12 @@ def run_study(
     workers, scheduler : see :func:`runner.run_tasks`.
     progress : bool
         Show a progress bar.
+
+    Returns
+    -------
+    list of dict
+        One row per configuration: its settings, the session settings
+        (:func:`session_settings`), then mean and standard error per metric.
     """
     if runs < 1:
         raise ConfigError(f"runs must be >= 1, got {runs}")
@@ -258,4 +295,7 @@ def run_study(
     per_config: list[list[dict[str, Any]]] = [[] for _ in configs]
     for task, res in zip(tasks, results, strict=True):
         per_config[task.config_index].extend(res)
-    return [aggregate(cfg, res, seed) for cfg, res in zip(configs, per_config, strict=True)]
+    return [
+        aggregate(cfg, res, seed) | session_settings(base, cfg.tracker_params(n_particles))
+        for cfg, res in zip(configs, per_config, strict=True)
+    ]

@@ -119,7 +119,10 @@ class _LastWarning(logging.Handler):
 
 def _vehicle() -> SimVehicleEndpoint:
     ap = Autopilot(AutopilotParams(), np.random.default_rng(0))
-    return SimVehicleEndpoint(ap, LinkSpec("udpin", "127.0.0.1", 0), Home())
+    # a budget no sample exhausts: the fuzzer drives the parser and the dispatch, and one
+    # sender's flood would otherwise be dropped before parsing (rx_rate_limited)
+    link = LinkSpec("udpin", "127.0.0.1", 0)
+    return SimVehicleEndpoint(ap, link, Home(), peer_rate_hz=1e12, peer_burst=1e12)
 
 
 def _vehicle_state(ep: SimVehicleEndpoint) -> tuple[object, ...]:

@@ -1,0 +1,259 @@
+"""Command authority and signing against the real sim-vehicle over UDP: a stranger (a
+pymavlink station with another system id) takes command with SET_MODE or a forced
+disarm; the tracker notices within 0.5 s on the scaled clock, stops streaming (counted
+at the vehicle: the truth log's ``setpoints_rx``), exits COMMAND_LOST and commands
+nothing. With signing on, the stranger's SET_MODE, disarm and setpoints are refused."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+from sim_vehicle_process import sim_vehicle
+from test_sim_vehicle_peers import station
+
+from gcs_tracker.clock import ScaledClock
+from gcs_tracker.errors import LinkError
+from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
+from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
+from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
+from gcs_tracker.service.adapters.mavlink.messages import euler_to_quaternion
+from gcs_tracker.service.adapters.mavlink.signing import SignedMavlink
+from gcs_tracker.service.app.service import TrackerService
+from gcs_tracker.service.app.service_config import ServiceConfig
+from gcs_tracker.service.domain.exit_reasons import ExitReason
+from gcs_tracker.service.domain.fix_gate import FixGate, GateConfig
+
+SPEED = 2.0  # the 0.5 scaled s to notice is 250 ms of wall time: room on a loaded machine
+POSCTL = 3 << 16  # PX4 custom_mode main mode 3
+FORCE_DISARM = 21196.0
+KEY = bytes(range(32))
+
+
+@dataclass(frozen=True)
+class _Cmd:
+    phi_rad: float = 0.0
+    theta_rad: float = 0.0
+    thrust: float = 0.0
+
+
+@dataclass(frozen=True)
+class _Out:
+    command: _Cmd = _Cmd()
+    plan: Any = None
+    z_plan_m: float = float("nan")
+    predicted_in_frame: float = float("nan")
+    rejections: tuple[Any, ...] = ()
+
+
+@dataclass
+class HoverTracker:
+    """The tracking core's interface, commanding level hover (no targets here)."""
+
+    steps: list[float] = field(default_factory=list)
+
+    def add_fix(self, *a: Any, **kw: Any) -> None: ...
+    def mark_stale(self, target_id: str) -> None: ...
+    def drop(self, target_id: str) -> None: ...
+
+    def step(self, obs: Any) -> _Out:
+        self.steps.append(time.perf_counter())
+        return _Out()
+
+
+class _Sink:
+    async def publish(self, status: dict[str, Any]) -> None:
+        pass
+
+
+def _truth(path: Path) -> list[dict[str, Any]]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+async def _fly(
+    port: int, clock: ScaledClock, key: bytes | None, backend: str = "pymavlink"
+) -> tuple[TrackerService, Any]:
+    address = f"udp:127.0.0.1:{port}"
+    link: Any
+    if backend == "mavsdk":
+        mavsdk_link = pytest.importorskip("gcs_tracker.service.adapters.mavsdk.link")
+        link = mavsdk_link.MavsdkLink(address, mavsdk_link.MavsdkLinkConfig(speed=SPEED))
+    else:
+        link = MavlinkLink(address, MavlinkLinkConfig(speed=SPEED, signing_key=key))
+    config = ServiceConfig(start_alt_m=10.0, max_duration_s=40.0, command_timeout_s=5.0)
+    svc = TrackerService(
+        HoverTracker(), link, MemoryFixSource(), FixGate(GateConfig()), _Sink(), config, clock
+    )
+    run = asyncio.create_task(svc.run())
+    async with asyncio.timeout(60.0):
+        while not svc.tracking:
+            assert not run.done(), run.result()
+            await asyncio.sleep(0.01)
+    await clock.sleep(2.0)  # tracking for a while
+    return svc, run
+
+
+@pytest.mark.parametrize(
+    ("how", "backend"),
+    [
+        ("set_mode", "pymavlink"),
+        ("disarm", "pymavlink"),
+        ("set_mode", "mavsdk"),
+        ("disarm", "mavsdk"),
+    ],
+)
+async def test_a_stranger_takes_command_and_the_tracker_stops_at_once(
+    tmp_path: Path, how: str, backend: str
+) -> None:
+    anchor = time.time()
+    clock = ScaledClock(speed=SPEED, anchor_s=anchor)
+    log = tmp_path / "truth.jsonl"
+    extra = ("--log", str(log), "--log-rate", "50", "--clock-anchor", str(anchor))
+    async with sim_vehicle(SPEED, *extra) as port:
+        svc, run = await _fly(port, clock, None, backend)
+        stranger, beating = await station(port, 77)  # not us, not trusted by anyone
+        try:
+            if how == "set_mode":
+                msg = stranger.mav.set_mode_encode(1, 1, POSCTL)
+            else:
+                msg = stranger.mav.command_long_encode(
+                    1, 1, 400, 0, 0.0, FORCE_DISARM, 0, 0, 0, 0, 0
+                )
+            t_sent = clock.now_s()
+            stranger.send(msg)
+            async with asyncio.timeout(10.0):
+                while svc.state.tracking_reason is None:
+                    await asyncio.sleep(0.002)
+            t_noticed = clock.now_s()
+            sent_at_notice = svc.link.counters().setpoints_sent
+            reason = await asyncio.wait_for(run, 30.0)
+            sent_at_exit = svc.link.counters().setpoints_sent
+            await svc.link.close()  # as run.py does once the service returns
+            t_closed = clock.now_s()
+            await clock.sleep(2.0)  # the vehicle logs on: any late setpoint would show
+        finally:
+            beating.cancel()
+            stranger.transport.close()
+            await svc.link.close()
+    assert reason is ExitReason.COMMAND_LOST
+    status = svc.status()
+    assert status["tracking"] is False
+    assert status["tracking_reason"] == (
+        "command lost: mode POSCTL" if how == "set_mode" else "command lost: disarmed"
+    )
+    print(f"{how}: noticed {t_noticed - t_sent:.3f} scaled s after the stranger's command")
+    assert t_noticed - t_sent <= 0.5
+    rows = _truth(log)
+    assert sent_at_exit == sent_at_notice  # not one more from the service
+    # counted at the vehicle: no setpoint arrived once the tracker had noticed (0.25
+    # scaled s for datagrams already in flight, on a loaded machine). With MAVSDK only the
+    # service's own stream is ours to stop: MAVSDK re-sends the last setpoint at 20 Hz
+    # by itself until a few HEARTBEATs show another mode (and, after a disarm in
+    # OFFBOARD, until it is destroyed); its Offboard.stop would command HOLD
+    after = [r for r in rows if r["t_unix_s"] >= t_noticed + 0.25]
+    assert len(after) > 50, len(after)
+    if backend == "pymavlink":
+        assert after[0]["setpoints_rx"] == after[-1]["setpoints_rx"], (after[0], after[-1])
+    later = [r for r in rows if r["t_unix_s"] >= t_closed + 1.0]
+    assert later[0]["setpoints_rx"] == later[-1]["setpoints_rx"]  # none once closed
+    before = [r for r in rows if r["t_unix_s"] <= t_sent]
+    assert before[-1]["setpoints_rx"] > 50  # it was streaming before
+    # nothing commanded by the tracker afterwards: the stranger's state stands
+    if how == "set_mode":
+        assert rows[-1]["mode"] == "POSCTL", rows[-1]
+    else:
+        assert rows[-1]["armed"] is False
+
+
+async def test_with_signing_a_strangers_commands_and_setpoints_are_refused(
+    tmp_path: Path,
+) -> None:
+    """Both ends signed: an unsigned stranger and one with a wrong key try SET_MODE, a
+    forced disarm and 80 deg setpoints; none is obeyed, each is counted, tracking goes
+    on; a replayed signed command is refused too."""
+    key_file = tmp_path / "mavlink.key"
+    key_file.write_bytes(KEY)
+    anchor = time.time()
+    clock = ScaledClock(speed=SPEED, anchor_s=anchor)
+    log = tmp_path / "truth.jsonl"
+    counters: dict[str, int] = {}
+    extra = ("--signing-key", str(key_file), "--log", str(log), "--clock-anchor", str(anchor))
+    async with sim_vehicle(SPEED, *extra, counters=counters) as port:
+        svc, run = await _fly(port, clock, KEY)
+        wrong = SignedMavlink(78, 190, bytes(32))  # a key, not the key
+        friend = SignedMavlink(79, 190, KEY)  # the key: its replays must still fail
+        unsigned, beat_u = await station(port, 77)
+        forged, beat_f = await station(port, 78, mav=wrong)
+        signed, beat_s = await station(port, 79, mav=friend)
+        try:
+            q80 = euler_to_quaternion(1.4, 0.0, 0.0)
+            for st in (unsigned, forged):
+                st.send(st.mav.set_mode_encode(1, 1, POSCTL))
+                st.send(st.mav.command_long_encode(1, 1, 400, 0, 0.0, FORCE_DISARM, 0, 0, 0, 0, 0))
+                for _ in range(20):
+                    st.send(st.mav.set_attitude_target_encode(0, 1, 1, 7, q80, 0, 0, 0, 1.0))
+            # a genuine signed request, then the same bytes again (a replay)
+            once = signed.send(signed.mav.command_long_encode(1, 1, 512, 0, 148, 0, 0, 0, 0, 0, 0))
+            await clock.sleep(0.5)
+            signed.transport.sendto(once)
+            await clock.sleep(2.0)
+            assert svc.tracking and svc.state.tracking_reason is None
+            snap = svc.telemetry
+            assert snap is not None and snap.mode == "OFFBOARD" and snap.armed
+            assert max(abs(snap.roll_rad), abs(snap.pitch_rad)) < 0.2  # no 80 deg flown
+            acks = [m for m in signed.received if m.get_type() == "COMMAND_ACK"]
+            assert [a.command for a in acks if a.target_system == 79] == [512]  # once only
+            assert not any(m.get_type() == "COMMAND_ACK" for m in unsigned.received)
+            link_counts = svc.link.counters()  # type: ignore[attr-defined]
+            svc.request_stop()
+            assert await asyncio.wait_for(run, 30.0) is ExitReason.STOPPED
+        finally:
+            for task in (beat_u, beat_f, beat_s):
+                task.cancel()
+            for st in (unsigned, forged, signed):
+                st.transport.close()
+    # the vehicle refused and counted them all; the tracker refused theirs to it too
+    assert counters.get("rx_signing_unsigned", 0) >= 22, counters
+    assert counters.get("rx_signing_bad_signature", 0) >= 22, counters
+    assert counters.get("rx_signing_replayed", 0) >= 1, counters
+    assert "rx_untrusted_set_mode" not in counters  # refused before any handler saw them
+    rows = _truth(log)
+    assert all(r["mode"] != "POSCTL" for r in rows)
+    assert link_counts.unsigned_refused == 0  # sim-vehicle only speaks signed
+
+
+async def test_an_ardupilot_vehicle_is_refused_before_arming() -> None:
+    """pymavlink backend, the whole service: HANDSHAKE_FAILED naming the autopilot, and
+    the vehicle never saw a command or a setpoint."""
+    counters: dict[str, int] = {}
+    async with sim_vehicle(SPEED, "--autopilot", "ardupilotmega", counters=counters) as port:
+        clock = ScaledClock(speed=SPEED, anchor_s=time.time())
+        link = MavlinkLink(f"udp:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
+        svc = TrackerService(
+            HoverTracker(), link, MemoryFixSource(), FixGate(GateConfig()), _Sink(),
+            ServiceConfig(start_alt_m=10.0), clock,
+        )  # fmt: skip
+        assert await asyncio.wait_for(svc.run(), 30.0) is ExitReason.HANDSHAKE_FAILED
+        await link.close()
+    assert not [k for k in counters if k.startswith("cmd_")], counters
+    assert "rx_setpoints" not in counters
+
+
+async def test_the_mavsdk_backend_refuses_an_ardupilot_vehicle_too() -> None:
+    mavsdk_link = pytest.importorskip("gcs_tracker.service.adapters.mavsdk.link")
+    counters: dict[str, int] = {}
+    async with sim_vehicle(SPEED, "--autopilot", "ardupilotmega", counters=counters) as port:
+        link = mavsdk_link.MavsdkLink(f"udp:127.0.0.1:{port}")
+        try:
+            with pytest.raises(LinkError, match="not PX4"):
+                await link.connect(timeout_s=10.0)
+            with pytest.raises(LinkError, match="neither armed nor commanded"):
+                await link.arm(timeout_s=2.0)
+        finally:
+            await link.close()
+    assert "cmd_400_accepted" not in counters
