@@ -13,6 +13,7 @@ from gcs_tracker.service.adapters.mavlink import messages
 from gcs_tracker.service.app import fix_intake
 from gcs_tracker.tools import fuzz, fuzz_fix
 from gcs_tracker.tools.fuzz_frames import datagram
+from sim_vehicle.mavlink_commands import CommandHandler
 
 N_SAMPLE = 2000  # inputs per target in CI (the full run: gcs-tracker fuzz, 100 000 each)
 
@@ -103,3 +104,15 @@ def test_the_command_prints_json_and_exits_0_when_nothing_is_found(
     )
     assert doc["inputs_per_s"] > 0
     assert fuzz.main(["--target", "fix", "--n-inputs", "0"]) == 2
+
+
+def test_an_error_sim_vehicle_survived_is_reported_as_a_crash(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def planted(self: object, msg: object) -> list[object]:
+        raise ZeroDivisionError("planted")
+
+    monkeypatch.setattr(CommandHandler, "_timesync", planted)
+    (report,) = fuzz.fuzz("mavlink-vehicle", 500, 7, tmp_path)
+    assert report.n_crashes > 0
+    assert "ZeroDivisionError('planted')" in report.findings[0].what
