@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -29,7 +30,9 @@ def test_a_seeded_sample_of_each_target_has_no_crash_and_no_corruption(
     assert N_SAMPLE * 0.4 < report.mutations["valid"] < N_SAMPLE * 0.6
     assert len(report.mutations) >= 10
     if target == "fix":
-        assert report.outcomes["accepted"] > 300 and report.outcomes["tracker_steps"] > 50
+        # the gate confirms new ids, checks plausibility and marks conflicts: most generated
+        # fixes are refused now (64 of 2,000 accepted at seed 7); the sample must still accept
+        assert report.outcomes["accepted"] > 40 and report.outcomes["tracker_steps"] > 50
         assert {"malformed_json", "schema", "nan", "bad_topic", "too_many_targets",
                 "out_of_order", "duplicate", "too_large"} <= set(report.outcomes)  # fmt: skip
     else:
@@ -52,10 +55,10 @@ def test_a_crash_in_the_fix_path_is_reported_with_the_input_saved(
 ) -> None:
     real = fix_intake.parse_fix
 
-    def planted(topic: str, payload: bytes, max_payload_bytes: int) -> object:
+    def planted(topic: str, payload: bytes, *args: Any, **kwargs: Any) -> object:
         if b"NaN" in payload:  # a parser that forgot to turn an error into a rejection
             raise ValueError("planted")
-        return real(topic, payload, max_payload_bytes)
+        return real(topic, payload, *args, **kwargs)
 
     monkeypatch.setattr(fix_intake, "parse_fix", planted)
     (report,) = fuzz.fuzz("fix", 600, 7, tmp_path)

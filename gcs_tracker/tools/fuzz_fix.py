@@ -16,7 +16,7 @@ import json
 import logging
 import math
 import random
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -27,7 +27,14 @@ from gcs_tracker.core.params import CameraParams, EstimatorParams, TrackerParams
 from gcs_tracker.core.tracker import Tracker, VehicleObservation
 from gcs_tracker.errors import InputError
 from gcs_tracker.service.app.fix_intake import REFUSED_BY_TRACKER, FixIntake
-from gcs_tracker.service.domain.fix_gate import EventKind, FixGate, GateConfig, TargetEvent
+from gcs_tracker.service.domain.fix_gate import (
+    EventKind,
+    FixGate,
+    GateConfig,
+    TargetEvent,
+    TargetRecord,
+    TargetState,
+)
 from gcs_tracker.service.domain.fix_schema import RejectReason, TargetFix
 from gcs_tracker.service.ports import RawMessage
 from gcs_tracker.tools.fuzz_findings import TargetReport, all_finite
@@ -71,6 +78,7 @@ class FixFuzzState:
     last_gen_t_s: dict[str, float] = field(default_factory=dict)
     tracker_refusals: list[str] = field(default_factory=list)
     n_steps: int = 0
+    n_released: int = 0  # held first fixes handed over when a second fix confirmed them
 
     def __post_init__(self) -> None:
         params = TrackerParams(camera=CameraParams(), estimator=EstimatorParams(n_particles=16))
@@ -89,6 +97,8 @@ class FixFuzzState:
                              fix.speed_m_s, fix.course_rad)  # fmt: skip
 
     def _on_event(self, event: TargetEvent) -> None:
+        if event.kind is EventKind.NEW and event.first_fix is not None:
+            self.n_released += 1
         try:
             if event.kind is EventKind.STALE:
                 self.tracker.mark_stale(event.target_id)
@@ -223,27 +233,53 @@ def generate(seed: int, index: int, st: FixFuzzState) -> tuple[str, str, bytes]:
 
 
 # ---------------------------------------------------------------- the run
+def _refusal_changed(after: Mapping[str, TargetRecord], before: Mapping[str, TargetRecord]) -> bool:
+    """Whether a refused fix changed what it must not: a target's accepted fixes, or its
+    state other than into ``conflict`` (refusals are the evidence of two streams), and the
+    set of targets (``last_seen_s`` moves with every fix, refused or not)."""
+    if set(after) != set(before):
+        return True
+    for tid, a in after.items():
+        b = before[tid]
+        if (a.last_fix_t_s, a.n_accepted, a.lat_deg, a.lon_deg, a.kind) != (
+            b.last_fix_t_s, b.n_accepted, b.lat_deg, b.lon_deg, b.kind,
+        ):  # fmt: skip
+            return True
+        if a.state is not b.state and a.state is not TargetState.CONFLICT:
+            return True
+    return False
+
+
 def _check(st: FixFuzzState, before: dict[str, int], result: TargetFix | None,
-           gate_before: object) -> list[str]:  # fmt: skip
+           gate_before: Mapping[str, TargetRecord], released_before: int = 0
+           ) -> list[str]:  # fmt: skip
     """The invariants after one input: the broken ones, described."""
     broken = []
     c = st.intake.counters
     n_out = c["accepted"] + c["rejected"] + c[REFUSED_BY_TRACKER]
-    if c["received"] != n_out:
-        broken.append(f"received {c['received']} != accepted+rejected+refused {n_out}")
+    if c["received"] + st.n_released != n_out:
+        broken.append(
+            f"received {c['received']} + released {st.n_released} != "
+            f"accepted+rejected+refused {n_out}"
+        )
     changed = [k for k in ("accepted", "rejected", REFUSED_BY_TRACKER) if c[k] != before[k]]
-    if len(changed) != 1 or c[changed[0]] != before[changed[0]] + 1:
+    released = st.n_released - released_before
+    if len(changed) != 1 or c[changed[0]] != before[changed[0]] + 1 + released:
         broken.append(f"one input moved counters {changed}")
     rejections = st.gate.rejections
     if sum(rejections.values()) != c["rejected"]:
         broken.append(f"rejections by reason {dict(rejections)} != rejected {c['rejected']}")
     if not set(rejections) <= _REASONS:
         broken.append(f"unknown reasons {set(rejections) - _REASONS}")
-    if st.gate.n_accepted != c["accepted"] + c[REFUSED_BY_TRACKER]:
+    if st.gate.n_accepted + st.n_released != c["accepted"] + c[REFUSED_BY_TRACKER]:
         broken.append("gate accepted count != intake accepted + refused by tracker")
     if c[REFUSED_BY_TRACKER] != before[REFUSED_BY_TRACKER]:
         broken.append(f"the gate admitted a fix the tracker refused: {st.intake.last_rejection}")
-    if result is None and c["rejected"] != before["rejected"] and st.gate.targets != gate_before:
+    if (
+        result is None
+        and c["rejected"] != before["rejected"]
+        and _refusal_changed(st.gate.targets, gate_before)
+    ):
         broken.append("a rejected fix changed the gate's targets")
     if result is not None:
         last = st.last_accepted_t_s.get(result.target_id)
@@ -284,10 +320,11 @@ def run(n_inputs: int, seed: int, out: Path, progress: Callable[[int], None] | N
         report.mutations[mutation] += 1
         before = dict(st.intake.counters)
         gate_before = st.gate.targets
+        released_before = st.n_released
         report.n_inputs += 1
         try:
             result = st.intake.handle(RawMessage(topic, payload))
-            broken = _check(st, before, result, gate_before)
+            broken = _check(st, before, result, gate_before, released_before)
             if tick_rng.random() < 0.05:
                 st.intake.tick()
                 broken += _check_tracker(st)
