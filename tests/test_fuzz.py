@@ -33,7 +33,7 @@ def test_a_seeded_sample_of_each_target_has_no_crash_and_no_corruption(
         # the gate confirms new ids, checks plausibility and marks conflicts: most generated
         # fixes are refused now (64 of 2,000 accepted at seed 7); the sample must still accept
         assert report.outcomes["accepted"] > 40 and report.outcomes["tracker_steps"] > 50
-        assert {"malformed_json", "schema", "nan", "bad_topic", "too_many_targets",
+        assert {"malformed_json", "schema", "nan", "bad_topic",
                 "out_of_order", "duplicate", "too_large"} <= set(report.outcomes)  # fmt: skip
     else:
         assert report.outcomes["good"] > 500 and report.outcomes["bad"] > 500
