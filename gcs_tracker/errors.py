@@ -40,6 +40,11 @@ class BrokerError(GcsTrackerError):
     """The MQTT broker connection failed (refused, lost, or an operation timed out)."""
 
 
+class BrokerRefusedError(BrokerError):
+    """The MQTT broker refused this client's credentials (bad username/password, not
+    authorised): retrying cannot help."""
+
+
 class ToolError(GcsTrackerError):
     """A tool (demo, latency bench) could not start or run one of its child processes."""
 

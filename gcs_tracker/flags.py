@@ -33,6 +33,7 @@ from typing import Any
 
 __all__ = [
     "FLAGS",
+    "MQTT_SECURITY_FLAGS",
     "SETTINGS_FLAGS",
     "Default",
     "Flag",
@@ -163,7 +164,17 @@ FLAGS: Mapping[str, Flag] = _table(
              "mavlink.on_exit", choices=("hold", "land")),
     _setting("--setpoint-rate-hz", "SET_ATTITUDE_TARGET stream rate", float, "rates.setpoint_hz"),
     # ------------------------------------------------------------ broker and targets
-    _setting("--mqtt", "MQTT broker, mqtt://HOST[:PORT]", str, "mqtt.url", metavar=URL),
+    _setting("--mqtt", "MQTT broker, mqtt://HOST[:PORT] or mqtts://HOST[:PORT] (TLS, port 8883)",
+             str, "mqtt.url", metavar=URL),
+    _setting("--mqtt-username", "MQTT username", str, "mqtt.username", metavar="NAME"),
+    _setting("--mqtt-password-file", "file whose first line is the MQTT password (or env "
+             "GCS_TRACKER_MQTT__PASSWORD)", Path, "mqtt.password_file", metavar=FILE),
+    _setting("--mqtt-ca-file", "CA bundle (PEM) the mqtts:// broker is checked against (else "
+             "the system's)", Path, "mqtt.ca_file", metavar=FILE),
+    _setting("--mqtt-cert-file", "client certificate (PEM) for an mqtts:// broker", Path,
+             "mqtt.cert_file", metavar=FILE),
+    _setting("--mqtt-key-file", "the client certificate's private key (PEM)", Path,
+             "mqtt.key_file", metavar=FILE),
     _setting("--origin", "fixed geodetic origin of the local plane (the vehicle's home)",
              geodetic_point, "origin.mode", metavar="LAT,LON[,ALT]", to_settings=_origin_overrides),
     Flag("--scenario", "kind of targets", choices=("walk", "bike", "car"), default="walk"),
@@ -237,6 +248,15 @@ FLAGS: Mapping[str, Flag] = _table(
     Flag("--publish-log", "the publisher's log of publish times, JSONL", Path, metavar=FILE),
 )  # fmt: skip
 
+#: credentials and TLS: every command that talks to the broker takes them
+MQTT_SECURITY_FLAGS: tuple[str, ...] = (
+    "--mqtt-username",
+    "--mqtt-password-file",
+    "--mqtt-ca-file",
+    "--mqtt-cert-file",
+    "--mqtt-key-file",
+)
+
 #: the options of every command that loads the settings (run, check-config)
 SETTINGS_FLAGS: tuple[str, ...] = (
     "--config",
@@ -246,6 +266,7 @@ SETTINGS_FLAGS: tuple[str, ...] = (
     "--backend",
     "--on-exit",
     "--mqtt",
+    *MQTT_SECURITY_FLAGS,
     "--origin",
     "--camera",
     "--fov-deg",
@@ -271,7 +292,8 @@ class _Configured:
     def __str__(self) -> str:
         known = {} if self.values is None else self.values()
         if self.key in known:
-            return f"{known[self.key]}, from the configuration's {self.key}"
+            value = known[self.key]
+            return f"{'none' if value is None else value}, from the configuration's {self.key}"
         return f"the configuration's {self.key}"
 
 

@@ -71,24 +71,42 @@ def _wait_for_tcp(host: str, port: int, proc: subprocess.Popen[bytes], timeout_s
 
 
 class MosquittoProcess:
-    """A running mosquitto: ``host``, ``port``, and ``stop()``/``start()`` for outage tests."""
+    """A running mosquitto: ``host``, ``port``, and ``stop()``/``start()`` for outage tests.
 
-    def __init__(self, binary: str, workdir: Path, port: int | None = None) -> None:
+    With ``users`` it is the shipped, authenticated setup (no anonymous clients, the ACL
+    of :mod:`gcs_tracker.tools.broker_auth`): ``password_files[user]`` and
+    ``passwords[user]`` are each user's credentials.
+    """
+
+    def __init__(
+        self, binary: str, workdir: Path, port: int | None = None,
+        users: tuple[str, ...] | None = None,
+    ) -> None:  # fmt: skip
+        from gcs_tracker.tools.broker_auth import broker_conf, write_credentials
+
         self.binary = binary
         self.host = "127.0.0.1"
         self.port = port if port is not None else find_free_tcp_port()
         self.workdir = workdir
         self.conf = workdir / f"mosquitto-{self.port}.conf"
         self.logfile = workdir / f"mosquitto-{self.port}.log"
-        self.conf.write_text(
-            f"listener {self.port} {self.host}\n"
-            "allow_anonymous true\n"
-            "persistence false\n"
-            "set_tcp_nodelay true\n"
-            "log_dest stderr\n"
-            "log_type error\n"
-            "log_type warning\n"
-        )
+        self.password_files: dict[str, Path] = {}
+        self.passwords: dict[str, str] = {}
+        if users is not None:
+            auth = workdir / f"auth-{self.port}"
+            self.password_files = write_credentials(auth, users)
+            self.passwords = {u: f.read_text().strip() for u, f in self.password_files.items()}
+            self.conf.write_text(broker_conf(self.port, auth, self.host))
+        else:
+            self.conf.write_text(
+                f"listener {self.port} {self.host}\n"
+                "allow_anonymous true\n"
+                "persistence false\n"
+                "set_tcp_nodelay true\n"
+                "log_dest stderr\n"
+                "log_type error\n"
+                "log_type warning\n"
+            )
         self.proc: subprocess.Popen[bytes] | None = None
 
     def start(self) -> None:
@@ -135,6 +153,21 @@ def mosquitto_broker(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple
     broker.start()
     try:
         yield broker.host, broker.port
+    finally:
+        broker.stop()
+
+
+#: the authenticated broker's users: the tracker, the replayer, two targets
+AUTH_USERS = ("tracker", "replay", "t0", "t1")
+
+
+@pytest.fixture
+def auth_mosquitto(tmp_path: Path) -> Iterator[MosquittoProcess]:
+    """A private, started, authenticated mosquitto (users :data:`AUTH_USERS`, the ACL)."""
+    broker = MosquittoProcess(_require_mosquitto(), tmp_path, users=AUTH_USERS)
+    broker.start()
+    try:
+        yield broker
     finally:
         broker.stop()
 

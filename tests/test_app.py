@@ -21,7 +21,7 @@ from virtual_time import LoopClock, run_virtual
 
 from gcs_tracker.clock import ScaledClock
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
-from gcs_tracker.errors import InputError, LinkError
+from gcs_tracker.errors import BrokerRefusedError, InputError, LinkError
 from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
 from gcs_tracker.service.adapters.fake.status_sink import MemoryStatusSink
 from gcs_tracker.service.app.service import TrackerService
@@ -910,3 +910,40 @@ async def test_stop_while_a_status_publication_is_confirmed_still_ends_and_holds
     assert task.result() is ExitReason.STOPPED
     assert pending.done()
     assert veh.events[-1] == ("mode", MODE_HOLD)
+
+
+class GatedSource(MemoryFixSource):
+    """A fix source whose broker accepts it when ``accept`` is set, or refuses it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.accept = asyncio.Event()
+        self.refuse = False
+
+    async def wait_connected(self) -> None:
+        await self.accept.wait()
+        if self.refuse:
+            raise BrokerRefusedError("refused: bad username or password")
+
+
+@pytest.mark.parametrize("refuse", [False, True])
+async def test_take_off_waits_for_the_broker_to_accept(refuse: bool) -> None:
+    clock = ScaledClock(speed=5.0)
+    veh = ScriptedVehicle(clock)
+    source = GatedSource()
+    source.refuse = refuse
+    link: Any = veh
+    svc = TrackerService(RecordingTracker(), link, source, FixGate(GateConfig()), Sink(),
+                         ServiceConfig(max_duration_s=1.0), clock)  # fmt: skip
+    task = asyncio.create_task(svc.run())
+    await clock.sleep(2.0)
+    assert [e[0] for e in veh.events] == ["heartbeat"]  # connected, nothing armed
+    source.accept.set()
+    reason = await asyncio.wait_for(task, timeout=10)
+    kinds = [e[0] for e in veh.events]
+    if refuse:
+        assert reason is ExitReason.BROKER_REFUSED and int(reason) == 8
+        assert kinds == ["heartbeat"] and not veh.setpoints
+    else:
+        assert reason is ExitReason.STOPPED
+        assert kinds[1:3] == ["arm", "takeoff"]

@@ -58,10 +58,23 @@ def test_services_and_broker(compose: dict[str, Any]) -> None:
     assert str(broker["image"]).startswith("eclipse-mosquitto:2")
     assert _argv(broker) == ["mosquitto", "-c", "/mosquitto/config/gcs-tracker.conf"]
     mounted = {str(v).split(":")[1]: str(v).split(":")[0] for v in broker["volumes"]}
-    conf = (ROOT / mounted["/mosquitto/config/gcs-tracker.conf"]).read_text()
-    for line in ("listener 1883", "allow_anonymous true", "set_tcp_nodelay true"):
-        assert line in conf.splitlines()
-    assert any("1883" in str(p) for p in broker["ports"])
+    conf = (ROOT / mounted["/mosquitto/config/gcs-tracker.conf"]).read_text().splitlines()
+    for line in ("listener 1883", "allow_anonymous false", "set_tcp_nodelay true",
+                 "password_file /mosquitto/config/passwd",
+                 "acl_file /mosquitto/config/gcs-tracker.acl"):  # fmt: skip
+        assert line in conf
+    assert "allow_anonymous true" not in conf
+    # the ACL mounted is the shipped one, the one the demo and the tests run with
+    from gcs_tracker.tools.broker_auth import ACL
+
+    assert (ROOT / mounted["/mosquitto/config/gcs-tracker.acl"]).read_text() == ACL
+    # the password file is generated into secrets/ (ignored by git and by docker build)
+    assert Path(mounted["/mosquitto/config/passwd"]).resolve() == ROOT / "secrets/mqtt/passwd"
+    assert "secrets/" in (ROOT / ".gitignore").read_text().split()
+    assert "secrets" in (ROOT / ".dockerignore").read_text().split()
+    # published on the host's loopback only
+    ports = [str(p) for p in broker["ports"]]
+    assert ports and all(p.startswith("127.0.0.1:1883:1883") for p in ports), ports
     for name in ("sim-vehicle", "tracker", "replay"):
         assert services[name]["image"] == "gcs-tracker:latest"
         assert "build" in services[name]
@@ -82,7 +95,7 @@ def test_sim_vehicle_command_parses_and_listens_for_the_tracker(compose: dict[st
     assert args.takeoff_alt == load_settings(DEFAULT_CONFIG).altitude.start_alt_m
 
 
-def test_tracker_command_loads_valid_settings(compose: dict[str, Any]) -> None:
+def test_tracker_command_loads_valid_settings(compose: dict[str, Any], tmp_path: Path) -> None:
     from gcs_tracker.config import run
     from gcs_tracker.config.settings import settings_from_args
 
@@ -91,7 +104,14 @@ def test_tracker_command_loads_valid_settings(compose: dict[str, Any]) -> None:
     args = run.build_parser().parse_args(argv)
     assert args.config == Path("/app/config/default.toml")
     args.config = ROOT / "config" / "default.toml"  # the same file, as copied into /app
+    assert args.mqtt_username == "tracker"
+    mounts = {str(v).split(":")[1]: str(v).split(":")[0] for v in svc["volumes"]}
+    assert Path(mounts[str(args.mqtt_password_file)]).name == "tracker.password"
+    args.mqtt_password_file = tmp_path / "tracker.password"  # the generated file's stand-in
+    args.mqtt_password_file.write_text("generated\n")
     settings = settings_from_args(args)
+    assert settings.mqtt.username == "tracker"
+    assert settings.mqtt.security().password == "generated"
     run.service_config(settings, None)  # rates consistent with the MPC
     assert settings.mavlink.link == "udp:sim-vehicle:14550"
     assert settings.mqtt.host_port() == ("mosquitto", 1883)
@@ -112,6 +132,11 @@ def test_replay_command_parses(compose: dict[str, Any]) -> None:
     assert argv[0] == "replay" and argv[0] in SUBCOMMANDS
     args = replay.build_parser().parse_args(argv[1:])
     assert replay.parse_mqtt_url(args.mqtt) == ("mosquitto", 1883)
+    assert args.mqtt_username == "replay"
+    mounts = {
+        str(v).split(":")[1]: str(v).split(":")[0] for v in compose["services"]["replay"]["volumes"]
+    }
+    assert Path(mounts[str(args.mqtt_password_file)]).name == "replay.password"
     assert str(args.targets_log).startswith("/data/")
     assert args.start_delay_s > 0  # let the vehicle take off first
 

@@ -392,7 +392,7 @@ async def test_gives_up_with_broker_error_when_configured(free_tcp_port: int) ->
 
 
 def test_backoff_doubles_up_to_the_cap() -> None:
-    cfg = MqttConfig(backoff_min_s=0.5, backoff_max_s=4.0)
+    cfg = MqttConfig(backoff_min_s=0.5, backoff_max_s=4.0)  # unit 0.5: the band's middle
     assert [cfg.backoff_s(n) for n in range(1, 7)] == [0.5, 1.0, 2.0, 4.0, 4.0, 4.0]
     with pytest.raises(ConfigError):
         MqttConfig(port=0)

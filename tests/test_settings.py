@@ -115,8 +115,10 @@ def test_password_only_from_env_and_never_printed(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     monkeypatch.setenv("GCS_TRACKER_MQTT__PASSWORD", "hunter2")
+    monkeypatch.setenv("GCS_TRACKER_MQTT__USERNAME", "tracker")
     s = load_settings()
-    assert s.to_mqtt_config().password == "hunter2"
+    assert s.to_mqtt_config().security.password == "hunter2"
+    assert "hunter2" not in repr(s.to_mqtt_config()) + repr(s) + str(s.model_dump())
     assert check_config.main([str(DEFAULT_CONFIG)]) == 0
     assert check_config.main([str(DEFAULT_CONFIG), "--json"]) == 0
     assert "hunter2" not in capsys.readouterr().out

@@ -8,6 +8,7 @@ assembles them into :class:`config.settings.Settings`.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import Annotated, Literal
 from urllib.parse import urlsplit
 
@@ -15,6 +16,12 @@ from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
 
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.core.params import CameraParams, VehicleParams
+from gcs_tracker.service.adapters.mqtt.connection import (
+    DEFAULT_PORT,
+    DEFAULT_TLS_PORT,
+    MqttSecurity,
+    read_password_file,
+)
 from gcs_tracker.service.adapters.mqtt.fix_source import MqttConfig
 from gcs_tracker.service.domain.fix_gate import GateConfig
 from gcs_tracker.service.domain.fix_schema import FIX_TOPIC_FILTER, OWNTRACKS_TOPIC_FILTER
@@ -131,12 +138,23 @@ class RejectionSection(Section):
 
 
 class MqttSection(Section):
-    """Broker, topics and connection behaviour."""
+    """Broker, credentials, TLS, topics and connection behaviour.
+
+    ``mqtts://`` connects over TLS (port 8883 by default), checking the broker against
+    ``ca_file`` (the system's CAs without one); ``cert_file`` / ``key_file`` are the
+    client's certificate. The password comes from ``password`` (set it through the
+    environment, ``GCS_TRACKER_MQTT__PASSWORD``, never in a file that is shared) or from
+    the first line of ``password_file``, not both.
+    """
 
     url: str = "mqtt://127.0.0.1:1883"
     client_id: str = "gcs-tracker"
     username: str | None = None
     password: SecretStr | None = None
+    password_file: Path | None = None
+    ca_file: Path | None = None
+    cert_file: Path | None = None
+    key_file: Path | None = None
     fix_topic: str = FIX_TOPIC_FILTER
     owntracks_enabled: bool = True
     owntracks_topic: str = OWNTRACKS_TOPIC_FILTER
@@ -146,8 +164,8 @@ class MqttSection(Section):
     connect_timeout_s: Pos = 5.0
     operation_timeout_s: Pos = 5.0
     keepalive_s: Annotated[int, Field(ge=1, le=3600)] = 10
-    reconnect_min_s: Pos = 0.2
-    reconnect_max_s: Pos = 10.0
+    reconnect_min_s: Pos = 0.1
+    reconnect_max_s: Annotated[float, Field(gt=0.0, le=5.0)] = 0.5
 
     @model_validator(mode="after")
     def _check(self) -> MqttSection:
@@ -158,18 +176,35 @@ class MqttSection(Section):
             topic = getattr(self, name)
             if not topic or "+" in topic or "#" in topic:
                 raise ValueError(f"{name} {topic!r} must be a concrete topic (no wildcards)")
+        if self.password is not None and self.password_file is not None:
+            raise ValueError("give the MQTT password or password_file, not both")
+        self.security()  # files exist, a password has its username, TLS files need mqtts
         return self
 
     def host_port(self) -> tuple[str, int]:
-        """Broker host and port from ``url`` (``mqtt://host[:port]``, default port 1883)."""
+        """Broker host and port from ``url`` (``mqtt[s]://host[:port]``; 1883, or 8883)."""
         parts = urlsplit(self.url)
-        if parts.scheme not in ("mqtt", "tcp") or not parts.hostname:
-            raise ValueError(f"url {self.url!r} must look like mqtt://HOST[:PORT]")
+        if parts.scheme not in ("mqtt", "tcp", "mqtts") or not parts.hostname:
+            raise ValueError(f"url {self.url!r} must look like mqtt://HOST[:PORT] or mqtts://...")
         try:
-            port = parts.port or 1883
+            port = parts.port or (DEFAULT_TLS_PORT if parts.scheme == "mqtts" else DEFAULT_PORT)
         except ValueError as exc:
             raise ValueError(f"url {self.url!r}: {exc}") from None
         return parts.hostname, port
+
+    def security(self) -> MqttSecurity:
+        """Credentials and TLS (ConfigError, a ValueError, for unreadable files)."""
+        password = None if self.password is None else self.password.get_secret_value()
+        if self.password_file is not None:
+            password = read_password_file(self.password_file)
+        return MqttSecurity(
+            username=self.username,
+            password=password,
+            tls=urlsplit(self.url).scheme == "mqtts",
+            ca_file=self.ca_file,
+            cert_file=self.cert_file,
+            key_file=self.key_file,
+        )
 
     def topics(self) -> tuple[str, ...]:
         """Topic filters to subscribe to."""
@@ -184,8 +219,7 @@ class MqttSection(Section):
             port=port,
             topics=self.topics(),
             identifier=self.client_id,
-            username=self.username,
-            password=None if self.password is None else self.password.get_secret_value(),
+            security=self.security(),
             connect_timeout_s=self.connect_timeout_s,
             operation_timeout_s=self.operation_timeout_s,
             keepalive_s=self.keepalive_s,

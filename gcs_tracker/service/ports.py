@@ -366,6 +366,10 @@ class FixSource(Protocol):
         """Yield messages until the source is closed (or forever)."""
         ...
 
+    async def wait_connected(self) -> None:
+        """Return once the broker has accepted the connection (the credentials are good)."""
+        ...
+
 
 class Publisher(Protocol):
     """Publishes bytes on a topic; raises :class:`BrokerError` when it cannot.

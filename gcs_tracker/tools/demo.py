@@ -1,7 +1,9 @@
 """``gcs-tracker demo``: the whole loop on one machine, as separate processes over sockets.
 
 1. an MQTT broker: the one at ``--mqtt``, else Debian's ``mosquitto`` on a free loopback
-   port, else the embedded amqtt broker (:mod:`gcs_tracker.tools.embedded_broker`);
+   port with authentication (fresh passwords for ``tracker`` and ``replay`` and the ACL of
+   :mod:`gcs_tracker.tools.broker_auth`, in ``DIR/broker-auth``), else the embedded amqtt
+   broker (:mod:`gcs_tracker.tools.embedded_broker`; anonymous, loopback only);
 2. ``sim-vehicle`` (the simulated hexcopter autopilot) on a free UDP port, writing its
    truth log ``DIR/vehicle.jsonl``;
 3. the tracker (``gcs-tracker --link udp:... --mqtt ...``), status in ``DIR/status.jsonl``;
@@ -34,6 +36,7 @@ from typing import Any
 
 from gcs_tracker.errors import ConfigError, DemoError, GcsTrackerError
 from gcs_tracker.flags import Default, add_flags, parser
+from gcs_tracker.tools.broker_auth import broker_conf, write_credentials
 from gcs_tracker.tools.processes import (
     ChildProcesses,
     drain,
@@ -70,19 +73,23 @@ class DemoOptions:
             raise ConfigError(f"--speed must be in (0, 50], got {self.speed!r}")
 
 
-def start_broker(procs: ChildProcesses, out: Path, url: str | None) -> tuple[str, str]:
-    """The broker URL and what it is: ``external``, ``mosquitto`` or ``amqtt``."""
+def start_broker(
+    procs: ChildProcesses, out: Path, url: str | None
+) -> tuple[str, str, dict[str, list[str]]]:
+    """The broker URL, what it is (``external``, ``mosquitto`` or ``amqtt``) and the
+    credential flags of ``tracker`` and ``replay`` (none for an anonymous broker)."""
     if url is not None:
-        return url, "external"
+        return url, "external", {}
     port = free_port()
     binary = mosquitto_binary()
+    flags: dict[str, list[str]] = {}
     if binary is not None:
+        auth = out / "broker-auth"
+        files = write_credentials(auth)
+        flags = {user: [f"--mqtt-username={user}", f"--mqtt-password-file={path}"]
+                 for user, path in files.items()}  # fmt: skip
         conf = out / "mosquitto.conf"
-        conf.write_text(
-            f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
-            "set_tcp_nodelay true\n"
-            "log_dest stderr\nlog_type error\nlog_type warning\n"
-        )
+        conf.write_text(broker_conf(port, auth))
         proc = procs.start("broker", [binary, "-c", str(conf)], out)
         kind = "mosquitto"
     else:
@@ -90,7 +97,7 @@ def start_broker(procs: ChildProcesses, out: Path, url: str | None) -> tuple[str
         proc = procs.start("broker", cmd, out)
         kind = "amqtt"
     wait_tcp(port, proc, 15.0, f"the {kind} broker")
-    return f"mqtt://127.0.0.1:{port}", kind
+    return f"mqtt://127.0.0.1:{port}", kind, flags
 
 
 def start_vehicle(procs: ChildProcesses, out: Path, opts: DemoOptions, anchor: float) -> int:
@@ -179,12 +186,13 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
     anchor = time.time()
     scaled = [f"--speed={opts.speed:g}", f"--clock-anchor-s={anchor!r}"]  # gcs-tracker's
     try:
-        url, broker_kind = start_broker(procs, out, opts.mqtt)
+        url, broker_kind, credentials = start_broker(procs, out, opts.mqtt)
         print(f"demo: broker {broker_kind} at {url}", flush=True)
         port = start_vehicle(procs, out, opts, anchor)
         print(f"demo: sim-vehicle on udp 127.0.0.1:{port}, speed {opts.speed:g}x", flush=True)
         tracker_cmd = [sys.executable, "-m", "gcs_tracker.cli", f"--link=udp:127.0.0.1:{port}",
-                       f"--mqtt={url}", *scaled, f"--camera={opts.camera}",
+                       f"--mqtt={url}", *credentials.get("tracker", []), *scaled,
+                       f"--camera={opts.camera}",
                        f"--status-log={out / 'status.jsonl'}", "--set=origin.mode=home",
                        f"--fov-deg={opts.fov_deg}", f"--backend={opts.backend}"]  # fmt: skip
         if opts.particles is not None:
@@ -196,7 +204,7 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         print("demo: tracker took off and is tracking; replaying targets", flush=True)
         replay_cmd = [sys.executable, "-m", "gcs_tracker.cli", "replay",
                       f"--scenario={opts.scenario}", f"--seed={opts.seed}", *scaled,
-                      f"--mqtt={url}", f"--origin={HOME}",
+                      f"--mqtt={url}", *credentials.get("replay", []), f"--origin={HOME}",
                       f"--targets-log={out / 'targets.jsonl'}",
                       f"--duration-s={opts.duration_s:g}", f"--source={opts.source}"]  # fmt: skip
         if opts.rogue:

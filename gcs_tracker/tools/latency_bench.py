@@ -39,9 +39,12 @@ from typing import Any
 
 import numpy as np
 
+from gcs_tracker.config.addresses import mqtt_security
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
-from gcs_tracker.flags import add_flags, parser
+from gcs_tracker.flags import MQTT_SECURITY_FLAGS, add_flags, parser
+from gcs_tracker.service.adapters.mqtt.connection import MqttSecurity
 from gcs_tracker.service.adapters.mqtt.socket_options import TCP_NODELAY_OPTIONS
+from gcs_tracker.tools.broker_auth import broker_conf, write_credentials
 from gcs_tracker.tools.processes import free_port, mosquitto_binary, read_line, terminate, wait_tcp
 
 HOME = GeoOrigin(47.397742, 8.545594, 488.0)
@@ -51,8 +54,9 @@ HOME = GeoOrigin(47.397742, 8.545594, 488.0)
 
 
 async def publish_targets(
-    url: str, n_targets: int, duration_s: float, seed: int, log_path: Path
-) -> None:
+    url: str, n_targets: int, duration_s: float, seed: int, log_path: Path,
+    security: MqttSecurity | None = None,
+) -> None:  # fmt: skip
     """N walkers around home, one fix each per GPS second; publish times to ``log_path``."""
     import aiomqtt
 
@@ -65,7 +69,10 @@ async def publish_targets(
     heading = rng.uniform(0, 2 * math.pi, n_targets)
     speed = rng.uniform(1.2, 1.8, n_targets)
     with log_path.open("w", encoding="utf-8") as log:
-        async with aiomqtt.Client(host, port, socket_options=TCP_NODELAY_OPTIONS) as client:
+        options = (security or MqttSecurity()).client_options()
+        async with aiomqtt.Client(
+            host, port, socket_options=TCP_NODELAY_OPTIONS, **options
+        ) as client:
             t_next = math.floor(time.time()) + 1.0
             t_end = t_next + duration_s
             while t_next < t_end:
@@ -101,21 +108,21 @@ async def publish_targets(
 # ------------------------------------------------------------------ one measurement
 
 
-def _start_broker(workdir: Path) -> tuple[subprocess.Popen[bytes], str]:
+def _start_broker(workdir: Path) -> tuple[subprocess.Popen[bytes], str, dict[str, Path]]:
+    """The broker, its URL and the users' password files (none for the anonymous amqtt)."""
     port = free_port()
     binary = mosquitto_binary()
+    files: dict[str, Path] = {}
     if binary is not None:
+        files = write_credentials(workdir / "broker-auth")
         conf = workdir / "mosquitto.conf"
-        conf.write_text(
-            f"listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"
-            "set_tcp_nodelay true\n"
-        )
+        conf.write_text(broker_conf(port, workdir / "broker-auth"))
         cmd = [binary, "-c", str(conf)]
     else:
         cmd = [sys.executable, "-m", "gcs_tracker.tools.embedded_broker", "--port", str(port)]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wait_tcp(port, proc, 10.0, "the broker")
-    return proc, f"mqtt://127.0.0.1:{port}"
+    return proc, f"mqtt://127.0.0.1:{port}", files
 
 
 def _start_vehicle() -> tuple[subprocess.Popen[bytes], int]:
@@ -143,7 +150,7 @@ def _pct_ms(values: Any, q: float) -> float:
 
 async def _measure(
     url: str, port: int, n_targets: int, duration_s: float, rate_hz: float, particles: int | None,
-    workdir: Path, worker: str,
+    workdir: Path, worker: str, auth: dict[str, Path],
 ) -> dict[str, Any]:  # fmt: skip
     from gcs_tracker.clock import ScaledClock
     from gcs_tracker.config import run
@@ -159,6 +166,11 @@ async def _measure(
                  f"rates.setpoint_hz={rate_hz}", "log_level=WARNING"]  # fmt: skip
     if particles is not None:
         overrides.append(f"estimator.n_particles={particles}")
+    if "tracker" in auth:
+        overrides += ["mqtt.username=tracker", f"mqtt.password_file={auth['tracker']}"]
+    credentials = []
+    if "replay" in auth:  # the publisher publishes many targets, as the replayer
+        credentials = ["--mqtt-username=replay", f"--mqtt-password-file={auth['replay']}"]
     settings = load_settings(DEFAULT_CONFIG, overrides)
     config = run.service_config(settings, None)
     factory = partial(Tracker, settings.to_tracker_params(), np.random.default_rng(0))
@@ -196,7 +208,7 @@ async def _measure(
         publisher = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "gcs_tracker.tools.latency_bench", "--publisher",
             "--mqtt", url, "--n-targets", str(n_targets), "--duration-s", str(duration_s + 2.0),
-            "--publish-log", str(pub_log),
+            "--publish-log", str(pub_log), *credentials,
         )  # fmt: skip
         while not rx_by_key:  # warm-up: the publisher's first epoch is not measured
             await asyncio.sleep(0.01)
@@ -263,12 +275,14 @@ def bench(
     sys.setswitchinterval(0.0005)  # as the service's entry point does
     with tempfile.TemporaryDirectory() as tmp, threadpool_limits(limits=1, user_api="blas"):
         workdir = Path(tmp)
-        broker, url = _start_broker(workdir)
+        broker, url, auth = _start_broker(workdir)
         try:
             for n in targets:
                 vehicle, port = _start_vehicle()
                 try:
-                    run = _measure(url, port, n, duration_s, rate_hz, particles, workdir, worker)
+                    run = _measure(
+                        url, port, n, duration_s, rate_hz, particles, workdir, worker, auth
+                    )
                     results.append(asyncio.run(run))
                 finally:
                     _stop(vehicle)
@@ -299,9 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
     """The options of ``gcs-tracker bench --service`` (and of its fix publisher)."""
     p = parser("gcs-tracker bench --service", __doc__.split("\n")[0])
     names = ["--n-targets", "--duration-s", "--setpoint-rate-hz", "--particles", "--worker",
-             "--json", "--publisher", "--mqtt", "--publish-log"]  # fmt: skip
+             "--json", "--publisher", "--mqtt", "--publish-log", *MQTT_SECURITY_FLAGS]  # fmt: skip
     own = {"--duration-s": 20.0, "--setpoint-rate-hz": 50.0}
-    hidden = ["--publisher", "--mqtt", "--publish-log"]
+    hidden = ["--publisher", "--mqtt", "--publish-log", *MQTT_SECURITY_FLAGS]
     add_flags(p, names, own, hidden=hidden, configured=_configured)
     return p
 
@@ -310,7 +324,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     if args.publisher:
         n_targets = args.n_targets[0]
-        asyncio.run(publish_targets(args.mqtt, n_targets, args.duration_s, 1, args.publish_log))
+        security = mqtt_security(args)
+        asyncio.run(
+            publish_targets(args.mqtt, n_targets, args.duration_s, 1, args.publish_log, security)
+        )
         return 0
     results = bench(
         args.n_targets, args.duration_s, args.setpoint_rate_hz, args.particles, args.worker

@@ -13,6 +13,11 @@ Each target's fix is published at the GPS rate (``--gps-rate-hz``, 1 Hz) on
 fix's GPS time stamp is that scaled time, so every peer sharing the clock (``--speed``,
 ``--clock-anchor-s``) agrees on it.
 
+A lost broker is reconnected (every ~0.4 s) and the replay resumes at the epoch then due;
+a broker that refuses the credentials (``--mqtt-username``, ``--mqtt-password-file`` or
+``$GCS_TRACKER_MQTT__PASSWORD``; ``mqtts://`` with ``--mqtt-ca-file``), or one still
+unreachable when the last fix is due, ends it with code 1.
+
 The truth log (``--targets-log``, JSONL) holds one object per target and scenario grid point,
 written as the replay goes: ``t_s`` (scaled clock), ``tau_s`` (scenario time), ``id``,
 ``lat_deg``, ``lon_deg``, ``east_m``, ``north_m`` (around the origin), ``rogue``.
@@ -26,26 +31,32 @@ import contextlib
 import json
 import logging
 import math
+import random
 import signal
 import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import IO
 
+import aiomqtt
 import numpy as np
 import numpy.typing as npt
 
 from gcs_tracker.clock import ScaledClock
-from gcs_tracker.config.addresses import parse_mqtt_url, parse_origin
+from gcs_tracker.config.addresses import mqtt_security, parse_mqtt_url, parse_origin
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
-from gcs_tracker.errors import ConfigError, GcsTrackerError
-from gcs_tracker.flags import add_flags, parser
+from gcs_tracker.errors import BrokerError, BrokerRefusedError, ConfigError, GcsTrackerError
+from gcs_tracker.flags import MQTT_SECURITY_FLAGS, add_flags, parser
+from gcs_tracker.service.adapters.mqtt.connection import MqttSecurity, is_refusal
 from gcs_tracker.service.adapters.mqtt.socket_options import TCP_NODELAY_OPTIONS
 from gcs_tracker.service.domain.fix_schema import TargetFix, encode_fix
 
 log = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
+
+#: wall seconds between reconnects to a lost broker (jittered +-25 %)
+RETRY_S = 0.4
 
 # PX4 SITL's default home (Zurich); sim-vehicle, replay and the demo agree on it.
 DEFAULT_ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
@@ -148,6 +159,57 @@ def truth_lines(plan: ReplayPlan, origin: GeoOrigin, t0_s: float, k: int) -> lis
     ]
 
 
+class _Schedule:
+    """The epochs of one replay on the wall clock, and where the replay is in them."""
+
+    def __init__(
+        self, plan: ReplayPlan, origin: GeoOrigin, clock: ScaledClock, start_delay_s: float,
+        truth: IO[str] | None,
+    ) -> None:  # fmt: skip
+        self.loop = asyncio.get_running_loop()
+        self.plan, self.origin, self.truth = plan, origin, truth
+        self.t0_s = clock.now_s() + start_delay_s
+        t0_wall = self.loop.time() + clock.wall_s(start_delay_s)
+        self.due_wall = [t0_wall + clock.wall_s(float(tau)) for tau in plan.t_fix_s]
+        self.epochs = list(plan_fixes(plan, origin, self.t0_s))
+        self.k = 0  # the next epoch to publish
+        self.k_truth = 0
+        self.n_sent = 0
+
+    def skip_missed(self) -> None:
+        """After a loss: skip to the latest epoch already due (fixes are perishable)."""
+        now = self.loop.time()
+        due = [j for j in range(self.k, len(self.epochs)) if self.due_wall[j] <= now]
+        if len(due) > 1:
+            log.warning("broker back: %d fix epochs missed, skipped", len(due) - 1)
+            self.k = due[-1]
+
+    def write_truth(self, tau: float) -> None:
+        plan, truth = self.plan, self.truth
+        if truth is None:
+            return
+        while self.k_truth < plan.t_truth_s.size and plan.t_truth_s[self.k_truth] <= tau:
+            truth.write("\n".join(truth_lines(plan, self.origin, self.t0_s, self.k_truth)) + "\n")
+            self.k_truth += 1
+        truth.flush()
+
+    async def publish(self, client: aiomqtt.Client, stop: asyncio.Event) -> None:
+        """Publish each epoch at its time until the end or ``stop``; raises on a loss."""
+        while self.k < len(self.epochs):
+            delay = self.due_wall[self.k] - self.loop.time()
+            if delay > 0:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(stop.wait(), timeout=delay)
+            if stop.is_set():
+                return
+            self.write_truth(float(self.plan.t_fix_s[self.k]))
+            for fix in self.epochs[self.k]:
+                topic, payload = encode_fix(fix)
+                await client.publish(topic, payload, qos=0)
+                self.n_sent += 1
+            self.k += 1
+
+
 async def replay(
     plan: ReplayPlan,
     host: str,
@@ -157,40 +219,41 @@ async def replay(
     truth: IO[str] | None = None,
     start_delay_s: float = 0.0,
     stop: asyncio.Event | None = None,
+    security: MqttSecurity | None = None,
+    retry_s: float = RETRY_S,
 ) -> int:
-    """Publish the plan's fixes at their scaled times; return the number published."""
-    import aiomqtt
+    """Publish the plan's fixes at their scaled times; return the number published.
 
-    loop = asyncio.get_running_loop()
-    t0_s = clock.now_s() + start_delay_s
-    t0_wall = loop.time() + clock.wall_s(start_delay_s)
+    A lost (or not yet running) broker is retried every ``retry_s`` (wall s, +-25 %
+    jitter); the epochs that fell due meanwhile are skipped but for the latest one, and
+    the replay resumes on its schedule. A broker that refuses the credentials raises
+    :class:`BrokerRefusedError`.
+    """
     stop = stop if stop is not None else asyncio.Event()
-    n_sent = 0
-    k_truth = 0
-    n_truth = plan.t_truth_s.size
-    async with aiomqtt.Client(
-        host, port, timeout=5.0, socket_options=TCP_NODELAY_OPTIONS
-    ) as client:
-        log.info("replaying %d targets of %s from t0=%.3f", len(plan.ids), plan.source, t0_s)
-        for k, batch in enumerate(plan_fixes(plan, origin, t0_s)):
-            tau = float(plan.t_fix_s[k])
-            delay = t0_wall + clock.wall_s(tau) - loop.time()
-            if delay > 0:
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(stop.wait(), timeout=delay)
-            if stop.is_set():
-                break
-            while truth is not None and k_truth < n_truth and plan.t_truth_s[k_truth] <= tau:
-                truth.write("\n".join(truth_lines(plan, origin, t0_s, k_truth)) + "\n")
-                k_truth += 1
-            if truth is not None:
-                truth.flush()
-            for fix in batch:
-                topic, payload = encode_fix(fix)
-                await client.publish(topic, payload, qos=0)
-                n_sent += 1
-    log.info("replay done: %d fixes published", n_sent)
-    return n_sent
+    options = (security or MqttSecurity()).client_options()
+    schedule = _Schedule(plan, origin, clock, start_delay_s, truth)
+    log.info("replaying %d targets of %s from t0=%.3f", len(plan.ids), plan.source, schedule.t0_s)
+    while schedule.k < len(schedule.epochs) and not stop.is_set():
+        try:
+            async with aiomqtt.Client(
+                host, port, timeout=5.0, socket_options=TCP_NODELAY_OPTIONS, **options
+            ) as client:
+                schedule.skip_missed()
+                log.info("MQTT connected to %s:%d at epoch %d", host, port, schedule.k)
+                await schedule.publish(client, stop)
+        except (aiomqtt.MqttError, OSError) as exc:
+            if is_refusal(exc):
+                raise BrokerRefusedError(f"MQTT broker {host}:{port} refused: {exc}") from exc
+            if schedule.loop.time() > schedule.due_wall[-1]:  # nothing left to resume
+                raise BrokerError(
+                    f"MQTT broker {host}:{port} unreachable until the replay's end: {exc}"
+                ) from exc
+            delay_s = retry_s * (0.75 + 0.5 * random.random())
+            log.warning("MQTT broker %s:%d lost (%s); retry in %.2f s", host, port, exc, delay_s)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), timeout=delay_s)
+    log.info("replay done: %d fixes published", schedule.n_sent)
+    return schedule.n_sent
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -203,14 +266,16 @@ def build_parser() -> argparse.ArgumentParser:
     home = f"{DEFAULT_ORIGIN.lat_deg},{DEFAULT_ORIGIN.lon_deg},{DEFAULT_ORIGIN.alt_m:g}"
     own = {"--seed": 0, "--mqtt": "mqtt://127.0.0.1:1883", "--origin": home}
     names = ["--scenario", "--seed", "--rogue", "--source", "--duration-s", "--speed",
-             "--clock-anchor-s", "--start-delay-s", "--mqtt", "--origin", "--targets-log",
-             "--gps-rate-hz", "--gps-noise-m", "--verbose"]  # fmt: skip
+             "--clock-anchor-s", "--start-delay-s", "--mqtt", *MQTT_SECURITY_FLAGS, "--origin",
+             "--targets-log", "--gps-rate-hz", "--gps-noise-m", "--verbose"]  # fmt: skip
     add_flags(p, names, own)
     return p
 
 
 def main(argv: list[str]) -> int:
-    """Run the replayer; 0 when every fix was published, 2 for bad arguments."""
+    """Run the replayer; 0 when done or stopped, 1 if the broker refuses the credentials
+    or stays unreachable to the replay's end (a lost broker is reconnected and the replay
+    resumes), 2 for bad arguments."""
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
@@ -218,6 +283,7 @@ def main(argv: list[str]) -> int:
     )
     try:
         host, port = parse_mqtt_url(args.mqtt)
+        security = mqtt_security(args)
         origin = parse_origin(args.origin)
         clock = ScaledClock(args.speed, _anchor(args.clock_anchor_s, args.speed))
         if not (args.duration_s > 0 and args.gps_rate_hz > 0 and args.gps_noise_m >= 0):
@@ -234,7 +300,7 @@ def main(argv: list[str]) -> int:
     except (GcsTrackerError, ValueError) as exc:
         print(f"gcs-tracker replay: {exc}", file=sys.stderr)
         return 2
-    return asyncio.run(_run(args, plan, host, port, origin, clock))
+    return asyncio.run(_run(args, plan, (host, port, security), origin, clock))
 
 
 def _anchor(anchor: float | None, speed: float) -> float:
@@ -250,13 +316,11 @@ def _anchor(anchor: float | None, speed: float) -> float:
 async def _run(
     args: argparse.Namespace,
     plan: ReplayPlan,
-    host: str,
-    port: int,
+    broker: tuple[str, int, MqttSecurity],
     origin: GeoOrigin,
     clock: ScaledClock,
 ) -> int:
-    import aiomqtt
-
+    host, port, security = broker
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -267,9 +331,9 @@ async def _run(
         if args.targets_log is not None:
             args.targets_log.parent.mkdir(parents=True, exist_ok=True)
             truth = args.targets_log.open("w", encoding="utf-8")
-        await replay(plan, host, port, origin, clock, truth, args.start_delay_s, stop)
-    except (aiomqtt.MqttError, OSError) as exc:
-        print(f"gcs-tracker replay: MQTT broker {host}:{port}: {exc}", file=sys.stderr)
+        await replay(plan, host, port, origin, clock, truth, args.start_delay_s, stop, security)
+    except (BrokerError, OSError) as exc:
+        print(f"gcs-tracker replay: {exc}", file=sys.stderr)
         return 1
     finally:
         if truth is not None:

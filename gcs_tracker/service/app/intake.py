@@ -44,6 +44,9 @@ class YieldingSource:
     def __init__(self, source: FixSource) -> None:
         self._source = source
 
+    async def wait_connected(self) -> None:
+        await self._source.wait_connected()
+
     async def messages(self) -> AsyncIterator[RawMessage]:
         async for message in self._source.messages():
             yield message
@@ -57,6 +60,7 @@ class IntakeTask:
         self, state: ServiceState, source: FixSource, gate: FixGate, clock: ScaledClock
     ) -> None:
         self.state = state
+        self._source = source
         self.intake = FixIntake(
             YieldingSource(source),
             gate,
@@ -69,6 +73,12 @@ class IntakeTask:
         await self.intake.run()
         log.error("the fix source ended")
         self.state.request_stop(ExitReason.INTAKE_FAILED)
+
+    async def watch_broker(self) -> None:
+        """``broker_up`` once the broker has accepted the source (the take-off waits)."""
+        await self._source.wait_connected()
+        log.info("MQTT broker accepted the connection")
+        self.state.broker_up.set()
 
     def ingest(self, fix: TargetFix) -> None:
         """An admitted fix into the tracker queue (raises InputError: counted by the intake)."""

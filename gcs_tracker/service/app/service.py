@@ -10,8 +10,12 @@ one module each:
 ``telemetry`` (``app/telemetry.py``)
     the vehicle's telemetry, a silence watchdog (``TELEMETRY_LOST``) and the in-flight
     hover-thrust estimate.
+``broker-up`` (``app/intake.py``)
+    sets ``broker_up`` once the broker has accepted the fix source's credentials.
 ``vehicle`` (``app/vehicle.py``)
-    the handshake (HEARTBEAT, arm, take off, stream setpoints, attitude control).
+    the handshake (HEARTBEAT, wait for ``broker_up``, arm, take off, stream setpoints,
+    attitude control); a broker that refuses the credentials ends the service
+    (``BROKER_REFUSED``) before anything is armed.
 ``control`` (``app/control.py``)
     ``Tracker.step`` at the MPC rate (10 Hz), phase-locked to the GPS fix epochs, off
     the event loop (``app/tracker_worker.py``).
@@ -43,7 +47,7 @@ from typing import Any
 from gcs_tracker.clock import ScaledClock
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.core.tracker import TrackerOutput
-from gcs_tracker.errors import BrokerError, ConfigError, LinkError
+from gcs_tracker.errors import BrokerError, BrokerRefusedError, ConfigError, LinkError
 from gcs_tracker.service.app.control import ControlTask
 from gcs_tracker.service.app.events import run_events
 from gcs_tracker.service.app.fix_intake import FixIntake
@@ -190,6 +194,7 @@ class TrackerService:
                 tg.create_task(run_supervisor(st), name="supervisor")
                 tg.create_task(run_telemetry(st, link, clock), name="telemetry")
                 tg.create_task(self._intake.run(), name="mqtt-intake")
+                tg.create_task(self._intake.watch_broker(), name="broker-up")
                 tg.create_task(run_handshake(st, link, clock), name="vehicle")
                 tg.create_task(self._control.run(), name="control")
                 tg.create_task(run_setpoints(st, link, clock), name="setpoints")
@@ -197,6 +202,9 @@ class TrackerService:
                 tg.create_task(run_events(st.events, self.status_sink), name="events")
         except* StopService:
             pass
+        except* BrokerRefusedError as eg:
+            log.error("MQTT broker refused the credentials: %s", eg.exceptions[0])
+            st.request_stop(ExitReason.BROKER_REFUSED)
         except* LinkError as eg:
             log.error("vehicle link failed: %s", eg.exceptions[0])
             st.request_stop(ExitReason.LINK_FAILED)

@@ -3,7 +3,7 @@
 Each task module reads and writes :class:`ServiceState`; who writes what:
 
 * intake (``app/intake.py``): ``pending`` ops, ``targets``, ``epoch``, ``rx_pending``,
-  ``origin`` (origin mode ``first_fix``), ``new_fix``;
+  ``origin`` (origin mode ``first_fix``), ``new_fix``, ``broker_up``;
 * telemetry (``app/telemetry.py``): ``telemetry``, ``hover``, ``telemetry_seen``;
 * vehicle (``app/vehicle.py``): ``origin`` (mode ``home``), ``airborne``, ``tracking``,
   ``link_up``, ``command_t`` (when tracking begins);
@@ -126,6 +126,7 @@ class ServiceState:
         self.airborne = False  # True once we armed it (so the exit must hold or land)
         self.stop_requested = asyncio.Event()
         self.link_up = asyncio.Event()
+        self.broker_up = asyncio.Event()  # the broker accepted the fix source (intake)
         self.telemetry_seen = asyncio.Event()
         self.new_fix = asyncio.Event()
         self.new_command = asyncio.Event()

@@ -1,6 +1,7 @@
 """The ``vehicle`` task: the handshake, then the exit that leaves the vehicle safe.
 
-Handshake: HEARTBEAT, telemetry, the geodetic origin (origin mode ``home``), arm, take
+Handshake: HEARTBEAT, telemetry, the geodetic origin (origin mode ``home``), the MQTT
+broker's acceptance of the fix source (``broker_up``: nothing is armed before it), arm, take
 off to the start altitude, stream setpoints, switch to attitude control (OFFBOARD);
 then the control loop flies. The companion HEARTBEAT at 1 Hz is sent by the link itself
 from ``connect`` on (ports.py). Any failure stops the service with
@@ -61,6 +62,9 @@ async def run_handshake(state: ServiceState, link: VehicleLink, clock: ScaledClo
             )
             state.origin_is_home = True
             log.info("geodetic origin: the vehicle's home %s", state.origin)
+        if not state.broker_up.is_set():  # a refusal ends the service (BROKER_REFUSED)
+            log.info("waiting for the MQTT broker to accept the connection")
+            await state.broker_up.wait()
         telem = state.telemetry
         if telem is not None and telem.armed and telem.height_m > 0.9 * c.start_alt_m:
             log.info("vehicle already airborne at %.1f m", telem.height_m)

@@ -18,3 +18,4 @@ class ExitReason(enum.IntEnum):
     LINK_FAILED = 5  # the vehicle link raised while flying
     INTAKE_FAILED = 6  # the fix source ended or failed
     TRACKER_STALLED = 7  # no fresh command for max_command_age_s: setpoints stopped, held
+    BROKER_REFUSED = 8  # the MQTT broker refused the credentials (before arming, if at start)

@@ -22,6 +22,9 @@ class MemoryFixSource:
         """End :meth:`messages` after the messages already queued."""
         self._queue.put_nowait(None)
 
+    async def wait_connected(self) -> None:
+        """In memory there is no broker to refuse the source: at once."""
+
     async def messages(self) -> AsyncIterator[RawMessage]:
         while (item := await self._queue.get()) is not None:
             yield item

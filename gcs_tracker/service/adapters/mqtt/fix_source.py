@@ -1,8 +1,12 @@
 """MQTT intake of target fixes: :class:`MqttFixSource`, the real :class:`ports.FixSource`.
 
-aiomqtt 2.x; it reconnects with exponential backoff when the broker is lost, every wait
-is bounded by a timeout, and aiomqtt/paho errors are re-raised as
-:class:`gcs_tracker.errors.BrokerError`. Its connection also publishes (the status).
+aiomqtt 2.x; it reconnects when the broker is lost, with a backoff that doubles from
+``backoff_min_s`` up to ``backoff_max_s`` (0.5 s by default, so a returning broker is
+found within about that) with +-25 % jitter, every wait is bounded by a timeout, and
+aiomqtt/paho errors are re-raised as :class:`gcs_tracker.errors.BrokerError`. A broker
+that refuses the credentials is not retried: :class:`gcs_tracker.errors.BrokerRefusedError`.
+Credentials and TLS are :class:`connection.MqttSecurity`. Its connection also publishes
+(the status).
 Parsing and gating are the application's (:mod:`gcs_tracker.service.app.fix_intake`); the
 in-memory source beside it is :class:`adapters.fake.fix_source.MemoryFixSource`.
 """
@@ -12,13 +16,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import random
 from collections.abc import AsyncIterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import aiomqtt
 
-from gcs_tracker.errors import BrokerError, ConfigError
+from gcs_tracker.errors import BrokerError, BrokerRefusedError, ConfigError
 from gcs_tracker.service.adapters.aio.cancellation import cancel_safe
+from gcs_tracker.service.adapters.mqtt.connection import MqttSecurity, is_refusal
 from gcs_tracker.service.adapters.mqtt.socket_options import TCP_NODELAY_OPTIONS
 from gcs_tracker.service.domain.fix_schema import FIX_TOPIC_FILTER, OWNTRACKS_TOPIC_FILTER
 from gcs_tracker.service.ports import RawMessage
@@ -34,13 +40,13 @@ class MqttConfig:
     port: int = 1883
     topics: tuple[str, ...] = (FIX_TOPIC_FILTER, OWNTRACKS_TOPIC_FILTER)
     identifier: str | None = None
-    username: str | None = None
-    password: str | None = None
+    security: MqttSecurity = field(default_factory=MqttSecurity)
     connect_timeout_s: float = 5.0
     operation_timeout_s: float = 5.0
     keepalive_s: int = 10
-    backoff_min_s: float = 0.2
-    backoff_max_s: float = 10.0
+    backoff_min_s: float = 0.1
+    backoff_max_s: float = 0.5
+    backoff_jitter: float = 0.25  # each delay drawn uniformly within +-25 % of its value
     max_failures: int | None = None  # consecutive failed connects before BrokerError; None = never
 
     def __post_init__(self) -> None:
@@ -52,10 +58,17 @@ class MqttConfig:
             raise ConfigError("need 0 < backoff_min_s <= backoff_max_s")
         if not (self.connect_timeout_s > 0 and self.operation_timeout_s > 0):
             raise ConfigError("MQTT timeouts must be > 0")
+        if not 0.0 <= self.backoff_jitter < 1.0:
+            raise ConfigError("need 0 <= backoff_jitter < 1")
 
-    def backoff_s(self, failures: int) -> float:
-        """Delay before the next connect after ``failures`` consecutive failures."""
-        return min(self.backoff_max_s, self.backoff_min_s * 2.0 ** max(failures - 1, 0))
+    def backoff_s(self, failures: int, unit: float = 0.5) -> float:
+        """Delay before the next connect after ``failures`` consecutive failures.
+
+        ``unit`` in [0, 1) places it in the jitter band (0.5: its middle); the delay never
+        exceeds ``backoff_max_s * (1 + backoff_jitter)``.
+        """
+        nominal = min(self.backoff_max_s, self.backoff_min_s * 2.0 ** max(failures - 1, 0))
+        return nominal * (1.0 + self.backoff_jitter * (2.0 * unit - 1.0))
 
 
 class MqttFixSource:
@@ -78,6 +91,11 @@ class MqttFixSource:
         self.n_connects = 0
         self.n_connection_losses = 0
         self._client: aiomqtt.Client | None = None
+        self._accepted = asyncio.Event()  # set at the first accepted connection
+
+    async def wait_connected(self) -> None:
+        """Return once the broker has accepted a connection (CONNACK success)."""
+        await self._accepted.wait()
 
     async def messages(self) -> AsyncIterator[RawMessage]:
         cfg = self.config
@@ -89,8 +107,7 @@ class MqttFixSource:
                         cfg.hostname,
                         cfg.port,
                         identifier=cfg.identifier,
-                        username=cfg.username,
-                        password=cfg.password,
+                        **cfg.security.client_options(),
                         timeout=cfg.operation_timeout_s,
                         keepalive=cfg.keepalive_s,
                         socket_options=TCP_NODELAY_OPTIONS,
@@ -101,12 +118,18 @@ class MqttFixSource:
                             await cancel_safe(client.subscribe(topic, qos=0))
                     failures = 0
                     self.connected, self._client = True, client
+                    self._accepted.set()
                     self.n_connects += 1
                     log.info("MQTT connected to %s:%d, subscribed to %s", cfg.hostname, cfg.port,
                              ", ".join(cfg.topics))  # fmt: skip
                     async for message in client.messages:
                         yield RawMessage(message.topic.value, _payload_bytes(message.payload))
             except (aiomqtt.MqttError, TimeoutError, OSError) as exc:
+                if is_refusal(exc):
+                    raise BrokerRefusedError(
+                        f"MQTT broker {cfg.hostname}:{cfg.port} refused the client "
+                        f"(user {cfg.security.username or '(none)'}): {exc}"
+                    ) from exc
                 was_connected = self.connected
                 self.connected, self._client = False, None
                 failures += 1
@@ -117,8 +140,8 @@ class MqttFixSource:
                         f"MQTT broker {cfg.hostname}:{cfg.port} unreachable after "
                         f"{failures} attempts: {exc or type(exc).__name__}"
                     ) from exc
-                delay_s = cfg.backoff_s(failures)
-                log.warning("MQTT %s (%s); retrying in %.1f s",
+                delay_s = cfg.backoff_s(failures, random.random())
+                log.warning("MQTT %s (%s); retrying in %.2f s",
                             "connection lost" if was_connected else "connect failed",
                             exc or type(exc).__name__, delay_s)  # fmt: skip
                 await asyncio.sleep(delay_s)
