@@ -208,3 +208,31 @@ def test_predicted_share_frames_the_particles_at_h_on_the_centre_there() -> None
         inside = np.all(np.abs(pts - xy[r, -1]) <= half, axis=1)
         assert got[r] == pytest.approx(float(np.mean(inside)), abs=1e-12)
     assert got.min() > 0.0 and got.max() < 1.0
+
+
+def test_the_approach_limit_closes_a_gap_at_the_plan_speed_plus_the_margin() -> None:
+    from gcs_tracker.core.approach import limit_approach
+
+    # a plan 40 m east of the previous centre, moving north at 1.5 m/s (0.1 s apart)
+    n_pts, dt = 11, 0.1
+    north = 1.5 * dt * np.arange(n_pts)
+    xy = np.stack([np.full(n_pts, 40.0), north], axis=-1)[None]
+    prev = np.zeros((1, 2))
+    shifted, centre = limit_approach(xy, prev, dt, dt, margin_m_s=2.0)
+    # carried north with the plan, and 0.2 m (2 m/s x 0.1 s) closer to the plan's centre
+    carried = np.array([0.0, 0.15])
+    assert np.linalg.norm(centre[0] - carried) == pytest.approx(0.2)
+    np.testing.assert_allclose(centre[0], [0.2, 0.15], atol=1e-3)
+    np.testing.assert_allclose(np.diff(shifted[0], axis=0), np.diff(xy[0], axis=0))  # shape kept
+    # a plan at the previous centre (normal tracking) is unchanged; no previous: as is
+    on_track, _ = limit_approach(xy, np.array([[40.0, -0.15]]), dt, dt)
+    np.testing.assert_allclose(on_track, xy, atol=1e-9)
+    fresh, c = limit_approach(xy, np.full((1, 2), np.nan), dt, dt)
+    np.testing.assert_allclose(fresh, xy)
+    np.testing.assert_allclose(c[0], xy[0, 0])
+    # repeated on a plan standing still: the gap closes at the margin, never faster
+    still = np.repeat(xy[:, :1, :], n_pts, axis=1)
+    c = prev
+    for _ in range(50):
+        _, c = limit_approach(still, c, dt, dt, margin_m_s=2.0)
+    np.testing.assert_allclose(c[0], [10.0, 0.0], atol=1e-9)

@@ -27,7 +27,9 @@ One :meth:`TrackingCycle.step` per control period ``horizon.dt_s``, for every ru
 
 A slot is *active* when it has an estimate and is neither stale nor rejected. A run with
 no active target holds the position and altitude it had when its last target went away
-(hover). ``step`` must be called every ``horizon.dt_s``: the rate commands are
+(hover); when targets come back the plan's centre closes the gap from there no faster than
+the plan moves plus 2 m/s (:mod:`core.approach`), so the vehicle does not sprint.
+``step`` must be called every ``horizon.dt_s``: the rate commands are
 integrated over that period.
 """
 
@@ -35,11 +37,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
 
+from gcs_tracker.core.approach import limit_approach
 from gcs_tracker.core.camera import edge_or_out, image_coords
 from gcs_tracker.core.mpc import (
     AttitudeCommand,
@@ -207,6 +210,7 @@ class TrackingCycle:
         self._thrust_cmd = np.zeros(n_b)  # model-frame T_d held since the last step
         self._last_t_s: float | None = None
         self._hold = np.full((n_b, 3), np.nan)
+        self._centre = np.full((n_b, 2), np.nan)  # the approach-limited plan centre
         self.n_bad_fixes = np.zeros(n_b, dtype=np.int64)
 
     # ------------------------------------------------------------------ slots
@@ -364,10 +368,14 @@ class TrackingCycle:
         z_need = np.full(n_b, np.nan)
         xy = np.full((n_b, hz.n_points, 2), np.nan)
         share = np.full(n_b, np.nan)
-        if runs.size:
+        if runs.size:  # after a hold the plan's centre approaches from the hold point
+            prev = np.where(np.isnan(self._centre[runs]), self._hold[runs, :2], self._centre[runs])
             self._hold[runs] = np.nan
             means, lo, hi = self._store.summaries(t_s, runs, active, self._est, self._rngs)
             plan = plan_trajectory(means, lo, hi, active[runs], p.camera, p.altitude)
+            dt_s = hz.dt_s if self._last_t_s is None else max(t_s - self._last_t_s, 1e-3)
+            xy_lim, self._centre[runs] = limit_approach(plan.xy_m, prev, dt_s, hz.dt_s)
+            plan = replace(plan, xy_m=xy_lim)
             y_ref[runs] = reference_vector(plan, p.camera, hz)  # eq. 2.8
             z_plan[runs] = plan.z_m
             z_need[runs] = plan.z_unclamped_m
@@ -379,6 +387,7 @@ class TrackingCycle:
         if np.any(idle):
             start = idle & np.isnan(self._hold[:, 0])  # hover where the last target went
             self._hold[start] = x[start, 3:6]
+            self._centre[idle] = np.nan
             y_ref[idle] = hold_reference(self._hold[idle], p.camera, hz)
             z_plan[idle] = self._hold[idle, 2]
         z_now = x[:, 5]

@@ -48,6 +48,7 @@ from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
 from gcs_tracker.errors import BrokerError, BrokerRefusedError, ConfigError, GcsTrackerError
 from gcs_tracker.flags import MQTT_SECURITY_FLAGS, add_flags, parser
 from gcs_tracker.service.adapters.mqtt.connection import MqttSecurity, is_refusal
+from gcs_tracker.service.adapters.mqtt.fix_source import retry_log_level
 from gcs_tracker.service.adapters.mqtt.socket_options import TCP_NODELAY_OPTIONS
 from gcs_tracker.service.domain.fix_schema import TargetFix, encode_fix
 
@@ -232,12 +233,14 @@ async def replay(
     stop = stop if stop is not None else asyncio.Event()
     options = (security or MqttSecurity()).client_options()
     schedule = _Schedule(plan, origin, clock, start_delay_s, truth)
+    failures = 0
     log.info("replaying %d targets of %s from t0=%.3f", len(plan.ids), plan.source, schedule.t0_s)
     while schedule.k < len(schedule.epochs) and not stop.is_set():
         try:
             async with aiomqtt.Client(
                 host, port, timeout=5.0, socket_options=TCP_NODELAY_OPTIONS, **options
             ) as client:
+                failures = 0
                 schedule.skip_missed()
                 log.info("MQTT connected to %s:%d at epoch %d", host, port, schedule.k)
                 await schedule.publish(client, stop)
@@ -249,7 +252,9 @@ async def replay(
                     f"MQTT broker {host}:{port} unreachable until the replay's end: {exc}"
                 ) from exc
             delay_s = retry_s * (0.75 + 0.5 * random.random())
-            log.warning("MQTT broker %s:%d lost (%s); retry in %.2f s", host, port, exc, delay_s)
+            failures += 1
+            log.log(retry_log_level(failures), "MQTT broker %s:%d lost (%s, %d in a row); "
+                    "retry in %.2f s", host, port, exc, failures, delay_s)  # fmt: skip
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), timeout=delay_s)
     log.info("replay done: %d fixes published", schedule.n_sent)

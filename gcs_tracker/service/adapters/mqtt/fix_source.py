@@ -141,9 +141,9 @@ class MqttFixSource:
                         f"{failures} attempts: {exc or type(exc).__name__}"
                     ) from exc
                 delay_s = cfg.backoff_s(failures, random.random())
-                log.warning("MQTT %s (%s); retrying in %.2f s",
+                log.log(retry_log_level(failures), "MQTT %s (%s, %d in a row); retrying in %.2f s",
                             "connection lost" if was_connected else "connect failed",
-                            exc or type(exc).__name__, delay_s)  # fmt: skip
+                            exc or type(exc).__name__, failures, delay_s)  # fmt: skip
                 await asyncio.sleep(delay_s)
             finally:
                 self.connected, self._client = False, None
@@ -163,6 +163,11 @@ class MqttFixSource:
             )
         except aiomqtt.MqttError as exc:
             raise BrokerError(f"publish on {topic!r} failed: {exc}") from exc
+
+
+def retry_log_level(failures: int) -> int:
+    """WARNING for the 1st, 10th and every 100th failure in a row, else DEBUG (no flood)."""
+    return logging.WARNING if failures in (1, 10) or failures % 100 == 0 else logging.DEBUG
 
 
 def _payload_bytes(payload: object) -> bytes:
