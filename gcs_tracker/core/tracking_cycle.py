@@ -27,10 +27,9 @@ One :meth:`TrackingCycle.step` per control period ``horizon.dt_s``, for every ru
 
 A slot is *active* when it has an estimate and is neither stale nor rejected. A run with
 no active target holds the position and altitude it had when its last target went away
-(hover); when targets come back the plan's centre closes the gap from there no faster than
-the plan moves plus 2 m/s (:mod:`core.approach`), so the vehicle does not sprint.
-``step`` must be called every ``horizon.dt_s``: the rate commands are
-integrated over that period.
+(hover), and when they come back the plan's centre closes the gap at no more than the
+plan's speed + 2 m/s (:mod:`core.approach`). Call ``step`` every ``horizon.dt_s``: the
+rate commands are integrated over that period.
 """
 
 from __future__ import annotations
@@ -369,7 +368,7 @@ class TrackingCycle:
         xy = np.full((n_b, hz.n_points, 2), np.nan)
         share = np.full(n_b, np.nan)
         if runs.size:  # after a hold the plan's centre approaches from the hold point
-            prev = np.where(np.isnan(self._centre[runs]), self._hold[runs, :2], self._centre[runs])
+            prev = self._centre[runs]  # NaN before the first plan: nothing to limit
             self._hold[runs] = np.nan
             means, lo, hi = self._store.summaries(t_s, runs, active, self._est, self._rngs)
             plan = plan_trajectory(means, lo, hi, active[runs], p.camera, p.altitude)
@@ -387,7 +386,8 @@ class TrackingCycle:
         if np.any(idle):
             start = idle & np.isnan(self._hold[:, 0])  # hover where the last target went
             self._hold[start] = x[start, 3:6]
-            self._centre[idle] = np.nan
+            c = self._centre[idle]  # a run that had a plan resumes from its hold point
+            self._centre[idle] = np.where(np.isnan(c), np.nan, self._hold[idle, :2])
             y_ref[idle] = hold_reference(self._hold[idle], p.camera, hz)
             z_plan[idle] = self._hold[idle, 2]
         z_now = x[:, 5]
