@@ -27,19 +27,21 @@ One :meth:`TrackingCycle.step` per control period ``horizon.dt_s``, for every ru
 
 A slot is *active* when it has an estimate and is neither stale nor rejected. A run with
 no active target holds the position and altitude it had when its last target went away
-(hover). ``step`` must be called every ``horizon.dt_s`` (the rate commands are
-integrated over that period); with link delays it predicts ``x_k`` over them first.
+(hover), and when they come back the plan's centre closes the gap at no more than the
+plan's speed + 2 m/s (:mod:`core.approach`). Call ``step`` every ``horizon.dt_s`` (the rate
+commands are integrated over that period); with link delays it predicts ``x_k`` over them first.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
 
+from gcs_tracker.core.approach import limit_approach
 from gcs_tracker.core.camera import edge_or_out, image_coords
 from gcs_tracker.core.delay_compensation import DelayCompensator
 from gcs_tracker.core.mpc import (
@@ -209,6 +211,7 @@ class TrackingCycle:
         self._last_t_s: float | None = None
         self._hold = np.full((n_b, 3), np.nan)
         self._delay = DelayCompensator(n_b, params.vehicle)
+        self._centre = np.full((n_b, 2), np.nan)  # the approach-limited plan centre
         self.n_bad_fixes = np.zeros(n_b, dtype=np.int64)
 
     # ------------------------------------------------------------------ slots
@@ -371,10 +374,14 @@ class TrackingCycle:
         z_need = np.full(n_b, np.nan)
         xy = np.full((n_b, hz.n_points, 2), np.nan)
         share = np.full(n_b, np.nan)
-        if runs.size:
+        if runs.size:  # after a hold the plan's centre approaches from the hold point
+            prev = self._centre[runs]  # NaN before the first plan: nothing to limit
             self._hold[runs] = np.nan
             means, lo, hi = self._store.summaries(t_s, runs, active, self._est, self._rngs)
             plan = plan_trajectory(means, lo, hi, active[runs], p.camera, p.altitude)
+            dt_s = hz.dt_s if self._last_t_s is None else max(t_s - self._last_t_s, 1e-3)
+            xy_lim, self._centre[runs] = limit_approach(plan.xy_m, prev, dt_s, hz.dt_s)
+            plan = replace(plan, xy_m=xy_lim)
             y_ref[runs] = reference_vector(plan, p.camera, hz)  # eq. 2.8
             z_plan[runs] = plan.z_m
             z_need[runs] = plan.z_unclamped_m
@@ -386,6 +393,8 @@ class TrackingCycle:
         if np.any(idle):
             start = idle & np.isnan(self._hold[:, 0])  # hover where the last target went
             self._hold[start] = x_obs[start, 3:6]
+            c = self._centre[idle]  # a run that had a plan resumes from its hold point
+            self._centre[idle] = np.where(np.isnan(c), np.nan, self._hold[idle, :2])
             y_ref[idle] = hold_reference(self._hold[idle], p.camera, hz)
             z_plan[idle] = self._hold[idle, 2]
         z_now = x[:, 5]
@@ -430,20 +439,10 @@ class TrackingCycle:
         edge = edge_or_out(coords, p.rejection.edge_fraction)
         cand = self._known & ~self._rejected & planned[:, None]
         self._near_ceiling_s, self._edge_counts, decisions = update_rejection_runs(
-            self._near_ceiling_s,
-            self._edge_counts,
-            cand,
-            cand & ~self._stale,
-            t_s,
-            p.horizon.dt_s,
-            x[:, 5],
-            z_plan,
-            p.altitude.z_max_m,
-            edge,
-            self._est_pos,
-            self._est_cog,
-            p.rejection,
-        )
+            self._near_ceiling_s, self._edge_counts, cand, cand & ~self._stale, t_s,
+            p.horizon.dt_s, x[:, 5], z_plan, p.altitude.z_max_m, edge, self._est_pos,
+            self._est_cog, p.rejection,
+        )  # fmt: skip
         for d in decisions:
             self._rejected[d.run, d.target] = True
         return decisions

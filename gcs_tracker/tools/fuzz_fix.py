@@ -68,6 +68,9 @@ class _NoMessages:
         return
         yield  # an async generator with no items
 
+    async def wait_connected(self) -> None:
+        return None
+
 
 @dataclass
 class FixFuzzState:

@@ -20,3 +20,4 @@ class ExitReason(enum.IntEnum):
     TRACKER_STALLED = 7  # no fresh command for max_command_age_s: setpoints stopped, held
     COMMAND_LOST = 8  # the vehicle left OFFBOARD or disarmed: setpoints stopped, nothing sent
     LINK_DEGRADED = 9  # link delay or telemetry age beyond its limit: stopped, held
+    BROKER_REFUSED = 10  # the MQTT broker refused the credentials (before arming, if at start)
