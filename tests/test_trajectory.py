@@ -236,3 +236,17 @@ def test_the_approach_limit_closes_a_gap_at_the_plan_speed_plus_the_margin() -> 
     for _ in range(50):
         _, c = limit_approach(still, c, dt, dt, margin_m_s=2.0)
     np.testing.assert_allclose(c[0], [10.0, 0.0], atol=1e-9)
+
+
+def test_the_approach_limit_is_released_once_caught_up_so_a_plan_jump_is_flown() -> None:
+    from gcs_tracker.core.approach import resume_step
+
+    dt = 0.1
+    xy = np.stack([np.array([[100.0 + 0.15 * k, 0.0] for k in range(51)])])
+    shifted, centre = resume_step(xy, np.array([[0.0, 0.0]]), dt, dt)  # resuming: limited
+    assert shifted[0, 0, 0] == pytest.approx(0.15 + 0.2) and np.all(np.isfinite(centre))
+    free, released = resume_step(xy, np.full((1, 2), np.nan), dt, dt)  # tracking: as is
+    assert np.array_equal(free, xy) and np.all(np.isnan(released))
+    near = xy[:, 0, :] - np.array([[0.15 + 0.1, 0.0]])  # closes this step: released
+    _, after = resume_step(xy, near, dt, dt)
+    assert np.all(np.isnan(after))

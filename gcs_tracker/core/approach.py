@@ -9,7 +9,9 @@ closes the remaining gap to the plan's centre at no more than ``margin_m_s``::
 
 and the whole plan is shifted by ``c_k - xy_k`` (its shape, hence the targets' framing
 over the horizon, is kept). Where there is no previous centre the plan is taken as is.
-While tracking normally the gap is zero and nothing changes.
+The limit applies only while a run resumes from a hold (:func:`resume_step`): once the
+centre has caught up with the plan it is released, so a jump of the plan while tracking
+(after a rejection, say) is flown as the paper's controller flies it.
 """
 
 from __future__ import annotations
@@ -59,4 +61,18 @@ def limit_approach(
     fresh = np.isnan(prev).any(axis=1)
     centre[fresh] = xy[fresh, 0, :]
     shifted: FloatArray = xy + (centre - xy[:, 0, :])[:, None, :]
+    return shifted, centre
+
+
+def resume_step(
+    xy_m: FloatArray, resuming_centre_m: FloatArray, dt_s: float, horizon_dt_s: float,
+) -> tuple[FloatArray, FloatArray]:  # fmt: skip
+    """:func:`limit_approach` for runs resuming from a hold (NaN rows: not resuming).
+
+    Returns the plans (shifted where limited) and the centres still resuming: NaN where a
+    run's centre has caught up with its plan (the limit is then released).
+    """
+    shifted, centre = limit_approach(xy_m, resuming_centre_m, dt_s, horizon_dt_s)
+    caught_up = np.linalg.norm(centre - np.asarray(xy_m)[:, 0, :], axis=1) < 1e-6
+    centre[caught_up] = np.nan
     return shifted, centre

@@ -41,7 +41,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
-from gcs_tracker.core.approach import limit_approach
+from gcs_tracker.core.approach import resume_step
 from gcs_tracker.core.camera import edge_or_out, image_coords
 from gcs_tracker.core.delay_compensation import DelayCompensator
 from gcs_tracker.core.mpc import (
@@ -211,7 +211,8 @@ class TrackingCycle:
         self._last_t_s: float | None = None
         self._hold = np.full((n_b, 3), np.nan)
         self._delay = DelayCompensator(n_b, params.vehicle)
-        self._centre = np.full((n_b, 2), np.nan)  # the approach-limited plan centre
+        self._centre = np.full((n_b, 2), np.nan)  # the centre resuming from a hold, or NaN
+        self._had_plan = np.zeros(n_b, dtype=np.bool_)
         self.n_bad_fixes = np.zeros(n_b, dtype=np.int64)
 
     # ------------------------------------------------------------------ slots
@@ -375,12 +376,13 @@ class TrackingCycle:
         xy = np.full((n_b, hz.n_points, 2), np.nan)
         share = np.full(n_b, np.nan)
         if runs.size:  # after a hold the plan's centre approaches from the hold point
-            prev = self._centre[runs]  # NaN before the first plan: nothing to limit
+            prev = self._centre[runs]  # NaN unless resuming from a hold: nothing to limit
+            self._had_plan[runs] = True
             self._hold[runs] = np.nan
             means, lo, hi = self._store.summaries(t_s, runs, active, self._est, self._rngs)
             plan = plan_trajectory(means, lo, hi, active[runs], p.camera, p.altitude)
             dt_s = hz.dt_s if self._last_t_s is None else max(t_s - self._last_t_s, 1e-3)
-            xy_lim, self._centre[runs] = limit_approach(plan.xy_m, prev, dt_s, hz.dt_s)
+            xy_lim, self._centre[runs] = resume_step(plan.xy_m, prev, dt_s, hz.dt_s)
             plan = replace(plan, xy_m=xy_lim)
             y_ref[runs] = reference_vector(plan, p.camera, hz)  # eq. 2.8
             z_plan[runs] = plan.z_m
@@ -393,8 +395,8 @@ class TrackingCycle:
         if np.any(idle):
             start = idle & np.isnan(self._hold[:, 0])  # hover where the last target went
             self._hold[start] = x_obs[start, 3:6]
-            c = self._centre[idle]  # a run that had a plan resumes from its hold point
-            self._centre[idle] = np.where(np.isnan(c), np.nan, self._hold[idle, :2])
+            had = self._had_plan[idle, None]  # a run that had a plan resumes from its hold point
+            self._centre[idle] = np.where(had, self._hold[idle, :2], np.nan)
             y_ref[idle] = hold_reference(self._hold[idle], p.camera, hz)
             z_plan[idle] = self._hold[idle, 2]
         z_now = x[:, 5]
