@@ -26,11 +26,11 @@ def parse_mqtt_url(url: str) -> tuple[str, int]:
     """``mqtt://HOST[:PORT]`` or ``mqtts://HOST[:PORT]`` -> (host, port); else ConfigError."""
     parts = urlsplit(url)
     if parts.scheme not in ("mqtt", "tcp", "mqtts") or not parts.hostname:
-        raise ConfigError(f"MQTT URL {url!r} is not mqtt://HOST[:PORT] or mqtts://HOST[:PORT]")
+        raise ConfigError(f"url {url!r} must look like mqtt://HOST[:PORT] or mqtts://HOST[:PORT]")
     try:
         port = parts.port or (DEFAULT_TLS_PORT if parts.scheme == "mqtts" else DEFAULT_PORT)
     except ValueError as exc:
-        raise ConfigError(f"MQTT URL {url!r}: {exc}") from None
+        raise ConfigError(f"url {url!r}: {exc}") from None
     return parts.hostname, port
 
 

@@ -14,11 +14,10 @@ from urllib.parse import urlsplit
 
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
 
+from gcs_tracker.config.addresses import parse_mqtt_url
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.core.params import CameraParams, VehicleParams
 from gcs_tracker.service.adapters.mqtt.connection import (
-    DEFAULT_PORT,
-    DEFAULT_TLS_PORT,
     MqttSecurity,
     read_password_file,
 )
@@ -188,15 +187,11 @@ class MqttSection(Section):
         return self
 
     def host_port(self) -> tuple[str, int]:
-        """Broker host and port from ``url`` (``mqtt[s]://host[:port]``; 1883, or 8883)."""
-        parts = urlsplit(self.url)
-        if parts.scheme not in ("mqtt", "tcp", "mqtts") or not parts.hostname:
-            raise ValueError(f"url {self.url!r} must look like mqtt://HOST[:PORT] or mqtts://...")
-        try:
-            port = parts.port or (DEFAULT_TLS_PORT if parts.scheme == "mqtts" else DEFAULT_PORT)
-        except ValueError as exc:
-            raise ValueError(f"url {self.url!r}: {exc}") from None
-        return parts.hostname, port
+        """Broker host and port from ``url`` (``mqtt[s]://host[:port]``; 1883, or 8883).
+
+        Raises ConfigError, a ValueError (so pydantic reports it at ``mqtt.url``).
+        """
+        return parse_mqtt_url(self.url)
 
     def security(self) -> MqttSecurity:
         """Credentials and TLS (ConfigError, a ValueError, for unreadable files)."""
