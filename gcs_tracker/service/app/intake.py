@@ -27,7 +27,7 @@ from gcs_tracker.clock import ScaledClock
 from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
 from gcs_tracker.errors import InputError
 from gcs_tracker.service.app.fix_intake import FixIntake
-from gcs_tracker.service.app.state import ServiceState
+from gcs_tracker.service.app.state import ServiceState, TargetStateName
 from gcs_tracker.service.app.tracker_worker import AddFix, DropTarget, MarkStale
 from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_gate import EventKind, FixGate, TargetEvent
@@ -36,6 +36,17 @@ from gcs_tracker.service.domain.service_event import ServiceEventKind
 from gcs_tracker.service.ports import FixSource, RawMessage
 
 log = logging.getLogger(__name__)
+
+#: a gate event that takes a target out of the framing -> (the tracker's operation, the
+#: status state, the service event, the log's words)
+_Leaving = tuple[type[MarkStale] | type[DropTarget], TargetStateName, ServiceEventKind, str]
+_LEAVING: dict[EventKind, _Leaving] = {
+    EventKind.STALE: (MarkStale, "stale", ServiceEventKind.STALE, "stale"),
+    EventKind.DROPPED: (DropTarget, "dropped", ServiceEventKind.DROPPED,
+                        "dropped from the framing"),
+    EventKind.CONFLICT: (DropTarget, "conflict", ServiceEventKind.CONFLICT,
+                         "in conflict, out of the framing"),
+}  # fmt: skip
 
 
 class YieldingSource:
@@ -123,34 +134,24 @@ class IntakeTask:
         st.new_fix.set()
 
     def on_target_event(self, event: TargetEvent) -> None:
-        """Stale targets leave the framing; dropped ones are forgotten (and say so).
+        """Stale targets leave the framing; dropped and conflicting ones are forgotten.
 
         Each transition arrives here once, in order, and is emitted as one service
-        event (``stale``, ``dropped``) for ``gcs-tracker/events``.
+        event (``stale``, ``dropped``, ``conflict``) for ``gcs-tracker/events``.
         """
-        st = self.state
-        tid = event.target_id
-        silent_s = event.t_s - event.last_fix_t_s
-        if event.kind is EventKind.STALE:
-            st.pending.append(MarkStale(tid))
-            st.targets.state[tid] = "stale"
-            st.targets.reasons[tid] = f"no fix for {silent_s:.1f} s"
-            log.warning("target %s stale: no fix for %.1f s", tid, silent_s)
-            st.emit(ServiceEventKind.STALE, tid, st.targets.reasons[tid],
-                    last_fix_t_s=event.last_fix_t_s)  # fmt: skip
-        elif event.kind is EventKind.DROPPED:
-            st.pending.append(DropTarget(tid))
-            st.targets.state[tid] = "dropped"
-            st.targets.reasons[tid] = f"no fix for {silent_s:.1f} s"
-            log.warning("target %s dropped from the framing: no fix for %.1f s", tid, silent_s)
-            st.emit(ServiceEventKind.DROPPED, tid, st.targets.reasons[tid],
-                    last_fix_t_s=event.last_fix_t_s)  # fmt: skip
-        elif event.kind is EventKind.CONFLICT:
-            st.pending.append(DropTarget(tid))
-            st.targets.state[tid] = "conflict"
-            st.targets.reasons[tid] = event.reason or "two inconsistent streams"
-            log.warning("target %s in conflict, out of the framing: %s", tid, event.reason)
-            st.emit(ServiceEventKind.CONFLICT, tid, st.targets.reasons[tid],
-                    last_fix_t_s=event.last_fix_t_s)  # fmt: skip
-        if event.kind in (EventKind.DROPPED, EventKind.CONFLICT):
+        leave = _LEAVING.get(event.kind)
+        if leave is None:
+            return
+        op, state, kind, what = leave
+        st, tid = self.state, event.target_id
+        if event.kind is EventKind.CONFLICT:
+            reason = event.reason or "two inconsistent streams"
+        else:
+            reason = f"no fix for {event.t_s - event.last_fix_t_s:.1f} s"
+        st.pending.append(op(tid))
+        st.targets.state[tid] = state
+        st.targets.reasons[tid] = reason
+        log.warning("target %s %s: %s", tid, what, reason)
+        st.emit(kind, tid, reason, last_fix_t_s=event.last_fix_t_s)
+        if event.kind is not EventKind.STALE:
             st.targets.changed_t_s[tid] = event.t_s  # leaves the status status_forget_s later
