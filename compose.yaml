@@ -48,7 +48,7 @@ services:
       - ./secrets/mqtt/tracker.password:/run/secrets/mqtt-password:ro
     command:
       - "--link"
-      - "udp:sim-vehicle:14550"
+      - "udpout:sim-vehicle:14550"
       - "--mqtt"
       - "mqtt://mosquitto:1883"
       - "--mqtt-username"

@@ -35,7 +35,7 @@ def _usage() -> str:
     lines += [f"  {name:<13} {text}" for name, (_, text) in SUBCOMMANDS.items()]
     lines += [
         "",
-        "Without a subcommand, runs the service: gcs-tracker --link udp:HOST:PORT ...",
+        "Without a subcommand, runs the service: gcs-tracker --link udpin:HOST:PORT ...",
         "(its options: gcs-tracker run --help; any subcommand: gcs-tracker SUBCOMMAND --help)",
     ]
     return "\n".join(lines)

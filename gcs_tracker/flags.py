@@ -156,8 +156,10 @@ FLAGS: Mapping[str, Flag] = _table(
          action="append", default=(), metavar="SECTION.KEY=VALUE"),
     _setting("--log-level", "log level", str, "log_level", choices=LOG_LEVELS),
     # ------------------------------------------------------------ the vehicle link
-    _setting("--link", "vehicle link: udp:HOST:PORT sends to a vehicle listening there, "
-             "udpin:HOST:PORT listens", str, "mavlink.link", metavar=URL),
+    _setting("--link", "vehicle link, as pymavlink writes it: udpin:HOST:PORT (or udp:) "
+             "listens, udpout:HOST:PORT sends to a vehicle, tcp:HOST:PORT connects, "
+             "tcpin:HOST:PORT listens, /dev/ttyX[:BAUD] is a serial port",
+             str, "mavlink.link", metavar=URL),
     _setting("--backend", "MAVLink library", str, "mavlink.backend",
              choices=("pymavlink", "mavsdk")),
     _setting("--on-exit", "what the vehicle is left doing when the service stops", str,

@@ -40,7 +40,7 @@ try:
             sys.executable,
             "-m",
             "gcs_tracker.cli",
-            f"--link=udp:127.0.0.1:{vport}",
+            f"--link=udpout:127.0.0.1:{vport}",
             f"--mqtt={url}",
             *cred["tracker"],
             *scaled,

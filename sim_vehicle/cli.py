@@ -1,12 +1,16 @@
-"""``sim-vehicle``: the simulated hexcopter autopilot as a MAVLink 2 peer over UDP.
+"""``sim-vehicle``: the simulated hexcopter autopilot as a MAVLink 2 peer (UDP, TCP, serial).
 
 Example::
 
-    sim-vehicle --link udpin:127.0.0.1:14550 --speed 10 --log truth.jsonl
+    sim-vehicle --link udpout:127.0.0.1:14540 --speed 10 --log truth.jsonl
 
-``--speed N`` scales the clock: N simulated seconds per wall second; all rates,
-timeouts and ``time_boot_ms`` are simulated time. With ``udpin:HOST:0`` an ephemeral
-port is bound. Once the socket is open one line is printed to stdout::
+``--link`` takes pymavlink's connection strings (``link_spec.py``): by default
+``udpout:127.0.0.1:14540``, as PX4 SITL's offboard link sends to the companion there;
+``udpin:HOST:PORT`` listens, ``tcpin:HOST:PORT`` serves one TCP client, ``tcp:HOST:PORT``
+connects, ``serial:/dev/ttyX:BAUD`` opens a serial port. ``--speed N`` scales the clock:
+N simulated seconds per wall second; all rates, timeouts and ``time_boot_ms`` are
+simulated time. With ``udpin:HOST:0`` or ``tcpin:HOST:0`` an ephemeral port is bound.
+Once the link is open one line is printed to stdout::
 
     sim-vehicle: listening udpin:127.0.0.1:40123 sysid 1 speed 10x
 
@@ -39,7 +43,7 @@ import numpy as np
 from sim_vehicle.autopilot import Autopilot, AutopilotParams
 from sim_vehicle.errors import ParamError, SimVehicleError
 from sim_vehicle.geo import Home
-from sim_vehicle.link_spec import LinkSpec, parse_link
+from sim_vehicle.link_spec import LISTENING, LinkSpec, parse_link
 from sim_vehicle.mavlink_endpoint import SimVehicleEndpoint
 from sim_vehicle.signing import load_key
 from sim_vehicle.truth_log import TruthLog
@@ -57,7 +61,10 @@ def _triple(text: str, what: str) -> tuple[float, float, float]:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="sim-vehicle", description=__doc__.split("\n\n")[0])
     ap.add_argument(
-        "--link", default="udpin:127.0.0.1:14550", help="udpin:HOST:PORT | udpout:HOST:PORT"
+        "--link",
+        default="udpout:127.0.0.1:14540",
+        help="udpout:HOST:PORT | udpin:HOST:PORT | tcpin:HOST:PORT | tcp:HOST:PORT | "
+        "serial:/dev/ttyX[:BAUD]",
     )
     ap.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
     ap.add_argument("--log", help="truth log (JSON lines)")
@@ -176,12 +183,15 @@ async def _serve(
         )  # fmt: skip
         try:
             await endpoint.start()
-        except OSError as exc:
+        except (OSError, SimVehicleError) as exc:
             print(f"sim-vehicle: cannot open {link}: {exc}", file=sys.stderr)
             return 1
         host, port = endpoint.local_address or (link.host, link.port)
-        where = f"{link.kind}:{host}:{port}" if link.kind == "udpin" else str(link)
-        verb = "listening" if link.kind == "udpin" else "sending to"
+        listening = link.kind in LISTENING
+        where = f"{link.kind}:{host}:{port}" if listening else str(link)
+        verb = {"udpout": "sending to", "tcp": "connected to", "serial": "open on"}.get(
+            link.kind, "listening"
+        )
         print(f"sim-vehicle: {verb} {where} sysid {args.sysid} speed {args.speed:g}x", flush=True)
         await endpoint.run(stop, args.duration)
     counters = dict(sorted({**endpoint.counters, **autopilot.counters}.items()))

@@ -1,4 +1,4 @@
-"""The simulated autopilot behind a MAVLink 2 UDP endpoint (asyncio, pure Python).
+"""The simulated autopilot behind a MAVLink 2 endpoint: UDP, TCP or serial (asyncio).
 
 Clock: the physics runs in fixed simulated steps (``physics_dt_s``, 50 Hz); each step is
 scheduled at ``wall_start + n * dt / speed`` on the event loop's monotonic clock, so
@@ -14,7 +14,9 @@ Links: ``udpin`` binds HOST:PORT and keeps a table of peers (``peers.py``): ever
 address that sent valid MAVLink gets all telemetry, at the configured rates, and every
 reply, until it has been silent for ``peer_timeout_wall_s`` (wall clock: a peer's
 presence is the network's, not the simulation's); ``udpout`` sends to
-HOST:PORT only. Telemetry is scheduled by the physics loop, never by what arrives.
+HOST:PORT only; ``tcpin``, ``tcp`` and ``serial`` carry the same as a byte stream
+(``stream_link.py``: one peer, frames may be split across reads; no receive budget,
+the stream's own rate bounds it). Telemetry is scheduled by the physics loop, never by what arrives.
 Each sender has a receive budget (``peer_rate_hz`` datagrams per simulated second,
 burst ``peer_burst``), checked before parsing: a flood is dropped cheaply and counted
 (``rx_rate_limited``), and cannot starve another peer. Each datagram is parsed on its
@@ -43,10 +45,12 @@ from pymavlink.dialects.v20 import common as mavlink
 from sim_vehicle.autopilot import Autopilot
 from sim_vehicle.errors import ParamError
 from sim_vehicle.geo import Home
+from sim_vehicle.link_spec import STREAMS as STREAM_KINDS
 from sim_vehicle.link_spec import LinkSpec
 from sim_vehicle.mavlink_commands import CommandHandler
 from sim_vehicle.peers import PeerTable, ReceiveBudget
 from sim_vehicle.signing import SigningCodec
+from sim_vehicle.stream_link import StreamLink
 from sim_vehicle.stream_schedule import StreamSchedule
 from sim_vehicle.telemetry import MAV_AUTOPILOT_PX4, STREAMS, heartbeat
 from sim_vehicle.truth_log import TruthLog
@@ -155,6 +159,7 @@ class SimVehicleEndpoint:
             ap, self.home, self._tx, self.schedule, self.counters, component_id, trusted_sysids
         )
         self._transport: asyncio.DatagramTransport | None = None
+        self._stream: StreamLink | None = None  # tcp, tcpin, serial (stream_link.py)
         self.local_address: tuple[str, int] | None = None
 
     def scaled_unix_s(self) -> float:
@@ -182,8 +187,14 @@ class SimVehicleEndpoint:
 
     # -------------------------------------------------------------- transport
     async def start(self) -> None:
-        """Open the UDP socket (idempotent)."""
-        if self._transport is not None:
+        """Open the socket or device (idempotent; OSError or LinkSpecError if it fails)."""
+        if self._transport is not None or self._stream is not None:
+            return
+        if self.link.kind in STREAM_KINDS:
+            stream = StreamLink(self.link, self.on_stream_bytes, self._count)
+            await stream.start()
+            self._stream = stream
+            self.local_address = stream.local_address
             return
         loop = asyncio.get_running_loop()
         if self.link.kind == "udpin":
@@ -202,8 +213,14 @@ class SimVehicleEndpoint:
         if self._transport is not None:
             self._transport.close()
             self._transport = None
+        if self._stream is not None:
+            self._stream.close()
+            self._stream = None
 
     def _send_bytes(self, buf: bytes) -> None:
+        if self._stream is not None:
+            self._count("tx_messages" if self._stream.send(buf) else "tx_no_peer")
+            return
         if self._transport is None:
             self._count("tx_no_peer")
             return
@@ -225,13 +242,21 @@ class SimVehicleEndpoint:
         self._tx.send(msg)
 
     # ---------------------------------------------------------------- receive
+    def on_stream_bytes(self, data: bytes, peer: str) -> None:
+        """Parse bytes read from a TCP or serial link (a frame may continue in the next)."""
+        self._count("rx_chunks")
+        self._handle_bytes(data, peer, whole=False)
+
     def on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
         """Parse one datagram, act on its messages, reply. Never raises."""
         self._count("rx_datagrams")
-        now = time.monotonic()
-        if self.link.kind == "udpin" and not self.budget.allow(addr, now):
+        if self.link.kind == "udpin" and not self.budget.allow(addr, time.monotonic()):
             self._count("rx_rate_limited")  # before parsing: a flood costs next to nothing
             return
+        self._handle_bytes(data, addr, whole=True)
+
+    def _handle_bytes(self, data: bytes, addr: tuple[str, int] | str, whole: bool) -> None:
+        now = time.monotonic()
         refused = dict(self._rx.refused) if self._key is not None else None
         try:
             msgs = self._rx.parse_buffer(data) or []
@@ -240,7 +265,7 @@ class SimVehicleEndpoint:
             _log.debug("unparseable datagram from %s: %r", addr, exc)
             self._reset_parser()
             return
-        if self._rx.buf_len() > 0:  # a truncated frame: do not let it swallow the next datagram
+        if whole and self._rx.buf_len() > 0:  # a cut frame must not swallow the next datagram
             self._count("rx_truncated_datagrams")
             self._reset_parser()
         if refused is not None:
@@ -253,7 +278,7 @@ class SimVehicleEndpoint:
         if not good:
             self._count("rx_garbled_datagrams")
             return
-        if self.link.kind == "udpin":  # valid MAVLink: its sender is a peer
+        if self.link.kind == "udpin" and isinstance(addr, tuple):  # valid MAVLink: a peer
             self.peers.heard(addr, good[0].get_srcSystem(), good[0].get_srcComponent(), now)
         for msg in good:
             self._count("rx_messages")
@@ -289,7 +314,8 @@ class SimVehicleEndpoint:
         self._send_events()
 
     def _truth_extra(self) -> dict[str, int]:
-        return {"setpoints_rx": self.counters.get("rx_setpoints", 0), "peers": len(self.peers)}
+        peers = len(self.peers) if self._stream is None else int(self._stream.connected)
+        return {"setpoints_rx": self.counters.get("rx_setpoints", 0), "peers": peers}
 
     async def run(self, stop: asyncio.Event, duration_s: float | None = None) -> None:
         """Step the physics in scaled real time until ``stop`` is set (or ``duration_s``).

@@ -113,13 +113,13 @@ def test_tracker_command_loads_valid_settings(compose: dict[str, Any], tmp_path:
     assert settings.mqtt.username == "tracker"
     assert settings.mqtt.security().password == "generated"
     run.service_config(settings, None)  # rates consistent with the MPC
-    assert settings.mavlink.link == "udp:sim-vehicle:14550"
+    assert settings.mavlink.link == "udpout:sim-vehicle:14550"
     assert settings.mqtt.host_port() == ("mosquitto", 1883)
     assert settings.origin.mode == "home"  # the simulated vehicle's home is the origin
-    from gcs_tracker.service.ports import parse_link_address
+    from gcs_tracker.service.domain.link_address import UdpAddress, parse_link_address
 
     address = parse_link_address(settings.mavlink.link)
-    assert (address.direction, address.host, address.port) == ("out", "sim-vehicle", 14550)
+    assert address == UdpAddress(listen=False, host="sim-vehicle", port=14550)
     depends = svc["depends_on"]
     assert depends["mosquitto"]["condition"] == "service_healthy"
 

@@ -204,7 +204,7 @@ def test_set_wins_over_a_named_flag_and_a_named_flag_over_the_environment(
 ) -> None:
     from gcs_tracker.config.settings import settings_from_args
 
-    monkeypatch.setenv("GCS_TRACKER_MAVLINK__LINK", "udp:10.0.0.1:14550")
+    monkeypatch.setenv("GCS_TRACKER_MAVLINK__LINK", "udpout:10.0.0.1:14550")
     monkeypatch.setenv("GCS_TRACKER_ALTITUDE__Z_MAX_M", "180")
     p = subcommand_parser("run")
     s = settings_from_args(p.parse_args(["--link", "udpin:0.0.0.0:14551", "--fov-h-deg", "80",

@@ -12,7 +12,6 @@ from gcs_tracker.core.particle_predictor import ParticleCoefficients, velocity_f
 from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
 
 F32 = np.float32
-PEER = ("127.0.0.1", 14550)
 
 
 def test_a_fast_decelerating_particle_keeps_a_finite_velocity() -> None:
@@ -31,11 +30,11 @@ def test_a_fast_decelerating_particle_keeps_a_finite_velocity() -> None:
 
 
 def _link_with_telemetry() -> tuple[MavlinkLink, mavlink2.MAVLink]:
-    link = MavlinkLink("udp:127.0.0.1:14550")
+    link = MavlinkLink("udpout:127.0.0.1:14550")
     mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
-    link._on_datagram(mav.heartbeat_encode(2, 12, 129, 0, 4, 3).pack(mav), PEER)
-    link._on_datagram(mav.attitude_encode(10, 0.1, -0.1, math.pi, 0, 0, 0).pack(mav), PEER)
-    link._on_datagram(mav.local_position_ned_encode(10, 1, 2, -3, 0, 0, 0).pack(mav), PEER)
+    link._on_bytes(mav.heartbeat_encode(2, 12, 129, 0, 4, 3).pack(mav))
+    link._on_bytes(mav.attitude_encode(10, 0.1, -0.1, math.pi, 0, 0, 0).pack(mav))
+    link._on_bytes(mav.local_position_ned_encode(10, 1, 2, -3, 0, 0, 0).pack(mav))
     assert link.latest_telemetry() is not None
     return link, mav
 
@@ -50,7 +49,7 @@ def test_an_attitude_outside_its_range_is_a_bad_packet_and_changes_nothing(
     # fuzz (mavlink-tracker, seed 1): a valid frame with yaw 1e6 rad became telemetry
     link, mav = _link_with_telemetry()
     before, bad = link.latest_telemetry(), link.counters().bad_packets
-    link._on_datagram(mav.attitude_encode(20, *fields, 0, 0, 0).pack(mav), PEER)
+    link._on_bytes(mav.attitude_encode(20, *fields, 0, 0, 0).pack(mav))
     assert link.counters().bad_packets == bad + 1
     assert link.latest_telemetry() is before
 
@@ -61,19 +60,15 @@ def test_an_attitude_outside_its_range_is_a_bad_packet_and_changes_nothing(
 def test_a_local_position_beyond_any_vehicle_is_a_bad_packet(fields: tuple[float, ...]) -> None:
     link, mav = _link_with_telemetry()
     before, bad = link.latest_telemetry(), link.counters().bad_packets
-    link._on_datagram(mav.local_position_ned_encode(20, *fields).pack(mav), PEER)
+    link._on_bytes(mav.local_position_ned_encode(20, *fields).pack(mav))
     assert link.counters().bad_packets == bad + 1
     assert link.latest_telemetry() is before
 
 
 def test_the_range_limits_keep_every_real_value() -> None:
     link, mav = _link_with_telemetry()  # yaw pi (float32 rounds it up) was accepted
-    link._on_datagram(
-        mav.attitude_encode(30, -math.pi, -math.pi / 2, -math.pi, 0, 0, 0).pack(mav), PEER
-    )
-    link._on_datagram(
-        mav.local_position_ned_encode(30, 9e6, -9e6, -500, 300, -300, 50).pack(mav), PEER
-    )
+    link._on_bytes(mav.attitude_encode(30, -math.pi, -math.pi / 2, -math.pi, 0, 0, 0).pack(mav))
+    link._on_bytes(mav.local_position_ned_encode(30, 9e6, -9e6, -500, 300, -300, 50).pack(mav))
     snap = link.latest_telemetry()
     assert snap is not None and link.counters().bad_packets == 0
     assert snap.pos_ned_m[0] == pytest.approx(9e6) and snap.pitch_rad == pytest.approx(-math.pi / 2)

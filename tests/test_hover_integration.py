@@ -62,7 +62,7 @@ async def _hover_hold(estimate: bool) -> tuple[np.ndarray, np.ndarray, TrackerSe
     tracker = Tracker(TrackerParams(), np.random.default_rng(0))
     sink = _Sink()
     async with sim_vehicle(SPEED, "--hover-thrust", str(HOVER_TRUE)) as port:
-        link = MavlinkLink(f"udp:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
+        link = MavlinkLink(f"udpout:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
         async with link:
             svc = TrackerService(
                 tracker,

@@ -82,7 +82,7 @@ async def test_beyond_the_delay_limit_the_tracker_holds_and_says_why() -> None:
         relay = DelayRelay(("127.0.0.1", port), 0.3 / speed)
         relay_port = await relay.start()
         try:
-            link = MavlinkLink(f"udp:127.0.0.1:{relay_port}", MavlinkLinkConfig(speed=speed))
+            link = MavlinkLink(f"udpout:127.0.0.1:{relay_port}", MavlinkLinkConfig(speed=speed))
             async with link:
                 svc = TrackerService(
                     Tracker(TrackerParams(), np.random.default_rng(0)),

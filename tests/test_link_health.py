@@ -81,7 +81,7 @@ async def test_the_link_measures_the_round_trip_through_a_delaying_relay() -> No
         relay = DelayRelay(("127.0.0.1", port), one_way_s)
         relay_port = await relay.start()
         try:
-            async with MavlinkLink(f"udp:127.0.0.1:{relay_port}", MavlinkLinkConfig()) as link:
+            async with MavlinkLink(f"udpout:127.0.0.1:{relay_port}", MavlinkLinkConfig()) as link:
                 await link.connect()
                 for _ in range(200):
                     if link.round_trip_s() is not None:

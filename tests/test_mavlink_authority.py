@@ -26,7 +26,7 @@ async def flying(
 ) -> AsyncIterator[tuple[TinyAutopilot, MavlinkLink]]:
     """Armed and in OFFBOARD at the link's request: the link has command."""
     pilot, port = await start_pilot()
-    link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}", FAST)
     beating = asyncio.create_task(beat(pilot))
     await link.connect(timeout_s=2.0)
     await link.arm(timeout_s=2.0)
@@ -59,7 +59,7 @@ async def test_an_ack_for_another_ground_station_is_not_ours(ours: tuple[int, in
     cfg = FAST if ours is None else MavlinkLinkConfig(
         source_system=ours[0], source_component=ours[1], command_attempt_s=0.15
     )  # fmt: skip
-    link = MavlinkLink(f"udp:127.0.0.1:{port}", cfg)
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}", cfg)
     beating = asyncio.create_task(beat(pilot))
     try:
         await link.connect(timeout_s=2.0)
@@ -110,7 +110,7 @@ async def test_our_own_hold_is_not_a_loss(flying: tuple[TinyAutopilot, MavlinkLi
 
 async def test_a_non_px4_autopilot_is_refused_before_any_command() -> None:
     pilot, port = await start_pilot(autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA)
-    link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}", FAST)
     beating = asyncio.create_task(beat(pilot))
     try:
         with pytest.raises(LinkError, match="ARDUPILOTMEGA, not MAV_AUTOPILOT_PX4"):

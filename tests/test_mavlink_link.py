@@ -40,43 +40,9 @@ from gcs_tracker.service.adapters.mavlink.messages import (
     px4_custom_mode,
     px4_mode_name,
 )
-from gcs_tracker.service.ports import LinkAddress, VehicleLink, parse_link_address
+from gcs_tracker.service.ports import VehicleLink
 
 # --------------------------------------------------------------------------- pure pieces
-
-
-@pytest.mark.parametrize(
-    ("text", "expected"),
-    [
-        ("udp:127.0.0.1:14550", LinkAddress("out", "127.0.0.1", 14550)),
-        ("udpout:10.0.0.2:14540", LinkAddress("out", "10.0.0.2", 14540)),
-        ("udp://localhost:14550", LinkAddress("out", "localhost", 14550)),
-        ("udpin:0.0.0.0:14550", LinkAddress("in", "0.0.0.0", 14550)),
-        ("udpin::14550", LinkAddress("in", "0.0.0.0", 14550)),
-        (" udpin:127.0.0.1:1 ", LinkAddress("in", "127.0.0.1", 1)),
-    ],
-)
-def test_parse_link_address(text: str, expected: LinkAddress) -> None:
-    assert parse_link_address(text) == expected
-
-
-@pytest.mark.parametrize(
-    "text",
-    ["tcp:1.2.3.4:5", "udp:1.2.3.4", "udp:1.2.3.4:0", "udp:1.2.3.4:70000", "udp::14550", "", "x"],
-)
-def test_parse_link_address_rejects(text: str) -> None:
-    with pytest.raises(ConfigError, match="link address"):
-        parse_link_address(text)
-
-
-@given(
-    st.sampled_from(["in", "out"]),
-    st.from_regex(r"[a-z0-9.\-]{1,20}", fullmatch=True),
-    st.integers(1, 65535),
-)
-def test_link_address_round_trips(direction: str, host: str, port: int) -> None:
-    a = LinkAddress(direction, host, port)  # type: ignore[arg-type]
-    assert parse_link_address(str(a)) == a
 
 
 @given(
@@ -142,7 +108,7 @@ async def _until(pred: Any, timeout_s: float = 10.0) -> None:
 async def pair(request: pytest.FixtureRequest) -> AsyncIterator[tuple[TinyAutopilot, MavlinkLink]]:
     kw = getattr(request, "param", {})
     pilot, port = await start_pilot(**kw)
-    link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}", FAST)
     # the pilot answers only once it knows our address: our first HEARTBEAT tells it
     beating = asyncio.create_task(beat(pilot))
     await link.connect(timeout_s=2.0)
@@ -171,7 +137,7 @@ async def test_connect_finds_the_autopilot_and_we_send_heartbeats(
 
 async def test_connect_times_out_with_a_clear_error() -> None:
     pilot, port = await start_pilot()  # never sends a heartbeat
-    link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}", FAST)
     with pytest.raises(LinkError, match="no HEARTBEAT from an autopilot"):
         await link.connect(timeout_s=0.3)
     await link.close()
@@ -330,7 +296,7 @@ async def test_keep_alive_stream_stops_when_the_caller_stops() -> None:
     period_s, hold_s = 0.05, 2.0
     cfg = MavlinkLinkConfig(setpoint_period_s=period_s, setpoint_hold_s=hold_s)
     pilot, port = await start_pilot()
-    link = MavlinkLink(f"udp:127.0.0.1:{port}", cfg)
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}", cfg)
     beating = asyncio.create_task(beat(pilot))
     try:
         await link.connect(timeout_s=10.0)
@@ -525,7 +491,7 @@ async def test_telemetry_iterator_ends_when_closed(pair: tuple[TinyAutopilot, Ma
 @pytest.mark.integration
 async def test_handshake_and_frames_against_sim_vehicle() -> None:
     async with sim_vehicle() as port:
-        link = MavlinkLink(f"udp:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
+        link = MavlinkLink(f"udpout:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
         async with link:
             await fly_handshake_east_north(link)
             c = link.counters()
@@ -545,7 +511,7 @@ async def test_one_keep_alive_loop_across_hold_and_restart(
 
 
 def test_it_implements_the_port() -> None:
-    link: VehicleLink = MavlinkLink("udp:127.0.0.1:9")  # mypy checks the structure
+    link: VehicleLink = MavlinkLink("udpout:127.0.0.1:9")  # mypy checks the structure
     members = [n for n in vars(VehicleLink) if not n.startswith("_")]
     assert members and all(callable(getattr(link, n)) for n in members)
 
@@ -557,7 +523,7 @@ async def test_a_silent_caller_lets_the_autopilot_failsafe_engage() -> None:
     (1 s of vehicle time) takes over and holds position."""
     async with sim_vehicle() as port:
         cfg = MavlinkLinkConfig(speed=SPEED, prestream_s=0.3)
-        async with MavlinkLink(f"udp:127.0.0.1:{port}", cfg) as link:
+        async with MavlinkLink(f"udpout:127.0.0.1:{port}", cfg) as link:
             await link.connect(timeout_s=10.0)
             await link.next_telemetry(5.0)
             await link.arm(timeout_s=5.0)
@@ -579,6 +545,6 @@ async def test_takeoff_reaches_the_links_altitude_not_the_vehicles_boot_value() 
     """NAV_TAKEOFF with the AMSL altitude in param7: the vehicle's MIS_TAKEOFF_ALT is moot."""
     async with sim_vehicle(SPEED, "--takeoff-alt", str(VEHICLE_TAKEOFF_ALT_M)) as port:
         cfg = MavlinkLinkConfig(speed=SPEED)
-        async with MavlinkLink(f"udp:127.0.0.1:{port}", cfg) as link:
+        async with MavlinkLink(f"udpout:127.0.0.1:{port}", cfg) as link:
             await take_off_above_the_vehicle_default(link)
             assert link.counters().commands_failed == 0

@@ -114,13 +114,13 @@ async def test_the_link_signs_and_refuses_an_unsigned_vehicle(
     key_file.write_bytes(KEY)
     cfg = MavlinkLinkConfig(speed=10.0, signing_key=KEY)
     async with sim_vehicle(10.0, "--signing-key", str(key_file)) as port:
-        link = MavlinkLink(f"udp:127.0.0.1:{port}", cfg)
+        link = MavlinkLink(f"udpout:127.0.0.1:{port}", cfg)
         await link.connect(timeout_s=10.0)
         await link.arm(timeout_s=5.0)  # signed both ways: the vehicle obeys
         assert link.counters().bad_signature_refused == 0
         await link.close()
     async with sim_vehicle(10.0) as port:  # a vehicle that does not sign
-        link = MavlinkLink(f"udp:127.0.0.1:{port}", cfg)
+        link = MavlinkLink(f"udpout:127.0.0.1:{port}", cfg)
         with pytest.raises(LinkError, match="no HEARTBEAT"):
             await link.connect(timeout_s=1.0)
         assert link.counters().unsigned_refused > 0

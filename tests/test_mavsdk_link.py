@@ -21,7 +21,7 @@ from tiny_autopilot import TinyAutopilot, beat, start_pilot
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
 from gcs_tracker.service.adapters.mavlink.messages import px4_custom_mode
-from gcs_tracker.service.ports import LinkAddress, VehicleLink
+from gcs_tracker.service.ports import VehicleLink
 
 mavsdk_link = pytest.importorskip(
     "gcs_tracker.service.adapters.mavsdk.link", reason="needs the mavsdk package (native binding)"
@@ -38,10 +38,6 @@ MavsdkLinkConfig = mavsdk_link.MavsdkLinkConfig
 
 
 def test_urls_and_mode_names() -> None:
-    assert mavsdk_link.mavsdk_url(LinkAddress("out", "127.0.0.1", 14550)) == (
-        "udpout://127.0.0.1:14550"
-    )
-    assert mavsdk_link.mavsdk_url(LinkAddress("in", "0.0.0.0", 14540)) == "udpin://0.0.0.0:14540"
     for mode in FlightMode:
         name = px4_mode_from_mavsdk(mode.name)
         if mode is FlightMode.UNKNOWN:
@@ -71,7 +67,7 @@ async def _stream_state(pilot: TinyAutopilot) -> None:
 @pytest.fixture
 async def pair(request: pytest.FixtureRequest) -> AsyncIterator[tuple[TinyAutopilot, Any]]:
     pilot, port = await start_pilot(**getattr(request, "param", {}))
-    link = MavsdkLink(f"udp:127.0.0.1:{port}", MavsdkLinkConfig(prestream_s=0.2))
+    link = MavsdkLink(f"udpout:127.0.0.1:{port}", MavsdkLinkConfig(prestream_s=0.2))
     tasks = [asyncio.create_task(beat(pilot)), asyncio.create_task(_stream_state(pilot))]
     await link.connect(timeout_s=5.0)
     yield pilot, link
@@ -83,7 +79,7 @@ async def pair(request: pytest.FixtureRequest) -> AsyncIterator[tuple[TinyAutopi
 
 async def test_connect_times_out() -> None:
     pilot, port = await start_pilot()
-    link = MavsdkLink(f"udp:127.0.0.1:{port}")
+    link = MavsdkLink(f"udpout:127.0.0.1:{port}")
     with pytest.raises(LinkError, match="no HEARTBEAT from an autopilot"):
         await link.connect(timeout_s=0.3)
     await link.close()
@@ -148,7 +144,7 @@ async def test_offboard_needs_a_stream(pair: tuple[TinyAutopilot, Any]) -> None:
 @pytest.mark.integration
 async def test_handshake_and_frames_against_sim_vehicle() -> None:
     async with sim_vehicle() as port:
-        link = MavsdkLink(f"udp:127.0.0.1:{port}", MavsdkLinkConfig(speed=SPEED))
+        link = MavsdkLink(f"udpout:127.0.0.1:{port}", MavsdkLinkConfig(speed=SPEED))
         async with link:
             await fly_handshake_east_north(link)
             assert link.counters().commands_failed == 0
@@ -161,7 +157,7 @@ async def test_takeoff_reaches_the_links_altitude_not_the_vehicles_boot_value() 
     boot_alt = str(VEHICLE_TAKEOFF_ALT_M)
     async with sim_vehicle(SPEED, "--takeoff-alt", boot_alt) as port:
         cfg = MavsdkLinkConfig(speed=SPEED)
-        async with MavsdkLink(f"udp:127.0.0.1:{port}", cfg) as link:
+        async with MavsdkLink(f"udpout:127.0.0.1:{port}", cfg) as link:
             await take_off_above_the_vehicle_default(link)
             assert link.counters().commands_failed == 0
 
@@ -179,7 +175,7 @@ async def test_unanswered_arm_times_out_and_close_waits_for_mavsdk(
 
 
 def test_it_implements_the_port() -> None:
-    link: VehicleLink = MavsdkLink("udp:127.0.0.1:9")  # mypy checks the structure
+    link: VehicleLink = MavsdkLink("udpout:127.0.0.1:9")  # mypy checks the structure
     members = [n for n in vars(VehicleLink) if not n.startswith("_")]
     assert members and all(callable(getattr(link, n)) for n in members)
 
@@ -193,7 +189,7 @@ async def test_a_bad_position_update_is_counted_and_keeps_the_last_good_one() ->
         VelocityNed,
     )
 
-    link = MavsdkLink("udp:127.0.0.1:9")  # never connected: updates fed as MAVSDK yields them
+    link = MavsdkLink("udpout:127.0.0.1:9")  # never connected: updates fed as MAVSDK yields them
 
     def updates(*items: Any) -> Any:
         async def gen() -> AsyncIterator[Any]:

@@ -235,7 +235,7 @@ def test_named_flags_become_overrides_and_set_wins(monkeypatch: pytest.MonkeyPat
 
     p = parser("x", "x")
     add_flags(p, SETTINGS_FLAGS)
-    monkeypatch.setenv("GCS_TRACKER_MAVLINK__LINK", "udp:10.0.0.1:14550")
+    monkeypatch.setenv("GCS_TRACKER_MAVLINK__LINK", "udpout:10.0.0.1:14550")
     args = p.parse_args(
         ["--camera", "fixed", "--link", "udpin:0.0.0.0:14551", "--no-rejection",
          "--fov-h-deg", "80", "--set", "camera.fov_h_deg=85", "--backend", "mavsdk"]
@@ -245,7 +245,7 @@ def test_named_flags_become_overrides_and_set_wins(monkeypatch: pytest.MonkeyPat
     assert s.config_file == DEFAULT_CONFIG
     assert (s.camera.mount, s.camera.fov_h_deg, s.rejection.enabled) == ("fixed", 85.0, False)
     assert (s.mavlink.link, s.mavlink.backend) == ("udpin:0.0.0.0:14551", "mavsdk")  # flag > env
-    assert settings_from_args(p.parse_args([])).mavlink.link == "udp:10.0.0.1:14550"
+    assert settings_from_args(p.parse_args([])).mavlink.link == "udpout:10.0.0.1:14550"
     with pytest.raises(SystemExit):  # not one of the choices: argparse refuses it
         p.parse_args(["--camera", "sideways"])
     with pytest.raises(ConfigError, match=r"camera\.mount"):

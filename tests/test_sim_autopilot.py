@@ -26,9 +26,8 @@ from sim_vehicle.autopilot import (
     LandedState,
     SetpointOutcome,
 )
-from sim_vehicle.errors import LinkSpecError, ParamError
+from sim_vehicle.errors import ParamError
 from sim_vehicle.geo import Home
-from sim_vehicle.link_spec import parse_link
 from sim_vehicle.px4_modes import (
     FlightMode,
     decode_custom_mode,
@@ -320,36 +319,6 @@ def test_stream_schedule_rates_in_simulated_time() -> None:
     assert counts[31] == 50 and counts[33] == 0 and counts[30] == 500
     sched.set_interval_us(33, 0, 20.0)
     assert sched.interval_s(33) == 0.1
-
-
-@pytest.mark.parametrize(
-    ("text", "kind", "host", "port"),
-    [
-        ("udpin:127.0.0.1:14550", "udpin", "127.0.0.1", 14550),
-        ("udp:0.0.0.0:0", "udpin", "0.0.0.0", 0),
-        ("udpout:localhost:14540", "udpout", "localhost", 14540),
-        ("udpin::14550", "udpin", "0.0.0.0", 14550),
-    ],
-)
-def test_link_strings(text: str, kind: str, host: str, port: int) -> None:
-    spec = parse_link(text)
-    assert (spec.kind, spec.host, spec.port) == (kind, host, port)
-
-
-@pytest.mark.parametrize(
-    ("text", "message"),
-    [
-        ("tcp:1.2.3.4:5", "unsupported link type"),
-        ("udpin:127.0.0.1", "udpin:HOST:PORT"),
-        ("udpin:127.0.0.1:abc", "port must be an integer"),
-        ("udpin:127.0.0.1:70000", "out of range"),
-        ("udpout:127.0.0.1:0", "out of range"),
-        ("udpin:host.example:1", "IPv4"),
-    ],
-)
-def test_bad_link_strings(text: str, message: str) -> None:
-    with pytest.raises(LinkSpecError, match=message):
-        parse_link(text)
 
 
 def test_bad_parameters_are_refused() -> None:

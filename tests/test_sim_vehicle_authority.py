@@ -81,7 +81,7 @@ def _truth(path: Path) -> list[dict[str, Any]]:
 async def _fly(
     port: int, clock: ScaledClock, key: bytes | None, backend: str = "pymavlink"
 ) -> tuple[TrackerService, Any]:
-    address = f"udp:127.0.0.1:{port}"
+    address = f"udpout:127.0.0.1:{port}"
     link: Any
     if backend == "mavsdk":
         mavsdk_link = pytest.importorskip("gcs_tracker.service.adapters.mavsdk.link")
@@ -236,7 +236,7 @@ async def test_an_ardupilot_vehicle_is_refused_before_arming() -> None:
     counters: dict[str, int] = {}
     async with sim_vehicle(SPEED, "--autopilot", "ardupilotmega", counters=counters) as port:
         clock = ScaledClock(speed=SPEED, anchor_s=time.time())
-        link = MavlinkLink(f"udp:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
+        link = MavlinkLink(f"udpout:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
         svc = TrackerService(
             HoverTracker(), link, MemoryFixSource(), FixGate(GateConfig()), _Sink(),
             ServiceConfig(start_alt_m=10.0), clock,
@@ -251,7 +251,7 @@ async def test_the_mavsdk_backend_refuses_an_ardupilot_vehicle_too() -> None:
     mavsdk_link = pytest.importorskip("gcs_tracker.service.adapters.mavsdk.link")
     counters: dict[str, int] = {}
     async with sim_vehicle(SPEED, "--autopilot", "ardupilotmega", counters=counters) as port:
-        link = mavsdk_link.MavsdkLink(f"udp:127.0.0.1:{port}")
+        link = mavsdk_link.MavsdkLink(f"udpout:127.0.0.1:{port}")
         try:
             with pytest.raises(LinkError, match="not PX4"):
                 await link.connect(timeout_s=10.0)

@@ -589,7 +589,7 @@ def test_cli_runs_flies_and_flushes_the_truth_log_on_sigterm(tmp_path) -> None:
 
 
 def test_cli_refuses_bad_options(capsys) -> None:
-    assert cli_main(["--link", "tcp:1.2.3.4:5"]) == 2
+    assert cli_main(["--link", "udpbcast:1.2.3.4:5"]) == 2
     assert "unsupported link type" in capsys.readouterr().err
     assert cli_main(["--home", "1,2"]) == 2
     assert "LAT,LON,ALT" in capsys.readouterr().err

@@ -108,7 +108,7 @@ async def test_a_strangers_heartbeat_flood_does_not_starve_the_tracker() -> None
     speed, flood_hz, flood_s = 2.0, 12_000.0, 4.0
     counters: dict[str, int] = {}
     async with sim_vehicle(speed, counters=counters) as port:
-        link = MavlinkLink(f"udp:127.0.0.1:{port}", MavlinkLinkConfig(speed=speed))
+        link = MavlinkLink(f"udpout:127.0.0.1:{port}", MavlinkLinkConfig(speed=speed))
         await link.connect(timeout_s=10.0)
         await link.next_telemetry(5.0)
         flooder = await asyncio.create_subprocess_exec(

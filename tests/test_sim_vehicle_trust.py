@@ -71,7 +71,7 @@ async def test_only_trusted_systems_are_obeyed() -> None:
     setpoints are refused (DENIED where there is an ACK) and counted."""
     counters: dict[str, int] = {}
     async with sim_vehicle(SPEED, "--trusted-sysids", "1", counters=counters) as port:
-        link = MavlinkLink(f"udp:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
+        link = MavlinkLink(f"udpout:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
         await link.connect(timeout_s=10.0)
         await link.next_telemetry(5.0)
         st, beating = await station(port, 77)

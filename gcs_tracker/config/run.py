@@ -1,6 +1,6 @@
 """``gcs-tracker [run]``: parse the command line, load the settings, run the service.
 
-``gcs-tracker --link udp:127.0.0.1:14550 --mqtt mqtt://127.0.0.1:1883
+``gcs-tracker --link udpout:127.0.0.1:14550 --mqtt mqtt://127.0.0.1:1883
 [--config config/default.toml] [--backend pymavlink|mavsdk] [--speed N]``
 
 The settings flags (:data:`gcs_tracker.flags.SETTINGS_FLAGS`, the same as

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 from urllib.parse import urlsplit
 
-from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
+from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator, model_validator
 
 from gcs_tracker.config.addresses import parse_mqtt_url
 from gcs_tracker.core.geodesy import GeoOrigin
@@ -29,6 +29,7 @@ from gcs_tracker.service.domain.fix_schema import (
     ID_CHARS_LIMIT,
     OWNTRACKS_TOPIC_FILTER,
 )
+from gcs_tracker.service.domain.link_address import parse_link_address
 from gcs_tracker.service.domain.target_conflict import ConflictConfig
 
 Pos = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
@@ -230,7 +231,13 @@ class MqttSection(Section):
 
 
 class MavlinkSection(Section):
-    """Vehicle link: ``udp:HOST:PORT`` (we send to a listening vehicle) or ``udpin:...``.
+    """Vehicle link: a connection string as pymavlink writes it (``domain.link_address``).
+
+    ``link``: ``udpin:HOST:PORT`` (or ``udp:``) listens, by default on loopback port
+    14540 where PX4's offboard link sends; ``udpout:HOST:PORT`` sends to a vehicle
+    listening there; ``tcp:HOST:PORT`` connects, ``tcpin:HOST:PORT`` listens for TCP;
+    ``/dev/ttyAMA0:921600`` (or ``serial:/dev/ttyAMA0:921600``) opens a serial port.
+    Checked when the settings load (a bad string is a configuration error).
 
     ``system_id`` / ``component_id``: the tracker's MAVLink identity, by default a
     companion of the vehicle (1:191, MAV_COMP_ID_ONBOARD_COMPUTER), never a ground
@@ -240,7 +247,7 @@ class MavlinkSection(Section):
     """
 
     backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
-    link: str = "udp:127.0.0.1:14550"
+    link: str = "udpin:127.0.0.1:14540"
     system_id: Annotated[int, Field(ge=1, le=255)] = 1
     component_id: Annotated[int, Field(ge=1, le=255)] = 191
     signing_key_file: Path | None = None
@@ -252,6 +259,12 @@ class MavlinkSection(Section):
     delay_compensation: bool = True  # predict the state over the measured link delay
     max_delay_ms: Pos = 600.0  # one-way delay (TIMESYNC) beyond which the tracker holds
     max_telemetry_age_ms: Pos = 2000.0  # telemetry older than this: the tracker holds
+
+    @field_validator("link")
+    @classmethod
+    def _link_parses(cls, value: str) -> str:
+        parse_link_address(value)  # ConfigError (a ValueError) names what is wrong
+        return value.strip()
 
     @model_validator(mode="after")
     def _signing_needs_pymavlink(self) -> MavlinkSection:

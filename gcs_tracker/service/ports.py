@@ -1,10 +1,11 @@
 """The service's ports: what it needs from the vehicle, the fix source and the status sink.
 
 :class:`VehicleLink` (with its value types :class:`VehicleTelemetry`,
-:class:`LinkCounters`, :class:`LinkAddress`) has three adapters:
-``adapters.mavlink.link.MavlinkLink`` (pymavlink over UDP), ``adapters.mavsdk.link.MavsdkLink``
-(the native MAVSDK 4 binding) and ``adapters.fake.link.FakeLink`` (in memory, for unit
-tests). :class:`FixSource` yields :class:`RawMessage` values (MQTT:
+:class:`LinkCounters`; where the vehicle is: ``domain.link_address``) has three adapters:
+``adapters.mavlink.link.MavlinkLink`` (pymavlink over UDP, TCP or serial),
+``adapters.mavsdk.link.MavsdkLink`` (the native MAVSDK 4 binding) and
+``adapters.fake.link.FakeLink`` (in memory, for unit tests).
+:class:`FixSource` yields :class:`RawMessage` values (MQTT:
 ``adapters.mqtt.fix_source.MqttFixSource``; in memory: ``adapters.fake.fix_source``);
 :class:`StatusSink` receives the status document and the service events
 (``adapters.mqtt.status_sink``; in memory: ``adapters.fake.status_sink``) and
@@ -31,14 +32,13 @@ with a message naming the step and the reason.
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, replace
 from types import TracebackType
-from typing import Any, Literal, Protocol, Self
+from typing import Any, Protocol, Self
 
 from gcs_tracker.core.geodesy import GeoOrigin
-from gcs_tracker.errors import ConfigError, InputError
+from gcs_tracker.errors import InputError
 from gcs_tracker.service.domain.service_event import ServiceEvent
 
 # PX4 flight-mode names as the adapters report them in VehicleTelemetry.mode.
@@ -203,56 +203,6 @@ class LinkCounters:
     def plus(self, **increments: int) -> LinkCounters:
         """These counters with ``increments`` added (``plus(bad_packets=1)``)."""
         return replace(self, **{k: getattr(self, k) + n for k, n in increments.items()})
-
-
-@dataclass(frozen=True)
-class LinkAddress:
-    """Where the vehicle is, parsed from the string a user types.
-
-    ``udp:HOST:PORT`` and ``udpout:HOST:PORT`` mean the vehicle listens at HOST:PORT and
-    we send to it (from an ephemeral port; the vehicle replies to that). So
-    ``--link udp:127.0.0.1:14550`` talks to a vehicle (or ``sim-vehicle --link
-    udpin:127.0.0.1:14550``) listening on local port 14550. Note that this differs from
-    pymavlink's ``mavutil``, where ``udp:`` listens. ``udpin:HOST:PORT`` means we bind
-    HOST:PORT and wait for the vehicle to send to us; we reply to whoever sent last.
-    """
-
-    direction: Literal["out", "in"]
-    host: str
-    port: int
-
-    def __str__(self) -> str:
-        return f"udp{self.direction}:{self.host}:{self.port}"
-
-
-_ADDRESS_RE = re.compile(r"^(udp|udpout|udpin)(?:://|:)(\[[^\]]+\]|[^:/\s]*):(\d+)$")
-
-
-def parse_link_address(text: str) -> LinkAddress:
-    """Parse ``udp:HOST:PORT`` / ``udpout:HOST:PORT`` / ``udpin:HOST:PORT``.
-
-    ``udp://HOST:PORT`` style (with ``//``) is accepted too. An empty host with
-    ``udpin`` binds every interface.
-
-    Raises
-    ------
-    ConfigError
-        For any other form, an empty ``udpout`` host, or a port outside 1..65535.
-    """
-    m = _ADDRESS_RE.match(text.strip())
-    if m is None:
-        raise ConfigError(
-            f"link address {text!r} is not udp:HOST:PORT, udpout:HOST:PORT or udpin:HOST:PORT"
-        )
-    scheme, host, port_text = m.groups()
-    host = host.strip("[]")
-    port = int(port_text)
-    if not 1 <= port <= 65535:
-        raise ConfigError(f"link address {text!r}: port {port} is outside 1..65535")
-    direction: Literal["out", "in"] = "in" if scheme == "udpin" else "out"
-    if direction == "out" and not host:
-        raise ConfigError(f"link address {text!r}: sending needs a host")
-    return LinkAddress(direction, host or "0.0.0.0", port)
 
 
 class ClosingContext:

@@ -210,7 +210,7 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         print(f"demo: sim-vehicle on udp 127.0.0.1:{port}, speed {opts.speed:g}x", flush=True)
         if opts.link_delay_ms > 0:
             port = start_link_delay(procs, out, port, opts)
-        tracker_cmd = [sys.executable, "-m", "gcs_tracker.cli", f"--link=udp:127.0.0.1:{port}",
+        tracker_cmd = [sys.executable, "-m", "gcs_tracker.cli", f"--link=udpout:127.0.0.1:{port}",
                        f"--mqtt={url}", *credentials.get("tracker", []), *scaled,
                        f"--camera={opts.camera}",
                        f"--status-log={out / 'status.jsonl'}", "--set=origin.mode=home",

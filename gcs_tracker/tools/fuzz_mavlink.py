@@ -1,7 +1,7 @@
 """Fuzzing the MAVLink receive paths of the tracker's link and of sim-vehicle.
 
 Datagrams from :mod:`gcs_tracker.tools.fuzz_frames` go in-process, without a socket,
-into the function a UDP datagram reaches: ``MavlinkLink._on_datagram`` (decoder,
+into the function a UDP datagram reaches: ``MavlinkLink._on_bytes`` (decoder,
 :class:`VehicleState`, command acknowledgements) and
 ``SimVehicleEndpoint.on_datagram`` (parser, :class:`CommandHandler`, the autopilot),
 whose physics is stepped and telemetry streamed between datagrams. The invariants
@@ -77,7 +77,7 @@ def run_tracker(n_inputs: int, seed: int, out: Path,
                 progress: Callable[[int], None] | None = None) -> TargetReport:  # fmt: skip
     """Drive ``n_inputs`` datagrams into the tracker's MAVLink link."""
     report = TargetReport("mavlink-tracker", seed, out)
-    link = MavlinkLink("udp:127.0.0.1:14550")
+    link = MavlinkLink("udpout:127.0.0.1:14550")
     for index in range(n_inputs):
         mutation, data = datagram(seed, index, TO_TRACKER, first="HEARTBEAT")
         report.mutations[mutation] += 1
@@ -89,10 +89,10 @@ def run_tracker(n_inputs: int, seed: int, out: Path,
         )
         report.n_inputs += 1
         try:
-            link._on_datagram(data, PEER)
+            link._on_bytes(data)
         except Exception as exc:  # an escape: the finding this tool exists for
             report.record("crash", index, mutation, f"{type(exc).__name__}: {exc}", data, None)
-            link = MavlinkLink("udp:127.0.0.1:14550")
+            link = MavlinkLink("udpout:127.0.0.1:14550")
             continue
         bad = link.counters().bad_packets > before[1]
         report.outcomes["bad" if bad else "good"] += 1

@@ -162,7 +162,7 @@ async def _measure(
     from gcs_tracker.service.app.tracker_worker import ProcessStepper, ThreadStepper
     from gcs_tracker.service.domain.fix_gate import FixGate
 
-    overrides = [f"mqtt.url={url}", f"mavlink.link=udp:127.0.0.1:{port}", "origin.mode=home",
+    overrides = [f"mqtt.url={url}", f"mavlink.link=udpout:127.0.0.1:{port}", "origin.mode=home",
                  f"rates.setpoint_hz={rate_hz}", "log_level=WARNING"]  # fmt: skip
     if particles is not None:
         overrides.append(f"estimator.n_particles={particles}")

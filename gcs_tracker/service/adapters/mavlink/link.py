@@ -1,13 +1,15 @@
-"""The vehicle link over MAVLink 2 and UDP, with pymavlink's codec (PX4 conventions).
+"""The vehicle link over MAVLink 2 (UDP, TCP or serial), with pymavlink's codec (PX4).
 
-The socket is an asyncio datagram endpoint, so nothing blocks the event loop and no
-thread is needed; pymavlink's ``common`` MAVLink 2 dialect packs and parses the bytes
-(CRC, framing). The v20 dialect module is imported directly, which fixes MAVLink 2
-whatever ``MAVLINK20`` says (that variable only steers ``mavutil``, not used here).
+The socket or serial device is an asyncio transport (``transports.py``), so nothing
+blocks the event loop and no thread is needed; pymavlink's ``common`` MAVLink 2 dialect
+packs and parses the bytes (CRC, framing). The v20 dialect module is imported directly,
+which fixes MAVLink 2 whatever ``MAVLINK20`` says (that variable only steers
+``mavutil``, not used here).
 
-Addresses are typed as users type them (``ports.parse_link_address``):
-``--link udp:127.0.0.1:14550`` means the vehicle listens at 127.0.0.1:14550 and we send
-to it; ``udpin:HOST:PORT`` means we listen and the vehicle sends to us.
+Addresses are typed as the MAVLink tools write them (``domain.link_address``):
+``--link udpin:127.0.0.1:14540`` (or ``udp:``) listens where PX4's offboard link sends,
+``udpout:HOST:PORT`` sends to a vehicle listening there, ``tcp:HOST:PORT`` connects,
+``tcpin:HOST:PORT`` listens for TCP, ``/dev/ttyAMA0:921600`` opens a serial port.
 
 Received: HEARTBEAT (armed flag, PX4 custom mode, autopilot kind), ATTITUDE, LOCAL_POSITION_NED,
 GLOBAL_POSITION_INT, SYS_STATUS, HOME_POSITION, COMMAND_ACK, STATUSTEXT. A datagram that
@@ -74,7 +76,9 @@ from gcs_tracker.service.adapters.mavlink.messages import (
 from gcs_tracker.service.adapters.mavlink.receiver import Receiver
 from gcs_tracker.service.adapters.mavlink.setpoint_stream import SetpointStream
 from gcs_tracker.service.adapters.mavlink.signing import signing_codec
+from gcs_tracker.service.adapters.mavlink.transports import open_transport
 from gcs_tracker.service.domain.command_authority import CommandAuthority
+from gcs_tracker.service.domain.link_address import LinkAddress, parse_link_address
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
@@ -84,28 +88,14 @@ from gcs_tracker.service.ports import (
     TAKEOFF_TIMEOUT_S,
     TELEMETRY_TIMEOUT_S,
     ClosingContext,
-    LinkAddress,
     LinkCounters,
     VehicleTelemetry,
     check_attitude_setpoint,
     check_takeoff_altitude,
-    parse_link_address,
     takeoff_tolerance_m,
 )
 
 log = logging.getLogger(__name__)
-
-
-class _Datagrams(asyncio.DatagramProtocol):
-    def __init__(self, link: MavlinkLink) -> None:
-        self._link = link
-
-    def datagram_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
-        self._link._on_datagram(data, addr)
-
-    def error_received(self, exc: Exception) -> None:
-        self._link._count(socket_errors=1)
-        log.debug("UDP error on %s: %s", self._link.address, exc)
 
 
 class MavlinkLink(ClosingContext):
@@ -114,7 +104,8 @@ class MavlinkLink(ClosingContext):
     Parameters
     ----------
     address : str or LinkAddress
-        ``udp:HOST:PORT`` (= ``udpout``: send to the vehicle there) or ``udpin:HOST:PORT``.
+        A connection string (``domain.link_address``): ``udpin:HOST:PORT`` listens,
+        ``udpout:HOST:PORT`` sends to the vehicle there, ``tcp:``/``tcpin:``, a serial port.
     config : MavlinkLinkConfig, optional
     """
 
@@ -125,8 +116,8 @@ class MavlinkLink(ClosingContext):
         ids = (cfg.source_system, cfg.source_component)
         self._signed = signing_codec(*ids, cfg.signing_key, cfg.signing_link_id)
         self._mav: Any = self._signed or mavlink2.MAVLink(None, *ids)
-        self._transport: asyncio.DatagramTransport | None = None
-        self._peer: tuple[Any, ...] | None = None
+        self._io = open_transport(self.address, self._on_bytes, self._count)
+        self._opened = False
         self._tasks: list[asyncio.Task[None]] = []
         self._closed = False
         self._t0 = time.monotonic()
@@ -143,8 +134,8 @@ class MavlinkLink(ClosingContext):
         )  # fmt: skip
         self._setpoint_task: asyncio.Task[None] | None = None
         self._receiver = Receiver(
-            DatagramDecoder(self._mav), self._state, self._commands, self._authority,
-            self._signed, ids, self._count,
+            DatagramDecoder(self._mav, self._io.stream), self._state, self._commands,
+            self._authority, self._signed, ids, self._count,
         )  # fmt: skip
 
     # ------------------------------------------------------------------ lifecycle
@@ -153,19 +144,9 @@ class MavlinkLink(ClosingContext):
         """Open the socket, start the companion HEARTBEAT, wait for an autopilot's."""
         if self._closed:
             raise LinkError("connect: the link is closed")
-        if self._transport is None:
-            loop = asyncio.get_running_loop()
-            a = self.address
-            out = a.direction == "out"
-            try:
-                transport, _ = await loop.create_datagram_endpoint(
-                    lambda: _Datagrams(self),
-                    local_addr=None if out else (a.host, a.port),
-                    remote_addr=(a.host, a.port) if out else None,
-                )
-            except OSError as exc:
-                raise LinkError(f"connect: cannot open UDP socket for {a}: {exc}") from exc
-            self._transport = transport
+        if not self._opened:
+            await self._io.open()  # LinkError if the socket or device cannot be opened
+            self._opened = True
             self._tasks += companion_tasks(
                 self._mav, self._send, self._count, self.config, self._state
             )
@@ -198,8 +179,8 @@ class MavlinkLink(ClosingContext):
         self._tasks.clear()
         self._setpoint_task = None
         self._commands.fail_pending("the link was closed")
-        if self._transport is not None:
-            self._transport.close()
+        if self._opened:
+            await self._io.close()
         self._changes.notify()
 
     # ------------------------------------------------------------------ telemetry
@@ -364,18 +345,13 @@ class MavlinkLink(ClosingContext):
     # ------------------------------------------------------------------ internals: sending
 
     def _send(self, msg: Any) -> bool:
-        if self._transport is None or self._transport.is_closing():
-            return False
-        if self.address.direction == "in" and self._peer is None:
-            return False  # the vehicle has not spoken yet: nowhere to send
+        if self._closed or not self._opened or not self._io.can_send():
+            return False  # not open, or (listening) the vehicle has not spoken yet
         if self._signed is not None:
             self._signed.advance_clock()
         buf = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
-        if self.address.direction == "in":
-            self._transport.sendto(buf, self._peer)
-        else:
-            self._transport.sendto(buf)
+        self._io.send(buf)
         return True
 
     async def _set_mode(self, name: str, deadline: float) -> None:
@@ -397,12 +373,11 @@ class MavlinkLink(ClosingContext):
     def _count(self, **increments: int) -> None:
         self._n = self._n.plus(**increments)
 
-    def _on_datagram(self, data: bytes, addr: tuple[Any, ...]) -> None:
+    def _on_bytes(self, data: bytes) -> bool:
         self._count(packets_received=1)
-        if self.address.direction == "in":
-            self._peer = addr
-        self._receiver.on_datagram(data)
+        used = self._receiver.on_datagram(data)
         self._changes.notify()
+        return used
 
     def _on_command_lost(self, reason: str) -> None:
         self._stream.stop()  # not one more setpoint from the keep-alive

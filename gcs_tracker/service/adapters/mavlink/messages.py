@@ -103,15 +103,18 @@ def euler_to_quaternion(roll_rad: float, pitch_rad: float, yaw_rad: float) -> li
 
 
 class DatagramDecoder:
-    """One datagram -> messages, with pymavlink's robust parser.
+    """Received bytes -> messages, with pymavlink's robust parser.
 
-    UDP carries whole packets, so a packet cut at the end of a datagram is dropped (and
-    reported) rather than glued to the next datagram's bytes.
+    UDP carries whole packets (``stream=False``), so a packet cut at the end of a
+    datagram is dropped (and reported) rather than glued to the next datagram's bytes.
+    TCP and serial carry a byte stream (``stream=True``): a frame split across reads is
+    kept until the rest arrives.
     """
 
-    def __init__(self, mav: Any) -> None:
+    def __init__(self, mav: Any, stream: bool = False) -> None:
         self._mav = mav
         self._mav.robust_parsing = True
+        self._stream = stream
 
     def decode(self, data: bytes) -> tuple[list[Any], list[str]]:
         """(good messages, reasons for each bad piece)."""
@@ -120,9 +123,9 @@ class DatagramDecoder:
             parsed = self._mav.parse_buffer(data) or []
         except Exception as exc:  # pymavlink may raise anything on garbage: never propagate
             parsed, bad = [], [f"undecodable datagram: {exc}"]
-        if self._mav.buf_len() > 0:
-            self._mav.buf, self._mav.buf_index = bytearray(), 0
-            self._mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+            self._reset()
+        if self._mav.buf_len() > 0 and not self._stream:
+            self._reset()
             bad.append("truncated packet")
         good = []
         for msg in parsed:
@@ -131,6 +134,10 @@ class DatagramDecoder:
             else:
                 good.append(msg)
         return good, bad
+
+    def _reset(self) -> None:
+        self._mav.buf, self._mav.buf_index = bytearray(), 0
+        self._mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
 
 
 class VehicleState:

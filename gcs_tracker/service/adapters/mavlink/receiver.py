@@ -1,4 +1,4 @@
-"""The receive path of the MAVLink link: one datagram in, everything it means applied.
+"""The receive path of the MAVLink link: bytes in, everything they mean applied.
 
 A datagram is decoded (``DatagramDecoder``; with signing, refusals are counted by
 reason), its COMMAND_ACKs are handed to the command exchange (only ACKs addressed to
@@ -52,8 +52,8 @@ class Receiver:
         self._ours = ours
         self._count = count
 
-    def on_datagram(self, data: bytes) -> None:
-        """Decode one datagram and apply each good message."""
+    def on_datagram(self, data: bytes) -> bool:
+        """Decode received bytes and apply them; True if the vehicle's state used any."""
         signed = self._signed
         before = dict(signed.refused) if signed is not None else {}
         msgs, bad = self._decoder.decode(data)
@@ -64,19 +64,24 @@ class Receiver:
             self._count(**{f"{k}_refused": now[k] - before[k] for k in now if now[k] != before[k]})
         state = self._state
         seq, beats = state.seq, state.heartbeats
+        used = False
         for msg in msgs:
             if msg.get_type() == "COMMAND_ACK":
                 if not self._commands.on_ack(msg, self._ours):
                     log.debug("unexpected COMMAND_ACK for %s", COMMAND_NAMES.get(msg.command))
                 continue
             try:
-                if state.handle(msg) and msg.get_type() == "STATUSTEXT":
-                    log.info("vehicle: %s", msg.text)
+                handled = state.handle(msg)
             except InputError as exc:
                 self._bad(str(exc))
+                continue
+            used = used or handled
+            if handled and msg.get_type() == "STATUSTEXT":
+                log.info("vehicle: %s", msg.text)
         self._count(telemetry_updates=state.seq - seq, heartbeats_received=state.heartbeats - beats)
         if state.heartbeats != beats:
             self._authority.check(state.armed, state.mode)
+        return used
 
     def _bad(self, reason: str) -> None:
         self._count(bad_packets=1)

@@ -28,8 +28,10 @@ Differences from the pymavlink link, by MAVSDK's design:
   taking command back): MAVSDK stops it itself a few HEARTBEATs after the vehicle left
   OFFBOARD, and after a disarm in OFFBOARD only when it is destroyed (``close``).
 
-Addresses: ``udp:H:P``/``udpout:H:P`` become MAVSDK's ``udpout://H:P`` and
-``udpin:H:P`` its ``udpin://H:P``. Timeouts are wall-clock seconds.
+Addresses: one parse (``domain.link_address``) translated to MAVSDK's URLs
+(:func:`mavsdk_url`): ``udpin:``/``udp:`` -> ``udpin://``, ``udpout:`` -> ``udpout://``,
+``tcp:`` -> ``tcpout://``, ``tcpin:`` -> ``tcpin://``, serial -> ``serial://DEV:BAUD``
+(MAVSDK 4 speaks all of them). Timeouts are wall-clock seconds.
 """
 
 from __future__ import annotations
@@ -56,6 +58,11 @@ from gcs_tracker.service.adapters.aio.link_signal import (
 )
 from gcs_tracker.service.adapters.mavsdk.telemetry_state import MavsdkTelemetry
 from gcs_tracker.service.domain.command_authority import CommandAuthority
+from gcs_tracker.service.domain.link_address import (
+    LinkAddress,
+    SerialAddress,
+    parse_link_address,
+)
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
@@ -67,12 +74,10 @@ from gcs_tracker.service.ports import (
     TAKEOFF_TOLERANCE_M,
     TELEMETRY_TIMEOUT_S,
     ClosingContext,
-    LinkAddress,
     LinkCounters,
     VehicleTelemetry,
     check_attitude_setpoint,
     check_takeoff_altitude,
-    parse_link_address,
     takeoff_tolerance_m,
 )
 
@@ -81,8 +86,20 @@ T = TypeVar("T")
 
 
 def mavsdk_url(address: LinkAddress) -> str:
-    """Our address -> MAVSDK's connection URL (``udpout://H:P`` or ``udpin://H:P``)."""
-    return f"udp{address.direction}://{address.host}:{address.port}"
+    """Our parsed address -> MAVSDK's connection URL (the same meaning, MAVSDK's spelling).
+
+    >>> mavsdk_url(parse_link_address("udpin:127.0.0.1:14540"))
+    'udpin://127.0.0.1:14540'
+    >>> mavsdk_url(parse_link_address("tcp:127.0.0.1:5760"))
+    'tcpout://127.0.0.1:5760'
+    >>> mavsdk_url(parse_link_address("/dev/ttyAMA0:921600"))
+    'serial:///dev/ttyAMA0:921600'
+    """
+    if isinstance(address, SerialAddress):
+        return f"serial://{address.device}:{address.baud}"
+    host = f"[{address.host}]" if ":" in address.host else address.host
+    scheme = {"udpin": "udpin", "udpout": "udpout", "tcp": "tcpout", "tcpin": "tcpin"}
+    return f"{scheme[address.kind]}://{host}:{address.port}"
 
 
 @dataclass(frozen=True)
