@@ -189,7 +189,7 @@ async def _serve(
         host, port = endpoint.local_address or (link.host, link.port)
         listening = link.kind in LISTENING
         where = f"{link.kind}:{host}:{port}" if listening else str(link)
-        verb = {"udpout": "sending to", "tcp": "connected to", "serial": "open on"}.get(
+        verb = {"udpout": "sending to", "tcp": "connecting to", "serial": "open on"}.get(
             link.kind, "listening"
         )
         print(f"sim-vehicle: {verb} {where} sysid {args.sysid} speed {args.speed:g}x", flush=True)

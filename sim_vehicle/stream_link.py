@@ -6,7 +6,8 @@ partial frame for the next read instead of dropping it).
 
 - ``tcpin``: listens; one client at a time (a second is turned away and counted as
   ``tcp_refused``), as ArduPilot SITL's TCP port serves one ground station.
-- ``tcp``: connects; a lost connection is re-dialled every ``REDIAL_WALL_S``.
+- ``tcp``: connects; a server not listening yet, or a lost connection, is dialled
+  again every ``REDIAL_WALL_S``.
 - ``serial``: the device in raw mode, 8N1, no flow control, at the given baud rate
   (termios; a pseudo terminal works the same).
 
@@ -74,8 +75,10 @@ class StreamLink:
             self._server = await asyncio.start_server(self._accept, link.host, link.port)
             host, port = self._server.sockets[0].getsockname()[:2]
             self.local_address = (str(host), int(port))
-        elif link.kind == "tcp":
-            first = await asyncio.open_connection(link.host, link.port)
+        elif link.kind == "tcp":  # a ground station not up yet is dialled until it is
+            first = None
+            with contextlib.suppress(OSError):
+                first = await asyncio.open_connection(link.host, link.port)
             self._tasks.append(asyncio.create_task(self._dial(first), name="sim-tcp"))
         else:
             self._fd = open_serial(link.device, link.baud)
@@ -105,7 +108,7 @@ class StreamLink:
             return
         await self._pump(reader, writer)
 
-    async def _dial(self, first: tuple[asyncio.StreamReader, asyncio.StreamWriter]) -> None:
+    async def _dial(self, first: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None) -> None:
         connection: tuple[asyncio.StreamReader, asyncio.StreamWriter] | None = first
         while not self._closed:
             if connection is not None:

@@ -25,9 +25,13 @@ def require_sim_vehicle() -> None:
 
 @contextlib.asynccontextmanager
 async def sim_vehicle(
-    speed: float = SPEED, *extra: str, counters: dict[str, int] | None = None
+    speed: float = SPEED,
+    *extra: str,
+    counters: dict[str, int] | None = None,
+    link: str = "udpin:127.0.0.1:0",
 ) -> AsyncIterator[int]:
-    """Start ``python -m sim_vehicle --link udpin:127.0.0.1:0``; yield the port it bound.
+    """Start ``python -m sim_vehicle --link LINK``; yield the port it bound (listening
+    links; 0 for the others: ``udpout``, ``tcp``, serial).
 
     ``counters``, if given, is filled with the counters sim-vehicle prints on exit.
     """
@@ -37,7 +41,7 @@ async def sim_vehicle(
         "-m",
         "sim_vehicle",
         "--link",
-        "udpin:127.0.0.1:0",
+        link,
         "--speed",
         str(speed),
         *extra,
@@ -49,10 +53,10 @@ async def sim_vehicle(
         line = (await asyncio.wait_for(proc.stdout.readline(), 20.0)).decode()
         # "sim-vehicle: listening udpin:127.0.0.1:40123 sysid 1 speed 10x"
         words = line.split()
-        if len(words) < 3 or words[1] != "listening":
+        if len(words) < 3 or words[1] not in ("listening", "sending", "connecting", "open"):
             _, err = await proc.communicate()
             raise RuntimeError(f"sim-vehicle did not start: {line!r} {err.decode()[-500:]}")
-        yield int(words[2].rsplit(":", 1)[1])
+        yield int(words[2].rsplit(":", 1)[1]) if words[1] == "listening" else 0
     finally:
         if proc.returncode is None:
             proc.terminate()
