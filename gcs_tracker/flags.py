@@ -239,10 +239,15 @@ FLAGS: Mapping[str, Flag] = _table(
          default="all"),
     # ------------------------------------------------------------ files and output
     Flag("--out", "output directory", Path, metavar=DIR),
-    Flag("--vehicle-log", "the vehicle's truth log, JSONL (sim-vehicle --log)", Path, metavar=FILE),
+    Flag("--vehicle-log", "the vehicle's truth log, JSONL (sim-vehicle --log), or a .tlog",
+         Path, metavar=FILE),
     Flag("--targets-log", "the targets' truth log, JSONL (replay writes it)", Path, metavar=FILE),
     Flag("--status-log", "the tracker's status log, JSONL (run appends to it)", Path,
          metavar=FILE),
+    Flag("--tlog", "write every MAVLink message sent and received to this .tlog "
+         "(pymavlink backend)", Path, metavar=FILE),
+    Flag("--vehicle-link", "how the demo links sim-vehicle and the tracker: UDP, TCP, or "
+         "serial over a pseudo-terminal pair", choices=("udp", "tcp", "serial"), default="udp"),
     Flag("--window", "samples scored: tracking (OFFBOARD and armed) or all (armed)",
          choices=("tracking", "all"), default="tracking"),
     _switch("--json", "print machine-readable JSON"),

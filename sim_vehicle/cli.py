@@ -46,6 +46,7 @@ from sim_vehicle.geo import Home
 from sim_vehicle.link_spec import LISTENING, LinkSpec, parse_link
 from sim_vehicle.mavlink_endpoint import SimVehicleEndpoint
 from sim_vehicle.signing import load_key
+from sim_vehicle.tlog import Tlog
 from sim_vehicle.truth_log import TruthLog
 from sim_vehicle.wind import WindParams
 
@@ -68,6 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
     ap.add_argument("--log", help="truth log (JSON lines)")
+    ap.add_argument("--tlog", help="MAVLink telemetry log (.tlog): every message sent and received")
     ap.add_argument(
         "--log-rate", type=float, default=10.0, help="truth log rate, Hz of simulated time"
     )
@@ -177,9 +179,10 @@ async def _serve(
     autopilot = Autopilot(params, np.random.default_rng(args.seed))
     with contextlib.ExitStack() as stack:
         log = stack.enter_context(TruthLog(args.log, home, args.log_rate)) if args.log else None
+        tlog = stack.enter_context(Tlog(args.tlog)) if args.tlog else None
         endpoint = SimVehicleEndpoint(
             autopilot, link, home, args.speed, args.sysid, args.compid, log, args.clock_anchor,
-            **options,
+            tlog=tlog, **options,
         )  # fmt: skip
         try:
             await endpoint.start()

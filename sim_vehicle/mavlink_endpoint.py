@@ -53,6 +53,7 @@ from sim_vehicle.signing import SigningCodec
 from sim_vehicle.stream_link import StreamLink
 from sim_vehicle.stream_schedule import StreamSchedule
 from sim_vehicle.telemetry import MAV_AUTOPILOT_PX4, STREAMS, heartbeat
+from sim_vehicle.tlog import Tlog
 from sim_vehicle.truth_log import TruthLog
 
 _log = logging.getLogger(__name__)
@@ -110,6 +111,8 @@ class SimVehicleEndpoint:
         simulated s, and at once).
     autopilot : int
         MAV_AUTOPILOT in the HEARTBEAT.
+    tlog : Tlog, optional
+        Records every frame sent and every good message received (``tlog.py``).
     """
 
     def __init__(
@@ -128,6 +131,7 @@ class SimVehicleEndpoint:
         peer_rate_hz: float = 200.0,
         peer_burst: float = 100.0,
         autopilot: int = MAV_AUTOPILOT_PX4,
+        tlog: Tlog | None = None,
     ) -> None:
         if not speed > 0.0:
             raise ParamError(f"speed must be > 0, got {speed!r}")
@@ -160,6 +164,9 @@ class SimVehicleEndpoint:
         )
         self._transport: asyncio.DatagramTransport | None = None
         self._stream: StreamLink | None = None  # tcp, tcpin, serial (stream_link.py)
+        self.tlog = tlog
+        if tlog is not None:
+            tlog.clock = self.scaled_unix_s
         self.local_address: tuple[str, int] | None = None
 
     def scaled_unix_s(self) -> float:
@@ -218,24 +225,26 @@ class SimVehicleEndpoint:
             self._stream = None
 
     def _send_bytes(self, buf: bytes) -> None:
+        sent = self._transmit(buf)
+        self._count("tx_messages" if sent else "tx_no_peer")
+        if sent and self.tlog is not None:  # the log holds what went out, not what had no peer
+            self.tlog.write(buf)
+
+    def _transmit(self, buf: bytes) -> bool:
         if self._stream is not None:
-            self._count("tx_messages" if self._stream.send(buf) else "tx_no_peer")
-            return
+            return self._stream.send(buf)
         if self._transport is None:
-            self._count("tx_no_peer")
-            return
+            return False
         if self.link.kind == "udpout":
             self._transport.sendto(buf)
-            self._count("tx_messages")
-            return
+            return True
         peers = self.peers.live(time.monotonic())
         if not peers:
-            self._count("tx_no_peer")
-            return
+            return False
         for address in peers:
             self._transport.sendto(buf, address)
-        self._count("tx_messages")
         self._count("tx_datagrams", len(peers))
+        return True
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
         """Pack and send one message to the peer (dropped and counted if there is none)."""
@@ -273,6 +282,9 @@ class SimVehicleEndpoint:
                 if n != refused[reason]:
                     self._count(f"rx_signing_{reason}", n - refused[reason])
         good = [m for m in msgs if m.get_type() != "BAD_DATA"]
+        if self.tlog is not None:
+            for msg in good:
+                self.tlog.write(msg.get_msgbuf())
         if len(good) < len(msgs):
             self._count("rx_bad_data", len(msgs) - len(good))
         if not good:

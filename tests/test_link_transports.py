@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import socket
+from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
@@ -180,9 +181,9 @@ async def test_a_stranger_cannot_redirect_a_listening_link() -> None:
         stranger.close()
 
 
-def _drain(sock: socket.socket) -> list[object]:
+def _drain(sock: socket.socket) -> list[Any]:
     mav = mavlink2.MAVLink(None)
-    out: list[object] = []
+    out: list[Any] = []
     while True:
         try:
             data = sock.recv(65536)

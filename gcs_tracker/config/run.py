@@ -38,6 +38,7 @@ from gcs_tracker.flags import SETTINGS_FLAGS, add_flags, parser
 if TYPE_CHECKING:  # the modules themselves load lazily: --help stays fast
     from gcs_tracker.config.settings import Settings
     from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
+    from gcs_tracker.service.adapters.mavlink.tlog import TlogWriter
     from gcs_tracker.service.adapters.mavsdk.link import MavsdkLink
     from gcs_tracker.service.app.service_config import ServiceConfig
     from gcs_tracker.service.domain.service_event import ServiceEvent
@@ -63,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
         "before.",
     )
     add_flags(p, SETTINGS_FLAGS, configured=_configured)
-    add_flags(p, ["--speed", "--clock-anchor-s", "--max-duration-s", "--status-log"])
+    add_flags(p, ["--speed", "--clock-anchor-s", "--max-duration-s", "--status-log", "--tlog"])
     return p
 
 
@@ -112,8 +113,14 @@ def service_config(settings: Settings, max_duration_s: float | None) -> ServiceC
         raise ConfigError(str(exc)) from None
 
 
-def make_link(settings: Settings, speed: float) -> MavlinkLink | MavsdkLink:
-    """The vehicle link of the configured backend, at the shared clock's speed."""
+def make_link(
+    settings: Settings, speed: float, tlog: TlogWriter | None = None
+) -> MavlinkLink | MavsdkLink:
+    """The vehicle link of the configured backend, at the shared clock's speed.
+
+    ``tlog`` records the link's messages (pymavlink only: MAVSDK does its own MAVLink,
+    so :func:`check_tlog_backend` refuses the combination first).
+    """
     if settings.mavlink.backend == "mavsdk":
         from gcs_tracker.service.adapters.mavsdk.link import MavsdkLink, MavsdkLinkConfig
 
@@ -134,7 +141,16 @@ def make_link(settings: Settings, speed: float) -> MavlinkLink | MavsdkLink:
         speed=speed,
         heartbeat_period_s=1.0 / settings.rates.heartbeat_hz,
     )
-    return MavlinkLink(m.link, config)
+    return MavlinkLink(m.link, config, tlog)
+
+
+def check_tlog_backend(settings: Settings, tlog: Path | None) -> None:
+    """ConfigError if a ``.tlog`` is asked of the MAVSDK backend (it cannot record one)."""
+    if tlog is not None and settings.mavlink.backend == "mavsdk":
+        raise ConfigError(
+            "--tlog needs the pymavlink backend: MAVSDK encodes and decodes MAVLink "
+            "inside its own library, so its messages cannot be recorded"
+        )
 
 
 class _TeeStatus:
@@ -160,6 +176,7 @@ async def serve(
     anchor_s: float,
     max_duration_s: float | None,
     status_log: Path | None,
+    tlog_path: Path | None = None,
 ) -> int:
     """Build the parts, install the signal handlers, run; the exit code."""
     from gcs_tracker.clock import ScaledClock
@@ -183,7 +200,13 @@ async def serve(
         fh = None
         if status_log is not None:
             fh = stack.enter_context(open(status_log, "a", encoding="utf-8"))  # noqa: SIM115
-        link = make_link(settings, speed)
+        tlog = None
+        if tlog_path is not None:
+            from gcs_tracker.service.adapters.mavlink.tlog import TlogWriter
+
+            tlog = TlogWriter(tlog_path, clock.now_s)
+            stack.callback(tlog.close)  # after the link (the stack unwinds in reverse)
+        link = make_link(settings, speed, tlog)
         await stack.enter_async_context(link)  # closed when the stack unwinds
         service = TrackerService(
             None,
@@ -213,6 +236,7 @@ def main(argv: list[str]) -> int:
 
         settings = settings_from_args(args)
         service_config(settings, args.max_duration_s)  # fail early, before any socket
+        check_tlog_backend(settings, args.tlog)
     except GcsTrackerError as exc:
         print(f"gcs-tracker: {exc}", file=sys.stderr)
         return CONFIG_ERROR_EXIT
@@ -232,7 +256,14 @@ def main(argv: list[str]) -> int:
         # the tracker's matrix products are small: BLAS threads only contend on few cores
         with threadpool_limits(limits=1, user_api="blas"):
             return asyncio.run(
-                serve(settings, args.speed, anchor_s, args.max_duration_s, args.status_log)
+                serve(
+                    settings,
+                    args.speed,
+                    anchor_s,
+                    args.max_duration_s,
+                    args.status_log,
+                    args.tlog,
+                )
             )
     except GcsTrackerError as exc:
         print(f"gcs-tracker: {exc}", file=sys.stderr)

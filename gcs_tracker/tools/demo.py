@@ -4,17 +4,20 @@
    port with authentication (fresh passwords for ``tracker`` and ``replay`` and the ACL of
    :mod:`gcs_tracker.tools.broker_auth`, in ``DIR/broker-auth``), else the embedded amqtt
    broker (:mod:`gcs_tracker.tools.embedded_broker`; anonymous, loopback only);
-2. ``sim-vehicle`` (the simulated hexcopter autopilot) on a free UDP port, writing its
-   truth log ``DIR/vehicle.jsonl``;
-3. the tracker (``gcs-tracker --link udp:... --mqtt ...``), status in ``DIR/status.jsonl``;
+2. ``sim-vehicle`` (the simulated hexcopter autopilot) on a free UDP port (or TCP, or a
+   pseudo-terminal serial pair: ``--vehicle-link``, :mod:`gcs_tracker.tools.vehicle_links`),
+   writing its truth log ``DIR/vehicle.jsonl`` and its MAVLink log ``DIR/vehicle.tlog``;
+3. the tracker (``gcs-tracker --link udpout:... --mqtt ...``), status in
+   ``DIR/status.jsonl``, MAVLink log ``DIR/tracker.tlog`` (pymavlink backend);
 4. once the tracker is tracking, ``gcs-tracker replay`` publishes the scenario's targets
    for ``--duration-s`` simulated seconds and writes ``DIR/targets.jsonl``.
 
 Every process runs the same scaled clock (``--speed``, one ``--clock-anchor-s``; sim-vehicle
 names it ``--clock-anchor``). Then it shuts down cleanly, tracker first (the vehicle is
 left hovering in AUTO.LOITER), then the vehicle, then the broker; scores the truth logs
-with ``gcs-tracker score``'s code (:mod:`gcs_tracker.sim.metrics`), prints the metrics
-and writes ``DIR/metrics.json`` and the plot ``DIR/demo.png``. Each process's output is
+with ``gcs-tracker score``'s code (:mod:`gcs_tracker.sim.metrics`), scores the session's
+``.tlog`` the same way (``from_tlog`` in the metrics), prints the metrics and writes
+``DIR/metrics.json`` and the plot ``DIR/demo.png``. Each process's output is
 in ``DIR/<name>.log``.
 """
 
@@ -45,7 +48,9 @@ from gcs_tracker.tools.processes import (
     read_line,
     wait_tcp,
 )
+from gcs_tracker.tools.vehicle_links import VEHICLE_LINKS, start_vehicle
 
+TLOG_KEYS = ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m", "n_samples")
 HOME = "47.397742,8.545594,488.0"  # sim-vehicle's default home; the replay's origin
 TRACKING_TIMEOUT_S = 60.0  # wall seconds for heartbeat, arm, take-off and OFFBOARD
 
@@ -66,6 +71,7 @@ class DemoOptions:
     particles: int | None = None  # None: the configuration's (200)
     backend: str = "pymavlink"
     link_delay_ms: float = 0.0  # one-way, each way (sim_vehicle.link_delay relay), scaled ms
+    vehicle_link: str = "udp"  # udp, tcp or serial (tools/vehicle_links.py)
     tracker_settings: tuple[str, ...] = ()  # --set KEY=VALUE for the tracker
 
     def __post_init__(self) -> None:
@@ -75,6 +81,10 @@ class DemoOptions:
             raise ConfigError(f"--speed must be in (0, 50], got {self.speed!r}")
         if not (math.isfinite(self.link_delay_ms) and self.link_delay_ms >= 0):
             raise ConfigError(f"link_delay_ms must be >= 0, got {self.link_delay_ms!r}")
+        if self.vehicle_link not in VEHICLE_LINKS or (
+            self.link_delay_ms > 0 and self.vehicle_link != "udp"
+        ):
+            raise ConfigError(f"vehicle link must be one of {VEHICLE_LINKS} (udp with a delay)")
 
 
 def start_broker(
@@ -104,27 +114,18 @@ def start_broker(
     return f"mqtt://127.0.0.1:{port}", kind, flags
 
 
-def start_vehicle(procs: ChildProcesses, out: Path, opts: DemoOptions, anchor: float) -> int:
-    """sim-vehicle on a free UDP port (it binds port 0 and says which); the port.
+def vehicle_args(out: Path, opts: DemoOptions, anchor: float) -> list[str]:
+    """sim-vehicle's options besides ``--link``: the clock, its logs, home and seed.
 
     Its MIS_TAKEOFF_ALT is the tracker's start altitude (MAVSDK's take-off uses it).
     """
     from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
 
     start_alt_m = load_settings(opts.config or DEFAULT_CONFIG).altitude.start_alt_m
-    cmd = [sys.executable, "-m", "sim_vehicle", "--link", "udpin:127.0.0.1:0",
-           "--speed", f"{opts.speed:g}", "--log", str(out / "vehicle.jsonl"),
-           "--clock-anchor", repr(anchor), "--home", HOME, "--seed", str(opts.seed),
-           "--takeoff-alt", f"{start_alt_m:g}"]  # fmt: skip
-    proc = procs.start("sim-vehicle", cmd, out, stdout_pipe=True)
-    if proc.stdout is None:  # stdout_pipe=True: never
-        raise DemoError("sim-vehicle has no stdout pipe")
-    line = read_line(proc.stdout, 20.0)
-    match = re.search(r"udpin:[^:\s]+:(\d+)", line or "")
-    if match is None:
-        raise DemoError(f"sim-vehicle did not report its port (said {line!r}); see its log")
-    drain(proc.stdout, procs.logs[-1])
-    return int(match.group(1))
+    return ["--speed", f"{opts.speed:g}", "--log", str(out / "vehicle.jsonl"),
+            "--tlog", str(out / "vehicle.tlog"), "--clock-anchor", repr(anchor),
+            "--home", HOME, "--seed", str(opts.seed),
+            "--takeoff-alt", f"{start_alt_m:g}"]  # fmt: skip
 
 
 def start_link_delay(procs: ChildProcesses, out: Path, port: int, opts: DemoOptions) -> int:
@@ -194,23 +195,29 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         VEHICLE_KEYS,
         camera_from_args,
         read_jsonl,
+        read_vehicle_log,
         rejection_times,
         score_logs,
     )
 
-    for name in ("vehicle.jsonl", "targets.jsonl", "status.jsonl", "metrics.json", "demo.png"):
+    for name in ("vehicle.jsonl", "targets.jsonl", "status.jsonl", "metrics.json", "demo.png",
+                 "vehicle.tlog", "tracker.tlog"):  # fmt: skip
         (out / name).unlink(missing_ok=True)
     procs = ChildProcesses()
+    stack = contextlib.ExitStack()  # the null modem of a serial link
     anchor = time.time()
     scaled = [f"--speed={opts.speed:g}", f"--clock-anchor-s={anchor!r}"]  # gcs-tracker's
     try:
         url, broker_kind, credentials = start_broker(procs, out, opts.mqtt)
         print(f"demo: broker {broker_kind} at {url}", flush=True)
-        port = start_vehicle(procs, out, opts, anchor)
-        print(f"demo: sim-vehicle on udp 127.0.0.1:{port}, speed {opts.speed:g}x", flush=True)
+        args = vehicle_args(out, opts, anchor)
+        link = start_vehicle(procs, out, args, opts.vehicle_link, stack)
+        print(f"demo: sim-vehicle at {link} (tracker's view), speed {opts.speed:g}x", flush=True)
         if opts.link_delay_ms > 0:
-            port = start_link_delay(procs, out, port, opts)
-        tracker_cmd = [sys.executable, "-m", "gcs_tracker.cli", f"--link=udpout:127.0.0.1:{port}",
+            port = start_link_delay(procs, out, int(link.rsplit(":", 1)[1]), opts)
+            link = f"udpout:127.0.0.1:{port}"
+        tlog = [f"--tlog={out / 'tracker.tlog'}"] if opts.backend == "pymavlink" else []
+        tracker_cmd = [sys.executable, "-m", "gcs_tracker.cli", f"--link={link}", *tlog,
                        f"--mqtt={url}", *credentials.get("tracker", []), *scaled,
                        f"--camera={opts.camera}",
                        f"--status-log={out / 'status.jsonl'}", "--set=origin.mode=home",
@@ -246,11 +253,16 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         procs.stop("broker")
     finally:
         procs.stop_all()
+        stack.close()
     vehicle = read_jsonl(out / "vehicle.jsonl", VEHICLE_KEYS)
     targets = read_jsonl(out / "targets.jsonl", TARGET_KEYS)
     camera = camera_from_args(opts.camera, opts.fov_deg, opts.fov_deg, 0.0)
     rejected = rejection_times(out / "status.jsonl")
     metrics = score_logs(vehicle.rows, targets.rows, camera, rejected_at=rejected)
+    tlog_path = out / ("tracker.tlog" if (out / "tracker.tlog").exists() else "vehicle.tlog")
+    rows = read_vehicle_log(tlog_path).rows
+    from_tlog = score_logs(rows, targets.rows, camera, rejected_at=rejected)
+    metrics["from_tlog"] = {"file": tlog_path.name, **{k: from_tlog[k] for k in TLOG_KEYS}}
     last = vehicle.rows[-1]
     metrics.update(
         scenario=opts.scenario,
@@ -298,7 +310,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--backend": "pymavlink",
     }
     names = ["--duration-s", "--speed", "--scenario", "--camera", "--fov-deg", "--mqtt", "--out",
-             "--seed", "--rogue", "--source", "--config", "--backend", "--particles"]  # fmt: skip
+             "--seed", "--rogue", "--source", "--config", "--backend", "--particles",
+             "--vehicle-link"]  # fmt: skip
     add_flags(p, names, own, configured=_configured)
     return p
 
@@ -321,6 +334,7 @@ def main(argv: list[str]) -> int:
             config=args.config,
             particles=args.particles,
             backend=args.backend,
+            vehicle_link=args.vehicle_link,
         )
         t0 = time.monotonic()
         signal.signal(signal.SIGTERM, _interrupt)  # stop the children in order, as Ctrl-C
@@ -335,7 +349,10 @@ def main(argv: list[str]) -> int:
 
     print(format_metrics(metrics))
     print(f"vehicle left    {metrics['final_mode']} at {metrics['final_alt_m']:.1f} m")
-    print(f"wrote           {args.out}/metrics.json, demo.png, vehicle.jsonl, targets.jsonl")
+    tl = metrics["from_tlog"]
+    print(f"from {tl['file']:<10} {tl['out_of_frame_pct']:.2f} % out of frame")
+    print(f"wrote           {args.out}/metrics.json, demo.png, vehicle.jsonl, targets.jsonl, "
+          f"vehicle.tlog{', tracker.tlog' if args.backend == 'pymavlink' else ''}")  # fmt: skip
     print(f"wall time       {time.monotonic() - t0:.0f} s")
     return 0
 

@@ -2,7 +2,9 @@
 
 Reads the simulated vehicle's truth log (``--vehicle-log``, written by sim-vehicle's
 ``--log``: JSONL with ``t_s``, ``lat_deg``, ``lon_deg``, ``alt_m``, ``roll_rad``,
-``pitch_rad``, ``thrust`` (0..1), ``mode``, ``armed``) and the replayer's target truth log
+``pitch_rad``, ``thrust`` (0..1), ``mode``, ``armed``), or a ``.tlog`` of the session (the
+tracker's ``--tlog`` or sim-vehicle's: the rows are read from its MAVLink messages,
+:mod:`gcs_tracker.tools.tlog_track`), and the replayer's target truth log
 (``--targets-log``: ``t_s``, ``id``, ``lat_deg``, ``lon_deg``), and computes the metrics
 with :func:`gcs_tracker.sim.metrics.compute_metrics`, the very code the offline simulator
 scores with.
@@ -36,6 +38,7 @@ from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
 from gcs_tracker.core.params import CameraParams
 from gcs_tracker.errors import GcsTrackerError, InputError
 from gcs_tracker.flags import Default, add_flags, parser
+from gcs_tracker.tools.tlog_track import vehicle_rows_from_tlog
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -92,6 +95,14 @@ def read_jsonl(path: Path, keys: Iterable[str]) -> LogRead:
     if not rows:
         raise InputError(f"log {str(path)!r} holds no usable line ({first_error or 'empty'})")
     return LogRead(rows, n_bad, first_error)
+
+
+def read_vehicle_log(path: Path) -> LogRead:
+    """The vehicle's rows from its truth log (JSONL) or, for a ``.tlog``, from the MAVLink
+    traffic it recorded (:mod:`gcs_tracker.tools.tlog_track`)."""
+    if path.suffix.lower() == ".tlog":
+        return LogRead(*vehicle_rows_from_tlog(path))
+    return read_jsonl(path, VEHICLE_KEYS)
 
 
 def _vehicle_time(row: dict[str, Any]) -> float:
@@ -279,7 +290,7 @@ def main(argv: list[str]) -> int:
         fov_h_deg = args.fov_deg if args.fov_h_deg is None else args.fov_h_deg
         fov_v_deg = args.fov_deg if args.fov_v_deg is None else args.fov_v_deg
         camera = camera_from_args(args.camera, fov_h_deg, fov_v_deg, args.buffer)
-        vehicle = read_jsonl(args.vehicle_log, VEHICLE_KEYS)
+        vehicle = read_vehicle_log(args.vehicle_log)
         targets = read_jsonl(args.targets_log, TARGET_KEYS)
         rejected = None if args.status_log is None else rejection_times(args.status_log)
         metrics = score_logs(vehicle.rows, targets.rows, camera, args.window, rejected)

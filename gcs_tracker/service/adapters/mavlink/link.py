@@ -29,6 +29,9 @@ without our asking, the setpoint stream stops in the same datagram callback,
 ``command_lost`` says why, and ``send_attitude`` raises
 :class:`gcs_tracker.errors.CommandLostError`; the link never takes command back.
 
+Flight log: with a :class:`tlog.TlogWriter` every message sent and every good message
+received is appended to a ``.tlog``.
+
 Signing: with ``config.signing_key`` every message sent is signed and every message
 received must be signed with the same key (``signing.py``); refusals are counted.
 
@@ -76,6 +79,7 @@ from gcs_tracker.service.adapters.mavlink.messages import (
 from gcs_tracker.service.adapters.mavlink.receiver import Receiver
 from gcs_tracker.service.adapters.mavlink.setpoint_stream import SetpointStream
 from gcs_tracker.service.adapters.mavlink.signing import signing_codec
+from gcs_tracker.service.adapters.mavlink.tlog import TlogWriter
 from gcs_tracker.service.adapters.mavlink.transports import open_transport
 from gcs_tracker.service.domain.command_authority import CommandAuthority
 from gcs_tracker.service.domain.link_address import LinkAddress, parse_link_address
@@ -107,9 +111,16 @@ class MavlinkLink(ClosingContext):
         A connection string (``domain.link_address``): ``udpin:HOST:PORT`` listens,
         ``udpout:HOST:PORT`` sends to the vehicle there, ``tcp:``/``tcpin:``, a serial port.
     config : MavlinkLinkConfig, optional
+    tlog : TlogWriter, optional
+        Records every message sent and received (``tlog.py``); the caller closes it.
     """
 
-    def __init__(self, address: str | LinkAddress, config: MavlinkLinkConfig | None = None):
+    def __init__(
+        self,
+        address: str | LinkAddress,
+        config: MavlinkLinkConfig | None = None,
+        tlog: TlogWriter | None = None,
+    ):
         self.address = address if isinstance(address, LinkAddress) else parse_link_address(address)
         self.config = config or MavlinkLinkConfig()
         cfg = self.config
@@ -137,6 +148,8 @@ class MavlinkLink(ClosingContext):
             DatagramDecoder(self._mav, self._io.stream), self._state, self._commands,
             self._authority, self._signed, ids, self._count,
         )  # fmt: skip
+        self._tlog = tlog
+        self._receiver.tlog = tlog
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -352,6 +365,8 @@ class MavlinkLink(ClosingContext):
         buf = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
         self._io.send(buf)
+        if self._tlog is not None:
+            self._tlog.write(buf)
         return True
 
     async def _set_mode(self, name: str, deadline: float) -> None:

@@ -20,6 +20,7 @@ from gcs_tracker.service.adapters.mavlink.messages import (
     VehicleState,
 )
 from gcs_tracker.service.adapters.mavlink.signing import SignedMavlink
+from gcs_tracker.service.adapters.mavlink.tlog import TlogWriter
 from gcs_tracker.service.domain.command_authority import CommandAuthority
 
 log = logging.getLogger(__name__)
@@ -51,6 +52,7 @@ class Receiver:
         self._signed = signed
         self._ours = ours
         self._count = count
+        self.tlog: TlogWriter | None = None  # every good message is recorded when set
 
     def on_datagram(self, data: bytes) -> bool:
         """Decode received bytes and apply them; True if the vehicle's state used any."""
@@ -59,6 +61,9 @@ class Receiver:
         msgs, bad = self._decoder.decode(data)
         for reason in bad:
             self._bad(reason)
+        if self.tlog is not None:
+            for msg in msgs:
+                self.tlog.write(msg.get_msgbuf())
         if signed is not None:
             now = signed.refused
             self._count(**{f"{k}_refused": now[k] - before[k] for k in now if now[k] != before[k]})
