@@ -9,6 +9,7 @@ after, and the targets' peak speed; the reconnect times are in OUT/tracker.log a
 OUT/replay.log ("MQTT connected") against ``t_up_unix``.
 """
 
+import contextlib
 import json
 import sys
 import time
@@ -17,8 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
-from gcs_tracker.tools.demo import HOME, DemoOptions, start_broker, start_vehicle, wait_tracking
+from gcs_tracker.tools.demo import HOME, DemoOptions, start_broker, vehicle_args, wait_tracking
 from gcs_tracker.tools.processes import ChildProcesses, mosquitto_binary, wait_tcp
+from gcs_tracker.tools.vehicle_links import start_vehicle
 
 out = Path(sys.argv[1])
 speed = float(sys.argv[2])
@@ -33,14 +35,14 @@ scaled = [f"--speed={speed:g}", f"--clock-anchor-s={anchor!r}"]
 try:
     url, kind, cred = start_broker(procs, out, None)
     port = int(url.rsplit(":", 1)[1])
-    vport = start_vehicle(procs, out, opts, anchor)
+    link = start_vehicle(procs, out, vehicle_args(out, opts, anchor), "udp", contextlib.ExitStack())
     tracker = procs.start(
         "tracker",
         [
             sys.executable,
             "-m",
             "gcs_tracker.cli",
-            f"--link=udpout:127.0.0.1:{vport}",
+            f"--link={link}",
             f"--mqtt={url}",
             *cred["tracker"],
             *scaled,

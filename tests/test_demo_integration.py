@@ -107,6 +107,59 @@ def test_full_loop_tracks_like_the_offline_simulator(
     assert abs(metrics["normalized_flight_time_pct"] - offline["normalized_flight_time_pct"]) <= 2.0
     assert abs(metrics["mean_tilt_deg"] - offline["mean_tilt_deg"]) <= 2.0
 
+    # the session's .tlog files: readable by mavlogdump.py, and scored as the JSONL is
+    for name in ("tracker.tlog", "vehicle.tlog"):
+        kinds = mavlogdump_types(out / name)
+        assert kinds["HEARTBEAT"] > 50, (name, kinds)
+        assert kinds["ATTITUDE"] > 1000 and kinds["SET_ATTITUDE_TARGET"] > 1000, (name, kinds)
+    from_tlog = score_cli(out / "tracker.tlog", out)
+    from_jsonl = score_cli(out / "vehicle.jsonl", out)
+    print("score from tracker.tlog", from_tlog["out_of_frame_pct"], "from JSONL",
+          from_jsonl["out_of_frame_pct"])  # fmt: skip
+    assert abs(from_tlog["out_of_frame_pct"] - from_jsonl["out_of_frame_pct"]) <= 0.5
+    assert from_tlog["mean_altitude_m"] == pytest.approx(from_jsonl["mean_altitude_m"], abs=0.2)
+    assert abs(from_tlog["mean_tilt_deg"] - from_jsonl["mean_tilt_deg"]) <= 0.3
+    # the same flight seen by a fixed camera (tilt moves the footprint): frames are lost,
+    # and the tlog must lose the same ones
+    fixed_tlog = score_cli(out / "tracker.tlog", out, "fixed")
+    fixed_jsonl = score_cli(out / "vehicle.jsonl", out, "fixed")
+    print("fixed camera: tlog", fixed_tlog["out_of_frame_pct"], "JSONL",
+          fixed_jsonl["out_of_frame_pct"])  # fmt: skip
+    assert abs(fixed_tlog["out_of_frame_pct"] - fixed_jsonl["out_of_frame_pct"]) <= 0.5
+    assert from_jsonl["out_of_frame_pct"] == pytest.approx(metrics["out_of_frame_pct"])
+    assert metrics["from_tlog"]["out_of_frame_pct"] == pytest.approx(from_tlog["out_of_frame_pct"])
+
+
+def mavlogdump_types(path: Path) -> dict[str, int]:
+    """How many of each message pymavlink's ``mavlogdump.py`` lists in a tlog."""
+    import shutil
+    import subprocess
+    import sys
+
+    script = shutil.which("mavlogdump.py", path=str(Path(sys.executable).parent))
+    assert script is not None, "pymavlink's mavlogdump.py is not installed"
+    types = "HEARTBEAT,ATTITUDE,SET_ATTITUDE_TARGET"
+    cmd = [sys.executable, script, "--types", types, str(path)]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=True)
+    counts: dict[str, int] = {}
+    for line in out.stdout.splitlines():
+        words = line.split()
+        if len(words) > 2:
+            counts[words[2]] = counts.get(words[2], 0) + 1
+    return counts
+
+
+def score_cli(vehicle_log: Path, out: Path, camera: str = "gimbaled") -> dict[str, float]:
+    """``gcs-tracker score --json`` on a vehicle log, as a user runs it."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "gcs_tracker.cli", "score", f"--vehicle-log={vehicle_log}",
+           f"--targets-log={out / 'targets.jsonl'}", f"--status-log={out / 'status.jsonl'}",
+           f"--camera={camera}", f"--fov-deg={FOV_DEG}", "--json"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=True)
+    return json.loads(done.stdout)  # type: ignore[no-any-return]
+
 
 def test_two_demos_cannot_share_an_output_directory(tmp_path: Path) -> None:
     import fcntl

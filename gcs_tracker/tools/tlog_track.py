@@ -71,8 +71,8 @@ def vehicle_rows_from_tlog(path: Path) -> tuple[list[dict[str, Any]], int, str |
         elif kind == "GLOBAL_POSITION_INT":
             if attitude is None or beat is None or thrust is None:
                 skipped += 1
-                first = first or f"{path.name}: a position at {t_s:.3f} s before an " + (
-                    "ATTITUDE and a HEARTBEAT" if thrust is not None else "SET_ATTITUDE_TARGET"
+                first = first or f"{path.name}: a position at {t_s:.3f} s before " + (
+                    "ATTITUDE and a HEARTBEAT" if thrust is not None else "any SET_ATTITUDE_TARGET"
                 )
                 continue
             rows.append({
