@@ -242,3 +242,58 @@ async def test_serial_link_decodes_what_the_other_end_writes() -> None:
         finally:
             await link.close()
             os.close(fd)
+
+
+def test_sim_vehicle_keeps_a_frame_split_across_stream_reads() -> None:
+    """sim-vehicle's TCP/serial path: a frame cut between reads is joined, not dropped
+    (a cut UDP datagram, by contrast, is dropped and counted)."""
+    import numpy as np
+
+    from sim_vehicle.autopilot import Autopilot, AutopilotParams
+    from sim_vehicle.link_spec import LinkSpec
+    from sim_vehicle.mavlink_endpoint import SimVehicleEndpoint
+
+    ep = SimVehicleEndpoint(
+        Autopilot(AutopilotParams(), np.random.default_rng(0)), LinkSpec("tcpin", "127.0.0.1", 0)
+    )
+    data = _frames() * 2
+    for i in range(0, len(data), 5):
+        ep.on_stream_bytes(data[i : i + 5], "127.0.0.1:1")
+    assert ep.counters.get("rx_messages") == 6
+    assert "rx_truncated_datagrams" not in ep.counters and "rx_bad_data" not in ep.counters
+    udp = SimVehicleEndpoint(
+        Autopilot(AutopilotParams(), np.random.default_rng(0)), LinkSpec("udpin", "127.0.0.1", 0)
+    )
+    udp.on_datagram(data[:20], ("127.0.0.1", 1))
+    udp.on_datagram(data[20:], ("127.0.0.1", 1))
+    assert udp.counters.get("rx_truncated_datagrams") == 1
+
+
+@pytest.mark.parametrize("side", ["tracker", "sim-vehicle"])
+def test_a_serial_port_is_opened_raw_8n1_at_its_baud(side: str) -> None:
+    """A fresh pseudo terminal is cooked (echo, line editing): both ends make it raw."""
+    import os
+    import termios
+
+    from gcs_tracker.service.adapters.mavlink.transports import open_serial
+    from gcs_tracker.service.domain.link_address import SerialAddress
+    from sim_vehicle.stream_link import open_serial as sim_open_serial
+
+    master, slave = os.openpty()
+    device = os.ttyname(slave)
+    assert termios.tcgetattr(slave)[3] & termios.ECHO  # cooked to begin with
+    fd = open_serial(SerialAddress(device, 57600)) if side == "tracker" else sim_open_serial(
+        device, 57600
+    )
+    try:
+        iflag, oflag, cflag, lflag, ispeed, ospeed, _ = termios.tcgetattr(fd)
+        assert not lflag & (termios.ECHO | termios.ICANON | termios.ISIG | termios.IEXTEN)
+        assert not iflag & (termios.ICRNL | termios.IXON | termios.ISTRIP)
+        assert not oflag & termios.OPOST
+        assert cflag & termios.CSIZE == termios.CS8 and not cflag & termios.PARENB
+        assert ispeed == ospeed == termios.B57600
+        os.write(master, b"\r\n\x03\x11")  # CR, LF, Ctrl-C, XON: bytes, not line controls
+        assert os.read(fd, 16) == b"\r\n\x03\x11"
+    finally:
+        for d in (fd, master, slave):
+            os.close(d)

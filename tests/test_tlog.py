@@ -124,6 +124,22 @@ def test_a_cut_last_record_and_garbage_are_counted_not_fatal(tmp_path: Path) -> 
         list(read_tlog(tmp_path / "missing.tlog"))
 
 
+def test_signed_frames_are_read_at_their_full_length(tmp_path: Path) -> None:
+    """A MAVLink 2 frame with a signature is 13 bytes longer: the next record follows it."""
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    mav.signing.secret_key = bytes(range(32))
+    mav.signing.sign_outgoing = True
+    mav.signing.timestamp = 1
+    path = tmp_path / "signed.tlog"
+    writer = TlogWriter(path, StepClock())
+    for k in range(3):
+        writer.write(mav.attitude_encode(k, 0.1 * k, 0.0, 0.0, 0, 0, 0).pack(mav))
+    writer.close()
+    report = TlogRead()
+    got = list(read_tlog(path, report))
+    assert [m.time_boot_ms for _, m in got] == [0, 1, 2] and report.bad_records == 0
+
+
 def test_a_vehicle_trajectory_from_a_tlog(tmp_path: Path) -> None:
     path = tmp_path / "s.tlog"
     written = _session(path)
