@@ -282,8 +282,10 @@ def test_a_serial_port_is_opened_raw_8n1_at_its_baud(side: str) -> None:
     master, slave = os.openpty()
     device = os.ttyname(slave)
     assert termios.tcgetattr(slave)[3] & termios.ECHO  # cooked to begin with
-    fd = open_serial(SerialAddress(device, 57600)) if side == "tracker" else sim_open_serial(
-        device, 57600
+    fd = (
+        open_serial(SerialAddress(device, 57600))
+        if side == "tracker"
+        else sim_open_serial(device, 57600)
     )
     try:
         iflag, oflag, cflag, lflag, ispeed, ospeed, _ = termios.tcgetattr(fd)
