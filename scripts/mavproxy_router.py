@@ -14,7 +14,8 @@
    heartbeating at 1 Hz) connect. ``--streamrate=-1``: MAVProxy leaves the vehicle's
    stream rates alone.
 
-Printed (and written to ``OUT/router.json``): the scores of both runs, and for each
+Printed (and written to ``OUT/router.json``): the scores of both runs (and of their
+flights seen by a fixed camera, a score that is not 0 when tracking is good), and for each
 ground station of the routed run the rate at which it received HEARTBEAT, ATTITUDE,
 LOCAL_POSITION_NED and GLOBAL_POSITION_INT over the scored window, against sim-vehicle's
 configured rates (``sim_vehicle.telemetry.STREAMS``, simulated seconds). The tracker's
@@ -162,6 +163,16 @@ def routed(out: Path, speed: float, duration_s: float) -> tuple[dict, dict, dict
     return metrics, rates(tlog_stamps(out / "tracker.tlog"), t0, t1), rates(station.stamps, t0, t1)
 
 
+def fixed_camera_pct(run: Path) -> float:
+    """The run's flight scored with a fixed (body-mounted) camera: tilt moves its footprint,
+    so frames are lost and two runs' scores differ where their attitudes do."""
+    camera = camera_from_args("fixed", FOV_DEG, FOV_DEG, 0.0)
+    m = score_logs(read_jsonl(run / "vehicle.jsonl", VEHICLE_KEYS).rows,
+                   read_jsonl(run / "targets.jsonl", TARGET_KEYS).rows, camera,
+                   rejected_at=rejection_times(run / "status.jsonl"))  # fmt: skip
+    return float(m["out_of_frame_pct"])
+
+
 def main() -> int:
     out = Path(sys.argv[1] if len(sys.argv) > 1 else "out/mavproxy")
     speed = float(sys.argv[2]) if len(sys.argv) > 2 else 2.0
@@ -170,9 +181,11 @@ def main() -> int:
                                   out=out / "direct", seed=SEED))  # fmt: skip
     metrics, tracker_pct, station_pct = routed(out / "routed", speed, duration_s)
     keys = ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m", "n_samples")
+    fixed = {run: fixed_camera_pct(out / run) for run in ("direct", "routed")}
     result = {
         "speed": speed, "duration_s": duration_s, "configured_hz": CONFIGURED_HZ,
         "direct": {k: direct[k] for k in keys}, "routed": {k: metrics[k] for k in keys},
+        "fixed_camera_out_of_frame_pct": fixed,
         "tracker_received_pct": tracker_pct, "second_station_received_pct": station_pct,
     }  # fmt: skip
     (out / "router.json").write_text(json.dumps(result, indent=2) + "\n")
