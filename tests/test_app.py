@@ -802,7 +802,8 @@ async def test_process_stepper_steps_exactly_as_in_process() -> None:
         (["--set", "camera.fov_h_deg=500"], "camera.fov_h_deg"),
         (["--set", "rates.control_hz=20"], "1 / horizon.dt_s"),
         (["--set", "nonsense.key=1"], "nonsense"),
-        (["--link", "tcp:127.0.0.1:5760"], "link address"),
+        (["--link", "udpbcast:127.0.0.1:5760"], "unsupported scheme 'udpbcast'"),
+        (["--link", "/dev/ttyS0:12345"], "12345 baud is not a standard rate"),
         (["--config", "/nonexistent.toml"], "does not exist"),
     ],
 )
