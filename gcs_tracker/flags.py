@@ -156,8 +156,10 @@ FLAGS: Mapping[str, Flag] = _table(
          action="append", default=(), metavar="SECTION.KEY=VALUE"),
     _setting("--log-level", "log level", str, "log_level", choices=LOG_LEVELS),
     # ------------------------------------------------------------ the vehicle link
-    _setting("--link", "vehicle link: udp:HOST:PORT sends to a vehicle listening there, "
-             "udpin:HOST:PORT listens", str, "mavlink.link", metavar=URL),
+    _setting("--link", "vehicle link, as pymavlink writes it: udpin:HOST:PORT (or udp:) "
+             "listens, udpout:HOST:PORT sends to a vehicle, tcp:HOST:PORT connects, "
+             "tcpin:HOST:PORT listens, /dev/ttyX[:BAUD] is a serial port",
+             str, "mavlink.link", metavar=URL),
     _setting("--backend", "MAVLink library", str, "mavlink.backend",
              choices=("pymavlink", "mavsdk")),
     _setting("--on-exit", "what the vehicle is left doing when the service stops", str,
@@ -237,10 +239,15 @@ FLAGS: Mapping[str, Flag] = _table(
          default="all"),
     # ------------------------------------------------------------ files and output
     Flag("--out", "output directory", Path, metavar=DIR),
-    Flag("--vehicle-log", "the vehicle's truth log, JSONL (sim-vehicle --log)", Path, metavar=FILE),
+    Flag("--vehicle-log", "the vehicle's truth log, JSONL (sim-vehicle --log), or a .tlog",
+         Path, metavar=FILE),
     Flag("--targets-log", "the targets' truth log, JSONL (replay writes it)", Path, metavar=FILE),
     Flag("--status-log", "the tracker's status log, JSONL (run appends to it)", Path,
          metavar=FILE),
+    Flag("--tlog", "write every MAVLink message sent and received to this .tlog "
+         "(pymavlink backend)", Path, metavar=FILE),
+    Flag("--vehicle-link", "how the demo links sim-vehicle and the tracker: UDP, TCP, or "
+         "serial over a pseudo-terminal pair", choices=("udp", "tcp", "serial"), default="udp"),
     Flag("--window", "samples scored: tracking (OFFBOARD and armed) or all (armed)",
          choices=("tracking", "all"), default="tracking"),
     _switch("--json", "print machine-readable JSON"),
