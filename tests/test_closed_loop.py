@@ -84,6 +84,14 @@ def test_closed_loop_reaches_and_frames_walking_targets() -> None:
     assert m["normalized_flight_time_pct"] > 90.0
     assert m["mean_tilt_deg"] < 10.0
     assert rec.bad_fixes == 0
+    # the tilt and frame-error metrics are those of the record (the camera is gimbaled:
+    # its frame centre is the vehicle's ground point)
+    tilt_deg = np.degrees(np.arccos(np.cos(rec.phi_rad) * np.cos(rec.theta_rad)))
+    assert m["p95_tilt_deg"] == pytest.approx(np.percentile(tilt_deg, 95), abs=1e-6)
+    assert m["tilt_over_40_s"] == pytest.approx(0.1 * np.sum(tilt_deg[:-1] >= 40.0))
+    err = np.hypot(*(rec.vehicle_pos_m[:, :2] - rec.planned_xy_m).T)
+    assert m["mean_frame_error_m"] == pytest.approx(np.mean(err), rel=0.02)
+    assert np.mean(err[late]) < 1.0  # small once over the group
 
 
 @pytest.mark.parametrize("gimbaled", [True, False])

@@ -195,6 +195,36 @@ def footprint_corners(
     return out
 
 
+def frame_centre_m(
+    vehicle_pos_m: npt.ArrayLike,
+    phi_rad: npt.ArrayLike,
+    theta_rad: npt.ArrayLike,
+    camera: CameraParams,
+) -> FloatArray:
+    """Ground point of the optical axis: ``(x - z tan(phi) / cos(theta), y - z tan(theta))``.
+
+    The exact form of eq. 2.14-2.15 (module docstring); the vehicle's own ground point for
+    a gimbaled camera. (batch)
+
+    Parameters
+    ----------
+    vehicle_pos_m : array_like, shape (..., 3)
+    phi_rad, theta_rad : array_like, shape (...)
+    camera : CameraParams
+
+    Returns
+    -------
+    ndarray, shape (..., 2)
+    """
+    veh = np.asarray(vehicle_pos_m, dtype=np.float64)
+    phi, theta = _attitude(phi_rad, theta_rad, camera)
+    z = veh[..., 2]
+    out: FloatArray = np.stack(
+        [veh[..., 0] - z * np.tan(phi) / np.cos(theta), veh[..., 1] - z * np.tan(theta)], axis=-1
+    )
+    return out
+
+
 def required_altitude_m(offsets_m: npt.ArrayLike, camera: CameraParams) -> FloatArray:
     """Lowest nadir altitude that frames every offset with the buffer. (batch)
 

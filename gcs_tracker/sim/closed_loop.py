@@ -39,11 +39,11 @@ import numpy.typing as npt
 from threadpoolctl import threadpool_limits
 
 from gcs_tracker import frames
-from gcs_tracker.core.camera import image_coords, in_frame
+from gcs_tracker.core.camera import frame_centre_m, image_coords, in_frame
 from gcs_tracker.core.params import CameraParams, TrackerParams
 from gcs_tracker.core.tracking_cycle import TrackingCycle
 from gcs_tracker.errors import ConfigError, InputError
-from gcs_tracker.sim.metrics import summarize, tilt_rad
+from gcs_tracker.sim.metrics import mean_frame_error_m, summarize, tilt_rad, tilt_statistics
 from gcs_tracker.sim.scenarios import Scenario
 from sim_vehicle import dynamics
 from sim_vehicle.dynamics import HexParams
@@ -174,7 +174,9 @@ class SessionRecord:
     bad_fixes : int
         Fixes the estimator refused.
     metrics : dict
-        :func:`gcs_tracker.sim.metrics.session_metrics` of this run.
+        :func:`gcs_tracker.sim.metrics.summarize` of this run, plus ``p95_tilt_deg``,
+        ``tilt_over_40_s`` (:func:`~gcs_tracker.sim.metrics.tilt_statistics`) and
+        ``mean_frame_error_m`` (:func:`~gcs_tracker.sim.metrics.mean_frame_error_m`).
     """
 
     t_s: FloatArray
@@ -371,6 +373,11 @@ def _simulate_batch(
     met = summarize(
         t_grid, rec_in, rec_pos[..., 2], rec_tilt, rec_thrust01, rejected_at_s=rejected_at_s
     ).to_dict()
+    met["p95_tilt_deg"], met["tilt_over_40_s"] = (
+        a.tolist() for a in tilt_statistics(rec_tilt, t_grid)
+    )
+    centre = frame_centre_m(rec_pos, rec_phi, rec_theta, cam)
+    met["mean_frame_error_m"] = mean_frame_error_m(centre, rec_plan_xy, t_grid).tolist()
     records = []
     for b, sc in enumerate(scenarios):
         rec = SessionRecord(

@@ -20,7 +20,11 @@ Metrics
   ``acos(cos(roll) cos(pitch))`` (computed with atan2), exact for any yaw;
 - time to frame all (s): from the first sample to the first instant when every target
   not yet rejected is in frame (NaN if never);
-- per-target time in frame (%).
+- per-target time in frame (%);
+- tilt statistics (:func:`tilt_statistics`): the 95th percentile of the tilt (deg) and the
+  time (s) spent at a tilt of 40 deg or more;
+- mean frame error (m, :func:`mean_frame_error_m`): the time mean of the horizontal
+  distance between the camera's frame centre on the ground and the planned centre.
 """
 
 from __future__ import annotations
@@ -100,6 +104,69 @@ def tilt_rad(roll_rad: npt.ArrayLike, pitch_rad: npt.ArrayLike) -> FloatArray:
     # sqrt(sin^2 r + cos^2 r sin^2 p); atan2 keeps small tilts accurate (acos does not)
     horizontal = np.hypot(np.sin(r), np.cos(r) * np.sin(p))
     return np.asarray(np.arctan2(horizontal, np.cos(r) * np.cos(p)), dtype=np.float64)
+
+
+#: the tilt (deg) above which :func:`tilt_statistics` counts the time
+STEEP_TILT_DEG = 40.0
+
+
+def tilt_statistics(
+    tilt: npt.ArrayLike, t_s: npt.ArrayLike, steep_deg: float = STEEP_TILT_DEG
+) -> tuple[FloatArray, FloatArray]:
+    """95th-percentile tilt (deg) and the seconds at a tilt of ``steep_deg`` or more.
+
+    Each sample stands for the time until the next one (the last sample for none), so
+    the time is a sum of sample intervals, not a count of samples.
+
+    Parameters
+    ----------
+    tilt : array_like, shape (..., n)
+        Tilt from the vertical (rad).
+    t_s : array_like, shape (n,) or (..., n)
+        Strictly increasing sample times.
+
+    Returns
+    -------
+    p95_deg, steep_s : ndarray, shape (...)
+    """
+    tl = np.asarray(tilt, dtype=np.float64)
+    t = np.broadcast_to(np.asarray(t_s, dtype=np.float64), tl.shape)
+    p95 = np.degrees(np.percentile(tl, 95.0, axis=-1))
+    steep = tl[..., :-1] >= np.radians(steep_deg) - 1e-12
+    steep_s = np.sum(np.diff(t, axis=-1) * steep, axis=-1)
+    return np.asarray(p95, dtype=np.float64), np.asarray(steep_s, dtype=np.float64)
+
+
+def mean_frame_error_m(
+    frame_centre_m: npt.ArrayLike, planned_xy_m: npt.ArrayLike, t_s: npt.ArrayLike
+) -> FloatArray:
+    """Time mean of ``|frame centre - planned centre|`` over the samples with a plan.
+
+    Parameters
+    ----------
+    frame_centre_m, planned_xy_m : array_like, shape (..., n, 2)
+        Where the camera's optical axis meets the ground, and the plan's centre (NaN
+        while hovering without a target: those samples are left out).
+    t_s : array_like, shape (n,) or (..., n)
+
+    Returns
+    -------
+    ndarray, shape (...)
+        NaN where no sample has a plan.
+    """
+    err = np.linalg.norm(
+        np.asarray(frame_centre_m, dtype=np.float64) - np.asarray(planned_xy_m, np.float64),
+        axis=-1,
+    )
+    t = np.broadcast_to(np.asarray(t_s, dtype=np.float64), err.shape)
+    ok = np.isfinite(err)
+    dt = np.diff(t, axis=-1)
+    w = dt * (ok[..., :-1] & ok[..., 1:])
+    e = np.where(ok, err, 0.0)
+    area = np.sum(0.5 * (e[..., 1:] + e[..., :-1]) * w, axis=-1)
+    span = np.sum(w, axis=-1)
+    out = np.where(span > 0, area / np.where(span > 0, span, 1.0), np.nan)
+    return np.asarray(out, dtype=np.float64)
 
 
 def in_frame_mask(

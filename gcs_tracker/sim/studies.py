@@ -21,6 +21,9 @@ of the chosen kind; 300 s sessions; 1 Hz fixes; H = 5 s; dt = 0.1 s.
 - ``buffer`` (Fig. 3.5): buffer 0-50 %, no rejection, z_max 1000 m, walk/bike/car, both
   cameras, FOV 70 deg.
 - ``fov`` (Fig. 3.7): walking targets, buffer 0, no rejection, z_max 1000 m, FOV 30-110 deg.
+- ``hard`` (beyond the paper): bikes and cars, both cameras, with and without the
+  standard rogue, buffer 0, FOV 70 deg, rejection on, z_max 200 and 1000 m; its JSON rows
+  carry exactly :data:`HARD_KEYS`.
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ from gcs_tracker.sim.runner import run_tasks
 from gcs_tracker.sim.scenarios import Scenario, make_scenario
 from gcs_tracker.sim.traces import Trace
 
-STUDIES = ("rejection", "buffer", "fov")
+STUDIES = ("rejection", "buffer", "fov", "hard")
 BUFFERS = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
 FOVS_DEG = (30.0, 50.0, 70.0, 90.0, 110.0)
 METRICS = (
@@ -60,6 +63,27 @@ METRICS = (
     "rogue_rejected",
     "lean_only_flight_time_pct",
     "climb_rate_m_s",
+    "p95_tilt_deg",
+    "tilt_over_40_s",
+    "mean_frame_error_m",
+)
+#: metrics whose largest value over the runs a row also carries, as ``<metric>_max``
+MAX_METRICS = ("tilt_over_40_s", "peak_altitude_m")
+#: the keys of a row of ``hard.json``
+HARD_KEYS = (
+    "camera",
+    "target_kind",
+    "rogue",
+    "z_max_m",
+    "runs",
+    "seed",
+    "out_of_frame_pct",
+    "normalized_flight_time_pct",
+    "mean_altitude_m",
+    "mean_tilt_deg",
+    "p95_tilt_deg",
+    "tilt_over_40_s_max",
+    "peak_altitude_m_max",
 )
 
 
@@ -110,6 +134,14 @@ def study_configs(study: str) -> list[StudyConfig]:
             StudyConfig(study, cam, False, "walk", 0.0, fov, 1000.0, False)
             for cam in cams
             for fov in FOVS_DEG
+        ]
+    if study == "hard":
+        return [
+            StudyConfig(study, cam, True, kind, 0.0, 70.0, z_max, rogue)
+            for kind in ("bike", "car")
+            for cam in cams
+            for rogue in (False, True)
+            for z_max in (200.0, 1000.0)
         ]
     raise ConfigError(f"unknown study {study!r}; expected one of {STUDIES}")
 
@@ -189,9 +221,19 @@ def aggregate(config: StudyConfig, runs: list[dict[str, Any]], seed: int) -> dic
         mean, se = _mean_se([r.get(m, math.nan) for r in runs])
         row[m] = mean
         row[m + "_se"] = se
+    for m in MAX_METRICS:
+        finite = [v for v in (float(r.get(m, math.nan)) for r in runs) if math.isfinite(v)]
+        row[m + "_max"] = max(finite) if finite else math.nan
     row["per_run"] = {m: [r.get(m, math.nan) for r in runs] for m in METRICS}
     row["per_run"]["source"] = [str(r.get("source", "")) for r in runs]
     return row
+
+
+def json_rows(study: str, rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The rows as stored in ``<study>.json``: no ``per_run``; ``hard``: :data:`HARD_KEYS`."""
+    if study == "hard":
+        return [{k: r[k] for k in HARD_KEYS} for r in rows]
+    return [{k: v for k, v in r.items() if k != "per_run"} for r in rows]
 
 
 def session_settings(sim: SimConfig, params: TrackerParams) -> dict[str, float]:
@@ -242,7 +284,7 @@ def run_study(
 
     Parameters
     ----------
-    study : {"rejection", "buffer", "fov"}
+    study : {"rejection", "buffer", "fov", "hard"}
     runs : int
         Monte-Carlo runs per configuration (35 in the paper).
     seed : int

@@ -1,4 +1,4 @@
-"""``gcs-tracker study rejection|buffer|fov``: reproduce Table 3.2, Fig. 3.5 or Fig. 3.7.
+"""``gcs-tracker study rejection|buffer|fov|hard``: Table 3.2, Fig. 3.5, Fig. 3.7, hard cases.
 
 Writes ``DIR/<study>.json`` (one row per configuration), ``DIR/<study>.md`` (our numbers
 beside the paper's, the findings checked, differences explained) and ``DIR/<study>*.png``.
@@ -15,7 +15,8 @@ from pathlib import Path
 from gcs_tracker.errors import GcsTrackerError
 from gcs_tracker.flags import add_flags, parser
 from gcs_tracker.sim.closed_loop import SimConfig
-from gcs_tracker.sim.studies import STUDIES, run_study, study_configs
+from gcs_tracker.sim.hard_report import write_hard
+from gcs_tracker.sim.studies import STUDIES, json_rows, run_study, study_configs
 from gcs_tracker.sim.study_report import STUDY_WRITERS
 from gcs_tracker.sim.traces import scan_catalogue
 
@@ -61,10 +62,11 @@ def main(argv: list[str]) -> int:
         r["recordings_drawn"] = sorted({s.split("@")[0] for s in r["per_run"]["source"]})
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    json_rows = [{k: v for k, v in r.items() if k != "per_run"} for r in rows]
-    (out / f"{args.study}.json").write_text(json.dumps(json_rows, indent=2) + "\n")
+    stored = json_rows(args.study, rows)
+    (out / f"{args.study}.json").write_text(json.dumps(stored, indent=2) + "\n")
     (out / f"{args.study}_runs.json").write_text(json.dumps(rows, indent=1) + "\n")
-    files = STUDY_WRITERS[args.study](rows, out, elapsed_s)
+    writers = {**STUDY_WRITERS, "hard": write_hard}
+    files = writers[args.study](rows, out, elapsed_s)
     print(f"{args.study} study: {len(rows)} configurations x {args.runs} runs in {elapsed_s:.1f} s")
     for f in [out / f"{args.study}.json", *files]:
         print(f"  wrote {f}")
