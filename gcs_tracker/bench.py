@@ -9,9 +9,9 @@ Measures, on one core (BLAS limited to one thread, see below):
   particles at each later ``t + H``, 11 offsets as between 1 Hz fixes) in ns per
   particle and integration node, 5 and 50 targets;
 - one MPC step in microseconds: the paper's precomputed gain (eq. 2.27) and the
-  box-constrained OSQP variant (warm-started, as in the loop);
+  constrained MPC (DAQP, warm-started, as in the loop; ``mpc_qp_step_us``);
 - one full planning cycle in ms: every target's prediction (its summary, as at a fix),
-  the trajectory (eq. 2.7-2.8) and the gain MPC step;
+  the trajectory (eq. 2.7-2.8) and the default controller's MPC step;
 - with ``--sim``: CPU seconds per offline closed-loop session (:func:`time_sessions`), a
   batch of the rejection study's walking sessions through the tracking cycle.
 
@@ -39,11 +39,11 @@ from dataclasses import dataclass  # noqa: E402
 import numpy as np  # noqa: E402
 from threadpoolctl import threadpool_info, threadpool_limits  # noqa: E402
 
+from gcs_tracker.core.constrained_mpc import ConstrainedMpc  # noqa: E402
 from gcs_tracker.core.mpc import MpcTables, build_mpc, mpc_gain_step  # noqa: E402
 from gcs_tracker.core.params import TrackerParams  # noqa: E402
 from gcs_tracker.core.particle_predictor import predict_particles  # noqa: E402
 from gcs_tracker.core.prediction_summary import PredictionSummary, predict_summary  # noqa: E402
-from gcs_tracker.core.qp_mpc import QpMpc  # noqa: E402
 from gcs_tracker.core.target_estimator import ParticleInputs  # noqa: E402
 from gcs_tracker.core.trajectory import Plan, plan_trajectory, reference_vector  # noqa: E402
 from gcs_tracker.flags import add_flags, parser  # noqa: E402
@@ -164,7 +164,7 @@ def _bench_mpc(params: TrackerParams, tables: MpcTables, reps: Repeats) -> tuple
         return mpc_gain_step(tables, x_k, y_ref, z)
 
     gain_us = _median_s(gain, reps.runs, reps.mpc_calls) * 1e6
-    qp = QpMpc(tables, params)
+    qp = ConstrainedMpc(tables, params.vehicle, params.altitude, 1)
     # a slowly moving reference, as in the loop, so warm starts are realistic
     step = np.zeros(tables.ny)
     shifts = [np.tile(step + np.eye(tables.ny)[0] * 0.05 * k, tables.n_steps) for k in range(8)]
@@ -172,7 +172,7 @@ def _bench_mpc(params: TrackerParams, tables: MpcTables, reps: Repeats) -> tuple
 
     def qp_step() -> object:
         state["k"] = (state["k"] + 1) % len(shifts)
-        return qp.solve(x_k, y_ref + shifts[state["k"]], z)
+        return qp.solve(x_k[None], (y_ref + shifts[state["k"]])[None], [z])
 
     qp_us = _median_s(qp_step, reps.runs, reps.qp_calls) * 1e6
     return gain_us, qp_us
@@ -184,11 +184,14 @@ def _bench_cycle(n_targets: int, params: TrackerParams, tables: MpcTables, reps:
     active = np.ones(n_targets, bool)
     x_k = np.zeros(11)
     x_k[5] = 100.0
+    qp = ConstrainedMpc(tables, params.vehicle, params.altitude, 1)
 
-    def cycle() -> object:
+    def cycle() -> object:  # the default controller (params.mpc_mode)
         summary = predict_summary(inputs, 1000.0, params.horizon, N_PARTICLES, rng)
         plan = _plan(summary, params, active)
         y_ref = reference_vector(plan, params.camera, params.horizon)
+        if params.mpc_mode == "qp":
+            return qp.solve(x_k[None], y_ref[None], [float(plan.z_m)])
         return mpc_gain_step(tables, x_k, y_ref, float(plan.z_m))
 
     return _median_s(cycle, reps.runs) * 1e3
@@ -336,7 +339,7 @@ def main(argv: list[str]) -> int:
         f"{res['summary_ns_per_particle_node_50_targets']:8.2f} ns/particle-node"
     )
     print(f"  MPC step, gain (eq. 2.27) {res['mpc_gain_step_us']:8.2f} us")
-    print(f"  MPC step, OSQP box QP     {res['mpc_qp_step_us']:8.2f} us")
+    print(f"  MPC step, constrained QP  {res['mpc_qp_step_us']:8.2f} us")
     print(f"  planning cycle, 5 targets {res['cycle_ms_5_targets']:8.2f} ms")
     print(f"  planning cycle, 50 targets{res['cycle_ms_50_targets']:8.2f} ms")
     return 0

@@ -196,7 +196,7 @@ FLAGS: Mapping[str, Flag] = _table(
              "camera.buffer"),
     _setting("--z-max-m", "altitude ceiling", float, "altitude.z_max_m"),
     _setting("--start-alt-m", "take-off altitude", float, "altitude.start_alt_m"),
-    _setting("--mpc", "controller: gain (the paper's) or qp (box-constrained)", str, "mpc.mode",
+    _setting("--mpc", "controller: qp (constrained MPC) or gain (the paper's)", str, "mpc.mode",
              choices=("gain", "qp")),
     _setting("--rejection", "target rejection (section 2.5)", None, "rejection.enabled",
              action="boolean"),

@@ -1,4 +1,6 @@
-"""MPC (eq. 2.21-2.27): condensed matrices, gain = least-squares argmin, stability, QP, limits."""
+"""MPC (eq. 2.21-2.27): condensed matrices, gain = least-squares argmin, stability, limits.
+
+The constrained mode is tested in tests/test_constrained_mpc.py (with ``_closed_loop``)."""
 
 from __future__ import annotations
 
@@ -10,6 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from gcs_tracker.core.constrained_mpc import ConstrainedMpc
 from gcs_tracker.core.mpc import (
     AttitudeCommand,
     MpcTables,
@@ -20,8 +23,7 @@ from gcs_tracker.core.mpc import (
     vertical_thrust,
 )
 from gcs_tracker.core.params import AltitudeParams, CameraParams, TrackerParams, VehicleParams
-from gcs_tracker.core.qp_mpc import QpMpc
-from gcs_tracker.core.vehicle_model import NX, PHI, PHI_C, THETA_C, X, Y, Z
+from gcs_tracker.core.vehicle_model import NX, PHI_C, THETA_C, X, Y, Z
 
 VEH = VehicleParams()
 
@@ -112,14 +114,17 @@ def _closed_loop(
     x0: np.ndarray,
     target: tuple[float, float, float],
     n: int,
-    qp: QpMpc | None = None,
+    qp: ConstrainedMpc | None = None,
 ) -> np.ndarray:
     """Linear plant + MPC + apply_limits; the plant receives the *limited* command."""
     x = x0.copy()
     y_ref = _ref(t, *target)
     out = np.empty((n, NX))
     for k in range(n):
-        u = qp.solve(x, y_ref, x[Z]) if qp is not None else mpc_gain_step(t, x, y_ref, x[Z])
+        if qp is not None:
+            u = qp.solve(x[None], y_ref[None], x[None, Z])[0]
+        else:
+            u = mpc_gain_step(t, x, y_ref, x[Z])
         cmd = apply_limits(u, x[PHI_C], x[THETA_C], t.dt_s, VEH)
         u_eff = np.array(
             [
@@ -207,48 +212,6 @@ def test_apply_limits_total_lean_is_exact_and_batched() -> None:
     assert cmd.phi_rad[1] == pytest.approx(0.1)
 
 
-def test_qp_equals_gain_when_no_constraint_is_active() -> None:
-    for gimbaled in (True, False):
-        t = _tables(gimbaled)
-        qp = QpMpc(t, _params(gimbaled))
-        x = np.zeros(NX)
-        x[Z], x[X], x[PHI] = 60.0, 1.0, 0.01
-        y = _ref(t, 3.0, -2.0, 62.0)
-        np.testing.assert_allclose(qp.solve(x, y, 60.0), mpc_gain_step(t, x, y, 60.0), atol=1e-5)
-        assert qp.n_fallbacks == 0
-
-
-def test_qp_respects_bounds_on_a_big_step() -> None:
-    t = _tables(False)
-    qp = QpMpc(t, _params(False))
-    x0 = np.zeros(NX)
-    x0[Z] = 60.0
-    y = _ref(t, 400.0, 300.0, 200.0)
-    u = qp.solve(x0, y, 60.0)
-    u_gain = mpc_gain_step(t, x0, y, 60.0)
-    assert np.any(np.abs(u_gain[:2]) > VEH.rate_max_rad_s)  # the unconstrained one violates
-    assert np.all(np.abs(u[:2]) <= VEH.rate_max_rad_s + 1e-6)
-    assert VEH.thrust_min - 1e-6 <= u[2] <= VEH.thrust_max + 1e-6
-    # the full optimal sequence keeps the predicted commanded angles inside 45 deg
-    assert qp._last_u is not None
-    seq = qp._last_u.reshape(-1, 3)
-    phi_c = np.cumsum(seq[:, 0]) * t.dt_s
-    theta_c = np.cumsum(seq[:, 1]) * t.dt_s
-    assert np.max(np.abs(phi_c)) <= VEH.tilt_max_rad + 1e-5
-    assert np.max(np.abs(theta_c)) <= VEH.tilt_max_rad + 1e-5
-    assert np.max(np.abs(phi_c)) > 0.5 * VEH.tilt_max_rad  # it does use its authority
-
-
-def test_qp_closed_loop_reaches_the_step() -> None:
-    t = _tables(True)
-    qp = QpMpc(t, _params(True))
-    x0 = np.zeros(NX)
-    x0[Z] = 50.0
-    traj = _closed_loop(t, x0, (50.0, 0.0, 50.0), 250, qp=qp)
-    assert abs(traj[-1, X] - 50.0) < 0.5
-    assert qp.n_fallbacks == 0
-
-
 def _nonlinear_closed_loop(
     gimbaled: bool, z0: float, target: tuple[float, float, float], n: int
 ) -> np.ndarray:
@@ -307,45 +270,3 @@ def test_nonlinear_hexcopter_hovers_and_steps(
     if z0 == target[2]:  # the 1/cos feed-forward keeps the altitude during the manoeuvre
         assert np.max(np.abs(err[:, 2])) < 1.5
     assert np.max(traj[:, 3]) <= VEH.tilt_max_rad + 1e-6
-
-
-def _cost(t: MpcTables, b: int, x: np.ndarray, y: np.ndarray, u_seq: np.ndarray) -> float:
-    """eq. 2.22 evaluated directly."""
-    e = t.kca[b] @ x + t.kcab[b] @ u_seq - y
-    return float(e @ (t.q_diag * e) + u_seq @ (t.r_diag * u_seq))
-
-
-@cache
-def _shared_qp() -> QpMpc:
-    return QpMpc(_tables(True), _params(True), eps=1e-8)
-
-
-@settings(max_examples=12, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1), scale=st.floats(1.0, 300.0))
-def test_qp_is_feasible_and_no_worse_than_a_feasible_sequence(seed: int, scale: float) -> None:
-    t = _tables(True)
-    qp = _shared_qp()  # one solver across examples: warm starts from unrelated problems too
-    rng = np.random.default_rng(seed)
-    x = rng.normal(scale=[0.2, 0.2, 0.2, 20, 20, 5, 3, 3, 1, 0.3, 0.3])
-    x[Z] += 60.0
-    # the controller's memory of the commanded angles is always within the limits
-    x[[PHI_C, THETA_C]] = np.clip(x[[PHI_C, THETA_C]], -VEH.tilt_max_rad, VEH.tilt_max_rad)
-    y = _ref(t, *rng.normal(scale=scale, size=2), 60.0 + rng.normal(scale=scale / 3))
-    qp.solve(x, y, x[Z])
-    assert qp._last_u is not None
-    seq = qp._last_u.reshape(-1, 3)
-    tol = 1e-5
-    assert np.all(np.abs(seq[:, :2]) <= VEH.rate_max_rad_s + tol)
-    assert np.all((seq[:, 2] >= VEH.thrust_min - tol) & (seq[:, 2] <= VEH.thrust_max + tol))
-    for col, state in ((0, PHI_C), (1, THETA_C)):
-        ang = x[state] + np.cumsum(seq[:, col]) * t.dt_s
-        assert np.all(np.abs(ang) <= VEH.tilt_max_rad + tol)
-    b = int(np.clip(np.searchsorted(t.edges, x[Z], side="right") - 1, 0, t.n_bands - 1))
-    hold = np.zeros(t.n_steps * 3)  # hold the commanded angles, hover thrust: feasible
-    assert _cost(t, b, x, y, qp._last_u) <= _cost(t, b, x, y, hold) * (1 + 1e-6)
-    # ... and no better than the unconstrained optimum (a check on the cost itself)
-    sq, sr = np.sqrt(t.q_diag), np.sqrt(t.r_diag)
-    lhs = np.vstack([sq[:, None] * t.kcab[b], np.diag(sr)])
-    rhs = np.concatenate([sq * (y - t.kca[b] @ x), np.zeros(len(sr))])
-    u_free = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
-    assert _cost(t, b, x, y, qp._last_u) >= _cost(t, b, x, y, u_free) * (1 - 1e-6)

@@ -128,7 +128,7 @@ class WeightsSection(Section):
 
 
 class MpcSection(Section):
-    mode: Literal["gain", "qp"] = "gain"  # the paper's k_min + saturation, or the box QP
+    mode: Literal["gain", "qp"] = "qp"  # constrained MPC (DAQP), or the paper's k_min + saturation
 
 
 class RejectionSection(Section):

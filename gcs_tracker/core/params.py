@@ -27,6 +27,9 @@ class VehicleParams:
     tilt_max_rad: float = math.radians(45.0)  # limit on |phi|, |theta| and on total lean
     rate_max_rad_s: float = math.radians(90.0)
     g_m_s2: float = G_M_S2
+    # total lean the constrained MPC plans within (core/constrained_mpc.py), capped at
+    # tilt_max: below it so that the attitude loop's overshoot stays under 40 deg
+    lean_plan_max_rad: float = math.radians(38.0)
 
     def __post_init__(self) -> None:
         for name in ("att_rate_per_s", "thrust_rate_per_s", "v_max_m_s", "rate_max_rad_s"):
@@ -34,8 +37,17 @@ class VehicleParams:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
         if not 0.0 < self.tilt_max_rad < math.pi / 2:
             raise ValueError(f"tilt_max_rad must be in (0, pi/2), got {self.tilt_max_rad!r}")
+        if not 0.0 < self.lean_plan_max_rad < math.pi / 2:
+            raise ValueError(
+                f"lean_plan_max_rad must be in (0, pi/2), got {self.lean_plan_max_rad!r}"
+            )
         if not -1.0 < self.thrust_min < 0.0 < self.thrust_max:
             raise ValueError("thrust limits must satisfy -1 < thrust_min < 0 < thrust_max")
+
+    @property
+    def lean_qp_rad(self) -> float:
+        """The total lean the constrained MPC plans within: ``min(lean_plan_max, tilt_max)``."""
+        return min(self.lean_plan_max_rad, self.tilt_max_rad)
 
     @property
     def c_d_per_s(self) -> float:
@@ -162,7 +174,7 @@ class TrackerParams:
     altitude: AltitudeParams = field(default_factory=AltitudeParams)
     weights: MpcWeights = field(default_factory=MpcWeights)
     rejection: RejectionParams = field(default_factory=RejectionParams)
-    mpc_mode: str = "gain"  # "gain" (the paper: precomputed k_min + saturation) or "qp"
+    mpc_mode: str = "qp"  # "qp" (constrained, core/constrained_mpc.py) or "gain" (the paper)
 
     def __post_init__(self) -> None:
         if self.mpc_mode not in ("gain", "qp"):

@@ -16,9 +16,10 @@ One :meth:`TrackingCycle.step` per control period ``horizon.dt_s``, for every ru
    at later steps (:mod:`gcs_tracker.core.prediction_store`); the bounding-rectangle
    plan and its altitude (eq. 2.7, Fig. 2.2, :func:`trajectory.plan_trajectory`); the
    stacked reference ``[Y~]`` (eq. 2.8);
-3. the MPC (eq. 2.27 gain, gain-scheduled on the altitude, or the box-constrained QP,
-   by ``params.mpc_mode``) and :func:`gcs_tracker.core.mpc.apply_limits`; the limited
-   command is the controller's memory (eq. 2.12 integrated after the limits: no wind-up);
+3. the MPC (the constrained QP of :mod:`core.constrained_mpc`, or eq. 2.27's gain, both
+   gain-scheduled on the altitude, by ``params.mpc_mode``) and
+   :func:`gcs_tracker.core.mpc.apply_limits`; the limited command is the controller's
+   memory (eq. 2.12 integrated after the limits: no wind-up);
 4. rejection (section 2.5) with the edge flags of the camera model applied to the
    targets' latest positions at the current vehicle pose;
 5. optionally (``keep_particles``) the predicted in-frame share: the fraction of the
@@ -36,13 +37,15 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 import numpy.typing as npt
 
 from gcs_tracker.core.approach import resume_step
 from gcs_tracker.core.camera import edge_or_out, image_coords
+from gcs_tracker.core.constrained_mpc import ConstrainedMpc
+from gcs_tracker.core.cycle_output import CycleOutput
 from gcs_tracker.core.delay_compensation import DelayCompensator
 from gcs_tracker.core.mpc import (
     AttitudeCommand,
@@ -57,7 +60,6 @@ from gcs_tracker.core.prediction_store import (
     PredictionStore,
     grow_targets,
 )
-from gcs_tracker.core.qp_mpc import QpMpc
 from gcs_tracker.core.rejection import RunRejection, update_rejection_runs
 from gcs_tracker.core.target_estimator import TargetEstimate, new_estimate, update_estimate
 from gcs_tracker.core.trajectory import (
@@ -80,52 +82,6 @@ from gcs_tracker.errors import InputError
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
-
-
-@dataclass(frozen=True)
-class CycleOutput:
-    """What one step produced for the ``B`` runs (paper frame).
-
-    Attributes
-    ----------
-    t_s : float
-    x_k : ndarray, shape (B, 11)
-        The state the MPC used (eq. 2.9).
-    u_raw : ndarray, shape (B, 3)
-        The MPC's unlimited ``[phidot_c, thetadot_c, T_d]``.
-    command : AttitudeCommand
-        The limited command, arrays of shape (B,), thrust with the 1/cos feed-forward.
-    reference : ndarray, shape (B, K*ny)
-        ``[Y~]`` (eq. 2.8).
-    hovering : ndarray of bool, shape (B,)
-        No active target: holding position.
-    plan_xy_m : ndarray, shape (B, S, 2)
-        The plan's centres (eq. 2.7); NaN where hovering.
-    z_plan_m : ndarray, shape (B,)
-        The planned altitude (the hold altitude where hovering).
-    z_unclamped_m : ndarray, shape (B,)
-        The altitude the targets need before the clamp; NaN where hovering.
-    band : ndarray of int, shape (B,)
-        The gain-scheduling band in use.
-    rejections : tuple of RunRejection
-        The rejections made at this step.
-    predicted_in_frame : ndarray, shape (B,)
-        Predicted share of the active targets' particles in frame; NaN where hovering or
-        when the cycle keeps no particles.
-    """
-
-    t_s: float
-    x_k: FloatArray
-    u_raw: FloatArray
-    command: AttitudeCommand
-    reference: FloatArray
-    hovering: BoolArray
-    plan_xy_m: FloatArray
-    z_plan_m: FloatArray
-    z_unclamped_m: FloatArray
-    band: npt.NDArray[np.intp]
-    rejections: tuple[RunRejection, ...]
-    predicted_in_frame: FloatArray
 
 
 def _checked_observation(
@@ -193,9 +149,8 @@ class TrackingCycle:
             prediction_cache_s,
             keep_particles,
         )
-        self._qp = (
-            [QpMpc(self.tables, params) for _ in range(n_b)] if params.mpc_mode == "qp" else None
-        )
+        qp = params.mpc_mode == "qp"
+        self._qp = ConstrainedMpc(self.tables, params.vehicle, params.altitude, n_b) if qp else None
         self._est: list[list[TargetEstimate | None]] = [[None] * n_targets for _ in range(n_b)]
         self._known: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
         self._stale: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
@@ -401,7 +356,7 @@ class TrackingCycle:
             z_plan[idle] = self._hold[idle, 2]
         z_now = x[:, 5]
         if self._qp is not None:
-            u = np.stack([self._qp[b].solve(x[b], y_ref[b], float(z_now[b])) for b in range(n_b)])
+            u = self._qp.solve(x, y_ref, z_now)  # constrained (core.constrained_mpc)
         else:
             u = mpc_gain_step(self.tables, x, y_ref, z_now)  # eq. 2.27, gain-scheduled on z
         lim = apply_limits(u, self._phi_c, self._theta_c, hz.dt_s, p.vehicle)

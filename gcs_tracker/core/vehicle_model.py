@@ -214,8 +214,9 @@ def band_index(z_m: float | FloatArray, edges: FloatArray) -> int | IntArray:
     z = np.asarray(z_m, dtype=np.float64)
     if not np.all(np.isfinite(z)):
         raise ValueError("band_index: altitude must be finite")
-    n_bands = len(edges) - 1
-    idx = np.clip(np.searchsorted(edges, z, side="right") - 1, 0, n_bands - 1)
+    # the interior edges at or below z: clamped to [0, n_bands - 1] by construction
+    # (np.clip costs ~10x more than the search itself on these small arrays)
+    idx = np.searchsorted(edges[1:-1], z, side="right")
     if z.ndim == 0:
         return int(idx)
     return np.asarray(idx, dtype=np.intp)

@@ -1,0 +1,196 @@
+"""The constrained MPC (core/constrained_mpc.py): blocking, the lean octagon, stability of
+every band, equality with the blocked least squares, and every constraint on big steps."""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_mpc import _closed_loop
+
+from gcs_tracker.core.constrained_mpc import (
+    ConstrainedMpc,
+    block_lengths,
+    build_constrained,
+    expansion_matrix,
+    lean_octagon,
+)
+from gcs_tracker.core.mpc import MpcTables, build_mpc, lean_rad, mpc_gain_step
+from gcs_tracker.core.params import AltitudeParams, CameraParams, TrackerParams, VehicleParams
+from gcs_tracker.core.vehicle_model import NU, NX, PHI_C, THETA_C, VZ, X, Y, Z
+
+VEH = VehicleParams()
+LEAN = VEH.lean_qp_rad
+
+
+def _params(gimbaled: bool, z_max_m: float = 200.0) -> TrackerParams:
+    return TrackerParams(
+        camera=CameraParams(gimbaled=gimbaled), altitude=AltitudeParams(z_max_m=z_max_m)
+    )
+
+
+@cache
+def _tables(gimbaled: bool, z_max_m: float = 200.0) -> MpcTables:
+    return build_mpc(_params(gimbaled, z_max_m))
+
+
+def _ref(t: MpcTables, x_m: float, y_m: float, z_m: float) -> np.ndarray:
+    block = [x_m, y_m, z_m, 0.0, 0.0] + ([] if t.ny == 5 else [x_m, y_m])
+    return np.tile(block, t.n_steps)
+
+
+def _mpc(gimbaled: bool, z_max_m: float = 200.0, n_runs: int = 1) -> ConstrainedMpc:
+    p = _params(gimbaled, z_max_m)
+    return ConstrainedMpc(_tables(gimbaled, z_max_m), p.vehicle, p.altitude, n_runs)
+
+
+def test_blocks_cover_the_horizon_first_block_one_step() -> None:
+    assert block_lengths(50) == (1, 1, 2, 2, 4, 5, 5, 10, 10, 10)
+    for k in (1, 3, 10, 17, 80):
+        lengths = block_lengths(k)
+        assert sum(lengths) == k and lengths[0] == 1
+    t = expansion_matrix((1, 2))
+    v = np.arange(6.0)
+    np.testing.assert_array_equal(t @ v, [0, 1, 2, 3, 4, 5, 3, 4, 5])
+    with pytest.raises(ValueError):
+        block_lengths(0)
+
+
+@settings(max_examples=300, deadline=None)
+@given(phi=st.floats(-1.0, 1.0), theta=st.floats(-1.0, 1.0))
+def test_octagon_is_inside_the_lean_limit_and_touches_it(phi: float, theta: float) -> None:
+    normals, h = lean_octagon(LEAN)
+    inside = bool(np.all(np.abs(normals @ [phi, theta]) <= h))
+    if inside:
+        assert float(lean_rad(phi, theta)) <= LEAN + 1e-9
+        assert abs(phi) <= LEAN + 1e-9 and abs(theta) <= LEAN + 1e-9
+    # the vertices: on the axes and the diagonals, on the boundary
+    for a in np.arange(8) * math.pi / 4:
+        d = np.array([math.cos(a), math.sin(a)])
+        r = h / np.max(np.abs(normals @ d))
+        assert float(lean_rad(*(r * d))) == pytest.approx(LEAN, abs=1e-9)
+
+
+@pytest.mark.parametrize("gimbaled", [True, False])
+@pytest.mark.parametrize("z_max_m", [100.0, 200.0, 500.0, 1000.0])
+def test_every_band_is_stable_and_close_to_the_gain(gimbaled: bool, z_max_m: float) -> None:
+    t = _tables(gimbaled, z_max_m)
+    q = build_constrained(t, VEH, AltitudeParams(z_max_m=z_max_m))
+    for b in range(t.n_bands):
+        rho = max(abs(np.linalg.eigvals(t.ad - t.bd @ q.first_gain_x[b])))
+        rho_gain = max(abs(np.linalg.eigvals(t.ad - t.bd @ t.k_min_kca[b])))
+        assert rho < 0.995, (gimbaled, z_max_m, b, rho)
+        assert rho == pytest.approx(rho_gain, abs=2e-3)
+
+
+@pytest.mark.parametrize("gimbaled", [True, False])
+def test_equals_the_blocked_least_squares_when_no_constraint_is_active(gimbaled: bool) -> None:
+    t = _tables(gimbaled)
+    mpc = _mpc(gimbaled)
+    x = np.zeros(NX)
+    x[Z], x[X], x[PHI_C] = 60.0, 1.0, 0.01
+    y = _ref(t, 3.0, -2.0, 62.0)
+    u = mpc.solve(x[None], y[None], [60.0])[0]
+    b = int(np.searchsorted(t.edges, 60.0, side="right") - 1)
+    t_exp = expansion_matrix(block_lengths(t.n_steps))
+    sq, sr = np.sqrt(t.q_diag), np.sqrt(t.r_diag)
+    lhs = np.vstack([sq[:, None] * (t.kcab[b] @ t_exp), sr[:, None] * t_exp])
+    rhs = np.concatenate([sq * (y - t.kca[b] @ x), np.zeros(len(sr))])
+    v_star, *_ = np.linalg.lstsq(lhs, rhs, rcond=None)
+    np.testing.assert_allclose(u, v_star[:NU], rtol=1e-6, atol=1e-9)
+    assert np.allclose(u, mpc_gain_step(t, x, y, 60.0), rtol=0.05, atol=1e-3)
+    assert mpc.n_fallbacks[0] == 0
+
+
+def _check_sequence(t: MpcTables, mpc: ConstrainedMpc, x: np.ndarray, tol: float = 1e-6) -> None:
+    """Every constraint along the run's optimal block sequence."""
+    q = mpc.qp
+    v = mpc.last_v[0].reshape(-1, NU)
+    assert np.all(np.abs(v[:, :2]) <= VEH.rate_max_rad_s + tol)
+    assert np.all(v[:, 2] >= VEH.thrust_min - tol)
+    assert np.all(v[:, 2] <= (1 + VEH.thrust_max) * math.cos(LEAN) - 1 + tol)
+    dur = np.asarray(q.lengths) * t.dt_s
+    phi = x[PHI_C] + np.cumsum(v[:, 0] * dur)
+    theta = x[THETA_C] + np.cumsum(v[:, 1] * dur)
+    assert np.all(lean_rad(phi, theta) <= LEAN + tol)
+
+
+def test_big_step_respects_rates_thrust_and_lean_where_the_gain_does_not() -> None:
+    t = _tables(False)
+    mpc = _mpc(False)
+    x0 = np.zeros(NX)
+    x0[Z] = 60.0
+    y = _ref(t, 400.0, 300.0, 150.0)
+    u = mpc.solve(x0[None], y[None], [60.0])[0]
+    u_gain = mpc_gain_step(t, x0, y, 60.0)
+    assert np.any(np.abs(u_gain[:2]) > VEH.rate_max_rad_s)  # the unconstrained one violates
+    assert np.all(np.abs(u[:2]) <= VEH.rate_max_rad_s + 1e-9)
+    _check_sequence(t, mpc, x0)
+    v = mpc.last_v[0].reshape(-1, NU)
+    dur = np.asarray(mpc.qp.lengths) * t.dt_s
+    lean = lean_rad(np.cumsum(v[:, 0] * dur), np.cumsum(v[:, 1] * dur))
+    assert lean.max() > 0.9 * LEAN  # it does use its authority
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), scale=st.floats(1.0, 300.0))
+def test_every_solution_is_feasible(seed: int, scale: float) -> None:
+    t = _tables(True)
+    mpc = _shared()  # one solver across examples: warm starts from unrelated problems too
+    rng = np.random.default_rng(seed)
+    x = rng.normal(scale=[0.2, 0.2, 0.2, 20, 20, 5, 3, 3, 1, 0.2, 0.2])
+    x[Z] += 60.0
+    x[[PHI_C, THETA_C]] = np.clip(x[[PHI_C, THETA_C]], -0.45, 0.45)  # inside the octagon
+    y = _ref(t, *rng.normal(scale=scale, size=2), 60.0 + rng.normal(scale=scale / 3))
+    mpc.solve(x[None], y[None], x[None, Z])
+    assert mpc.n_fallbacks[0] == 0
+    _check_sequence(t, mpc, x)
+
+
+@cache
+def _shared() -> ConstrainedMpc:
+    return _mpc(True)
+
+
+@pytest.mark.parametrize("gimbaled", [True, False])
+def test_the_ceiling_holds_where_the_gain_overshoots(gimbaled: bool) -> None:
+    """Climbing at 6 m/s towards a plan at the 200 m ceiling."""
+    t = _tables(gimbaled)
+    x0 = np.zeros(NX)
+    x0[Z], x0[VZ] = 150.0, 6.0
+    mpc = _mpc(gimbaled)
+    traj = _closed_loop(t, x0, (0.0, 0.0, 200.0), 300, qp=mpc)
+    gain = _closed_loop(t, x0, (0.0, 0.0, 200.0), 300)
+    assert gain[:, Z].max() > 200.5  # the paper's gain overshoots the ceiling
+    assert traj[:, Z].max() <= 200.0 + 0.05
+    assert abs(traj[-1, Z] - 200.0) < 0.5
+
+
+def test_closed_loop_reaches_a_step_within_the_lean_limit() -> None:
+    t = _tables(False)
+    mpc = _mpc(False)
+    x0 = np.zeros(NX)
+    x0[Z] = 80.0
+    traj = _closed_loop(t, x0, (300.0, -200.0, 80.0), 600, qp=mpc)
+    assert abs(traj[-1, X] - 300.0) < 0.5 and abs(traj[-1, Y] + 200.0) < 0.5
+    assert np.max(lean_rad(traj[:, PHI_C], traj[:, THETA_C])) <= LEAN + 1e-6
+    assert mpc.n_fallbacks[0] == 0
+
+
+def test_a_batch_equals_its_runs_alone() -> None:
+    t = _tables(False)
+    rng = np.random.default_rng(3)
+    x = np.zeros((3, NX))
+    x[:, Z] = [30.0, 90.0, 170.0]
+    x[:, X:Z] = rng.normal(scale=80.0, size=(3, 2))
+    y = np.stack([_ref(t, 0.0, 0.0, z) for z in (40.0, 100.0, 180.0)])
+    batch = _mpc(False, n_runs=3).solve(x, y, x[:, Z])
+    for r in range(3):
+        alone = _mpc(False).solve(x[r : r + 1], y[r : r + 1], x[r : r + 1, Z])
+        np.testing.assert_allclose(batch[r], alone[0], rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="x_k"):
+        _mpc(False, n_runs=2).solve(x, y, x[:, Z])
