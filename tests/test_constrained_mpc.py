@@ -194,3 +194,21 @@ def test_a_batch_equals_its_runs_alone() -> None:
         np.testing.assert_allclose(batch[r], alone[0], rtol=1e-9, atol=1e-12)
     with pytest.raises(ValueError, match="x_k"):
         _mpc(False, n_runs=2).solve(x, y, x[:, Z])
+
+
+def test_lean_limit_applies_to_the_true_angles_of_a_shifted_state() -> None:
+    """With the offset-free state (attitude shifted by d/g), the true lean stays bounded."""
+    t = _tables(True)
+    mpc = _mpc(True)
+    shift = np.array([[0.2, -0.1]])  # effective minus true angles
+    x = np.zeros(NX)
+    x[Z] = 60.0
+    x[PHI_C], x[THETA_C] = shift[0]  # true commanded angles zero
+    y = _ref(t, -500.0, 400.0, 60.0)  # a big step against the shift
+    mpc.solve(x[None], y[None], [60.0], shift)
+    v = mpc.last_v[0].reshape(-1, NU)
+    dur = np.asarray(mpc.qp.lengths) * t.dt_s
+    phi = np.cumsum(v[:, 0] * dur)  # true angles: the shift removed
+    theta = np.cumsum(v[:, 1] * dur)
+    assert np.all(lean_rad(phi, theta) <= LEAN + 1e-6)
+    assert lean_rad(phi, theta).max() > 0.9 * LEAN

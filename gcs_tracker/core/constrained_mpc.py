@@ -138,6 +138,8 @@ class ConstrainedTables:
     first_gain : ndarray, shape (nb, 3, K*ny)
         The unconstrained law's ``[u]_0 = first_gain [Y~] - first_gain_x x_k``.
     first_gain_x : ndarray, shape (nb, 3, 11)
+    lean_normals : ndarray, shape (4 x blocks, 2)
+        The octagon normal of each lean row.
     """
 
     lengths: tuple[int, ...]
@@ -152,6 +154,7 @@ class ConstrainedTables:
     v_hi: FloatArray
     first_gain: FloatArray
     first_gain_x: FloatArray
+    lean_normals: FloatArray
 
     @property
     def n_lean_rows(self) -> int:
@@ -205,6 +208,7 @@ def build_constrained(
         v_hi=np.tile([v.rate_max_rad_s, v.rate_max_rad_s, t_top], n_blk),
         first_gain=first,
         first_gain_x=np.einsum("bij,bjk->bik", first, tables.kca),
+        lean_normals=np.repeat(normals, n_blk, axis=0),
     )
 
 
@@ -251,7 +255,13 @@ class ConstrainedMpc:
             model.update(f=f, bupper=hi, blower=lo)
         return model.solve()
 
-    def solve(self, x_k: npt.ArrayLike, y_ref: npt.ArrayLike, z_m: npt.ArrayLike) -> FloatArray:
+    def solve(
+        self,
+        x_k: npt.ArrayLike,
+        y_ref: npt.ArrayLike,
+        z_m: npt.ArrayLike,
+        angle_shift_rad: FloatArray | None = None,
+    ) -> FloatArray:
         """First input of each run's constrained optimum.
 
         Parameters
@@ -260,6 +270,9 @@ class ConstrainedMpc:
         y_ref : array_like, shape (B, K*ny)
         z_m : array_like, shape (B,)
             Selects each run's altitude band.
+        angle_shift_rad : ndarray, shape (B, 2), optional
+            How far the attitude of ``x_k`` is shifted from the true one (the offset-free
+            state of :mod:`core.disturbance`): the lean limit applies to the true angles.
 
         Returns
         -------
@@ -284,6 +297,8 @@ class ConstrainedMpc:
             xr = x[r]
             f = q.grad_x[bi] @ xr - q.grad_y[bi] @ y[r]
             shift = q.con_x[bi] @ xr  # the rows' x_k term, moved to the bounds
+            if angle_shift_rad is not None:  # lean rows on the true angles
+                shift[: q.n_lean_rows] -= q.lean_normals @ angle_shift_rad[r]
             hi[nv:] = q.con_hi - shift
             lo[nv:] = q.con_lo - shift
             v, _, flag, _ = self._solve_one(r, bi, f, hi, lo)

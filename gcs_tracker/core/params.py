@@ -175,6 +175,7 @@ class TrackerParams:
     weights: MpcWeights = field(default_factory=MpcWeights)
     rejection: RejectionParams = field(default_factory=RejectionParams)
     mpc_mode: str = "qp"  # "qp" (constrained, core/constrained_mpc.py) or "gain" (the paper)
+    offset_free: bool = True  # estimate a constant disturbance (core/disturbance.py)
 
     def __post_init__(self) -> None:
         if self.mpc_mode not in ("gain", "qp"):

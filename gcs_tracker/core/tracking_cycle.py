@@ -45,13 +45,14 @@ import numpy.typing as npt
 from gcs_tracker.core.approach import resume_step
 from gcs_tracker.core.camera import edge_or_out, image_coords
 from gcs_tracker.core.constrained_mpc import ConstrainedMpc
+from gcs_tracker.core.control_step import mpc_step, offset_free_state
 from gcs_tracker.core.cycle_output import CycleOutput
 from gcs_tracker.core.delay_compensation import DelayCompensator
+from gcs_tracker.core.disturbance import DisturbanceObserver
 from gcs_tracker.core.mpc import (
     AttitudeCommand,
     apply_limits,
     build_mpc,
-    mpc_gain_step,
     vertical_thrust,
 )
 from gcs_tracker.core.params import TrackerParams
@@ -149,8 +150,9 @@ class TrackingCycle:
             prediction_cache_s,
             keep_particles,
         )
-        qp = params.mpc_mode == "qp"
-        self._qp = ConstrainedMpc(self.tables, params.vehicle, params.altitude, n_b) if qp else None
+        t, qp, fo = self.tables, params.mpc_mode == "qp", params.offset_free
+        self._qp = ConstrainedMpc(t, params.vehicle, params.altitude, n_b) if qp else None
+        self._dist = DisturbanceObserver(n_b, t.ad, t.bd, params.vehicle) if fo else None
         self._est: list[list[TargetEstimate | None]] = [[None] * n_targets for _ in range(n_b)]
         self._known: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
         self._stale: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
@@ -355,10 +357,9 @@ class TrackingCycle:
             y_ref[idle] = hold_reference(self._hold[idle], p.camera, hz)
             z_plan[idle] = self._hold[idle, 2]
         z_now = x[:, 5]
-        if self._qp is not None:
-            u = self._qp.solve(x, y_ref, z_now)  # constrained (core.constrained_mpc)
-        else:
-            u = mpc_gain_step(self.tables, x, y_ref, z_now)  # eq. 2.27, gain-scheduled on z
+        d, g, delayed = self._dist, p.vehicle.g_m_s2, obs_age_s + cmd_delay_s > 0.5 * hz.dt_s
+        x_mpc = offset_free_state(d, x, x_obs[:, 6:9], t_s, self._last_t_s, delayed, hz.dt_s, g)
+        u = mpc_step(self.tables, self._qp, x_mpc, y_ref, z_now, d, g)  # offset-free if d
         lim = apply_limits(u, self._phi_c, self._theta_c, hz.dt_s, p.vehicle)
         cmd = AttitudeCommand(
             np.asarray(lim.phi_rad, dtype=np.float64),
@@ -366,6 +367,8 @@ class TrackingCycle:
             np.asarray(lim.thrust, dtype=np.float64),
         )
         # controller memory (eq. 2.12 integrated, after the limits: no wind-up)
+        if d is not None:
+            d.record(x_mpc, self._phi_c, self._theta_c, cmd, hz.dt_s)
         self._phi_c, self._theta_c = cmd.phi_rad.copy(), cmd.theta_rad.copy()
         self._thrust_est = x[:, THRUST].copy()
         self._thrust_cmd = vertical_thrust(cmd)
