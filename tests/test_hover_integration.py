@@ -48,8 +48,13 @@ HOME = GeoOrigin(47.397742, 8.545594, 488.0)  # sim-vehicle's default home
 _Sink = MemoryStatusSink
 
 
-async def _hover_hold(estimate: bool) -> tuple[np.ndarray, np.ndarray, TrackerService, _Sink]:
-    """(tracking time s, altitude error m) sampled through the run, the service, its status."""
+async def _hover_hold(
+    estimate: bool, offset_free: bool = True
+) -> tuple[np.ndarray, np.ndarray, TrackerService, _Sink]:
+    """(tracking time s, altitude error m) sampled through the run, the service, its status.
+
+    ``offset_free``: the tracking cycle's own disturbance estimate (core/disturbance.py).
+    """
     config = ServiceConfig(
         start_alt_m=START_ALT_M,
         status_rate_hz=2.0,
@@ -59,7 +64,7 @@ async def _hover_hold(estimate: bool) -> tuple[np.ndarray, np.ndarray, TrackerSe
         hover_thrust01=0.5,
         hover_estimator=HoverThrustConfig(initial01=0.5) if estimate else None,
     )
-    tracker = Tracker(TrackerParams(), np.random.default_rng(0))
+    tracker = Tracker(TrackerParams(offset_free=offset_free), np.random.default_rng(0))
     sink = _Sink()
     async with sim_vehicle(SPEED, "--hover-thrust", str(HOVER_TRUE)) as port:
         link = MavlinkLink(f"udp:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
@@ -107,13 +112,25 @@ async def test_estimate_holds_altitude_on_a_vehicle_hovering_at_0_4() -> None:
 
 @pytest.mark.integration
 @pytest.mark.timeout(120)
-async def test_without_the_estimate_the_same_vehicle_drifts() -> None:
-    ts, errs, svc, sink = await _hover_hold(estimate=False)
+async def test_without_any_estimate_the_same_vehicle_drifts() -> None:
+    """Neither the service's hover estimate nor the cycle's offset-free estimate."""
+    ts, errs, svc, sink = await _hover_hold(estimate=False, offset_free=False)
     settled = errs[ts > SETTLED_S]
     print(f"no estimate: alt error after {SETTLED_S} s mean {settled.mean():.2f} m")
     assert settled.size > 50
     assert np.median(settled) > 1.5  # 0.5 flies 1.25 g at T = 0: it sits metres above
     assert svc.hover_thrust01 == 0.5 and sink.docs[-1]["hover_thrust01"] == 0.5
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(120)
+async def test_the_offset_free_cycle_alone_takes_out_the_hover_error() -> None:
+    """Without the service's estimate the vertical disturbance estimate removes the offset."""
+    ts, errs, svc, _ = await _hover_hold(estimate=False, offset_free=True)
+    settled = np.abs(errs[ts > SETTLED_S])
+    assert settled.size > 50
+    assert np.median(settled) < 1.0, np.median(settled)
+    assert svc.hover_thrust01 == 0.5
 
 
 def test_sim_vehicle_hover_thrust_option() -> None:
