@@ -211,6 +211,8 @@ FLAGS: Mapping[str, Flag] = _table(
     Flag("--clock-anchor-s", "Unix time at which every peer's scaled clock agrees", float,
          shown="now"),
     Flag("--start-delay-s", "scaled time before the first fix", float, 0.0),
+    Flag("--link-delay-ms", "one-way delay of the vehicle link, each way (scaled ms; 0: none)",
+         float, 0.0),
     # ------------------------------------------------------------ wind (offline)
     Flag("--wind-east-m-s", "mean wind towards the east", float, 0.0),
     Flag("--wind-north-m-s", "mean wind towards the north", float, 0.0),
@@ -248,6 +250,8 @@ FLAGS: Mapping[str, Flag] = _table(
     # ------------------------------------------------------------ the embedded broker
     Flag("--host", "address to listen on", default="127.0.0.1", metavar="HOST"),
     Flag("--port", "TCP port to listen on", int, 1883, metavar="PORT"),
+    Flag("--password-dir", "folder of USER.password files: the only clients let in",
+         Path, metavar=DIR),
     # ------------------------------------------------------------ a tool's own subprocesses
     _switch("--publisher", "run as the latency bench's fix publisher"),
     Flag("--publish-log", "the publisher's log of publish times, JSONL", Path, metavar=FILE),
@@ -373,7 +377,7 @@ def add_flags(
         raise KeyError(f"defaults for flags not added: {sorted(own)}")
 
 
-_UNITS = (("-m-s", "M/S"), ("-deg", "DEG"), ("-hz", "HZ"), ("-m", "M"), ("-s", "S"))
+_UNITS = (("-m-s", "M/S"), ("-deg", "DEG"), ("-hz", "HZ"), ("-ms", "MS"), ("-m", "M"), ("-s", "S"))
 
 
 def _metavar(f: Flag) -> str:

@@ -17,7 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
-from gcs_tracker.tools.demo import HOME, DemoOptions, start_broker, start_vehicle, wait_tracking
+from gcs_tracker.tools.demo import (
+    HOME,
+    DemoOptions,
+    start_broker,
+    start_vehicle,
+    wait_running,
+    wait_tracking,
+)
 from gcs_tracker.tools.processes import ChildProcesses, mosquitto_binary, wait_tcp
 
 out = Path(sys.argv[1])
@@ -49,8 +56,8 @@ try:
         ],
         out,
     )
-    wait_tracking(tracker, out / "status.jsonl", 90)
-    procs.start(
+    wait_running(tracker, out / "status.jsonl", 90)
+    procs.start(  # the tracker takes off at the first admitted fix
         "replay",
         [
             sys.executable,
@@ -70,6 +77,7 @@ try:
         ],
         out,
     )
+    wait_tracking(tracker, out / "status.jsonl", 90)
     time.sleep(25 / speed)
     t_down = time.time()
     procs.stop("broker")

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from lead_fix import LeadFixSource
 from virtual_time import LoopClock, run_virtual
 
 from gcs_tracker.clock import ScaledClock
@@ -182,11 +183,30 @@ class RecordingTracker:
         return Out(Cmd(0.2, 0.1, 0.3), predicted_in_frame=0.8)
 
 
+def primed_source(clock: ScaledClock, tid: str = "lead") -> LeadFixSource:
+    """A fix source whose ``tid`` sends fixes over home until one is admitted (the
+    service takes off at the first; an allow-list naming ``tid``, or ``TRUST_ALL``);
+    :func:`led` tells it when."""
+    return LeadFixSource(clock, HOME, tid)
+
+
+def led(svc: TrackerService, source: LeadFixSource) -> TrackerService:
+    """``source`` stops its lead fixes once ``svc`` has admitted one."""
+    source.admitted = svc.state.fix_admitted.is_set
+    return svc
+
+
 async def _feed(svc: TrackerService, source: MemoryFixSource, fixes: list[TargetFix]) -> None:
-    """The fixes, 0.2 scaled s apart, once the vehicle is tracking (GPS times kept)."""
+    """The first fix once the origin is known (it takes the vehicle up: no flight without
+    targets; a ``lead`` fix over home if there are none), the rest 0.2 scaled s apart once
+    the vehicle is tracking (GPS times kept)."""
+    while svc.state.config.origin_mode != "first_fix" and svc.origin is None:
+        await asyncio.sleep(0.005)
+    first, rest = (fixes[0], fixes[1:]) if fixes else (_fix_at("lead", svc.clock.now_s(), 0, 0), [])
+    source.put(*encode_fix(first))
     while not svc.tracking:
         await asyncio.sleep(0.005)
-    for fix in fixes:
+    for fix in rest:
         await svc.clock.sleep(0.2)
         source.put(*encode_fix(fix))
 
@@ -286,10 +306,12 @@ def test_setpoint_stream_is_steady_on_its_deadline_grid() -> None:
         tracker = LoopTimedTracker()
         config = ServiceConfig(setpoint_rate_hz=rate_hz, max_duration_s=1.5)
         link: Any = veh
-        svc = TrackerService(
-            tracker, link, MemoryFixSource(), FixGate(GateConfig()), Sink(), config, clock,
+        source = primed_source(clock)
+        svc = led(TrackerService(
+            tracker, link, source, FixGate(GateConfig(allow=TRUST_ALL)), Sink(),
+            config, clock,
             stepper=InlineStepper(tracker),
-        )  # fmt: skip
+        ), source)  # fmt: skip
         out.update(reason=await svc.run(), svc=svc, veh=veh, tracker=tracker)
 
     run_virtual(scenario())
@@ -339,10 +361,12 @@ def test_lost_telemetry_stops_and_lands_when_configured() -> None:
         tracker = LoopTimedTracker()
         config = ServiceConfig(max_duration_s=30.0, telemetry_timeout_s=1.0, on_exit="land")
         link: Any = veh
-        svc = TrackerService(
-            tracker, link, MemoryFixSource(), FixGate(GateConfig()), Sink(), config, clock,
+        source = primed_source(clock)
+        svc = led(TrackerService(
+            tracker, link, source, FixGate(GateConfig(allow=TRUST_ALL)), Sink(),
+            config, clock,
             stepper=InlineStepper(tracker),
-        )  # fmt: skip
+        ), source)  # fmt: skip
         t0 = asyncio.get_running_loop().time()
         reason = await svc.run()
         scaled_s = clock.speed * (asyncio.get_running_loop().time() - t0)
@@ -360,12 +384,14 @@ def test_lost_telemetry_stops_and_lands_when_configured() -> None:
 async def test_request_stop_like_sigterm_holds() -> None:
     clock = ScaledClock(speed=5.0)
     veh = ScriptedVehicle(clock)
-    svc, _, _, _ = _service(veh, clock, max_duration_s=None)
+    svc, _, _, source = _service(veh, clock, max_duration_s=None)
+    feeder = asyncio.create_task(_feed(svc, source, []))  # the first fix takes it up
     task = asyncio.create_task(svc.run())
     deadline = asyncio.get_running_loop().time() + 30.0  # a guard: tracking is awaited
     while not svc.tracking:
         assert not task.done() and asyncio.get_running_loop().time() < deadline
         await asyncio.sleep(0.01)
+    feeder.cancel()
     svc.request_stop()
     assert await asyncio.wait_for(task, timeout=5) is ExitReason.STOPPED
     assert veh.events[-1] == ("mode", MODE_HOLD)
@@ -393,14 +419,18 @@ async def test_a_stalled_tracker_stops_the_stream_and_holds(hang: bool) -> None:
     tracker = StallingTracker(hang=hang)
     config = ServiceConfig(max_duration_s=30.0, max_command_age_s=0.5)
     link: Any = veh
-    svc = TrackerService(
-        tracker,
-        link,
-        MemoryFixSource(),
-        FixGate(GateConfig(allow=TRUST_ALL)),
-        Sink(),
-        config,
-        clock,
+    source = primed_source(clock)
+    svc = led(
+        TrackerService(
+            tracker,
+            link,
+            source,
+            FixGate(GateConfig(allow=TRUST_ALL)),
+            Sink(),
+            config,
+            clock,
+        ),
+        source,
     )
     reason = await asyncio.wait_for(svc.run(), timeout=10)
     assert reason is ExitReason.TRACKER_STALLED
@@ -533,13 +563,13 @@ def test_control_grid_phase_locks_to_fix_epochs(on_gps_second: bool) -> None:
         clock = LoopClock(speed=1.0)
         veh = ScriptedVehicle(clock)
         tracker = LoopTimedTracker()
-        source = MemoryFixSource()
+        source = primed_source(clock, "a")  # the first admitted fix takes it up
         config = ServiceConfig(max_duration_s=3.2)
         link: Any = veh
-        svc = TrackerService(
+        svc = led(TrackerService(
             tracker, link, source, FixGate(GateConfig(allow=TRUST_ALL)), Sink(), config, clock,
             stepper=InlineStepper(tracker),
-        )  # fmt: skip
+        ), source)  # fmt: skip
         loop = asyncio.get_running_loop()
         epochs: list[float] = []
 
@@ -552,7 +582,7 @@ def test_control_grid_phase_locks_to_fix_epochs(on_gps_second: bool) -> None:
                 await asyncio.sleep(0.037)  # an arbitrary phase against the control grid
             for k in range(3):
                 epochs.append(loop.time())
-                for tid in ("a", "b", "c"):
+                for tid in ("b", "c", "a"):  # "a" (the lead) known: the new ones first
                     source.put(*encode_fix(_fix_at(tid, clock.now_s(), 10.0 * k, 0.0)))
                 await asyncio.sleep(1.0)
 
@@ -566,7 +596,7 @@ def test_control_grid_phase_locks_to_fix_epochs(on_gps_second: bool) -> None:
 
     run_virtual(scenario())
     assert schedule["reason"] is ExitReason.STOPPED
-    assert schedule["n_fixes"] == 9
+    assert schedule["n_fixes"] == 1 + 9  # the one before take-off, then three epochs
     steps = np.array(schedule["steps"])
     gaps = np.diff(steps)
     assert gaps.min() >= 0.5 * dt_s - 1e-9  # never two steps closer than dt / 2
@@ -582,7 +612,7 @@ def test_control_grid_phase_locks_to_fix_epochs(on_gps_second: bool) -> None:
     )
     np.testing.assert_allclose(delays[1:], 0.0, atol=1e-6)
     # each epoch's fixes were applied just before its step, none earlier than it arrived
-    fixes = np.array(schedule["fixes"]).reshape(3, 3)
+    fixes = np.array(schedule["fixes"][1:]).reshape(3, 3)
     assert np.all(fixes >= epochs[:, None]) and np.all(fixes <= np.array(carrying)[:, None])
     # the fresh command is sent at the step, not at the next setpoint slot
     sends = np.array(schedule["setpoints"])
@@ -656,9 +686,10 @@ def test_no_stale_setpoint_leaves_and_none_after_tracker_stalled(failure: str) -
         config = ServiceConfig(max_duration_s=30.0)  # the default max_command_age_s
         link: Any = veh
         gate = FixGate(GateConfig(allow=TRUST_ALL))
-        svc = TrackerService(
-            tracker, link, MemoryFixSource(), gate, Sink(), config, clock, stepper=stepper,
-        )  # fmt: skip
+        source = primed_source(clock)
+        svc = led(TrackerService(
+            tracker, link, source, gate, Sink(), config, clock, stepper=stepper,
+        ), source)  # fmt: skip
         veh.service = svc
         out.update(reason=await svc.run(), veh=veh, svc=svc, config=config)
 
@@ -720,9 +751,7 @@ async def test_real_tracker_flies_the_fake_vehicle_over_the_targets() -> None:
     )
 
     async def targets() -> None:  # four walkers standing 40 m east, 30 m north of home
-        while not svc.tracking:
-            await asyncio.sleep(0.01)
-        for _ in range(30):
+        for _ in range(30):  # from the start: the first fix takes the vehicle up
             now = clock.now_s()
             for i, (de, dn) in enumerate(((0, 0), (4, 0), (0, 4), (4, 4))):
                 lat, lon, _ = enu_to_geodetic(home, [40.0 + de, 30.0 + dn, 0.0])
@@ -938,9 +967,18 @@ async def test_stop_while_a_status_publication_is_confirmed_still_ends_and_holds
     sink = ConfirmingSink()
     config = ServiceConfig(max_duration_s=None, status_rate_hz=20.0)
     link: Any = veh
-    source = MemoryFixSource()
-    svc = TrackerService(
-        RecordingTracker(), link, source, FixGate(GateConfig(allow=TRUST_ALL)), sink, config, clock
+    source = primed_source(clock)
+    svc = led(
+        TrackerService(
+            RecordingTracker(),
+            link,
+            source,
+            FixGate(GateConfig(allow=TRUST_ALL)),
+            sink,
+            config,
+            clock,
+        ),
+        source,
     )
     task = asyncio.create_task(svc.run())
     deadline = time.monotonic() + 5.0
@@ -961,11 +999,11 @@ async def test_stop_while_a_status_publication_is_confirmed_still_ends_and_holds
     assert veh.events[-1] == ("mode", MODE_HOLD)
 
 
-class GatedSource(MemoryFixSource):
+class GatedSource(LeadFixSource):
     """A fix source whose broker accepts it when ``accept`` is set, or refuses it."""
 
-    def __init__(self) -> None:
-        super().__init__()
+    def __init__(self, clock: ScaledClock) -> None:
+        super().__init__(clock, HOME)
         self.accept = asyncio.Event()
         self.refuse = False
 
@@ -979,11 +1017,12 @@ class GatedSource(MemoryFixSource):
 async def test_take_off_waits_for_the_broker_to_accept(refuse: bool) -> None:
     clock = ScaledClock(speed=5.0)
     veh = ScriptedVehicle(clock)
-    source = GatedSource()
+    source = GatedSource(clock)
     source.refuse = refuse
     link: Any = veh
-    svc = TrackerService(RecordingTracker(), link, source, FixGate(GateConfig()), Sink(),
-                         ServiceConfig(max_duration_s=1.0), clock)  # fmt: skip
+    svc = TrackerService(RecordingTracker(), link, source, FixGate(GateConfig(allow=("lead",))),
+                         Sink(), ServiceConfig(max_duration_s=1.0), clock)  # fmt: skip
+    led(svc, source)
     task = asyncio.create_task(svc.run())
     await clock.sleep(2.0)
     assert [e[0] for e in veh.events] == ["heartbeat"]  # connected, nothing armed

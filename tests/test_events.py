@@ -158,7 +158,9 @@ async def test_each_transition_publishes_exactly_one_event_in_order() -> None:
     assert quiet[4:] in ([], [K.STALE], [K.STALE, K.DROPPED])
     assert bad == [K.ACTIVE, K.REJECTED, K.STALE, K.DROPPED]
     assert [k for k, tid in got if tid == "steady"] == [K.ACTIVE, K.STALE, K.DROPPED]
-    assert got[0] == (K.TRACKING_STARTED, None) and got[-1] == (K.TRACKING_STOPPED, None)
+    # "quiet"'s first fix takes the vehicle up (no flight without targets)
+    assert got[:2] == [(K.ACTIVE, "quiet"), (K.TRACKING_STARTED, None)]
+    assert got[-1] == (K.TRACKING_STOPPED, None)
     by_kind = {(e.kind, e.target_id): e for e in sink.events}
     rejected = by_kind[(K.REJECTED, "bad")]
     assert rejected.reason == "too far from the group"
@@ -183,8 +185,11 @@ async def test_a_failed_handshake_still_says_why_the_service_stopped() -> None:
     veh = ScriptedVehicle(clock, refuse_arm=True)
     svc, _, sink, source = _service(veh, clock)
     assert await _run(svc, source, []) is ExitReason.HANDSHAKE_FAILED
-    assert [(e.kind, e.reason) for e in sink.events] == [(K.TRACKING_STOPPED, "HANDSHAKE_FAILED")]
-    assert sink.events[0].details["was_tracking"] is False
+    service_events = [e for e in sink.events if e.target_id is None]  # not the lead's
+    assert [(e.kind, e.reason) for e in service_events] == [
+        (K.TRACKING_STOPPED, "HANDSHAKE_FAILED")
+    ]
+    assert service_events[0].details["was_tracking"] is False
 
 
 async def test_a_broker_outage_neither_stops_nor_slows_the_service() -> None:
@@ -231,7 +236,11 @@ async def test_events_arrive_in_order_over_a_real_broker_qos1_not_retained(
             got.append(message)
 
     async def targets(pub: aiomqtt.Client) -> None:
-        while not (svc.tracking and source.connected):
+        while not (svc.origin is not None and source.connected):
+            await asyncio.sleep(0.01)
+        # a lead target takes the vehicle up (no flight without targets)
+        await pub.publish(*encode_fix(_fix_at("lead", clock.now_s(), 0.0, 0.0)), qos=1)
+        while not svc.tracking:
             await asyncio.sleep(0.01)
         t0 = clock.now_s()
         for i, (tid, east_m) in enumerate((("quiet", 0.0), ("bad", 900.0), ("bad", 900.0))):
@@ -258,15 +267,18 @@ async def test_events_arrive_in_order_over_a_real_broker_qos1_not_retained(
     docs = [json.loads(payload_of(m)) for m in got]
     assert all(m.qos == 1 and not m.retain for m in got)
     kinds = [(d["kind"], d["target_id"]) for d in docs]
-    assert kinds[0] == ("tracking_started", None) and kinds[-1] == ("tracking_stopped", None)
+    assert kinds[0] == ("active", "lead")  # it may go stale during the take-off
+    assert kinds.index(("tracking_started", None)) < kinds.index(("active", "quiet"))
+    assert kinds[-1] == ("tracking_stopped", None)
+    assert [k for k, tid in kinds if tid == "lead"] == ["active", "stale", "dropped"]
     assert [k for k, tid in kinds if tid == "quiet"] == ["active", "stale", "dropped"]
     assert [k for k, tid in kinds if tid == "bad"] == ["active", "rejected", "stale", "dropped"]
-    assert len(kinds) == 9  # nothing twice, nothing else
+    assert len(kinds) == 12  # nothing twice, nothing else
     assert docs[-1]["reason"] == "STOPPED" and docs[-1]["details"]["exit_code"] == 0
     rejected = next(d for d in docs if d["kind"] == "rejected")
     assert rejected["reason"] == "too far from the group"
     assert [d["t_s"] for d in docs] == sorted(d["t_s"] for d in docs)
-    assert svc.state.events.counters()["published"] == 9
+    assert svc.state.events.counters()["published"] == 12
 
 
 async def test_only_the_first_stop_request_is_an_event_and_tracking_starts_once() -> None:

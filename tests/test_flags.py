@@ -29,7 +29,7 @@ PARSERS: dict[str, Callable[[], argparse.ArgumentParser]] = {
     "bench --sim": bench.build_sim_parser,
     "embedded-broker": embedded_broker.build_parser,
 }
-UNITS = ("-m", "-s", "-deg", "-hz", "-m-s")
+UNITS = ("-m", "-s", "-ms", "-deg", "-hz", "-m-s")
 DIMENSIONLESS = {"--speed", "--buffer"}  # a clock ratio, a fraction of the half-frame
 
 

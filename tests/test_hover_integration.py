@@ -16,13 +16,13 @@ import time
 
 import numpy as np
 import pytest
+from lead_fix import LeadFixSource
 from sim_vehicle_process import sim_vehicle
 
 from gcs_tracker.clock import ScaledClock
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.core.params import TrackerParams
 from gcs_tracker.core.tracker import Tracker
-from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
 from gcs_tracker.service.adapters.fake.status_sink import MemoryStatusSink
 from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
 from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
@@ -64,15 +64,18 @@ async def _hover_hold(estimate: bool) -> tuple[np.ndarray, np.ndarray, TrackerSe
     async with sim_vehicle(SPEED, "--hover-thrust", str(HOVER_TRUE)) as port:
         link = MavlinkLink(f"udp:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
         async with link:
+            clock = ScaledClock(speed=SPEED, anchor_s=time.time())
+            source = LeadFixSource(clock, HOME)  # the first admitted fix takes it up
             svc = TrackerService(
                 tracker,
                 link,
-                MemoryFixSource(),
+                source,
                 FixGate(GateConfig(allow=TRUST_ALL)),
                 sink,
                 config,
-                ScaledClock(speed=SPEED, anchor_s=time.time()),
+                clock,
             )
+            source.admitted = svc.state.fix_admitted.is_set
             task = asyncio.create_task(svc.run())
             t0: float | None = None
             ts, errs = [], []

@@ -16,13 +16,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from lead_fix import LeadFixSource
 from sim_vehicle_process import sim_vehicle
 
 from gcs_tracker.clock import ScaledClock
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.core.params import TrackerParams
 from gcs_tracker.core.tracker import Tracker
-from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
 from gcs_tracker.service.adapters.fake.status_sink import MemoryStatusSink
 from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
 from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
@@ -84,15 +84,18 @@ async def test_beyond_the_delay_limit_the_tracker_holds_and_says_why() -> None:
         try:
             link = MavlinkLink(f"udp:127.0.0.1:{relay_port}", MavlinkLinkConfig(speed=speed))
             async with link:
+                clock = ScaledClock(speed=speed, anchor_s=time.time())
+                source = LeadFixSource(clock, HOME)  # the first admitted fix takes it up
                 svc = TrackerService(
                     Tracker(TrackerParams(), np.random.default_rng(0)),
                     link,
-                    MemoryFixSource(),
-                    FixGate(GateConfig()),
+                    source,
+                    FixGate(GateConfig(allow=("lead",))),
                     sink,
                     config,
-                    ScaledClock(speed=speed, anchor_s=time.time()),
+                    clock,
                 )
+                source.admitted = svc.state.fix_admitted.is_set
                 reason = await asyncio.wait_for(svc.run(), 100.0)
                 await asyncio.sleep(0.5)  # the held vehicle's HEARTBEATs, through the relay
                 mode = link.latest_telemetry()

@@ -14,12 +14,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from lead_fix import LeadFixSource
 from sim_vehicle_process import sim_vehicle
 from test_sim_vehicle_peers import station
 
 from gcs_tracker.clock import ScaledClock
+from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import LinkError
-from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
 from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
 from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
 from gcs_tracker.service.adapters.mavlink.messages import euler_to_quaternion
@@ -33,6 +34,7 @@ SPEED = 2.0  # the 0.5 scaled s to notice is 250 ms of wall time: room on a load
 POSCTL = 3 << 16  # PX4 custom_mode main mode 3
 FORCE_DISARM = 21196.0
 KEY = bytes(range(32))
+HOME = GeoOrigin(47.397742, 8.545594, 488.0)  # sim-vehicle's default home
 
 
 @dataclass(frozen=True)
@@ -89,9 +91,10 @@ async def _fly(
     else:
         link = MavlinkLink(address, MavlinkLinkConfig(speed=SPEED, signing_key=key))
     config = ServiceConfig(start_alt_m=10.0, max_duration_s=40.0, command_timeout_s=5.0)
-    svc = TrackerService(
-        HoverTracker(), link, MemoryFixSource(), FixGate(GateConfig()), _Sink(), config, clock
-    )
+    source = LeadFixSource(clock, HOME)  # the first admitted fix takes it up
+    gate = FixGate(GateConfig(allow=("lead",)))
+    svc = TrackerService(HoverTracker(), link, source, gate, _Sink(), config, clock)
+    source.admitted = svc.state.fix_admitted.is_set
     run = asyncio.create_task(svc.run())
     async with asyncio.timeout(60.0):
         while not svc.tracking:
@@ -154,14 +157,13 @@ async def test_a_stranger_takes_command_and_the_tracker_stops_at_once(
     rows = _truth(log)
     assert sent_at_exit == sent_at_notice  # not one more from the service
     # counted at the vehicle: no setpoint arrived once the tracker had noticed (0.25
-    # scaled s for datagrams already in flight, on a loaded machine). With MAVSDK only the
-    # service's own stream is ours to stop: MAVSDK re-sends the last setpoint at 20 Hz
-    # by itself until a few HEARTBEATs show another mode (and, after a disarm in
-    # OFFBOARD, until it is destroyed); its Offboard.stop would command HOLD
+    # scaled s for datagrams already in flight, on a loaded machine). With MAVSDK that
+    # includes MAVSDK's own 20 Hz re-send of the last setpoint (it would go on until a
+    # few HEARTBEATs show another mode, and after a disarm in OFFBOARD until MAVSDK is
+    # destroyed): the link removes its connection when it notices
     after = [r for r in rows if r["t_unix_s"] >= t_noticed + 0.25]
     assert len(after) > 50, len(after)
-    if backend == "pymavlink":
-        assert after[0]["setpoints_rx"] == after[-1]["setpoints_rx"], (after[0], after[-1])
+    assert after[0]["setpoints_rx"] == after[-1]["setpoints_rx"], (after[0], after[-1])
     later = [r for r in rows if r["t_unix_s"] >= t_closed + 1.0]
     assert later[0]["setpoints_rx"] == later[-1]["setpoints_rx"]  # none once closed
     before = [r for r in rows if r["t_unix_s"] <= t_sent]
@@ -237,10 +239,12 @@ async def test_an_ardupilot_vehicle_is_refused_before_arming() -> None:
     async with sim_vehicle(SPEED, "--autopilot", "ardupilotmega", counters=counters) as port:
         clock = ScaledClock(speed=SPEED, anchor_s=time.time())
         link = MavlinkLink(f"udp:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
+        source = LeadFixSource(clock, HOME)  # a target: only the refusal stops the arming
         svc = TrackerService(
-            HoverTracker(), link, MemoryFixSource(), FixGate(GateConfig()), _Sink(),
+            HoverTracker(), link, source, FixGate(GateConfig(allow=("lead",))), _Sink(),
             ServiceConfig(start_alt_m=10.0), clock,
         )  # fmt: skip
+        source.admitted = svc.state.fix_admitted.is_set
         assert await asyncio.wait_for(svc.run(), 30.0) is ExitReason.HANDSHAKE_FAILED
         await link.close()
     assert not [k for k in counters if k.startswith("cmd_")], counters

@@ -27,6 +27,7 @@ def sample_status(**changes: Any) -> dict[str, Any]:
         "version": 1,
         "t_s": 1_700_000_000.5,
         "tracking": True,
+        "holding": None,
         "mode": "OFFBOARD",
         "armed": True,
         "targets": [

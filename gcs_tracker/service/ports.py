@@ -376,7 +376,12 @@ class FixSource(Protocol):
         ...
 
     async def wait_connected(self) -> None:
-        """Return once the broker has accepted the connection (the credentials are good)."""
+        """Return once the broker has accepted the connection (the credentials are good);
+        while the connection is down, once it is back."""
+        ...
+
+    async def wait_disconnected(self) -> None:
+        """Return once an accepted connection is lost (at once while it is down)."""
         ...
 
 

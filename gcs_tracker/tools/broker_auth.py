@@ -66,16 +66,17 @@ def mosquitto_passwd_binary() -> str:
 
 
 def write_credentials(
-    out: Path, users: tuple[str, ...] = USERS, *, shared: bool = False
+    out: Path, users: tuple[str, ...] = USERS, *, shared: bool = False, mosquitto: bool = True
 ) -> dict[str, Path]:
     """A fresh password per user in ``out``; returns each user's password file.
 
     ``shared``: make the files readable by other users (the containers' own users read
-    the bind-mounted files); otherwise they are the owner's alone (0600).
+    the bind-mounted files); otherwise they are the owner's alone (0600). ``mosquitto``
+    False: no hashed ``passwd`` (the embedded broker reads the password files).
     """
     out.mkdir(parents=True, exist_ok=True)
     mode = 0o644 if shared else 0o600
-    binary = mosquitto_passwd_binary()
+    binary = mosquitto_passwd_binary() if mosquitto else None
     passwd = out / "passwd"
     passwd.unlink(missing_ok=True)
     passwd.touch(mode=0o600)
@@ -87,12 +88,14 @@ def write_credentials(
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, mode)
         with os.fdopen(fd, "w", encoding="utf-8") as f:
             f.write(password + "\n")
+        files[user] = path
+        if binary is None:
+            continue
         proc = subprocess.run(
             [binary, "-b", str(passwd), user, password], capture_output=True, text=True, timeout=30
         )
         if proc.returncode != 0:
             raise ToolError(f"mosquitto_passwd failed for {user}: {proc.stderr.strip()}")
-        files[user] = path
     passwd.chmod(mode)
     acl = out / "acl"
     acl.write_text(ACL, encoding="utf-8")

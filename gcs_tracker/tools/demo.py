@@ -3,12 +3,17 @@
 1. an MQTT broker: the one at ``--mqtt``, else Debian's ``mosquitto`` on a free loopback
    port with authentication (fresh passwords for ``tracker`` and ``replay`` and the ACL of
    :mod:`gcs_tracker.tools.broker_auth`, in ``DIR/broker-auth``), else the embedded amqtt
-   broker (:mod:`gcs_tracker.tools.embedded_broker`; anonymous, loopback only);
+   broker (:mod:`gcs_tracker.tools.embedded_broker`; loopback only, the same fresh
+   passwords, no ACL). At ``--mqtt`` the credential and TLS flags (``--mqtt-username``,
+   ``--mqtt-password-file``, ...; or ``$GCS_TRACKER_MQTT__PASSWORD``) are passed to both
+   the tracker and the replay;
 2. ``sim-vehicle`` (the simulated hexcopter autopilot) on a free UDP port, writing its
    truth log ``DIR/vehicle.jsonl``;
 3. the tracker (``gcs-tracker --link udp:... --mqtt ...``), status in ``DIR/status.jsonl``;
-4. once the tracker is tracking, ``gcs-tracker replay`` publishes the scenario's targets
-   for ``--duration-s`` simulated seconds and writes ``DIR/targets.jsonl``.
+4. once the tracker runs (it arms and takes off only at the first admitted fix),
+   ``gcs-tracker replay`` publishes the scenario's targets and writes
+   ``DIR/targets.jsonl``; it is stopped ``--duration-s`` simulated seconds after the
+   vehicle is in OFFBOARD (only OFFBOARD is scored).
 
 Every process runs the same scaled clock (``--speed``, one ``--clock-anchor-s``; sim-vehicle
 names it ``--clock-anchor``). Then it shuts down cleanly, tracker first (the vehicle is
@@ -29,13 +34,13 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from gcs_tracker.errors import ConfigError, DemoError, GcsTrackerError
-from gcs_tracker.flags import Default, add_flags, parser
+from gcs_tracker.flags import MQTT_SECURITY_FLAGS, Default, add_flags, parser
 from gcs_tracker.tools.broker_auth import broker_conf, write_credentials
 from gcs_tracker.tools.processes import (
     ChildProcesses,
@@ -67,6 +72,7 @@ class DemoOptions:
     backend: str = "pymavlink"
     link_delay_ms: float = 0.0  # one-way, each way (sim_vehicle.link_delay relay), scaled ms
     tracker_settings: tuple[str, ...] = ()  # --set KEY=VALUE for the tracker
+    mqtt_flags: tuple[str, ...] = ()  # credential/TLS flags for tracker and replay at --mqtt
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
@@ -78,26 +84,27 @@ class DemoOptions:
 
 
 def start_broker(
-    procs: ChildProcesses, out: Path, url: str | None
+    procs: ChildProcesses, out: Path, url: str | None, mqtt_flags: tuple[str, ...] = ()
 ) -> tuple[str, str, dict[str, list[str]]]:
     """The broker URL, what it is (``external``, ``mosquitto`` or ``amqtt``) and the
-    credential flags of ``tracker`` and ``replay`` (none for an anonymous broker)."""
+    credential flags of ``tracker`` and ``replay``: ``mqtt_flags`` for both at ``url``,
+    else fresh passwords of the broker started here (both kinds refuse anonymous clients)."""
     if url is not None:
-        return url, "external", {}
+        return url, "external", {"tracker": list(mqtt_flags), "replay": list(mqtt_flags)}
     port = free_port()
     binary = mosquitto_binary()
-    flags: dict[str, list[str]] = {}
+    auth = out / "broker-auth"
+    files = write_credentials(auth, mosquitto=binary is not None)
+    flags = {user: [f"--mqtt-username={user}", f"--mqtt-password-file={path}"]
+             for user, path in files.items()}  # fmt: skip
     if binary is not None:
-        auth = out / "broker-auth"
-        files = write_credentials(auth)
-        flags = {user: [f"--mqtt-username={user}", f"--mqtt-password-file={path}"]
-                 for user, path in files.items()}  # fmt: skip
         conf = out / "mosquitto.conf"
         conf.write_text(broker_conf(port, auth))
         proc = procs.start("broker", [binary, "-c", str(conf)], out)
         kind = "mosquitto"
     else:
-        cmd = [sys.executable, "-m", "gcs_tracker.tools.embedded_broker", "--port", str(port)]
+        cmd = [sys.executable, "-m", "gcs_tracker.tools.embedded_broker", "--host=127.0.0.1",
+               f"--port={port}", f"--password-dir={auth}"]  # fmt: skip
         proc = procs.start("broker", cmd, out)
         kind = "amqtt"
     wait_tcp(port, proc, 15.0, f"the {kind} broker")
@@ -154,17 +161,30 @@ def _last_status(path: Path) -> dict[str, Any] | None:
     return None
 
 
-def wait_tracking(proc: subprocess.Popen[bytes], status_path: Path, timeout_s: float) -> None:
-    """Until the tracker's status says it is tracking (vehicle in OFFBOARD)."""
+def wait_status(
+    proc: subprocess.Popen[bytes], status_path: Path, timeout_s: float, what: str,
+    ready: Callable[[dict[str, Any]], bool],
+) -> None:  # fmt: skip
+    """Until the tracker's latest status document is ``ready`` (``what`` names it)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise DemoError(f"the tracker exited with code {proc.returncode}; see tracker.log")
         doc = _last_status(status_path)
-        if doc is not None and doc.get("tracking"):
+        if doc is not None and ready(doc):
             return
         time.sleep(0.1)
-    raise DemoError(f"the tracker was not tracking after {timeout_s} s; see tracker.log")
+    raise DemoError(f"the tracker was not {what} after {timeout_s} s; see tracker.log")
+
+
+def wait_tracking(proc: subprocess.Popen[bytes], status_path: Path, timeout_s: float) -> None:
+    """Until the tracker's status says it is tracking (vehicle in OFFBOARD)."""
+    wait_status(proc, status_path, timeout_s, "tracking", lambda doc: bool(doc.get("tracking")))
+
+
+def wait_running(proc: subprocess.Popen[bytes], status_path: Path, timeout_s: float) -> None:
+    """Until the tracker publishes its status (it then waits for the first fix to arm)."""
+    wait_status(proc, status_path, timeout_s, "running", lambda doc: "holding" in doc)
 
 
 def run_demo(opts: DemoOptions) -> dict[str, Any]:
@@ -204,7 +224,7 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
     anchor = time.time()
     scaled = [f"--speed={opts.speed:g}", f"--clock-anchor-s={anchor!r}"]  # gcs-tracker's
     try:
-        url, broker_kind, credentials = start_broker(procs, out, opts.mqtt)
+        url, broker_kind, credentials = start_broker(procs, out, opts.mqtt, opts.mqtt_flags)
         print(f"demo: broker {broker_kind} at {url}", flush=True)
         port = start_vehicle(procs, out, opts, anchor)
         print(f"demo: sim-vehicle on udp 127.0.0.1:{port}, speed {opts.speed:g}x", flush=True)
@@ -221,21 +241,27 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         if opts.config is not None:
             tracker_cmd.append(f"--config={opts.config}")
         tracker = procs.start("tracker", tracker_cmd, out)
-        wait_tracking(tracker, out / "status.jsonl", TRACKING_TIMEOUT_S)
-        print("demo: tracker took off and is tracking; replaying targets", flush=True)
+        wait_running(tracker, out / "status.jsonl", TRACKING_TIMEOUT_S)
+        # no flight without targets: the tracker arms at the first admitted fix, so the
+        # replay starts first and runs through the take-off (scored: OFFBOARD only)
+        print("demo: tracker waiting for a fix; replaying targets", flush=True)
+        replay_s = opts.duration_s + TRACKING_TIMEOUT_S * opts.speed
         replay_cmd = [sys.executable, "-m", "gcs_tracker.cli", "replay",
                       f"--scenario={opts.scenario}", f"--seed={opts.seed}", *scaled,
                       f"--mqtt={url}", *credentials.get("replay", []), f"--origin={HOME}",
                       f"--targets-log={out / 'targets.jsonl'}",
-                      f"--duration-s={opts.duration_s:g}", f"--source={opts.source}"]  # fmt: skip
+                      f"--duration-s={replay_s:g}", f"--source={opts.source}"]  # fmt: skip
         if opts.rogue:
             replay_cmd.append("--rogue")
         replay = procs.start("replay", replay_cmd, out)
-        try:
-            replay_code = replay.wait(timeout=opts.duration_s / opts.speed + 60.0)
+        wait_tracking(tracker, out / "status.jsonl", TRACKING_TIMEOUT_S)
+        print("demo: tracker took off and is tracking", flush=True)
+        try:  # --duration-s of tracking, then the replay is stopped
+            replay_code: int | None = replay.wait(timeout=opts.duration_s / opts.speed)
         except subprocess.TimeoutExpired:
-            raise DemoError("the replay did not finish in time; see replay.log") from None
-        procs.stop("replay")
+            replay_code = procs.stop("replay")
+        else:
+            procs.stop("replay")
         if replay_code != 0:
             raise DemoError(f"the replay failed with code {replay_code}; see replay.log")
         if tracker.poll() is not None:
@@ -297,10 +323,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed": 0,
         "--backend": "pymavlink",
     }
-    names = ["--duration-s", "--speed", "--scenario", "--camera", "--fov-deg", "--mqtt", "--out",
-             "--seed", "--rogue", "--source", "--config", "--backend", "--particles"]  # fmt: skip
+    names = ["--duration-s", "--speed", "--scenario", "--camera", "--fov-deg", "--mqtt",
+             *MQTT_SECURITY_FLAGS, "--out", "--seed", "--rogue", "--source", "--config",
+             "--backend", "--particles", "--link-delay-ms"]  # fmt: skip
     add_flags(p, names, own, configured=_configured)
     return p
+
+
+def mqtt_flags(args: argparse.Namespace) -> tuple[str, ...]:
+    """The credential and TLS flags given, as ``--flag=value`` for the children."""
+    values = vars(args)
+    given = ((f, values[f[2:].replace("-", "_")]) for f in MQTT_SECURITY_FLAGS)
+    return tuple(f"{flag}={value}" for flag, value in given if value is not None)
 
 
 def main(argv: list[str]) -> int:
@@ -321,6 +355,8 @@ def main(argv: list[str]) -> int:
             config=args.config,
             particles=args.particles,
             backend=args.backend,
+            link_delay_ms=args.link_delay_ms,
+            mqtt_flags=mqtt_flags(args),
         )
         t0 = time.monotonic()
         signal.signal(signal.SIGTERM, _interrupt)  # stop the children in order, as Ctrl-C

@@ -12,6 +12,7 @@ receiver clock. After every input the invariants of :func:`_check` must hold.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import math
@@ -70,6 +71,9 @@ class _NoMessages:
 
     async def wait_connected(self) -> None:
         return None
+
+    async def wait_disconnected(self) -> None:
+        await asyncio.Event().wait()  # never lost
 
 
 @dataclass

@@ -8,7 +8,9 @@ missing) and a real ``sim-vehicle`` (UDP, real time) run as their own processes;
 tracker service runs in this process (the real :class:`TrackerService`: MQTT intake over
 TCP, MAVLink link over UDP, the core Tracker in its own process as in ``gcs-tracker``,
 or in a worker thread with ``--worker thread``); a third process
-publishes N walking targets' fixes at 1 Hz on the GPS second, as receivers do.
+publishes N walking targets' fixes at 1 Hz on the GPS second, as receivers do. It starts
+first, since the tracker takes off only after the first admitted fix; the measurement runs
+``--duration-s`` from 1.5 s after the vehicle is in OFFBOARD, then the publisher is ended.
 
 Measured inside the service, on one monotonic clock:
 
@@ -18,7 +20,7 @@ Measured inside the service, on one monotonic clock:
 * also the broker's own latency (publisher's ``time.monotonic()`` at publish, logged by
   the publisher, to the receipt) and the Tracker.step time.
 
-The publisher's first epoch (connection warm-up) is not measured.
+The epochs before OFFBOARD and the first 1.5 s in it (warm-up) are not measured.
 
 Targets of issue 4: latency p99 <= 10 ms with 5 targets; jitter p99 <= 5 ms at 50 Hz.
 """
@@ -48,6 +50,8 @@ from gcs_tracker.tools.broker_auth import broker_conf, write_credentials
 from gcs_tracker.tools.processes import free_port, mosquitto_binary, read_line, terminate, wait_tcp
 
 HOME = GeoOrigin(47.397742, 8.545594, 488.0)
+#: wall seconds the fix publisher runs ahead of the measurement: connect, arm, take off
+TAKE_OFF_ALLOWANCE_S = 90.0
 
 
 # ------------------------------------------------------------------ the fix publisher
@@ -102,6 +106,7 @@ async def publish_targets(
                     await client.publish(topic, payload, qos=0)
                 for tid, mono_s in sent:
                     log.write(json.dumps({"id": tid, "t_s": t_next, "mono_s": mono_s}) + "\n")
+                log.flush()  # the bench ends the publisher with SIGTERM
                 t_next += 1.0
 
 
@@ -109,17 +114,17 @@ async def publish_targets(
 
 
 def _start_broker(workdir: Path) -> tuple[subprocess.Popen[bytes], str, dict[str, Path]]:
-    """The broker, its URL and the users' password files (none for the anonymous amqtt)."""
+    """The broker, its URL and the users' password files (Mosquitto, else amqtt)."""
     port = free_port()
     binary = mosquitto_binary()
-    files: dict[str, Path] = {}
+    files = write_credentials(workdir / "broker-auth", mosquitto=binary is not None)
     if binary is not None:
-        files = write_credentials(workdir / "broker-auth")
         conf = workdir / "mosquitto.conf"
         conf.write_text(broker_conf(port, workdir / "broker-auth"))
         cmd = [binary, "-c", str(conf)]
     else:
-        cmd = [sys.executable, "-m", "gcs_tracker.tools.embedded_broker", "--port", str(port)]
+        cmd = [sys.executable, "-m", "gcs_tracker.tools.embedded_broker", "--port", str(port),
+               f"--password-dir={workdir / 'broker-auth'}"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wait_tcp(port, proc, 10.0, "the broker")
     return proc, f"mqtt://127.0.0.1:{port}", files
@@ -196,28 +201,29 @@ async def _measure(
         )
         service.fix_observers.append(stamp)
         task = asyncio.create_task(service.run())
-        while not service.tracking:
-            if task.done():
-                raise RuntimeError(f"the service stopped: {task.result()!r}")
-            await asyncio.sleep(0.05)
-        await asyncio.sleep(1.0)
-        service.setpoint_lateness_s.clear()
-        service.fix_to_setpoint_s.clear()
-        service.counters.step_wall_s.clear()
+        # no flight without targets: the fixes flow first, then it takes off
         pub_log = workdir / f"published-{n_targets}.jsonl"
         publisher = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "gcs_tracker.tools.latency_bench", "--publisher",
-            "--mqtt", url, "--n-targets", str(n_targets), "--duration-s", str(duration_s + 2.0),
+            "--mqtt", url, "--n-targets", str(n_targets),
+            "--duration-s", str(TAKE_OFF_ALLOWANCE_S + duration_s + 2.0),
             "--publish-log", str(pub_log), *credentials,
         )  # fmt: skip
-        while not rx_by_key:  # warm-up: the publisher's first epoch is not measured
-            await asyncio.sleep(0.01)
-        await asyncio.sleep(1.5)
-        t_measure = time.monotonic()
-        service.setpoint_lateness_s.clear()
-        service.fix_to_setpoint_s.clear()
-        service.counters.step_wall_s.clear()
-        await publisher.wait()
+        try:
+            while not service.tracking:
+                if task.done():
+                    raise RuntimeError(f"the service stopped: {task.result()!r}")
+                await asyncio.sleep(0.05)
+            await asyncio.sleep(1.5)  # warm-up: the first epochs in OFFBOARD are not measured
+            t_measure = time.monotonic()
+            service.setpoint_lateness_s.clear()
+            service.fix_to_setpoint_s.clear()
+            service.counters.step_wall_s.clear()
+            await asyncio.sleep(duration_s)
+        finally:
+            if publisher.returncode is None:
+                publisher.terminate()
+            await publisher.wait()
         await asyncio.sleep(0.5)
         lateness = list(service.setpoint_lateness_s)
         latency = list(service.fix_to_setpoint_s)

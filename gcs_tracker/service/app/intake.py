@@ -62,6 +62,9 @@ class YieldingSource:
     async def wait_connected(self) -> None:
         await self._source.wait_connected()
 
+    async def wait_disconnected(self) -> None:
+        await self._source.wait_disconnected()
+
     async def messages(self) -> AsyncIterator[RawMessage]:
         async for message in self._source.messages():
             yield message
@@ -100,10 +103,35 @@ class IntakeTask:
         self.state.request_stop(ExitReason.INTAKE_FAILED)
 
     async def watch_broker(self) -> None:
-        """``broker_up`` once the broker has accepted the source (the take-off waits)."""
+        """``broker_up`` once the broker has accepted the source (the take-off waits);
+        then a hold each time its connection is lost, until it is back."""
         await self._source.wait_connected()
         log.info("MQTT broker accepted the connection")
         self.state.broker_up.set()
+        while True:
+            await self._source.wait_disconnected()
+            self.hold_for_broker()
+            await self._source.wait_connected()
+            self.state.broker_lost = False
+            log.warning("MQTT broker back: targets are framed again as their fixes arrive")
+            self.state.emit(ServiceEventKind.RESUMED, reason="broker_back")
+
+    def hold_for_broker(self) -> None:
+        """The broker is lost: no fix can arrive, so every active target is stale at once
+        and the tracker holds the vehicle where it is (rather than fly the predictions
+        until the gate's ``stale_after_s``); the status and a ``holding`` event say why."""
+        st = self.state
+        st.broker_lost = True
+        active = sorted(st.targets.active_ids())
+        log.warning("MQTT broker lost: holding where the vehicle is (%d targets stale)",
+                    len(active))  # fmt: skip
+        st.emit(ServiceEventKind.HOLDING, reason="broker_lost", n_targets=len(active))
+        for tid in active:
+            st.pending.append(MarkStale(tid))
+            st.targets.state[tid] = "stale"
+            st.targets.reasons[tid] = "broker lost"
+            st.emit(ServiceEventKind.STALE, tid, "broker lost",
+                    last_fix_t_s=st.targets.last_fix_t_s.get(tid))  # fmt: skip
 
     def ingest(self, fix: TargetFix) -> None:
         """An admitted fix into the tracker queue (raises InputError: counted by the intake)."""
@@ -144,6 +172,8 @@ class IntakeTask:
             return
         op, state, kind, what = leave
         st, tid = self.state, event.target_id
+        if event.kind is EventKind.STALE and st.targets.state.get(tid) == "stale":
+            return  # already out of the framing (the broker was lost): said once
         if event.kind is EventKind.CONFLICT:
             reason = event.reason or "two inconsistent streams"
         else:

@@ -3,7 +3,8 @@
 Each task module reads and writes :class:`ServiceState`; who writes what:
 
 * intake (``app/intake.py``): ``pending`` ops, ``targets``, ``epoch``, ``rx_pending``,
-  ``origin`` (origin mode ``first_fix``), ``new_fix``, ``broker_up``;
+  ``origin`` (origin mode ``first_fix``), ``new_fix``, ``broker_up``, ``fix_admitted``,
+  ``broker_lost`` (while the connection is down: every target is stale, the vehicle holds);
 * telemetry (``app/telemetry.py``): ``telemetry``, ``link``, ``hover``, ``telemetry_seen``;
 * vehicle (``app/vehicle.py``): ``origin`` (mode ``home``), ``airborne``, ``tracking``,
   ``link_up``, ``command_t`` (when tracking begins);
@@ -142,6 +143,7 @@ class ServiceState:
         self.telemetry_seen = asyncio.Event()
         self.new_fix = asyncio.Event()
         self.fix_admitted = asyncio.Event()  # set at the first admitted fix, never cleared
+        self.broker_lost = False  # the broker's connection is down (intake): holding
         self.new_command = asyncio.Event()
         self.hover: HoverThrustEstimator | None = (
             None if config.hover_estimator is None else HoverThrustEstimator(config.hover_estimator)
@@ -164,6 +166,22 @@ class ServiceState:
         if on and not self._tracking:
             self.emit(ServiceEventKind.TRACKING_STARTED, on_exit=self.config.on_exit)
         self._tracking = on
+
+    @property
+    def holding(self) -> str | None:
+        """Why the vehicle follows no target, or None when it does.
+
+        ``waiting_for_fix`` (no admitted fix yet: nothing is armed or commanded),
+        ``broker_lost`` (the MQTT connection is down: held where it was) or
+        ``no_active_target`` (every target stale, dropped, rejected or in conflict).
+        """
+        if not self.fix_admitted.is_set():
+            return "waiting_for_fix"
+        if self.broker_lost:
+            return "broker_lost"
+        if not self.targets.active_ids():
+            return "no_active_target"
+        return None
 
     def emit(
         self,

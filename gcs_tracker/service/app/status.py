@@ -77,6 +77,7 @@ def status_document(state: ServiceState, intake: FixIntake, now_s: float) -> dic
         "t_s": now_s,
         "tracking": state.tracking,
         "tracking_reason": state.tracking_reason,
+        "holding": state.holding,
         "mode": None if telem is None else telem.mode,
         "armed": None if telem is None else telem.armed,
         "targets": targets,

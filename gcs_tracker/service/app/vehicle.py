@@ -1,7 +1,9 @@
 """The ``vehicle`` task: the handshake, then the exit that leaves the vehicle safe.
 
 Handshake: HEARTBEAT, telemetry, the geodetic origin (origin mode ``home``), the MQTT
-broker's acceptance of the fix source (``broker_up``: nothing is armed before it), arm, take
+broker's acceptance of the fix source (``broker_up``: nothing is armed before it), the
+first admitted fix (``fix_admitted``: no flight without targets; a vehicle already airborne
+is left in the autopilot's mode, its hold), arm, take
 off to the start altitude, stream setpoints, switch to attitude control (OFFBOARD);
 then the control loop flies. The companion HEARTBEAT at 1 Hz is sent by the link itself
 from ``connect`` on (ports.py). Any failure stops the service with
@@ -66,6 +68,9 @@ async def run_handshake(state: ServiceState, link: VehicleLink, clock: ScaledClo
         if not state.broker_up.is_set():  # a refusal ends the service (BROKER_REFUSED)
             log.info("waiting for the MQTT broker to accept the connection")
             await state.broker_up.wait()
+        if not state.fix_admitted.is_set():  # no flight without targets (status: holding)
+            log.info("waiting for the first admitted fix: nothing armed or commanded")
+            await state.fix_admitted.wait()
         telem = state.telemetry
         if telem is not None and telem.armed and telem.height_m > 0.9 * c.start_alt_m:
             log.info("vehicle already airborne at %.1f m", telem.height_m)

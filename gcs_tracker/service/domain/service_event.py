@@ -3,7 +3,8 @@
 A :class:`ServiceEvent` is what the service publishes on ``gcs-tracker/events`` (QoS 1,
 not retained; docs/MQTT.md): a target going ``stale``, ``dropped``, ``active`` (first
 seen, or back after stale or dropped) or ``rejected`` by the core, and the service's own
-``tracking_started`` and ``tracking_stopped`` (with the exit reason). The status
+``tracking_started`` and ``tracking_stopped`` (with the exit reason), ``holding`` (the
+broker was lost: every target stale, the vehicle held where it is) and ``resumed``. The status
 document says where things stand; an event says what just changed, once.
 
 The encoding (:func:`encode_event`) is one JSON object of six keys whatever the kind::
@@ -42,6 +43,8 @@ class ServiceEventKind(StrEnum):
     REJECTED = "rejected"  # the core's rejection removed a target (reason: why)
     CONFLICT = "conflict"  # two inconsistent streams under one id: never followed again
     LINK_DEGRADED = "link_degraded"  # link delay or telemetry age beyond its limit (why)
+    HOLDING = "holding"  # the vehicle holds where it is (reason: broker_lost)
+    RESUMED = "resumed"  # the hold's cause is gone (the broker is back); fixes reframe
 
 
 TARGET_KINDS = frozenset(

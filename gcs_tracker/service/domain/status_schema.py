@@ -51,6 +51,8 @@ class StatusMessage(BaseModel):
     version: Literal[1] = 1
     t_s: float  # receiver time, Unix seconds
     tracking: bool = False  # the vehicle is under attitude control by the tracker
+    # why no target is followed: waiting_for_fix, broker_lost, no_active_target; or None
+    holding: str | None = None
     mode: str | None = None  # autopilot flight mode, None before telemetry
     armed: bool | None = None
     targets: list[TargetStatus] = Field(default_factory=list)

@@ -24,9 +24,11 @@ Differences from the pymavlink link, by MAVSDK's design:
 * Command authority as in the pymavlink link (``domain/command_authority.py``): when the
   vehicle leaves OFFBOARD or disarms without our asking, ``send_attitude`` raises
   ``CommandLostError`` and nothing more is sent by us. MAVSDK's own 20 Hz re-send of
-  the last setpoint is not stopped with ``Offboard.stop`` (that would command HOLD,
-  taking command back): MAVSDK stops it itself a few HEARTBEATs after the vehicle left
-  OFFBOARD, and after a disarm in OFFBOARD only when it is destroyed (``close``).
+  the last setpoint cannot be stopped with ``Offboard.stop`` (that commands HOLD, taking
+  command back), and MAVSDK would go on with it a few HEARTBEATs after the vehicle left
+  OFFBOARD (after a disarm in OFFBOARD, until it is destroyed); so the link removes its
+  MAVSDK connection at once (``remove_connection``): nothing more leaves, and the service,
+  stopping with COMMAND_LOST, commands nothing anyway.
 
 Addresses: ``udp:H:P``/``udpout:H:P`` become MAVSDK's ``udpout://H:P`` and
 ``udpin:H:P`` its ``udpin://H:P``. Timeouts are wall-clock seconds.
@@ -124,6 +126,8 @@ class MavsdkLink(ClosingContext):
         self._in_flight: set[asyncio.Future[Any]] = set()
         self._refusal: str | None = None  # why this autopilot is not flown
         self._authority = CommandAuthority(self._on_command_lost, MODE_OFFBOARD)
+        self._connection: Any = None  # MAVSDK's handle of the one connection
+        self._cut: asyncio.Task[None] | None = None  # removing it after command was lost
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -135,7 +139,7 @@ class MavsdkLink(ClosingContext):
             cfg = Configuration.create_manual(c.source_system, c.source_component, True)
             self._mavsdk = Mavsdk(cfg)
             try:
-                await self._mavsdk.add_any_connection(mavsdk_url(self.address))
+                self._connection = await self._mavsdk.add_any_connection(mavsdk_url(self.address))
             except Exception as exc:  # MavsdkConnectionError and whatever the C side raises
                 raise LinkError(f"connect: MAVSDK cannot open {self.address}: {exc}") from exc
         system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
@@ -177,6 +181,8 @@ class MavsdkLink(ClosingContext):
             return
         if self._in_flight:
             await asyncio.wait(set(self._in_flight), timeout=5.0)
+        if self._cut is not None:
+            await asyncio.wait([self._cut], timeout=5.0)
         self._closed = True
         for task in self._tasks:
             task.cancel()
@@ -269,6 +275,19 @@ class MavsdkLink(ClosingContext):
 
     def _on_command_lost(self, reason: str) -> None:
         log.warning("command lost (%s): no more setpoints; not taking command back", reason)
+        if self._cut is None and self._connection is not None and self._mavsdk is not None:
+            self._cut = asyncio.get_running_loop().create_task(
+                self._cut_connection(), name="mavsdk-cut"
+            )
+
+    async def _cut_connection(self) -> None:
+        """Remove the connection: MAVSDK's own re-send of the last setpoint ends with it."""
+        try:
+            await self._mavsdk.remove_connection(self._connection)
+        except Exception as exc:  # whatever the C side raises: the setpoints are what counts
+            log.error("could not remove the MAVSDK connection: %s", exc)
+        else:
+            log.warning("MAVSDK connection removed: its setpoint re-send has stopped")
 
     async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
         try:

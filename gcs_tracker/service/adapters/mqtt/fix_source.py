@@ -91,11 +91,22 @@ class MqttFixSource:
         self.n_connects = 0
         self.n_connection_losses = 0
         self._client: aiomqtt.Client | None = None
-        self._accepted = asyncio.Event()  # set at the first accepted connection
+        self._up = asyncio.Event()  # set while a connection is accepted (CONNACK success)
+        self._down = asyncio.Event()  # set while it is not
+        self._down.set()
 
     async def wait_connected(self) -> None:
         """Return once the broker has accepted a connection (CONNACK success)."""
-        await self._accepted.wait()
+        await self._up.wait()
+
+    async def wait_disconnected(self) -> None:
+        """Return once the connection is down (at once while it is)."""
+        await self._down.wait()
+
+    def _set_connected(self, client: aiomqtt.Client | None) -> None:
+        self.connected, self._client = client is not None, client
+        (self._up if client is not None else self._down).set()
+        (self._down if client is not None else self._up).clear()
 
     async def messages(self) -> AsyncIterator[RawMessage]:
         cfg = self.config
@@ -117,8 +128,7 @@ class MqttFixSource:
                         for topic in cfg.topics:
                             await cancel_safe(client.subscribe(topic, qos=0))
                     failures = 0
-                    self.connected, self._client = True, client
-                    self._accepted.set()
+                    self._set_connected(client)
                     self.n_connects += 1
                     log.info("MQTT connected to %s:%d, subscribed to %s", cfg.hostname, cfg.port,
                              ", ".join(cfg.topics))  # fmt: skip
@@ -131,7 +141,7 @@ class MqttFixSource:
                         f"(user {cfg.security.username or '(none)'}): {exc}"
                     ) from exc
                 was_connected = self.connected
-                self.connected, self._client = False, None
+                self._set_connected(None)
                 failures += 1
                 if was_connected:
                     self.n_connection_losses += 1
@@ -146,7 +156,7 @@ class MqttFixSource:
                             exc or type(exc).__name__, failures, delay_s)  # fmt: skip
                 await asyncio.sleep(delay_s)
             finally:
-                self.connected, self._client = False, None
+                self._set_connected(None)
 
     async def publish(
         self, topic: str, payload: bytes, *, retain: bool = False, qos: int = 0
