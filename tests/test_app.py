@@ -473,7 +473,7 @@ async def test_silent_target_goes_stale_then_dropped_and_says_so() -> None:
     svc, tracker, _, source = _service(
         veh,
         clock,
-        GateConfig(allow=TRUST_ALL, stale_after_s=2.0, drop_after_s=6.0),
+        GateConfig(allow=TRUST_ALL, stale_after_s=2.0, drop_after_s=6.0, max_age_s=4.0),
         max_duration_s=12.0,
     )
     status_seen: list[dict[str, Any]] = []

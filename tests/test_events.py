@@ -132,7 +132,7 @@ async def test_each_transition_publishes_exactly_one_event_in_order() -> None:
     clock = ScaledClock(speed=4.0, anchor_s=time.time())
     veh = ScriptedVehicle(clock)
     sink, source, link = MemoryStatusSink(), MemoryFixSource(), veh
-    gate = FixGate(GateConfig(stale_after_s=2.0, drop_after_s=5.0, allow=("*",)))
+    gate = FixGate(GateConfig(stale_after_s=2.0, drop_after_s=5.0, max_age_s=4.0, allow=("*",)))
     config = ServiceConfig(max_duration_s=12.0, max_command_age_s=STALL_LIMIT_S)
     svc = TrackerService(RejectingTracker(), link, source, gate, sink, config, clock)  # type: ignore[arg-type]
     t = clock.now_s()
@@ -198,7 +198,7 @@ async def test_a_broker_outage_neither_stops_nor_slows_the_service() -> None:
     svc, _, sink, source = _service(
         veh,
         clock,
-        GateConfig(stale_after_s=1.0, drop_after_s=3.0, allow=("*",)),
+        GateConfig(stale_after_s=1.0, drop_after_s=3.0, max_age_s=2.0, allow=("*",)),
         max_duration_s=6.0,
         max_command_age_s=STALL_LIMIT_S,
     )
@@ -223,7 +223,7 @@ async def test_events_arrive_in_order_over_a_real_broker_qos1_not_retained(
     clock = ScaledClock(speed=speed, anchor_s=time.time())
     source = MqttFixSource(MqttConfig(hostname=host, port=port, backoff_min_s=0.05))
     sink = MqttStatusSink(source, topic="test/gcs-tracker/status", events_topic=topic)
-    gate = FixGate(GateConfig(stale_after_s=2.0, drop_after_s=5.0, allow=("*",)))
+    gate = FixGate(GateConfig(stale_after_s=2.0, drop_after_s=5.0, max_age_s=4.0, allow=("*",)))
     svc = TrackerService(
         RejectingTracker(), FakeLink(speed=speed), source, gate, sink,  # type: ignore[arg-type]
         ServiceConfig(start_alt_m=10.0, max_duration_s=12.0, max_command_age_s=STALL_LIMIT_S),

@@ -253,5 +253,5 @@ def test_an_out_of_range_origin_is_a_configuration_error(
 ) -> None:
     from gcs_tracker.config import check_config
 
-    assert check_config.main(["--origin", "95,8"]) == 1
+    assert check_config.main(["--origin", "95,8"]) == 2
     assert "origin.lat_deg" in capsys.readouterr().err

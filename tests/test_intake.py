@@ -94,7 +94,13 @@ def test_gate_limits_number_of_targets() -> None:
 
 def test_gate_staleness_transitions_with_fake_clock() -> None:
     gate = FixGate(
-        GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT, stale_after_s=5.0, drop_after_s=20.0)
+        GateConfig(
+            allow=TRUST_ALL,
+            conflict=NO_CONFLICT,
+            stale_after_s=5.0,
+            drop_after_s=20.0,
+            max_age_s=15.0,
+        )
     )
     gate.admit(fx("a", T0), T0)
     gate.admit(fx("b", T0), T0)
@@ -114,13 +120,21 @@ def test_gate_staleness_transitions_with_fake_clock() -> None:
         TargetEvent(T0 + 25.0, "b", EventKind.DROPPED, T0 + 4.0),
     ]
     assert "b" not in gate.targets
-    # a dropped target comes back as new, with fresh ordering
-    assert [e.kind for e in gate.admit(fx("b", T0 + 3.0), T0 + 25.1)] == [EventKind.NEW]
+    # a dropped target comes back as new, with fresh ordering; a fix older than one it had
+    # cannot bring it back: drop_after_s > max_age_s + future_tolerance_s (GateConfig)
+    assert gate_reason(gate, fx("b", T0 + 3.0), T0 + 25.1) == "from_past"
+    assert [e.kind for e in gate.admit(fx("b", T0 + 25.0), T0 + 25.1)] == [EventKind.NEW]
 
 
 def test_gate_reports_stale_before_drop_when_ticked_late() -> None:
     gate = FixGate(
-        GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT, stale_after_s=5.0, drop_after_s=20.0)
+        GateConfig(
+            allow=TRUST_ALL,
+            conflict=NO_CONFLICT,
+            stale_after_s=5.0,
+            drop_after_s=20.0,
+            max_age_s=15.0,
+        )
     )
     gate.admit(fx("a", T0), T0)
     assert [e.kind for e in gate.tick(T0 + 100.0)] == [EventKind.STALE, EventKind.DROPPED]
@@ -130,6 +144,8 @@ def test_gate_reports_stale_before_drop_when_ticked_late() -> None:
     "kwargs",
     [
         {"stale_after_s": 10.0, "drop_after_s": 5.0},
+        {"drop_after_s": 30.0},  # not above max_age_s (30) + future_tolerance_s (0.5)
+        {"max_age_s": 59.5},  # 59.5 + 0.5 = drop_after_s (60): a dropped id could go back
         {"future_tolerance_s": -1.0},
         {"max_age_s": math.nan},
         {"max_targets": 0},
@@ -151,7 +167,13 @@ def test_gate_config_validation(kwargs: dict[str, float]) -> None:
 def test_gate_accepts_exactly_the_running_maxima(arrivals: list[tuple[str, int]]) -> None:
     """Independent model: a fix passes iff its time exceeds every earlier one of its target."""
     gate = FixGate(
-        GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT, max_age_s=1e6, future_tolerance_s=1e6)
+        GateConfig(
+            allow=TRUST_ALL,
+            conflict=NO_CONFLICT,
+            max_age_s=1e6,
+            future_tolerance_s=1e6,
+            drop_after_s=3e6,
+        )
     )
     newest: dict[str, int] = {}
     expected_rejections = 0
@@ -252,7 +274,13 @@ async def test_intake_ticks_staleness_while_running() -> None:
     source = MemoryFixSource()
     events: list[TargetEvent] = []
     gate = FixGate(
-        GateConfig(allow=TRUST_ALL, conflict=NO_CONFLICT, stale_after_s=1.0, drop_after_s=2.0)
+        GateConfig(
+            allow=TRUST_ALL,
+            conflict=NO_CONFLICT,
+            stale_after_s=1.0,
+            drop_after_s=2.0,
+            max_age_s=1.0,
+        )
     )
     intake = FixIntake(source, gate, lambda f: None, on_event=events.append, clock=clock,
                        tick_period_s=0.01)  # fmt: skip
@@ -443,8 +471,7 @@ def test_gate_staleness_matches_a_model(steps: list[tuple[str, float, bool]]) ->
         conflict=NO_CONFLICT,
         stale_after_s=3.0,
         drop_after_s=7.0,
-        max_age_s=1e6,
-        future_tolerance_s=1e6,
+        max_age_s=6.0,  # drop_after_s > max_age_s + future_tolerance_s
     )
     gate = FixGate(cfg)
     now_s = T0
@@ -453,7 +480,8 @@ def test_gate_staleness_matches_a_model(steps: list[tuple[str, float, bool]]) ->
     for k, (target, dt_s, send) in enumerate(steps):
         now_s += dt_s
         if send:
-            gate.admit(fx(target, T0 + k), now_s)  # times strictly increase: always accepted
+            # stamped as it arrives (+ k us, so times strictly increase): always accepted
+            gate.admit(fx(target, now_s + k * 1e-6), now_s)
             last_arrival[target] = now_s
             reported_stale.discard(target)
         events = gate.tick(now_s)

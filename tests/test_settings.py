@@ -152,6 +152,7 @@ def test_fixed_origin(tmp_path: Path) -> None:
         (["rates.setpoint_hz=100"], "rates.setpoint_hz: Input should be less than or equal to 50"),
         (["rates.control_hz=30", "rates.setpoint_hz=25"], "must be at least control_hz"),
         (["targets.drop_after_s=1"], "drop_after_s (1.0) must exceed stale_after_s (5.0)"),
+        (["targets.max_age_s=70"], "must exceed max_age_s + future_tolerance_s (70.0 + 0.5)"),
         (["mqtt.url=http://broker"], "url 'http://broker' must look like mqtt://HOST[:PORT]"),
         (["mqtt.url=mqtt://broker:99999"], "mqtt: url 'mqtt://broker:99999'"),
         (["mqtt.status_topic=a/#"], "must be a concrete topic"),
@@ -205,7 +206,7 @@ def test_check_config_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     assert check_config.main([str(DEFAULT_CONFIG)]) == 0
     assert "configuration OK" in capsys.readouterr().out
     bad = write(tmp_path, "[camera]\nfov_h_deg = 400\n")
-    assert check_config.main([str(bad)]) == 1
+    assert check_config.main([str(bad)]) == 2  # as run exits for it
     err = capsys.readouterr().err
     assert err.startswith("error: invalid settings") and "camera.fov_h_deg" in err
 
@@ -250,3 +251,23 @@ def test_named_flags_become_overrides_and_set_wins(monkeypatch: pytest.MonkeyPat
         p.parse_args(["--camera", "sideways"])
     with pytest.raises(ConfigError, match=r"camera\.mount"):
         settings_from_args(p.parse_args(["--set", "camera.mount=sideways"]))
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["targets.drop_after_s=20"], "must exceed max_age_s + future_tolerance_s"),
+        (["targets.max_age_s=59.5"], "must exceed max_age_s + future_tolerance_s"),
+        (["camera.fov_h_deg=500"], "camera.fov_h_deg"),
+    ],
+)
+def test_check_config_and_run_refuse_the_same_configuration_with_2(
+    overrides: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from gcs_tracker.config import run
+
+    argv = [arg for kv in overrides for arg in ("--set", kv)]
+    assert check_config.main(argv) == 2
+    assert message in capsys.readouterr().err
+    assert run.main(argv) == 2
+    assert message in capsys.readouterr().err

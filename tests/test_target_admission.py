@@ -158,7 +158,7 @@ def test_speed_limit_by_kind_against_the_last_accepted_fix(
     cfg = PlausibilityConfig()
     limit = cfg.speed_limit_m_s(kind)
     assert limit == {None: 70.0, "walk": 8.0, "bike": 25.0, "car": 70.0}[kind]
-    gate = FixGate(GateConfig(allow=("*",), max_age_s=1e6, drop_after_s=1e6), salt=1)
+    gate = FixGate(GateConfig(allow=("*",), max_age_s=1e6, drop_after_s=3e6), salt=1)
     gate.admit(at("a", T0, 100.0, 100.0, kind), T0, REF)
     d_m = speed_factor * (limit * dt_s + cfg.position_slack_m)
     if 0.995 < speed_factor < 1.005:

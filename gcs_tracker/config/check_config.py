@@ -3,7 +3,7 @@
 Loads a configuration exactly as the service would (file, then ``GCS_TRACKER_*``
 environment variables, then the settings flags ``run`` takes, then ``--set``), prints the
 validated settings and the derived core parameters, or prints every problem and exits
-with status 1.
+with status 2 (as ``run`` does for the same configuration).
 """
 
 from __future__ import annotations
@@ -80,8 +80,9 @@ def main(argv: list[str]) -> int:
         if args.file is not None:
             args.config = args.file
         settings = settings_from_args(args)
+        text = json.dumps(report(settings), indent=2) if args.json else _text(settings)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 1
-    print(json.dumps(report(settings), indent=2) if args.json else _text(settings))
+        return 2
+    print(text)
     return 0

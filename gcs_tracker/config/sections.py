@@ -316,6 +316,11 @@ class TargetsSection(Section):
                 f"drop_after_s ({self.drop_after_s}) must exceed stale_after_s "
                 f"({self.stale_after_s})"
             )
+        if not self.drop_after_s > self.max_age_s + self.future_tolerance_s:
+            raise ValueError(
+                f"drop_after_s ({self.drop_after_s}) must exceed max_age_s + "
+                f"future_tolerance_s ({self.max_age_s} + {self.future_tolerance_s})"
+            )
         return self
 
     def to_gate_config(self) -> GateConfig:

@@ -100,6 +100,12 @@ class GateConfig:
                 f"drop_after_s ({self.drop_after_s}) must exceed "
                 f"stale_after_s ({self.stale_after_s})"
             )
+        if not self.drop_after_s > self.max_age_s + self.future_tolerance_s:
+            raise ConfigError(
+                f"drop_after_s ({self.drop_after_s}) must exceed max_age_s + "
+                f"future_tolerance_s ({self.max_age_s} + {self.future_tolerance_s}): "
+                "else a dropped target could come back with a fix older than one it had"
+            )
         if self.max_targets < 1:
             raise ConfigError(f"max_targets must be >= 1, got {self.max_targets}")
         if not 1 <= self.max_id_chars <= ID_CHARS_LIMIT:
