@@ -139,7 +139,10 @@ async def test_a_stranger_takes_command_and_the_tracker_stops_at_once(
             sent_at_notice = svc.link.counters().setpoints_sent
             reason = await asyncio.wait_for(run, 30.0)
             sent_at_exit = svc.link.counters().setpoints_sent
-            await svc.link.close()  # as run.py does once the service returns
+            # the link open on 1.5 scaled s after the service returned (run.py closes it
+            # then): whatever the link's library would still send shows at the vehicle
+            await clock.sleep(1.5)
+            await svc.link.close()
             t_closed = clock.now_s()
             await clock.sleep(2.0)  # the vehicle logs on: any late setpoint would show
         finally:
