@@ -11,11 +11,13 @@ one module each:
     the vehicle's telemetry, a silence watchdog (``TELEMETRY_LOST``) and the in-flight
     hover-thrust estimate.
 ``broker-up`` (``app/intake.py``)
-    sets ``broker_up`` once the broker has accepted the fix source's credentials.
+    sets ``broker_up`` once the broker has accepted the fix source's credentials; then,
+    each time the connection is lost, every target is made stale at once (the vehicle
+    holds where it is) until it is back.
 ``vehicle`` (``app/vehicle.py``)
-    the handshake (HEARTBEAT, wait for ``broker_up``, arm, take off, stream setpoints,
-    attitude control); a broker that refuses the credentials ends the service
-    (``BROKER_REFUSED``) before anything is armed.
+    the handshake (HEARTBEAT, wait for ``broker_up`` and the first admitted fix, arm,
+    take off, stream setpoints, attitude control); a broker that refuses the credentials
+    ends the service (``BROKER_REFUSED``) before anything is armed.
 ``control`` (``app/control.py``)
     ``Tracker.step`` at the MPC rate (10 Hz), phase-locked to the GPS fix epochs, off
     the event loop (``app/tracker_worker.py``).
