@@ -95,17 +95,14 @@ class GateConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ConfigError(f"{name} must be finite and >= 0, got {value!r}")
-        if not self.drop_after_s > self.stale_after_s:
-            raise ConfigError(
-                f"drop_after_s ({self.drop_after_s}) must exceed "
-                f"stale_after_s ({self.stale_after_s})"
-            )
-        if not self.drop_after_s > self.max_age_s + self.future_tolerance_s:
-            raise ConfigError(
-                f"drop_after_s ({self.drop_after_s}) must exceed max_age_s + "
-                f"future_tolerance_s ({self.max_age_s} + {self.future_tolerance_s}): "
-                "else a dropped target could come back with a fix older than one it had"
-            )
+        # past both, or a dropped target could come back with a fix older than one it had
+        for what, floor_s, txt in (
+            ("stale_after_s", self.stale_after_s, f"{self.stale_after_s}"),
+            ("max_age_s + future_tolerance_s", self.max_age_s + self.future_tolerance_s,
+             f"{self.max_age_s} + {self.future_tolerance_s}"),
+        ):  # fmt: skip
+            if not self.drop_after_s > floor_s:
+                raise ConfigError(f"drop_after_s ({self.drop_after_s}) must exceed {what} ({txt})")
         if self.max_targets < 1:
             raise ConfigError(f"max_targets must be >= 1, got {self.max_targets}")
         if not 1 <= self.max_id_chars <= ID_CHARS_LIMIT:
