@@ -8,7 +8,9 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -316,12 +318,87 @@ def test_truncated_gpx_raises(tmp_path: Path) -> None:
         read_traces(bad, "bike")
 
 
-def test_truncated_fit_raises(tmp_path: Path) -> None:
+def test_fit_cut_before_its_first_fix_raises(tmp_path: Path) -> None:
     data = (VENDORED_DIR / "python-fitparse/developer-types-sample.fit").read_bytes()
     bad = tmp_path / "cut.fit"
+    bad.write_bytes(data[:100])  # header and definitions only
+    with pytest.raises(TraceError, match=r"cut\.fit: not a readable FIT file"):
+        read_raw(bad)
+
+
+ELEMNT_FIT = "python-fitparse/2019-02-17-062644-ELEMNT-297E-195-0.fit"
+
+
+def test_fit_without_its_final_crc_keeps_every_fix(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """The shape of a file a head unit did not finish writing: all records, no CRC."""
+    data = (VENDORED_DIR / ELEMNT_FIT).read_bytes()
+    (whole,) = read_raw(VENDORED_DIR / ELEMNT_FIT)
+    bad = tmp_path / "nocrc.fit"
+    bad.write_bytes(data[:-2])
+    with caplog.at_level(logging.WARNING, logger="gcs_tracker.sim.trace_readers"):
+        (kept,) = read_raw(bad)
+    assert kept.t_s.size == whole.t_s.size == 13348
+    assert np.array_equal(kept.lat_deg, whole.lat_deg) and whole.warnings == ()
+    assert len(kept.warnings) == 1 and "kept the 13348 fixes" in kept.warnings[0]
+    assert "nocrc.fit: FIT file damaged" in caplog.text
+
+
+def test_fit_cut_mid_file_keeps_the_fixes_before_the_cut(tmp_path: Path) -> None:
+    data = (VENDORED_DIR / "python-fitparse/developer-types-sample.fit").read_bytes()
+    (whole,) = read_raw(VENDORED_DIR / "python-fitparse/developer-types-sample.fit")
+    bad = tmp_path / "cut.fit"
     bad.write_bytes(data[:5000])
-    with pytest.raises(TraceError, match=r"cut\.fit"):
-        read_traces(bad, "walk")
+    (kept,) = read_raw(bad)
+    n = kept.t_s.size
+    assert 50 < n < whole.t_s.size
+    assert np.array_equal(kept.lon_deg, whole.lon_deg[:n])
+    assert "cut.fit" in kept.warnings[0] and f"kept the {n} fixes" in kept.warnings[0]
+
+
+def test_fit_with_a_bad_record_keeps_the_fixes_before_it(tmp_path: Path) -> None:
+    """A record header that names an undefined local message type (a corrupt byte)."""
+    import fitdecode
+
+    src = VENDORED_DIR / "python-fitparse/developer-types-sample.fit"
+    (whole,) = read_raw(src)
+    n_before, offset = 0, None
+    with fitdecode.FitReader(str(src), keep_raw_chunks=True) as fr:
+        for frame in fr:
+            if isinstance(frame, fitdecode.FitDataMessage) and frame.name == "record":
+                if n_before == 1000:
+                    offset = frame.chunk.offset
+                    break
+                n_before += 1
+    assert offset is not None
+    data = bytearray(src.read_bytes())
+    data[offset] = 0x0F  # normal header, data message of local type 15 (never defined)
+    bad = tmp_path / "bad.fit"
+    bad.write_bytes(bytes(data))
+    (kept,) = read_raw(bad)
+    assert kept.t_s.size == 1000  # every record before the bad one has a position
+    assert np.array_equal(kept.t_s, whole.t_s[:1000])
+    assert "local message 15 not defined" in kept.warnings[0]
+
+
+GPX_TEMPLATE = (
+    '<?xml version="1.0" encoding="UTF-8"?>'
+    '<{p}gpx xmlns{colon}="http://www.topografix.com/GPX/1/1" version="1.1" creator="t">'
+    "<{p}trk><{p}trkseg>"
+    '<{p}trkpt lat="{lat}" lon="8.0"><{p}ele>400</{p}ele><{p}time>{time}</{p}time></{p}trkpt>'
+    '<{p}trkpt lat="47.0001" lon="8.0"><{p}time>2024-05-01T10:00:10Z</{p}time></{p}trkpt>'
+    "</{p}trkseg></{p}trk></{p}gpx>"
+)
+
+
+def _gpx(prefix: str = "", lat: str = "47.0", time_text: str = "2024-05-01T10:00:00") -> str:
+    return GPX_TEMPLATE.format(
+        p=f"{prefix}:" if prefix else "",
+        colon=f":{prefix}" if prefix else "",
+        lat=lat,
+        time=time_text,
+    )
 
 
 @pytest.mark.parametrize(
@@ -340,14 +417,85 @@ def test_truncated_fit_raises(tmp_path: Path) -> None:
         ("nocol.csv", b"t_s,lat_deg\n0,1\n"),
         ("badtime.csv", b"time,lat_deg,lon_deg\nyesterday,1,2\n"),
         ("badnum.csv", b"t_s,lat_deg,lon_deg\n0,north,2\n"),
+        ("badts.csv", b"t_s,lat_deg,lon_deg\n0,1,2\nsoon,1,2\n"),
+        ("notgpx.gpx", b'<?xml version="1.0"?><kml xmlns="http://www.opengis.net/kml/2.2"/>'),
+        ("badpt.gpx", _gpx(lat="north").encode()),
         ("track.kml", b"<kml/>"),
     ],
 )
 def test_malformed_files_raise_trace_error(tmp_path: Path, name: str, content: bytes) -> None:
     path = tmp_path / name
     path.write_bytes(content)
-    with pytest.raises(TraceError):
+    with pytest.raises(TraceError, match=re.escape(name)):
         read_traces(path, "walk")
+
+
+@pytest.mark.parametrize(
+    ("content", "message"),
+    [
+        (b"t_s,lat_deg,lon_deg\n0,north,2\n", "row 0: could not convert string to float: 'north'"),
+        (b"t_s,lat_deg,lon_deg\n0,1,2\nsoon,1,2\n", "row 1: t_s 'soon' is not a number of seconds"),
+        (b"time,lat_deg,lon_deg\nyesterday,1,2\n", "row 0: unreadable time 'yesterday'"),
+    ],
+)
+def test_a_bad_csv_cell_is_named_in_the_error(tmp_path: Path, content: bytes, message: str) -> None:
+    path = tmp_path / "bad.csv"
+    path.write_bytes(content)
+    with pytest.raises(TraceError, match=re.escape(message)):
+        read_raw(path)
+
+
+def test_csv_with_the_documented_numeric_t_s_column(tmp_path: Path) -> None:
+    path = tmp_path / "t.csv"
+    path.write_text(
+        "t_s,lat_deg,lon_deg,alt_m\n0,47.0,8.0,400\n1.5,47.00001,8.0,401\n3,47.00002,8,\n"
+    )
+    (raw,) = read_raw(path)
+    assert raw.t_s.tolist() == [0.0, 1.5, 3.0] and raw.epoch_s == 0.0
+    assert raw.alt_m.tolist() == [400.0, 401.0, 0.0]
+
+
+def test_csv_saved_by_excel_with_a_bom_crlf_and_semicolons(tmp_path: Path) -> None:
+    """Excel's "CSV UTF-8": a byte order mark, CRLF line ends; in many locales ';'."""
+    rows = ["t_s,lat_deg,lon_deg", "0,47.0,8.0", "1,47.00001,8.0"]
+    for sep in (",", ";", "\t"):
+        path = tmp_path / "excel.csv"
+        path.write_bytes(b"\xef\xbb\xbf" + "\r\n".join(r.replace(",", sep) for r in rows).encode())
+        (raw,) = read_raw(path)
+        assert raw.t_s.tolist() == [0.0, 1.0] and raw.lat_deg.tolist() == [47.0, 47.00001]
+    path = tmp_path / "excel.json"
+    path.write_bytes(
+        b"\xef\xbb\xbf" + json.dumps([{"t_s": 0, "lat_deg": 1, "lon_deg": 2}]).encode()
+    )
+    assert read_raw(path)[0].lon_deg.tolist() == [2.0]
+
+
+def test_gpx_times_without_a_zone_are_utc_whatever_the_host_zone(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = tmp_path / "naive.gpx"
+    path.write_text(_gpx(time_text="2024-05-01T10:00:00"))
+    utc_s = 1714557600.0  # 2024-05-01T10:00:00Z
+    monkeypatch.setenv("TZ", "Asia/Kolkata")  # UTC+5:30
+    time.tzset()
+    try:
+        (raw,) = read_raw(path)
+    finally:
+        monkeypatch.undo()
+        time.tzset()
+    assert raw.epoch_s == utc_s
+    assert raw.t_s.tolist() == [0.0, 10.0]  # the second point says Z: same zone
+
+
+def test_gpx_with_a_namespace_prefix_reads_like_the_plain_one(tmp_path: Path) -> None:
+    plain, prefixed = tmp_path / "plain.gpx", tmp_path / "prefixed.gpx"
+    plain.write_text(_gpx())
+    prefixed.write_text(_gpx(prefix="gpx"))
+    assert "<gpx:trkpt" in prefixed.read_text()
+    (a,), (b,) = read_raw(plain), read_raw(prefixed)
+    assert b.t_s.tolist() == a.t_s.tolist() == [0.0, 10.0]
+    assert b.lat_deg.tolist() == a.lat_deg.tolist() == [47.0, 47.0001]
+    assert b.alt_m.tolist() == [400.0, 0.0]
 
 
 def test_missing_file_raises(tmp_path: Path) -> None:
