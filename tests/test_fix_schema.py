@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import base64
 import calendar
 import json
 import math
+import random
 
 import pytest
 from hypothesis import given, settings
@@ -17,8 +19,8 @@ from gcs_tracker.service.domain.fix_schema import (
     TargetFix,
     encode_fix,
     parse_fix,
-    target_id_from_topic,
 )
+from gcs_tracker.service.domain.fix_topics import FixTopics
 
 TOPIC = "gcs-tracker/targets/walker-1/fix"
 OT_TOPIC = "owntracks/alice/phone"
@@ -182,8 +184,102 @@ def test_an_unknown_kind_is_a_schema_error(kind: object) -> None:
 
 
 def test_topic_ids() -> None:
-    assert target_id_from_topic("gcs-tracker/targets/Car_2.b/fix") == ("Car_2.b", "native")
-    assert target_id_from_topic(OT_TOPIC) == ("alice/phone", "owntracks")
+    assert FixTopics().match("gcs-tracker/targets/Car_2.b/fix") == ("Car_2.b", "native")
+    assert FixTopics().match(OT_TOPIC) == ("alice/phone", "owntracks")
+
+
+@pytest.mark.parametrize(
+    ("topic", "target_id"),
+    [
+        ("owntracks/alice@example.org/phone", "alice@example.org/phone"),
+        ("owntracks/alice/Alice's iPhone", "alice/Alice's iPhone"),
+        (
+            "owntracks/jean-luc.picard@example.fr/Pixel 8 Pro",
+            "jean-luc.picard@example.fr/Pixel 8 Pro",
+        ),
+        ("owntracks/zoë/téléphone", "zoë/téléphone"),
+    ],
+)
+def test_owntracks_names_with_at_signs_spaces_and_accents(topic: str, target_id: str) -> None:
+    """The user is often the broker login, an e-mail address; the device a phone's name."""
+    fix = parse_fix(topic, owntracks())
+    assert fix.target_id == target_id
+    assert TargetFix(target_id, 1.0, 1.0, 2.0).target_id == target_id
+
+
+@pytest.mark.parametrize(
+    "topic", ["owntracks/ /phone", "owntracks/alice/\tphone\x07", "owntracks/alice/\x00"]
+)
+def test_owntracks_names_of_blanks_or_control_characters_are_refused(topic: str) -> None:
+    assert reason_of(topic, owntracks()) == RejectReason.BAD_TOPIC
+
+
+def test_configured_topics_are_honoured() -> None:
+    topics = FixTopics("fleet/42/+/position", "phones/tracks/+/+")
+    fix = parse_fix("fleet/42/walker-1/position", native(), topics=topics)
+    assert fix.target_id == "walker-1"
+    ot = parse_fix("phones/tracks/bob@example.org/bob phone", owntracks(), topics=topics)
+    assert ot.target_id == "bob@example.org/bob phone"
+    for default_topic in (TOPIC, OT_TOPIC, "fleet/41/walker-1/position"):
+        with pytest.raises(FixRejectedError, match=r"bad_topic.*fleet/42/"):
+            parse_fix(default_topic, native(), topics=topics)
+    assert topics.native_topic("walker-1") == "fleet/42/walker-1/position"
+    no_ot = FixTopics("fleet/+/fix", None)
+    assert no_ot.filters() == ("fleet/+/fix",)
+    with pytest.raises(FixRejectedError, match="bad_topic"):
+        parse_fix(OT_TOPIC, owntracks(), topics=no_ot)
+
+
+@pytest.mark.parametrize(
+    ("native_filter", "ot_filter"),
+    [
+        ("gcs-tracker/targets/fix", "owntracks/+/+"),  # no '+' for the id
+        ("gcs-tracker/+/+/fix", "owntracks/+/+"),  # two
+        ("gcs-tracker/targets/#", "owntracks/+/+"),
+        ("gcs-tracker/targets/+/fix", "owntracks/+"),  # user only
+        ("gcs-tracker/targets/+/fix", "owntracks/#"),
+        ("gcs-tracker/targets/id+/fix", "owntracks/+/+"),  # '+' not a whole level
+        ("gcs-tracker//+/fix", "owntracks/+/+"),
+    ],
+)
+def test_topic_filters_of_the_wrong_shape_are_configuration_errors(
+    native_filter: str, ot_filter: str
+) -> None:
+    with pytest.raises(ValueError, match="topic"):
+        FixTopics(native_filter, ot_filter)
+
+
+def ios_location_with_poi_image(image_bytes: int) -> bytes:
+    """What the iOS app publishes when the user attaches a photo to a POI: the usual
+    location keys, ``poi``, ``imagename`` and a base64 JPEG thumbnail ``image``."""
+    rng = random.Random(4)
+    jpeg = b"\xff\xd8\xff\xe0" + bytes(rng.randrange(256) for _ in range(image_bytes - 4))
+    body = {
+        "_type": "location", "BSSID": "a4:2b:b0:11:22:33", "SSID": "cafe", "acc": 5,
+        "alt": 410, "batt": 78, "bs": 1, "conn": "w", "created_at": 1_700_000_003,
+        "image": base64.b64encode(jpeg).decode(), "imagename": "IMG_0042.jpeg",
+        "inregions": ["home"], "lat": 47.37, "lon": 8.54, "m": 2, "poi": "Lunch",
+        "t": "u", "tid": "al", "topic": "owntracks/alice/phone", "tst": 1_700_000_000,
+        "vac": 3, "vel": 4,
+    }  # fmt: skip
+    return json.dumps(body).encode()
+
+
+def test_a_location_with_a_poi_image_is_accepted_and_the_image_ignored() -> None:
+    payload = ios_location_with_poi_image(4600)
+    assert 6000 < len(payload) < 7000  # the 6 kB message a real phone sent
+    fix = parse_fix(OT_TOPIC, payload)
+    assert (fix.lat_deg, fix.t_s, fix.accuracy_m) == (47.37, 1_700_000_000.0, 5.0)
+    assert fix.speed_m_s == pytest.approx(4 / 3.6)
+
+
+def test_the_owntracks_size_limit_still_protects() -> None:
+    payload = ios_location_with_poi_image(60_000)  # about 80 kB
+    with pytest.raises(FixRejectedError, match="too_large: owntracks payload of"):
+        parse_fix(OT_TOPIC, payload)
+    assert parse_fix(OT_TOPIC, payload, max_owntracks_payload_bytes=len(payload)).lat_deg == 47.37
+    with pytest.raises(FixRejectedError, match="too_large"):  # the native limit is its own
+        parse_fix(TOPIC, native() + b" " * 5000)
 
 
 def test_owntracks_location_converts_units() -> None:

@@ -27,8 +27,11 @@ from gcs_tracker.service.domain.fix_plausibility import PlausibilityConfig
 from gcs_tracker.service.domain.fix_schema import (
     FIX_TOPIC_FILTER,
     ID_CHARS_LIMIT,
+    MAX_OWNTRACKS_PAYLOAD_BYTES,
+    MAX_PAYLOAD_BYTES,
     OWNTRACKS_TOPIC_FILTER,
 )
+from gcs_tracker.service.domain.fix_topics import FixTopics
 from gcs_tracker.service.domain.target_conflict import ConflictConfig
 
 Pos = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
@@ -165,7 +168,10 @@ class MqttSection(Section):
     owntracks_topic: str = OWNTRACKS_TOPIC_FILTER
     status_topic: str = "gcs-tracker/status"
     events_topic: str = "gcs-tracker/events"
-    max_payload_bytes: Annotated[int, Field(ge=64, le=1_048_576)] = 4096
+    max_payload_bytes: Annotated[int, Field(ge=64, le=1_048_576)] = MAX_PAYLOAD_BYTES
+    max_owntracks_payload_bytes: Annotated[int, Field(ge=64, le=1_048_576)] = (
+        MAX_OWNTRACKS_PAYLOAD_BYTES
+    )
     connect_timeout_s: Pos = 5.0
     operation_timeout_s: Pos = 5.0
     keepalive_s: Annotated[int, Field(ge=1, le=3600)] = 10
@@ -184,6 +190,7 @@ class MqttSection(Section):
         if self.password is not None and self.password_file is not None:
             raise ValueError("give the MQTT password or password_file, not both")
         self.security()  # files exist, a password has its username, TLS files need mqtts
+        self.fix_topics()  # each filter has its '+' levels (ConfigError, a ValueError)
         return self
 
     def host_port(self) -> tuple[str, int]:
@@ -207,11 +214,13 @@ class MqttSection(Section):
             key_file=self.key_file,
         )
 
+    def fix_topics(self) -> FixTopics:
+        """The fix topic filters the intake matches topics against."""
+        return FixTopics(self.fix_topic, self.owntracks_topic if self.owntracks_enabled else None)
+
     def topics(self) -> tuple[str, ...]:
         """Topic filters to subscribe to."""
-        return (self.fix_topic, self.owntracks_topic) if self.owntracks_enabled else (
-            self.fix_topic,
-        )  # fmt: skip
+        return self.fix_topics().filters()
 
     def to_mqtt_config(self) -> MqttConfig:
         host, port = self.host_port()

@@ -22,12 +22,13 @@ from gcs_tracker.service.adapters.aio.cancellation import cancel_and_wait
 from gcs_tracker.service.app.rejection_log import RateLimitedLog
 from gcs_tracker.service.domain.fix_gate import EventKind, FixGate, TargetEvent
 from gcs_tracker.service.domain.fix_schema import (
+    MAX_OWNTRACKS_PAYLOAD_BYTES,
     MAX_PAYLOAD_BYTES,
     TargetFix,
     parse_fix,
     quote,
-    target_id_from_topic,
 )
+from gcs_tracker.service.domain.fix_topics import DEFAULT_TOPICS, FixTopics
 from gcs_tracker.service.ports import FixSource, RawMessage
 
 log = logging.getLogger(__name__)
@@ -55,7 +56,11 @@ class FixIntake:
     tick_period_s : float
         How often :meth:`run` applies staleness.
     max_payload_bytes : int
-        Larger payloads are refused unread.
+        Larger native payloads are refused unread.
+    topics : FixTopics
+        The configured topic filters: which topics carry fixes, and the id each names.
+    max_owntracks_payload_bytes : int
+        Larger OwnTracks payloads are refused unread.
     reference : callable, optional
         The point (lat, lon) the gate's radius is measured from, or None (yet).
     log_interval_s : float
@@ -74,6 +79,8 @@ class FixIntake:
         max_payload_bytes: int = MAX_PAYLOAD_BYTES,
         reference: Callable[[], tuple[float, float] | None] | None = None,
         log_interval_s: float = 10.0,
+        topics: FixTopics = DEFAULT_TOPICS,
+        max_owntracks_payload_bytes: int = MAX_OWNTRACKS_PAYLOAD_BYTES,
     ) -> None:
         if not tick_period_s > 0:
             raise ConfigError(f"tick_period_s must be > 0, got {tick_period_s!r}")
@@ -84,6 +91,8 @@ class FixIntake:
         self._clock = clock
         self._tick_period_s = tick_period_s
         self._max_payload_bytes = max_payload_bytes
+        self._max_owntracks_payload_bytes = max_owntracks_payload_bytes
+        self._topics = topics
         self._max_id_chars = gate.config.max_id_chars
         self._reference = reference
         self.warnings = RateLimitedLog(log, log_interval_s, clock)
@@ -107,7 +116,7 @@ class FixIntake:
         self._counts["received"] += 1
         now_s = self._clock()
         try:
-            target_id, _ = target_id_from_topic(message.topic, self._max_id_chars)
+            target_id, _ = self._topics.match(message.topic, self._max_id_chars)
         except FixRejectedError as exc:
             self.gate.count(exc.reason)
             self._refused(message, exc)
@@ -119,7 +128,12 @@ class FixIntake:
             return None
         try:
             fix = parse_fix(
-                message.topic, message.payload, self._max_payload_bytes, self._max_id_chars
+                message.topic,
+                message.payload,
+                self._max_payload_bytes,
+                self._max_id_chars,
+                topics=self._topics,
+                max_owntracks_payload_bytes=self._max_owntracks_payload_bytes,
             )
         except FixRejectedError as exc:
             self.gate.count(exc.reason)

@@ -84,6 +84,9 @@ class IntakeTask:
             clock=clock.now_s,
             reference=self.reference,
             log_interval_s=state.config.log_interval_s,
+            topics=state.config.fix_topics,
+            max_payload_bytes=state.config.max_payload_bytes,
+            max_owntracks_payload_bytes=state.config.max_owntracks_payload_bytes,
         )
 
     def reference(self) -> tuple[float, float] | None:

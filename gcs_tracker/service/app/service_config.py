@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 from gcs_tracker import frames
 from gcs_tracker.core.geodesy import GeoOrigin
+from gcs_tracker.service.domain.fix_schema import MAX_OWNTRACKS_PAYLOAD_BYTES, MAX_PAYLOAD_BYTES
+from gcs_tracker.service.domain.fix_topics import DEFAULT_TOPICS, FixTopics
 from gcs_tracker.service.domain.hover_thrust import HoverThrustConfig
 
 
@@ -40,6 +42,9 @@ class ServiceConfig:
     delay_compensation: bool = True
     max_delay_s: float = 0.6  # one-way (half the median round trip): beyond it, stop and hold
     max_telemetry_age_s: float = 2.0  # newest telemetry older than this: stop and hold
+    fix_topics: FixTopics = DEFAULT_TOPICS  # the intake's topic filters ([mqtt])
+    max_payload_bytes: int = MAX_PAYLOAD_BYTES  # native fixes larger are refused unread
+    max_owntracks_payload_bytes: int = MAX_OWNTRACKS_PAYLOAD_BYTES  # OwnTracks ones
 
     def __post_init__(self) -> None:
         if not 20.0 <= self.setpoint_rate_hz <= 50.0:

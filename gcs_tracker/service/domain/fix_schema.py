@@ -7,7 +7,11 @@ both parse to one frozen internal value, :class:`TargetFix` (SI units, radians):
   (:class:`FixPayloadV1`, strict types, unknown fields refused), and
 * OwnTracks ``_type: "location"`` messages on ``owntracks/{user}/{device}``
   (:class:`OwnTracksLocation`), so a phone running OwnTracks can be a target with id
-  ``"{user}/{device}"``. OwnTracks sends many optional fields; unknown ones are ignored.
+  ``"{user}/{device}"``. OwnTracks sends many optional fields; unknown ones (a POI's
+  ``image`` among them) are ignored.
+
+Which topic carries which format, and the id it names, is :mod:`fix_topics` (the
+configured filters); why a message is refused is :mod:`reject_reason`.
 
 Every refusal raises :class:`gcs_tracker.errors.FixRejectedError` with one of the
 :class:`RejectReason` codes. Checks against the receiver's clock and against earlier
@@ -19,7 +23,6 @@ The payload format is documented in docs/MQTT.md.
 from __future__ import annotations
 
 import math
-import re
 from dataclasses import dataclass
 from enum import StrEnum
 from typing import Annotated, Literal
@@ -27,19 +30,44 @@ from typing import Annotated, Literal
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from gcs_tracker.errors import FixRejectedError
+from gcs_tracker.service.domain.fix_topics import (
+    DEFAULT_TOPICS,
+    FIX_TOPIC_FILTER,
+    ID_CHARS_LIMIT,
+    MAX_ID_CHARS,
+    OWNTRACKS_TOPIC_FILTER,
+    FixTopics,
+    is_target_id,
+)
+from gcs_tracker.service.domain.reject_reason import QUOTE_CHARS, RejectReason, quote
 
-FIX_TOPIC_PREFIX = "gcs-tracker/targets"
-FIX_TOPIC_FILTER = f"{FIX_TOPIC_PREFIX}/+/fix"
-OWNTRACKS_TOPIC_FILTER = "owntracks/+/+"
-MAX_PAYLOAD_BYTES = 4096
-MAX_ID_CHARS = 64  # default limit of a target id's length (configurable up to ID_CHARS_LIMIT)
-ID_CHARS_LIMIT = 256  # no configuration admits a longer id
-QUOTE_CHARS = 40  # an id or topic quoted in a message is cut to this many characters
+__all__ = [
+    "FIX_TOPIC_FILTER",
+    "ID_CHARS_LIMIT",
+    "MAX_ID_CHARS",
+    "MAX_OWNTRACKS_PAYLOAD_BYTES",
+    "MAX_PAYLOAD_BYTES",
+    "OWNTRACKS_TOPIC_FILTER",
+    "QUOTE_CHARS",
+    "FixPayloadV1",
+    "OwnTracksLocation",
+    "RejectReason",
+    "TargetFix",
+    "TargetKind",
+    "encode_fix",
+    "fix_topic",
+    "parse_fix",
+    "quote",
+]
+
+MAX_PAYLOAD_BYTES = 4096  # a native fix is under 300 bytes
+# An OwnTracks location is a few hundred bytes, but the iOS app may attach a POI photo
+# thumbnail (base64 ``image``) of several kB; the limit leaves room for that and still
+# bounds what one message can make the intake read (docs/MQTT.md, "Sizes").
+MAX_OWNTRACKS_PAYLOAD_BYTES = 65_536
 MAX_SPEED_M_S = 150.0  # anything faster is not a ground target
 MAX_ACCURACY_M = 100_000.0
 KMH_TO_M_S = 1000.0 / 3600.0
-
-_ID_PATTERN = re.compile(r"[A-Za-z0-9_.\-]+")
 
 
 class TargetKind(StrEnum):
@@ -48,47 +76,6 @@ class TargetKind(StrEnum):
     WALK = "walk"
     BIKE = "bike"
     CAR = "car"
-
-
-def quote(text: str, limit: int = QUOTE_CHARS) -> str:
-    """``repr`` of ``text`` cut to ``limit`` characters (with its full length if cut).
-
-    Messages, logs and the status quote ids and topics from the wire through this, so
-    a 60 kB topic never becomes a 60 kB log line.
-
-    >>> quote("alice")
-    "'alice'"
-    >>> quote("x" * 100, limit=4)
-    "'xxxx'... (100 chars)"
-    """
-    if len(text) <= limit:
-        return repr(text)
-    return f"{text[:limit]!r}... ({len(text)} chars)"
-
-
-class RejectReason(StrEnum):
-    """Why a message was not accepted as a fix (stable codes, counted by the service)."""
-
-    MALFORMED_JSON = "malformed_json"
-    SCHEMA = "schema"
-    NAN = "nan"
-    OUT_OF_RANGE = "out_of_range"
-    UNKNOWN_FIELD = "unknown_field"
-    TOO_LARGE = "too_large"
-    BAD_TOPIC = "bad_topic"
-    IGNORED_TYPE = "ignored_type"  # OwnTracks message that is not a location
-    FROM_FUTURE = "from_future"
-    FROM_PAST = "from_past"
-    DUPLICATE = "duplicate"
-    OUT_OF_ORDER = "out_of_order"
-    TOO_MANY_TARGETS = "too_many_targets"
-    ID_TOO_LONG = "id_too_long"  # longer than the configured max_id_chars
-    NOT_ALLOWED = "not_allowed"  # not on the allow-list (targets.allow)
-    UNCONFIRMED = "unconfirmed"  # first fix of an unlisted id, held until a second confirms it
-    TOO_FAR = "too_far"  # farther than max_distance_m from the reference point
-    IMPLAUSIBLE_SPEED = "implausible_speed"  # faster than its kind allows since its last fix
-    KIND_CHANGED = "kind_changed"  # declares another kind than its first accepted fix
-    CONFLICT = "conflict"  # the target is in conflict (two inconsistent streams)
 
 
 @dataclass(frozen=True)
@@ -132,7 +119,7 @@ class TargetFix:
                 RejectReason.ID_TOO_LONG,
                 f"target id {quote(self.target_id)} exceeds {ID_CHARS_LIMIT} characters",
             )
-        if not _ID_PATTERN.fullmatch(self.target_id) and not _is_owntracks_id(self.target_id):
+        if not is_target_id(self.target_id):
             raise FixRejectedError(
                 RejectReason.BAD_TOPIC, f"invalid target id {quote(self.target_id)}"
             )
@@ -153,11 +140,6 @@ def _check_finite_range(name: str, value: float, lo: float, hi: float) -> None:
         raise FixRejectedError(RejectReason.NAN, f"{name} is not finite ({value!r})")
     if not lo <= value <= hi:
         raise FixRejectedError(RejectReason.OUT_OF_RANGE, f"{name}={value!r} not in [{lo}, {hi}]")
-
-
-def _is_owntracks_id(target_id: str) -> bool:
-    user, sep, device = target_id.partition("/")
-    return bool(sep) and bool(_ID_PATTERN.fullmatch(user)) and bool(_ID_PATTERN.fullmatch(device))
 
 
 _Lat = Annotated[float, Field(ge=-90.0, le=90.0)]
@@ -289,56 +271,14 @@ def _rejection_from(exc: ValidationError, where: str) -> FixRejectedError:
     return FixRejectedError(reason, f"{where}: " + "; ".join(parts))
 
 
-def target_id_from_topic(
-    topic: str, max_id_chars: int = MAX_ID_CHARS
-) -> tuple[str, Literal["native", "owntracks"]]:
-    """Target id and wire format of a topic; raises ``FixRejectedError``.
-
-    ``bad_topic`` for a topic of neither format or an id with other characters than
-    ``[A-Za-z0-9_.-]``; ``id_too_long`` for an id (``user/device`` for OwnTracks) of
-    more than ``max_id_chars`` characters.
-
-    >>> target_id_from_topic("gcs-tracker/targets/t1/fix")
-    ('t1', 'native')
-    >>> target_id_from_topic("owntracks/alice/phone")
-    ('alice/phone', 'owntracks')
-    """
-    parts = topic.split("/")
-    if len(parts) == 4 and "/".join(parts[:2]) == FIX_TOPIC_PREFIX and parts[3] == "fix":
-        _check_id_length(parts[2], max_id_chars)
-        if _ID_PATTERN.fullmatch(parts[2]):
-            return parts[2], "native"
-        raise FixRejectedError(
-            RejectReason.BAD_TOPIC,
-            f"target id {quote(parts[2])} in {quote(topic)} must match [A-Za-z0-9_.-]+",
-        )
-    if len(parts) == 3 and parts[0] == "owntracks":
-        target_id = f"{parts[1]}/{parts[2]}"
-        _check_id_length(target_id, max_id_chars)
-        if _is_owntracks_id(target_id):
-            return target_id, "owntracks"
-        raise FixRejectedError(
-            RejectReason.BAD_TOPIC, f"invalid OwnTracks user/device in {quote(topic)}"
-        )
-    raise FixRejectedError(
-        RejectReason.BAD_TOPIC,
-        f"topic {quote(topic)} is neither {FIX_TOPIC_FILTER!r} nor {OWNTRACKS_TOPIC_FILTER!r}",
-    )
-
-
-def _check_id_length(target_id: str, max_id_chars: int) -> None:
-    if len(target_id) > max_id_chars:
-        raise FixRejectedError(
-            RejectReason.ID_TOO_LONG,
-            f"target id {quote(target_id)} is longer than {max_id_chars} characters",
-        )
-
-
 def parse_fix(
     topic: str,
     payload: bytes,
     max_payload_bytes: int = MAX_PAYLOAD_BYTES,
     max_id_chars: int = MAX_ID_CHARS,
+    *,
+    topics: FixTopics = DEFAULT_TOPICS,
+    max_owntracks_payload_bytes: int = MAX_OWNTRACKS_PAYLOAD_BYTES,
 ) -> TargetFix:
     """Parse one MQTT message into a :class:`TargetFix`.
 
@@ -349,20 +289,25 @@ def parse_fix(
     payload : bytes
         The raw payload (UTF-8 JSON).
     max_payload_bytes : int
-        Larger payloads are refused unread (``too_large``).
+        Larger native payloads are refused unread (``too_large``).
     max_id_chars : int
         Longer target ids are refused (``id_too_long``).
+    topics : FixTopics
+        The configured topic filters (the topic names the target and its format).
+    max_owntracks_payload_bytes : int
+        Larger OwnTracks payloads are refused unread (``too_large``).
 
     Raises
     ------
     FixRejectedError
         With ``reason`` one of :class:`RejectReason` (never any other exception type).
     """
-    if len(payload) > max_payload_bytes:
+    target_id, kind = topics.match(topic, max_id_chars)
+    limit = max_payload_bytes if kind == "native" else max_owntracks_payload_bytes
+    if len(payload) > limit:
         raise FixRejectedError(
-            RejectReason.TOO_LARGE, f"payload of {len(payload)} bytes exceeds {max_payload_bytes}"
+            RejectReason.TOO_LARGE, f"{kind} payload of {len(payload)} bytes exceeds {limit}"
         )
-    target_id, kind = target_id_from_topic(topic, max_id_chars)
     if kind == "native":
         try:
             native = FixPayloadV1.model_validate_json(payload)
@@ -384,14 +329,12 @@ def parse_fix(
     return location.to_fix(target_id)
 
 
-def fix_topic(target_id: str) -> str:
-    """The native topic of a target (``gcs-tracker/targets/{id}/fix``)."""
-    if not _ID_PATTERN.fullmatch(target_id):
-        raise FixRejectedError(RejectReason.BAD_TOPIC, f"invalid target id {quote(target_id)}")
-    return f"{FIX_TOPIC_PREFIX}/{target_id}/fix"
+def fix_topic(target_id: str, topics: FixTopics = DEFAULT_TOPICS) -> str:
+    """The native topic of a target (``gcs-tracker/targets/{id}/fix`` by default)."""
+    return topics.native_topic(target_id)
 
 
-def encode_fix(fix: TargetFix) -> tuple[str, bytes]:
+def encode_fix(fix: TargetFix, topics: FixTopics = DEFAULT_TOPICS) -> tuple[str, bytes]:
     """Topic and native v1 payload for a fix (what a replay publisher sends).
 
     ``parse_fix(*encode_fix(f)) == f`` up to float rounding of the course.
@@ -407,4 +350,4 @@ def encode_fix(fix: TargetFix) -> tuple[str, bytes]:
         accuracy_m=fix.accuracy_m,
         kind=fix.kind,
     )
-    return fix_topic(fix.target_id), body.model_dump_json(exclude_none=True).encode()
+    return fix_topic(fix.target_id, topics), body.model_dump_json(exclude_none=True).encode()

@@ -26,7 +26,7 @@ from gcs_tracker.errors import BrokerError, BrokerRefusedError, ConfigError
 from gcs_tracker.service.adapters.aio.cancellation import cancel_safe
 from gcs_tracker.service.adapters.mqtt.connection import MqttSecurity, is_refusal
 from gcs_tracker.service.adapters.mqtt.socket_options import TCP_NODELAY_OPTIONS
-from gcs_tracker.service.domain.fix_schema import FIX_TOPIC_FILTER, OWNTRACKS_TOPIC_FILTER
+from gcs_tracker.service.domain.fix_topics import FIX_TOPIC_FILTER, OWNTRACKS_TOPIC_FILTER
 from gcs_tracker.service.ports import RawMessage
 
 log = logging.getLogger(__name__)
