@@ -8,6 +8,28 @@
 #   python -m gcs_tracker.tools.broker_auth --out secrets/mqtt
 # (a hashed passwd for Mosquitto and tracker.password, replay.password for the clients); the
 # ACL is config/mosquitto.acl. The broker is published on the host's loopback only.
+#
+# Every service has a healthcheck: the broker accepts the tracker's credentials; the
+# others keep writing their JSON-lines log (gcs_tracker/tools/healthcheck.py): the
+# tracker its status (--status-log), sim-vehicle its truth log, replay its targets log.
+#
+# A real vehicle: the profiles below are started only when named, so a plain `up` opens
+# no MAVLink port and touches no device. Run the broker and one of them (no sim-vehicle,
+# no replay; targets come from phones or trackers over MQTT):
+#   docker compose --profile vehicle-udp up mosquitto tracker-udp
+#     the tracker listens on UDP 14540 (PX4's offboard port), published on the host's
+#     loopback: a MAVLink router on the companion computer (mavlink-router, MAVProxy
+#     --out udp:127.0.0.1:14540) forwards the flight controller to it. To take a radio
+#     or LAN link directly, publish on that interface's address instead of 127.0.0.1;
+#     or use `network_mode: host` (then --link udpin:0.0.0.0:14540 listens on the host
+#     itself and --mqtt mqtt://127.0.0.1:1883 reaches the broker's published port).
+#   docker compose --profile vehicle-serial up mosquitto tracker-serial
+#     the tracker opens the flight controller's serial port (/dev/ttyAMA0 at 921600 baud
+#     on a Raspberry Pi; a USB link is /dev/ttyACM0): the device is passed in and the
+#     container's user joins the dialout group that owns it. Change both lines for
+#     another port.
+# The tracker flies whatever vehicle answers on that link: a serial line reaches only the
+# flight controller, and the UDP port is published where only the router can send to it.
 
 x-image: &image
   build: .
@@ -40,6 +62,14 @@ services:
     entrypoint: ["sim-vehicle"]
     command: ["--link", "udpin:0.0.0.0:14550", "--speed", "1", "--log", "/data/vehicle.jsonl",
               "--takeoff-alt", "30"]  # = the tracker's altitude.start_alt_m
+    healthcheck:
+      # the simulation loop runs: the truth log is flushed once per simulated second
+      test: ["CMD", "python", "-m", "gcs_tracker.tools.healthcheck", "/data/vehicle.jsonl",
+             "--max-age-s", "5"]
+      interval: 5s
+      timeout: 5s
+      start_period: 20s
+      retries: 3
 
   tracker:
     <<: *image
@@ -61,11 +91,19 @@ services:
       - "origin.mode=home"
       - "--status-log"
       - "/data/status.jsonl"
+    healthcheck: &tracker-health
+      # the service loop runs: a status document every 1 / rates.status_hz (0.5 s)
+      test: ["CMD", "python", "-m", "gcs_tracker.tools.healthcheck", "/data/status.jsonl",
+             "--max-age-s", "5"]
+      interval: 5s
+      timeout: 5s
+      start_period: 60s
+      retries: 3
     depends_on:
       mosquitto:
         condition: service_healthy
       sim-vehicle:
-        condition: service_started
+        condition: service_healthy
 
   replay:
     <<: *image
@@ -91,11 +129,78 @@ services:
       - "--source"
       - "synthetic"
       - "-v"
+    healthcheck:
+      # fixes go out: the targets log gets a line per target and fix epoch (after the delay)
+      test: ["CMD", "python", "-m", "gcs_tracker.tools.healthcheck", "/data/targets.jsonl",
+             "--max-age-s", "5"]
+      interval: 5s
+      timeout: 5s
+      start_period: 60s
+      retries: 3
     depends_on:
       mosquitto:
         condition: service_healthy
       tracker:
         condition: service_started
+
+  # ---- a real vehicle (profiles: started only when named, see the top of this file)
+  tracker-udp:
+    <<: *image
+    profiles: ["vehicle-udp"]
+    volumes:
+      - data:/data
+      - ./secrets/mqtt/tracker.password:/run/secrets/mqtt-password:ro
+    ports:
+      - "127.0.0.1:14540:14540/udp"  # MAVLink from the router on this host only
+    command:
+      - "--link"
+      - "udpin:0.0.0.0:14540"
+      - "--mqtt"
+      - "mqtt://mosquitto:1883"
+      - "--mqtt-username"
+      - "tracker"
+      - "--mqtt-password-file"
+      - "/run/secrets/mqtt-password"
+      - "--config"
+      - "/app/config/default.toml"
+      - "--set"
+      - "origin.mode=home"  # the vehicle's home is the geodetic origin
+      - "--status-log"
+      - "/data/status.jsonl"
+    healthcheck: *tracker-health
+    depends_on:
+      mosquitto:
+        condition: service_healthy
+
+  tracker-serial:
+    <<: *image
+    profiles: ["vehicle-serial"]
+    volumes:
+      - data:/data
+      - ./secrets/mqtt/tracker.password:/run/secrets/mqtt-password:ro
+    devices:
+      - "/dev/ttyAMA0:/dev/ttyAMA0"
+    group_add:
+      - dialout
+    command:
+      - "--link"
+      - "/dev/ttyAMA0:921600"
+      - "--mqtt"
+      - "mqtt://mosquitto:1883"
+      - "--mqtt-username"
+      - "tracker"
+      - "--mqtt-password-file"
+      - "/run/secrets/mqtt-password"
+      - "--config"
+      - "/app/config/default.toml"
+      - "--set"
+      - "origin.mode=home"  # the vehicle's home is the geodetic origin
+      - "--status-log"
+      - "/data/status.jsonl"
+    healthcheck: *tracker-health
+    depends_on:
+      mosquitto:
+        condition: service_healthy
 
 volumes:
   data: {}

@@ -1,6 +1,12 @@
 #!/usr/bin/env bash
 # Set up a fresh machine: Mosquitto (Debian) if missing, a venv in .venv with the project.
+# `bash scripts/setup.sh --locked` installs at the versions of constraints.txt (as the
+# Docker image does); without it pip takes the newest versions pyproject.toml allows.
 set -euo pipefail
+constraints=()
+if [ "${1:-}" = "--locked" ]; then
+  constraints=(--constraint constraints.txt)
+fi
 cd "$(dirname "$0")/.."
 # Debian packages: the real broker (tests, demo) and docker-compose (to validate compose.yaml).
 missing=()
@@ -18,4 +24,4 @@ if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-.venv/bin/python -m pip install -q -e '.[dev]'
+.venv/bin/python -m pip install -q "${constraints[@]}" -e '.[dev]'

@@ -115,9 +115,28 @@ def service_config(settings: Settings, max_duration_s: float | None) -> ServiceC
         raise ConfigError(str(exc)) from None
 
 
+MAVSDK_MISSING = (
+    "the mavsdk backend needs MAVSDK-Python, which is not installed: "
+    "pip install 'gcs-tracker[mavsdk]' (or choose --backend pymavlink)"
+)
+
+
+def require_backend(backend: str) -> None:
+    """ConfigError if the backend's library cannot be imported (a missing extra)."""
+    if backend != "mavsdk":
+        return
+    try:
+        import gcs_tracker.service.adapters.mavsdk.link  # noqa: F401 (imports mavsdk)
+    except ImportError as exc:
+        if exc.name is None or not exc.name.startswith("mavsdk"):
+            raise
+        raise ConfigError(MAVSDK_MISSING) from exc
+
+
 def make_link(settings: Settings, speed: float) -> MavlinkLink | MavsdkLink:
     """The vehicle link of the configured backend, at the shared clock's speed."""
     if settings.mavlink.backend == "mavsdk":
+        require_backend("mavsdk")
         from gcs_tracker.service.adapters.mavsdk.link import MavsdkLink, MavsdkLinkConfig
 
         m = settings.mavlink
@@ -216,6 +235,7 @@ def main(argv: list[str]) -> int:
 
         settings = settings_from_args(args)
         service_config(settings, args.max_duration_s)  # fail early, before any socket
+        require_backend(settings.mavlink.backend)
     except GcsTrackerError as exc:
         print(f"gcs-tracker: {exc}", file=sys.stderr)
         return CONFIG_ERROR_EXIT
