@@ -22,6 +22,11 @@ PX4 conventions followed (and where this departs from PX4):
   action; the hold-then-land sequence is this simulator's documented choice.
 * NAV_TAKEOFF while disarmed is TEMPORARILY_REJECTED (arm first, then retry).
 * No RC exists: MANUAL flies level at hover thrust, POSCTL holds position.
+* AUTO.RTL (NAV_RETURN_TO_LAUNCH, or the mode) flies PX4's return
+  (:mod:`return_to_launch`); DO_REPOSITION holds at a new point (AUTO.LOITER), in the air.
+* The battery (:mod:`battery`) drains with the thrust; PX4's low-battery failsafe
+  (``COM_LOW_BAT_ACT`` 3) returns at the critical share and lands at the emergency one,
+  whatever the mode, OFFBOARD included.
 """
 
 from __future__ import annotations
@@ -33,7 +38,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sim_vehicle import dynamics
+from sim_vehicle import return_to_launch as rtl
 from sim_vehicle.attitude_math import body_rates_to_euler_rates, wrap_pi
+from sim_vehicle.battery import Battery, BatteryAction, BatteryParams, failsafe_action
 from sim_vehicle.dynamics import HexParams, HexState
 from sim_vehicle.errors import ParamError
 from sim_vehicle.position_controller import (
@@ -128,6 +135,8 @@ class AutopilotParams:
     hex: HexParams = field(default_factory=lambda: HexParams(thrust01_min=0.0))
     control: PositionControlParams = field(default_factory=PositionControlParams)
     wind: WindParams = field(default_factory=WindParams)
+    battery: BatteryParams = field(default_factory=BatteryParams)
+    rtl: rtl.RtlParams = field(default_factory=rtl.RtlParams)
 
     def __post_init__(self) -> None:
         for name in (
@@ -202,6 +211,9 @@ class Autopilot:
         self._euler_rates = (0.0, 0.0, 0.0)
         self._events: list[StatusEvent] = []
         self.counters: dict[str, int] = {}
+        self.battery = Battery(params.battery)
+        self._charge_state = self.battery.charge_state
+        self._rtl: rtl.RtlStep | None = None
 
     # ------------------------------------------------------------------ state
     @property
@@ -290,6 +302,7 @@ class Autopilot:
             self._hold_ned_m = (n, e, d)
         elif mode is FlightMode.AUTO_TAKEOFF:
             self._hold_ned_m = (n, e, -self._takeoff_alt_m)
+        self._rtl = rtl.start((n, e, d), self.params.rtl) if mode is FlightMode.AUTO_RTL else None
 
     # --------------------------------------------------------------- commands
     def command_arm(self, arm: bool, force: bool = False) -> Outcome:
@@ -334,6 +347,8 @@ class Autopilot:
             )
         if mode is FlightMode.AUTO_LAND and not self._armed and self.landed():
             return self._deny(CommandResult.DENIED, "Land denied: already landed and disarmed")
+        if mode is FlightMode.AUTO_RTL:
+            return self.command_return()
         self._enter(mode)
         return Outcome(CommandResult.ACCEPTED)
 
@@ -359,6 +374,25 @@ class Autopilot:
         if not self._armed:
             return self._deny(CommandResult.DENIED, "Land denied: not armed")
         self._enter(FlightMode.AUTO_LAND)
+        return Outcome(CommandResult.ACCEPTED)
+
+    def command_return(self) -> Outcome:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH (or the mode AUTO.RTL): in the air only."""
+        if not self._armed or self.landed():
+            return self._deny(CommandResult.DENIED, "Return denied: not flying")
+        self._enter(FlightMode.AUTO_RTL)
+        return Outcome(CommandResult.ACCEPTED)
+
+    def command_reposition(self, target_ned_m: tuple[float, float, float]) -> Outcome:
+        """MAV_CMD_DO_REPOSITION: hold (AUTO.LOITER) at ``target_ned_m``, in the air only."""
+        if not all(math.isfinite(v) for v in target_ned_m) or -target_ned_m[2] < 1.0:
+            return self._deny(
+                CommandResult.DENIED, f"Reposition denied: bad target {target_ned_m!r}"
+            )
+        if not self._armed or self.landed():
+            return self._deny(CommandResult.TEMPORARILY_REJECTED, "Reposition denied: not flying")
+        self._enter(FlightMode.AUTO_LOITER)
+        self._hold_ned_m = target_ned_m
         return Outcome(CommandResult.ACCEPTED)
 
     def set_takeoff_altitude(self, alt_rel_m: float) -> bool:
@@ -453,6 +487,27 @@ class Autopilot:
             wrap_pi(float(self._state.yaw_rad[0] - before.yaw_rad[0])) / dt,
         )
         self._update_landing(dt)
+        self.battery.advance(dt, float(self._state.thrust01[0]), p.hex.hover_thrust01, self._armed)
+        self._check_battery()
+
+    def _check_battery(self) -> None:
+        state = self.battery.charge_state
+        action = failsafe_action(state, self._charge_state, self._armed and not self.landed())
+        self._charge_state = state
+        share = f"{100.0 * self.battery.remaining_share:.0f} %"
+        if action is BatteryAction.WARN:
+            self._announce(SEVERITY_WARNING, f"Low battery: {share} remaining")
+        elif action is BatteryAction.RETURN and self._mode not in (
+            FlightMode.AUTO_RTL,
+            FlightMode.AUTO_LAND,
+        ):
+            self._count("failsafe_battery_return")
+            self._announce(SEVERITY_WARNING, f"Failsafe: battery critical ({share}), returning")
+            self._enter(FlightMode.AUTO_RTL)
+        elif action is BatteryAction.LAND and self._mode is not FlightMode.AUTO_LAND:
+            self._count("failsafe_battery_land")
+            self._announce(SEVERITY_WARNING, f"Failsafe: battery emergency ({share}), landing")
+            self._enter(FlightMode.AUTO_LAND)
 
     def _check_failsafe(self) -> None:
         p = self.params
@@ -500,8 +555,12 @@ class Autopilot:
             self._enter(FlightMode.AUTO_LOITER)
             self._hold_ned_m = (pos[0], pos[1], -self._takeoff_alt_m)
             self._announce(SEVERITY_INFO, f"Takeoff complete at {self._takeoff_alt_m:g} m")
+        if self._rtl is not None:
+            self._rtl = rtl.advance(self._rtl, pos, p.rtl)
+            self._hold_ned_m = self._rtl.target_ned_m
         vn, ve, vd = velocity_setpoint(pos, self._hold_ned_m, p.control)
-        if self._mode is FlightMode.AUTO_LAND:
+        landing = self._rtl is not None and self._rtl.phase is rtl.RtlPhase.LAND
+        if self._mode is FlightMode.AUTO_LAND or landing:
             vd = p.land_speed_m_s if self.alt_m < 5.0 else p.control.max_descent_m_s
         cmd = attitude_for_velocity(vel, (vn, ve, vd), yaw, p.hex, p.control)
         return AttitudeThrust(

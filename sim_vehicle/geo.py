@@ -50,3 +50,8 @@ class Home:
         """(lat_deg, lon_deg, alt_amsl_m) of a NED point relative to home."""
         lat, lon, _ = pymap3d.ned2geodetic(north_m, east_m, 0.0, self.lat_deg, self.lon_deg, 0.0)
         return float(lat), float(lon), self.alt_amsl_m - down_m
+
+    def to_north_east(self, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+        """(north_m, east_m) of a WGS84 point on the home plane (inverse of ``to_geodetic``)."""
+        n, e, _ = pymap3d.geodetic2ned(lat_deg, lon_deg, 0.0, self.lat_deg, self.lon_deg, 0.0)
+        return float(n), float(e)

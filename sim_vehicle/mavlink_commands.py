@@ -15,9 +15,12 @@ already refused whatever was not signed with the key).
 
 Commands served: COMPONENT_ARM_DISARM (400; force = param2 21196), NAV_TAKEOFF (22;
 param7 AMSL altitude, NaN = MIS_TAKEOFF_ALT), NAV_LAND (21; lands where it is),
+NAV_RETURN_TO_LAUNCH (20), DO_REPOSITION (192; lat/lon/alt as NAV_TAKEOFF's altitude,
+NaN = where it is; hold there), REQUEST_PROTOCOL_VERSION (519),
 DO_SET_MODE (176; PX4 custom main/sub mode in param2/param3), REQUEST_MESSAGE (512),
 SET_MESSAGE_INTERVAL (511; simulated microseconds), GET_MESSAGE_INTERVAL (510),
-REQUEST_AUTOPILOT_CAPABILITIES (520). Anything else: UNSUPPORTED.
+REQUEST_AUTOPILOT_CAPABILITIES (520). Anything else: UNSUPPORTED. The mission protocol
+(mission, fence and rally lists, all empty) is :mod:`mission_server`'s.
 
 SET_ATTITUDE_TARGET type_mask: bit 0/1/2 ignore body roll/pitch/yaw rate, bit 6 ignore
 throttle (keep the last thrust), bit 7 ignore attitude (rate-only: the body rates are
@@ -27,6 +30,7 @@ must be finite with a norm within 0.1 of 1 (it is then normalised).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -43,7 +47,11 @@ from sim_vehicle.autopilot import (
     Outcome,
     SetpointOutcome,
 )
+from sim_vehicle.errors import ParamError
 from sim_vehicle.geo import Home
+from sim_vehicle.mission_server import MESSAGES as MISSION_MESSAGES
+from sim_vehicle.mission_server import EmptyMissionServer
+from sim_vehicle.protocol_version import CMD_REQUEST_PROTOCOL_VERSION, protocol_version
 from sim_vehicle.px4_modes import (
     MODE_FLAG_CUSTOM_MODE_ENABLED,
     decode_custom_mode,
@@ -52,7 +60,9 @@ from sim_vehicle.px4_modes import (
 from sim_vehicle.stream_schedule import StreamSchedule
 from sim_vehicle.telemetry import REQUESTABLE
 
+CMD_NAV_RETURN_TO_LAUNCH = 20
 CMD_NAV_LAND = 21
+CMD_DO_REPOSITION = 192
 CMD_NAV_TAKEOFF = 22
 CMD_DO_SET_MODE = 176
 CMD_COMPONENT_ARM_DISARM = 400
@@ -82,6 +92,9 @@ COMMAND_KINDS = frozenset(
         "SET_POSITION_TARGET_LOCAL_NED",
         "SET_POSITION_TARGET_GLOBAL_INT",
         "PARAM_SET",
+        "MISSION_COUNT",
+        "MISSION_CLEAR_ALL",
+        "MISSION_SET_CURRENT",
     }
 )
 
@@ -93,7 +106,7 @@ SEVERITY_WARNING = 4
 class _Param:
     name: str
     get: Callable[[], float]
-    set: Callable[[float], bool] | None  # None: read-only
+    set: Callable[[float], bool]  # False: the value is refused (outside its range)
 
 
 class CommandHandler:
@@ -126,15 +139,31 @@ class CommandHandler:
         self.component_id = component_id
         self.trusted_sysids = trusted_sysids
         self._notices: list[str] = []
-        p = ap.params
+        self._missions = EmptyMissionServer(mav, counters)
         self._params = [
             _Param("MIS_TAKEOFF_ALT", lambda: ap.takeoff_alt_m, ap.set_takeoff_altitude),
-            _Param("COM_OF_LOSS_T", lambda: p.offboard_loss_timeout_s, None),
-            _Param("COM_DISARM_LAND", lambda: p.landed_disarm_s, None),
-            _Param("COM_DISARM_PRFLT", lambda: p.preflight_disarm_s, None),
-            _Param("MPC_LAND_SPEED", lambda: p.land_speed_m_s, None),
-            _Param("SIM_FS_LAND_T", lambda: p.failsafe_land_after_s, None),
+            # PX4 has no read-only parameters: each is settable within its metadata range
+            self._settable("COM_OF_LOSS_T", "offboard_loss_timeout_s", 0.0, 60.0),
+            self._settable("COM_DISARM_LAND", "landed_disarm_s", 0.0, 20.0),
+            self._settable("COM_DISARM_PRFLT", "preflight_disarm_s", -1.0, 20.0),
+            self._settable("MPC_LAND_SPEED", "land_speed_m_s", 0.6, 4.0),
+            self._settable("SIM_FS_LAND_T", "failsafe_land_after_s", 0.0, 600.0),
         ]
+
+    def _settable(self, name: str, field: str, lo: float, hi: float) -> _Param:
+        """A parameter backed by an AutopilotParams field, settable in (lo, hi]."""
+        ap = self.ap
+
+        def set_value(value: float) -> bool:
+            if not (math.isfinite(value) and lo < value <= hi):
+                return False
+            try:
+                ap.params = dataclasses.replace(ap.params, **{field: value})  # type: ignore[arg-type]
+            except ParamError:
+                return False
+            return True
+
+        return _Param(name, lambda: float(getattr(ap.params, field)), set_value)
 
     # ----------------------------------------------------------------- helpers
     def _count(self, key: str) -> None:
@@ -186,6 +215,8 @@ class CommandHandler:
         }.get(kind)
         if handler is not None:
             return handler(msg)
+        if kind in MISSION_MESSAGES:
+            return self._missions.handle(msg) if self._for_us(msg) else []
         if kind == "HEARTBEAT":
             self._count("rx_heartbeat")
         elif kind.startswith("SET_POSITION_TARGET"):
@@ -221,7 +252,8 @@ class CommandHandler:
             msg.param7,
         )
         takeoff_rel = None if math.isnan(msg.param7) else msg.param7 - self.home.alt_amsl_m
-        return self._command(msg, int(msg.command), params, takeoff_rel)
+        where = (msg.param5, msg.param6)  # degrees
+        return self._command(msg, int(msg.command), params, takeoff_rel, where)
 
     def _command_int(self, msg: Any) -> list[Message]:
         if not self._for_us(msg):
@@ -233,10 +265,20 @@ class CommandHandler:
             takeoff_rel = float(msg.z)
         else:
             takeoff_rel = msg.z - self.home.alt_amsl_m
-        return self._command(msg, int(msg.command), params, takeoff_rel)
+        unset = (0, 2**31 - 1)  # degE7 meaning "not given" (0: MAVSDK, INT32_MAX: the spec)
+        where = (
+            math.nan if msg.x in unset else msg.x * 1e-7,
+            math.nan if msg.y in unset else msg.y * 1e-7,
+        )
+        return self._command(msg, int(msg.command), params, takeoff_rel, where)
 
     def _command(
-        self, msg: Any, command: int, params: tuple[float, ...], takeoff_rel_m: float | None
+        self,
+        msg: Any,
+        command: int,
+        params: tuple[float, ...],
+        takeoff_rel_m: float | None,
+        where_deg: tuple[float, float] = (math.nan, math.nan),
     ) -> list[Message]:
         ap = self.ap
         p1, p2, p3 = params[0], params[1], params[2]
@@ -254,6 +296,13 @@ class CommandHandler:
             outcome = ap.command_takeoff(takeoff_rel_m)
         elif command == CMD_NAV_LAND:
             outcome = ap.command_land()
+        elif command == CMD_NAV_RETURN_TO_LAUNCH:
+            outcome = ap.command_return()
+        elif command == CMD_DO_REPOSITION:
+            outcome = ap.command_reposition(self._reposition_target(where_deg, takeoff_rel_m))
+        elif command == CMD_REQUEST_PROTOCOL_VERSION:
+            outcome = Outcome(CommandResult.ACCEPTED)
+            extra = [protocol_version(self.mav, ap, self.home)]
         elif command == CMD_DO_SET_MODE:
             outcome = self._set_mode(p1, p2, p3)
         elif command in (CMD_REQUEST_MESSAGE, CMD_SET_MESSAGE_INTERVAL, CMD_GET_MESSAGE_INTERVAL):
@@ -264,6 +313,16 @@ class CommandHandler:
         else:
             outcome = self._refuse(CommandResult.UNSUPPORTED, f"Command {command} unsupported")
         return self._ack(msg, command, outcome, extra)
+
+    def _reposition_target(
+        self, where_deg: tuple[float, float], alt_rel_m: float | None
+    ) -> tuple[float, float, float]:
+        """NED target of DO_REPOSITION; NaN latitude/longitude/altitude: where it is."""
+        n, e, d = (float(v) for v in self.ap.state.pos_ned_m[0])
+        lat, lon = where_deg
+        if math.isfinite(lat) and math.isfinite(lon):
+            n, e = self.home.to_north_east(lat, lon)
+        return n, e, d if alt_rel_m is None else -alt_rel_m
 
     def _set_mode(self, base_mode: float, main: float, sub: float) -> Outcome:
         if not all(math.isfinite(v) for v in (base_mode, main, sub)):
@@ -382,9 +441,6 @@ class CommandHandler:
             self._count("param_unknown")
             return [self._text(f"Unknown parameter {msg.param_id}")]
         prm = self._params[index]
-        if prm.set is None:
-            self._count("param_read_only")
-            return [self._param_value(index), self._text(f"Parameter {prm.name} is read-only")]
         if not prm.set(float(msg.param_value)):
             self._count("param_rejected")
             return [

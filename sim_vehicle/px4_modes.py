@@ -2,7 +2,7 @@
 
 PX4 packs its mode into the 32-bit ``custom_mode`` as ``main_mode << 16 | sub_mode << 24``
 (``px4_custom_mode.h``); MAVSDK and QGroundControl decode it this way when the
-HEARTBEAT says ``autopilot = MAV_AUTOPILOT_PX4``. The simulator flies six of them:
+HEARTBEAT says ``autopilot = MAV_AUTOPILOT_PX4``. The simulator flies seven of them:
 
 ========================  =========  ========  ==========================================
 mode                      main_mode  sub_mode  flown by the simulator as
@@ -11,11 +11,12 @@ MANUAL                    1          0         level attitude at hover thrust (n
 POSCTL                    3          0         hold position (no RC sticks here)
 AUTO.TAKEOFF              4          2         climb to the takeoff altitude, then LOITER
 AUTO.LOITER ("Hold")      4          3         hold position
+AUTO.RTL                  4          5         climb, fly home, descend, land (return_to_launch.py)
 AUTO.LAND                 4          6         descend, touch down, auto-disarm
 OFFBOARD                  6          0         follow SET_ATTITUDE_TARGET
 ========================  =========  ========  ==========================================
 
-Any other PX4 mode (ALTCTL, ACRO, STABILIZED, AUTO.MISSION, AUTO.RTL, ...) is refused
+Any other PX4 mode (ALTCTL, ACRO, STABILIZED, AUTO.MISSION, ...) is refused
 with MAV_RESULT_UNSUPPORTED.
 """
 
@@ -43,6 +44,7 @@ MAIN_STABILIZED = 7
 
 SUB_AUTO_TAKEOFF = 2
 SUB_AUTO_LOITER = 3
+SUB_AUTO_RTL = 5
 SUB_AUTO_LAND = 6
 
 
@@ -54,6 +56,7 @@ class FlightMode(enum.Enum):
     AUTO_TAKEOFF = (MAIN_AUTO, SUB_AUTO_TAKEOFF)
     AUTO_LOITER = (MAIN_AUTO, SUB_AUTO_LOITER)
     AUTO_LAND = (MAIN_AUTO, SUB_AUTO_LAND)
+    AUTO_RTL = (MAIN_AUTO, SUB_AUTO_RTL)
     OFFBOARD = (MAIN_OFFBOARD, 0)
 
     @property

@@ -6,18 +6,23 @@ Default stream rates are in *simulated* time and PX4-like (Hz):
 message                rate   note
 =====================  =====  =================================================
 HEARTBEAT              1      MAV_TYPE_HEXAROTOR, MAV_AUTOPILOT_PX4
-SYS_STATUS             1      sensors present/enabled/healthy, pre-arm check ok
+SYS_STATUS             1      sensors present/enabled/healthy, pre-arm check ok,
+                              geofence present and healthy (none loaded), battery
 EXTENDED_SYS_STATE     2      landed state
 ATTITUDE               50     one per physics tick
 LOCAL_POSITION_NED     25
 GLOBAL_POSITION_INT    10
 GPS_RAW_INT            5      3D fix, 12 satellites
 HOME_POSITION          0.5
+BATTERY_STATUS         0.5    the battery model (battery.py); PX4's rate
+VFR_HUD                4      ground speed, heading, throttle, AMSL altitude, climb
+ALTITUDE               1      monotonic/AMSL/local/relative altitude, clearance
 ATTITUDE_QUATERNION    off    on request (SET_MESSAGE_INTERVAL)
 =====================  =====  =================================================
 
 SET_MESSAGE_INTERVAL changes any of them; REQUEST_MESSAGE additionally serves
-AUTOPILOT_VERSION.
+AUTOPILOT_VERSION and PROTOCOL_VERSION (300). BATTERY_STATUS, VFR_HUD and ALTITUDE come
+at the rates of PX4's "normal" MAVLink mode (``mavlink_main.cpp``).
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sim_vehicle.attitude_math import euler_rates_to_body_rates, euler_to_quaternion
 from sim_vehicle.autopilot import Autopilot
 from sim_vehicle.geo import Home
+from sim_vehicle.protocol_version import MSG_ID_PROTOCOL_VERSION, protocol_version
 
 Builder = Callable[[mavlink.MAVLink, Autopilot, Home], mavlink.MAVLink_message]
 
@@ -54,6 +60,10 @@ _SENSORS = (
     | 32768  # motor outputs
     | 0x10000000  # pre-arm check
 )
+# Geofence: present and healthy (no breach), not enabled (no fence loaded), so a ground
+# station that reads a missing health bit as a breach (MAVProxy) stays quiet.
+_GEOFENCE = mavlink.MAV_SYS_STATUS_GEOFENCE
+_BATTERY = mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
 
 # PX4 1.15.0 release: major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE_OFFICIAL.
 _FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255
@@ -62,7 +72,12 @@ _CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
     | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT  # the (empty) mission protocol
 )
+MAV_BATTERY_FUNCTION_ALL = 1
+MAV_BATTERY_TYPE_LIPO = 1
+UINT16_MAX = 65535
+INT16_MAX = 32767
 
 
 def _ms(ap: Autopilot) -> int:
@@ -91,9 +106,60 @@ def heartbeat(
 
 
 def sys_status(mav: mavlink.MAVLink, ap: Autopilot, home: Home) -> mavlink.MAVLink_message:
+    bat = ap.battery
+    healthy = _SENSORS | _GEOFENCE | (_BATTERY if bat.charge_state <= 2 else 0)
     return mav.sys_status_encode(
-        _SENSORS, _SENSORS, _SENSORS, 100, 16200, -1, 100, 0, 0, 0, 0, 0, 0
+        _SENSORS | _GEOFENCE | _BATTERY,
+        _SENSORS | _BATTERY,
+        healthy,
+        100,
+        round(bat.voltage_v * 1000.0),
+        round(bat.current_a * 100.0),
+        round(100.0 * bat.remaining_share),
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
     )
+
+
+def battery_status(mav: mavlink.MAVLink, ap: Autopilot, home: Home) -> mavlink.MAVLink_message:
+    bat = ap.battery
+    cell_mv = round(1000.0 * bat.voltage_v / bat.params.cells)
+    cells = [cell_mv] * bat.params.cells + [UINT16_MAX] * (10 - bat.params.cells)
+    remaining_s = bat.time_remaining_s
+    return mav.battery_status_encode(
+        0,
+        MAV_BATTERY_FUNCTION_ALL,
+        MAV_BATTERY_TYPE_LIPO,
+        INT16_MAX,  # temperature unknown
+        cells,
+        round(bat.current_a * 100.0),
+        round(bat.consumed_mah),
+        round(bat.energy_consumed_j / 100.0),  # hJ
+        round(100.0 * bat.remaining_share),
+        min(round(remaining_s), 2**31 - 1) if math.isfinite(remaining_s) else 0,
+        int(bat.charge_state),
+    )
+
+
+def vfr_hud(mav: mavlink.MAVLink, ap: Autopilot, home: Home) -> mavlink.MAVLink_message:
+    vn, ve, vd = (float(v) for v in ap.state.vel_ned_m_s[0])
+    heading = round(math.degrees(float(ap.state.yaw_rad[0]))) % 360
+    throttle = round(100.0 * float(ap.state.thrust01[0])) if ap.armed else 0
+    ground = math.hypot(vn, ve)
+    return mav.vfr_hud_encode(
+        ground, ground, heading, throttle, home.alt_amsl_m + ap.alt_m, -vd
+    )  # airspeed: no sensor, the ground speed (as PX4 without one)
+
+
+def altitude(mav: mavlink.MAVLink, ap: Autopilot, home: Home) -> mavlink.MAVLink_message:
+    alt = ap.alt_m
+    amsl = home.alt_amsl_m + alt
+    # the world is flat at the home altitude: terrain clearance is the height above home
+    return mav.altitude_encode(round(ap.t_s * 1e6), amsl, amsl, alt, alt, alt, alt)
 
 
 def extended_sys_state(mav: mavlink.MAVLink, ap: Autopilot, home: Home) -> mavlink.MAVLink_message:
@@ -192,6 +258,9 @@ STREAMS: dict[int, tuple[Builder, float | None]] = {
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: (global_position_int, 0.1),
     mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: (gps_raw_int, 0.2),
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: (home_position, 2.0),
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: (battery_status, 2.0),
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: (vfr_hud, 0.25),
+    mavlink.MAVLINK_MSG_ID_ALTITUDE: (altitude, 1.0),
     mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: (attitude_quaternion, None),
 }
 
@@ -199,4 +268,5 @@ STREAMS: dict[int, tuple[Builder, float | None]] = {
 REQUESTABLE: dict[int, Builder] = {
     **{msg_id: builder for msg_id, (builder, _) in STREAMS.items()},
     mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
+    MSG_ID_PROTOCOL_VERSION: protocol_version,
 }

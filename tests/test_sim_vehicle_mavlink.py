@@ -218,7 +218,7 @@ def _handler() -> tuple[CommandHandler, Autopilot]:
 
 @settings(max_examples=300, deadline=None)
 @given(
-    st.sampled_from([21, 22, 176, 400, 510, 511, 512, 520, 0, 16, 31000, 65535]),
+    st.sampled_from([20, 21, 22, 176, 192, 400, 510, 511, 512, 519, 520, 0, 16, 31000, 65535]),
     st.lists(finite_or_not, min_size=7, max_size=7),
     st.booleans(),
 )
