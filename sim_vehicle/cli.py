@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from sim_vehicle.autopilot import Autopilot, AutopilotParams
+from sim_vehicle.battery import BatteryParams
 from sim_vehicle.errors import ParamError, SimVehicleError
 from sim_vehicle.geo import Home
 from sim_vehicle.link_spec import LinkSpec, parse_link
@@ -99,6 +100,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--peer-burst", type=float, default=100.0, help="datagrams at once per sender")
     ap.add_argument("--autopilot", choices=sorted(AUTOPILOTS), default="px4")
+    ap.add_argument(
+        "--battery-mah", type=float, default=10_000.0, help="battery capacity, mAh (6S pack)"
+    )
+    ap.add_argument("--battery-share", type=float, default=1.0, help="battery charge at boot, 0..1")
     return ap
 
 
@@ -152,6 +157,7 @@ def _settings(args: argparse.Namespace) -> tuple[LinkSpec, Home, AutopilotParams
         offboard_loss_timeout_s=args.offboard_timeout,
         failsafe_land_after_s=args.failsafe_land_after,
         wind=wind,
+        battery=BatteryParams(capacity_mah=args.battery_mah, initial_share=args.battery_share),
     )
     return link, home, params
 

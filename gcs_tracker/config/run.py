@@ -94,6 +94,7 @@ def service_config(settings: Settings, max_duration_s: float | None) -> ServiceC
             delay_compensation=m.delay_compensation,
             max_delay_s=m.max_delay_ms / 1e3,
             max_telemetry_age_s=m.max_telemetry_age_ms / 1e3,
+            return_below_battery_share=m.return_below_battery_share,
             fix_topics=settings.mqtt.fix_topics(),
             max_payload_bytes=settings.mqtt.max_payload_bytes,
             max_owntracks_payload_bytes=settings.mqtt.max_owntracks_payload_bytes,

@@ -261,6 +261,10 @@ class MavlinkSection(Section):
     delay_compensation: bool = True  # predict the state over the measured link delay
     max_delay_ms: Pos = 600.0  # one-way delay (TIMESYNC) beyond which the tracker holds
     max_telemetry_age_ms: Pos = 2000.0  # telemetry older than this: the tracker holds
+    # battery below this share of its charge (0..1) while tracking: stop and command RTL
+    # (exit BATTERY_LOW); 0 turns it off. Above PX4's BAT_LOW_THR (0.15), so the tracker
+    # hands the vehicle back before the autopilot's own failsafe has to take it.
+    return_below_battery_share: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.25
 
     @model_validator(mode="after")
     def _signing_needs_pymavlink(self) -> MavlinkSection:

@@ -46,6 +46,7 @@ MODE_OFFBOARD = "OFFBOARD"
 MODE_HOLD = "AUTO.LOITER"
 MODE_LAND = "AUTO.LAND"
 MODE_TAKEOFF = "AUTO.TAKEOFF"
+MODE_RTL = "AUTO.RTL"
 
 # Default waits (s). A command's timeout covers all its retries and the confirmation
 # (mode seen in HEARTBEAT, armed flag seen), not one attempt.
@@ -341,6 +342,11 @@ class VehicleLink(Protocol):
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         """Command a landing (AUTO.LAND); returns once the mode is confirmed."""
+        ...
+
+    async def return_to_launch(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        """Hand the vehicle back with a return (AUTO.RTL: the autopilot flies home and
+        lands); returns once the mode is confirmed, setpoints stopped."""
         ...
 
     async def close(self) -> None:

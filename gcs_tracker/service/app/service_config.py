@@ -45,6 +45,7 @@ class ServiceConfig:
     fix_topics: FixTopics = DEFAULT_TOPICS  # the intake's topic filters ([mqtt])
     max_payload_bytes: int = MAX_PAYLOAD_BYTES  # native fixes larger are refused unread
     max_owntracks_payload_bytes: int = MAX_OWNTRACKS_PAYLOAD_BYTES  # OwnTracks ones
+    return_below_battery_share: float = 0.0  # tracking below it: stop, RTL (0: never)
 
     def __post_init__(self) -> None:
         if not 20.0 <= self.setpoint_rate_hz <= 50.0:

@@ -201,6 +201,11 @@ class ServiceState:
                 exit_code=int(reason),
                 was_tracking=self._tracking,
                 tracking_reason=self.tracking_reason,
-                on_exit=self.config.on_exit if self.airborne else None,
+                on_exit=self.exit_action() if self.airborne else None,
             )
         self.stop_requested.set()
+
+    def exit_action(self) -> str:
+        """What the vehicle is commanded on the way out: ``"rtl"`` after BATTERY_LOW,
+        else ``mavlink.on_exit`` (``"hold"`` or ``"land"``)."""
+        return "rtl" if self.exit_reason is ExitReason.BATTERY_LOW else self.config.on_exit

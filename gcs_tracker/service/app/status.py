@@ -86,6 +86,9 @@ def status_document(state: ServiceState, intake: FixIntake, now_s: float) -> dic
         "conflict": {t["id"]: t["reason"] for t in targets if t["state"] == "conflict"},
         "desired_alt_m": None if out is None else finite_or_none(out.z_plan_m),
         "actual_alt_m": None if telem is None else finite_or_none(telem.height_m),
+        "battery_remaining_share": None
+        if telem is None
+        else finite_or_none(telem.battery_remaining_frac),
         "predicted_in_frame_share": None if out is None else finite_or_none(out.predicted_in_frame),
         "hover_thrust01": round(state.hover_thrust01, 4),
         "hover_thrust": None if state.hover is None else dict(state.hover.counters),

@@ -9,6 +9,9 @@ Command authority: while tracking, a snapshot that is not armed and in OFFBOARD 
 someone or something else took command (a pilot, another ground station, a failsafe):
 tracking ends at once (``ServiceState.lose_command``, exit ``COMMAND_LOST``) and the
 service commands nothing more.
+
+Battery: while tracking, a reported charge below ``return_below_battery_share`` stops the
+service with ``BATTERY_LOW``, which hands the vehicle back with a return (AUTO.RTL).
 """
 
 from __future__ import annotations
@@ -47,6 +50,14 @@ async def run_telemetry(state: ServiceState, link: VehicleLink, clock: ScaledClo
             reason = "disarmed" if not snap.armed else f"mode {snap.mode}"
             log.error("command lost (%s): setpoints stopped, not taking command back", reason)
             state.lose_command(reason)
+        share = state.config.return_below_battery_share
+        if state.tracking and snap.battery_remaining_frac < share:  # NaN: not reported
+            log.warning(
+                "battery at %.0f %% < %.0f %%: stopping, returning to launch",
+                100.0 * snap.battery_remaining_frac,
+                100.0 * share,
+            )
+            state.request_stop(ExitReason.BATTERY_LOW)
         if state.hover is not None:  # only while it flies our commands
             if state.tracking and snap.mode == MODE_OFFBOARD:
                 state.hover.update(

@@ -27,6 +27,7 @@ from gcs_tracker.service.ports import (
     MODE_HOLD,
     MODE_LAND,
     MODE_OFFBOARD,
+    MODE_RTL,
     VehicleLink,
     VehicleTelemetry,
 )
@@ -97,14 +98,17 @@ async def leave_vehicle_safe(state: ServiceState, link: VehicleLink, clock: Scal
     if state.exit_reason is ExitReason.COMMAND_LOST:
         log.warning("%s: not commanding hold or land", state.tracking_reason)
         return
-    on_exit = state.config.on_exit
+    on_exit = state.exit_action()
     wall_timeout = clock.wall_s(state.config.command_timeout_s)
     try:
-        if on_exit == "land":
+        if on_exit == "rtl":
+            await link.return_to_launch(timeout_s=wall_timeout)
+        elif on_exit == "land":
             await link.land(timeout_s=wall_timeout)
         else:
             await link.hold(timeout_s=wall_timeout)
-        log.info("vehicle left in %s", MODE_LAND if on_exit == "land" else MODE_HOLD)
+        left = {"rtl": MODE_RTL, "land": MODE_LAND}.get(on_exit, MODE_HOLD)
+        log.info("vehicle left in %s", left)
     except (LinkError, TimeoutError) as exc:
         log.error(
             "could not %s (%s); the autopilot's setpoint-loss failsafe takes over",

@@ -21,3 +21,4 @@ class ExitReason(enum.IntEnum):
     COMMAND_LOST = 8  # the vehicle left OFFBOARD or disarmed: setpoints stopped, nothing sent
     LINK_DEGRADED = 9  # link delay or telemetry age beyond its limit: stopped, held
     BROKER_REFUSED = 10  # the MQTT broker refused the credentials (before arming, if at start)
+    BATTERY_LOW = 11  # battery below mavlink.return_below_battery_share: handed back with RTL

@@ -40,6 +40,7 @@ from gcs_tracker.service.ports import (
     MODE_HOLD,
     MODE_LAND,
     MODE_OFFBOARD,
+    MODE_RTL,
     MODE_TAKEOFF,
     TAKEOFF_TIMEOUT_S,
     TELEMETRY_TIMEOUT_S,
@@ -230,6 +231,10 @@ class FakeLink(ClosingContext):
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         self._command("land")
         self.mode = MODE_LAND
+
+    async def return_to_launch(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        self._command("return_to_launch")
+        self.mode = MODE_RTL
 
     # ------------------------------------------------------------------ for tests
 

@@ -81,6 +81,7 @@ from gcs_tracker.service.ports import (
     MODE_HOLD,
     MODE_LAND,
     MODE_OFFBOARD,
+    MODE_RTL,
     TAKEOFF_TIMEOUT_S,
     TELEMETRY_TIMEOUT_S,
     ClosingContext,
@@ -94,6 +95,8 @@ from gcs_tracker.service.ports import (
 )
 
 log = logging.getLogger(__name__)
+
+_HAND_BACK_PARAMS = (0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan)  # NAV_LAND / _RTL
 
 
 class _Datagrams(asyncio.DatagramProtocol):
@@ -324,22 +327,23 @@ class MavlinkLink(ClosingContext):
         self._stream.stop()
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        self._authority.release()
+        await self._hand_back(mavlink2.MAV_CMD_NAV_LAND, MODE_LAND, "land", timeout_s)
+
+    async def return_to_launch(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        await self._hand_back(mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH, MODE_RTL, "RTL", timeout_s)
+
+    async def _hand_back(self, command: int, mode: str, what: str, timeout_s: float) -> None:
+        """The command, or the mode where it is unsupported; confirmed, then no stream."""
+        self._authority.release()  # the mode change that follows is ours
         deadline = deadline_after(timeout_s)
-        nan = math.nan
-        result = await self._commands.run(
-            mavlink2.MAV_CMD_NAV_LAND,
-            (0.0, 0.0, 0.0, nan, nan, nan, nan),
-            deadline,
-            "land",
-            tolerate=(mavlink2.MAV_RESULT_UNSUPPORTED,),
-        )
-        if result == mavlink2.MAV_RESULT_UNSUPPORTED:  # no NAV_LAND: switch to AUTO.LAND
-            await self._set_mode(MODE_LAND, deadline)
+        unsupported = (mavlink2.MAV_RESULT_UNSUPPORTED,)
+        result = await self._commands.run(command, _HAND_BACK_PARAMS, deadline, what, unsupported)
+        if result in unsupported:
+            await self._set_mode(mode, deadline)
         await self._changes.wait_until(
-            lambda: self._state.mode == MODE_LAND,
+            lambda: self._state.mode == mode,
             time_left(deadline),
-            lambda: f"land: accepted but HEARTBEAT shows {self._state.mode}",
+            lambda: f"{what}: accepted but HEARTBEAT shows {self._state.mode}",
         )
         self._stream.stop()
 

@@ -62,6 +62,7 @@ from gcs_tracker.service.ports import (
     MODE_HOLD,
     MODE_LAND,
     MODE_OFFBOARD,
+    MODE_RTL,
     TAKEOFF_TIMEOUT_S,
     TAKEOFF_TOLERANCE_FRAC,
     TAKEOFF_TOLERANCE_M,
@@ -303,6 +304,17 @@ class MavsdkLink(ClosingContext):
         deadline = deadline_after(timeout_s)
         await self._call("land", self._plugin(self._action).land, timeout_s)
         await self._wait_mode(MODE_LAND, deadline)
+
+    async def return_to_launch(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        self._authority.release()
+        deadline = deadline_after(timeout_s)
+        if self._streaming and self._tm.mode == MODE_OFFBOARD:  # ends MAVSDK's setpoint thread
+            await self._call("stop OFFBOARD (return)", self._plugin(self._offboard).stop, timeout_s)
+            self._streaming = False
+        await self._call(
+            "return to launch", self._plugin(self._action).return_to_launch, time_left(deadline)
+        )
+        await self._wait_mode(MODE_RTL, deadline)
 
     # ------------------------------------------------------------------ internals
 

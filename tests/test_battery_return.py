@@ -1,0 +1,140 @@
+"""Below ``return_below_battery_share`` the tracker hands the vehicle back with RTL.
+
+Over the in-memory vehicle of test_app (the exit path, the event, the switches that turn
+it off), and against the real ``sim-vehicle`` subprocess with a nearly flat battery on
+both backends: the service reports the battery in its status, stops with BATTERY_LOW
+while tracking, and the vehicle is left in AUTO.RTL.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import itertools
+import math
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+from sim_vehicle_process import sim_vehicle
+from test_app import HOME, ScriptedVehicle, _run, _service
+
+from gcs_tracker.clock import ScaledClock
+from gcs_tracker.core.params import TrackerParams
+from gcs_tracker.core.tracker import Tracker
+from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
+from gcs_tracker.service.adapters.fake.status_sink import MemoryStatusSink
+from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
+from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
+from gcs_tracker.service.app.service import TrackerService
+from gcs_tracker.service.app.service_config import ServiceConfig
+from gcs_tracker.service.domain.exit_reasons import ExitReason
+from gcs_tracker.service.domain.fix_gate import FixGate, GateConfig
+from gcs_tracker.service.domain.service_event import ServiceEventKind
+from gcs_tracker.service.ports import MODE_HOLD, MODE_RTL, VehicleTelemetry
+
+
+@dataclasses.dataclass
+class DrainingVehicle(ScriptedVehicle):
+    """Reports a battery that loses ``drain_per_s`` of its charge per scaled second of
+    telemetry; ``return_to_launch`` switches to AUTO.RTL."""
+
+    battery: float = 0.3
+    drain_per_s: float = 0.02
+
+    def _snapshot(self) -> VehicleTelemetry:
+        if self.streaming and self.drain_per_s:  # drains while flown (a snapshot: 0.05 s)
+            self.battery = max(0.0, self.battery - 0.05 * self.drain_per_s)
+        return dataclasses.replace(super()._snapshot(), battery_remaining_frac=self.battery)
+
+    async def return_to_launch(self, timeout_s: float = 5.0) -> None:
+        self.mode = MODE_RTL
+        self.events.append(("mode", MODE_RTL))
+
+
+async def test_a_low_battery_stops_tracking_and_returns() -> None:
+    clock = ScaledClock(speed=5.0, anchor_s=time.time())
+    veh = DrainingVehicle(clock, battery=0.27, drain_per_s=0.01)
+    svc, _, sink, source = _service(
+        veh, clock, max_duration_s=30.0, return_below_battery_share=0.25
+    )
+    assert await _run(svc, source, []) is ExitReason.BATTERY_LOW
+    assert int(ExitReason.BATTERY_LOW) == 11
+    assert veh.events[-1] == ("mode", MODE_RTL)  # handed back with a return, not a hold
+    assert ("mode", MODE_HOLD) not in veh.events
+    assert veh.battery < 0.25
+    shares = [d["battery_remaining_share"] for d in sink.docs]
+    assert shares and shares[0] > 0.25 and all(0.0 < s <= 0.27 for s in shares)
+    stopped = [e for e in sink.events if e.kind is ServiceEventKind.TRACKING_STOPPED]
+    assert stopped[-1].reason == "BATTERY_LOW" and stopped[-1].details["on_exit"] == "rtl"
+
+
+@pytest.mark.parametrize(
+    ("share", "battery"),
+    [(0.0, 0.1), (0.25, math.nan)],  # turned off / not reported: never stops for it
+)
+async def test_no_return_when_off_or_not_reported(share: float, battery: float) -> None:
+    clock = ScaledClock(speed=5.0, anchor_s=time.time())
+    veh = DrainingVehicle(clock, battery=battery, drain_per_s=0.0)
+    svc, _, _, source = _service(veh, clock, max_duration_s=2.0, return_below_battery_share=share)
+    assert await _run(svc, source, []) is ExitReason.STOPPED
+    assert veh.events[-1] == ("mode", MODE_HOLD)
+
+
+# ------------------------------------------------------------ against sim-vehicle
+
+SPEED = 2.0
+
+
+async def _fly_until_battery_low(link: Any, sink: MemoryStatusSink) -> tuple[ExitReason, Any]:
+    config = ServiceConfig(
+        start_alt_m=12.0,
+        origin_mode="fixed",
+        origin=HOME,
+        max_duration_s=120.0,
+        return_below_battery_share=0.25,
+        status_rate_hz=2.0,
+    )
+    svc = TrackerService(
+        Tracker(TrackerParams(), np.random.default_rng(0)),
+        link,
+        MemoryFixSource(),
+        FixGate(GateConfig(allow=("*",))),
+        sink,
+        config,
+        ScaledClock(speed=SPEED, anchor_s=time.time()),
+    )
+    reason = await asyncio.wait_for(svc.run(), timeout=240.0)
+    await link.next_telemetry(5.0)
+    return reason, link.latest_telemetry()
+
+
+# 3 Ah at ~30 A: about 0.28 % per simulated second; from 27.5 % it crosses 25 % some 9 s
+# after the climb, well before PX4's own low (15 %) and critical (7 %) levels
+SIM_BATTERY = ("--battery-mah", "3000", "--battery-share", "0.275")
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["pymavlink", "mavsdk"])
+async def test_sim_vehicle_battery_low_hands_back_with_rtl(backend: str) -> None:
+    sink = MemoryStatusSink()
+    async with sim_vehicle(SPEED, *SIM_BATTERY) as port:
+        if backend == "mavsdk":
+            try:
+                from gcs_tracker.service.adapters.mavsdk.link import MavsdkLink, MavsdkLinkConfig
+            except ImportError as exc:
+                pytest.skip(f"mavsdk unavailable: {exc!r}")
+            link: Any = MavsdkLink(f"udp:127.0.0.1:{port}", MavsdkLinkConfig(speed=SPEED))
+        else:
+            link = MavlinkLink(f"udp:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
+        async with link:
+            reason, snap = await _fly_until_battery_low(link, sink)
+    assert reason is ExitReason.BATTERY_LOW
+    assert snap.mode == MODE_RTL and snap.armed  # the autopilot is flying it home
+    tracked = [d for d in sink.docs if d["tracking"]]
+    assert tracked, "the battery ran low before tracking began"
+    shares = [d["battery_remaining_share"] for d in sink.docs if d["battery_remaining_share"]]
+    assert shares[0] <= 0.275 and min(shares) >= 0.24  # left above the threshold, barely
+    assert all(a >= b for a, b in itertools.pairwise(shares))  # only drains
