@@ -81,12 +81,14 @@ async def fly_handshake_east_north(link: VehicleLink, speed: float = SPEED) -> N
     assert link.latest_telemetry().mode == "OFFBOARD"  # type: ignore[union-attr]
 
     async def fly(phi: float, theta: float, sim_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """(ENU displacement, ENU velocity change) over sim_s with this paper attitude."""
+        """(ENU displacement, ENU velocity change) over sim_s of vehicle time with this
+        paper attitude (vehicle time: a loaded host slows the simulation, not the test)."""
         roll, pitch, thrust01 = frames.paper_to_mavlink_attitude(phi, theta, 0.0)
         s0 = link.latest_telemetry()
         assert s0 is not None
-        t_end = asyncio.get_running_loop().time() + sim_s / speed
-        while asyncio.get_running_loop().time() < t_end:
+        guard = asyncio.get_running_loop().time() + 20.0 * sim_s / speed + 10.0
+        while (s := link.latest_telemetry()) is not None and s.t_s < s0.t_s + sim_s:
+            assert asyncio.get_running_loop().time() < guard, "the vehicle's clock stopped"
             await link.send_attitude(roll, pitch, thrust01)
             await asyncio.sleep(0.01)
         s1 = link.latest_telemetry()
