@@ -95,6 +95,10 @@ def service_config(settings: Settings, max_duration_s: float | None) -> ServiceC
             delay_compensation=m.delay_compensation,
             max_delay_s=m.max_delay_ms / 1e3,
             max_telemetry_age_s=m.max_telemetry_age_ms / 1e3,
+            return_below_battery_share=m.return_below_battery_share,
+            fix_topics=settings.mqtt.fix_topics(),
+            max_payload_bytes=settings.mqtt.max_payload_bytes,
+            max_owntracks_payload_bytes=settings.mqtt.max_owntracks_payload_bytes,
             origin_mode=settings.origin.mode,
             origin=settings.origin.to_geo_origin(),
             max_duration_s=max_duration_s,
@@ -113,6 +117,24 @@ def service_config(settings: Settings, max_duration_s: float | None) -> ServiceC
         raise ConfigError(str(exc)) from None
 
 
+MAVSDK_MISSING = (
+    "the mavsdk backend needs MAVSDK-Python, which is not installed: "
+    "pip install 'gcs-tracker[mavsdk]' (or choose --backend pymavlink)"
+)
+
+
+def require_backend(backend: str) -> None:
+    """ConfigError if the backend's library cannot be imported (a missing extra)."""
+    if backend != "mavsdk":
+        return
+    try:
+        import gcs_tracker.service.adapters.mavsdk.link  # noqa: F401 (imports mavsdk)
+    except ImportError as exc:
+        if exc.name is None or not exc.name.startswith("mavsdk"):
+            raise
+        raise ConfigError(MAVSDK_MISSING) from exc
+
+
 def make_link(
     settings: Settings, speed: float, tlog: TlogWriter | None = None
 ) -> MavlinkLink | MavsdkLink:
@@ -122,6 +144,7 @@ def make_link(
     so :func:`check_tlog_backend` refuses the combination first).
     """
     if settings.mavlink.backend == "mavsdk":
+        require_backend("mavsdk")
         from gcs_tracker.service.adapters.mavsdk.link import MavsdkLink, MavsdkLinkConfig
 
         m = settings.mavlink
@@ -237,6 +260,7 @@ def main(argv: list[str]) -> int:
         settings = settings_from_args(args)
         service_config(settings, args.max_duration_s)  # fail early, before any socket
         check_tlog_backend(settings, args.tlog)
+        require_backend(settings.mavlink.backend)
     except GcsTrackerError as exc:
         print(f"gcs-tracker: {exc}", file=sys.stderr)
         return CONFIG_ERROR_EXIT
