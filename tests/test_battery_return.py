@@ -17,13 +17,13 @@ from typing import Any
 
 import numpy as np
 import pytest
+from lead_fix import LeadFixSource
 from sim_vehicle_process import sim_vehicle
 from test_app import HOME, ScriptedVehicle, _run, _service
 
 from gcs_tracker.clock import ScaledClock
 from gcs_tracker.core.params import TrackerParams
 from gcs_tracker.core.tracker import Tracker
-from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
 from gcs_tracker.service.adapters.fake.status_sink import MemoryStatusSink
 from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
 from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
@@ -96,15 +96,18 @@ async def _fly_until_battery_low(link: Any, sink: MemoryStatusSink) -> tuple[Exi
         return_below_battery_share=0.25,
         status_rate_hz=2.0,
     )
+    clock = ScaledClock(speed=SPEED, anchor_s=time.time())
+    source = LeadFixSource(clock, HOME)  # the tracker takes off at its first admitted fix
     svc = TrackerService(
         Tracker(TrackerParams(), np.random.default_rng(0)),
         link,
-        MemoryFixSource(),
+        source,
         FixGate(GateConfig(allow=("*",))),
         sink,
         config,
-        ScaledClock(speed=SPEED, anchor_s=time.time()),
+        clock,
     )
+    source.admitted = svc.state.fix_admitted.is_set
     reason = await asyncio.wait_for(svc.run(), timeout=240.0)
     await link.next_telemetry(5.0)
     return reason, link.latest_telemetry()
@@ -126,9 +129,9 @@ async def test_sim_vehicle_battery_low_hands_back_with_rtl(backend: str) -> None
                 from gcs_tracker.service.adapters.mavsdk.link import MavsdkLink, MavsdkLinkConfig
             except ImportError as exc:
                 pytest.skip(f"mavsdk unavailable: {exc!r}")
-            link: Any = MavsdkLink(f"udp:127.0.0.1:{port}", MavsdkLinkConfig(speed=SPEED))
+            link: Any = MavsdkLink(f"udpout:127.0.0.1:{port}", MavsdkLinkConfig(speed=SPEED))
         else:
-            link = MavlinkLink(f"udp:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
+            link = MavlinkLink(f"udpout:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
         async with link:
             reason, snap = await _fly_until_battery_low(link, sink)
     assert reason is ExitReason.BATTERY_LOW

@@ -238,12 +238,12 @@ def _vehicle_settings(argv: list[str], tmp_path: Path) -> Any:
 def test_the_udp_vehicle_profile_listens_on_the_published_port(
     compose: dict[str, Any], tmp_path: Path
 ) -> None:
-    from gcs_tracker.service.ports import parse_link_address
+    from gcs_tracker.service.domain.link_address import UdpAddress, parse_link_address
 
     svc = compose["services"]["tracker-udp"]
     settings = _vehicle_settings(_argv(svc), tmp_path)
     address = parse_link_address(settings.mavlink.link)
-    assert (address.direction, address.host, address.port) == ("in", "0.0.0.0", 14540)
+    assert address == UdpAddress(listen=True, host="0.0.0.0", port=14540)
     published = [str(p) for p in svc["ports"]]
     assert published == ["127.0.0.1:14540:14540/udp"]  # loopback only: the router's
 
@@ -258,12 +258,9 @@ def test_the_serial_vehicle_profile_passes_in_the_device_it_opens(
     assert int(baud) == 921600 and svc["group_add"] == ["dialout"]
     settings = _vehicle_settings(argv, tmp_path)
     assert settings.mavlink.link == f"{device}:{baud}"
-    from gcs_tracker.service.ports import parse_link_address
+    from gcs_tracker.service.domain.link_address import SerialAddress, parse_link_address
 
-    try:
-        parse_link_address(settings.mavlink.link)
-    except ConfigError as exc:  # serial link strings are issue 10 item 1 (another branch)
-        pytest.skip(f"this build's link parser has no serial links yet: {exc}")
+    assert parse_link_address(settings.mavlink.link) == SerialAddress(device, int(baud))
 
 
 def test_the_healthcheck_tells_fresh_json_lines_from_stale_broken_or_missing(
