@@ -162,6 +162,18 @@ class PredictionStore:
         means = self._mean[rb[:, :, None], tj[:, :, None], m[:, :, None] + np.arange(k + 1)]
         return means, self._lo[rb, tj, m], self._hi[rb, tj, m]
 
+    def at_h(self, run: int) -> FloatArray:
+        """Each target's prediction at ``t + H`` of the last :meth:`summaries`, (T, 3, 2).
+
+        Per target: the particle mean, then the per-axis minimum and maximum of its
+        particles; meaningful for the targets that plan was made for (mask the others).
+        """
+        m = self._m[run]
+        tj = np.arange(m.shape[0])
+        mean = self._mean[run, tj, m + self._horizon.n_steps]
+        out: FloatArray = np.stack([mean, self._lo[run, tj, m], self._hi[run, tj, m]], axis=1)
+        return out
+
     def particles_at_h(self, runs: npt.NDArray[np.intp]) -> F32 | None:
         """Every particle at ``t + H`` of the last :meth:`summaries`, (R, T, P, 2).
 

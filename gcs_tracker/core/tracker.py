@@ -33,6 +33,7 @@ FloatArray = npt.NDArray[np.float64]
 
 __all__ = [
     "DEFAULT_PREDICTION_CACHE_S",
+    "TargetPrediction",
     "Tracker",
     "TrackerOutput",
     "TrackerRejection",
@@ -79,6 +80,20 @@ class TrackerRejection:
 
 
 @dataclass(frozen=True)
+class TargetPrediction:
+    """One active target's prediction at ``t + H`` (east, north in metres).
+
+    ``mean_m`` is the particle mean; ``lo_m`` and ``hi_m`` the per-axis minimum and
+    maximum of its particles: the box the plan frames.
+    """
+
+    target_id: str
+    mean_m: tuple[float, float]
+    lo_m: tuple[float, float]
+    hi_m: tuple[float, float]
+
+
+@dataclass(frozen=True)
 class TrackerOutput:
     """Everything one step produced (the command and what a status message needs).
 
@@ -106,6 +121,8 @@ class TrackerOutput:
         The rejections made at this step.
     predicted_in_frame : float
         Predicted share of the active targets' particles in frame (NaN when hovering).
+    predictions : tuple of TargetPrediction
+        The active targets' predictions at ``t + H`` (empty when hovering), by id.
     """
 
     t_s: float
@@ -122,6 +139,7 @@ class TrackerOutput:
     rejected: tuple[TrackerRejection, ...]
     rejections: tuple[TrackerRejection, ...]
     predicted_in_frame: float
+    predictions: tuple[TargetPrediction, ...] = ()
 
 
 def _finite_vec(v: npt.ArrayLike, n: int, what: str) -> FloatArray:
@@ -309,4 +327,14 @@ class Tracker:
             rejected=tuple(self._rejected.values()),
             rejections=tuple(new),
             predicted_in_frame=float(out.predicted_in_frame[0]),
+            predictions=() if plan is None else self._predictions(),
         )
+
+    def _predictions(self) -> tuple[TargetPrediction, ...]:
+        """The predictions at ``t + H`` the step's plan framed, of the targets still active."""
+        rows = self._cycle.store.at_h(0)  # (T, 3, 2)
+        out = []
+        for tid in self.active_ids():
+            mean, lo, hi = ((float(r[0]), float(r[1])) for r in rows[self._slots[tid]])
+            out.append(TargetPrediction(tid, mean, lo, hi))
+        return tuple(out)

@@ -185,7 +185,7 @@ class TrackingCycle:
         n_b = len(self._rngs)
         self.n_runs = n_b
         self.tables = build_mpc(params)
-        self._store = PredictionStore(
+        self.store = PredictionStore(
             n_b,
             n_targets,
             params.horizon,
@@ -230,7 +230,7 @@ class TrackingCycle:
         self._est_pos = grow_targets(self._est_pos, n_new, 0.0)
         self._est_cog = grow_targets(self._est_cog, n_new, 0.0)
         self._edge_counts = grow_targets(self._edge_counts, n_new, 0)
-        self._store.add_targets(n_new)
+        self.store.add_targets(n_new)
 
     def add_fix(
         self,
@@ -269,7 +269,7 @@ class TrackingCycle:
         self._stale[run, target] = False
         self._est_pos[run, target] = new.pos_m
         self._est_cog[run, target] = new.cog_rad  # 0 rad while unknown
-        self._store.forget(run, target)  # regenerated at the next step (section 2.1)
+        self.store.forget(run, target)  # regenerated at the next step (section 2.1)
 
     def set_stale(self, run: int, target: int) -> None:
         """Stop planning for a slot (no recent fixes) until its next fix."""
@@ -283,7 +283,7 @@ class TrackingCycle:
         self._est_pos[run, target] = 0.0
         self._est_cog[run, target] = 0.0
         self._edge_counts[run, target] = 0
-        self._store.forget(run, target)
+        self.store.forget(run, target)
 
     def estimate(self, run: int, target: int) -> TargetEstimate | None:
         return self._est[run][target]
@@ -379,7 +379,7 @@ class TrackingCycle:
             prev = self._centre[runs]  # NaN unless resuming from a hold: nothing to limit
             self._had_plan[runs] = True
             self._hold[runs] = np.nan
-            means, lo, hi = self._store.summaries(t_s, runs, active, self._est, self._rngs)
+            means, lo, hi = self.store.summaries(t_s, runs, active, self._est, self._rngs)
             plan = plan_trajectory(means, lo, hi, active[runs], p.camera, p.altitude)
             dt_s = hz.dt_s if self._last_t_s is None else max(t_s - self._last_t_s, 1e-3)
             xy_lim, self._centre[runs] = resume_step(plan.xy_m, prev, dt_s, hz.dt_s)
@@ -388,7 +388,7 @@ class TrackingCycle:
             z_plan[runs] = plan.z_m
             z_need[runs] = plan.z_unclamped_m
             xy[runs] = plan.xy_m
-            ends = self._store.particles_at_h(runs)  # (R, T, P, 2), or None
+            ends = self.store.particles_at_h(runs)  # (R, T, P, 2), or None
             if ends is not None:
                 share[runs] = predicted_share(ends, active[runs], plan, p.camera)
         idle: BoolArray = ~has
