@@ -24,6 +24,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "study": ("gcs_tracker.sim.study_cli", "reproduce the paper's trade studies"),
     "replay": ("gcs_tracker.tools.replay", "publish a scenario's target fixes over MQTT"),
     "score": ("gcs_tracker.tools.score", "the paper's metrics from truth logs"),
+    "report": ("gcs_tracker.tools.report", "a session's logs as one self-contained HTML report"),
     "check-config": ("gcs_tracker.config.check_config", "validate a configuration file"),
     "demo": ("gcs_tracker.tools.demo", "broker + sim-vehicle + replay + tracker, then metrics"),
     "fuzz": ("gcs_tracker.tools.fuzz", "fuzz the fix intake and the MAVLink receive paths"),

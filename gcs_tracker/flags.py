@@ -248,6 +248,11 @@ FLAGS: Mapping[str, Flag] = _table(
     # ------------------------------------------------------------ the embedded broker
     Flag("--host", "address to listen on", default="127.0.0.1", metavar="HOST"),
     Flag("--port", "TCP port to listen on", int, 1883, metavar="PORT"),
+    # ------------------------------------------------------------ the operator's page
+    _setting("--ui", "serve the operator's live page ([ui]; loopback unless ui.host says "
+             "otherwise, which needs a token)", None, "ui.enabled", action="boolean"),
+    _setting("--ui-port", "TCP port of the operator's page (0: any free port)", int, "ui.port",
+             metavar="PORT"),
     # ------------------------------------------------------------ a tool's own subprocesses
     _switch("--publisher", "run as the latency bench's fix publisher"),
     Flag("--publish-log", "the publisher's log of publish times, JSONL", Path, metavar=FILE),
@@ -284,6 +289,8 @@ SETTINGS_FLAGS: tuple[str, ...] = (
     "--rejection",
     "--particles",
     "--seed",
+    "--ui",
+    "--ui-port",
 )
 
 

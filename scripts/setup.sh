@@ -2,10 +2,12 @@
 # Set up a fresh machine: Mosquitto (Debian) if missing, a venv in .venv with the project.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-# Debian packages: the real broker (tests, demo) and docker-compose (to validate compose.yaml).
+# Debian packages: the real broker (tests, demo), docker-compose (to validate compose.yaml) and
+# chromium (the operator's page is tested in it, headless; playwright drives it, no download).
 missing=()
 { command -v mosquitto >/dev/null 2>&1 || [ -x /usr/sbin/mosquitto ]; } || missing+=(mosquitto)
 command -v docker-compose >/dev/null 2>&1 || missing+=(docker-compose)
+[ -x /usr/bin/chromium ] || missing+=(chromium)
 if [ ${#missing[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
     apt-get update -qq
@@ -18,4 +20,4 @@ if [ ! -x .venv/bin/python ]; then
   python3 -m venv .venv
 fi
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null
-.venv/bin/python -m pip install -q -e '.[dev]'
+.venv/bin/python -m pip install -q -e '.[dev,ui,browser]'

@@ -163,6 +163,7 @@ async def serve(
 ) -> int:
     """Build the parts, install the signal handlers, run; the exit code."""
     from gcs_tracker.clock import ScaledClock
+    from gcs_tracker.config.ui_section import make_page
     from gcs_tracker.core.tracker import Tracker
     from gcs_tracker.service.adapters.mqtt.fix_source import MqttFixSource
     from gcs_tracker.service.adapters.mqtt.status_sink import MqttStatusSink
@@ -179,6 +180,7 @@ async def serve(
         source, topic=settings.mqtt.status_topic, events_topic=settings.mqtt.events_topic
     )
     clock = ScaledClock(speed=speed, anchor_s=anchor_s)
+    page = make_page(settings.ui, settings.mqtt, params)  # [ui]: the operator's page, or None
     async with contextlib.AsyncExitStack() as stack:
         fh = None
         if status_log is not None:
@@ -194,6 +196,8 @@ async def serve(
             config,
             clock,
             stepper=stepper,
+            view=None if page is None else page[0],
+            view_config=None if page is None else page[1],
         )
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -213,6 +217,9 @@ def main(argv: list[str]) -> int:
 
         settings = settings_from_args(args)
         service_config(settings, args.max_duration_s)  # fail early, before any socket
+        from gcs_tracker.config.ui_section import page_auth_parts
+
+        page_auth_parts(settings.ui, settings.mqtt)  # a page off loopback needs credentials
     except GcsTrackerError as exc:
         print(f"gcs-tracker: {exc}", file=sys.stderr)
         return CONFIG_ERROR_EXIT

@@ -42,6 +42,7 @@ from gcs_tracker.config.sections import (
     VehicleSection,
     WeightsSection,
 )
+from gcs_tracker.config.ui_section import UiSection
 from gcs_tracker.core.params import (
     AltitudeParams,
     EstimatorParams,
@@ -86,6 +87,7 @@ class Settings(BaseSettings):
     rates: RatesSection = RatesSection()
     targets: TargetsSection = TargetsSection()
     origin: OriginSection = OriginSection()
+    ui: UiSection = UiSection()
 
     @classmethod
     def settings_customise_sources(

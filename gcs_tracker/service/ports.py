@@ -9,6 +9,7 @@ tests). :class:`FixSource` yields :class:`RawMessage` values (MQTT:
 :class:`StatusSink` receives the status document and the service events
 (``adapters.mqtt.status_sink``; in memory: ``adapters.fake.status_sink``) and
 :class:`Publisher` is the bytes-on-a-topic port it publishes through.
+:class:`ViewSink` takes the operator page's snapshots (``adapters.web.server``).
 
 Everything crossing this port is in MAVLink's conventions (NED, aerospace roll/pitch/yaw,
 thrust normalised 0..1). The service converts to and from the paper's frame with
@@ -403,3 +404,16 @@ class StatusSink(Protocol):
     async def publish(self, status: dict[str, Any]) -> None: ...
 
     async def publish_event(self, event: ServiceEvent) -> None: ...
+
+
+class ViewSink(Protocol):
+    """Where the operator's page gets its snapshots (``adapters.web``).
+
+    :meth:`offer` hands over the newest view document (JSON bytes) and never waits: a
+    slow reader loses snapshots or its connection, the service never waits for it.
+    :meth:`serve` runs the page's server until cancelled.
+    """
+
+    def offer(self, document: bytes) -> None: ...
+
+    async def serve(self) -> None: ...

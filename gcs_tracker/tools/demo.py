@@ -6,7 +6,9 @@
    broker (:mod:`gcs_tracker.tools.embedded_broker`; anonymous, loopback only);
 2. ``sim-vehicle`` (the simulated hexcopter autopilot) on a free UDP port, writing its
    truth log ``DIR/vehicle.jsonl``;
-3. the tracker (``gcs-tracker --link udp:... --mqtt ...``), status in ``DIR/status.jsonl``;
+3. the tracker (``gcs-tracker --link udp:... --mqtt ...``), status in ``DIR/status.jsonl``,
+   with the operator's page on a free loopback port (``demo: ui at http://...``; ``--no-ui``
+   leaves it off);
 4. once the tracker is tracking, ``gcs-tracker replay`` publishes the scenario's targets
    for ``--duration-s`` simulated seconds and writes ``DIR/targets.jsonl``.
 
@@ -14,8 +16,9 @@ Every process runs the same scaled clock (``--speed``, one ``--clock-anchor-s``;
 names it ``--clock-anchor``). Then it shuts down cleanly, tracker first (the vehicle is
 left hovering in AUTO.LOITER), then the vehicle, then the broker; scores the truth logs
 with ``gcs-tracker score``'s code (:mod:`gcs_tracker.sim.metrics`), prints the metrics
-and writes ``DIR/metrics.json`` and the plot ``DIR/demo.png``. Each process's output is
-in ``DIR/<name>.log``.
+and writes ``DIR/metrics.json``, the plot ``DIR/demo.png`` and the session report
+``DIR/report.html`` (:mod:`gcs_tracker.tools.report`). Each process's output is in
+``DIR/<name>.log``.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ from typing import Any
 from gcs_tracker.errors import ConfigError, DemoError, GcsTrackerError
 from gcs_tracker.flags import Default, add_flags, parser
 from gcs_tracker.tools.broker_auth import broker_conf, write_credentials
+from gcs_tracker.tools.demo_plot import HOME, plot_demo
 from gcs_tracker.tools.processes import (
     ChildProcesses,
     drain,
@@ -46,7 +50,6 @@ from gcs_tracker.tools.processes import (
     wait_tcp,
 )
 
-HOME = "47.397742,8.545594,488.0"  # sim-vehicle's default home; the replay's origin
 TRACKING_TIMEOUT_S = 60.0  # wall seconds for heartbeat, arm, take-off and OFFBOARD
 
 
@@ -67,6 +70,8 @@ class DemoOptions:
     backend: str = "pymavlink"
     link_delay_ms: float = 0.0  # one-way, each way (sim_vehicle.link_delay relay), scaled ms
     tracker_settings: tuple[str, ...] = ()  # --set KEY=VALUE for the tracker
+    ui: bool = True  # the tracker serves the operator's page
+    ui_port: int | None = None  # None: a free loopback port
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
@@ -198,7 +203,8 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         score_logs,
     )
 
-    for name in ("vehicle.jsonl", "targets.jsonl", "status.jsonl", "metrics.json", "demo.png"):
+    for name in ("vehicle.jsonl", "targets.jsonl", "status.jsonl", "metrics.json", "demo.png",
+                 "report.html"):  # fmt: skip
         (out / name).unlink(missing_ok=True)
     procs = ChildProcesses()
     anchor = time.time()
@@ -220,7 +226,13 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
             tracker_cmd.append(f"--particles={opts.particles}")
         if opts.config is not None:
             tracker_cmd.append(f"--config={opts.config}")
+        ui_port = page_port(opts)
+        if ui_port is not None:
+            tracker_cmd += ["--ui", f"--ui-port={ui_port}"]
         tracker = procs.start("tracker", tracker_cmd, out)
+        if ui_port is not None:
+            wait_tcp(ui_port, tracker, TRACKING_TIMEOUT_S, "the tracker's page")
+            print(f"demo: ui at http://127.0.0.1:{ui_port}/", flush=True)
         wait_tracking(tracker, out / "status.jsonl", TRACKING_TIMEOUT_S)
         print("demo: tracker took off and is tracking; replaying targets", flush=True)
         replay_cmd = [sys.executable, "-m", "gcs_tracker.cli", "replay",
@@ -267,7 +279,22 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
     )
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     plot_demo(vehicle.rows, targets.rows, out / "status.jsonl", out / "demo.png", metrics)
+    from gcs_tracker.tools.report import write_report
+
+    write_report(out, out / "report.html")
     return metrics
+
+
+def page_port(opts: DemoOptions) -> int | None:
+    """The port of the tracker's page, or None without one (off, or no web stack)."""
+    if not opts.ui:
+        return None
+    import importlib.util
+
+    if importlib.util.find_spec("starlette") is None or importlib.util.find_spec("uvicorn") is None:
+        print("demo: no ui (install the ui extra: pip install 'gcs-tracker[ui]')", flush=True)
+        return None
+    return free_port() if opts.ui_port is None else opts.ui_port
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -296,9 +323,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--out": Path("out/demo"),
         "--seed": 0,
         "--backend": "pymavlink",
+        "--ui": True,
+        "--ui-port": Default(None, "a free loopback port"),
     }
     names = ["--duration-s", "--speed", "--scenario", "--camera", "--fov-deg", "--mqtt", "--out",
-             "--seed", "--rogue", "--source", "--config", "--backend", "--particles"]  # fmt: skip
+             "--seed", "--rogue", "--source", "--config", "--backend", "--particles", "--ui",
+             "--ui-port"]  # fmt: skip
     add_flags(p, names, own, configured=_configured)
     return p
 
@@ -321,6 +351,8 @@ def main(argv: list[str]) -> int:
             config=args.config,
             particles=args.particles,
             backend=args.backend,
+            ui=args.ui,
+            ui_port=args.ui_port,
         )
         t0 = time.monotonic()
         signal.signal(signal.SIGTERM, _interrupt)  # stop the children in order, as Ctrl-C
@@ -335,78 +367,7 @@ def main(argv: list[str]) -> int:
 
     print(format_metrics(metrics))
     print(f"vehicle left    {metrics['final_mode']} at {metrics['final_alt_m']:.1f} m")
-    print(f"wrote           {args.out}/metrics.json, demo.png, vehicle.jsonl, targets.jsonl")
+    print(f"wrote           {args.out}/metrics.json, demo.png, report.html, vehicle.jsonl, "
+          "targets.jsonl")  # fmt: skip
     print(f"wall time       {time.monotonic() - t0:.0f} s")
     return 0
-
-
-def _iter_status(path: Path) -> Iterator[dict[str, Any]]:
-    with contextlib.suppress(OSError), path.open(encoding="utf-8") as fh:
-        for line in fh:
-            with contextlib.suppress(ValueError):
-                doc = json.loads(line)
-                if isinstance(doc, dict):
-                    yield doc
-
-
-def plot_demo(
-    vehicle_rows: list[dict[str, Any]],
-    target_rows: list[dict[str, Any]],
-    status_path: Path,
-    path: Path,
-    metrics: dict[str, Any],
-) -> Path:
-    """Ground tracks of the targets, the vehicle's path, and altitude (actual, planned)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
-
-    lat, lon, alt = (float(v) for v in HOME.split(","))
-    origin = GeoOrigin(lat, lon, alt)
-    t0 = float(metrics["t_start_s"])
-    fig, (ax_xy, ax_z) = plt.subplots(1, 2, figsize=(12, 5.5), width_ratios=(1.1, 1))
-    by_id: dict[str, list[tuple[float, float, float]]] = {}
-    for r in target_rows:
-        by_id.setdefault(str(r["id"]), []).append((r["t_s"], r["lat_deg"], r["lon_deg"]))
-    for tid, pts in sorted(by_id.items()):
-        arr = np.array(sorted(pts))
-        enu = geodetic_to_enu(origin, arr[:, 1], arr[:, 2])
-        (line,) = ax_xy.plot(enu[:, 0], enu[:, 1], lw=1.2, label=f"target {tid}")
-        ax_xy.plot(enu[-1, 0], enu[-1, 1], "o", color=line.get_color(), ms=4)
-    v_t = np.array([float(r.get("t_unix_s", r["t_s"])) for r in vehicle_rows])
-    v_enu = geodetic_to_enu(
-        origin,
-        np.array([float(r["lat_deg"]) for r in vehicle_rows]),
-        np.array([float(r["lon_deg"]) for r in vehicle_rows]),
-    )
-    v_alt = np.array([float(r["alt_m"]) for r in vehicle_rows])
-    ax_xy.plot(v_enu[:, 0], v_enu[:, 1], "k-", lw=1.8, label="vehicle")
-    ax_xy.plot(v_enu[0, 0], v_enu[0, 1], "k^", ms=7, label="home")
-    ax_xy.set(xlabel="east (m)", ylabel="north (m)", title="ground tracks")
-    ax_xy.set_aspect("equal", adjustable="datalim")
-    ax_xy.legend(fontsize=8, loc="best")
-    ax_z.plot(v_t - t0, v_alt, "k-", label="vehicle altitude")
-    plan = [
-        (float(d["t_s"]) - t0, float(d["desired_alt_m"]))
-        for d in _iter_status(status_path)
-        if d.get("desired_alt_m") is not None
-    ]
-    if plan:
-        pt = np.array(plan)
-        ax_z.plot(pt[:, 0], pt[:, 1], "--", color="tab:orange", label="planned altitude")
-    ax_z.axvspan(0.0, float(metrics["duration_s"]), color="tab:green", alpha=0.08, label="scored")
-    ax_z.set(xlabel="time since the first target fix (s)", ylabel="altitude above home (m)")
-    ax_z.set_title(
-        f"{metrics['camera']} camera: {metrics['out_of_frame_pct']:.1f} % out of frame, "
-        f"flight time {metrics['normalized_flight_time_pct']:.1f} %",
-        fontsize=10,
-    )
-    ax_z.legend(fontsize=8, loc="best")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path

@@ -27,6 +27,10 @@ one module each:
 ``events`` (``app/events.py``)
     service events (targets stale, dropped, active, rejected; tracking started and
     stopped) from a bounded queue to the same sink, in order.
+``ui-snapshot`` and ``ui-server`` (``app/view.py``), when a page is configured
+    the view document for the operator's page at its own rate, offered to a
+    :class:`ports.ViewSink` that never waits, and the page's server; a failing page
+    server is logged and leaves the other tasks flying.
 ``supervisor`` (``app/supervisor.py``)
     waits for a stop request (signal, lost telemetry, duration), gives the events
     task a moment to publish ``tracking_stopped``, and ends the group.
@@ -60,11 +64,18 @@ from gcs_tracker.service.app.supervisor import StopService, run_supervisor
 from gcs_tracker.service.app.telemetry import run_telemetry
 from gcs_tracker.service.app.tracker_worker import SteppableTracker, Stepper, ThreadStepper
 from gcs_tracker.service.app.vehicle import leave_vehicle_safe, run_handshake
+from gcs_tracker.service.app.view import ViewConfig, ViewRecorder, run_page_server, run_view
 from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_gate import FixGate
 from gcs_tracker.service.domain.fix_schema import TargetFix
 from gcs_tracker.service.domain.hover_thrust import HoverThrustEstimator
-from gcs_tracker.service.ports import FixSource, StatusSink, VehicleLink, VehicleTelemetry
+from gcs_tracker.service.ports import (
+    FixSource,
+    StatusSink,
+    VehicleLink,
+    VehicleTelemetry,
+    ViewSink,
+)
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +101,10 @@ class TrackerService:
     clock : ScaledClock
     stepper : tracker_worker.Stepper, optional
         Where the tracker runs (by default ``tracker`` in a worker thread).
+    view : ports.ViewSink, optional
+        The operator's page (``adapters.web.server.PageServer``); None: no page.
+    view_config : app.view.ViewConfig, optional
+        What the page shows and how often (the camera, the limits, the rate).
     """
 
     def __init__(
@@ -102,6 +117,8 @@ class TrackerService:
         config: ServiceConfig,
         clock: ScaledClock,
         stepper: Stepper | None = None,
+        view: ViewSink | None = None,
+        view_config: ViewConfig | None = None,
     ) -> None:
         if stepper is None:
             if tracker is None:
@@ -116,6 +133,12 @@ class TrackerService:
         self.state = ServiceState(config, clock.now_s)
         self._intake = IntakeTask(self.state, source, gate, clock)
         self._control = ControlTask(self.state, self.stepper, clock)
+        self.view = view
+        self.view_recorder = (
+            None
+            if view is None
+            else ViewRecorder(self.state, self.intake, view_config or ViewConfig())
+        )
 
     # ------------------------------------------------------------ what callers read
 
@@ -200,6 +223,11 @@ class TrackerService:
                 tg.create_task(run_setpoints(st, link, clock), name="setpoints")
                 tg.create_task(run_status(st, self.intake, self.status_sink, clock), name="status")
                 tg.create_task(run_events(st.events, self.status_sink), name="events")
+                if self.view is not None and self.view_recorder is not None:
+                    tg.create_task(
+                        run_view(self.view_recorder, self.view, clock.now_s), name="ui-snapshot"
+                    )
+                    tg.create_task(run_page_server(self.view), name="ui-server")
         except* StopService:
             pass
         except* BrokerRefusedError as eg:
