@@ -9,7 +9,7 @@ import { History, drawAltitude, drawTilt, drawTimeline } from "./charts.js";
 const OLD_AFTER_MS = 1000; // data older than this (since it arrived) is flagged old
 const now = () => performance.timeOrigin + performance.now(); // ms since the epoch
 
-const ui = (window.gcsUi = { draws: [], received: 0, errors: 0, lastSeq: null, vehiclePx: null });
+const ui = (window.gcsUi = { draws: [], received: 0, errors: 0, lastSeq: null, vehiclePx: null, timeline: [] });
 const map = new MapView(document.getElementById("map"));
 const hist = new History();
 let latest = null;
@@ -58,7 +58,7 @@ function frame() {
   map.draw(view);
   drawAltitude($("alt-chart"), hist, view);
   drawTilt($("tilt-chart"), hist, view);
-  drawTimeline($("timeline"), hist, view);
+  ui.timeline = drawTimeline($("timeline"), hist, view); // the events drawn, as text
   drawTable(view);
   drawPanels(view);
   const drawn = now();

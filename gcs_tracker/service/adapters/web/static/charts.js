@@ -86,11 +86,14 @@ export function drawTimeline(canvas, hist, view) {
   ctx.fillText("events: rejected (red), conflict, stale, dropped, active", left, 12);
   ctx.strokeStyle = "#ccd"; ctx.strokeRect(left, 18, w - left - right, h - 24);
   let row = 0;
+  const shown = [];
   for (const e of hist.events) {
     if (e.t < t1 - WINDOW_S) continue;
     const xe = x(e.t);
     ctx.strokeStyle = EVENT_COLOUR[e.kind] || "#555"; ctx.lineWidth = e.kind === "rejected" ? 3 : 1.5;
     ctx.beginPath(); ctx.moveTo(xe, 20); ctx.lineTo(xe, h - 8); ctx.stroke();
     ctx.fillStyle = ctx.strokeStyle; ctx.fillText(`${e.id} ${e.kind}`, xe + 3, 32 + 12 * (row++ % 4));
+    shown.push(`${e.id} ${e.kind}`);
   }
+  return shown;
 }
