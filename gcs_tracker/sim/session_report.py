@@ -129,7 +129,12 @@ def _ground(data: SessionData, n_footprints: int) -> str:
             ax.text(v[k, 0], v[k, 1], f"{data.t_s[k] - data.t_s[0]:.0f} s", fontsize=7)
     ax.set(xlabel="east of the origin (m)", ylabel="north of the origin (m)")
     ax.set_title(f"ground tracks and the camera footprint ({data.camera.name} camera)")
-    ax.set_aspect("equal", adjustable="datalim")
+    # the tracks set the view: a tilted camera's far corners may lie near the horizon
+    pts = np.vstack([v[:, :2], *(rows[:, 1:3] for rows in data.targets.values())])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre, half = 0.5 * (lo + hi), 0.5 * max(float(np.max(hi - lo)), 20.0) * 1.25
+    ax.set(xlim=(centre[0] - half, centre[0] + half), ylim=(centre[1] - half, centre[1] + half))
+    ax.set_aspect("equal", adjustable="box")
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
     return _png(fig)
@@ -197,12 +202,10 @@ def _fmt(value: Any) -> str:
             if abs(value) < 1e4
             else f"{value:.0f}"
         )
-    if isinstance(value, dict | list):
-        return html.escape(
-            ", ".join(f"{k}: {_fmt(v)}" for k, v in value.items())
-            if isinstance(value, dict)
-            else ", ".join(map(str, value))
-        )
+    if isinstance(value, dict):
+        return ", ".join(f"{html.escape(str(k))}: {_fmt(v)}" for k, v in value.items())
+    if isinstance(value, list):
+        return ", ".join(_fmt(v) for v in value)
     return html.escape(str(value))
 
 

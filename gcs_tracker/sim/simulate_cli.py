@@ -1,8 +1,9 @@
 """``gcs-tracker simulate``: one offline closed-loop session, its metrics and its picture.
 
-Writes ``DIR/metrics.json`` (the paper's metrics and the session's settings) and
+Writes ``DIR/metrics.json`` (the paper's metrics and the session's settings),
 ``DIR/session.png`` (ground tracks, vehicle path, altitude, attitude, out-of-frame count:
-the paper's Fig. 3.3/3.4).
+the paper's Fig. 3.3/3.4) and ``DIR/report.html``, the session report a demo writes too
+(:mod:`gcs_tracker.sim.session_report`).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from gcs_tracker.flags import add_flags, parser
 from gcs_tracker.sim.closed_loop import SimConfig, simulate
 from gcs_tracker.sim.plots import plot_session
 from gcs_tracker.sim.scenarios import make_scenario, recordings_scan
+from gcs_tracker.sim.session_report import from_record, render_html
 from sim_vehicle.errors import ParamError
 from sim_vehicle.wind import WindParams
 
@@ -122,6 +124,8 @@ def main(argv: list[str]) -> int:
         f"{rec.metrics['mean_altitude_m']:.0f} m"
     )
     png = plot_session(rec, out / "session.png", title=title)
+    report = from_record(rec, title, args.z_max_m, math.degrees(params.vehicle.tilt_max_rad))
+    (out / "report.html").write_text(render_html(report), encoding="utf-8")
     m = rec.metrics
     print(
         f"out of frame {m['out_of_frame_pct']:.1f} %, normalised flight time "
@@ -129,5 +133,5 @@ def main(argv: list[str]) -> int:
         f"mean tilt {m['mean_tilt_deg']:.1f} deg ({elapsed_s:.2f} s wall)"
     )
     print(f"targets: perturbed copies of {rec.source}")
-    print(f"wrote {out / 'metrics.json'} and {png}")
+    print(f"wrote {out / 'metrics.json'}, {png} and {out / 'report.html'}")
     return 0

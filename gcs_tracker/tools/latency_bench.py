@@ -1,7 +1,7 @@
 """Service benchmark: fix-received to setpoint-sent latency and setpoint jitter (not a test).
 
     gcs-tracker bench --service [--n-targets 5 50] [--duration-s 20]
-        [--setpoint-rate-hz 50] [--particles N] [--worker process|thread] [--json]
+        [--setpoint-rate-hz 50] [--particles N] [--worker process|thread] [--ui] [--json]
 
 For each target count, a real Mosquitto broker (Debian's; the embedded amqtt one if it is
 missing) and a real ``sim-vehicle`` (UDP, real time) run as their own processes; the
@@ -18,7 +18,10 @@ Measured inside the service, on one monotonic clock:
 * also the broker's own latency (publisher's ``time.monotonic()`` at publish, logged by
   the publisher, to the receipt) and the Tracker.step time.
 
-The publisher's first epoch (connection warm-up) is not measured.
+The publisher's first epoch (connection warm-up) is not measured. With ``--ui`` the
+service also serves the operator's page and a headless chromium (Debian's, its own
+process) keeps it open throughout: compare with a run without it to see what the page
+costs the control loop.
 
 Targets of issue 4: latency p99 <= 10 ms with 5 targets; jitter p99 <= 5 ms at 50 Hz.
 """
@@ -41,6 +44,7 @@ import numpy as np
 
 from gcs_tracker.config.addresses import mqtt_security
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
+from gcs_tracker.errors import ToolError
 from gcs_tracker.flags import MQTT_SECURITY_FLAGS, add_flags, parser
 from gcs_tracker.service.adapters.mqtt.connection import MqttSecurity
 from gcs_tracker.service.adapters.mqtt.socket_options import TCP_NODELAY_OPTIONS
@@ -148,13 +152,26 @@ def _pct_ms(values: Any, q: float) -> float:
     return float(np.percentile(a, q) * 1e3) if a.size else math.nan
 
 
+CHROMIUM = "/usr/bin/chromium"
+
+
+def open_page(url: str, workdir: Path) -> subprocess.Popen[bytes]:
+    """A headless chromium showing ``url`` until terminated (ToolError without chromium)."""
+    if not Path(CHROMIUM).exists():
+        raise ToolError("--ui needs Debian's chromium (apt-get install chromium)")
+    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--remote-debugging-port=0",
+           f"--user-data-dir={workdir / 'chromium'}", url]  # fmt: skip
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
 async def _measure(
     url: str, port: int, n_targets: int, duration_s: float, rate_hz: float, particles: int | None,
-    workdir: Path, worker: str, auth: dict[str, Path],
+    workdir: Path, worker: str, auth: dict[str, Path], ui: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
     from gcs_tracker.clock import ScaledClock
     from gcs_tracker.config import run
     from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
+    from gcs_tracker.config.ui_section import make_page
     from gcs_tracker.core.tracker import Tracker
     from gcs_tracker.service.adapters.mqtt.fix_source import MqttFixSource
     from gcs_tracker.service.adapters.mqtt.status_sink import MqttStatusSink
@@ -171,8 +188,11 @@ async def _measure(
     credentials = []
     if "replay" in auth:  # the publisher publishes many targets, as the replayer
         credentials = ["--mqtt-username=replay", f"--mqtt-password-file={auth['replay']}"]
+    if ui:
+        overrides += ["ui.enabled=true", "ui.port=0"]
     settings = load_settings(DEFAULT_CONFIG, overrides)
     config = run.service_config(settings, None)
+    page = make_page(settings.ui, settings.mqtt, settings.to_tracker_params())
     factory = partial(Tracker, settings.to_tracker_params(), np.random.default_rng(0))
     stepper = ProcessStepper(factory) if worker == "process" else ThreadStepper(factory())
     source = MqttFixSource(settings.to_mqtt_config())
@@ -193,6 +213,8 @@ async def _measure(
             config,
             ScaledClock(),
             stepper=stepper,
+            view=None if page is None else page[0],
+            view_config=None if page is None else page[1],
         )
         service.fix_observers.append(stamp)
         task = asyncio.create_task(service.run())
@@ -200,6 +222,12 @@ async def _measure(
             if task.done():
                 raise RuntimeError(f"the service stopped: {task.result()!r}")
             await asyncio.sleep(0.05)
+        browser = None
+        if page is not None:  # the page open in a browser throughout the measurement
+            browser = open_page(page[0].url, workdir)
+            async with asyncio.timeout(60.0):
+                while page[0].board.n_subscribers == 0:
+                    await asyncio.sleep(0.1)
         await asyncio.sleep(1.0)
         service.setpoint_lateness_s.clear()
         service.fix_to_setpoint_s.clear()
@@ -222,8 +250,11 @@ async def _measure(
         lateness = list(service.setpoint_lateness_s)
         latency = list(service.fix_to_setpoint_s)
         steps = list(service.counters.step_wall_s)
+        pages = {} if page is None else _page_counts(page[0].board)
         service.request_stop()
         await task
+        if browser is not None:
+            terminate(browser, 5.0)
     broker = []
     pub_by_epoch: dict[float, list[float]] = {}
     rx_by_epoch: dict[float, list[float]] = {}
@@ -259,7 +290,16 @@ async def _measure(
         "grid_sends": len(lateness),
         "step_p50_ms": _pct_ms(steps, 50),
         "step_p99_ms": _pct_ms(steps, 99),
+        "ui": ui,
+        **pages,
     }
+
+
+def _page_counts(board: Any) -> dict[str, int]:
+    """What the page server did while measured: pages open, documents offered, drops."""
+    c = board.counters
+    return {"ui_pages_open": board.n_subscribers, "ui_documents": c.offered,
+            "ui_pages_dropped": c.dropped_slow}  # fmt: skip
 
 
 def bench(
@@ -268,6 +308,7 @@ def bench(
     rate_hz: float,
     particles: int | None,
     worker: str = "process",
+    ui: bool = False,
 ) -> list[dict[str, Any]]:
     from threadpoolctl import threadpool_limits
 
@@ -281,7 +322,7 @@ def bench(
                 vehicle, port = _start_vehicle()
                 try:
                     run = _measure(
-                        url, port, n, duration_s, rate_hz, particles, workdir, worker, auth
+                        url, port, n, duration_s, rate_hz, particles, workdir, worker, auth, ui
                     )
                     results.append(asyncio.run(run))
                 finally:
@@ -300,6 +341,7 @@ def _format(r: dict[str, Any]) -> str:
         f"p99 {r['broker_p99_ms']:.2f} ms; setpoint jitter p50 {r['jitter_p50_ms']:.2f} ms, "
         f"p99 {r['jitter_p99_ms']:.2f} ms ({r['grid_sends']} grid sends); "
         f"Tracker.step p50 {r['step_p50_ms']:.1f} ms, p99 {r['step_p99_ms']:.1f} ms"
+        + (f"; page open ({r['ui_documents']} documents)" if r["ui"] else "")
     )
 
 
@@ -313,8 +355,9 @@ def build_parser() -> argparse.ArgumentParser:
     """The options of ``gcs-tracker bench --service`` (and of its fix publisher)."""
     p = parser("gcs-tracker bench --service", __doc__.split("\n")[0])
     names = ["--n-targets", "--duration-s", "--setpoint-rate-hz", "--particles", "--worker",
-             "--json", "--publisher", "--mqtt", "--publish-log", *MQTT_SECURITY_FLAGS]  # fmt: skip
-    own = {"--duration-s": 20.0, "--setpoint-rate-hz": 50.0}
+             "--ui", "--json", "--publisher", "--mqtt", "--publish-log",
+             *MQTT_SECURITY_FLAGS]  # fmt: skip
+    own = {"--duration-s": 20.0, "--setpoint-rate-hz": 50.0, "--ui": False}
     hidden = ["--publisher", "--mqtt", "--publish-log", *MQTT_SECURITY_FLAGS]
     add_flags(p, names, own, hidden=hidden, configured=_configured)
     return p
@@ -330,7 +373,12 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 0
     results = bench(
-        args.n_targets, args.duration_s, args.setpoint_rate_hz, args.particles, args.worker
+        args.n_targets,
+        args.duration_s,
+        args.setpoint_rate_hz,
+        args.particles,
+        args.worker,
+        args.ui,
     )
     for r in results:
         print(json.dumps(r) if args.json else _format(r))

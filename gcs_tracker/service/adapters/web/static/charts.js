@@ -92,7 +92,7 @@ export function drawTimeline(canvas, hist, view) {
     const xe = x(e.t);
     ctx.strokeStyle = EVENT_COLOUR[e.kind] || "#555"; ctx.lineWidth = e.kind === "rejected" ? 3 : 1.5;
     ctx.beginPath(); ctx.moveTo(xe, 20); ctx.lineTo(xe, h - 8); ctx.stroke();
-    ctx.fillStyle = ctx.strokeStyle; ctx.fillText(`${e.id} ${e.kind}`, xe + 3, 32 + 12 * (row++ % 4));
+    ctx.fillStyle = ctx.strokeStyle; ctx.fillText(`${e.id} ${e.kind}`, xe + 3, 30 + 11 * (row++ % 5));
     shown.push(`${e.id} ${e.kind}`);
   }
   return shown;
