@@ -250,7 +250,11 @@ async def _measure(
         lateness = list(service.setpoint_lateness_s)
         latency = list(service.fix_to_setpoint_s)
         steps = list(service.counters.step_wall_s)
-        pages = {} if page is None else _page_counts(page[0].board)
+        pages: dict[str, Any] = {}
+        if page is not None and service.view_recorder is not None:
+            publish = list(service.view_recorder.publish_wall_s)
+            pages = {**_page_counts(page[0].board), "ui_publish_p50_ms": _pct_ms(publish, 50),
+                     "ui_publish_p99_ms": _pct_ms(publish, 99)}  # fmt: skip
         service.request_stop()
         await task
         if browser is not None:
@@ -341,7 +345,12 @@ def _format(r: dict[str, Any]) -> str:
         f"p99 {r['broker_p99_ms']:.2f} ms; setpoint jitter p50 {r['jitter_p50_ms']:.2f} ms, "
         f"p99 {r['jitter_p99_ms']:.2f} ms ({r['grid_sends']} grid sends); "
         f"Tracker.step p50 {r['step_p50_ms']:.1f} ms, p99 {r['step_p99_ms']:.1f} ms"
-        + (f"; page open ({r['ui_documents']} documents)" if r["ui"] else "")
+        + (
+            f"; page open ({r['ui_documents']} documents, each built and offered in "
+            f"p50 {r['ui_publish_p50_ms']:.2f} ms, p99 {r['ui_publish_p99_ms']:.2f} ms)"
+            if r["ui"]
+            else ""
+        )
     )
 
 

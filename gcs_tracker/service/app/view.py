@@ -95,6 +95,7 @@ class ViewRecorder:
         self.track: deque[tuple[float, float]] = deque(maxlen=config.track_points)
         self._rate_mark: tuple[float, int] | None = None  # (service clock, setpoints_sent)
         self.setpoint_rate_hz: float | None = None
+        self.publish_wall_s: deque[float] = deque(maxlen=10_000)  # build + offer, per document
         state.fix_observers.append(self.on_fix)
 
     def on_fix(self, fix: TargetFix) -> None:
@@ -219,7 +220,9 @@ async def run_view(recorder: ViewRecorder, sink: ViewSink, now_s: Callable[[], f
     next_t = loop.time()
     stopping = False
     while True:
+        t0 = time.perf_counter()
         sink.offer(recorder.encode(now_s()))
+        recorder.publish_wall_s.append(time.perf_counter() - t0)
         next_t = max(next_t + period_s, loop.time())  # a late tick is not caught up
         if stopping:
             await asyncio.sleep(next_t - loop.time())

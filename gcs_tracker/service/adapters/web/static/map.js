@@ -88,8 +88,12 @@ export class MapView {
       for (const f of t.fixes_m.slice(-5)) pts.push(f);
       if (t.prediction) pts.push(t.prediction.lo_m, t.prediction.hi_m);
     }
-    if (view.vehicle) pts.push([view.vehicle.e_m, view.vehicle.n_m]);
-    for (const c of view.footprint_m || []) pts.push(c);
+    const v = view.vehicle;
+    if (v) pts.push([v.e_m, v.n_m]);
+    // the footprint's near corners only: a tilted camera's far ones may lie near the horizon
+    for (const c of view.footprint_m || []) {
+      if (v && Math.hypot(c[0] - v.e_m, c[1] - v.n_m) <= 1.5 * Math.max(v.alt_m, 10)) pts.push(c);
+    }
     this.fit(pts);
     ctx.clearRect(0, 0, canvas.width, canvas.height);
     this.grid();
