@@ -145,6 +145,7 @@ def test_without_telemetry_or_origin_the_view_has_no_vehicle() -> None:
     assert doc["exit_reason"] is None
 
 
+@pytest.mark.timeout(30)  # a view task that never yields hangs the loop: fail soon
 def test_the_view_task_shows_a_stop_at_once() -> None:
     from gcs_tracker.service.app.view import run_view
 
