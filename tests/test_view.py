@@ -180,6 +180,38 @@ def test_the_view_task_shows_a_stop_at_once() -> None:
     assert len(got) == 2  # one at the start, one at the stop: no busy loop after it
 
 
+def test_a_view_that_cannot_be_built_stops_nothing() -> None:
+    from virtual_time import run_virtual
+
+    from gcs_tracker.service.app.view import run_view
+
+    service = _service(CameraParams())
+    rec = service.view_recorder
+    assert rec is not None
+
+    def broken(now_s: float) -> bytes:
+        raise ValueError("Out of range float values are not JSON compliant")
+
+    rec.encode = broken  # type: ignore[method-assign]  # a bug of the page's own
+
+    class Sink:
+        def offer(self, document: bytes) -> None:
+            raise AssertionError("nothing to offer")
+
+        async def serve(self) -> None:
+            return None
+
+    async def main() -> bool:
+        task = asyncio.create_task(run_view(rec, Sink(), lambda: 0.0))
+        await asyncio.sleep(1.05)
+        alive = not task.done()
+        task.cancel()
+        return alive
+
+    assert run_virtual(main())  # the task (and so the service's task group) carries on
+    assert rec.errors == 11  # a document every 0.1 s, each counted
+
+
 # ------------------------------------------------------------------ the board
 
 
