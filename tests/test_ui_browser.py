@@ -135,8 +135,8 @@ def test_the_live_page_during_a_demo(
         assert np.hypot(px1[0] - px0[0], px1[1] - px0[1]) > 1.0  # the vehicle marker moved
         stats = _page_stats(draws)
         assert stats["draws"] >= 2 and stats["in_order"]
-        assert page.get_attribute("#age", "data-old") == "false"
-        assert page.get_attribute("#conn", "data-conn") == "open"
+        wait_for(lambda: page.get_attribute("#age", "data-old") == "false", 10.0, "live data")
+        wait_for(lambda: page.get_attribute("#conn", "data-conn") == "open", 10.0, "connected")
         name = f"live-{scenario}-{camera}{'-rogue' if rogue else ''}"
         _keep(second, f"{name}.png")
         _measure_note(name, stats)
@@ -217,7 +217,7 @@ def test_beyond_loopback_the_page_refuses_a_browser_without_the_token(browser: A
         assert page.goto(session.url + "events").status == 401
         assert page.goto(session.url + f"?token={TOKEN}").ok  # the cookie opens the rest
         wait_for(lambda: len(_rows(page)) == 5, 30.0, "the targets with the token")
-        assert page.get_attribute("#conn", "data-conn") == "open"
+        wait_for(lambda: page.get_attribute("#conn", "data-conn") == "open", 10.0, "connected")
     finally:
         page.close()
         session.stop()
@@ -243,7 +243,7 @@ def test_the_page_reconnects_after_a_restart_and_says_its_data_is_old(browser: A
             # a new service counts its documents from 1 again: the page is reading it
             wait_for(lambda: page.evaluate("window.gcsUi.lastSeq") < seq_before, 30.0, "reconnect")
             wait_for(lambda: page.get_attribute("#age", "data-old") == "false", 10.0, "live data")
-            assert page.get_attribute("#conn", "data-conn") == "open"
+            wait_for(lambda: page.get_attribute("#conn", "data-conn") == "open", 10.0, "connected")
         finally:
             second.stop()
     finally:
