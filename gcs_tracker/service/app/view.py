@@ -96,6 +96,7 @@ class ViewRecorder:
         self._rate_mark: tuple[float, int] | None = None  # (service clock, setpoints_sent)
         self.setpoint_rate_hz: float | None = None
         self.publish_wall_s: deque[float] = deque(maxlen=10_000)  # build + offer, per document
+        self.errors = 0  # documents that could not be built (logged; the service flies on)
         state.fix_observers.append(self.on_fix)
 
     def on_fix(self, fix: TargetFix) -> None:
@@ -169,6 +170,8 @@ class ViewRecorder:
         vehicle, footprint = self._vehicle(now_s)
         out = st.last_output
         plan = None if out is None or out.plan is None else np.asarray(out.plan.xy_m)
+        if plan is not None:  # about 25 of its centres, the last (t + H) among them
+            plan = plan[np.unique(np.r_[0 : len(plan) : max(1, len(plan) // 25), len(plan) - 1])]
         cam = cfg.camera
         self.seq += 1
         return {
@@ -181,9 +184,7 @@ class ViewRecorder:
             "vehicle": vehicle,
             "track_m": [list(p) for p in self.track],
             "footprint_m": footprint,
-            "plan_m": None
-            if plan is None
-            else [_pair(p, 1) for p in plan[:: max(1, len(plan) // 25)]],
+            "plan_m": None if plan is None else [_pair(p, 1) for p in plan],
             "planned_alt_m": status["desired_alt_m"],
             "targets": self._targets({t["id"] for t in status["targets"]}),
             "rejections": []
@@ -221,7 +222,12 @@ async def run_view(recorder: ViewRecorder, sink: ViewSink, now_s: Callable[[], f
     stopping = False
     while True:
         t0 = time.perf_counter()
-        sink.offer(recorder.encode(now_s()))
+        try:
+            sink.offer(recorder.encode(now_s()))
+        except Exception as exc:  # a bug of the page's must never stop the flight
+            recorder.errors += 1
+            if recorder.errors == 1 or recorder.errors % 100 == 0:
+                log.error("view document %d not built: %r", recorder.errors, exc)
         recorder.publish_wall_s.append(time.perf_counter() - t0)
         next_t = max(next_t + period_s, loop.time())  # a late tick is not caught up
         if stopping:
