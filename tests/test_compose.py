@@ -23,7 +23,6 @@ from packaging.requirements import Requirement
 from packaging.utils import canonicalize_name
 
 from gcs_tracker.config.run import CONFIG_ERROR_EXIT, MAVSDK_MISSING
-from gcs_tracker.errors import ConfigError
 from gcs_tracker.tools import healthcheck
 
 ROOT = Path(__file__).resolve().parents[1]
