@@ -8,4 +8,4 @@ ruff check .
 ruff format --check .
 mypy
 lint-imports
-pytest -q "$@"
+pytest -q --durations=25 "$@"

@@ -108,17 +108,17 @@ class UiSession:
         feeder.cancel()
 
     async def _feed(self, source: MemoryFixSource, clock: ScaledClock) -> None:
-        """Five walkers, one fix each per GPS second, once the vehicle is tracking."""
+        """Five walkers, one fix each per GPS second, from the start: the tracker takes off at
+        its first admitted fix; the session is ready once the vehicle is tracking."""
         service = self.service
         assert service is not None
-        while not service.tracking:
-            await asyncio.sleep(0.02)
-        self._ready.set()
         home = FakeVehicleParams().home
         t0_s = math.floor(clock.now_s())
         while True:
             t = math.floor(clock.now_s())
             await clock.sleep(t + 1.0 - clock.now_s())
+            if service.tracking:
+                self._ready.set()
             t_s = t + 1.0
             walked_s = t_s - t0_s
             for j, tid in enumerate(IDS):  # a ring of 12 m walking east at 1 m/s, fanning out
