@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_mpc import _closed_loop
+from test_mpc import _closed_loop, _params, _ref, _tables
 
 from gcs_tracker.core.constrained_mpc import (
     ConstrainedMpc,
@@ -19,28 +19,12 @@ from gcs_tracker.core.constrained_mpc import (
     expansion_matrix,
     lean_octagon,
 )
-from gcs_tracker.core.mpc import MpcTables, build_mpc, lean_rad, mpc_gain_step
-from gcs_tracker.core.params import AltitudeParams, CameraParams, TrackerParams, VehicleParams
+from gcs_tracker.core.mpc import MpcTables, lean_rad, mpc_gain_step
+from gcs_tracker.core.params import AltitudeParams, VehicleParams
 from gcs_tracker.core.vehicle_model import NU, NX, PHI_C, THETA_C, VZ, X, Y, Z
 
 VEH = VehicleParams()
 LEAN = VEH.lean_qp_rad
-
-
-def _params(gimbaled: bool, z_max_m: float = 200.0) -> TrackerParams:
-    return TrackerParams(
-        camera=CameraParams(gimbaled=gimbaled), altitude=AltitudeParams(z_max_m=z_max_m)
-    )
-
-
-@cache
-def _tables(gimbaled: bool, z_max_m: float = 200.0) -> MpcTables:
-    return build_mpc(_params(gimbaled, z_max_m))
-
-
-def _ref(t: MpcTables, x_m: float, y_m: float, z_m: float) -> np.ndarray:
-    block = [x_m, y_m, z_m, 0.0, 0.0] + ([] if t.ny == 5 else [x_m, y_m])
-    return np.tile(block, t.n_steps)
 
 
 def _mpc(gimbaled: bool, z_max_m: float = 200.0, n_runs: int = 1) -> ConstrainedMpc:
