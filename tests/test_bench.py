@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 
 import pytest
 
@@ -35,3 +37,21 @@ def test_bench_sim_times_a_batch_of_sessions(capsys: pytest.CaptureFixture[str])
     assert res["runs"] == 2 and res["duration_s"] == 3.0 and res["particles"] == 10
     assert res["cpu_s_per_session"] > 0.0 and math.isfinite(res["wall_s_per_session"])
     assert 0.0 <= res["mean_out_of_frame_pct"] <= 100.0
+
+
+@pytest.mark.integration
+@pytest.mark.slow
+def test_bench_service_measures_a_short_session() -> None:
+    """The live benchmark flies: fixes reach setpoints through Mosquitto and sim-vehicle.
+
+    A subprocess with a deadline, so a benchmark that waits for take-off before it starts
+    the fixes (no flight without targets) fails here instead of hanging a user's shell.
+    """
+    cmd = [sys.executable, "-m", "gcs_tracker.cli", "bench", "--service", "--n-targets", "2",
+           "--duration-s", "2", "--particles", "50", "--json"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=240, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    (res,) = [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
+    assert res["targets"] == 2 and res["particles"] == 50 and res["ui"] is False
+    assert res["fixes"] > 0 and res["grid_sends"] > 0
+    assert 0.0 < res["latency_p50_ms"] <= res["latency_p99_ms"] <= res["latency_max_ms"]

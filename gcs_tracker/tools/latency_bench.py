@@ -221,21 +221,7 @@ async def _measure(
         )
         service.fix_observers.append(stamp)
         task = asyncio.create_task(service.run())
-        # no flight without targets: the fixes flow first, then it takes off
-        while not service.tracking:
-            if task.done():
-                raise RuntimeError(f"the service stopped: {task.result()!r}")
-            await asyncio.sleep(0.05)
         browser = None
-        if page is not None:  # the page open in a browser throughout the measurement
-            browser = open_page(page[0].url, workdir)
-            async with asyncio.timeout(60.0):
-                while page[0].board.n_subscribers == 0:
-                    await asyncio.sleep(0.1)
-        await asyncio.sleep(1.0)
-        service.setpoint_lateness_s.clear()
-        service.fix_to_setpoint_s.clear()
-        service.counters.step_wall_s.clear()
         pub_log = workdir / f"published-{n_targets}.jsonl"
         publisher = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "gcs_tracker.tools.latency_bench", "--publisher",
