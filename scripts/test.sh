@@ -8,4 +8,5 @@ ruff check .
 ruff format --check .
 mypy
 lint-imports
-pytest -q --durations=25 "$@"
+# two workers; the slow tests share one of them (tests/conftest.py), the rest spread out
+pytest -q -n 2 --dist loadgroup --durations=25 "$@"

@@ -23,6 +23,18 @@ MOSQUITTO_CANDIDATES = ("/usr/sbin/mosquitto", "/usr/local/sbin/mosquitto")
 BROKER_START_TIMEOUT_S = 10.0
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Keep the slow tests (real-time flights, the browser demos) on one xdist worker.
+
+    ``scripts/test.sh`` runs two workers with ``--dist loadgroup``: one flies the slow
+    tests one after another while the other takes the rest, so two demos never fly at
+    once on a two-core machine. Without xdist the mark is inert.
+    """
+    for item in items:
+        if item.get_closest_marker("slow") is not None:
+            item.add_marker(pytest.mark.xdist_group("slow"))
+
+
 def _free_port(kind: int) -> int:
     with socket.socket(socket.AF_INET, kind) as sock:
         sock.bind(("127.0.0.1", 0))
