@@ -53,5 +53,5 @@ def test_bench_service_measures_a_short_session() -> None:
     assert done.returncode == 0, done.stderr[-2000:]
     (res,) = [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
     assert res["targets"] == 2 and res["particles"] == 50 and res["ui"] is False
-    assert res["fixes"] > 0 and res["grid_sends"] > 0
+    assert res["fixes"] > 0 and res["grid_sends"] > 0 and res["stopped_early"] is None
     assert 0.0 < res["latency_p50_ms"] <= res["latency_p99_ms"] <= res["latency_max_ms"]

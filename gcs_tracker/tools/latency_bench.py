@@ -159,11 +159,16 @@ CHROMIUM = "/usr/bin/chromium"
 
 
 def open_page(url: str, workdir: Path) -> subprocess.Popen[bytes]:
-    """A headless chromium showing ``url`` until terminated (ToolError without chromium)."""
+    """A headless chromium showing ``url`` until terminated (ToolError without chromium).
+
+    The browser runs at nice 10: it stands for the operator's own machine, so what the
+    benchmark sees is the page's cost inside the service (building and serving the
+    documents on the service's event loop), not chromium's rendering taking a core.
+    """
     if not Path(CHROMIUM).exists():
         raise ToolError("--ui needs Debian's chromium (apt-get install chromium)")
-    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--remote-debugging-port=0",
-           f"--user-data-dir={workdir / 'chromium'}", url]  # fmt: skip
+    cmd = ["nice", "-n", "10", CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu",
+           "--remote-debugging-port=0", f"--user-data-dir={workdir / 'chromium'}", url]  # fmt: skip
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
 
@@ -258,6 +263,9 @@ async def _measure(
             publish = list(service.view_recorder.publish_wall_s)
             pages = {**_page_counts(page[0].board), "ui_publish_p50_ms": _pct_ms(publish, 50),
                      "ui_publish_p99_ms": _pct_ms(publish, 99)}  # fmt: skip
+        # a service that stopped by itself before the end (a lost link, command lost...)
+        # makes the figures meaningless: say so in them
+        early_exit = service.state.exit_reason
         service.request_stop()
         await task
         if browser is not None:
@@ -298,6 +306,7 @@ async def _measure(
         "step_p50_ms": _pct_ms(steps, 50),
         "step_p99_ms": _pct_ms(steps, 99),
         "ui": ui,
+        "stopped_early": None if early_exit is None else early_exit.name,
         **pages,
     }
 
@@ -354,6 +363,7 @@ def _format(r: dict[str, Any]) -> str:
             if r["ui"]
             else ""
         )
+        + (f"; THE SERVICE STOPPED EARLY ({r['stopped_early']})" if r["stopped_early"] else "")
     )
 
 
