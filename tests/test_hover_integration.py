@@ -97,6 +97,7 @@ async def _hover_hold(
 
 
 @pytest.mark.integration
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 async def test_estimate_holds_altitude_on_a_vehicle_hovering_at_0_4() -> None:
     ts, errs, svc, sink = await _hover_hold(estimate=True)
@@ -114,6 +115,7 @@ async def test_estimate_holds_altitude_on_a_vehicle_hovering_at_0_4() -> None:
 
 
 @pytest.mark.integration
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 async def test_without_any_estimate_the_same_vehicle_drifts() -> None:
     """Neither the service's hover estimate nor the cycle's offset-free estimate."""
@@ -126,6 +128,7 @@ async def test_without_any_estimate_the_same_vehicle_drifts() -> None:
 
 
 @pytest.mark.integration
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 async def test_the_offset_free_cycle_alone_takes_out_the_hover_error() -> None:
     """Without the service's estimate the vertical disturbance estimate removes the offset."""

@@ -104,6 +104,7 @@ async def _fly(
     return svc, run
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("how", "backend"),
     [

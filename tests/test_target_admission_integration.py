@@ -111,6 +111,7 @@ def vehicle_en(link: FakeLink) -> np.ndarray:
 
 
 @pytest.mark.integration
+@pytest.mark.slow
 @pytest.mark.timeout(240)
 async def test_spoofing_implausible_fixes_and_a_flood_against_mosquitto(
     unbounded_broker: MosquittoProcess, caplog: pytest.LogCaptureFixture
