@@ -23,6 +23,10 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("gcs_tracker.sim.simulate_cli", "one offline closed-loop session"),
     "study": ("gcs_tracker.sim.study_cli", "reproduce the paper's trade studies"),
     "replay": ("gcs_tracker.tools.replay", "publish a scenario's target fixes over MQTT"),
+    "follow-me": (
+        "gcs_tracker.tools.follow_me",
+        "send a scenario's targets as MAVLink FOLLOW_TARGET",
+    ),
     "score": ("gcs_tracker.tools.score", "the paper's metrics from truth logs"),
     "report": ("gcs_tracker.tools.report", "a session's logs as one self-contained HTML report"),
     "check-config": ("gcs_tracker.config.check_config", "validate a configuration file"),

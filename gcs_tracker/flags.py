@@ -264,6 +264,12 @@ FLAGS: Mapping[str, Flag] = _table(
              "otherwise, which needs a token)", None, "ui.enabled", action="boolean"),
     _setting("--ui-port", "TCP port of the operator's page (0: any free port)", int, "ui.port",
              metavar="PORT"),
+    Flag("--follow-target-link", "where FOLLOW_TARGET goes: udpout:HOST:PORT (the tracker's "
+         "follow_target.link)", default="udpout:127.0.0.1:14560", metavar=URL),
+    Flag("--first-system-id", "MAVLink system of the first target (then +1 each; component 190)",
+         int, 201),
+    Flag("--targets-over", "the demo's targets send over MQTT (replay) or MAVLink FOLLOW_TARGET "
+         "(follow-me)", choices=("mqtt", "mavlink"), default="mqtt"),
     # ------------------------------------------------------------ a tool's own subprocesses
     _switch("--publisher", "run as the latency bench's fix publisher"),
     Flag("--publish-log", "the publisher's log of publish times, JSONL", Path, metavar=FILE),

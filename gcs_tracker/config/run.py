@@ -203,6 +203,7 @@ async def serve(
 ) -> int:
     """Build the parts, install the signal handlers, run; the exit code."""
     from gcs_tracker.clock import ScaledClock
+    from gcs_tracker.config.follow_target_section import make_follow_target
     from gcs_tracker.config.ui_section import make_page
     from gcs_tracker.core.tracker import Tracker
     from gcs_tracker.service.adapters.mqtt.fix_source import MqttFixSource
@@ -221,7 +222,10 @@ async def serve(
     )
     clock = ScaledClock(speed=speed, anchor_s=anchor_s)
     page = make_page(settings.ui, settings.mqtt, params)  # [ui]: the operator's page, or None
+    follow = make_follow_target(settings.follow_target, clock.now_s)  # [follow_target] or None
     async with contextlib.AsyncExitStack() as stack:
+        if follow is not None:  # bound before anything flies: a port in use ends it here
+            await stack.enter_async_context(follow)
         fh = None
         if status_log is not None:
             fh = stack.enter_context(open(status_log, "a", encoding="utf-8"))  # noqa: SIM115
@@ -244,6 +248,7 @@ async def serve(
             stepper=stepper,
             view=None if page is None else page[0],
             view_config=None if page is None else page[1],
+            more_sources=None if follow is None else {"follow-target-intake": follow},
         )
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):

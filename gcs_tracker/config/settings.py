@@ -27,6 +27,7 @@ from pydantic_settings import (
     SettingsConfigDict,
 )
 
+from gcs_tracker.config.follow_target_section import FollowTargetSection
 from gcs_tracker.config.sections import (
     AltitudeSection,
     CameraSection,
@@ -88,6 +89,7 @@ class Settings(BaseSettings):
     targets: TargetsSection = TargetsSection()
     origin: OriginSection = OriginSection()
     ui: UiSection = UiSection()
+    follow_target: FollowTargetSection = FollowTargetSection()
 
     @classmethod
     def settings_customise_sources(

@@ -6,7 +6,9 @@
 ``adapters.mavsdk.link.MavsdkLink`` (the native MAVSDK 4 binding) and
 ``adapters.fake.link.FakeLink`` (in memory, for unit tests).
 :class:`FixSource` yields :class:`RawMessage` values (MQTT:
-``adapters.mqtt.fix_source.MqttFixSource``; in memory: ``adapters.fake.fix_source``);
+``adapters.mqtt.fix_source.MqttFixSource``; in memory: ``adapters.fake.fix_source``), or
+:class:`DecodedFix` and :class:`SourceRefusal` values (MAVLink FOLLOW_TARGET:
+``adapters.mavlink.follow_target.FollowTargetSource``);
 :class:`StatusSink` receives the status document and the service events
 (``adapters.mqtt.status_sink``; in memory: ``adapters.fake.status_sink``) and
 :class:`Publisher` is the bytes-on-a-topic port it publishes through.
@@ -41,6 +43,7 @@ from typing import Any, Protocol, Self
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import InputError
 from gcs_tracker.service.domain.service_event import ServiceEvent
+from gcs_tracker.service.domain.target_fix import TargetFix
 
 # PX4 flight-mode names as the adapters report them in VehicleTelemetry.mode.
 MODE_OFFBOARD = "OFFBOARD"
@@ -325,10 +328,40 @@ class RawMessage:
     payload: bytes
 
 
-class FixSource(Protocol):
-    """Anything that yields raw messages (the MQTT subscriber, or the in-memory fake)."""
+@dataclass(frozen=True)
+class DecodedFix:
+    """A fix its source decoded itself (MAVLink FOLLOW_TARGET), for the gate to judge.
 
-    def messages(self) -> AsyncIterator[RawMessage]:
+    ``source`` names the source kind (``"mavlink"``), ``where`` the sender for logs and
+    messages (``"FOLLOW_TARGET from 201/190"``).
+    """
+
+    fix: TargetFix
+    source: str
+    where: str
+
+
+@dataclass(frozen=True)
+class SourceRefusal:
+    """A message its source refused before there was a fix (unknown sender, garbled
+    packet, a flood): counted under ``reason`` like any refused fix, ``count`` times (a
+    flood's dropped packets are reported at once)."""
+
+    reason: str
+    detail: str
+    where: str
+    count: int = 1
+
+
+#: what a fix source yields: MQTT messages, or what a MAVLink source decoded or refused
+FixItem = RawMessage | DecodedFix | SourceRefusal
+
+
+class FixSource(Protocol):
+    """Anything that yields fix items (the MQTT subscriber, the MAVLink FOLLOW_TARGET
+    listener, or the in-memory fake)."""
+
+    def messages(self) -> AsyncIterator[FixItem]:
         """Yield messages until the source is closed (or forever)."""
         ...
 

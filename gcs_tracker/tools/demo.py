@@ -16,8 +16,10 @@
    it off);
 4. once the tracker runs (it arms and takes off only at the first admitted fix),
    ``gcs-tracker replay`` publishes the scenario's targets and writes
-   ``DIR/targets.jsonl``; it is stopped ``--duration-s`` simulated seconds after the
-   vehicle is in OFFBOARD (only OFFBOARD is scored).
+   ``DIR/targets.jsonl`` (with ``--targets-over mavlink``, ``gcs-tracker follow-me`` sends
+   them as FOLLOW_TARGET to the tracker's ``follow_target.link`` instead, each target a
+   MAVLink system the tracker is told to trust); it is stopped ``--duration-s``
+   simulated seconds after the vehicle is in OFFBOARD (only OFFBOARD is scored).
 
 Every process runs the same scaled clock (``--speed``, one ``--clock-anchor-s``; sim-vehicle
 names it ``--clock-anchor``). Then it shuts down cleanly, tracker first (the vehicle is
@@ -36,6 +38,7 @@ import json
 import math
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -83,6 +86,7 @@ class DemoOptions:
     mqtt_flags: tuple[str, ...] = ()  # credential/TLS flags for tracker and replay at --mqtt
     ui: bool = True  # the tracker serves the operator's page
     ui_port: int | None = None  # None: a free loopback port
+    targets_over: str = "mqtt"  # mqtt (replay) or mavlink (follow-me: FOLLOW_TARGET over UDP)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
@@ -247,6 +251,14 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
                        f"--status-log={out / 'status.jsonl'}", "--set=origin.mode=home",
                        f"--fov-deg={opts.fov_deg}", f"--backend={opts.backend}"]  # fmt: skip
         tracker_cmd += [f"--set={kv}" for kv in opts.tracker_settings]
+        targets_cmd = ["replay", f"--mqtt={url}", *credentials.get("replay", [])]
+        if opts.targets_over == "mavlink":  # each target a MAVLink system (follow_me.py)
+            udp = f"127.0.0.1:{free_port(socket.SOCK_DGRAM)}"
+            senders = ",".join(f"{201 + i}/190=t{i}" for i in range(55))  # its default ids
+            tracker_cmd += ["--set=follow_target.enabled=true", f"--set=follow_target.link="
+                            f"udpin:{udp}", f"--set=follow_target.senders={senders}",
+                            f"--set=follow_target.kind={opts.scenario}"]  # fmt: skip
+            targets_cmd = ["follow-me", f"--follow-target-link=udpout:{udp}"]
         if opts.particles is not None:
             tracker_cmd.append(f"--particles={opts.particles}")
         if opts.config is not None:
@@ -263,9 +275,9 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         # replay starts first and runs through the take-off (scored: OFFBOARD only)
         print("demo: tracker waiting for a fix; replaying targets", flush=True)
         replay_s = opts.duration_s + TRACKING_TIMEOUT_S * opts.speed
-        replay_cmd = [sys.executable, "-m", "gcs_tracker.cli", "replay",
+        replay_cmd = [sys.executable, "-m", "gcs_tracker.cli", *targets_cmd,
                       f"--scenario={opts.scenario}", f"--seed={opts.seed}", *scaled,
-                      f"--mqtt={url}", *credentials.get("replay", []), f"--origin={HOME}",
+                      f"--origin={HOME}",
                       f"--targets-log={out / 'targets.jsonl'}",
                       f"--duration-s={replay_s:g}", f"--source={opts.source}"]  # fmt: skip
         if opts.rogue:
@@ -306,6 +318,7 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         rogue=opts.rogue,
         speed=opts.speed,
         broker=broker_kind,
+        targets_over=opts.targets_over,
         tracker_exit_code=tracker_code,
         took_off=max(float(r["alt_m"]) for r in vehicle.rows) > 5.0,
         final_mode=last.get("mode"),
@@ -365,7 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
     names = ["--duration-s", "--speed", "--scenario", "--camera", "--fov-deg", "--mqtt",
              *MQTT_SECURITY_FLAGS, "--out", "--seed", "--rogue", "--source", "--config",
              "--backend", "--particles", "--vehicle-link", "--link-delay-ms", "--ui",
-             "--ui-port"]  # fmt: skip
+             "--ui-port", "--targets-over"]  # fmt: skip
     add_flags(p, names, own, configured=_configured)
     return p
 
@@ -400,6 +413,7 @@ def main(argv: list[str]) -> int:
             mqtt_flags=mqtt_flags(args),
             ui=args.ui,
             ui_port=args.ui_port,
+            targets_over=args.targets_over,
         )
         t0 = time.monotonic()
         signal.signal(signal.SIGTERM, _interrupt)  # stop the children in order, as Ctrl-C

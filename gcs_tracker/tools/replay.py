@@ -35,7 +35,7 @@ import math
 import random
 import signal
 import sys
-from collections.abc import Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from dataclasses import dataclass
 from typing import IO
 
@@ -165,8 +165,9 @@ def truth_lines(plan: ReplayPlan, origin: GeoOrigin, t0_s: float, k: int) -> lis
     ]
 
 
-class _Schedule:
-    """The epochs of one replay on the wall clock, and where the replay is in them."""
+class FixSchedule:
+    """The epochs of one replay on the wall clock, and where the replay is in them
+    (:func:`replay` sends them over MQTT, ``tools/follow_me.py`` as FOLLOW_TARGET)."""
 
     def __init__(
         self, plan: ReplayPlan, origin: GeoOrigin, clock: ScaledClock, start_delay_s: float,
@@ -201,6 +202,15 @@ class _Schedule:
 
     async def publish(self, client: aiomqtt.Client, stop: asyncio.Event) -> None:
         """Publish each epoch at its time until the end or ``stop``; raises on a loss."""
+
+        async def send(fix: TargetFix) -> None:
+            topic, payload = encode_fix(fix)
+            await client.publish(topic, payload, qos=0)
+
+        await self.run(send, stop)
+
+    async def run(self, send: Callable[[TargetFix], Awaitable[None]], stop: asyncio.Event) -> None:
+        """``send`` each epoch's fixes at its time until the end or ``stop``."""
         while self.k < len(self.epochs):
             delay = self.due_wall[self.k] - self.loop.time()
             if delay > 0:
@@ -210,8 +220,7 @@ class _Schedule:
                 return
             self.write_truth(float(self.plan.t_fix_s[self.k]))
             for fix in self.epochs[self.k]:
-                topic, payload = encode_fix(fix)
-                await client.publish(topic, payload, qos=0)
+                await send(fix)
                 self.n_sent += 1
             self.k += 1
 
@@ -237,7 +246,7 @@ async def replay(
     """
     stop = stop if stop is not None else asyncio.Event()
     options = (security or MqttSecurity()).client_options()
-    schedule = _Schedule(plan, origin, clock, start_delay_s, truth)
+    schedule = FixSchedule(plan, origin, clock, start_delay_s, truth)
     failures = 0
     log.info("replaying %d targets of %s from t0=%.3f", len(plan.ids), plan.source, schedule.t0_s)
     while schedule.k < len(schedule.epochs) and not stop.is_set():

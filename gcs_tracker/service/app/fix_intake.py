@@ -1,6 +1,7 @@
 """The intake: parse each raw message, gate it, hand the accepted fixes over.
 
-:class:`FixIntake` parses each message (:func:`domain.fix_schema.parse_fix`), admits it
+:class:`FixIntake` parses each MQTT message (:func:`domain.fix_schema.parse_fix`) or
+takes a fix its source decoded (FOLLOW_TARGET, :class:`ports.DecodedFix`), admits it
 through a :class:`domain.fix_gate.FixGate`, and hands accepted :class:`TargetFix` values
 to a callback. Every refusal is counted under its reason and logged, at most one line
 per reason per ``log_interval_s`` (:class:`app.rejection_log.RateLimitedLog`); bad input
@@ -29,11 +30,19 @@ from gcs_tracker.service.domain.fix_schema import (
     quote,
 )
 from gcs_tracker.service.domain.fix_topics import DEFAULT_TOPICS, FixTopics
-from gcs_tracker.service.ports import FixSource, RawMessage
+from gcs_tracker.service.ports import DecodedFix, FixItem, FixSource, RawMessage, SourceRefusal
 
 log = logging.getLogger(__name__)
 
 REFUSED_BY_TRACKER = "refused_by_tracker"
+MQTT_SOURCE = "mqtt"  # what :attr:`FixIntake.sources` says of a target fed over MQTT
+
+
+def _origin(message: FixItem) -> str:
+    """Where an item came from, for a log line: ``on 'topic'`` or ``(FOLLOW_TARGET ...)``."""
+    if isinstance(message, RawMessage):
+        return f"on {quote(message.topic)}"
+    return f"({message.where})"
 
 
 class FixIntake:
@@ -98,6 +107,7 @@ class FixIntake:
         self.warnings = RateLimitedLog(log, log_interval_s, clock)
         self._counts: Counter[str] = Counter()
         self.last_rejection: tuple[str, str] | None = None  # (reason, message)
+        self.sources: dict[str, str] = {}  # target id -> the source of its last handed-over fix
 
     @property
     def counters(self) -> Mapping[str, int]:
@@ -111,10 +121,28 @@ class FixIntake:
         """Rejection counts per reason code."""
         return self.gate.rejections
 
-    def handle(self, message: RawMessage) -> TargetFix | None:
-        """Process one message; return the accepted fix, or ``None`` if refused."""
+    def handle(self, message: FixItem) -> TargetFix | None:
+        """Process one item; return the accepted fix, or ``None`` if refused.
+
+        A :class:`RawMessage` (MQTT) is matched to its topic, checked against the
+        allow-list and parsed; a :class:`DecodedFix` (FOLLOW_TARGET) is checked against
+        the allow-list; both are then admitted by the gate. A :class:`SourceRefusal` is
+        counted under its reason.
+        """
+        if isinstance(message, SourceRefusal):
+            self._counts["received"] += message.count
+            self.gate.count(message.reason, message.count)
+            self._refused(message, FixRejectedError(message.reason, message.detail), message.count)
+            return None
         self._counts["received"] += 1
         now_s = self._clock()
+        if isinstance(message, DecodedFix):
+            try:
+                self.gate.check_allowed(message.fix.target_id)
+            except FixRejectedError as exc:
+                self._refused(message, exc)
+                return None
+            return self._admit(message, message.fix, now_s, message.source)
         try:
             target_id, _ = self._topics.match(message.topic, self._max_id_chars)
         except FixRejectedError as exc:
@@ -139,6 +167,11 @@ class FixIntake:
             self.gate.count(exc.reason)
             self._refused(message, exc)
             return None
+        return self._admit(message, fix, now_s, MQTT_SOURCE)
+
+    def _admit(
+        self, message: FixItem, fix: TargetFix, now_s: float, source: str
+    ) -> TargetFix | None:
         reference = None if self._reference is None else self._reference()
         try:
             events = self.gate.admit(fix, now_s, reference)
@@ -149,19 +182,20 @@ class FixIntake:
         self._emit(events)
         for event in events:  # a confirmed newcomer: its held first fix goes first
             if event.kind is EventKind.NEW and event.first_fix is not None:
-                self._hand_over(message, event.first_fix)
-        return fix if self._hand_over(message, fix) else None
+                self._hand_over(message, event.first_fix, source)
+        return fix if self._hand_over(message, fix, source) else None
 
-    def _hand_over(self, message: RawMessage, fix: TargetFix) -> bool:
+    def _hand_over(self, message: FixItem, fix: TargetFix, source: str) -> bool:
         try:
             self._on_fix(fix)
         except InputError as exc:
             self._counts[REFUSED_BY_TRACKER] += 1
             self.warnings.warn(
-                REFUSED_BY_TRACKER, f"fix on {quote(message.topic)} refused by the tracker: {exc}"
+                REFUSED_BY_TRACKER, f"fix {_origin(message)} refused by the tracker: {exc}"
             )
             return False
         self._counts["accepted"] += 1
+        self.sources[fix.target_id] = source
         return True
 
     def tick(self) -> list[TargetEvent]:
@@ -174,12 +208,19 @@ class FixIntake:
     async def run(self) -> None:
         """Consume the source until it ends (the MQTT source never does), ticking staleness."""
         ticker = asyncio.create_task(self._tick_forever(), name="fix-staleness")
-        messages = self.source.messages()
+        try:
+            await self.consume(self.source)
+        finally:
+            await cancel_and_wait(ticker)
+
+    async def consume(self, source: FixSource) -> None:
+        """Handle ``source``'s items until it ends: a second source (FOLLOW_TARGET) goes
+        through the same gate as the first, and :meth:`run`'s ticker serves both."""
+        messages = source.messages()
         try:
             async for message in messages:
                 self.handle(message)
         finally:
-            await cancel_and_wait(ticker)
             if isinstance(messages, AsyncGenerator):  # close the connection now, not at GC
                 await messages.aclose()
 
@@ -188,11 +229,11 @@ class FixIntake:
             await asyncio.sleep(self._tick_period_s)
             self.tick()
 
-    def _refused(self, message: RawMessage, exc: FixRejectedError) -> None:
-        self._counts["rejected"] += 1
+    def _refused(self, message: FixItem, exc: FixRejectedError, n: int = 1) -> None:
+        self._counts["rejected"] += n
         self.last_rejection = (exc.reason, exc.detail)
         self.warnings.warn(
-            exc.reason, f"fix on {quote(message.topic)} rejected [{exc.reason}]: {exc.detail}"
+            exc.reason, f"fix {_origin(message)} rejected [{exc.reason}]: {exc.detail}"
         )
 
     def _emit(self, events: list[TargetEvent]) -> None:

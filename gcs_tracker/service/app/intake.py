@@ -33,7 +33,7 @@ from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_gate import EventKind, FixGate, TargetEvent
 from gcs_tracker.service.domain.fix_schema import TargetFix
 from gcs_tracker.service.domain.service_event import ServiceEventKind
-from gcs_tracker.service.ports import FixSource, RawMessage
+from gcs_tracker.service.ports import FixItem, FixSource
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +65,7 @@ class YieldingSource:
     async def wait_disconnected(self) -> None:
         await self._source.wait_disconnected()
 
-    async def messages(self) -> AsyncIterator[RawMessage]:
+    async def messages(self) -> AsyncIterator[FixItem]:
         async for message in self._source.messages():
             yield message
             await asyncio.sleep(0)
@@ -103,6 +103,13 @@ class IntakeTask:
     async def run(self) -> None:
         await self.intake.run()
         log.error("the fix source ended")
+        self.state.request_stop(ExitReason.INTAKE_FAILED)
+
+    async def run_source(self, source: FixSource, name: str) -> None:
+        """A second fix source (FOLLOW_TARGET) through the same intake and gate; its end
+        ends the service as the first's does."""
+        await self.intake.consume(YieldingSource(source))
+        log.error("the fix source %s ended", name)
         self.state.request_stop(ExitReason.INTAKE_FAILED)
 
     async def watch_broker(self) -> None:

@@ -7,6 +7,9 @@ one module each:
     raw MQTT messages parsed and gated (:class:`app.fix_intake.FixIntake`: GPS-time
     order, staleness on the scaled clock) into the tracker's queue; stale targets leave
     the framing, dropped ones are forgotten, both logged.
+``follow-target-intake`` (``app/intake.py``), when a FOLLOW_TARGET source is configured
+    the MAVLink fixes (``adapters/mavlink/follow_target.py``) through the same intake
+    and gate as MQTT's.
 ``telemetry`` (``app/telemetry.py``)
     the vehicle's telemetry, a silence watchdog (``TELEMETRY_LOST``) and the in-flight
     hover-thrust estimate.
@@ -47,7 +50,7 @@ from __future__ import annotations
 import asyncio
 import logging
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from gcs_tracker.clock import ScaledClock
@@ -107,6 +110,9 @@ class TrackerService:
         The operator's page (``adapters.web.server.PageServer``); None: no page.
     view_config : app.view.ViewConfig, optional
         What the page shows and how often (the camera, the limits, the rate).
+    more_sources : mapping of str to ports.FixSource, optional
+        Further fix sources by task name (``{"follow-target-intake": FollowTargetSource}``),
+        each consumed by a task of its own through the same intake and gate.
     """
 
     def __init__(
@@ -121,6 +127,7 @@ class TrackerService:
         stepper: Stepper | None = None,
         view: ViewSink | None = None,
         view_config: ViewConfig | None = None,
+        more_sources: Mapping[str, FixSource] | None = None,
     ) -> None:
         if stepper is None:
             if tracker is None:
@@ -134,6 +141,7 @@ class TrackerService:
         self.clock = clock
         self.state = ServiceState(config, clock.now_s)
         self._intake = IntakeTask(self.state, source, gate, clock)
+        self._more_sources = dict(more_sources or {})
         self._control = ControlTask(self.state, self.stepper, clock)
         self.view = view
         self.view_recorder = (
@@ -220,6 +228,8 @@ class TrackerService:
                 tg.create_task(run_telemetry(st, link, clock), name="telemetry")
                 tg.create_task(self._intake.run(), name="mqtt-intake")
                 tg.create_task(self._intake.watch_broker(), name="broker-up")
+                for name, more in self._more_sources.items():
+                    tg.create_task(self._intake.run_source(more, name), name=name)
                 tg.create_task(run_handshake(st, link, clock), name="vehicle")
                 tg.create_task(self._control.run(), name="control")
                 tg.create_task(run_setpoints(st, link, clock), name="setpoints")

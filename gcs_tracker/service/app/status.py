@@ -66,6 +66,7 @@ def status_document(state: ServiceState, intake: FixIntake, now_s: float) -> dic
             "state": book.state.get(tid, "active"),
             "age_s": round(now_s - t_fix, 3),
             "reason": cut(book.reasons.get(tid)),
+            "source": intake.sources.get(tid),
         }
         if entry["state"] == "conflict":
             entry["counts"] = dict(intake.gate.conflict_counts(tid))

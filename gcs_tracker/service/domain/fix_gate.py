@@ -234,9 +234,9 @@ class FixGate:
                 RejectReason.NOT_ALLOWED, f"target id {quote(target_id)} is not on the allow-list"
             )
 
-    def count(self, reason: str) -> None:
-        """Count a rejection decided elsewhere (e.g. a parse error) under ``reason``."""
-        self._rejections[str(reason)] += 1
+    def count(self, reason: str, n: int = 1) -> None:
+        """Count ``n`` rejections decided elsewhere (e.g. a parse error) under ``reason``."""
+        self._rejections[str(reason)] += n
 
     def drain_events(self) -> list[TargetEvent]:
         """Events caused by refused fixes (a target entering conflict), once each."""

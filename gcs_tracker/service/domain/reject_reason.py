@@ -49,3 +49,12 @@ class RejectReason(StrEnum):
     IMPLAUSIBLE_SPEED = "implausible_speed"  # faster than its kind allows since its last fix
     KIND_CHANGED = "kind_changed"  # declares another kind than its first accepted fix
     CONFLICT = "conflict"  # the target is in conflict (two inconsistent streams)
+    # MAVLink FOLLOW_TARGET (domain/follow_target.py, adapters/mavlink/follow_target.py)
+    UNKNOWN_SENDER = "unknown_sender"  # a system/component id not in follow_target.senders
+    GARBLED = "garbled"  # undecodable bytes, a bad CRC or a cut packet
+    NO_POSITION = "no_position"  # est_capabilities says the position is not valid
+    TOO_FREQUENT = "too_frequent"  # one sender faster than follow_target.max_rate_hz
+    FLOOD = "flood"  # the receive queue was full: dropped unread
+    UNSIGNED = "unsigned"  # signing on: a packet without a signature
+    BAD_SIGNATURE = "bad_signature"  # ... signed with another key, or altered
+    REPLAYED = "replayed"  # ... a signing time stamp not newer than the stream's last

@@ -36,7 +36,8 @@ class TargetStatus(BaseModel):
     state: Literal["active", "stale", "dropped", "rejected", "conflict"]
     age_s: float | None = None  # receiver time minus the GPS time of its newest fix
     reason: str | None = None  # why it is stale/dropped/rejected/in conflict
-    # a target in conflict also carries "counts": {evidence kind: count} (an extra key)
+    # a target in conflict also carries "counts": {evidence kind: count} (an extra key);
+    # the service adds "source": where its last admitted fix came from ("mqtt", "mavlink")
 
 
 class StatusMessage(BaseModel):
