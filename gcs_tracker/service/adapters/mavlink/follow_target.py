@@ -107,7 +107,9 @@ class FollowTargetSource(ClosingContext):
         self._signed = signing_codec(1, mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER, config.signing_key)
         self._address = parse_link_address(config.link)
         self._transport: Transport | None = None
-        self._decoder: DatagramDecoder | None = None
+        mav = self._signed if self._signed is not None else mavlink2.MAVLink(None, 1, 191)
+        # UDP carries whole packets; TCP and serial a stream (a frame may span reads)
+        self._decoder = DatagramDecoder(mav, stream=not isinstance(self._address, UdpAddress))
         self._queue: asyncio.Queue[tuple[bytes, float] | None] = asyncio.Queue(config.queue_size)
         self._flooded = 0  # dropped unread since the reader last looked
         self._up = asyncio.Event()
@@ -132,8 +134,6 @@ class FollowTargetSource(ClosingContext):
         if self._transport is not None:
             return
         transport = open_transport(self._address, self._on_bytes, self._count)
-        mav = self._signed if self._signed is not None else mavlink2.MAVLink(None, 1, 191)
-        self._decoder = DatagramDecoder(mav, stream=transport.stream)
         await transport.open()
         self._transport = transport
         self._up.set()
@@ -176,7 +176,6 @@ class FollowTargetSource(ClosingContext):
 
     def decode(self, data: bytes, now_s: float) -> list[FixItem]:
         """What one read (a datagram, or a chunk of a stream) means, in order."""
-        assert self._decoder is not None  # opened
         self._count(datagrams=1)
         signed = self._signed
         before = dict(signed.refused) if signed is not None else {}

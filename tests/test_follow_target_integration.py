@@ -1,0 +1,116 @@
+"""FOLLOW_TARGET over real UDP: pymavlink senders, the listening source, the real gate.
+
+First the source alone: good packets from a trusted sender are admitted as fixes; a
+stranger's system id, a garbled datagram, a NaN, a stamp from the past, a burst faster
+than the rate limit and a flood that overfills the receive queue are each refused and
+counted, and admit nothing. Then the whole loop (``gcs-tracker demo --targets-over
+mavlink``: Mosquitto for the status, sim-vehicle, ``gcs-tracker follow-me`` and the
+tracker as processes): the FOLLOW_TARGET targets are tracked and framed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs_tracker.service.adapters.mavlink.follow_target import (
+    FollowTargetConfig,
+    FollowTargetSource,
+)
+from gcs_tracker.service.app.fix_intake import FixIntake
+from gcs_tracker.service.domain.fix_gate import FixGate, GateConfig
+from gcs_tracker.service.domain.fix_schema import TargetFix
+from gcs_tracker.service.domain.follow_target import EST_POS, EST_VEL, FollowTargetPolicy
+from gcs_tracker.tools.demo import DemoOptions, run_demo
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+
+LAT_E7, LON_E7 = 473_977_420, 85_455_940
+NAN3 = [math.nan] * 3
+
+
+def _send(conn: mavutil.mavfile, stamp_ms: int, vel: list[float] | None = None,
+          lat_e7: int = LAT_E7) -> None:  # fmt: skip
+    conn.mav.follow_target_send(stamp_ms, EST_POS | EST_VEL, lat_e7, LON_E7, 488.0,
+                                vel or [1.0, 0.0, 0.0], NAN3, [1.0, *NAN3], NAN3, NAN3, 0)  # fmt: skip
+
+
+async def _until(cond: object, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():  # type: ignore[operator]
+        assert time.monotonic() < deadline, "timed out"
+        await asyncio.sleep(0.02)
+
+
+async def test_packets_over_udp_are_admitted_and_bad_ones_refused_and_counted(
+    free_udp_port: int,
+) -> None:
+    policy = FollowTargetPolicy({(201, 190): "alice"}, max_rate_hz=5.0)
+    config = FollowTargetConfig(f"udpin:127.0.0.1:{free_udp_port}", policy, queue_size=8)
+    fixes: list[TargetFix] = []
+    gate = FixGate(GateConfig(allow=("alice",)))
+    alice = mavutil.mavlink_connection(f"udpout:127.0.0.1:{free_udp_port}", source_system=201,
+                                       source_component=190)  # fmt: skip
+    stranger = mavutil.mavlink_connection(f"udpout:127.0.0.1:{free_udp_port}", source_system=66,
+                                          source_component=190)  # fmt: skip
+    async with FollowTargetSource(config, time.time) as source:
+        intake = FixIntake(source, gate, fixes.append)
+        # a flood before anyone reads: 8 packets queued, the other 12 dropped unread
+        for _ in range(20):
+            alice.mav.heartbeat_send(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+        await asyncio.sleep(0.3)
+        task = asyncio.create_task(intake.consume(source))
+        await _until(lambda: intake.rejections.get("flood", 0) == 12)
+        assert source.counters["ignored"] == 8 and fixes == []
+
+        _send(alice, 100_000)
+        t_first = time.monotonic()
+        await _until(lambda: len(fixes) == 1)
+        _send(alice, 100_050)  # 50 ms later: faster than 5 Hz
+        _send(stranger, 100_100)
+        alice.write(b"\xfd\x09not mavlink at all")
+        await _until(lambda: intake.counters["rejected"] >= 15)
+        await asyncio.sleep(0.25)
+        _send(alice, 100_300, vel=[math.nan, 0.0, 0.0])
+        await asyncio.sleep(0.25)
+        _send(alice, 40_000)  # a minute older than the first: from the past
+        # 1 s after the first (its stamp says so): sent any sooner, it would tell the
+        # clock that the first one had been delayed
+        await asyncio.sleep(max(0.0, 1.2 - (time.monotonic() - t_first)))
+        _send(alice, 101_000, lat_e7=473_977_600)
+        await _until(lambda: len(fixes) == 2)
+        task.cancel()
+    rejections = dict(intake.rejections)
+    assert rejections == {"flood": 12, "too_frequent": 1, "unknown_sender": 1, "garbled": 1,
+                          "nan": 1, "from_past": 1}, rejections  # fmt: skip
+    assert [f.target_id for f in fixes] == ["alice", "alice"]
+    # the sender's interval (sent 1.2 s apart), less the delay the clock learnt meanwhile
+    assert fixes[1].t_s - fixes[0].t_s == pytest.approx(1.0, abs=0.05)
+    assert fixes[1].lat_deg == pytest.approx(47.39776) and intake.sources == {"alice": "mavlink"}
+    assert gate.targets["alice"].n_accepted == 2
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_a_follow_target_target_is_framed_in_the_full_loop(
+    mosquitto_broker: tuple[str, int], tmp_path: Path
+) -> None:
+    host, port = mosquitto_broker
+    out = tmp_path / "demo"
+    metrics = run_demo(DemoOptions(duration_s=40.0, speed=2.0, mqtt=f"mqtt://{host}:{port}",
+                                   out=out, seed=0, ui=False, targets_over="mavlink"))  # fmt: skip
+    assert metrics["took_off"] and metrics["targets_over"] == "mavlink"
+    assert metrics["out_of_frame_pct"] < 5.0, metrics
+    docs = [json.loads(line) for line in (out / "status.jsonl").read_text().splitlines()]
+    last = next(d for d in reversed(docs) if d["targets"])
+    assert {t["source"] for t in last["targets"]} == {"mavlink"}
+    assert all(t["state"] == "active" for t in last["targets"]), last["targets"]
+    refused = last["fix_rejections"]
+    assert not {"unknown_sender", "garbled", "nan", "too_frequent", "flood"} & set(refused)
