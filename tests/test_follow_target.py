@@ -163,8 +163,9 @@ def _packet(sender: tuple[int, int] = ALICE, stamp_ms: int = 1000, key: bytes | 
         mav.signing.secret_key, mav.signing.sign_outgoing = key, True
         mav.signing.timestamp = signing_timestamp_now()
     nan3 = [math.nan] * 3
-    msg = mav.follow_target_encode(stamp_ms, EST_POS | EST_VEL, LAT_E7, LON_E7, 488.0,
-                                   vel or [1.0, 0.0, 0.0], nan3, [1.0, *nan3], nan3, nan3, 0)  # fmt: skip
+    vel = vel or [1.0, 0.0, 0.0]
+    msg = mav.follow_target_encode(stamp_ms, EST_POS | EST_VEL, LAT_E7, LON_E7, 488.0, vel,
+                                   nan3, [1.0, *nan3], nan3, nan3, 0)  # fmt: skip
     return bytes(msg.pack(mav))
 
 

@@ -38,8 +38,9 @@ NAN3 = [math.nan] * 3
 
 def _send(conn: mavutil.mavfile, stamp_ms: int, vel: list[float] | None = None,
           lat_e7: int = LAT_E7) -> None:  # fmt: skip
-    conn.mav.follow_target_send(stamp_ms, EST_POS | EST_VEL, lat_e7, LON_E7, 488.0,
-                                vel or [1.0, 0.0, 0.0], NAN3, [1.0, *NAN3], NAN3, NAN3, 0)  # fmt: skip
+    vel = vel or [1.0, 0.0, 0.0]
+    conn.mav.follow_target_send(stamp_ms, EST_POS | EST_VEL, lat_e7, LON_E7, 488.0, vel,
+                                NAN3, [1.0, *NAN3], NAN3, NAN3, 0)  # fmt: skip
 
 
 async def _until(cond: object, timeout_s: float = 10.0) -> None:
