@@ -45,6 +45,11 @@ def _report(
     return FollowTargetReport(sender, stamp_ms, caps, lat_e7, LON_E7, alt_m, vel, eph_m=3.0)
 
 
+def _at(t_s: float) -> object:
+    """Equal to ``t_s`` within a microsecond (a relative tolerance of Unix times is 30 min)."""
+    return pytest.approx(t_s, rel=0.0, abs=1e-6)
+
+
 def _reader(**kw: object) -> FollowTargetReader:
     return FollowTargetReader(FollowTargetPolicy({ALICE: "alice"}, **kw))  # type: ignore[arg-type]
 
@@ -89,21 +94,21 @@ def test_settings_section_is_off_by_default_and_needs_senders_when_on() -> None:
 
 def test_clock_keeps_the_senders_intervals_and_learns_a_shorter_delay_by_bounded_steps() -> None:
     clock = SenderClock(max_step_s=0.5)
-    assert clock.fix_time_s(ALICE, 10_000, T0_S) == pytest.approx(T0_S)  # anchored on arrival
-    assert clock.fix_time_s(ALICE, 11_000, T0_S + 1.2) == pytest.approx(T0_S + 1.0)
+    assert clock.fix_time_s(ALICE, 10_000, T0_S) == _at(T0_S)  # anchored on arrival
+    assert clock.fix_time_s(ALICE, 11_000, T0_S + 1.2) == _at(T0_S + 1.0)
     # arrived 0.3 s sooner than the first one implied: that was the delay, learnt
-    assert clock.fix_time_s(ALICE, 12_000, T0_S + 1.7) == pytest.approx(T0_S + 1.7)
-    # a stamp 3 s ahead of what the clock implies moves it by 0.5 s only
-    assert clock.fix_time_s(ALICE, 16_700, T0_S + 3.7) == pytest.approx(T0_S + 6.2)
+    assert clock.fix_time_s(ALICE, 12_000, T0_S + 1.7) == _at(T0_S + 1.7)
+    # a report 2.7 s sooner than the clock implies (T0 + 6.4) moves it by 0.5 s only
+    assert clock.fix_time_s(ALICE, 16_700, T0_S + 3.7) == _at(T0_S + 5.9)
 
 
 def test_an_old_stamp_stays_old_and_a_restart_after_silence_anchors_anew() -> None:
     clock = SenderClock(restart_silence_s=2.0)
     clock.fix_time_s(ALICE, 100_000, T0_S)
-    assert clock.fix_time_s(ALICE, 40_000, T0_S + 0.5) == pytest.approx(T0_S - 60.0)  # replayed
+    assert clock.fix_time_s(ALICE, 40_000, T0_S + 0.5) == _at(T0_S - 60.0)  # replayed
     assert clock.restarts == 0
     # the sender restarted (its stamps start again near 0) after 5 s of silence
-    assert clock.fix_time_s(ALICE, 1_000, T0_S + 5.5) == pytest.approx(T0_S + 5.5)
+    assert clock.fix_time_s(ALICE, 1_000, T0_S + 5.5) == _at(T0_S + 5.5)
     assert clock.restarts == 1
 
 
@@ -112,8 +117,8 @@ def test_an_old_stamp_stays_old_and_a_restart_after_silence_anchors_anew() -> No
 
 def test_a_report_becomes_a_fix_in_si_units() -> None:
     fix = _reader(kind=TargetKind.WALK).read(_report(vel=(0.0, 2.0, 0.5)), T0_S)
-    assert fix.target_id == "alice" and fix.t_s == pytest.approx(T0_S)
-    assert (fix.lat_deg, fix.lon_deg) == pytest.approx((47.397742, 8.545594))
+    assert fix.target_id == "alice" and fix.t_s == _at(T0_S)
+    assert (fix.lat_deg, fix.lon_deg) == pytest.approx((47.397742, 8.545594), rel=0, abs=1e-9)
     assert fix.speed_m_s == pytest.approx(2.0)  # the horizontal part only
     assert fix.course_rad == pytest.approx(math.pi / 2)  # east
     assert (fix.alt_m, fix.accuracy_m, fix.kind) == (488.0, 3.0, TargetKind.WALK)
@@ -145,7 +150,7 @@ def test_a_sender_faster_than_the_limit_is_refused_until_the_gap_has_passed() ->
     reader = _reader(max_rate_hz=10.0)
     reader.read(_report(10_000), T0_S)
     assert _reason(lambda: reader.read(_report(10_050), T0_S + 0.05)) == "too_frequent"
-    assert reader.read(_report(10_120), T0_S + 0.12).t_s == pytest.approx(T0_S + 0.12)
+    assert reader.read(_report(10_120), T0_S + 0.12).t_s == _at(T0_S + 0.12)
 
 
 # ------------------------------------------------------------------ the decoder

@@ -94,7 +94,9 @@ async def test_packets_over_udp_are_admitted_and_bad_ones_refused_and_counted(
     assert [f.target_id for f in fixes] == ["alice", "alice"]
     # the sender's interval (sent 1.2 s apart), less the delay the clock learnt meanwhile
     assert fixes[1].t_s - fixes[0].t_s == pytest.approx(1.0, abs=0.05)
-    assert fixes[1].lat_deg == pytest.approx(47.39776) and intake.sources == {"alice": "mavlink"}
+    assert fixes[1].lat_deg == pytest.approx(47.39776, rel=0, abs=1e-9) and intake.sources == {
+        "alice": "mavlink"
+    }
     assert gate.targets["alice"].n_accepted == 2
 
 
