@@ -11,6 +11,7 @@ tracker as processes): the FOLLOW_TARGET targets are tracked and framed.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import math
 import time
@@ -20,6 +21,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs_tracker.clock import ScaledClock
 from gcs_tracker.service.adapters.mavlink.follow_target import (
     FollowTargetConfig,
     FollowTargetSource,
@@ -27,8 +29,16 @@ from gcs_tracker.service.adapters.mavlink.follow_target import (
 from gcs_tracker.service.app.fix_intake import FixIntake
 from gcs_tracker.service.domain.fix_gate import FixGate, GateConfig
 from gcs_tracker.service.domain.fix_schema import TargetFix
-from gcs_tracker.service.domain.follow_target import EST_POS, EST_VEL, FollowTargetPolicy
+from gcs_tracker.service.domain.follow_target import (
+    EST_POS,
+    EST_VEL,
+    FollowTargetPolicy,
+    parse_senders,
+)
+from gcs_tracker.service.ports import DecodedFix, FixItem
 from gcs_tracker.tools.demo import DemoOptions, run_demo
+from gcs_tracker.tools.follow_me import follow_me, sender_settings
+from gcs_tracker.tools.replay import DEFAULT_ORIGIN, build_plan, plan_fixes
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
@@ -98,6 +108,45 @@ async def test_packets_over_udp_are_admitted_and_bad_ones_refused_and_counted(
         "alice": "mavlink"
     }
     assert gate.targets["alice"].n_accepted == 2
+
+
+async def test_follow_me_sends_each_target_from_its_own_system_as_the_plan_says(
+    free_udp_port: int,
+) -> None:
+    plan = build_plan("walk", 0, duration_s=4.0)
+    clock = ScaledClock(speed=4.0, anchor_s=time.time())
+    senders = parse_senders(sender_settings(plan, 201).split(","))
+    config = FollowTargetConfig(f"udpin:127.0.0.1:{free_udp_port}", FollowTargetPolicy(senders))
+    items: list[FixItem] = []
+    async with FollowTargetSource(config, clock.now_s) as source:
+
+        async def collect() -> None:
+            async for item in source.messages():
+                items.append(item)
+
+        task = asyncio.create_task(collect())
+        n_sent = await follow_me(plan, (201, "127.0.0.1", free_udp_port), DEFAULT_ORIGIN, clock)
+        await _until(lambda: len(items) >= n_sent)
+        task.cancel()
+    assert all(isinstance(i, DecodedFix) for i in items), items
+    assert source.counters["ignored"] >= len(plan.ids)  # each target's HEARTBEAT
+    got = [i.fix for i in items if isinstance(i, DecodedFix)]
+    want = [f for epoch in plan_fixes(plan, DEFAULT_ORIGIN, 0.0) for f in epoch]
+    assert len(got) == len(want) == n_sent
+    for tid in plan.ids:
+        g = [f for f in got if f.target_id == tid]
+        w = [f for f in want if f.target_id == tid]
+        for a, b in zip(g, w, strict=True):
+            assert (a.lat_deg, a.lon_deg) == pytest.approx((b.lat_deg, b.lon_deg), abs=1e-7)
+            assert a.speed_m_s == pytest.approx(b.speed_m_s, abs=1e-4)
+            assert a.course_rad is not None and b.course_rad is not None
+            assert math.cos(a.course_rad - b.course_rad) == pytest.approx(1.0, abs=1e-6)
+            assert a.alt_m == pytest.approx(DEFAULT_ORIGIN.alt_m)
+        # in GPS-time order (how exactly the stamps' intervals survive the sender clock is
+        # the UDP test's and the unit tests' to check: here sender and receiver share a loop)
+        assert all(y.t_s > x.t_s for x, y in itertools.pairwise(g))
+        span_s = w[-1].t_s - w[0].t_s  # the stamps' span, less at most the first's delay
+        assert g[-1].t_s - g[0].t_s == pytest.approx(span_s, abs=0.5)
 
 
 @pytest.mark.slow
