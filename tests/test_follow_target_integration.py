@@ -17,6 +17,7 @@ import math
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
@@ -47,9 +48,9 @@ NAN3 = [math.nan] * 3
 
 
 def _send(conn: mavutil.mavfile, stamp_ms: int, vel: list[float] | None = None,
-          lat_e7: int = LAT_E7) -> None:  # fmt: skip
+          lat_e7: int = LAT_E7, lon_e7: int = LON_E7) -> None:  # fmt: skip
     vel = vel or [1.0, 0.0, 0.0]
-    conn.mav.follow_target_send(stamp_ms, EST_POS | EST_VEL, lat_e7, LON_E7, 488.0, vel,
+    conn.mav.follow_target_send(stamp_ms, EST_POS | EST_VEL, lat_e7, lon_e7, 488.0, vel,
                                 NAN3, [1.0, *NAN3], NAN3, NAN3, 0)  # fmt: skip
 
 
@@ -147,6 +148,61 @@ async def test_follow_me_sends_each_target_from_its_own_system_as_the_plan_says(
         assert all(y.t_s > x.t_s for x, y in itertools.pairwise(g))
         span_s = w[-1].t_s - w[0].t_s  # the stamps' span, less at most the first's delay
         assert g[-1].t_s - g[0].t_s == pytest.approx(span_s, abs=0.5)
+
+
+async def test_the_service_takes_mqtt_and_follow_target_fixes_at_once(free_udp_port: int) -> None:
+    """One service, two sources in its task group: walker ``a`` over MQTT (in memory),
+    walker ``b`` as FOLLOW_TARGET over UDP, through one gate into the real Tracker; the
+    vehicle (the in-memory PX4-like fake) flies over both and the status names sources."""
+    from gcs_tracker.core.geodesy import enu_to_geodetic
+    from gcs_tracker.core.params import EstimatorParams, TrackerParams
+    from gcs_tracker.core.tracker import Tracker
+    from gcs_tracker.service.adapters.fake.fix_source import MemoryFixSource
+    from gcs_tracker.service.adapters.fake.link import FakeLink, FakeVehicleParams
+    from gcs_tracker.service.adapters.fake.status_sink import MemoryStatusSink
+    from gcs_tracker.service.app.service import TrackerService
+    from gcs_tracker.service.app.service_config import ServiceConfig
+    from gcs_tracker.service.domain.exit_reasons import ExitReason
+    from gcs_tracker.service.domain.fix_schema import encode_fix
+
+    speed = 8.0
+    clock = ScaledClock(speed=speed, anchor_s=time.time())
+    home = FakeVehicleParams().home
+    mqtt = MemoryFixSource()
+    policy = FollowTargetPolicy({(201, 190): "b"})
+    follow = FollowTargetSource(FollowTargetConfig(f"udpin:127.0.0.1:{free_udp_port}", policy),
+                                clock.now_s)  # fmt: skip
+    tracker = Tracker(TrackerParams(estimator=EstimatorParams(n_particles=30)),
+                      np.random.default_rng(1))  # fmt: skip
+    gate = FixGate(GateConfig(allow=("a", "b")))
+    svc = TrackerService(tracker, FakeLink(speed=speed), mqtt, gate, MemoryStatusSink(),
+                         ServiceConfig(start_alt_m=20.0, max_duration_s=25.0), clock,
+                         more_sources={"follow-target-intake": follow})  # fmt: skip
+    b = mavutil.mavlink_connection(f"udpout:127.0.0.1:{free_udp_port}", source_system=201,
+                                   source_component=190)  # fmt: skip
+
+    async def walkers() -> None:  # 30 m east of home, 4 m apart, from the start
+        t0 = clock.now_s()
+        for k in range(60):
+            lat, lon, _ = enu_to_geodetic(home, [30.0, 0.0, 0.0])
+            mqtt.put(*encode_fix(TargetFix("a", clock.now_s(), float(lat), float(lon))))
+            lat, lon, _ = enu_to_geodetic(home, [34.0, 0.0, 0.0])
+            _send(b, round((clock.now_s() - t0) * 1000) + 5000, vel=[0.0, 0.0, 0.0],
+                  lat_e7=round(lat * 1e7), lon_e7=round(lon * 1e7))  # fmt: skip
+            await clock.sleep(1.0)
+            assert k < 59
+
+    async with follow:
+        feeder = asyncio.create_task(walkers())
+        reason = await asyncio.wait_for(svc.run(), timeout=30)
+        feeder.cancel()
+    assert reason is ExitReason.STOPPED
+    status = svc.status()
+    assert {t["id"]: t["source"] for t in status["targets"]} == {"a": "mqtt", "b": "mavlink"}
+    assert all(t["state"] == "active" for t in status["targets"])
+    assert status["fix_rejections"] == {}
+    north, east, _ = svc.link.latest_telemetry().pos_ned_m  # type: ignore[union-attr]
+    assert math.hypot(east - 32.0, north) < 5.0  # over the pair, between the two
 
 
 @pytest.mark.slow
