@@ -5,12 +5,15 @@ Off by default. When on, the service listens on ``link`` (a connection string as
 (``service/adapters/mavlink/follow_target.py``) and admits what it decodes through the
 same gate as the MQTT fixes (``[targets]``: allow-list, age, speed, conflict). Only the
 senders listed in ``senders`` are trusted, each ``"SYSTEM/COMPONENT=TARGET_ID"``
-(``"201/190=alice"``; on the command line ``--set follow_target.senders=201/190=a,202/190=b``);
-any other sender is refused (``unknown_sender``). ``signing_key_file`` (32 raw bytes or 64
-hex digits, as ``mavlink.signing_key_file``) makes it accept only packets MAVLink 2-signed
-with that key. ``kind`` is what the targets are (walk, bike, car: their speed limit in
-the gate; none: ``targets.max_speed_m_s``); ``max_rate_hz`` bounds each sender's rate
-(faster reports are refused, ``too_frequent``).
+(``"201/190=alice"``; on the command line ``--set follow_target.senders=201/190=a,202/190=b``,
+in the environment a JSON list, ``GCS_TRACKER_FOLLOW_TARGET__SENDERS='["201/190=a"]'``);
+any other sender is refused (``unknown_sender``). MAVSDK's follow-me sends from its ground
+station identity, 245/190 unless configured otherwise, QGroundControl from 255/190.
+``signing_key_file`` (32 raw bytes or 64 hex digits, as ``mavlink.signing_key_file``)
+makes it accept only packets MAVLink 2-signed with that key. ``kind`` is what the
+targets are (walk, bike, car: their speed limit in the gate; none:
+``targets.max_speed_m_s``); ``max_rate_hz`` bounds each sender's rate (faster reports are
+refused, ``too_frequent``).
 """
 
 from __future__ import annotations
