@@ -255,3 +255,24 @@ def test_source_refusals_are_counted_and_change_nothing_else() -> None:
     assert fixes == [] and intake.gate.targets == {} and intake.sources == {}
     assert intake.handle(_decoded(T0_S + 1.0, tid="mallory")) is None  # the allow-list holds
     assert intake.rejections["not_allowed"] == 1
+
+
+def test_decode_never_raises_on_mutated_or_random_bytes() -> None:
+    """Every cut, flipped or random datagram is refused or decoded, never an exception."""
+    import random
+
+    rng = random.Random(5)
+    src = _source()
+    good = _packet()
+    for k in range(2000):
+        data = bytearray(good)
+        if k % 3 == 0:
+            data = bytearray(rng.randbytes(rng.randrange(0, 120)))
+        elif k % 3 == 1:
+            data = data[: rng.randrange(0, len(data))]
+        else:
+            for _ in range(rng.randrange(1, 4)):
+                data[rng.randrange(len(data))] = rng.randrange(256)
+        for item in src.decode(bytes(data), T0_S + k):
+            assert isinstance(item, DecodedFix | SourceRefusal)
+    assert src.counters["datagrams"] == 2000
