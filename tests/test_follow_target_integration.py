@@ -222,3 +222,24 @@ def test_a_follow_target_target_is_framed_in_the_full_loop(
     assert all(t["state"] == "active" for t in last["targets"]), last["targets"]
     refused = last["fix_rejections"]
     assert not {"unknown_sender", "garbled", "nan", "too_frequent", "flood"} & set(refused)
+
+
+def test_a_follow_target_port_in_use_ends_the_service_before_anything_opens(
+    free_udp_port: int, tmp_path: Path
+) -> None:
+    import socket
+    import subprocess
+    import sys
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", free_udp_port))
+        proc = subprocess.run(
+            [sys.executable, "-m", "gcs_tracker.cli", "--mqtt=mqtt://127.0.0.1:9",
+             "--set=follow_target.enabled=true", "--set=follow_target.senders=201/190=a",
+             f"--set=follow_target.link=udpin:127.0.0.1:{free_udp_port}",
+             f"--status-log={tmp_path / 'status.jsonl'}"],
+            capture_output=True, text=True, timeout=60,
+        )  # fmt: skip
+    assert proc.returncode == 6, proc.stderr  # INTAKE_FAILED
+    assert "follow_target.link cannot be opened" in proc.stderr
+    assert not (tmp_path / "status.jsonl").exists()  # nothing ran

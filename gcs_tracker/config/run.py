@@ -32,7 +32,7 @@ from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
-from gcs_tracker.errors import ConfigError, GcsTrackerError
+from gcs_tracker.errors import ConfigError, GcsTrackerError, LinkError
 from gcs_tracker.flags import SETTINGS_FLAGS, add_flags, parser
 
 if TYPE_CHECKING:  # the modules themselves load lazily: --help stays fast
@@ -210,6 +210,7 @@ async def serve(
     from gcs_tracker.service.adapters.mqtt.status_sink import MqttStatusSink
     from gcs_tracker.service.app.service import TrackerService
     from gcs_tracker.service.app.tracker_worker import ProcessStepper
+    from gcs_tracker.service.domain.exit_reasons import ExitReason
     from gcs_tracker.service.domain.fix_gate import FixGate
 
     config = service_config(settings, max_duration_s)
@@ -224,8 +225,12 @@ async def serve(
     page = make_page(settings.ui, settings.mqtt, params)  # [ui]: the operator's page, or None
     follow = make_follow_target(settings.follow_target, clock.now_s)  # [follow_target] or None
     async with contextlib.AsyncExitStack() as stack:
-        if follow is not None:  # bound before anything flies: a port in use ends it here
-            await stack.enter_async_context(follow)
+        if follow is not None:  # bound before anything is opened or flown
+            try:
+                await stack.enter_async_context(follow)
+            except LinkError as exc:
+                log.error("follow_target.link cannot be opened: %s", exc)
+                return int(ExitReason.INTAKE_FAILED)
         fh = None
         if status_log is not None:
             fh = stack.enter_context(open(status_log, "a", encoding="utf-8"))  # noqa: SIM115
