@@ -202,8 +202,11 @@ def test_with_a_key_only_packets_signed_with_it_are_accepted() -> None:
     assert isinstance(unsigned, SourceRefusal) and unsigned.reason == "unsigned"
     (forged,) = src.decode(_packet(key=other), T0_S + 1)
     assert isinstance(forged, SourceRefusal) and forged.reason == "bad_signature"
-    (good,) = src.decode(_packet(key=key), T0_S + 2)
+    signed = _packet(key=key)
+    (good,) = src.decode(signed, T0_S + 2)
     assert isinstance(good, DecodedFix)
+    (again,) = src.decode(signed, T0_S + 3)  # the same bytes once more
+    assert isinstance(again, SourceRefusal) and again.reason == "replayed"
 
 
 def test_a_sending_link_is_refused() -> None:

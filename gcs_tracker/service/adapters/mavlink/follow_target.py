@@ -178,7 +178,10 @@ class FollowTargetSource(ClosingContext):
         """What one read (a datagram, or a chunk of a stream) means, in order."""
         self._count(datagrams=1)
         signed = self._signed
-        before = dict(signed.refused) if signed is not None else {}
+        before = {}
+        if signed is not None:  # a new stream may be at most a minute behind the wall clock
+            signed.advance_clock()
+            before = dict(signed.refused)
         msgs, bad = self._decoder.decode(data)
         out: list[FixItem] = []
         where = str(self._address)
