@@ -279,3 +279,15 @@ def test_decode_never_raises_on_mutated_or_random_bytes() -> None:
         for item in src.decode(bytes(data), T0_S + k):
             assert isinstance(item, DecodedFix | SourceRefusal)
     assert src.counters["datagrams"] == 2000
+
+
+def test_a_mavlink1_packet_is_read_too() -> None:
+    """A ground station capped at MAVLink 1 (QGC before PROTOCOL_VERSION) still counts."""
+    mav = mavlink2.MAVLink(None, *ALICE)
+    nan3 = [math.nan] * 3
+    msg = mav.follow_target_encode(1000, EST_POS, LAT_E7, LON_E7, 488.0, nan3, nan3,
+                                   [1.0, *nan3], nan3, nan3, 0)  # fmt: skip
+    v1 = bytes(msg.pack(mav, force_mavlink1=True))
+    assert v1[0] == 0xFE
+    (item,) = _source().decode(v1, T0_S)
+    assert isinstance(item, DecodedFix) and item.fix.speed_m_s is None
