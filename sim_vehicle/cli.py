@@ -22,6 +22,8 @@ for ``--peer-timeout`` wall seconds; each may send ``--peer-rate`` datagrams per
 simulated second (burst ``--peer-burst``), the rest are dropped and counted.
 ``--autopilot ardupilotmega`` makes the HEARTBEAT claim ArduPilot (for testing ground
 stations that must refuse it; the behaviour stays PX4's).
+The vehicle carries a camera gimbal with a gimbal protocol v2 manager that slews at
+most ``--gimbal-rate-deg-s`` per axis (``gimbal.py``); ``--no-gimbal`` leaves it off.
 
 SIGINT / SIGTERM stop it cleanly (the truth log is flushed and closed); the counters
 are printed to stderr on exit.
@@ -44,6 +46,7 @@ from sim_vehicle.autopilot import Autopilot, AutopilotParams
 from sim_vehicle.battery import BatteryParams
 from sim_vehicle.errors import ParamError, SimVehicleError
 from sim_vehicle.geo import Home
+from sim_vehicle.gimbal import GimbalParams
 from sim_vehicle.link_spec import LISTENING, LinkSpec, parse_link
 from sim_vehicle.mavlink_endpoint import SimVehicleEndpoint
 from sim_vehicle.signing import load_key
@@ -113,6 +116,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--battery-mah", type=float, default=10_000.0, help="battery capacity, mAh (6S pack)"
     )
     ap.add_argument("--battery-share", type=float, default=1.0, help="battery charge at boot, 0..1")
+    ap.add_argument(
+        "--gimbal-rate-deg-s", type=float, default=GimbalParams().rate_max_deg_s,
+        help="camera gimbal slew-rate limit per axis, deg/s (default %(default)s)",
+    )  # fmt: skip
+    ap.add_argument("--no-gimbal", action="store_true", help="carry no gimbal (no gimbal manager)")
     return ap
 
 
@@ -142,6 +150,7 @@ def _endpoint_options(args: argparse.Namespace) -> dict[str, object]:
         "peer_rate_hz": args.peer_rate,
         "peer_burst": args.peer_burst,
         "autopilot": AUTOPILOTS[args.autopilot],
+        "gimbal": None if args.no_gimbal else GimbalParams(rate_max_deg_s=args.gimbal_rate_deg_s),
     }
 
 

@@ -19,8 +19,9 @@ NAV_RETURN_TO_LAUNCH (20), DO_REPOSITION (192; lat/lon/alt as NAV_TAKEOFF's alti
 NaN = where it is; hold there), REQUEST_PROTOCOL_VERSION (519),
 DO_SET_MODE (176; PX4 custom main/sub mode in param2/param3), REQUEST_MESSAGE (512),
 SET_MESSAGE_INTERVAL (511; simulated microseconds), GET_MESSAGE_INTERVAL (510),
-REQUEST_AUTOPILOT_CAPABILITIES (520). Anything else: UNSUPPORTED. The mission protocol
-(mission, fence and rally lists, all empty) is :mod:`mission_server`'s.
+REQUEST_AUTOPILOT_CAPABILITIES (520), gimbal manager commands (``gimbal_manager.py``).
+Anything else: UNSUPPORTED. The mission protocol (mission, fence and rally lists, all
+empty) is :mod:`mission_server`'s.
 
 SET_ATTITUDE_TARGET type_mask: bit 0/1/2 ignore body roll/pitch/yaw rate, bit 6 ignore
 throttle (keep the last thrust), bit 7 ignore attitude (rate-only: the body rates are
@@ -39,6 +40,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 from pymavlink.dialects.v20.common import MAVLink_message as Message
 
+from sim_vehicle import gimbal_manager
 from sim_vehicle.attitude_math import quaternion_to_euler
 from sim_vehicle.autopilot import (
     AttitudeSetpoint,
@@ -139,6 +141,9 @@ class CommandHandler:
         self.component_id = component_id
         self.trusted_sysids = trusted_sysids
         self._notices: list[str] = []
+        self.gimbal: gimbal_manager.GimbalManager | None = (
+            None  # set by the endpoint when there is one
+        )
         self._missions = EmptyMissionServer(mav, counters)
         self._params = [
             _Param("MIS_TAKEOFF_ALT", lambda: ap.takeoff_alt_m, ap.set_takeoff_altitude),
@@ -310,6 +315,9 @@ class CommandHandler:
         elif command == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             outcome = Outcome(CommandResult.ACCEPTED)
             extra = [REQUESTABLE[mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION](self.mav, ap, self.home)]
+        elif command in gimbal_manager.COMMANDS and self.gimbal is not None:
+            outcome = self.gimbal.command(msg, command, params)
+            self._notices += [outcome.reason] if outcome.reason else []
         else:
             outcome = self._refuse(CommandResult.UNSUPPORTED, f"Command {command} unsupported")
         return self._ack(msg, command, outcome, extra)
@@ -350,6 +358,8 @@ class CommandHandler:
         msg_id = int(p1)
         now = self.ap.t_s
         if command == CMD_REQUEST_MESSAGE:
+            if self.gimbal is not None and msg_id in gimbal_manager.MESSAGES:
+                return Outcome(CommandResult.ACCEPTED), [self.gimbal.build(msg_id)]
             builder = REQUESTABLE.get(msg_id)
             if builder is None:
                 return self._refuse(CommandResult.UNSUPPORTED, f"Message {msg_id} unavailable"), []

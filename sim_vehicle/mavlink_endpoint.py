@@ -31,6 +31,10 @@ A HEARTBEAT goes out at once when the flight mode or the armed state changes (be
 the 1 Hz stream), so a ground station learns of a mode change without waiting a second.
 ``autopilot`` is the MAV_AUTOPILOT the HEARTBEAT names (12, PX4; 3 pretends to be
 ArduPilot, for tests of ground stations that must refuse it).
+
+With ``gimbal`` the vehicle carries a camera gimbal (``gimbal.py``) and its gimbal
+protocol v2 manager (``gimbal_manager.py``): stepped with the physics, its messages
+streamed and requestable, its attitude in the truth log.
 """
 
 from __future__ import annotations
@@ -45,6 +49,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from sim_vehicle.autopilot import Autopilot
 from sim_vehicle.errors import ParamError
 from sim_vehicle.geo import Home
+from sim_vehicle.gimbal import Gimbal, GimbalParams
+from sim_vehicle.gimbal_manager import MESSAGES as GIMBAL_MESSAGES
+from sim_vehicle.gimbal_manager import STREAM_INTERVALS_S, GimbalManager
 from sim_vehicle.link_spec import STREAMS as STREAM_KINDS
 from sim_vehicle.link_spec import LinkSpec
 from sim_vehicle.mavlink_commands import CommandHandler
@@ -113,6 +120,8 @@ class SimVehicleEndpoint:
         MAV_AUTOPILOT in the HEARTBEAT.
     tlog : Tlog, optional
         Records every frame sent and every good message received (``tlog.py``).
+    gimbal : GimbalParams, optional
+        A camera gimbal and its manager (default: none).
     """
 
     def __init__(
@@ -132,6 +141,7 @@ class SimVehicleEndpoint:
         peer_burst: float = 100.0,
         autopilot: int = MAV_AUTOPILOT_PX4,
         tlog: Tlog | None = None,
+        gimbal: GimbalParams | None = None,
     ) -> None:
         if not speed > 0.0:
             raise ParamError(f"speed must be > 0, got {speed!r}")
@@ -156,12 +166,15 @@ class SimVehicleEndpoint:
         self.peers = PeerTable(peer_timeout_wall_s)
         self.budget = ReceiveBudget(peer_rate_hz * speed, peer_burst)
         self._announced: tuple[object, bool] | None = None  # (mode, armed) last heartbeat
-        self.schedule = StreamSchedule(
-            {msg_id: interval for msg_id, (_, interval) in STREAMS.items()}, ap.params.physics_dt_s
-        )
+        ids = (system_id, component_id)
+        self.gimbal = None if gimbal is None else GimbalManager(Gimbal(gimbal, ids), self._tx, ap)
+        streams = {msg_id: interval for msg_id, (_, interval) in STREAMS.items()}
+        streams.update(STREAM_INTERVALS_S if self.gimbal is not None else {})
+        self.schedule = StreamSchedule(streams, ap.params.physics_dt_s)
         self.handler = CommandHandler(
             ap, self.home, self._tx, self.schedule, self.counters, component_id, trusted_sysids
         )
+        self.handler.gimbal = self.gimbal
         self._transport: asyncio.DatagramTransport | None = None
         self._stream: StreamLink | None = None  # tcp, tcpin, serial (stream_link.py)
         self.tlog = tlog
@@ -321,13 +334,17 @@ class SimVehicleEndpoint:
                 self._announced = now
                 self.send(heartbeat(self._tx, ap, self.home, self.autopilot))
                 continue
+            if self.gimbal is not None and msg_id in GIMBAL_MESSAGES:
+                self.send(self.gimbal.build(msg_id))
+                continue
             builder, _ = STREAMS[msg_id]
             self.send(builder(self._tx, ap, self.home))
         self._send_events()
 
-    def _truth_extra(self) -> dict[str, int]:
+    def _truth_extra(self) -> dict[str, Any]:
         peers = len(self.peers) if self._stream is None else int(self._stream.connected)
-        return {"setpoints_rx": self.counters.get("rx_setpoints", 0), "peers": peers}
+        gimbal = self.gimbal.truth() if self.gimbal is not None else {}
+        return {"setpoints_rx": self.counters.get("rx_setpoints", 0), "peers": peers, **gimbal}
 
     async def run(self, stop: asyncio.Event, duration_s: float | None = None) -> None:
         """Step the physics in scaled real time until ``stop`` is set (or ``duration_s``).
@@ -347,6 +364,8 @@ class SimVehicleEndpoint:
                 if duration_s is not None and self.ap.t_s >= duration_s - 1e-9:
                     break
                 self.ap.tick()
+                if self.gimbal is not None:
+                    self.gimbal.step()  # after the vehicle: it stabilises against its attitude
                 ticks += 1
                 self._emit_due()
                 if self.truth_log is not None:

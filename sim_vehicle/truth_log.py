@@ -8,7 +8,10 @@ above ground (= above home; the paper's z); ``alt_amsl_m``; ``north_m``, ``east_
 ``pitch_rad``, ``yaw_rad``; ``thrust`` actual normalised thrust 0..1 (0.5 hovers);
 ``mode`` PX4 label (e.g. ``OFFBOARD``); ``armed``; ``failsafe``; from the MAVLink endpoint
 ``setpoints_rx`` (SET_ATTITUDE_TARGETs received so far from trusted peers) and
-``peers`` (live peers); and, when the endpoint
+``peers`` (live peers); with a gimbal (``gimbal_manager.py``) the camera's actual
+attitude ``gimbal_q`` (w, x, y, z, earth frame: NED, yaw from north), ``gimbal_pitch_deg``
+(from the horizon, -90 nadir), ``gimbal_yaw_deg`` (from the heading) and
+``gimbal_primary`` (system, component in primary control, 0 0 for nobody); and, when the endpoint
 runs on a wall clock, ``t_unix_s``: the shared scaled clock at that instant,
 ``anchor + speed * (unix_now - anchor)`` (Unix time at ``--speed 1``), the same clock
 the gcs-tracker replayer and service use with the same ``--clock-anchor``.
