@@ -233,6 +233,8 @@ async def serve(
             stack.callback(tlog.close)  # after the link (the stack unwinds in reverse)
         link = make_link(settings, speed, tlog)
         await stack.enter_async_context(link)  # closed when the stack unwinds
+        gimbal_cfg = settings.camera.to_gimbal_config()  # MAVSDK: no GimbalControl (yet)
+        gimbal = getattr(link, "gimbal", None) if gimbal_cfg is not None else None
         service = TrackerService(
             None,
             link,
@@ -244,6 +246,7 @@ async def serve(
             stepper=stepper,
             view=None if page is None else page[0],
             view_config=None if page is None else page[1],
+            gimbal=None if gimbal_cfg is None else (gimbal, gimbal_cfg),
         )
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):

@@ -32,6 +32,7 @@ from gcs_tracker.service.domain.fix_schema import (
     OWNTRACKS_TOPIC_FILTER,
 )
 from gcs_tracker.service.domain.fix_topics import FixTopics
+from gcs_tracker.service.domain.gimbal_report import GimbalPointingConfig
 from gcs_tracker.service.domain.link_address import parse_link_address
 from gcs_tracker.service.domain.target_conflict import ConflictConfig
 
@@ -81,6 +82,20 @@ class CameraSection(Section):
     fov_h_deg: Annotated[float, Field(gt=0.0, lt=180.0)] = 70.0
     fov_v_deg: Annotated[float, Field(gt=0.0, lt=180.0)] = 70.0
     buffer: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.0
+    # the gimbaled camera's gimbal over MAVLink gimbal protocol v2 (app/gimbal_pointing.py)
+    gimbal_control: Literal["command", "require", "off"] = "command"
+    gimbal_nadir_timeout_s: Pos = 10.0
+    gimbal_tolerance_deg: Annotated[float, Field(gt=0.0, le=45.0)] = 2.0
+
+    def to_gimbal_config(self) -> GimbalPointingConfig | None:
+        """What the service does with the gimbal; None: nothing (fixed camera, or off)."""
+        if self.mount != "gimbaled" or self.gimbal_control == "off":
+            return None
+        return GimbalPointingConfig(
+            control=self.gimbal_control,
+            tolerance_deg=self.gimbal_tolerance_deg,
+            nadir_timeout_s=self.gimbal_nadir_timeout_s,
+        )
 
     def to_params(self) -> CameraParams:
         return CameraParams(

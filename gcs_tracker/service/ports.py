@@ -11,6 +11,7 @@
 (``adapters.mqtt.status_sink``; in memory: ``adapters.fake.status_sink``) and
 :class:`Publisher` is the bytes-on-a-topic port it publishes through.
 :class:`ViewSink` takes the operator page's snapshots (``adapters.web.server``).
+:class:`GimbalControl` is the camera gimbal's manager (``adapters.mavlink.gimbal``).
 
 Everything crossing this port is in MAVLink's conventions (NED, aerospace roll/pitch/yaw,
 thrust normalised 0..1). The service converts to and from the paper's frame with
@@ -40,6 +41,7 @@ from typing import Any, Protocol, Self
 
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import InputError
+from gcs_tracker.service.domain.gimbal_report import GimbalAttitude, GimbalManagerInfo
 from gcs_tracker.service.domain.service_event import ServiceEvent
 
 # PX4 flight-mode names as the adapters report them in VehicleTelemetry.mode.
@@ -378,3 +380,46 @@ class ViewSink(Protocol):
     def offer(self, document: bytes) -> None: ...
 
     async def serve(self) -> None: ...
+
+
+class GimbalControl(Protocol):
+    """The camera gimbal through its gimbal manager (MAVLink gimbal protocol v2).
+
+    ``adapters.mavlink.gimbal.MavlinkGimbal`` (pymavlink); the app's ``gimbal_pointing``
+    task runs the sequence. Commands return once acknowledged and raise
+    :class:`gcs_tracker.errors.LinkError` on refusal or timeout (wall seconds).
+    """
+
+    async def discover(self, timeout_s: float) -> GimbalManagerInfo | None:
+        """Ask for GIMBAL_MANAGER_INFORMATION; None if no manager answers in time."""
+        ...
+
+    def primary_control(self) -> tuple[int, int] | None:
+        """Who GIMBAL_MANAGER_STATUS says is in primary control (None before one arrived)."""
+        ...
+
+    @property
+    def ours(self) -> tuple[int, int]:
+        """Our own system and component id (to compare with :meth:`primary_control`)."""
+        ...
+
+    async def take_control(self, timeout_s: float) -> None:
+        """MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: make us the primary controller."""
+        ...
+
+    async def point(self, pitch_deg: float, yaw_deg: float, timeout_s: float) -> float:
+        """MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW (pitch from the horizon, yaw from the
+        heading); returns the wall seconds from the first send to the ACCEPTED ACK."""
+        ...
+
+    async def release(self, timeout_s: float) -> None:
+        """MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE releasing primary control (if we hold it)."""
+        ...
+
+    def attitude(self) -> GimbalAttitude | None:
+        """The newest GIMBAL_DEVICE_ATTITUDE_STATUS (None before one arrived)."""
+        ...
+
+    async def next_attitude(self, timeout_s: float) -> GimbalAttitude:
+        """Wait for a GIMBAL_DEVICE_ATTITUDE_STATUS newer than the current one."""
+        ...

@@ -57,6 +57,7 @@ from gcs_tracker.errors import BrokerError, BrokerRefusedError, ConfigError, Lin
 from gcs_tracker.service.app.control import ControlTask
 from gcs_tracker.service.app.events import run_events
 from gcs_tracker.service.app.fix_intake import FixIntake
+from gcs_tracker.service.app.gimbal_pointing import release_gimbal, run_gimbal
 from gcs_tracker.service.app.intake import IntakeTask
 from gcs_tracker.service.app.service_config import ServiceConfig
 from gcs_tracker.service.app.setpoints import run_setpoints
@@ -70,9 +71,11 @@ from gcs_tracker.service.app.view import ViewConfig, ViewRecorder, run_page_serv
 from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_gate import FixGate
 from gcs_tracker.service.domain.fix_schema import TargetFix
+from gcs_tracker.service.domain.gimbal_report import GimbalPointingConfig, GimbalState
 from gcs_tracker.service.domain.hover_thrust import HoverThrustEstimator
 from gcs_tracker.service.ports import (
     FixSource,
+    GimbalControl,
     StatusSink,
     VehicleLink,
     VehicleTelemetry,
@@ -107,6 +110,9 @@ class TrackerService:
         The operator's page (``adapters.web.server.PageServer``); None: no page.
     view_config : app.view.ViewConfig, optional
         What the page shows and how often (the camera, the limits, the rate).
+    gimbal : (ports.GimbalControl or None, GimbalPointingConfig), optional
+        Point the camera gimbal (``app/gimbal_pointing.py``); a None control (a backend
+        without one) is reported as ``unsupported``. Default: not commanded.
     """
 
     def __init__(
@@ -121,6 +127,7 @@ class TrackerService:
         stepper: Stepper | None = None,
         view: ViewSink | None = None,
         view_config: ViewConfig | None = None,
+        gimbal: tuple[GimbalControl | None, GimbalPointingConfig] | None = None,
     ) -> None:
         if stepper is None:
             if tracker is None:
@@ -133,6 +140,7 @@ class TrackerService:
         self.config = config
         self.clock = clock
         self.state = ServiceState(config, clock.now_s)
+        self.gimbal = gimbal
         self._intake = IntakeTask(self.state, source, gate, clock)
         self._control = ControlTask(self.state, self.stepper, clock)
         self.view = view
@@ -202,6 +210,18 @@ class TrackerService:
 
     # ------------------------------------------------------------------ running
 
+    async def _run_gimbal(self, gimbal: GimbalControl | None, config: GimbalPointingConfig) -> None:
+        if gimbal is not None:
+            await run_gimbal(self.state, gimbal, config, self.state.gimbal, self.clock)
+            return
+        text = "this backend does not command the gimbal (pymavlink does)"
+        self.state.gimbal.enter(GimbalState.UNSUPPORTED, text)
+        if config.control == "require":
+            log.error("gimbal: %s and camera.gimbal_control = require: stopping", text)
+            self.state.request_stop(ExitReason.HANDSHAKE_FAILED)
+        else:
+            log.warning("gimbal: %s; flying with nadir assumed, not known", text)
+
     def request_stop(self, reason: ExitReason = ExitReason.STOPPED) -> None:
         """Ask the service to stop (signal handlers call this); the first reason wins."""
         self.state.request_stop(reason)
@@ -225,6 +245,8 @@ class TrackerService:
                 tg.create_task(run_setpoints(st, link, clock), name="setpoints")
                 tg.create_task(run_status(st, self.intake, self.status_sink, clock), name="status")
                 tg.create_task(run_events(st.events, self.status_sink), name="events")
+                if self.gimbal is not None:
+                    tg.create_task(self._run_gimbal(*self.gimbal), name="gimbal")
                 if self.view is not None and self.view_recorder is not None:
                     tg.create_task(
                         run_view(self.view_recorder, self.view, clock.now_s), name="ui-snapshot"
@@ -243,6 +265,8 @@ class TrackerService:
             st.request_stop(ExitReason.INTAKE_FAILED)
         reason = st.exit_reason if st.exit_reason is not None else ExitReason.STOPPED
         await leave_vehicle_safe(st, link, clock)
+        if self.gimbal is not None and self.gimbal[0] is not None:
+            await release_gimbal(self.gimbal[0], st.gimbal, clock, self.config.command_timeout_s)
         await self.stepper.close()
         log.info("service stopped: %s (exit code %d)", reason.name, int(reason))
         return reason

@@ -38,6 +38,7 @@ from gcs_tracker.service.app.service_config import ServiceConfig
 from gcs_tracker.service.app.tracker_worker import TrackerOp
 from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_schema import TargetFix
+from gcs_tracker.service.domain.gimbal_report import GimbalReport
 from gcs_tracker.service.domain.hover_thrust import HoverThrustEstimator
 from gcs_tracker.service.domain.service_event import DetailValue, ServiceEvent, ServiceEventKind
 from gcs_tracker.service.ports import VehicleTelemetry
@@ -155,6 +156,7 @@ class ServiceState:
         self.command_t = -math.inf  # loop time the command was made (or tracking began)
         self.pending: list[TrackerOp] = []  # tracker operations for the next step, in order
         self.fix_observers: list[Callable[[TargetFix], None]] = []  # e.g. a benchmark's
+        self.gimbal = GimbalReport()  # the camera gimbal's pointing (app/gimbal_pointing.py)
 
     @property
     def tracking(self) -> bool:

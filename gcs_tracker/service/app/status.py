@@ -98,6 +98,7 @@ def status_document(state: ServiceState, intake: FixIntake, now_s: float) -> dic
         "last_rejection": None if last is None else (last[0], cut(last[1])),
         "events": state.events.counters(),
         "link": link_status(state.link, time.monotonic()),
+        "gimbal": state.gimbal.to_status(),  # app/gimbal_pointing.py
         "service": {
             "steps": c.steps,
             "step_errors": c.step_errors,

@@ -12,7 +12,8 @@ Addresses are typed as the MAVLink tools write them (``domain.link_address``):
 ``tcpin:HOST:PORT`` listens for TCP, ``/dev/ttyAMA0:921600`` opens a serial port.
 
 Received: HEARTBEAT (armed flag, PX4 custom mode, autopilot kind), ATTITUDE, LOCAL_POSITION_NED,
-GLOBAL_POSITION_INT, SYS_STATUS, HOME_POSITION, COMMAND_ACK, STATUSTEXT. A datagram that
+GLOBAL_POSITION_INT, SYS_STATUS, HOME_POSITION, COMMAND_ACK, STATUSTEXT, and the gimbal
+manager's messages (``gimbal.py``: ``link.gimbal`` is its GimbalControl). A datagram that
 does not decode, fails its CRC or carries impossible values is counted in
 ``LinkCounters.bad_packets`` and skipped; it changes no state.
 
@@ -71,6 +72,7 @@ from gcs_tracker.service.adapters.aio.link_signal import (
 from gcs_tracker.service.adapters.mavlink.commands import CommandExchange
 from gcs_tracker.service.adapters.mavlink.companion import companion_tasks, height_text
 from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
+from gcs_tracker.service.adapters.mavlink.gimbal import MavlinkGimbal
 from gcs_tracker.service.adapters.mavlink.messages import (
     DatagramDecoder,
     VehicleState,
@@ -153,6 +155,8 @@ class MavlinkLink(ClosingContext):
         )  # fmt: skip
         self._tlog = tlog
         self._receiver.tlog = tlog
+        self.gimbal = MavlinkGimbal(self._commands, self._state, self._changes, ids)
+        self._receiver.gimbal = self.gimbal  # ports.GimbalControl (gimbal.py)
 
     # ------------------------------------------------------------------ lifecycle
 

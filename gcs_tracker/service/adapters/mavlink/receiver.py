@@ -2,7 +2,8 @@
 
 A datagram is decoded (``DatagramDecoder``; with signing, refusals are counted by
 reason), its COMMAND_ACKs are handed to the command exchange (only ACKs addressed to
-our system and component, or broadcast), the rest folded into the vehicle state, and
+our system and component, or broadcast), the gimbal's messages to the gimbal
+(``gimbal.py``), the rest folded into the vehicle state, and
 after a HEARTBEAT the command authority is checked. Nothing here raises: a bad piece is
 counted in ``bad_packets`` and skipped.
 """
@@ -14,6 +15,7 @@ from collections.abc import Callable
 
 from gcs_tracker.errors import InputError
 from gcs_tracker.service.adapters.mavlink.commands import CommandExchange
+from gcs_tracker.service.adapters.mavlink.gimbal import MavlinkGimbal
 from gcs_tracker.service.adapters.mavlink.messages import (
     COMMAND_NAMES,
     DatagramDecoder,
@@ -53,6 +55,7 @@ class Receiver:
         self._ours = ours
         self._count = count
         self.tlog: TlogWriter | None = None  # every good message is recorded when set
+        self.gimbal: MavlinkGimbal | None = None  # takes the gimbal's messages when set
 
     def on_datagram(self, data: bytes) -> bool:
         """Decode received bytes and apply them; True if the vehicle's state used any."""
@@ -76,7 +79,8 @@ class Receiver:
                     log.debug("unexpected COMMAND_ACK for %s", COMMAND_NAMES.get(msg.command))
                 continue
             try:
-                handled = state.handle(msg)
+                gimbal = self.gimbal is not None and self.gimbal.handle(msg)
+                handled = gimbal or state.handle(msg)
             except InputError as exc:
                 self._bad(str(exc))
                 continue
