@@ -29,6 +29,7 @@ Metrics
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -36,6 +37,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gcs_tracker.core.camera import image_coords, in_frame
+from gcs_tracker.core.gimbal_camera import turn_about
 from gcs_tracker.core.params import CameraParams
 from gcs_tracker.errors import InputError
 from gcs_tracker.frames import mavlink_to_paper_attitude_array
@@ -302,6 +304,7 @@ def compute_metrics(
     camera: CameraParams,
     rejected_at_s: npt.ArrayLike | None = None,
     hover_thrust01: float = HOVER_THRUST01,
+    camera_attitude_rad: tuple[npt.ArrayLike, npt.ArrayLike, npt.ArrayLike] | None = None,
 ) -> Metrics:
     """All metrics from truth arrays.
 
@@ -318,9 +321,20 @@ def compute_metrics(
         True target positions (as in ``Scenario.pos_m``).
     camera : CameraParams
     rejected_at_s : array_like, shape (..., T), optional
+    camera_attitude_rad : (roll, pitch, yaw) arrays of shape (..., n), optional
+        The camera's actual attitude as a body-fixed camera's (a gimbal's, as logged:
+        :func:`gcs_tracker.core.gimbal_camera.camera_attitude_from_gimbal`); the frame
+        check then projects with it (yaw included) instead of the camera model's nadir
+        or body attitude. The tilt metrics stay the vehicle's.
     """
     vp = np.asarray(vehicle_pos_m, dtype=np.float64)
-    inside = in_frame_mask(targets_pos_m, vp, roll_rad, pitch_rad, camera)
+    if camera_attitude_rad is None:
+        inside = in_frame_mask(targets_pos_m, vp, roll_rad, pitch_rad, camera)
+    else:
+        c_roll, c_pitch, c_yaw = (np.asarray(a, dtype=np.float64) for a in camera_attitude_rad)
+        turned = turn_about(targets_pos_m, vp, c_yaw)
+        as_fixed = dataclasses.replace(camera, gimbaled=False)
+        inside = in_frame_mask(turned, vp, c_roll, c_pitch, as_fixed)
     return summarize(
         t_s,
         inside,

@@ -13,6 +13,10 @@ Both logs must share one clock: the replayer writes the scaled clock (Unix secon
 ``--speed 1``), and the vehicle log's ``t_unix_s`` is used when present (else its
 ``t_s``). Only the samples in which the tracker flew the vehicle (``mode`` OFFBOARD and
 armed; ``--window all`` for every armed sample) inside the targets' time span are scored.
+For the gimbaled camera the frame check uses the camera's actual attitude where the log
+has it (the truth log's ``gimbal_q``, or a ``.tlog``'s GIMBAL_DEVICE_ATTITUDE_STATUS;
+:mod:`gcs_tracker.core.gimbal_camera`) and assumes nadir elsewhere; the metrics say how
+many samples had which (``camera_attitude``).
 Positions are converted to one local east/north plane around the vehicle's first scored
 sample (the plane's origin does not change a metric). Rejections are not in the truth
 logs: give their times (``--status-log``, the tracker's status JSONL) to count a rejected
@@ -35,6 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
+from gcs_tracker.core.gimbal_camera import camera_attitude_from_gimbal
 from gcs_tracker.core.params import CameraParams
 from gcs_tracker.errors import GcsTrackerError, InputError
 from gcs_tracker.flags import Default, add_flags, parser
@@ -184,6 +189,7 @@ def score_logs(
     veh = geodetic_to_enu(origin, lat, lon)
     veh[:, 2] = [float(r["alt_m"]) for r in kept]  # above home = above the (flat) ground
     ids, targets = _targets_at(target_rows, origin, t_s)
+    camera_q, logged = _gimbal_attitudes(kept) if camera.gimbaled else (None, 0)
     m = compute_metrics(
         t_s,
         veh,
@@ -193,6 +199,7 @@ def score_logs(
         targets,
         camera,
         rejected_at_s=np.array([(rejected_at or {}).get(tid, np.inf) for tid in ids]),
+        camera_attitude_rad=None if camera_q is None else camera_attitude_from_gimbal(camera_q),
     )
     result: dict[str, Any] = {
         k: (v if isinstance(v, list) else float(v)) for k, v in m.to_dict().items()
@@ -211,8 +218,33 @@ def score_logs(
         duration_s=float(t_s[-1] - t_s[0]),
         t_start_s=float(t_s[0]),
         t_end_s=float(t_s[-1]),
+        camera_attitude=(
+            {"logged": logged, "assumed_nadir": int(t_s.size) - logged}
+            if camera.gimbaled
+            else "body"
+        ),
     )
     return result
+
+
+_NADIR_Q = (math.sqrt(0.5), 0.0, -math.sqrt(0.5), 0.0)  # pitch -90 deg, yaw 0 (earth)
+
+
+def _gimbal_attitudes(rows: list[dict[str, Any]]) -> tuple[FloatArray | None, int]:
+    """The rows' ``gimbal_q`` (nadir where missing or not a unit quaternion), and how many
+    rows had one; (None, 0) if none had."""
+    qs: list[tuple[float, ...]] = []
+    logged = 0
+    for r in rows:
+        q = r.get("gimbal_q")
+        ok = (
+            isinstance(q, list) and len(q) == 4
+            and all(isinstance(v, int | float) and math.isfinite(v) for v in q)
+            and abs(math.sqrt(sum(float(v) ** 2 for v in q)) - 1.0) < 0.1
+        )  # fmt: skip
+        qs.append(tuple(float(v) for v in q) if ok and q is not None else _NADIR_Q)
+        logged += int(ok)
+    return (np.array(qs), logged) if logged else (None, 0)
 
 
 def rejection_times(status_path: Path) -> dict[str, float]:

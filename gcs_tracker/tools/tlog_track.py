@@ -9,7 +9,11 @@ station or companion). One row per GLOBAL_POSITION_INT it sent, with:
 - ``roll_rad``, ``pitch_rad``: the latest ATTITUDE;
 - ``mode``, ``armed``: the latest HEARTBEAT (PX4 custom mode names);
 - ``thrust``: the latest SET_ATTITUDE_TARGET addressed to it (the commanded thrust: the
-  link carries no measured one; the truth log's is the motors' after their lag).
+  link carries no measured one; the truth log's is the motors' after their lag);
+- ``gimbal_q``: the camera's attitude (w, x, y, z; NED, yaw from north) from the latest
+  GIMBAL_DEVICE_ATTITUDE_STATUS of the vehicle's system (any of its components), turned
+  to north as the gimbal adapter does (``adapters/mavlink/gimbal.py``); absent until one
+  arrived. A status with a bad quaternion is counted and skipped.
 
 A position before any attitude, heartbeat or setpoint is not a row: it is counted, with
 the first reason, as the JSONL reader counts bad lines.
@@ -23,6 +27,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_tracker.errors import InputError
+from gcs_tracker.service.adapters.mavlink.gimbal import decode_attitude_status
 from gcs_tracker.service.adapters.mavlink.messages import px4_mode_name
 from gcs_tracker.service.adapters.mavlink.tlog import TlogRead, read_tlog
 
@@ -51,6 +56,8 @@ def vehicle_rows_from_tlog(path: Path) -> tuple[list[dict[str, Any]], int, str |
     attitude: tuple[float, float] | None = None
     beat: tuple[str, bool] | None = None
     thrust: float | None = None
+    yaw: float | None = None
+    gimbal_q: list[float] | None = None
     for t_s, msg in read_tlog(path, report):
         kind = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
@@ -60,6 +67,14 @@ def vehicle_rows_from_tlog(path: Path) -> tuple[list[dict[str, Any]], int, str |
             continue
         if kind == "SET_ATTITUDE_TARGET" and msg.target_system == vehicle[0]:
             thrust = float(msg.thrust)
+        if kind == "GIMBAL_DEVICE_ATTITUDE_STATUS" and src[0] == vehicle[0]:
+            try:
+                q_earth = decode_attitude_status(msg, yaw).q_earth
+            except InputError as exc:
+                skipped += 1
+                first = first or f"{path.name}: at {t_s:.3f} s: {exc}"
+                continue
+            gimbal_q = None if q_earth is None else list(q_earth)
         if src != vehicle:
             continue
         if kind == "HEARTBEAT":
@@ -68,6 +83,7 @@ def vehicle_rows_from_tlog(path: Path) -> tuple[list[dict[str, Any]], int, str |
             beat = (px4_mode_name(msg.custom_mode) if custom else "UNKNOWN", armed)
         elif kind == "ATTITUDE":
             attitude = (float(msg.roll), float(msg.pitch))
+            yaw = float(msg.yaw)
         elif kind == "GLOBAL_POSITION_INT":
             if attitude is None or beat is None or thrust is None:
                 skipped += 1
@@ -81,6 +97,8 @@ def vehicle_rows_from_tlog(path: Path) -> tuple[list[dict[str, Any]], int, str |
                 "roll_rad": attitude[0], "pitch_rad": attitude[1], "thrust": thrust,
                 "mode": beat[0], "armed": beat[1],
             })  # fmt: skip
+            if gimbal_q is not None:
+                rows[-1]["gimbal_q"] = gimbal_q
     if not rows:
         why = first or report.first_error or "no autopilot HEARTBEAT or GLOBAL_POSITION_INT"
         raise InputError(f"tlog {str(path)!r} holds no vehicle position ({why})")
