@@ -312,6 +312,7 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         final_armed=last.get("armed"),
         final_alt_m=float(last["alt_m"]),
         rejected_at_s=rejected,
+        gimbal=_last_gimbal(out / "status.jsonl"),
     )
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     plot_demo(vehicle.rows, targets.rows, out / "status.jsonl", out / "demo.png", metrics)
@@ -319,6 +320,16 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
 
     write_report(out, out / "report.html")
     return metrics
+
+
+def _last_gimbal(status_log: Path) -> dict[str, Any] | None:
+    """The tracker's last reported gimbal state (status ``gimbal``), None if it had none."""
+    last = None
+    with contextlib.suppress(OSError):
+        for line in status_log.read_text(encoding="utf-8").splitlines():
+            with contextlib.suppress(ValueError, TypeError, AttributeError):
+                last = json.loads(line).get("gimbal", last)
+    return last if isinstance(last, dict) else None
 
 
 def page_port(opts: DemoOptions) -> int | None:
@@ -416,6 +427,9 @@ def main(argv: list[str]) -> int:
     print(f"vehicle left    {metrics['final_mode']} at {metrics['final_alt_m']:.1f} m")
     tl = metrics["from_tlog"]
     print(f"from {tl['file']:<10} {tl['out_of_frame_pct']:.2f} % out of frame")
+    if (g := metrics.get("gimbal")) is not None and g.get("state") != "off":
+        print(f"gimbal          {g['state']}, ACK {g['ack_ms']} ms, at nadir {g['nadir_after_s']} s"
+              f" after it, pitch {g['pitch_deg']} deg")  # fmt: skip
     tlogs = "vehicle.tlog, tracker.tlog" if args.backend == "pymavlink" else "vehicle.tlog"
     print(f"wrote           {args.out}/metrics.json, demo.png, report.html, vehicle.jsonl, "
           f"targets.jsonl, {tlogs}")  # fmt: skip

@@ -290,6 +290,10 @@ def format_metrics(m: dict[str, Any]) -> str:
         f"mean altitude     {m['mean_altitude_m']:.1f} m (peak {m['peak_altitude_m']:.1f} m)",
         f"mean tilt         {m['mean_tilt_deg']:.1f} deg",
     ]
+    att = m.get("camera_attitude")
+    if isinstance(att, dict):
+        logged, nadir = att["logged"], att["assumed_nadir"]
+        lines.append(f"camera attitude   {logged} samples logged, {nadir} assumed nadir")
     return "\n".join(lines)
 
 
