@@ -13,8 +13,9 @@ Served here (``mavlink_commands.py`` hands them over):
 * MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW (1000): param1 pitch deg (positive up), param2 yaw
   deg (positive right), param3/param4 pitch/yaw rate deg/s (NaN: none), param5
   GIMBAL_MANAGER_FLAGS, param7 gimbal device id; DENIED unless from the primary controller.
-* REQUEST_MESSAGE for GIMBAL_MANAGER_INFORMATION (280), GIMBAL_MANAGER_STATUS (281) and
-  GIMBAL_DEVICE_ATTITUDE_STATUS (285).
+* REQUEST_MESSAGE for GIMBAL_MANAGER_INFORMATION (280), GIMBAL_MANAGER_STATUS (281),
+  GIMBAL_DEVICE_INFORMATION (283: the manager answers for the device it is, as the
+  protocol asks of a manager with device id 1..6) and GIMBAL_DEVICE_ATTITUDE_STATUS (285).
 
 Streamed (simulated time): GIMBAL_DEVICE_ATTITUDE_STATUS at 10 Hz, GIMBAL_MANAGER_STATUS
 at 5 Hz (the rates the protocol suggests), both changeable by SET_MESSAGE_INTERVAL.
@@ -42,10 +43,16 @@ COMMANDS = frozenset({CMD_DO_GIMBAL_MANAGER_PITCHYAW, CMD_DO_GIMBAL_MANAGER_CONF
 
 MSG_ID_MANAGER_INFORMATION = 280
 MSG_ID_MANAGER_STATUS = 281
+MSG_ID_DEVICE_INFORMATION = 283
 MSG_ID_DEVICE_ATTITUDE_STATUS = 285
 #: default stream intervals, simulated s
 MESSAGES = frozenset(
-    {MSG_ID_MANAGER_INFORMATION, MSG_ID_MANAGER_STATUS, MSG_ID_DEVICE_ATTITUDE_STATUS}
+    {
+        MSG_ID_MANAGER_INFORMATION,
+        MSG_ID_MANAGER_STATUS,
+        MSG_ID_DEVICE_INFORMATION,
+        MSG_ID_DEVICE_ATTITUDE_STATUS,
+    }
 )
 STREAM_INTERVALS_S: dict[int, float | None] = {
     MSG_ID_DEVICE_ATTITUDE_STATUS: 0.1,
@@ -128,6 +135,15 @@ class GimbalManager:
                 time_boot_ms, _CAP_FLAGS, GIMBAL_DEVICE_ID, 0.0, 0.0,
                 math.radians(p.pitch_min_deg), math.radians(p.pitch_max_deg),
                 math.radians(-p.yaw_range_deg / 2), math.radians(p.yaw_range_deg / 2),
+            )  # fmt: skip
+        if msg_id == MSG_ID_DEVICE_INFORMATION:
+            p = g.params
+            return mav.gimbal_device_information_encode(
+                time_boot_ms, b"sim-vehicle", b"rate-limited 2-axis", b"", 0, 0, 0,
+                _CAP_FLAGS & 0xFFFF, 0, 0.0, 0.0,
+                math.radians(p.pitch_min_deg), math.radians(p.pitch_max_deg),
+                math.radians(-p.yaw_range_deg / 2), math.radians(p.yaw_range_deg / 2),
+                GIMBAL_DEVICE_ID,
             )  # fmt: skip
         if msg_id == MSG_ID_MANAGER_STATUS:
             return mav.gimbal_manager_status_encode(

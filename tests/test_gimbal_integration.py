@@ -18,6 +18,7 @@ import asyncio
 import itertools
 import math
 import time
+from typing import Any
 
 import pytest
 from sim_vehicle_process import sim_vehicle
@@ -42,15 +43,20 @@ RATE_DEG_S = 45.0
 STATUS_PERIOD_S = 0.1  # sim-vehicle's GIMBAL_DEVICE_ATTITUDE_STATUS, vehicle s
 
 
-def _link(port: int, sysid: int) -> MavlinkLink:
+def _link(port: int, sysid: int, backend: str = "pymavlink") -> Any:
+    if backend == "mavsdk":
+        mavsdk_link = pytest.importorskip("gcs_tracker.service.adapters.mavsdk.link")
+        mcfg = mavsdk_link.MavsdkLinkConfig(speed=SPEED, source_system=sysid)
+        return mavsdk_link.MavsdkLink(f"udpout:127.0.0.1:{port}", mcfg)
     cfg = MavlinkLinkConfig(source_system=sysid, speed=SPEED, command_attempt_s=0.5)
     return MavlinkLink(f"udpout:127.0.0.1:{port}", cfg)
 
 
-async def test_the_gimbal_is_commanded_to_nadir_within_its_rate_limit() -> None:
+@pytest.mark.parametrize("backend", ["pymavlink", "mavsdk"])
+async def test_the_gimbal_is_commanded_to_nadir_within_its_rate_limit(backend: str) -> None:
     args = ("--gimbal-rate-deg-s", str(RATE_DEG_S))
     async with sim_vehicle(SPEED, *args) as port:
-        link, stranger = _link(port, 1), _link(port, 77)
+        link, stranger = _link(port, 1, backend), _link(port, 77)
         async with link, stranger:
             await link.connect(timeout_s=10.0)
             await stranger.connect(timeout_s=10.0)
@@ -100,7 +106,7 @@ async def test_the_gimbal_is_commanded_to_nadir_within_its_rate_limit() -> None:
     steps = [(p1 - p0) / (t1 - t0) for (t0, p0), (t1, p1) in itertools.pairwise(seen) if t1 > t0]
     assert steps and min(steps) >= -RATE_DEG_S - 0.5, min(steps)
     print(
-        f"gimbal: ACK after {report.ack_wall_s * 1e3:.1f} ms wall; at nadir "
+        f"gimbal ({backend}): ACK after {report.ack_wall_s * 1e3:.1f} ms wall; at nadir "
         f"{report.nadir_after_s:.2f} s (vehicle) after the ACK; 90 deg at "
         f"{RATE_DEG_S:g} deg/s takes {slew_s:.2f} s"
     )

@@ -233,7 +233,7 @@ async def serve(
             stack.callback(tlog.close)  # after the link (the stack unwinds in reverse)
         link = make_link(settings, speed, tlog)
         await stack.enter_async_context(link)  # closed when the stack unwinds
-        gimbal_cfg = settings.camera.to_gimbal_config()  # MAVSDK: no GimbalControl (yet)
+        gimbal_cfg = settings.camera.to_gimbal_config()  # both links carry a .gimbal
         gimbal = getattr(link, "gimbal", None) if gimbal_cfg is not None else None
         service = TrackerService(
             None,

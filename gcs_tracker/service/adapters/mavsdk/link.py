@@ -5,7 +5,8 @@ identity (``Configuration.create_manual``: by default the companion 1:191, as th
 pymavlink link), ``add_any_connection`` and ``first_autopilot``; then the
 per-system plugins ``TelemetryAsync`` (attitude, position/velocity NED, global position,
 home, armed, flight mode, battery), ``ActionAsync`` (arm, takeoff, hold, land) and
-``OffboardAsync`` (attitude setpoints; MAVSDK re-sends the latest at 20 Hz itself).
+``OffboardAsync`` (attitude setpoints; MAVSDK re-sends the latest at 20 Hz itself);
+``link.gimbal`` is the camera gimbal through MAVSDK's Gimbal plugin (``gimbal.py``).
 
 Differences from the pymavlink link, by MAVSDK's design:
 
@@ -58,6 +59,7 @@ from gcs_tracker.service.adapters.aio.link_signal import (
     time_left,
     until_closed,
 )
+from gcs_tracker.service.adapters.mavsdk.gimbal import MavsdkGimbal
 from gcs_tracker.service.adapters.mavsdk.telemetry_state import MavsdkTelemetry
 from gcs_tracker.service.domain.command_authority import CommandAuthority
 from gcs_tracker.service.domain.link_address import (
@@ -146,6 +148,8 @@ class MavsdkLink(ClosingContext):
         self._authority = CommandAuthority(self._on_command_lost, MODE_OFFBOARD)
         self._connection: Any = None  # MAVSDK's handle of the one connection
         self._cut: asyncio.Task[None] | None = None  # removing it after command was lost
+        ours = (self.config.source_system, self.config.source_component)
+        self.gimbal = MavsdkGimbal(self._call, self._changes, ours)  # ports.GimbalControl
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -175,6 +179,7 @@ class MavsdkLink(ClosingContext):
         self._telemetry = TelemetryAsync(system)
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
+        self.gimbal.attach(system)  # gimbal.py: MAVSDK's Gimbal plugin
         t = self._telemetry
         for name, gen, handler in (
             ("attitude", t.subscribe_attitude_euler, self._tm.on_attitude),
@@ -206,6 +211,7 @@ class MavsdkLink(ClosingContext):
             task.cancel()
         for task in self._tasks:
             await cancel_and_wait(task)
+        await self.gimbal.detach()
         if self._mavsdk is not None:
             self._mavsdk.destroy()
         self._changes.notify()
