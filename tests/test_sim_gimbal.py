@@ -203,6 +203,8 @@ def test_handler_serves_the_gimbal_messages_on_request() -> None:
     assert info.gimbal_device_id == 1 and info.pitch_min == pytest.approx(-math.pi / 2)
     ack, status = handler.handle(_command(mav, ME, 512, 281.0))
     assert status.get_type() == "GIMBAL_MANAGER_STATUS" and status.primary_control_sysid == 0
+    ack, dev = handler.handle(_command(mav, ME, 512, 283.0))  # the manager is the device
+    assert dev.get_type() == "GIMBAL_DEVICE_INFORMATION" and dev.gimbal_device_id == 1
     ack, att = handler.handle(_command(mav, ME, 512, 285.0))
     assert att.get_type() == "GIMBAL_DEVICE_ATTITUDE_STATUS" and list(att.q) == [1, 0, 0, 0]
     assert att.flags & FLAG_YAW_IN_VEHICLE_FRAME
