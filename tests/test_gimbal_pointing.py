@@ -208,6 +208,14 @@ async def test_a_takeover_is_not_fought_and_not_released() -> None:
     assert "release" not in fake.calls
 
 
+async def test_no_release_when_someone_took_it_just_before_the_end() -> None:
+    fake = FakeGimbal()
+    report, _ = await _point(fake, until=GimbalState.AT_NADIR)
+    fake.primary = (255, 190)  # taken after the last status the task saw
+    await release_gimbal(fake, report, _state()[1], 1.0)
+    assert "release" not in fake.calls and report.state is GimbalState.AT_NADIR
+
+
 async def test_control_is_released_at_the_end() -> None:
     fake = FakeGimbal()
     report, _ = await _point(fake, until=GimbalState.AT_NADIR)
