@@ -6,7 +6,8 @@ following the protocol's cooperative rules:
 
 1. Once the link is up: MAV_CMD_REQUEST_MESSAGE for GIMBAL_MANAGER_INFORMATION. No
    answer within ``discovery_timeout_s``: ``absent``, logged; with ``control = require``
-   the handshake fails (HANDSHAKE_FAILED), else the flight goes on, nadir assumed.
+   the handshake fails (HANDSHAKE_FAILED; it does not arm before a manager answered,
+   ``state.gimbal_found``), else the flight goes on, nadir assumed.
 2. GIMBAL_MANAGER_STATUS says who is in primary control: someone else (not nobody, not
    us) leaves the gimbal alone (``held_by_other``; the tracker never fights a pilot).
 3. MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE to take primary control, then
@@ -72,6 +73,7 @@ async def run_gimbal(
             log.warning("gimbal: %s; flying with nadir assumed, not known", text)
         return
     log.info("gimbal manager found: device %d", info.device_id)
+    state.gimbal_found.set()  # with control = require, arming may go on now
     await asyncio.sleep(0)  # let a GIMBAL_MANAGER_STATUS that came with it be read
     held = gimbal.primary_control()
     report.primary = held

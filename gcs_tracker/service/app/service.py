@@ -141,6 +141,8 @@ class TrackerService:
         self.clock = clock
         self.state = ServiceState(config, clock.now_s)
         self.gimbal = gimbal
+        if gimbal is not None and gimbal[1].control == "require":
+            self.state.gimbal_found.clear()  # no arming before the gimbal manager answers
         self._intake = IntakeTask(self.state, source, gate, clock)
         self._control = ControlTask(self.state, self.stepper, clock)
         self.view = view

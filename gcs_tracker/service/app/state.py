@@ -157,6 +157,8 @@ class ServiceState:
         self.pending: list[TrackerOp] = []  # tracker operations for the next step, in order
         self.fix_observers: list[Callable[[TargetFix], None]] = []  # e.g. a benchmark's
         self.gimbal = GimbalReport()  # the camera gimbal's pointing (app/gimbal_pointing.py)
+        self.gimbal_found = asyncio.Event()  # arming waits for it (cleared when one is required)
+        self.gimbal_found.set()
 
     @property
     def tracking(self) -> bool:

@@ -3,7 +3,8 @@
 Handshake: HEARTBEAT, telemetry, the geodetic origin (origin mode ``home``), the MQTT
 broker's acceptance of the fix source (``broker_up``: nothing is armed before it), the
 first admitted fix (``fix_admitted``: no flight without targets; a vehicle already airborne
-is left in the autopilot's mode, its hold), arm, take
+is left in the autopilot's mode, its hold), with ``camera.gimbal_control = require`` the
+gimbal manager's answer (``gimbal_found``), arm, take
 off to the start altitude, stream setpoints, switch to attitude control (OFFBOARD);
 then the control loop flies. The companion HEARTBEAT at 1 Hz is sent by the link itself
 from ``connect`` on (ports.py). Any failure stops the service with
@@ -77,6 +78,7 @@ async def run_handshake(state: ServiceState, link: VehicleLink, clock: ScaledClo
             log.info("vehicle already airborne at %.1f m", telem.height_m)
             state.airborne = True
         else:
+            await state.gimbal_found.wait()  # camera.gimbal_control = require: found first
             await link.arm(timeout_s=wall(c.command_timeout_s))
             state.airborne = True
             await link.takeoff(c.start_alt_m, timeout_s=wall(c.takeoff_timeout_s))
