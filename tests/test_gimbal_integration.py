@@ -81,8 +81,12 @@ async def test_the_gimbal_is_commanded_to_nadir_within_its_rate_limit(backend: s
                     await asyncio.sleep(0.01)
             # a stranger's PITCHYAW while we hold primary control: refused, nothing moves
             await stranger.gimbal.discover(5.0)
-            with pytest.raises(LinkError, match=r"MAV_RESULT_DENIED.*77/191 not in control"):
+            with pytest.raises(LinkError, match="MAV_RESULT_DENIED"):
                 await stranger.gimbal.point(0.0, 0.0, 5.0)
+            # the manager's reason follows the ACK as a STATUSTEXT (its own datagram)
+            async with asyncio.timeout(10.0):
+                while "77/191 not in control" not in str(stranger._state.status_text):
+                    await asyncio.sleep(0.01)
             n = len(seen)
             async with asyncio.timeout(10.0):
                 while len(seen) < n + 5:
