@@ -242,6 +242,8 @@ async def serve(
             stack.callback(tlog.close)  # after the link (the stack unwinds in reverse)
         link = make_link(settings, speed, tlog)
         await stack.enter_async_context(link)  # closed when the stack unwinds
+        gimbal_cfg = settings.camera.to_gimbal_config()  # both links carry a .gimbal
+        gimbal = getattr(link, "gimbal", None) if gimbal_cfg is not None else None
         service = TrackerService(
             None,
             link,
@@ -254,6 +256,7 @@ async def serve(
             view=None if page is None else page[0],
             view_config=None if page is None else page[1],
             more_sources=None if follow is None else {"follow-target-intake": follow},
+            gimbal=None if gimbal_cfg is None else (gimbal, gimbal_cfg),
         )
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):

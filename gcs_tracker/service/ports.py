@@ -13,6 +13,7 @@
 (``adapters.mqtt.status_sink``; in memory: ``adapters.fake.status_sink``) and
 :class:`Publisher` is the bytes-on-a-topic port it publishes through.
 :class:`ViewSink` takes the operator page's snapshots (``adapters.web.server``).
+:class:`GimbalControl` is the camera gimbal's manager (``adapters.mavlink.gimbal``).
 
 Everything crossing this port is in MAVLink's conventions (NED, aerospace roll/pitch/yaw,
 thrust normalised 0..1). The service converts to and from the paper's frame with
@@ -42,7 +43,19 @@ from typing import Any, Protocol, Self
 
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import InputError
+from gcs_tracker.service.domain.gimbal_report import GimbalAttitude, GimbalManagerInfo
 from gcs_tracker.service.domain.service_event import ServiceEvent
+from gcs_tracker.service.domain.setpoint_checks import (
+    TAKEOFF_TOLERANCE_FRAC as TAKEOFF_TOLERANCE_FRAC,
+)
+from gcs_tracker.service.domain.setpoint_checks import TAKEOFF_TOLERANCE_M as TAKEOFF_TOLERANCE_M
+from gcs_tracker.service.domain.setpoint_checks import (
+    check_attitude_setpoint as check_attitude_setpoint,
+)
+from gcs_tracker.service.domain.setpoint_checks import (
+    check_takeoff_altitude as check_takeoff_altitude,
+)
+from gcs_tracker.service.domain.setpoint_checks import takeoff_tolerance_m as takeoff_tolerance_m
 from gcs_tracker.service.domain.target_fix import TargetFix
 
 # PX4 flight-mode names as the adapters report them in VehicleTelemetry.mode.
@@ -58,10 +71,6 @@ CONNECT_TIMEOUT_S = 10.0
 COMMAND_TIMEOUT_S = 5.0
 TAKEOFF_TIMEOUT_S = 60.0
 TELEMETRY_TIMEOUT_S = 2.0
-
-# takeoff() returns once the height is within max(0.5 m, 5 % of the target) of it
-TAKEOFF_TOLERANCE_M = 0.5
-TAKEOFF_TOLERANCE_FRAC = 0.05
 
 
 def _finite(name: str, value: float) -> None:
@@ -142,39 +151,6 @@ class VehicleTelemetry:
     def height_m(self) -> float:
         """Height above home: ``alt_m`` when known, else minus the local down position."""
         return self.alt_m if math.isfinite(self.alt_m) else -self.pos_ned_m[2]
-
-
-def check_attitude_setpoint(roll_rad: float, pitch_rad: float, thrust01: float) -> None:
-    """What every adapter's ``send_attitude`` refuses before anything is sent.
-
-    Raises
-    ------
-    InputError
-        Unless all three are finite, ``|roll_rad|, |pitch_rad| < pi/2`` and
-        ``0 <= thrust01 <= 1``.
-    """
-    if not all(math.isfinite(v) for v in (roll_rad, pitch_rad, thrust01)) or not (
-        abs(roll_rad) < 0.5 * math.pi and abs(pitch_rad) < 0.5 * math.pi and 0 <= thrust01 <= 1
-    ):
-        raise InputError(
-            f"attitude setpoint out of range: roll {roll_rad!r} rad, pitch {pitch_rad!r} "
-            f"rad (|.| < pi/2), thrust {thrust01!r} (0..1)"
-        )
-
-
-def takeoff_tolerance_m(
-    alt_m: float,
-    tolerance_m: float = TAKEOFF_TOLERANCE_M,
-    tolerance_frac: float = TAKEOFF_TOLERANCE_FRAC,
-) -> float:
-    """How far below ``alt_m`` a take-off counts as done: ``max(tolerance_m, frac * alt_m)``."""
-    return max(tolerance_m, tolerance_frac * alt_m)
-
-
-def check_takeoff_altitude(alt_m: float) -> None:
-    """What every adapter's ``takeoff`` refuses: ``InputError`` unless finite and > 0 m."""
-    if not (math.isfinite(alt_m) and alt_m > 0.0):
-        raise InputError(f"takeoff altitude must be finite and > 0 m, got {alt_m!r}")
 
 
 @dataclass(frozen=True)
@@ -411,3 +387,46 @@ class ViewSink(Protocol):
     def offer(self, document: bytes) -> None: ...
 
     async def serve(self) -> None: ...
+
+
+class GimbalControl(Protocol):
+    """The camera gimbal through its gimbal manager (MAVLink gimbal protocol v2).
+
+    ``adapters.mavlink.gimbal.MavlinkGimbal`` (pymavlink); the app's ``gimbal_pointing``
+    task runs the sequence. Commands return once acknowledged and raise
+    :class:`gcs_tracker.errors.LinkError` on refusal or timeout (wall seconds).
+    """
+
+    async def discover(self, timeout_s: float) -> GimbalManagerInfo | None:
+        """Ask for GIMBAL_MANAGER_INFORMATION; None if no manager answers in time."""
+        ...
+
+    def primary_control(self) -> tuple[int, int] | None:
+        """Who GIMBAL_MANAGER_STATUS says is in primary control (None before one arrived)."""
+        ...
+
+    @property
+    def ours(self) -> tuple[int, int]:
+        """Our own system and component id (to compare with :meth:`primary_control`)."""
+        ...
+
+    async def take_control(self, timeout_s: float) -> None:
+        """MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE: make us the primary controller."""
+        ...
+
+    async def point(self, pitch_deg: float, yaw_deg: float, timeout_s: float) -> float:
+        """MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW (pitch from the horizon, yaw from the
+        heading); returns the wall seconds from the first send to the ACCEPTED ACK."""
+        ...
+
+    async def release(self, timeout_s: float) -> None:
+        """MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE releasing primary control (if we hold it)."""
+        ...
+
+    def attitude(self) -> GimbalAttitude | None:
+        """The newest GIMBAL_DEVICE_ATTITUDE_STATUS (None before one arrived)."""
+        ...
+
+    async def next_attitude(self, timeout_s: float) -> GimbalAttitude:
+        """Wait for a GIMBAL_DEVICE_ATTITUDE_STATUS newer than the current one."""
+        ...
