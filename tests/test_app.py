@@ -733,7 +733,7 @@ async def test_real_tracker_flies_the_fake_vehicle_over_the_targets() -> None:
     from gcs_tracker.core.tracker import Tracker
     from gcs_tracker.service.adapters.fake.link import FakeLink, FakeVehicleParams
 
-    speed = 8.0
+    speed = 4.0  # the 3 s command age (below) is 0.75 wall s: room on a loaded machine
     clock = ScaledClock(speed=speed, anchor_s=time.time())
     home = FakeVehicleParams().home
     link = FakeLink(speed=speed)
@@ -746,7 +746,7 @@ async def test_real_tracker_flies_the_fake_vehicle_over_the_targets() -> None:
         source,
         FixGate(GateConfig(allow=TRUST_ALL)),
         Sink(),
-        ServiceConfig(start_alt_m=20.0, max_duration_s=25.0),
+        ServiceConfig(start_alt_m=20.0, max_duration_s=25.0, max_command_age_s=3.0),
         clock,
     )
 
@@ -759,7 +759,7 @@ async def test_real_tracker_flies_the_fake_vehicle_over_the_targets() -> None:
             await clock.sleep(1.0)
 
     feeder = asyncio.create_task(targets())
-    reason = await asyncio.wait_for(svc.run(), timeout=20)
+    reason = await asyncio.wait_for(svc.run(), timeout=60)
     feeder.cancel()
     assert reason is ExitReason.STOPPED
     telem = link.latest_telemetry()

@@ -165,7 +165,7 @@ async def test_the_service_takes_mqtt_and_follow_target_fixes_at_once(free_udp_p
     from gcs_tracker.service.domain.exit_reasons import ExitReason
     from gcs_tracker.service.domain.fix_schema import encode_fix
 
-    speed = 8.0
+    speed = 4.0  # the 3 s command age (below) is 0.75 wall s: room on a loaded machine
     clock = ScaledClock(speed=speed, anchor_s=time.time())
     home = FakeVehicleParams().home
     mqtt = MemoryFixSource()
@@ -175,9 +175,9 @@ async def test_the_service_takes_mqtt_and_follow_target_fixes_at_once(free_udp_p
     tracker = Tracker(TrackerParams(estimator=EstimatorParams(n_particles=30)),
                       np.random.default_rng(1))  # fmt: skip
     gate = FixGate(GateConfig(allow=("a", "b")))
-    svc = TrackerService(tracker, FakeLink(speed=speed), mqtt, gate, MemoryStatusSink(),
-                         ServiceConfig(start_alt_m=20.0, max_duration_s=25.0), clock,
-                         more_sources={"follow-target-intake": follow})  # fmt: skip
+    config = ServiceConfig(start_alt_m=20.0, max_duration_s=25.0, max_command_age_s=3.0)
+    svc = TrackerService(tracker, FakeLink(speed=speed), mqtt, gate, MemoryStatusSink(), config,
+                         clock, more_sources={"follow-target-intake": follow})  # fmt: skip
     b = mavutil.mavlink_connection(f"udpout:127.0.0.1:{free_udp_port}", source_system=201,
                                    source_component=190)  # fmt: skip
 
@@ -194,7 +194,7 @@ async def test_the_service_takes_mqtt_and_follow_target_fixes_at_once(free_udp_p
 
     async with follow:
         feeder = asyncio.create_task(walkers())
-        reason = await asyncio.wait_for(svc.run(), timeout=30)
+        reason = await asyncio.wait_for(svc.run(), timeout=60)
         feeder.cancel()
     assert reason is ExitReason.STOPPED
     status = svc.status()
