@@ -21,7 +21,7 @@ forgetting branch.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 from gcs_tracker.errors import ConfigError, InputError
 
@@ -113,7 +113,7 @@ class Accumulator:
         """Return the accumulator with sample ``x`` added; raises ``InputError`` if not finite."""
         xf = _check_sample(x)
         n, mean, m = _welford_forgetting(self.window_n, self.n, self.mean, self.m, xf)
-        return replace(self, n=n, mean=mean, m=m)
+        return Accumulator(self.window_n, n, mean, m)
 
     @property
     def std(self) -> float:
@@ -158,12 +158,12 @@ class CircularAccumulator:
         """Return the accumulator with angle ``x`` (rad) added; ``InputError`` if not finite."""
         xf = _check_sample(x)
         if self.n == 0:
-            return replace(self, n=1, mean=wrap_2pi(xf), m=0.0, last_offset_rad=0.0)
+            return CircularAccumulator(self.window_n, 1, wrap_2pi(xf), 0.0, 0.0)
         last_unwrapped = self.mean + self.last_offset_rad
         # unwrap the difference against the previous value (course is circular, docs/MODEL.md)
         x_unwrapped = last_unwrapped + wrap_pi(xf - last_unwrapped)
         n, mean, m = _welford_forgetting(self.window_n, self.n, self.mean, self.m, x_unwrapped)
-        return replace(self, n=n, mean=wrap_2pi(mean), m=m, last_offset_rad=x_unwrapped - mean)
+        return CircularAccumulator(self.window_n, n, wrap_2pi(mean), m, x_unwrapped - mean)
 
     @property
     def std(self) -> float:

@@ -255,6 +255,31 @@ class ConstrainedMpc:
             model.update(f=f, bupper=hi, blower=lo)
         return model.solve()
 
+    def _qp_data(
+        self, bands: npt.NDArray[np.intp], x: FloatArray, y: FloatArray, shift: FloatArray | None
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Every run's ``f`` and bounds, (B, nv) and (B, nv + m), one stacked product per band.
+
+        The stacked products are matrix-vector products per run, as a loop over the runs
+        would compute them.
+        """
+        q = self.qp
+        nv = q.v_hi.size
+        f = np.empty((x.shape[0], nv))
+        x_term = np.empty((x.shape[0], q.con_hi.size))  # the rows' x_k term, moved to the bounds
+        for b in np.unique(bands).tolist():
+            s = np.flatnonzero(bands == b)
+            xs = x[s, :, None]
+            f[s] = (np.matmul(q.grad_x[b], xs) - np.matmul(q.grad_y[b], y[s, :, None]))[..., 0]
+            x_term[s] = np.matmul(q.con_x[b], xs)[..., 0]
+        if shift is not None:  # lean rows on the true angles
+            x_term[:, : q.n_lean_rows] -= np.matmul(q.lean_normals, shift[:, :, None])[..., 0]
+        hi = np.empty((x.shape[0], nv + q.con_hi.size))
+        lo = np.empty_like(hi)
+        hi[:, :nv], lo[:, :nv] = q.v_hi, q.v_lo
+        hi[:, nv:], lo[:, nv:] = q.con_hi - x_term, q.con_lo - x_term
+        return f, hi, lo
+
     def solve(
         self,
         x_k: npt.ArrayLike,
@@ -279,7 +304,7 @@ class ConstrainedMpc:
         ndarray, shape (B, 3)
             ``[phidot_c, thetadot_c, T_d]`` (within the rate and thrust bounds).
         """
-        t, q = self._tables, self.qp
+        t = self._tables
         x = np.asarray(x_k, dtype=np.float64)
         y = np.asarray(y_ref, dtype=np.float64)
         n_b = self._n_runs
@@ -288,24 +313,17 @@ class ConstrainedMpc:
                 f"ConstrainedMpc.solve wants x_k ({n_b}, 11) and y_ref ({n_b}, "
                 f"{t.n_steps * t.ny}), got {x.shape} and {y.shape}"
             )
-        band = np.asarray(band_index(np.asarray(z_m, dtype=np.float64), t.edges)).tolist()
-        nv = q.v_hi.size
-        hi, lo = np.concatenate([q.v_hi, q.con_hi]), np.concatenate([q.v_lo, q.con_lo])
+        bands = np.asarray(band_index(np.asarray(z_m, dtype=np.float64), t.edges))
+        band = bands.tolist()
+        f, hi, lo = self._qp_data(bands, x, y, angle_shift_rad)
         u = np.empty((n_b, NU))
         for r in range(n_b):
             bi = band[r]
-            xr = x[r]
-            f = q.grad_x[bi] @ xr - q.grad_y[bi] @ y[r]
-            shift = q.con_x[bi] @ xr  # the rows' x_k term, moved to the bounds
-            if angle_shift_rad is not None:  # lean rows on the true angles
-                shift[: q.n_lean_rows] -= q.lean_normals @ angle_shift_rad[r]
-            hi[nv:] = q.con_hi - shift
-            lo[nv:] = q.con_lo - shift
-            v, _, flag, _ = self._solve_one(r, bi, f, hi, lo)
+            v, _, flag, _ = self._solve_one(r, bi, f[r], hi[r], lo[r])
             if flag < 1 or not math.isfinite(float(v.sum())):
                 self.n_fallbacks[r] += 1
                 del self._models[(r, bi)]  # set up afresh next time
-                u[r] = mpc_gain_step(t, xr, y[r], float(t.z_rep[bi]))
+                u[r] = mpc_gain_step(t, x[r], y[r], float(t.z_rep[bi]))
                 self.last_v[r] = 0.0
             else:
                 u[r] = v[:NU]

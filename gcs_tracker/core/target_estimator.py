@@ -39,7 +39,7 @@ def _frozen_pos(pos_m: npt.ArrayLike) -> FloatArray:
     pos = np.array(pos_m, dtype=np.float64)
     if pos.shape != (2,):
         raise InputError(f"pos_m must have shape (2,) (east, north), got {pos.shape}")
-    if not np.all(np.isfinite(pos)):
+    if not (math.isfinite(pos[0]) and math.isfinite(pos[1])):
         raise InputError(f"pos_m must be finite, got {pos.tolist()}")
     pos.flags.writeable = False
     return pos

@@ -210,7 +210,7 @@ class TrackingCycle:
         est = self._est[run][target]
         try:
             p = np.asarray(pos_m, dtype=np.float64)
-            if p.shape != (2,) or not np.all(np.isfinite(p)):
+            if p.shape != (2,) or not (math.isfinite(p[0]) and math.isfinite(p[1])):
                 raise InputError(f"a fix position must be 2 finite numbers, got {pos_m!r}")
             if est is None:
                 if not math.isfinite(t_s):
