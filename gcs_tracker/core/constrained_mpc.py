@@ -238,6 +238,8 @@ class ConstrainedMpc:
         nv, m = self.qp.hess.shape[1], self.qp.a_con.shape[1]
         self._sense = np.zeros(nv + m, dtype=np.int32)
         self._sense[nv + self.qp.n_lean_rows :] = _SOFT
+        self._hi0 = np.concatenate([self.qp.v_hi, self.qp.con_hi])  # bounds before x_k
+        self._lo0 = np.concatenate([self.qp.v_lo, self.qp.con_lo])
         self._n_runs = n_runs
         self._models: dict[tuple[int, int], Any] = {}  # (run, band) -> daqp.Model
         self.n_fallbacks = np.zeros(n_runs, dtype=np.int64)
@@ -256,29 +258,33 @@ class ConstrainedMpc:
         return model.solve()
 
     def _qp_data(
-        self, bands: npt.NDArray[np.intp], x: FloatArray, y: FloatArray, shift: FloatArray | None
+        self, band: list[int], x: FloatArray, y: FloatArray, shift: FloatArray | None
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Every run's ``f`` and bounds, (B, nv) and (B, nv + m), one stacked product per band.
+        """Every run's ``f`` (B, nv) and bounds (B, nv + m), one stacked product per band.
 
-        The stacked products are matrix-vector products per run, as a loop over the runs
-        would compute them.
+        The stacked products are the matrix-vector products of each run, as a loop over
+        the runs computes them; the simple bounds get a zero ``x_k`` term.
         """
         q = self.qp
         nv = q.v_hi.size
         f = np.empty((x.shape[0], nv))
-        x_term = np.empty((x.shape[0], q.con_hi.size))  # the rows' x_k term, moved to the bounds
-        for b in np.unique(bands).tolist():
-            s = np.flatnonzero(bands == b)
-            xs = x[s, :, None]
-            f[s] = (np.matmul(q.grad_x[b], xs) - np.matmul(q.grad_y[b], y[s, :, None]))[..., 0]
-            x_term[s] = np.matmul(q.con_x[b], xs)[..., 0]
+        x_term = np.zeros((x.shape[0], self._hi0.size))  # the rows' x_k term, moved to the bounds
+        runs_of: dict[int, list[int]] = {}
+        for r, b in enumerate(band):
+            runs_of.setdefault(b, []).append(r)
+        for b, runs in runs_of.items():
+            if len(runs) == 1:  # the live tracker's case: no stacking
+                r = runs[0]
+                f[r] = q.grad_x[b] @ x[r] - q.grad_y[b] @ y[r]
+                x_term[r, nv:] = q.con_x[b] @ x[r]
+                continue
+            xs, gy = x[runs, :, None], np.matmul(q.grad_y[b], y[runs, :, None])
+            f[runs] = (np.matmul(q.grad_x[b], xs) - gy)[..., 0]
+            x_term[runs, nv:] = np.matmul(q.con_x[b], xs)[..., 0]
         if shift is not None:  # lean rows on the true angles
-            x_term[:, : q.n_lean_rows] -= np.matmul(q.lean_normals, shift[:, :, None])[..., 0]
-        hi = np.empty((x.shape[0], nv + q.con_hi.size))
-        lo = np.empty_like(hi)
-        hi[:, :nv], lo[:, :nv] = q.v_hi, q.v_lo
-        hi[:, nv:], lo[:, nv:] = q.con_hi - x_term, q.con_lo - x_term
-        return f, hi, lo
+            lean = np.matmul(q.lean_normals, shift[:, :, None])[..., 0]
+            x_term[:, nv : nv + q.n_lean_rows] -= lean
+        return f, self._hi0 - x_term, self._lo0 - x_term
 
     def solve(
         self,
@@ -313,9 +319,8 @@ class ConstrainedMpc:
                 f"ConstrainedMpc.solve wants x_k ({n_b}, 11) and y_ref ({n_b}, "
                 f"{t.n_steps * t.ny}), got {x.shape} and {y.shape}"
             )
-        bands = np.asarray(band_index(np.asarray(z_m, dtype=np.float64), t.edges))
-        band = bands.tolist()
-        f, hi, lo = self._qp_data(bands, x, y, angle_shift_rad)
+        band = np.asarray(band_index(np.asarray(z_m, dtype=np.float64), t.edges)).tolist()
+        f, hi, lo = self._qp_data(band, x, y, angle_shift_rad)
         u = np.empty((n_b, NU))
         for r in range(n_b):
             bi = band[r]

@@ -161,11 +161,15 @@ class ParticleCoefficients:
 
     def block(self, sl: slice | npt.NDArray[np.intp]) -> ParticleCoefficients:
         """The coefficients of a block of targets (leading axis)."""
-        return ParticleCoefficients(*(getattr(self, f.name)[sl] for f in fields(self)))
+        return ParticleCoefficients(*(getattr(self, name)[sl] for name in _COEFFICIENTS))
 
     def reshaped(self, shape: tuple[int, ...]) -> ParticleCoefficients:
         """The same coefficients as views of another (broadcastable) shape."""
-        return ParticleCoefficients(*(getattr(self, f.name).reshape(shape) for f in fields(self)))
+        return ParticleCoefficients(*(getattr(self, n).reshape(shape) for n in _COEFFICIENTS))
+
+
+#: the fields of ParticleCoefficients, in order (``dataclasses.fields`` is slow per block)
+_COEFFICIENTS = tuple(f.name for f in fields(ParticleCoefficients))
 
 
 def _velocity_into(east: F32, north: F32, work: F32, t: F32, c: ParticleCoefficients) -> None:

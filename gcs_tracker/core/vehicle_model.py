@@ -212,7 +212,7 @@ def band_index(z_m: float | FloatArray, edges: FloatArray) -> int | IntArray:
     int for a scalar ``z_m``, else an integer array of the shape of ``z_m``.
     """
     z = np.asarray(z_m, dtype=np.float64)
-    if not np.all(np.isfinite(z)):
+    if not np.isfinite(z).all():  # the method: np.all costs ~2 us more per call
         raise ValueError("band_index: altitude must be finite")
     # the interior edges at or below z: clamped to [0, n_bands - 1] by construction
     # (np.clip costs ~10x more than the search itself on these small arrays)
