@@ -180,6 +180,27 @@ def test_a_batch_equals_its_runs_alone() -> None:
         _mpc(False, n_runs=2).solve(x, y, x[:, Z])
 
 
+def test_runs_sharing_a_band_solve_as_they_would_alone() -> None:
+    """The stacked products of runs in one band are each run's own: bit for bit."""
+    t = _tables(False, 1000.0)
+    rng = np.random.default_rng(11)
+    z = np.array([95.0, 96.0, 300.0, 97.0, 310.0, 98.0])  # two bands shared, in any order
+    x = np.zeros((z.size, NX))
+    x[:, Z] = z
+    x[:, X:Z] = rng.normal(scale=60.0, size=(z.size, 2))
+    x[:, PHI_C], x[:, THETA_C] = rng.normal(scale=0.1, size=(2, z.size))
+    y = np.stack([_ref(t, *rng.normal(scale=40.0, size=2), zz) for zz in z])
+    shift = rng.normal(scale=0.05, size=(z.size, 2))
+    batch_mpc = _mpc(False, 1000.0, n_runs=z.size)
+    alone_mpcs = [_mpc(False, 1000.0) for _ in z]
+    for k in range(3):  # warm starts too: each run keeps its own workspace
+        yk = y + 5.0 * k
+        batch = batch_mpc.solve(x, yk, z, shift)
+        for r, alone_mpc in enumerate(alone_mpcs):
+            alone = alone_mpc.solve(x[r : r + 1], yk[r : r + 1], z[r : r + 1], shift[r : r + 1])
+            np.testing.assert_array_equal(batch[r], alone[0])
+
+
 def test_lean_limit_applies_to_the_true_angles_of_a_shifted_state() -> None:
     """With the offset-free state (attitude shifted by d/g), the true lean stays bounded."""
     t = _tables(True)
