@@ -238,6 +238,8 @@ class ConstrainedMpc:
         nv, m = self.qp.hess.shape[1], self.qp.a_con.shape[1]
         self._sense = np.zeros(nv + m, dtype=np.int32)
         self._sense[nv + self.qp.n_lean_rows :] = _SOFT
+        self._hi0 = np.concatenate([self.qp.v_hi, self.qp.con_hi])  # bounds before x_k
+        self._lo0 = np.concatenate([self.qp.v_lo, self.qp.con_lo])
         self._n_runs = n_runs
         self._models: dict[tuple[int, int], Any] = {}  # (run, band) -> daqp.Model
         self.n_fallbacks = np.zeros(n_runs, dtype=np.int64)
@@ -254,6 +256,35 @@ class ConstrainedMpc:
         else:
             model.update(f=f, bupper=hi, blower=lo)
         return model.solve()
+
+    def _qp_data(
+        self, band: list[int], x: FloatArray, y: FloatArray, shift: FloatArray | None
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Every run's ``f`` (B, nv) and bounds (B, nv + m), one stacked product per band.
+
+        The stacked products are the matrix-vector products of each run, as a loop over
+        the runs computes them; the simple bounds get a zero ``x_k`` term.
+        """
+        q = self.qp
+        nv = q.v_hi.size
+        f = np.empty((x.shape[0], nv))
+        x_term = np.zeros((x.shape[0], self._hi0.size))  # the rows' x_k term, moved to the bounds
+        runs_of: dict[int, list[int]] = {}
+        for r, b in enumerate(band):
+            runs_of.setdefault(b, []).append(r)
+        for b, runs in runs_of.items():
+            if len(runs) == 1:  # the live tracker's case: no stacking
+                r = runs[0]
+                f[r] = q.grad_x[b] @ x[r] - q.grad_y[b] @ y[r]
+                x_term[r, nv:] = q.con_x[b] @ x[r]
+                continue
+            xs, gy = x[runs, :, None], np.matmul(q.grad_y[b], y[runs, :, None])
+            f[runs] = (np.matmul(q.grad_x[b], xs) - gy)[..., 0]
+            x_term[runs, nv:] = np.matmul(q.con_x[b], xs)[..., 0]
+        if shift is not None:  # lean rows on the true angles
+            lean = np.matmul(q.lean_normals, shift[:, :, None])[..., 0]
+            x_term[:, nv : nv + q.n_lean_rows] -= lean
+        return f, self._hi0 - x_term, self._lo0 - x_term
 
     def solve(
         self,
@@ -279,7 +310,7 @@ class ConstrainedMpc:
         ndarray, shape (B, 3)
             ``[phidot_c, thetadot_c, T_d]`` (within the rate and thrust bounds).
         """
-        t, q = self._tables, self.qp
+        t = self._tables
         x = np.asarray(x_k, dtype=np.float64)
         y = np.asarray(y_ref, dtype=np.float64)
         n_b = self._n_runs
@@ -289,23 +320,15 @@ class ConstrainedMpc:
                 f"{t.n_steps * t.ny}), got {x.shape} and {y.shape}"
             )
         band = np.asarray(band_index(np.asarray(z_m, dtype=np.float64), t.edges)).tolist()
-        nv = q.v_hi.size
-        hi, lo = np.concatenate([q.v_hi, q.con_hi]), np.concatenate([q.v_lo, q.con_lo])
+        f, hi, lo = self._qp_data(band, x, y, angle_shift_rad)
         u = np.empty((n_b, NU))
         for r in range(n_b):
             bi = band[r]
-            xr = x[r]
-            f = q.grad_x[bi] @ xr - q.grad_y[bi] @ y[r]
-            shift = q.con_x[bi] @ xr  # the rows' x_k term, moved to the bounds
-            if angle_shift_rad is not None:  # lean rows on the true angles
-                shift[: q.n_lean_rows] -= q.lean_normals @ angle_shift_rad[r]
-            hi[nv:] = q.con_hi - shift
-            lo[nv:] = q.con_lo - shift
-            v, _, flag, _ = self._solve_one(r, bi, f, hi, lo)
+            v, _, flag, _ = self._solve_one(r, bi, f[r], hi[r], lo[r])
             if flag < 1 or not math.isfinite(float(v.sum())):
                 self.n_fallbacks[r] += 1
                 del self._models[(r, bi)]  # set up afresh next time
-                u[r] = mpc_gain_step(t, xr, y[r], float(t.z_rep[bi]))
+                u[r] = mpc_gain_step(t, x[r], y[r], float(t.z_rep[bi]))
                 self.last_v[r] = 0.0
             else:
                 u[r] = v[:NU]
