@@ -545,12 +545,24 @@ class Autopilot:
             if self._landed_for_s >= p.landed_disarm_s:
                 self._disarm(f"Landing detected, disarmed after {p.landed_disarm_s:g} s")
                 self._count("auto_disarm_landed")
-                self._mode = FlightMode.AUTO_LOITER
+                self._after_touchdown_disarm()
                 self._has_flown = False
-        elif p.preflight_disarm_s > 0.0 and self._mode is not FlightMode.AUTO_TAKEOFF:
+        elif p.preflight_disarm_s > 0.0 and not self._taking_off():
             self._armed_on_ground_s += dt
             if self._armed_on_ground_s >= p.preflight_disarm_s:
                 self._disarm(
                     f"Auto-disarmed: no takeoff within {p.preflight_disarm_s:g} s of arming"
                 )
                 self._count("auto_disarm_preflight")
+
+    def _after_touchdown_disarm(self) -> None:
+        """The mode after the touchdown disarm (PX4 returns to the user's mode: LOITER)."""
+        self._mode = FlightMode.AUTO_LOITER
+
+    def _taking_off(self) -> bool:
+        """A take-off is under way (the pre-flight auto-disarm waits for it)."""
+        return self._mode is FlightMode.AUTO_TAKEOFF
+
+    def heartbeat_mode(self) -> tuple[int, int]:
+        """HEARTBEAT (base_mode, custom_mode) as this autopilot encodes its mode."""
+        return self._mode.base_mode(self._armed), self._mode.custom_mode

@@ -16,8 +16,11 @@ or 64 hex digits) signs everything sent and refuses whatever is not signed with 
 Every address that sends valid MAVLink is a peer and gets all telemetry until silent
 for ``--peer-timeout`` wall seconds; each may send ``--peer-rate`` datagrams per
 simulated second (burst ``--peer-burst``), the rest are dropped and counted.
-``--autopilot ardupilotmega`` makes the HEARTBEAT claim ArduPilot (for testing ground
-stations that must refuse it; the behaviour stays PX4's).
+``--autopilot ardupilot`` flies as ArduCopter (``arducopter.py``: its modes, take-off,
+guided attitude control, failsafe and parameters; ``--param NAME=VALUE``, repeatable, sets
+an ArduCopter parameter at boot, e.g. ``--param FS_GCS_ENABLE=5``); ``--autopilot
+generic`` claims MAV_AUTOPILOT_GENERIC with PX4's behaviour (for testing ground stations
+that must refuse it). The default is PX4 (``personality.py``).
 
 SIGINT / SIGTERM stop it cleanly (the truth log is flushed and closed); the counters
 are printed to stderr on exit.
@@ -36,11 +39,12 @@ from typing import Any
 
 import numpy as np
 
-from sim_vehicle.autopilot import Autopilot, AutopilotParams
+from sim_vehicle.autopilot import AutopilotParams
 from sim_vehicle.errors import ParamError, SimVehicleError
 from sim_vehicle.geo import Home
 from sim_vehicle.link_spec import LinkSpec, parse_link
 from sim_vehicle.mavlink_endpoint import SimVehicleEndpoint
+from sim_vehicle.personality import PERSONALITIES
 from sim_vehicle.signing import load_key
 from sim_vehicle.truth_log import TruthLog
 from sim_vehicle.wind import WindParams
@@ -98,11 +102,25 @@ def build_parser() -> argparse.ArgumentParser:
         "--peer-rate", type=float, default=200.0, help="datagrams per simulated s per sender"
     )
     ap.add_argument("--peer-burst", type=float, default=100.0, help="datagrams at once per sender")
-    ap.add_argument("--autopilot", choices=sorted(AUTOPILOTS), default="px4")
+    ap.add_argument("--autopilot", choices=sorted(PERSONALITIES), default="px4")
+    ap.add_argument(
+        "--param", action="append", default=[], metavar="NAME=VALUE",
+        help="ArduCopter parameter at boot (--autopilot ardupilot; repeatable)",
+    )  # fmt: skip
     return ap
 
 
-AUTOPILOTS = {"px4": 12, "ardupilotmega": 3}  # MAV_AUTOPILOT the HEARTBEAT names
+def _boot_params(items: list[str]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            out[name.strip().upper()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name.strip():
+            raise ParamError(f"--param wants NAME=VALUE, got {item!r}")
+    return out
 
 
 def _trusted(text: str | None) -> frozenset[int] | None:
@@ -127,7 +145,8 @@ def _endpoint_options(args: argparse.Namespace) -> dict[str, object]:
         "peer_timeout_wall_s": args.peer_timeout,
         "peer_rate_hz": args.peer_rate,
         "peer_burst": args.peer_burst,
-        "autopilot": AUTOPILOTS[args.autopilot],
+        "autopilot": PERSONALITIES[args.autopilot].mav_autopilot,
+        "handler_class": PERSONALITIES[args.autopilot].handler,
     }
 
 
@@ -167,7 +186,14 @@ async def _serve(
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
-    autopilot = Autopilot(params, np.random.default_rng(args.seed))
+    personality = PERSONALITIES[args.autopilot]
+    try:
+        autopilot = personality.make_vehicle(
+            params, np.random.default_rng(args.seed), _boot_params(args.param)
+        )
+    except SimVehicleError as exc:
+        print(f"sim-vehicle: {exc}", file=sys.stderr)
+        return 2
     with contextlib.ExitStack() as stack:
         log = stack.enter_context(TruthLog(args.log, home, args.log_rate)) if args.log else None
         endpoint = SimVehicleEndpoint(

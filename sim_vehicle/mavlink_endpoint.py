@@ -27,8 +27,8 @@ accepted (``signing.py``; refusals counted as ``rx_signing_<reason>``).
 
 A HEARTBEAT goes out at once when the flight mode or the armed state changes (besides
 the 1 Hz stream), so a ground station learns of a mode change without waiting a second.
-``autopilot`` is the MAV_AUTOPILOT the HEARTBEAT names (12, PX4; 3 pretends to be
-ArduPilot, for tests of ground stations that must refuse it).
+``autopilot`` is the MAV_AUTOPILOT the HEARTBEAT names and ``handler_class`` reads the
+commands (``personality.py``: PX4's by default, ArduCopter's with an ``ArduCopter``).
 """
 
 from __future__ import annotations
@@ -106,6 +106,8 @@ class SimVehicleEndpoint:
         simulated s, and at once).
     autopilot : int
         MAV_AUTOPILOT in the HEARTBEAT.
+    handler_class : type of CommandHandler
+        How commands are read (the personality's).
     """
 
     def __init__(
@@ -124,6 +126,7 @@ class SimVehicleEndpoint:
         peer_rate_hz: float = 200.0,
         peer_burst: float = 100.0,
         autopilot: int = MAV_AUTOPILOT_PX4,
+        handler_class: type[CommandHandler] = CommandHandler,
     ) -> None:
         if not speed > 0.0:
             raise ParamError(f"speed must be > 0, got {speed!r}")
@@ -151,7 +154,7 @@ class SimVehicleEndpoint:
         self.schedule = StreamSchedule(
             {msg_id: interval for msg_id, (_, interval) in STREAMS.items()}, ap.params.physics_dt_s
         )
-        self.handler = CommandHandler(
+        self.handler = handler_class(
             ap, self.home, self._tx, self.schedule, self.counters, component_id, trusted_sysids
         )
         self._transport: asyncio.DatagramTransport | None = None
@@ -276,7 +279,7 @@ class SimVehicleEndpoint:
     def _emit_due(self) -> None:
         ap = self.ap
         due = self.schedule.due(ap.t_s)
-        now = (ap.mode, ap.armed)
+        now = (ap.heartbeat_mode(), ap.armed)
         if now != self._announced and mavlink.MAVLINK_MSG_ID_HEARTBEAT not in due:
             due.insert(0, mavlink.MAVLINK_MSG_ID_HEARTBEAT)  # a change: say so at once
         for msg_id in due:

@@ -80,14 +80,8 @@ def heartbeat(
         status = MAV_STATE_CRITICAL
     else:
         status = MAV_STATE_ACTIVE if ap.armed else MAV_STATE_STANDBY
-    return mav.heartbeat_encode(
-        MAV_TYPE_HEXAROTOR,
-        autopilot,
-        ap.mode.base_mode(ap.armed),
-        ap.mode.custom_mode,
-        status,
-        3,
-    )
+    base_mode, custom_mode = ap.heartbeat_mode()
+    return mav.heartbeat_encode(MAV_TYPE_HEXAROTOR, autopilot, base_mode, custom_mode, status, 3)
 
 
 def sys_status(mav: mavlink.MAVLink, ap: Autopilot, home: Home) -> mavlink.MAVLink_message:

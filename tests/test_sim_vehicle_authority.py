@@ -230,11 +230,11 @@ async def test_with_signing_a_strangers_commands_and_setpoints_are_refused(
     assert link_counts.unsigned_refused == 0  # sim-vehicle only speaks signed
 
 
-async def test_an_ardupilot_vehicle_is_refused_before_arming() -> None:
+async def test_an_unknown_autopilot_is_refused_before_arming() -> None:
     """pymavlink backend, the whole service: HANDSHAKE_FAILED naming the autopilot, and
     the vehicle never saw a command or a setpoint."""
     counters: dict[str, int] = {}
-    async with sim_vehicle(SPEED, "--autopilot", "ardupilotmega", counters=counters) as port:
+    async with sim_vehicle(SPEED, "--autopilot", "generic", counters=counters) as port:
         clock = ScaledClock(speed=SPEED, anchor_s=time.time())
         link = MavlinkLink(f"udp:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
         svc = TrackerService(
@@ -247,10 +247,10 @@ async def test_an_ardupilot_vehicle_is_refused_before_arming() -> None:
     assert "rx_setpoints" not in counters
 
 
-async def test_the_mavsdk_backend_refuses_an_ardupilot_vehicle_too() -> None:
+async def test_the_mavsdk_backend_refuses_an_unknown_autopilot_too() -> None:
     mavsdk_link = pytest.importorskip("gcs_tracker.service.adapters.mavsdk.link")
     counters: dict[str, int] = {}
-    async with sim_vehicle(SPEED, "--autopilot", "ardupilotmega", counters=counters) as port:
+    async with sim_vehicle(SPEED, "--autopilot", "generic", counters=counters) as port:
         link = mavsdk_link.MavsdkLink(f"udp:127.0.0.1:{port}")
         try:
             with pytest.raises(LinkError, match="not PX4"):
