@@ -160,6 +160,8 @@ FLAGS: Mapping[str, Flag] = _table(
              "udpin:HOST:PORT listens", str, "mavlink.link", metavar=URL),
     _setting("--backend", "MAVLink library", str, "mavlink.backend",
              choices=("pymavlink", "mavsdk")),
+    Flag("--autopilot", "firmware the simulated vehicle flies as (sim-vehicle --autopilot)",
+         choices=("px4", "ardupilot"), default="px4"),
     _setting("--on-exit", "what the vehicle is left doing when the service stops", str,
              "mavlink.on_exit", choices=("hold", "land")),
     _setting("--setpoint-rate-hz", "SET_ATTITUDE_TARGET stream rate", float, "rates.setpoint_hz"),

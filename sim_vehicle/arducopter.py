@@ -151,8 +151,12 @@ class ArduCopter(Autopilot):
         return Outcome(CommandResult.ACCEPTED)
 
     def command_set_mode(self, mode: CopterMode) -> Outcome:  # type: ignore[override]
-        """DO_SET_MODE / SET_MODE to a flown mode: always possible here (GPS and home ok)."""
-        self._enter_mode(mode)
+        """DO_SET_MODE / SET_MODE to a flown mode: always possible here (GPS and home ok).
+
+        The mode it is in already is accepted and changes nothing (``Copter::set_mode``).
+        """
+        if mode is not self._cmode:
+            self._enter_mode(mode)
         return Outcome(CommandResult.ACCEPTED)
 
     def command_takeoff(self, alt_rel_m: float | None = None) -> Outcome:

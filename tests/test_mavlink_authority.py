@@ -108,17 +108,52 @@ async def test_our_own_hold_is_not_a_loss(flying: tuple[TinyAutopilot, MavlinkLi
     assert link.command_lost is None
 
 
-async def test_a_non_px4_autopilot_is_refused_before_any_command() -> None:
-    pilot, port = await start_pilot(autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA)
+@pytest.mark.parametrize(
+    ("autopilot", "vehicle_type", "says"),
+    [
+        (mavlink2.MAV_AUTOPILOT_GENERIC, mavlink2.MAV_TYPE_HEXAROTOR,
+         "GENERIC, not MAV_AUTOPILOT_PX4 or ARDUPILOTMEGA"),
+        (mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, mavlink2.MAV_TYPE_FIXED_WING,
+         "FIXED_WING is not ArduPilot Copter"),
+    ],
+)  # fmt: skip
+async def test_an_unknown_autopilot_is_refused_before_any_command(
+    autopilot: int, vehicle_type: int, says: str
+) -> None:
+    """Another firmware, or an ArduPilot that is no Copter (Plane numbers its modes
+    differently): refused at connect, and nothing is ever sent to it."""
+    pilot, port = await start_pilot(autopilot=autopilot, vehicle_type=vehicle_type)
     link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
     beating = asyncio.create_task(beat(pilot))
     try:
-        with pytest.raises(LinkError, match="ARDUPILOTMEGA, not MAV_AUTOPILOT_PX4"):
+        with pytest.raises(LinkError, match=says):
             await link.connect(timeout_s=2.0)
         with pytest.raises(LinkError, match="neither armed nor commanded"):
             await link.arm(timeout_s=1.0)
         with pytest.raises(LinkError, match="neither armed nor commanded"):
             await link.send_attitude(0.0, 0.0, 0.5)
+        assert not pilot.of_type("COMMAND_LONG") and not pilot.of_type("SET_ATTITUDE_TARGET")
+    finally:
+        beating.cancel()
+        await link.close()
+
+
+async def test_an_ardupilot_that_cannot_read_thrust_as_thrust_is_not_armed() -> None:
+    """ArduCopter that never confirms GUID_OPTIONS bit 3 (here: no parameter protocol):
+    arming is refused with the reason, and no command or setpoint is sent."""
+    pilot, port = await start_pilot(
+        autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, custom_mode=0
+    )
+    link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
+    beating = asyncio.create_task(beat(pilot))
+    try:
+        await link.connect(timeout_s=2.0)
+        assert link.conventions.name == "ardupilot"
+        with pytest.raises(LinkError, match=r"GUID_OPTIONS bit 3.*not flown.*no PARAM_VALUE"):
+            await link.arm(timeout_s=1.0)
+        with pytest.raises(LinkError, match="read the thrust as a climb rate"):
+            await link.send_attitude(0.0, 0.0, 0.5)
+        assert pilot.of_type("PARAM_REQUEST_READ")  # it asked
         assert not pilot.of_type("COMMAND_LONG") and not pilot.of_type("SET_ATTITUDE_TARGET")
     finally:
         beating.cancel()

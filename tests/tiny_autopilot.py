@@ -29,6 +29,7 @@ class TinyAutopilot(asyncio.DatagramProtocol):
     armed: bool = False
     home_alt_m: float = 100.0
     autopilot: int = mavlink2.MAV_AUTOPILOT_PX4  # what its HEARTBEAT says it is
+    vehicle_type: int = mavlink2.MAV_TYPE_HEXAROTOR  # ... and what kind of vehicle
     foreign_ack_first: tuple[int, int] | None = None  # first answer each command to these
     received: list[Any] = field(default_factory=list)
     bytes_received: list[bytes] = field(default_factory=list)
@@ -96,7 +97,7 @@ class TinyAutopilot(asyncio.DatagramProtocol):
         base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
         self.send(
             self.mav.heartbeat_encode(
-                mavlink2.MAV_TYPE_HEXAROTOR,
+                self.vehicle_type,
                 self.autopilot,
                 base,
                 self.custom_mode,

@@ -14,7 +14,8 @@ Everything crossing this port is in MAVLink's conventions (NED, aerospace roll/p
 thrust normalised 0..1). The service converts to and from the paper's frame with
 ``gcs_tracker.frames``, the one place for such conversions.
 
-The handshake the service runs (PX4 conventions)::
+The handshake the service runs (PX4's mode names; an ArduPilot Copter link follows the
+same steps in its own conventions, ``domain/autopilot_conventions.py``)::
 
     await link.connect(timeout_s)          # HEARTBEAT from an autopilot
     await link.arm()                       # MAV_CMD_COMPONENT_ARM_DISARM, then armed flag seen
@@ -41,7 +42,8 @@ from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import ConfigError, InputError
 from gcs_tracker.service.domain.service_event import ServiceEvent
 
-# PX4 flight-mode names as the adapters report them in VehicleTelemetry.mode.
+# PX4 flight-mode names as the adapters report them in VehicleTelemetry.mode (another
+# firmware's are in its AutopilotConventions).
 MODE_OFFBOARD = "OFFBOARD"
 MODE_HOLD = "AUTO.LOITER"
 MODE_LAND = "AUTO.LAND"
@@ -85,8 +87,9 @@ class VehicleTelemetry:
         Altitude above home (m); NaN until the autopilot has reported one.
     armed : bool
     mode : str
-        PX4 flight mode, e.g. ``"OFFBOARD"``, ``"AUTO.LOITER"``; ``"UNKNOWN"`` before the
-        first HEARTBEAT or for a mode this package does not know.
+        The firmware's flight mode name, e.g. PX4's ``"OFFBOARD"``, ``"AUTO.LOITER"`` or
+        ArduCopter's ``"GUIDED"``, ``"LOITER"``; ``"UNKNOWN"`` before the first HEARTBEAT
+        or for a mode this package does not know.
     received_monotonic_s : float
         ``time.monotonic()`` on this host when the snapshot was made.
     battery_remaining_frac : float
@@ -94,6 +97,9 @@ class VehicleTelemetry:
     home : GeoOrigin or None
         The autopilot's home (HOME_POSITION; its altitude is AMSL as MAVLink gives it),
         or None until reported. The service may use it as the geodetic origin.
+    autopilot : str
+        Whose conventions ``mode`` follows: ``"px4"`` or ``"ardupilot"``
+        (:mod:`gcs_tracker.service.domain.autopilot_conventions`).
 
     Raises
     ------
@@ -116,6 +122,7 @@ class VehicleTelemetry:
     received_monotonic_s: float
     battery_remaining_frac: float = math.nan
     home: GeoOrigin | None = None
+    autopilot: str = "px4"
 
     def __post_init__(self) -> None:
         if len(self.pos_ned_m) != 3 or len(self.vel_ned_m_s) != 3:

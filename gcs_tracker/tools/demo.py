@@ -4,18 +4,18 @@
    port with authentication (fresh passwords for ``tracker`` and ``replay`` and the ACL of
    :mod:`gcs_tracker.tools.broker_auth`, in ``DIR/broker-auth``), else the embedded amqtt
    broker (:mod:`gcs_tracker.tools.embedded_broker`; anonymous, loopback only);
-2. ``sim-vehicle`` (the simulated hexcopter autopilot) on a free UDP port, writing its
-   truth log ``DIR/vehicle.jsonl``;
+2. ``sim-vehicle`` (the simulated hexcopter autopilot, as PX4 or with ``--autopilot
+   ardupilot`` as ArduCopter) on a free UDP port, writing its truth log ``DIR/vehicle.jsonl``;
 3. the tracker (``gcs-tracker --link udp:... --mqtt ...``), status in ``DIR/status.jsonl``;
 4. once the tracker is tracking, ``gcs-tracker replay`` publishes the scenario's targets
    for ``--duration-s`` simulated seconds and writes ``DIR/targets.jsonl``.
 
 Every process runs the same scaled clock (``--speed``, one ``--clock-anchor-s``; sim-vehicle
 names it ``--clock-anchor``). Then it shuts down cleanly, tracker first (the vehicle is
-left hovering in AUTO.LOITER), then the vehicle, then the broker; scores the truth logs
-with ``gcs-tracker score``'s code (:mod:`gcs_tracker.sim.metrics`), prints the metrics
-and writes ``DIR/metrics.json`` and the plot ``DIR/demo.png``. Each process's output is
-in ``DIR/<name>.log``.
+left hovering in its hold mode: PX4 AUTO.LOITER, ArduCopter LOITER), then the vehicle,
+then the broker; scores the truth logs with ``gcs-tracker score``'s code
+(:mod:`gcs_tracker.sim.metrics`), prints the metrics and writes ``DIR/metrics.json`` and
+the plot ``DIR/demo.png``. Each process's output is in ``DIR/<name>.log``.
 """
 
 from __future__ import annotations
@@ -65,6 +65,7 @@ class DemoOptions:
     config: Path | None = None
     particles: int | None = None  # None: the configuration's (200)
     backend: str = "pymavlink"
+    autopilot: str = "px4"  # sim-vehicle's personality: "px4" or "ardupilot"
     link_delay_ms: float = 0.0  # one-way, each way (sim_vehicle.link_delay relay), scaled ms
     tracker_settings: tuple[str, ...] = ()  # --set KEY=VALUE for the tracker
 
@@ -115,7 +116,7 @@ def start_vehicle(procs: ChildProcesses, out: Path, opts: DemoOptions, anchor: f
     cmd = [sys.executable, "-m", "sim_vehicle", "--link", "udpin:127.0.0.1:0",
            "--speed", f"{opts.speed:g}", "--log", str(out / "vehicle.jsonl"),
            "--clock-anchor", repr(anchor), "--home", HOME, "--seed", str(opts.seed),
-           "--takeoff-alt", f"{start_alt_m:g}"]  # fmt: skip
+           "--takeoff-alt", f"{start_alt_m:g}", "--autopilot", opts.autopilot]  # fmt: skip
     proc = procs.start("sim-vehicle", cmd, out, stdout_pipe=True)
     if proc.stdout is None:  # stdout_pipe=True: never
         raise DemoError("sim-vehicle has no stdout pipe")
@@ -298,7 +299,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--backend": "pymavlink",
     }
     names = ["--duration-s", "--speed", "--scenario", "--camera", "--fov-deg", "--mqtt", "--out",
-             "--seed", "--rogue", "--source", "--config", "--backend", "--particles"]  # fmt: skip
+             "--seed", "--rogue", "--source", "--config", "--backend", "--autopilot",
+             "--particles"]  # fmt: skip
     add_flags(p, names, own, configured=_configured)
     return p
 
@@ -321,6 +323,7 @@ def main(argv: list[str]) -> int:
             config=args.config,
             particles=args.particles,
             backend=args.backend,
+            autopilot=args.autopilot,
         )
         t0 = time.monotonic()
         signal.signal(signal.SIGTERM, _interrupt)  # stop the children in order, as Ctrl-C

@@ -9,8 +9,9 @@ scores with.
 
 Both logs must share one clock: the replayer writes the scaled clock (Unix seconds at
 ``--speed 1``), and the vehicle log's ``t_unix_s`` is used when present (else its
-``t_s``). Only the samples in which the tracker flew the vehicle (``mode`` OFFBOARD and
-armed; ``--window all`` for every armed sample) inside the targets' time span are scored.
+``t_s``). Only the samples in which the tracker flew the vehicle (armed, ``mode`` a
+firmware's attitude-control mode: PX4 OFFBOARD, ArduCopter GUIDED or GUIDED_NOGPS;
+``--window all`` for every armed sample) inside the targets' time span are scored.
 Positions are converted to one local east/north plane around the vehicle's first scored
 sample (the plane's origin does not change a metric). Rejections are not in the truth
 logs: give their times (``--status-log``, the tracker's status JSONL) to count a rejected
@@ -36,12 +37,13 @@ from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
 from gcs_tracker.core.params import CameraParams
 from gcs_tracker.errors import GcsTrackerError, InputError
 from gcs_tracker.flags import Default, add_flags, parser
+from gcs_tracker.service.domain.autopilot_conventions import CONVENTIONS
 
 FloatArray = npt.NDArray[np.float64]
 
 VEHICLE_KEYS = ("t_s", "lat_deg", "lon_deg", "alt_m", "roll_rad", "pitch_rad", "thrust")
 TARGET_KEYS = ("t_s", "id", "lat_deg", "lon_deg")
-TRACKING_MODES = frozenset({"OFFBOARD"})
+TRACKING_MODES = frozenset().union(*(c.control_modes for c in CONVENTIONS.values()))
 
 
 @dataclass(frozen=True)

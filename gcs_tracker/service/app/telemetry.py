@@ -1,11 +1,12 @@
 """The ``telemetry`` task: the vehicle's telemetry into the shared state.
 
 A silence longer than ``telemetry_timeout_s`` (scaled) stops the service with
-``TELEMETRY_LOST``. While our commands are flown (OFFBOARD) each sample updates the
-hover-thrust estimate (:mod:`gcs_tracker.service.domain.hover_thrust`), with which the
-control task maps the paper's T to MAVLink thrust01; in any other mode it restarts.
+``TELEMETRY_LOST``. While our commands are flown (the firmware's control mode: PX4
+OFFBOARD, ArduCopter GUIDED / GUIDED_NOGPS; ``domain/autopilot_conventions.py``) each
+sample updates the hover-thrust estimate (:mod:`gcs_tracker.service.domain.hover_thrust`),
+with which the control task maps the paper's T to MAVLink thrust01; in any other mode it restarts.
 
-Command authority: while tracking, a snapshot that is not armed and in OFFBOARD means
+Command authority: while tracking, a snapshot that is not armed and in a control mode means
 someone or something else took command (a pilot, another ground station, a failsafe):
 tracking ends at once (``ServiceState.lose_command``, exit ``COMMAND_LOST``) and the
 service commands nothing more.
@@ -19,8 +20,9 @@ import time
 
 from gcs_tracker.clock import ScaledClock
 from gcs_tracker.service.app.state import ServiceState
+from gcs_tracker.service.domain.autopilot_conventions import conventions
 from gcs_tracker.service.domain.exit_reasons import ExitReason
-from gcs_tracker.service.ports import MODE_OFFBOARD, VehicleLink
+from gcs_tracker.service.ports import VehicleLink
 
 log = logging.getLogger(__name__)
 
@@ -43,12 +45,13 @@ async def run_telemetry(state: ServiceState, link: VehicleLink, clock: ScaledClo
         state.link.telemetry_rx_t = time.monotonic()
         state.link.rtt_s = link.round_trip_s()
         state.counters.telemetry_msgs += 1
-        if state.tracking and not (snap.armed and snap.mode == MODE_OFFBOARD):
+        in_control = conventions(snap.autopilot).in_control(snap.armed, snap.mode)
+        if state.tracking and not in_control:
             reason = "disarmed" if not snap.armed else f"mode {snap.mode}"
             log.error("command lost (%s): setpoints stopped, not taking command back", reason)
             state.lose_command(reason)
         if state.hover is not None:  # only while it flies our commands
-            if state.tracking and snap.mode == MODE_OFFBOARD:
+            if state.tracking and in_control:
                 state.hover.update(
                     snap.t_s, snap.vel_ned_m_s[2], snap.roll_rad, snap.pitch_rad,
                     state.command[2],

@@ -2,14 +2,15 @@
 
 Handshake: HEARTBEAT, telemetry, the geodetic origin (origin mode ``home``), the MQTT
 broker's acceptance of the fix source (``broker_up``: nothing is armed before it), arm, take
-off to the start altitude, stream setpoints, switch to attitude control (OFFBOARD);
+off to the start altitude, stream setpoints, switch to attitude control (PX4 OFFBOARD,
+ArduCopter GUIDED: the link follows the firmware's conventions);
 then the control loop flies. The companion HEARTBEAT at 1 Hz is sent by the link itself
 from ``connect`` on (ports.py). Any failure stops the service with
 ``HANDSHAKE_FAILED``. With ``max_duration_s`` the task then requests a clean stop.
 
 :func:`leave_vehicle_safe` runs after every task of the group has ended: hold
-(AUTO.LOITER) or land, so the stop command is never sent in the middle of a command;
-after ``COMMAND_LOST`` it commands nothing (whoever took command keeps it).
+(AUTO.LOITER; ArduCopter LOITER) or land, so the stop command is never sent in the
+middle of a command; after ``COMMAND_LOST`` it commands nothing (whoever took command keeps it).
 """
 
 from __future__ import annotations
@@ -22,14 +23,9 @@ from typing import TypeVar
 from gcs_tracker.clock import ScaledClock
 from gcs_tracker.errors import LinkError
 from gcs_tracker.service.app.state import ServiceState
+from gcs_tracker.service.domain.autopilot_conventions import AutopilotConventions, conventions
 from gcs_tracker.service.domain.exit_reasons import ExitReason
-from gcs_tracker.service.ports import (
-    MODE_HOLD,
-    MODE_LAND,
-    MODE_OFFBOARD,
-    VehicleLink,
-    VehicleTelemetry,
-)
+from gcs_tracker.service.ports import VehicleLink, VehicleTelemetry
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +79,7 @@ async def run_handshake(state: ServiceState, link: VehicleLink, clock: ScaledClo
     if state.origin is not None:  # steps can start now: the level hover command ages
         state.command_t = asyncio.get_running_loop().time()
     state.tracking = True
-    log.info("tracking: attitude control (%s) engaged", MODE_OFFBOARD)
+    log.info("tracking: attitude control (%s) engaged", _conventions(state).control_mode)
     if c.max_duration_s is not None:
         await clock.sleep(c.max_duration_s)
         log.info("tracked for %.1f s: stopping", c.max_duration_s)
@@ -104,10 +100,16 @@ async def leave_vehicle_safe(state: ServiceState, link: VehicleLink, clock: Scal
             await link.land(timeout_s=wall_timeout)
         else:
             await link.hold(timeout_s=wall_timeout)
-        log.info("vehicle left in %s", MODE_LAND if on_exit == "land" else MODE_HOLD)
+        conv = _conventions(state)
+        log.info("vehicle left in %s", conv.land_mode if on_exit == "land" else conv.hold_mode)
     except (LinkError, TimeoutError) as exc:
         log.error(
             "could not %s (%s); the autopilot's setpoint-loss failsafe takes over",
             on_exit,
             exc or type(exc).__name__,
         )
+
+
+def _conventions(state: ServiceState) -> AutopilotConventions:
+    """The firmware's conventions as the telemetry names them (PX4's before any)."""
+    return conventions("px4" if state.telemetry is None else state.telemetry.autopilot)

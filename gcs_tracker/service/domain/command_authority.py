@@ -1,15 +1,17 @@
-"""Who commands the vehicle: the tracker from OFFBOARD confirmed until it lets go.
+"""Who commands the vehicle: the tracker from attitude control confirmed until it lets go.
 
-After the switch to OFFBOARD that the tracker asked for is confirmed, every HEARTBEAT
-is checked: while the vehicle is armed and in OFFBOARD the tracker has command. When it
-leaves OFFBOARD or disarms without our asking (a pilot, another ground station, a
-failsafe), command is lost: the reason is kept and the owner is told once (it stops its
+After the switch to the attitude-control mode that the tracker asked for (PX4 OFFBOARD,
+ArduCopter GUIDED: ``autopilot_conventions.py``) is confirmed, every HEARTBEAT is
+checked: while the vehicle is armed and in one of the control modes (ArduCopter obeys
+attitude targets in GUIDED and GUIDED_NOGPS) the tracker has command. When it leaves
+them or disarms without our asking (a pilot, another ground station, a failsafe),
+command is lost: the reason is kept and the owner is told once (it stops its
 setpoint stream). The tracker releasing command itself (hold, land) is not a loss.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 
 
 class CommandAuthority:
@@ -19,20 +21,27 @@ class CommandAuthority:
     ----------
     on_lost : callable
         Called once with the reason (``"disarmed"``, ``"mode AUTO.LOITER"``).
-    offboard_mode : str
-        The name of the attitude-control mode as the link reports it (``"OFFBOARD"``).
+    control_modes : str or iterable of str
+        The names of the modes in which our setpoints are flown, as the link reports them
+        (``"OFFBOARD"``; ``{"GUIDED", "GUIDED_NOGPS"}``); :meth:`use` changes them once
+        the firmware is known.
     """
 
-    def __init__(self, on_lost: Callable[[str], None], offboard_mode: str) -> None:
+    def __init__(self, on_lost: Callable[[str], None], control_modes: str | Iterable[str]) -> None:
         self._on_lost = on_lost
-        self._offboard = offboard_mode
+        self.use(control_modes)
         self.in_command = False
         self.lost: str | None = None  # why command was lost, once it was
 
+    def use(self, control_modes: str | Iterable[str]) -> None:
+        """The control modes of the firmware now known."""
+        modes = [control_modes] if isinstance(control_modes, str) else control_modes
+        self._modes = frozenset(modes)
+
     def taken(self, armed: bool, mode: str) -> None:
-        """Our switch to OFFBOARD was confirmed: from now on a change is a loss."""
+        """Our switch to attitude control was confirmed: from now on a change is a loss."""
         self.lost = None
-        self.in_command = armed and mode == self._offboard
+        self.in_command = armed and mode in self._modes
 
     def release(self) -> None:
         """We let go (hold, land): the mode change that follows is ours."""
@@ -40,7 +49,7 @@ class CommandAuthority:
 
     def check(self, armed: bool, mode: str) -> None:
         """A HEARTBEAT's armed flag and mode: still ours, or lost now."""
-        if not self.in_command or (armed and mode == self._offboard):
+        if not self.in_command or (armed and mode in self._modes):
             return
         self.lost = "disarmed" if not armed else f"mode {mode}"
         self.in_command = False

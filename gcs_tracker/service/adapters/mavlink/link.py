@@ -1,4 +1,4 @@
-"""The vehicle link over MAVLink 2 and UDP, with pymavlink's codec (PX4 conventions).
+"""The vehicle link over MAVLink 2 and UDP, with pymavlink's codec (PX4 or ArduCopter).
 
 The socket is an asyncio datagram endpoint, so nothing blocks the event loop and no
 thread is needed; pymavlink's ``common`` MAVLink 2 dialect packs and parses the bytes
@@ -9,20 +9,28 @@ Addresses are typed as users type them (``ports.parse_link_address``):
 ``--link udp:127.0.0.1:14550`` means the vehicle listens at 127.0.0.1:14550 and we send
 to it; ``udpin:HOST:PORT`` means we listen and the vehicle sends to us.
 
-Received: HEARTBEAT (armed flag, PX4 custom mode, autopilot kind), ATTITUDE, LOCAL_POSITION_NED,
-GLOBAL_POSITION_INT, SYS_STATUS, HOME_POSITION, COMMAND_ACK, STATUSTEXT. A datagram that
-does not decode, fails its CRC or carries impossible values is counted in
-``LinkCounters.bad_packets`` and skipped; it changes no state.
+Received: HEARTBEAT (armed flag, custom mode, autopilot kind), ATTITUDE,
+LOCAL_POSITION_NED, GLOBAL_POSITION_INT, SYS_STATUS, HOME_POSITION, COMMAND_ACK,
+STATUSTEXT, PARAM_VALUE. A datagram that does not decode, fails its CRC or carries
+impossible values is counted in ``LinkCounters.bad_packets`` and skipped.
 
 Identity (``config.py``): by default a companion, 1:191, HEARTBEAT
 MAV_TYPE_ONBOARD_CONTROLLER. A COMMAND_ACK is ours only if its target system and
 component are ours (or 0, a broadcast) and it comes from our autopilot.
 
-Only PX4 is flown: an autopilot whose HEARTBEAT names another firmware (ArduPilot's
-flight modes and take-off differ) fails ``connect`` with a LinkError saying so, and no
-command or setpoint is ever sent to it.
+Firmware (``autopilot_modes.identify``, ``domain/autopilot_conventions.py``): the first
+HEARTBEAT says whether the vehicle is PX4 or ArduPilot Copter, and every step follows its
+conventions: mode numbers, the mode armed in (ArduCopter: GUIDED), NAV_TAKEOFF's altitude
+(PX4 AMSL, ArduCopter above home), the control, hold and land modes. For ArduCopter the
+link sets GUID_OPTIONS bit 3 (thrust read as thrust, not as a climb rate) by PARAM_SET and
+reads the confirmation before arming or the first setpoint, and refuses to fly if the
+vehicle does not confirm it; with ATC_ANGLE_BOOST = 1 it sends thrust x cos(roll) cos(pitch),
+since ArduCopter divides by that itself. Any other firmware, or an ArduPilot that is no
+Copter, fails ``connect`` with a LinkError saying so, and no command or setpoint is ever
+sent to it.
 
-Command authority (``domain/command_authority.py``): when the vehicle leaves OFFBOARD or disarms
+Command authority (``domain/command_authority.py``): when the vehicle leaves the control
+mode (OFFBOARD; ArduCopter GUIDED or GUIDED_NOGPS) or disarms
 without our asking, the setpoint stream stops in the same datagram callback,
 ``command_lost`` says why, and ``send_attitude`` raises
 :class:`gcs_tracker.errors.CommandLostError`; the link never takes command back.
@@ -66,21 +74,17 @@ from gcs_tracker.service.adapters.aio.link_signal import (
 from gcs_tracker.service.adapters.mavlink.commands import CommandExchange
 from gcs_tracker.service.adapters.mavlink.companion import companion_tasks, height_text
 from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
-from gcs_tracker.service.adapters.mavlink.messages import (
-    DatagramDecoder,
-    VehicleState,
-    px4_custom_mode,
-)
+from gcs_tracker.service.adapters.mavlink.firmware import Firmware
+from gcs_tracker.service.adapters.mavlink.messages import DatagramDecoder, VehicleState
+from gcs_tracker.service.adapters.mavlink.parameters import ParamExchange
 from gcs_tracker.service.adapters.mavlink.receiver import Receiver
 from gcs_tracker.service.adapters.mavlink.setpoint_stream import SetpointStream
 from gcs_tracker.service.adapters.mavlink.signing import signing_codec
+from gcs_tracker.service.domain.autopilot_conventions import PX4, AutopilotConventions
 from gcs_tracker.service.domain.command_authority import CommandAuthority
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
-    MODE_HOLD,
-    MODE_LAND,
-    MODE_OFFBOARD,
     TAKEOFF_TIMEOUT_S,
     TELEMETRY_TIMEOUT_S,
     ClosingContext,
@@ -133,10 +137,15 @@ class MavlinkLink(ClosingContext):
         self._n = LinkCounters()
         self._state = VehicleState()  # telemetry assembled from the messages
         self._changes = ChangeSignal(lambda: self._closed)  # notified after every datagram
-        self._authority = CommandAuthority(self._on_command_lost, MODE_OFFBOARD)
+        self._authority = CommandAuthority(self._on_command_lost, PX4.control_modes)
+        params = ParamExchange(
+            self._mav, self._state, self._send, self._changes, self._count,
+            cfg.wall_s(cfg.command_attempt_s), lambda: self._closed,
+        )  # fmt: skip
         self._commands = CommandExchange(
             self._mav, self._state, self._send, self._count, cfg.wall_s(cfg.command_attempt_s)
         )
+        self._fw = Firmware(self._state, self._commands, params, self._changes)
         self._stream = SetpointStream(
             self._mav, self._state, self._send, self._count, self._t0,
             cfg.wall_s(cfg.setpoint_period_s), cfg.wall_s(cfg.setpoint_hold_s),
@@ -177,7 +186,10 @@ class MavlinkLink(ClosingContext):
         refusal = self._state.unsupported_autopilot()
         if refusal is not None:
             raise LinkError(f"connect: {refusal}")
-        log.info("autopilot %s found at %s", self._state.target, self.address)
+        conv = self.conventions
+        self._authority.use(conv.control_modes)
+        self._fw.connected()
+        log.info("autopilot %s (%s) found at %s", self._state.target, conv.label, self.address)
 
     async def close(self) -> None:
         """Stop the tasks, fail pending commands, close the socket. Idempotent.
@@ -233,6 +245,11 @@ class MavlinkLink(ClosingContext):
         return self._authority.lost
 
     @property
+    def conventions(self) -> AutopilotConventions:
+        """The firmware's conventions (PX4's until a HEARTBEAT said otherwise)."""
+        return self._fw.conventions
+
+    @property
     def target(self) -> tuple[int, int] | None:
         """(system id, component id) of the autopilot, once its HEARTBEAT was seen."""
         return self._state.target
@@ -240,7 +257,9 @@ class MavlinkLink(ClosingContext):
     # ------------------------------------------------------------------ commands
 
     async def arm(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        """Arm; for ArduCopter first the thrust convention, then GUIDED (the take-off mode)."""
         deadline = deadline_after(timeout_s)
+        await self._fw.prepare_arming(deadline)
         await self._commands.run(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), deadline, "arm")
         await self._changes.wait_until(
             lambda: self._state.armed,
@@ -252,20 +271,15 @@ class MavlinkLink(ClosingContext):
         """MAV_CMD_NAV_TAKEOFF to ``alt_m`` above home; returns once it is reached.
 
         PX4 takes param7 as an AMSL altitude, so the home altitude is needed: from
-        HOME_POSITION, else from GLOBAL_POSITION_INT (alt - relative_alt).
+        HOME_POSITION, else from GLOBAL_POSITION_INT (alt - relative_alt). ArduCopter takes
+        it as the altitude above home.
         """
         check_takeoff_altitude(alt_m)
         deadline = deadline_after(timeout_s)
-        home_amsl_m = self._state.home_amsl_m
-        if home_amsl_m is None:
-            raise LinkError("takeoff: no HOME_POSITION or GLOBAL_POSITION_INT yet (home altitude)")
-        nan = math.nan
         await self._commands.run(
-            mavlink2.MAV_CMD_NAV_TAKEOFF,
-            (0.0, 0.0, 0.0, nan, nan, nan, home_amsl_m + alt_m),
-            deadline,
+            mavlink2.MAV_CMD_NAV_TAKEOFF, self._fw.takeoff_params(alt_m), deadline,
             f"takeoff to {alt_m:.1f} m",
-        )
+        )  # fmt: skip
         cfg = self.config
         tol_m = takeoff_tolerance_m(alt_m, cfg.takeoff_tolerance_m, cfg.takeoff_tolerance_frac)
 
@@ -297,6 +311,7 @@ class MavlinkLink(ClosingContext):
         """
         deadline = deadline_after(timeout_s)
         period = self.config.wall_s(self.config.setpoint_period_s)
+        await self._fw.prepare_thrust(deadline)  # before the first setpoint (already airborne)
         await self.send_attitude(roll_rad, pitch_rad, thrust01)  # validates, starts the stream
 
         async def refresh() -> None:
@@ -315,12 +330,12 @@ class MavlinkLink(ClosingContext):
     async def set_mode_attitude_control(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         if not self._stream.streaming:
             raise LinkError("OFFBOARD: no setpoint stream (send_attitude first)")
-        await self._set_mode(MODE_OFFBOARD, deadline_after(timeout_s))
+        await self._fw.set_mode(self.conventions.control_mode, deadline_after(timeout_s))
         self._authority.taken(self._state.armed, self._state.mode)
 
     async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         self._authority.release()  # the mode change that follows is ours
-        await self._set_mode(MODE_HOLD, deadline_after(timeout_s))
+        await self._fw.set_mode(self.conventions.hold_mode, deadline_after(timeout_s))
         self._stream.stop()
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
@@ -334,10 +349,11 @@ class MavlinkLink(ClosingContext):
             "land",
             tolerate=(mavlink2.MAV_RESULT_UNSUPPORTED,),
         )
-        if result == mavlink2.MAV_RESULT_UNSUPPORTED:  # no NAV_LAND: switch to AUTO.LAND
-            await self._set_mode(MODE_LAND, deadline)
+        land_mode = self.conventions.land_mode
+        if result == mavlink2.MAV_RESULT_UNSUPPORTED:  # no NAV_LAND: switch to the land mode
+            await self._fw.set_mode(land_mode, deadline)
         await self._changes.wait_until(
-            lambda: self._state.mode == MODE_LAND,
+            lambda: self._state.mode == land_mode,
             time_left(deadline),
             lambda: f"land: accepted but HEARTBEAT shows {self._state.mode}",
         )
@@ -356,7 +372,8 @@ class MavlinkLink(ClosingContext):
             raise LinkError("send_attitude: not connected to an autopilot")
         if (refusal := self._state.unsupported_autopilot()) is not None:
             raise LinkError(f"send_attitude: {refusal}")
-        self._stream.update(roll_rad, pitch_rad, thrust01)
+        sent = self._fw.sent_thrust(thrust01, roll_rad, pitch_rad)
+        self._stream.update(roll_rad, pitch_rad, sent)
         if self._setpoint_task is None or self._setpoint_task.done():
             self._setpoint_task = asyncio.create_task(self._stream.run(), name="mav-setpoints")
             self._tasks = [t for t in self._tasks if not t.done()] + [self._setpoint_task]
@@ -377,20 +394,6 @@ class MavlinkLink(ClosingContext):
         else:
             self._transport.sendto(buf)
         return True
-
-    async def _set_mode(self, name: str, deadline: float) -> None:
-        main, sub = px4_custom_mode(name)
-        await self._commands.run(
-            mavlink2.MAV_CMD_DO_SET_MODE,
-            (float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)),
-            deadline,
-            f"switch to {name}",
-        )
-        await self._changes.wait_until(
-            lambda: self._state.mode == name,
-            time_left(deadline),
-            lambda: f"switch to {name}: accepted but HEARTBEAT shows {self._state.mode}",
-        )
 
     # ------------------------------------------------------------------ internals: receiving
 

@@ -1,7 +1,9 @@
-"""What PX4's MAVLink messages mean, without sockets: the half of the link that can be
-tested synchronously.
+"""What an autopilot's MAVLink messages mean, without sockets: the half of the link that
+can be tested synchronously.
 
-* PX4's flight modes in HEARTBEAT.custom_mode (``px4_mode_name``, ``px4_custom_mode``);
+* the firmware and its flight modes from the HEARTBEAT (``autopilot_modes.py``: PX4's
+  ``px4_mode_name`` / ``px4_custom_mode``, ArduCopter's mode numbers);
+* PARAM_VALUE answers, kept by name (``VehicleState.params``);
 * the attitude quaternion of SET_ATTITUDE_TARGET (``euler_to_quaternion``);
 * :class:`DatagramDecoder`: one UDP datagram -> MAVLink 2 messages (pymavlink's parser,
   robust mode), with every undecodable byte run, bad CRC or truncated packet reported;
@@ -20,8 +22,15 @@ from typing import Any, ClassVar
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_tracker.core.geodesy import GeoOrigin
-from gcs_tracker.errors import InputError, LinkError
+from gcs_tracker.errors import InputError
+from gcs_tracker.service.adapters.mavlink.autopilot_modes import (
+    identify,
+    mode_name,
+    px4_custom_mode,
+    px4_mode_name,
+)
 from gcs_tracker.service.adapters.mavlink.timesync import RttEstimator, monotonic_ns
+from gcs_tracker.service.domain.autopilot_conventions import AutopilotConventions
 from gcs_tracker.service.ports import VehicleTelemetry
 
 # SET_ATTITUDE_TARGET: ignore the three body rates, use the quaternion and the thrust.
@@ -32,61 +41,8 @@ ATTITUDE_TYPE_MASK = (
 )
 RESULT_NAMES: Mapping[int, str] = {k: e.name for k, e in mavlink2.enums["MAV_RESULT"].items()}
 COMMAND_NAMES: Mapping[int, str] = {k: e.name for k, e in mavlink2.enums["MAV_CMD"].items()}
-AUTOPILOT_NAMES: Mapping[int, str] = {k: e.name for k, e in mavlink2.enums["MAV_AUTOPILOT"].items()}
+__all__ = ["px4_custom_mode", "px4_mode_name"]  # re-exported: the PX4 mode codec
 _NOT_AN_AUTOPILOT = (mavlink2.MAV_TYPE_GCS, mavlink2.MAV_TYPE_ONBOARD_CONTROLLER)
-
-# PX4 custom_mode: bits 16-23 main mode, bits 24-31 sub mode (px4_custom_mode.h).
-_PX4_MAIN = {
-    1: "MANUAL",
-    2: "ALTCTL",
-    3: "POSCTL",
-    4: "AUTO",
-    5: "ACRO",
-    6: "OFFBOARD",
-    7: "STABILIZED",
-    8: "RATTITUDE",
-}
-_PX4_AUTO_SUB = {
-    1: "READY",
-    2: "TAKEOFF",
-    3: "LOITER",
-    4: "MISSION",
-    5: "RTL",
-    6: "LAND",
-    8: "FOLLOW_TARGET",
-    9: "PRECLAND",
-}
-
-
-def px4_mode_name(custom_mode: int) -> str:
-    """HEARTBEAT.custom_mode of PX4 -> ``"OFFBOARD"``, ``"AUTO.LOITER"``, ... or ``"UNKNOWN"``."""
-    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-    name = _PX4_MAIN.get(main)
-    if name is None:
-        return "UNKNOWN"
-    if name == "AUTO":
-        return f"AUTO.{_PX4_AUTO_SUB[sub]}" if sub in _PX4_AUTO_SUB else "UNKNOWN"
-    return name
-
-
-def px4_custom_mode(name: str) -> tuple[int, int]:
-    """``"AUTO.LOITER"`` -> (main mode, sub mode) for MAV_CMD_DO_SET_MODE param2/param3.
-
-    Raises
-    ------
-    LinkError
-        For a name this table does not know.
-    """
-    main_name, _, sub_name = name.partition(".")
-    mains = {v: k for k, v in _PX4_MAIN.items()}
-    subs = {v: k for k, v in _PX4_AUTO_SUB.items()}
-    if (
-        main_name not in mains
-        or (main_name == "AUTO") != bool(sub_name)
-        or (sub_name and sub_name not in subs)
-    ):
-        raise LinkError(f"unknown PX4 mode {name!r}")
-    return mains[main_name], subs.get(sub_name, 0)
 
 
 def euler_to_quaternion(roll_rad: float, pitch_rad: float, yaw_rad: float) -> list[float]:
@@ -145,6 +101,9 @@ class VehicleState:
     def __init__(self) -> None:
         self.target: tuple[int, int] | None = None
         self.autopilot: int | None = None  # HEARTBEAT.autopilot (MAV_AUTOPILOT) of the target
+        self.conventions: AutopilotConventions | None = None  # its firmware's, once known
+        self._refusal: str | None = None  # why its firmware is not flown
+        self.params: dict[str, float] = {}  # PARAM_VALUE answers by name
         self.armed = False
         self.mode = "UNKNOWN"
         self.home: GeoOrigin | None = None
@@ -159,14 +118,10 @@ class VehicleState:
         self._gpos: tuple[int, float, float, float, float] | None = None  # t_ms lat lon rel amsl
 
     def unsupported_autopilot(self) -> str | None:
-        """Why the target's firmware is not flown (only PX4 is), or None if it is PX4."""
-        if self.autopilot is None or self.autopilot == mavlink2.MAV_AUTOPILOT_PX4:
+        """Why the target's firmware is not flown (``autopilot_modes.identify``), or None."""
+        if self._refusal is None:
             return None
-        name = AUTOPILOT_NAMES.get(self.autopilot, f"MAV_AUTOPILOT {self.autopilot}")
-        return (
-            f"the autopilot {self.target} is {name}, not MAV_AUTOPILOT_PX4: only PX4's "
-            "modes and commands are implemented, so it is neither armed nor commanded"
-        )
+        return f"the autopilot {self.target} is {self._refusal}"
 
     @property
     def home_amsl_m(self) -> float | None:
@@ -199,11 +154,13 @@ class VehicleState:
             self.target = (msg.get_srcSystem(), msg.get_srcComponent())
         elif msg.get_srcSystem() != self.target[0]:
             return False
-        self.autopilot = int(msg.autopilot)
+        if self.autopilot is None:
+            self.autopilot = int(msg.autopilot)
+            self.conventions, self._refusal = identify(self.autopilot, int(msg.type))
         self.heartbeats += 1
         self.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
         custom = msg.base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        self.mode = px4_mode_name(msg.custom_mode) if custom else "UNKNOWN"
+        self.mode = mode_name(self.conventions, msg.custom_mode) if custom else "UNKNOWN"
         self._publish()
         return True
 
@@ -254,6 +211,12 @@ class VehicleState:
         self.status_text = (time.monotonic(), text)
         return True
 
+    def _param_value(self, msg: Any) -> bool:
+        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else str(msg.param_id)
+        _require_finite("PARAM_VALUE", (msg.param_value,))
+        self.params[name] = float(msg.param_value)  # ArduPilot casts integers to float
+        return True
+
     def _timesync(self, msg: Any) -> bool:
         return self.rtt.on_answer(msg.tc1, msg.ts1, monotonic_ns())
 
@@ -266,6 +229,7 @@ class VehicleState:
         "SYS_STATUS": _sys_status,
         "HOME_POSITION": _home_position,
         "STATUSTEXT": _status_text,
+        "PARAM_VALUE": _param_value,
     }
 
     def _publish(self) -> None:
@@ -289,6 +253,7 @@ class VehicleState:
             received_monotonic_s=time.monotonic(),
             battery_remaining_frac=self.battery_frac,
             home=self.home,
+            autopilot="px4" if self.conventions is None else self.conventions.name,
         )
         self.seq += 1
 

@@ -13,14 +13,22 @@ Differences from the pymavlink link, by MAVSDK's design:
   as REAL32, confirmed by the PARAM_VALUE echo), then sends MAV_CMD_NAV_TAKEOFF with a NaN
   altitude; so the vehicle must implement the parameter protocol and, as PX4 does, climb
   to the parameter's current value (sim-vehicle does; its ``--takeoff-alt`` is only the
-  value at boot).
+  value at boot). On ArduPilot MAVSDK keeps the altitude itself, switches to GUIDED and
+  sends it in param7 (above home).
 * MAVSDK keeps streaming the last setpoint until offboard is stopped: the setpoint-age
   guard of the pymavlink link does not exist here (the service's own setpoint task and
   PX4's failsafe remain).
 * Garbled packets are dropped inside MAVSDK, unseen: ``bad_packets`` stays 0.
-* ``hold`` leaves offboard with ``Offboard.stop`` (PX4 then holds), else ``Action.hold``.
+* ``hold`` leaves offboard with ``Offboard.stop`` (PX4 then holds), else ``Action.hold``
+  (ArduPilot always: LOITER; its ``Offboard.stop`` would be BRAKE, reported as Hold).
 * No MAVLink 2 signing: the settings refuse a signing key with this backend.
-* Only PX4 is flown: ``connect`` fails unless ``System.autopilot_type()`` is PX4.
+* PX4 and ArduPilot are flown (``System.autopilot_type()``; conventions in
+  ``domain/autopilot_conventions.py``), anything else fails ``connect``. MAVSDK speaks
+  ArduPilot's modes itself (Offboard = GUIDED, Hold = LOITER); its Param plugin sets
+  GUID_OPTIONS bit 3 and confirms it, and reads ATC_ANGLE_BOOST, before arming or the
+  first setpoint, or the vehicle is not flown (``thrust_convention.py``).
+  MAVSDK does not tell BRAKE from LOITER (both are reported as ``"LOITER"``) and names
+  GUIDED_NOGPS no mode (``"UNKNOWN"``: leaving GUIDED for it counts as a loss of command).
 * Command authority as in the pymavlink link (``domain/command_authority.py``): when the
   vehicle leaves OFFBOARD or disarms without our asking, ``send_attitude`` raises
   ``CommandLostError`` and nothing more is sent by us. MAVSDK's own 20 Hz re-send of
@@ -44,6 +52,7 @@ from typing import Any, TypeVar
 from mavsdk.asyncio import Autopilot, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from gcs_tracker.errors import CommandLostError, ConfigError, InputError, LinkError
@@ -55,13 +64,16 @@ from gcs_tracker.service.adapters.aio.link_signal import (
     until_closed,
 )
 from gcs_tracker.service.adapters.mavsdk.telemetry_state import MavsdkTelemetry
+from gcs_tracker.service.adapters.mavsdk.thrust_convention import prepare_thrust
+from gcs_tracker.service.domain.autopilot_conventions import (
+    ARDUPILOT,
+    PX4,
+    AutopilotConventions,
+)
 from gcs_tracker.service.domain.command_authority import CommandAuthority
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
-    MODE_HOLD,
-    MODE_LAND,
-    MODE_OFFBOARD,
     TAKEOFF_TIMEOUT_S,
     TAKEOFF_TOLERANCE_FRAC,
     TAKEOFF_TOLERANCE_M,
@@ -123,7 +135,11 @@ class MavsdkLink(ClosingContext):
         self._streaming = False
         self._in_flight: set[asyncio.Future[Any]] = set()
         self._refusal: str | None = None  # why this autopilot is not flown
-        self._authority = CommandAuthority(self._on_command_lost, MODE_OFFBOARD)
+        self._authority = CommandAuthority(self._on_command_lost, PX4.control_modes)
+        self.conventions: AutopilotConventions = PX4
+        self._param: Any = None
+        self._thrust_ready = False  # the firmware reads our thrust as thrust (ArduCopter)
+        self._angle_boost = False  # ... and divides it by cos(tilt) itself
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -144,12 +160,18 @@ class MavsdkLink(ClosingContext):
                 f"connect: no HEARTBEAT from an autopilot at {self.address} in {timeout_s} s"
             )
         kind = await system.autopilot_type()
-        if kind != Autopilot.PX4:
+        known = {Autopilot.PX4: PX4, Autopilot.ARDUPILOT: ARDUPILOT}
+        if kind not in known:
             self._refusal = (
-                f"the autopilot is {getattr(kind, 'name', kind)}, not PX4: only PX4's modes "
-                "and commands are implemented, so it is neither armed nor commanded"
+                f"the autopilot is {getattr(kind, 'name', kind)}, not PX4 or ArduPilot: only "
+                "their modes and commands are implemented, so it is neither armed nor commanded"
             )
             raise LinkError(f"connect: {self._refusal}")
+        self.conventions = conv = known[kind]
+        self._tm.autopilot = conv.name
+        self._authority.use(conv.control_modes)
+        self._thrust_ready = conv.thrust_option is None
+        self._param = ParamAsync(system)
         self._telemetry = TelemetryAsync(system)
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
@@ -213,6 +235,7 @@ class MavsdkLink(ClosingContext):
 
     async def arm(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         deadline = deadline_after(timeout_s)
+        await self._prepare_thrust(deadline)
         await self._call("arm", self._plugin(self._action).arm, timeout_s)
         await self._changes.wait_until(
             lambda: self._tm.armed, time_left(deadline), lambda: "arm: not armed"
@@ -223,7 +246,7 @@ class MavsdkLink(ClosingContext):
         deadline = deadline_after(timeout_s)
         action = self._plugin(self._action)
         await self._call(
-            "takeoff altitude (MIS_TAKEOFF_ALT)",
+            "takeoff altitude",
             lambda: action.set_takeoff_altitude(float(alt_m)),
             timeout_s,
         )
@@ -244,6 +267,7 @@ class MavsdkLink(ClosingContext):
         timeout_s: float = COMMAND_TIMEOUT_S,
     ) -> None:
         deadline = deadline_after(timeout_s)
+        await self._prepare_thrust(deadline)  # before the first setpoint (already airborne)
         await self.send_attitude(roll_rad, pitch_rad, thrust01)
         await asyncio.sleep(self.config.prestream_s / self.config.speed)  # PX4 wants a stream
         await self.set_mode_attitude_control(time_left(deadline))
@@ -252,8 +276,10 @@ class MavsdkLink(ClosingContext):
         if not self._streaming:
             raise LinkError("OFFBOARD: no setpoint stream (send_attitude first)")
         deadline = deadline_after(timeout_s)
-        await self._call("switch to OFFBOARD", self._plugin(self._offboard).start, timeout_s)
-        await self._wait_mode(MODE_OFFBOARD, deadline)
+        conv = self.conventions
+        what = f"switch to {conv.control_mode}"
+        await self._call(what, self._plugin(self._offboard).start, timeout_s)
+        await self._wait_mode(conv.control_mode, deadline)
         self._authority.taken(self._tm.armed, self._tm.mode)
 
     @property
@@ -278,7 +304,13 @@ class MavsdkLink(ClosingContext):
             raise
         if self._authority.lost is not None:
             raise CommandLostError(self._authority.lost)
-        sp = Attitude(math.degrees(roll_rad), math.degrees(pitch_rad), 0.0, float(thrust01))
+        if not self._thrust_ready:
+            raise LinkError(
+                "send_attitude: the vehicle would read the thrust as a climb rate "
+                "(GUID_OPTIONS bit 3 not confirmed: arm or start_attitude_control first)"
+            )
+        thrust = self.conventions.sent_thrust(thrust01, roll_rad, pitch_rad, self._angle_boost)
+        sp = Attitude(math.degrees(roll_rad), math.degrees(pitch_rad), 0.0, float(thrust))
         await self._call(
             "send_attitude",
             lambda: self._plugin(self._offboard).set_attitude(sp),
@@ -291,20 +323,29 @@ class MavsdkLink(ClosingContext):
     async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         self._authority.release()
         deadline = deadline_after(timeout_s)
-        if self._streaming and self._tm.mode == MODE_OFFBOARD:
-            await self._call("stop OFFBOARD (hold)", self._plugin(self._offboard).stop, timeout_s)
+        conv = self.conventions
+        if conv.prestream and self._streaming and self._tm.mode == conv.control_mode:
+            what = f"stop {conv.control_mode} (hold)"
+            await self._call(what, self._plugin(self._offboard).stop, timeout_s)
         else:
             await self._call("hold", self._plugin(self._action).hold, timeout_s)
         self._streaming = False
-        await self._wait_mode(MODE_HOLD, deadline)
+        await self._wait_mode(conv.hold_mode, deadline)
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         self._authority.release()
         deadline = deadline_after(timeout_s)
         await self._call("land", self._plugin(self._action).land, timeout_s)
-        await self._wait_mode(MODE_LAND, deadline)
+        await self._wait_mode(self.conventions.land_mode, deadline)
 
     # ------------------------------------------------------------------ internals
+
+    async def _prepare_thrust(self, deadline: float) -> None:
+        """ArduCopter: GUID_OPTIONS bit 3 set and confirmed, ATC_ANGLE_BOOST read; else refuse."""
+        if not self._thrust_ready:
+            param = self._plugin(self._param)
+            self._angle_boost = await prepare_thrust(self._call, param, self.conventions, deadline)
+            self._thrust_ready = True
 
     def _plugin(self, plugin: Any) -> Any:
         if self._refusal is not None:

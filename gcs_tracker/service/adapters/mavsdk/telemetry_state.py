@@ -29,9 +29,33 @@ _MODE_NAMES = {
 }
 
 
+# ... -> ArduCopter's mode names, as MAVSDK maps them (system_impl.cpp: Offboard is GUIDED,
+# Hold is LOITER; MAVSDK reports BRAKE as Hold too, so "LOITER" stands for either).
+_COPTER_MODE_NAMES = {
+    "OFFBOARD": "GUIDED",
+    "HOLD": "LOITER",
+    "LAND": "LAND",
+    "RETURN_TO_LAUNCH": "RTL",
+    "MANUAL": "STABILIZE",
+    "STABILIZED": "STABILIZE",
+    "ACRO": "ACRO",
+    "ALTCTL": "ALT_HOLD",
+    "POSCTL": "POSHOLD",
+    "MISSION": "AUTO",
+    "FOLLOW_ME": "FOLLOW",
+}
+
+
 def px4_mode_from_mavsdk(mode_name: str) -> str:
     """``FlightMode.HOLD.name`` -> ``"AUTO.LOITER"``; unchanged for OFFBOARD, POSCTL, ..."""
     return _MODE_NAMES.get(mode_name, mode_name)
+
+
+def mode_from_mavsdk(autopilot: str, mode_name: str) -> str:
+    """MAVSDK's FlightMode name in the firmware's names (``"ardupilot"``: ArduCopter's)."""
+    if autopilot == "ardupilot":
+        return _COPTER_MODE_NAMES.get(mode_name, "UNKNOWN")
+    return px4_mode_from_mavsdk(mode_name)
 
 
 class MavsdkTelemetry:
@@ -45,6 +69,7 @@ class MavsdkTelemetry:
         self._home: GeoOrigin | None = None
         self.armed = False
         self.mode = "UNKNOWN"
+        self.autopilot = "px4"  # whose mode names: set by the link once the firmware is known
         self._battery_frac = math.nan
         self.snapshot: VehicleTelemetry | None = None
         self.seq = 0
@@ -85,7 +110,7 @@ class MavsdkTelemetry:
         self._publish()
 
     def on_mode(self, mode: Any) -> None:
-        self.mode = px4_mode_from_mavsdk(mode.name)
+        self.mode = mode_from_mavsdk(self.autopilot, mode.name)
         self._publish()
 
     def on_battery(self, b: Any) -> None:
@@ -112,6 +137,7 @@ class MavsdkTelemetry:
             received_monotonic_s=time.monotonic(),
             battery_remaining_frac=self._battery_frac,
             home=self._home,
+            autopilot=self.autopilot,
         )
         self.seq += 1
         self._on_change(True)

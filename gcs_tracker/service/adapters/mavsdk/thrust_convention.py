@@ -1,0 +1,54 @@
+"""ArduCopter's thrust convention through MAVSDK's Param plugin.
+
+ArduCopter reads SET_ATTITUDE_TARGET.thrust as a climb rate unless GUID_OPTIONS bit 3 is
+set; :func:`prepare_thrust` reads the parameter, sets the bit if needed and reads it back
+(the confirmation), then reads ATC_ANGLE_BOOST. Each request goes through the link's
+``call(what, fn, timeout_s)``, which raises ``LinkError`` on refusal or timeout.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+from gcs_tracker.errors import LinkError
+from gcs_tracker.service.adapters.aio.link_signal import time_left
+from gcs_tracker.service.domain.autopilot_conventions import AutopilotConventions
+
+Call = Callable[[str, Callable[[], Awaitable[Any]], float], Awaitable[Any]]
+READ_TIMEOUT_S = 5.0
+
+
+async def prepare_thrust(
+    call: Call, param: Any, conv: AutopilotConventions, deadline: float
+) -> bool:
+    """Make the firmware read thrust as thrust; True if it boosts the thrust by 1/cos(tilt).
+
+    Raises
+    ------
+    LinkError
+        When the bit cannot be set and confirmed (the vehicle is then not flown).
+    """
+    if conv.thrust_option is None:
+        return False
+    name, bit = conv.thrust_option
+
+    async def read(key: str) -> int:
+        return int(await call(f"read {key}", lambda: param.get_param_int(key), READ_TIMEOUT_S))
+
+    try:
+        value = await read(name)
+        if not value & bit:
+            new = value | bit
+            await call(f"set {name}", lambda: param.set_param_int(name, new), time_left(deadline))
+            value = await read(name)
+        if not value & bit:
+            number = bit.bit_length() - 1
+            raise LinkError(f"the vehicle kept {name} = {value} (bit {number} unset)")
+        boost = conv.angle_boost_param is not None and await read(conv.angle_boost_param) == 1
+    except LinkError as exc:
+        raise LinkError(
+            f"{conv.label}: cannot make SET_ATTITUDE_TARGET thrust mean thrust "
+            f"({name} bit {bit.bit_length() - 1}), so it is not flown: {exc}"
+        ) from exc
+    return boost
