@@ -8,6 +8,7 @@ import importlib.util
 import json
 import sys
 from collections.abc import AsyncIterator
+from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -16,6 +17,30 @@ from gcs_tracker import frames
 from gcs_tracker.service.ports import VehicleLink
 
 SPEED = 10.0
+
+
+@dataclass(frozen=True)
+class SimPersonality:
+    """sim-vehicle as one firmware: its options and the mode names a link reports."""
+
+    name: str
+    args: tuple[str, ...]  # sim-vehicle options
+    control_mode: str  # where our setpoints are flown
+    hold_modes: tuple[str, ...]  # where hold() leaves it (as a link may report it)
+    land_mode: str
+    after_takeoff_mode: str  # where a finished take-off leaves it
+    pilot_mode: tuple[int, str]  # (custom_mode, name) a stranger switches to: a manual mode
+
+
+PX4_SIM = SimPersonality(
+    "px4", (), "OFFBOARD", ("AUTO.LOITER",), "AUTO.LAND", "AUTO.LOITER", (3 << 16, "POSCTL")
+)
+ARDUPILOT_SIM = SimPersonality(
+    "ardupilot", ("--autopilot", "ardupilot"), "GUIDED", ("LOITER", "BRAKE", "LOITER|BRAKE"),
+    "LAND", "GUIDED",
+    (0, "STABILIZE"),
+)  # fmt: skip
+PERSONALITIES = (PX4_SIM, ARDUPILOT_SIM)
 
 
 def require_sim_vehicle() -> None:
@@ -65,11 +90,14 @@ async def sim_vehicle(
                 await proc.wait()
 
 
-async def fly_handshake_east_north(link: VehicleLink, speed: float = SPEED) -> None:
+async def fly_handshake_east_north(
+    link: VehicleLink, speed: float = SPEED, sim: SimPersonality = PX4_SIM
+) -> None:
     """The service's handshake over any VehicleLink against sim-vehicle, with the frame checks.
 
-    connect -> arm -> takeoff(10 m) -> stream + OFFBOARD -> paper phi > 0 must accelerate
-    east, paper theta > 0 north (through gcs_tracker.frames) -> hold -> land (disarmed).
+    connect -> arm -> takeoff(10 m) -> stream + control mode -> paper phi > 0 must
+    accelerate east, paper theta > 0 north (through gcs_tracker.frames) -> hold -> land
+    (disarmed). ``sim`` names the firmware sim-vehicle was started as.
     """
     await link.connect(timeout_s=10.0)
     await link.next_telemetry(5.0)
@@ -78,7 +106,7 @@ async def fly_handshake_east_north(link: VehicleLink, speed: float = SPEED) -> N
     snap = link.latest_telemetry()
     assert snap is not None and snap.armed and snap.height_m >= 9.5
     await link.start_attitude_control(0.0, 0.0, 0.5, timeout_s=5.0)
-    assert link.latest_telemetry().mode == "OFFBOARD"  # type: ignore[union-attr]
+    assert link.latest_telemetry().mode == sim.control_mode  # type: ignore[union-attr]
 
     async def fly(phi: float, theta: float, sim_s: float) -> tuple[np.ndarray, np.ndarray]:
         """(ENU displacement, ENU velocity change) over sim_s with this paper attitude."""
@@ -90,7 +118,7 @@ async def fly_handshake_east_north(link: VehicleLink, speed: float = SPEED) -> N
             await link.send_attitude(roll, pitch, thrust01)
             await asyncio.sleep(0.01)
         s1 = link.latest_telemetry()
-        assert s1 is not None and s1.mode == "OFFBOARD"
+        assert s1 is not None and s1.mode == sim.control_mode
         d_pos = frames.ned_to_enu(s1.pos_ned_m) - frames.ned_to_enu(s0.pos_ned_m)
         d_vel = frames.ned_to_enu(s1.vel_ned_m_s) - frames.ned_to_enu(s0.vel_ned_m_s)
         return d_pos, d_vel
@@ -102,7 +130,7 @@ async def fly_handshake_east_north(link: VehicleLink, speed: float = SPEED) -> N
     assert d_vel[1] > 1.0 and d_pos[1] > 1.0, (d_pos, d_vel)  # north
     assert d_vel[0] < 0.3 * d_vel[1], (d_pos, d_vel)  # east speed only decays (drag)
     await link.hold(timeout_s=5.0)
-    assert link.latest_telemetry().mode == "AUTO.LOITER"  # type: ignore[union-attr]
+    assert link.latest_telemetry().mode in sim.hold_modes  # type: ignore[union-attr]
     await link.land(timeout_s=5.0)
     async with asyncio.timeout(60.0 / speed + 5.0):
         while (s := await link.next_telemetry(5.0)).armed or s.height_m > 0.3:
@@ -113,19 +141,21 @@ VEHICLE_TAKEOFF_ALT_M = 12.0  # sim-vehicle's --takeoff-alt: its MIS_TAKEOFF_ALT
 LINK_TAKEOFF_ALT_M = 20.0  # what the link is asked for: neither the boot value nor 10 m
 
 
-async def take_off_above_the_vehicle_default(link: VehicleLink, speed: float = SPEED) -> None:
+async def take_off_above_the_vehicle_default(
+    link: VehicleLink, speed: float = SPEED, sim: SimPersonality = PX4_SIM
+) -> None:
     """The link climbs to LINK_TAKEOFF_ALT_M on a vehicle booted with VEHICLE_TAKEOFF_ALT_M.
 
     Use with ``sim_vehicle(speed, "--takeoff-alt", str(VEHICLE_TAKEOFF_ALT_M))``. After the
-    take-off the vehicle must report AUTO.LOITER (its take-off finished) and hold the link's
-    altitude, not the boot value, for 3 s of vehicle time.
+    take-off the vehicle must report its post-take-off mode (PX4 AUTO.LOITER, ArduCopter
+    GUIDED) and hold the link's altitude, not the boot value, for 3 s of vehicle time.
     """
     await link.connect(timeout_s=10.0)
     await link.next_telemetry(5.0)
     await link.arm(timeout_s=5.0)
     await link.takeoff(LINK_TAKEOFF_ALT_M, timeout_s=60.0 / speed + 5.0)
     async with asyncio.timeout(10.0 / speed + 5.0):
-        while (snap := await link.next_telemetry(5.0)).mode != "AUTO.LOITER":
+        while (snap := await link.next_telemetry(5.0)).mode != sim.after_takeoff_mode:
             pass
     t0_s, heights_m = snap.t_s, []
     while snap.t_s - t0_s < 3.0:

@@ -141,9 +141,7 @@ async def test_an_unknown_autopilot_is_refused_before_any_command(
 async def test_an_ardupilot_that_cannot_read_thrust_as_thrust_is_not_armed() -> None:
     """ArduCopter that never confirms GUID_OPTIONS bit 3 (here: no parameter protocol):
     arming is refused with the reason, and no command or setpoint is sent."""
-    pilot, port = await start_pilot(
-        autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, custom_mode=0
-    )
+    pilot, port = await start_pilot(autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, custom_mode=0)
     link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
     beating = asyncio.create_task(beat(pilot))
     try:

@@ -21,8 +21,10 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.quaternion import QuaternionBase
 from sim_vehicle_process import (
+    PERSONALITIES,
     SPEED,
     VEHICLE_TAKEOFF_ALT_M,
+    SimPersonality,
     fly_handshake_east_north,
     sim_vehicle,
     take_off_above_the_vehicle_default,
@@ -523,11 +525,13 @@ async def test_telemetry_iterator_ends_when_closed(pair: tuple[TinyAutopilot, Ma
 
 
 @pytest.mark.integration
-async def test_handshake_and_frames_against_sim_vehicle() -> None:
-    async with sim_vehicle() as port:
+@pytest.mark.parametrize("sim", PERSONALITIES, ids=lambda p: p.name)
+async def test_handshake_and_frames_against_sim_vehicle(sim: SimPersonality) -> None:
+    """Take-off, attitude control in the frames, hold, land: as PX4 and as ArduCopter."""
+    async with sim_vehicle(SPEED, *sim.args) as port:
         link = MavlinkLink(f"udp:127.0.0.1:{port}", MavlinkLinkConfig(speed=SPEED))
         async with link:
-            await fly_handshake_east_north(link)
+            await fly_handshake_east_north(link, SPEED, sim)
             c = link.counters()
             assert c.bad_packets == 0 and c.commands_failed == 0 and c.telemetry_updates > 100
 
@@ -575,10 +579,14 @@ async def test_a_silent_caller_lets_the_autopilot_failsafe_engage() -> None:
 
 
 @pytest.mark.integration
-async def test_takeoff_reaches_the_links_altitude_not_the_vehicles_boot_value() -> None:
-    """NAV_TAKEOFF with the AMSL altitude in param7: the vehicle's MIS_TAKEOFF_ALT is moot."""
-    async with sim_vehicle(SPEED, "--takeoff-alt", str(VEHICLE_TAKEOFF_ALT_M)) as port:
+@pytest.mark.parametrize("sim", PERSONALITIES, ids=lambda p: p.name)
+async def test_takeoff_reaches_the_links_altitude_not_the_vehicles_boot_value(
+    sim: SimPersonality,
+) -> None:
+    """NAV_TAKEOFF with the altitude in param7 (PX4: AMSL; ArduCopter: above home, where
+    an AMSL value would send it 488 m too high): the vehicle's MIS_TAKEOFF_ALT is moot."""
+    async with sim_vehicle(SPEED, "--takeoff-alt", str(VEHICLE_TAKEOFF_ALT_M), *sim.args) as port:
         cfg = MavlinkLinkConfig(speed=SPEED)
         async with MavlinkLink(f"udp:127.0.0.1:{port}", cfg) as link:
-            await take_off_above_the_vehicle_default(link)
+            await take_off_above_the_vehicle_default(link, SPEED, sim)
             assert link.counters().commands_failed == 0

@@ -11,8 +11,10 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.quaternion import QuaternionBase
 from sim_vehicle_process import (
+    PERSONALITIES,
     SPEED,
     VEHICLE_TAKEOFF_ALT_M,
+    SimPersonality,
     fly_handshake_east_north,
     sim_vehicle,
     take_off_above_the_vehicle_default,
@@ -146,23 +148,29 @@ async def test_offboard_needs_a_stream(pair: tuple[TinyAutopilot, Any]) -> None:
 
 
 @pytest.mark.integration
-async def test_handshake_and_frames_against_sim_vehicle() -> None:
-    async with sim_vehicle() as port:
+@pytest.mark.parametrize("sim", PERSONALITIES, ids=lambda p: p.name)
+async def test_handshake_and_frames_against_sim_vehicle(sim: SimPersonality) -> None:
+    """Take-off, attitude control in the frames, hold, land: as PX4 and as ArduCopter."""
+    async with sim_vehicle(SPEED, *sim.args) as port:
         link = MavsdkLink(f"udp:127.0.0.1:{port}", MavsdkLinkConfig(speed=SPEED))
         async with link:
-            await fly_handshake_east_north(link)
+            await fly_handshake_east_north(link, SPEED, sim)
             assert link.counters().commands_failed == 0
 
 
 @pytest.mark.integration
-async def test_takeoff_reaches_the_links_altitude_not_the_vehicles_boot_value() -> None:
+@pytest.mark.parametrize("sim", PERSONALITIES, ids=lambda p: p.name)
+async def test_takeoff_reaches_the_links_altitude_not_the_vehicles_boot_value(
+    sim: SimPersonality,
+) -> None:
     """MAVSDK's PX4 take-off is PARAM_SET MIS_TAKEOFF_ALT then NAV_TAKEOFF with NaN
-    altitude: the vehicle must climb to the parameter just set, not its --takeoff-alt."""
+    altitude: the vehicle must climb to the parameter just set, not its --takeoff-alt.
+    On ArduPilot MAVSDK switches to GUIDED and sends the altitude above home in param7."""
     boot_alt = str(VEHICLE_TAKEOFF_ALT_M)
-    async with sim_vehicle(SPEED, "--takeoff-alt", boot_alt) as port:
+    async with sim_vehicle(SPEED, "--takeoff-alt", boot_alt, *sim.args) as port:
         cfg = MavsdkLinkConfig(speed=SPEED)
         async with MavsdkLink(f"udp:127.0.0.1:{port}", cfg) as link:
-            await take_off_above_the_vehicle_default(link)
+            await take_off_above_the_vehicle_default(link, SPEED, sim)
             assert link.counters().commands_failed == 0
 
 

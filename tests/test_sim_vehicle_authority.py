@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from sim_vehicle_process import sim_vehicle
+from sim_vehicle_process import ARDUPILOT_SIM, PERSONALITIES, PX4_SIM, SimPersonality, sim_vehicle
 from test_sim_vehicle_peers import station
 
 from gcs_tracker.clock import ScaledClock
@@ -79,8 +79,9 @@ def _truth(path: Path) -> list[dict[str, Any]]:
 
 
 async def _fly(
-    port: int, clock: ScaledClock, key: bytes | None, backend: str = "pymavlink"
-) -> tuple[TrackerService, Any]:
+    port: int, clock: ScaledClock, key: bytes | None, backend: str = "pymavlink",
+    max_duration_s: float = 40.0,
+) -> tuple[TrackerService, Any]:  # fmt: skip
     address = f"udp:127.0.0.1:{port}"
     link: Any
     if backend == "mavsdk":
@@ -88,7 +89,7 @@ async def _fly(
         link = mavsdk_link.MavsdkLink(address, mavsdk_link.MavsdkLinkConfig(speed=SPEED))
     else:
         link = MavlinkLink(address, MavlinkLinkConfig(speed=SPEED, signing_key=key))
-    config = ServiceConfig(start_alt_m=10.0, max_duration_s=40.0, command_timeout_s=5.0)
+    config = ServiceConfig(start_alt_m=10.0, max_duration_s=max_duration_s, command_timeout_s=5.0)
     svc = TrackerService(
         HoverTracker(), link, MemoryFixSource(), FixGate(GateConfig()), _Sink(), config, clock
     )
@@ -102,27 +103,33 @@ async def _fly(
 
 
 @pytest.mark.parametrize(
-    ("how", "backend"),
+    ("how", "backend", "sim"),
     [
-        ("set_mode", "pymavlink"),
-        ("disarm", "pymavlink"),
-        ("set_mode", "mavsdk"),
-        ("disarm", "mavsdk"),
+        ("set_mode", "pymavlink", PX4_SIM),
+        ("disarm", "pymavlink", PX4_SIM),
+        ("set_mode", "mavsdk", PX4_SIM),
+        ("disarm", "mavsdk", PX4_SIM),
+        ("set_mode", "pymavlink", ARDUPILOT_SIM),
+        ("set_mode", "mavsdk", ARDUPILOT_SIM),
     ],
+    ids=lambda v: v.name if isinstance(v, SimPersonality) else v,
 )
 async def test_a_stranger_takes_command_and_the_tracker_stops_at_once(
-    tmp_path: Path, how: str, backend: str
+    tmp_path: Path, how: str, backend: str, sim: SimPersonality
 ) -> None:
+    """As PX4 (the stranger picks POSCTL) and as ArduCopter (STABILIZE: leaving GUIDED
+    is losing command)."""
     anchor = time.time()
     clock = ScaledClock(speed=SPEED, anchor_s=anchor)
     log = tmp_path / "truth.jsonl"
-    extra = ("--log", str(log), "--log-rate", "50", "--clock-anchor", str(anchor))
+    extra = ("--log", str(log), "--log-rate", "50", "--clock-anchor", str(anchor), *sim.args)
+    pilot_mode, pilot_name = sim.pilot_mode
     async with sim_vehicle(SPEED, *extra) as port:
         svc, run = await _fly(port, clock, None, backend)
         stranger, beating = await station(port, 77)  # not us, not trusted by anyone
         try:
             if how == "set_mode":
-                msg = stranger.mav.set_mode_encode(1, 1, POSCTL)
+                msg = stranger.mav.set_mode_encode(1, 1, pilot_mode)
             else:
                 msg = stranger.mav.command_long_encode(
                     1, 1, 400, 0, 0.0, FORCE_DISARM, 0, 0, 0, 0, 0
@@ -147,7 +154,7 @@ async def test_a_stranger_takes_command_and_the_tracker_stops_at_once(
     status = svc.status()
     assert status["tracking"] is False
     assert status["tracking_reason"] == (
-        "command lost: mode POSCTL" if how == "set_mode" else "command lost: disarmed"
+        f"command lost: mode {pilot_name}" if how == "set_mode" else "command lost: disarmed"
     )
     print(f"{how}: noticed {t_noticed - t_sent:.3f} scaled s after the stranger's command")
     assert t_noticed - t_sent <= 0.5
@@ -168,7 +175,7 @@ async def test_a_stranger_takes_command_and_the_tracker_stops_at_once(
     assert before[-1]["setpoints_rx"] > 50  # it was streaming before
     # nothing commanded by the tracker afterwards: the stranger's state stands
     if how == "set_mode":
-        assert rows[-1]["mode"] == "POSCTL", rows[-1]
+        assert rows[-1]["mode"] == pilot_name, rows[-1]
     else:
         assert rows[-1]["armed"] is False
 
@@ -260,3 +267,35 @@ async def test_the_mavsdk_backend_refuses_an_unknown_autopilot_too() -> None:
         finally:
             await link.close()
     assert "cmd_400_accepted" not in counters
+
+
+@pytest.mark.parametrize("backend", ["pymavlink", "mavsdk"])
+@pytest.mark.parametrize("sim", PERSONALITIES, ids=lambda p: p.name)
+async def test_a_clean_stop_leaves_the_vehicle_in_its_own_hold_mode(
+    tmp_path: Path, backend: str, sim: SimPersonality
+) -> None:
+    """The whole service: handshake (take-off in the firmware's way), tracking in its
+    control mode, then ``max_duration_s`` ends it (STOPPED) and the vehicle is left armed,
+    hovering in the firmware's hold mode (PX4 AUTO.LOITER, ArduCopter LOITER), at the
+    altitude it tracked at, with no setpoint arriving any more."""
+    anchor = time.time()
+    clock = ScaledClock(speed=SPEED, anchor_s=anchor)
+    log = tmp_path / "truth.jsonl"
+    extra = ("--log", str(log), "--log-rate", "20", "--clock-anchor", str(anchor), *sim.args)
+    async with sim_vehicle(SPEED, *extra) as port:
+        svc, run = await _fly(port, clock, None, backend, max_duration_s=4.0)
+        try:
+            modes = {r["mode"] for r in _truth(log)[-20:]}
+            assert modes == {sim.control_mode}, modes  # tracking in the control mode
+            assert await asyncio.wait_for(run, 30.0) is ExitReason.STOPPED
+            await svc.link.close()
+            t_closed = clock.now_s()
+            await clock.sleep(3.0)
+        finally:
+            await svc.link.close()
+    rows = _truth(log)
+    last = rows[-1]
+    assert last["mode"] in sim.hold_modes and last["armed"], last
+    assert abs(last["alt_m"] - 10.0) < 1.5, last
+    later = [r for r in rows if r["t_unix_s"] >= t_closed + 0.5]
+    assert later and later[0]["setpoints_rx"] == later[-1]["setpoints_rx"]

@@ -20,15 +20,16 @@ Differences from the pymavlink link, by MAVSDK's design:
   PX4's failsafe remain).
 * Garbled packets are dropped inside MAVSDK, unseen: ``bad_packets`` stays 0.
 * ``hold`` leaves offboard with ``Offboard.stop`` (PX4 then holds), else ``Action.hold``
-  (ArduPilot always: LOITER; its ``Offboard.stop`` would be BRAKE, reported as Hold).
+  (ArduPilot always; MAVSDK 4 commands BRAKE there).
 * No MAVLink 2 signing: the settings refuse a signing key with this backend.
 * PX4 and ArduPilot are flown (``System.autopilot_type()``; conventions in
   ``domain/autopilot_conventions.py``), anything else fails ``connect``. MAVSDK speaks
   ArduPilot's modes itself (Offboard = GUIDED, Hold = LOITER); its Param plugin sets
   GUID_OPTIONS bit 3 and confirms it, and reads ATC_ANGLE_BOOST, before arming or the
   first setpoint, or the vehicle is not flown (``thrust_convention.py``).
-  MAVSDK does not tell BRAKE from LOITER (both are reported as ``"LOITER"``) and names
-  GUIDED_NOGPS no mode (``"UNKNOWN"``: leaving GUIDED for it counts as a loss of command).
+  MAVSDK does not tell BRAKE from LOITER (both are reported as ``"LOITER|BRAKE"``) and
+  names GUIDED_NOGPS no mode (``"UNKNOWN"``: leaving GUIDED for it counts as a loss of
+  command, the safe side).
 * Command authority as in the pymavlink link (``domain/command_authority.py``): when the
   vehicle leaves OFFBOARD or disarms without our asking, ``send_attitude`` raises
   ``CommandLostError`` and nothing more is sent by us. MAVSDK's own 20 Hz re-send of
@@ -63,7 +64,7 @@ from gcs_tracker.service.adapters.aio.link_signal import (
     time_left,
     until_closed,
 )
-from gcs_tracker.service.adapters.mavsdk.telemetry_state import MavsdkTelemetry
+from gcs_tracker.service.adapters.mavsdk.telemetry_state import COPTER_HOLD, MavsdkTelemetry
 from gcs_tracker.service.adapters.mavsdk.thrust_convention import prepare_thrust
 from gcs_tracker.service.domain.autopilot_conventions import (
     ARDUPILOT,
@@ -330,7 +331,7 @@ class MavsdkLink(ClosingContext):
         else:
             await self._call("hold", self._plugin(self._action).hold, timeout_s)
         self._streaming = False
-        await self._wait_mode(conv.hold_mode, deadline)
+        await self._wait_mode(COPTER_HOLD if conv is ARDUPILOT else conv.hold_mode, deadline)
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         self._authority.release()

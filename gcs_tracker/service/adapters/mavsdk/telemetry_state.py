@@ -29,11 +29,14 @@ _MODE_NAMES = {
 }
 
 
-# ... -> ArduCopter's mode names, as MAVSDK maps them (system_impl.cpp: Offboard is GUIDED,
-# Hold is LOITER; MAVSDK reports BRAKE as Hold too, so "LOITER" stands for either).
+#: what MAVSDK's Hold is on ArduCopter: it reports LOITER and BRAKE alike (and its own
+#: Action.hold commands BRAKE), so the name says both
+COPTER_HOLD = "LOITER|BRAKE"
+# ... -> ArduCopter's mode names, as MAVSDK maps them (Offboard is GUIDED; GUIDED_NOGPS and
+# the modes not listed are Unknown to MAVSDK).
 _COPTER_MODE_NAMES = {
     "OFFBOARD": "GUIDED",
-    "HOLD": "LOITER",
+    "HOLD": COPTER_HOLD,
     "LAND": "LAND",
     "RETURN_TO_LAUNCH": "RTL",
     "MANUAL": "STABILIZE",
