@@ -39,13 +39,13 @@ from sim_vehicle.px4_modes import (
     MODE_FLAG_STABILIZE_ENABLED,
 )
 
-#: every mode number ArduCopter 4.5 knows (mode.h), flown here or not
+#: every mode number ArduCopter 4.6 knows (mode.h), flown here or not
 COPTER_MODE_NUMBERS = {
     0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
     7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 14: "FLIP", 15: "AUTOTUNE",
     16: "POSHOLD", 17: "BRAKE", 18: "THROW", 19: "AVOID_ADSB", 20: "GUIDED_NOGPS",
     21: "SMART_RTL", 22: "FLOWHOLD", 23: "FOLLOW", 24: "ZIGZAG", 25: "SYSTEMID",
-    26: "AUTOROTATE", 27: "AUTO_RTL", 28: "TURTLE",
+    26: "AUTOROTATE", 27: "AUTO_RTL", 28: "TURTLE", 29: "RATE_ACRO",
 }  # fmt: skip
 
 

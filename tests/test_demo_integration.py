@@ -54,9 +54,11 @@ def _offline_metrics() -> dict[str, float]:
     return rec.metrics
 
 
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
 def test_full_loop_tracks_like_the_offline_simulator(
-    mosquitto_broker: tuple[str, int], tmp_path: Path
+    mosquitto_broker: tuple[str, int], tmp_path: Path, autopilot: str
 ) -> None:
+    """As PX4 and as ArduCopter: the same tracking, each left in its own hold mode."""
     host, port = mosquitto_broker
     out = tmp_path / "demo"
     metrics = run_demo(
@@ -70,6 +72,7 @@ def test_full_loop_tracks_like_the_offline_simulator(
             out=out,
             seed=SEED,
             particles=PARTICLES,
+            autopilot=autopilot,
         )
     )
     # the artefacts the README promises
@@ -85,12 +88,13 @@ def test_full_loop_tracks_like_the_offline_simulator(
     vehicle = [json.loads(line) for line in (out / "vehicle.jsonl").read_text().splitlines()]
     assert metrics["took_off"]
     assert max(r["alt_m"] for r in vehicle) > 25.0
-    assert metrics["duration_s"] > DURATION_S - 2.0  # scored (in OFFBOARD) all along
+    assert metrics["duration_s"] > DURATION_S - 2.0  # scored (in OFFBOARD / GUIDED) all along
     assert metrics["n_targets"] == 5
     assert metrics["tracker_exit_code"] == 0
-    assert metrics["final_mode"] in ("AUTO.LOITER", "AUTO.LAND")
+    hold, land = {"px4": ("AUTO.LOITER", "AUTO.LAND"), "ardupilot": ("LOITER", "LAND")}[autopilot]
+    assert metrics["final_mode"] in (hold, land)
     assert metrics["final_armed"] or metrics["final_alt_m"] < 0.5  # hovering, or landed
-    assert metrics["final_alt_m"] > 5.0 or metrics["final_mode"] == "AUTO.LAND"
+    assert metrics["final_alt_m"] > 5.0 or metrics["final_mode"] == land
     status = [json.loads(line) for line in (out / "status.jsonl").read_text().splitlines()]
     assert status[-1]["intake"]["accepted"] >= 5 * DURATION_S * 0.95
     # no allow-list in the demo: each target's first fix is held until its second confirms it

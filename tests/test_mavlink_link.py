@@ -21,6 +21,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.quaternion import QuaternionBase
 from sim_vehicle_process import (
+    ARDUPILOT_SIM,
     PERSONALITIES,
     SPEED,
     VEHICLE_TAKEOFF_ALT_M,
@@ -29,6 +30,7 @@ from sim_vehicle_process import (
     sim_vehicle,
     take_off_above_the_vehicle_default,
 )
+from test_sim_vehicle_peers import station
 from tiny_autopilot import AUTOPILOT, TinyAutopilot, beat, start_pilot
 
 from gcs_tracker.errors import ConfigError, InputError, LinkError
@@ -590,3 +592,67 @@ async def test_takeoff_reaches_the_links_altitude_not_the_vehicles_boot_value(
         async with MavlinkLink(f"udp:127.0.0.1:{port}", cfg) as link:
             await take_off_above_the_vehicle_default(link, SPEED, sim)
             assert link.counters().commands_failed == 0
+
+
+@pytest.mark.integration
+async def test_a_silent_caller_lets_arducopter_level_and_hold_in_guided() -> None:
+    """ArduCopter's guided timeout instead of PX4's failsafe: once the keep-alive pauses,
+    GUID_TIMEOUT (3 s of vehicle time) after the last target the vehicle levels and holds
+    its altitude, and stays in GUIDED (no mode change, so no loss of command is seen)."""
+    async with sim_vehicle(SPEED, *ARDUPILOT_SIM.args) as port:
+        cfg = MavlinkLinkConfig(speed=SPEED, prestream_s=0.3)
+        async with MavlinkLink(f"udp:127.0.0.1:{port}", cfg) as link:
+            await link.connect(timeout_s=10.0)
+            await link.next_telemetry(5.0)
+            await link.arm(timeout_s=5.0)
+            await link.takeoff(10.0, timeout_s=30.0)
+            await link.start_attitude_control(0.1, 0.0, 0.5, timeout_s=5.0)
+            await link.send_attitude(0.1, 0.0, 0.5)  # the last one: the caller goes silent
+            t_stop = (await link.next_telemetry(2.0)).t_s
+            async with asyncio.timeout(8.0 / SPEED + 2.0):
+                while abs((snap := await link.next_telemetry(2.0)).roll_rad) > 0.02:
+                    assert snap.mode == "GUIDED" and snap.armed
+            # setpoint_hold_s 0.5 s + GUID_TIMEOUT 3 s + levelling (attitude rate 5 1/s)
+            assert 3.3 <= snap.t_s - t_stop <= 4.6, snap.t_s - t_stop
+            alt_m = snap.height_m
+            while (later := await link.next_telemetry(2.0)).t_s - snap.t_s < 3.0:
+                pass
+            assert later.mode == "GUIDED" and abs(later.height_m - alt_m) < 0.5
+            assert abs(later.roll_rad) < 0.02 and link.command_lost is None
+            assert link.counters().setpoints_stale == 1
+
+
+@pytest.mark.integration
+async def test_arducopter_lands_on_its_gcs_failsafe_when_the_tracker_dies() -> None:
+    """FS_GCS_ENABLE 5 (LAND) with SYSID_MYGCS the tracker's system id: the tracker's link
+    closed (its companion HEARTBEAT stops) -> after FS_GCS_TIMEOUT (5 s) ArduCopter lands
+    where it is and disarms; the same link reconnected sees it."""
+    extra = ("--param", "FS_GCS_ENABLE=5", "--param", "SYSID_MYGCS=1")
+    async with sim_vehicle(SPEED, *ARDUPILOT_SIM.args, *extra) as port:
+        cfg = MavlinkLinkConfig(speed=SPEED)
+        async with MavlinkLink(f"udp:127.0.0.1:{port}", cfg) as link:
+            await link.connect(timeout_s=10.0)
+            await link.next_telemetry(5.0)
+            await link.arm(timeout_s=5.0)
+            await link.takeoff(8.0, timeout_s=30.0)
+            await link.start_attitude_control(0.0, 0.0, 0.5, timeout_s=5.0)
+            t_dead = (await link.next_telemetry(2.0)).t_s
+        # the tracker is gone; a station with another system id (not SYSID_MYGCS) watches
+        watch, beating = await station(port, 77)
+        try:
+            async with asyncio.timeout(40.0 / SPEED + 5.0):
+                while not (hb := _last(watch, "HEARTBEAT")) or hb.custom_mode != 9:  # LAND
+                    assert hb is None or hb.base_mode & 128  # armed, flying on until then
+                    await asyncio.sleep(0.01)
+            t_fs = _last(watch, "ATTITUDE").time_boot_ms * 1e-3
+            assert 4.5 <= t_fs - t_dead <= 7.0, t_fs - t_dead  # FS_GCS_TIMEOUT 5 s
+            async with asyncio.timeout(30.0 / SPEED + 5.0):
+                while _last(watch, "HEARTBEAT").base_mode & 128:
+                    await asyncio.sleep(0.01)  # lands and disarms
+        finally:
+            beating.cancel()
+            watch.transport.close()
+
+
+def _last(watch: Any, kind: str) -> Any:
+    return next((m for m in reversed(watch.received) if m.get_type() == kind), None)

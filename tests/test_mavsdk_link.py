@@ -147,6 +147,26 @@ async def test_offboard_needs_a_stream(pair: tuple[TinyAutopilot, Any]) -> None:
         await link.set_mode_attitude_control(timeout_s=1.0)
 
 
+@pytest.mark.parametrize(
+    "pair", [{"autopilot": mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, "custom_mode": 4}], indirect=True
+)
+async def test_an_ardupilot_that_cannot_read_thrust_as_thrust_is_refused(
+    pair: tuple[TinyAutopilot, Any],
+) -> None:
+    """MAVSDK's Param plugin cannot get GUID_OPTIONS (the vehicle answers no parameter
+    request): arming is refused naming the reason, and nothing is armed or streamed."""
+    pilot, link = pair
+    assert link.conventions.name == "ardupilot"
+    await _until(lambda: (s := link.latest_telemetry()) is not None and s.mode == "GUIDED")
+    with pytest.raises(LinkError, match=r"GUID_OPTIONS bit 3\), so it is not flown"):
+        await link.arm(timeout_s=3.0)
+    with pytest.raises(LinkError, match="read the thrust as a climb rate"):
+        await link.send_attitude(0.0, 0.0, 0.5)
+    assert pilot.of_type("PARAM_REQUEST_READ") or pilot.of_type("PARAM_REQUEST_LIST")
+    assert not [m for m in pilot.of_type("COMMAND_LONG") if m.command == 400]
+    assert not pilot.of_type("SET_ATTITUDE_TARGET") and not pilot.armed
+
+
 @pytest.mark.integration
 @pytest.mark.parametrize("sim", PERSONALITIES, ids=lambda p: p.name)
 async def test_handshake_and_frames_against_sim_vehicle(sim: SimPersonality) -> None:
