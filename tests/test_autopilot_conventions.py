@@ -103,3 +103,34 @@ def test_mavsdk_mode_names_per_firmware() -> None:
 def test_score_counts_every_firmwares_control_mode_as_tracking() -> None:
     assert {"OFFBOARD", "GUIDED", "GUIDED_NOGPS"} <= TRACKING_MODES
     assert not TRACKING_MODES & {"LOITER", "AUTO.LOITER", "BRAKE", "STABILIZE"}
+
+
+class _Params:
+    """A vehicle's parameter table as ParamExchange would see it; ``keep`` refuses sets."""
+
+    def __init__(self, values: dict[str, float], keep: bool = False) -> None:
+        self.values, self.keep, self.sets = dict(values), keep, []
+
+    async def read(self, name: str, deadline: float) -> float:
+        return self.values[name]
+
+    async def set(self, name: str, value: float, param_type: int, deadline: float) -> float:
+        self.sets.append((name, value, param_type))
+        if not self.keep:
+            self.values[name] = value
+        return self.values[name]
+
+
+async def test_the_thrust_bit_is_set_keeping_the_other_options_and_confirmed() -> None:
+    from gcs_tracker.service.adapters.mavlink.parameters import prepare_thrust
+
+    params = _Params({"GUID_OPTIONS": 3.0, "ATC_ANGLE_BOOST": 1.0})
+    assert await prepare_thrust(params, ARDUPILOT, math.inf) is True  # type: ignore[arg-type]
+    assert params.sets == [("GUID_OPTIONS", 11.0, 6)]  # 3 | 8, as INT32
+    params = _Params({"GUID_OPTIONS": 8.0, "ATC_ANGLE_BOOST": 0.0})
+    assert await prepare_thrust(params, ARDUPILOT, math.inf) is False  # type: ignore[arg-type]
+    assert params.sets == []  # set already: nothing written
+    kept = _Params({"GUID_OPTIONS": 0.0, "ATC_ANGLE_BOOST": 1.0}, keep=True)
+    with pytest.raises(LinkError, match=r"kept 0 \(bit 3 unset\).*"):
+        await prepare_thrust(kept, ARDUPILOT, math.inf)  # type: ignore[arg-type]
+    assert await prepare_thrust(kept, PX4, math.inf) is False  # type: ignore[arg-type]
