@@ -226,9 +226,15 @@ def test_gcs_failsafe_after_the_ground_station_falls_silent(action: int, mode: C
     st_.fly_up(20.0)
     st_.run(3.0, beat)
     st_.set_mode(4)
-    st_.run(4.9)  # FS_GCS_TIMEOUT 5 s
+    other = mav2.MAVLink(None, 77, 190)  # another ground station keeps beating: not ours
+
+    def stranger() -> None:
+        buf = other.heartbeat_encode(6, 8, 0, 0, 4).pack(other)
+        st_.handler.handle(mav2.MAVLink(None, 1, 1).parse_buffer(buf)[0])
+
+    st_.run(4.9, stranger)  # FS_GCS_TIMEOUT 5 s
     assert st_.ap.mode is CopterMode.GUIDED and not st_.ap.failsafe_active
-    st_.run(0.3)
+    st_.run(0.3, stranger)
     assert st_.ap.mode is mode and st_.ap.failsafe_active
     st_.run(0.1, beat)  # the station is back: cleared, the mode stays
     assert not st_.ap.failsafe_active and st_.ap.mode is mode

@@ -296,6 +296,11 @@ async def test_a_clean_stop_leaves_the_vehicle_in_its_own_hold_mode(
     rows = _truth(log)
     last = rows[-1]
     assert last["mode"] in sim.hold_modes and last["armed"], last
-    assert abs(last["alt_m"] - 10.0) < 1.5, last
+    tracked = max(i for i, r in enumerate(rows) if r["mode"] == sim.control_mode)
+    held = rows[tracked + 1 :]  # from the switch to the hold on
+    assert all(r["mode"] in sim.hold_modes for r in held), {r["mode"] for r in held}
+    # hovering where the hold began (the tracker leaves it wherever it tracked), still
+    assert abs(last["alt_m"] - held[0]["alt_m"]) < 1.0 and last["alt_m"] > 8.0, last
+    assert abs(last["vd_m_s"]) < 0.2 and abs(last["vn_m_s"]) + abs(last["ve_m_s"]) < 0.3, last
     later = [r for r in rows if r["t_unix_s"] >= t_closed + 0.5]
     assert later and later[0]["setpoints_rx"] == later[-1]["setpoints_rx"]

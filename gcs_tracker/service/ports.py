@@ -281,7 +281,8 @@ class ClosingContext:
 
 
 class VehicleLink(Protocol):
-    """An asynchronous link to one autopilot (PX4 conventions).
+    """An asynchronous link to one autopilot (PX4 or ArduPilot Copter, each in its own
+    conventions: ``domain/autopilot_conventions.py``).
 
     Commands return only once the vehicle has confirmed them (COMMAND_ACK accepted and
     the resulting state seen in telemetry); they raise ``LinkError`` on refusal or
@@ -331,11 +332,12 @@ class VehicleLink(Protocol):
         thrust01: float = 0.5,
         timeout_s: float = COMMAND_TIMEOUT_S,
     ) -> None:
-        """Start streaming this attitude setpoint, then switch to OFFBOARD."""
+        """Start streaming this attitude setpoint, then switch to attitude control
+        (PX4 OFFBOARD, ArduCopter GUIDED)."""
         ...
 
     async def set_mode_attitude_control(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        """Switch to OFFBOARD; setpoints must already be streaming."""
+        """Switch to attitude control (OFFBOARD, GUIDED); setpoints must be streaming."""
         ...
 
     async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
@@ -343,11 +345,11 @@ class VehicleLink(Protocol):
         ...
 
     async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        """Switch to AUTO.LOITER (position hold), then stop streaming setpoints."""
+        """Switch to position hold (AUTO.LOITER; ArduCopter LOITER), then stop streaming."""
         ...
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        """Command a landing (AUTO.LAND); returns once the mode is confirmed."""
+        """Command a landing (AUTO.LAND; ArduCopter LAND); returns once it is confirmed."""
         ...
 
     async def close(self) -> None:
