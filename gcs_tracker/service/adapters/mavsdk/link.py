@@ -138,7 +138,7 @@ class MavsdkLink(ClosingContext):
         self._refusal: str | None = None  # why this autopilot is not flown
         self._authority = CommandAuthority(self._on_command_lost, PX4.control_modes)
         self.conventions: AutopilotConventions = PX4
-        self._param: Any = None
+        self._system: Any = None  # for the Param plugin, made only while it is needed
         self._thrust_ready = False  # the firmware reads our thrust as thrust (ArduCopter)
         self._angle_boost = False  # ... and divides it by cos(tilt) itself
 
@@ -172,7 +172,7 @@ class MavsdkLink(ClosingContext):
         self._tm.autopilot = conv.name
         self._authority.use(conv.control_modes)
         self._thrust_ready = conv.thrust_option is None
-        self._param = ParamAsync(system)
+        self._system = system
         self._telemetry = TelemetryAsync(system)
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
@@ -343,10 +343,16 @@ class MavsdkLink(ClosingContext):
 
     async def _prepare_thrust(self, deadline: float) -> None:
         """ArduCopter: GUID_OPTIONS bit 3 set and confirmed, ATC_ANGLE_BOOST read; else refuse."""
-        if not self._thrust_ready:
-            param = self._plugin(self._param)
+        if self._thrust_ready:
+            return
+        # MAVSDK's Param plugin only for this exchange (a PX4 vehicle never gets one)
+        param = ParamAsync(self._plugin(self._system))
+        try:
             self._angle_boost = await prepare_thrust(self._call, param, self.conventions, deadline)
-            self._thrust_ready = True
+        finally:
+            if not self._in_flight:  # never destroyed under a request still running
+                param.destroy()
+        self._thrust_ready = True
 
     def _plugin(self, plugin: Any) -> Any:
         if self._refusal is not None:
