@@ -148,7 +148,8 @@ async def take_off_above_the_vehicle_default(
 
     Use with ``sim_vehicle(speed, "--takeoff-alt", str(VEHICLE_TAKEOFF_ALT_M))``. After the
     take-off the vehicle must report its post-take-off mode (PX4 AUTO.LOITER, ArduCopter
-    GUIDED) and hold the link's altitude, not the boot value, for 3 s of vehicle time.
+    GUIDED), stop climbing, and hold the link's altitude, not the boot value, for 3 s of
+    vehicle time.
     """
     await link.connect(timeout_s=10.0)
     await link.next_telemetry(5.0)
@@ -157,6 +158,9 @@ async def take_off_above_the_vehicle_default(
     async with asyncio.timeout(10.0 / speed + 5.0):
         while (snap := await link.next_telemetry(5.0)).mode != sim.after_takeoff_mode:
             pass
+        # ArduCopter is in GUIDED all along: its climb is over once it stops climbing
+        while abs(snap.vel_ned_m_s[2]) > 0.2:
+            snap = await link.next_telemetry(5.0)
     t0_s, heights_m = snap.t_s, []
     while snap.t_s - t0_s < 3.0:
         snap = await link.next_telemetry(5.0)
