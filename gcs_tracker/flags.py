@@ -156,8 +156,10 @@ FLAGS: Mapping[str, Flag] = _table(
          action="append", default=(), metavar="SECTION.KEY=VALUE"),
     _setting("--log-level", "log level", str, "log_level", choices=LOG_LEVELS),
     # ------------------------------------------------------------ the vehicle link
-    _setting("--link", "vehicle link: udp:HOST:PORT sends to a vehicle listening there, "
-             "udpin:HOST:PORT listens", str, "mavlink.link", metavar=URL),
+    _setting("--link", "vehicle link, as pymavlink writes it: udpin:HOST:PORT (or udp:) "
+             "listens, udpout:HOST:PORT sends to a vehicle, tcp:HOST:PORT connects, "
+             "tcpin:HOST:PORT listens, /dev/ttyX[:BAUD] is a serial port",
+             str, "mavlink.link", metavar=URL),
     _setting("--backend", "MAVLink library", str, "mavlink.backend",
              choices=("pymavlink", "mavsdk")),
     Flag("--autopilot", "firmware the simulated vehicle flies as (sim-vehicle --autopilot)",
@@ -198,7 +200,7 @@ FLAGS: Mapping[str, Flag] = _table(
              "camera.buffer"),
     _setting("--z-max-m", "altitude ceiling", float, "altitude.z_max_m"),
     _setting("--start-alt-m", "take-off altitude", float, "altitude.start_alt_m"),
-    _setting("--mpc", "controller: gain (the paper's) or qp (box-constrained)", str, "mpc.mode",
+    _setting("--mpc", "controller: qp (constrained MPC) or gain (the paper's)", str, "mpc.mode",
              choices=("gain", "qp")),
     _setting("--rejection", "target rejection (section 2.5)", None, "rejection.enabled",
              action="boolean"),
@@ -213,6 +215,8 @@ FLAGS: Mapping[str, Flag] = _table(
     Flag("--clock-anchor-s", "Unix time at which every peer's scaled clock agrees", float,
          shown="now"),
     Flag("--start-delay-s", "scaled time before the first fix", float, 0.0),
+    Flag("--link-delay-ms", "one-way delay of the vehicle link, each way (scaled ms; 0: none)",
+         float, 0.0),
     # ------------------------------------------------------------ wind (offline)
     Flag("--wind-east-m-s", "mean wind towards the east", float, 0.0),
     Flag("--wind-north-m-s", "mean wind towards the north", float, 0.0),
@@ -239,10 +243,15 @@ FLAGS: Mapping[str, Flag] = _table(
          default="all"),
     # ------------------------------------------------------------ files and output
     Flag("--out", "output directory", Path, metavar=DIR),
-    Flag("--vehicle-log", "the vehicle's truth log, JSONL (sim-vehicle --log)", Path, metavar=FILE),
+    Flag("--vehicle-log", "the vehicle's truth log, JSONL (sim-vehicle --log), or a .tlog",
+         Path, metavar=FILE),
     Flag("--targets-log", "the targets' truth log, JSONL (replay writes it)", Path, metavar=FILE),
     Flag("--status-log", "the tracker's status log, JSONL (run appends to it)", Path,
          metavar=FILE),
+    Flag("--tlog", "write every MAVLink message sent and received to this .tlog "
+         "(pymavlink backend)", Path, metavar=FILE),
+    Flag("--vehicle-link", "how the demo links sim-vehicle and the tracker: UDP, TCP, or "
+         "serial over a pseudo-terminal pair", choices=("udp", "tcp", "serial"), default="udp"),
     Flag("--window", "samples scored: tracking (OFFBOARD and armed) or all (armed)",
          choices=("tracking", "all"), default="tracking"),
     _switch("--json", "print machine-readable JSON"),
@@ -250,6 +259,13 @@ FLAGS: Mapping[str, Flag] = _table(
     # ------------------------------------------------------------ the embedded broker
     Flag("--host", "address to listen on", default="127.0.0.1", metavar="HOST"),
     Flag("--port", "TCP port to listen on", int, 1883, metavar="PORT"),
+    Flag("--password-dir", "folder of USER.password files: the only clients let in",
+         Path, metavar=DIR),
+    # ------------------------------------------------------------ the operator's page
+    _setting("--ui", "serve the operator's live page ([ui]; loopback unless ui.host says "
+             "otherwise, which needs a token)", None, "ui.enabled", action="boolean"),
+    _setting("--ui-port", "TCP port of the operator's page (0: any free port)", int, "ui.port",
+             metavar="PORT"),
     # ------------------------------------------------------------ a tool's own subprocesses
     _switch("--publisher", "run as the latency bench's fix publisher"),
     Flag("--publish-log", "the publisher's log of publish times, JSONL", Path, metavar=FILE),
@@ -286,6 +302,8 @@ SETTINGS_FLAGS: tuple[str, ...] = (
     "--rejection",
     "--particles",
     "--seed",
+    "--ui",
+    "--ui-port",
 )
 
 
@@ -375,7 +393,7 @@ def add_flags(
         raise KeyError(f"defaults for flags not added: {sorted(own)}")
 
 
-_UNITS = (("-m-s", "M/S"), ("-deg", "DEG"), ("-hz", "HZ"), ("-m", "M"), ("-s", "S"))
+_UNITS = (("-m-s", "M/S"), ("-deg", "DEG"), ("-hz", "HZ"), ("-ms", "MS"), ("-m", "M"), ("-s", "S"))
 
 
 def _metavar(f: Flag) -> str:

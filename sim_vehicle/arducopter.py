@@ -24,6 +24,12 @@ differs is what ArduCopter does with commands (facts from ArduCopter 4.5's
 * LAND descends at WPNAV_SPEED_DN, below LAND_ALT_LOW at LAND_SPEED, and disarms at
   touchdown (``landed_disarm_s``). RTL climbs to RTL_ALT (or stays higher), flies home
   and lands there. In other modes a landed, armed vehicle disarms after DISARM_DELAY s.
+* NAV_RETURN_TO_LAUNCH switches to RTL; DO_REPOSITION (armed and flying) switches to
+  GUIDED, holding at the new point (``handle_command_int_do_reposition``).
+* Battery (the shared :mod:`battery` model): the simulator's ArduCopter is set up as with
+  BATT_FS_LOW_ACT 2 and BATT_FS_CRT_ACT 1 (ArduCopter's defaults are 0, no action): it
+  warns at the low share, switches to RTL at the critical one and to LAND at the emergency
+  one, whatever the mode, GUIDED included.
 * No RC: STABILIZE flies level at hover thrust, as the PX4 personality's MANUAL.
 """
 
@@ -46,10 +52,12 @@ from sim_vehicle.autopilot import (
     Outcome,
     SetpointOutcome,
 )
+from sim_vehicle.battery import BatteryAction, failsafe_action
 from sim_vehicle.position_controller import AttitudeThrust, attitude_for_velocity, velocity_setpoint
 
 _ARMABLE = (CopterMode.STABILIZE, CopterMode.GUIDED, CopterMode.GUIDED_NOGPS, CopterMode.LOITER)
 _HOLDING = (CopterMode.LOITER, CopterMode.BRAKE)
+_RETURNING = (CopterMode.RTL, CopterMode.LAND)
 
 # GUIDED submodes (ModeGuided::SubMode, the ones flown here)
 SUB_TAKEOFF = "takeoff"
@@ -181,6 +189,20 @@ class ArduCopter(Autopilot):
         self._enter_mode(CopterMode.LAND)
         return Outcome(CommandResult.ACCEPTED)
 
+    def command_return(self) -> Outcome:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH: ArduCopter switches to RTL."""
+        return self.command_set_mode(CopterMode.RTL)
+
+    def command_reposition(self, target_ned_m: tuple[float, float, float]) -> Outcome:
+        """MAV_CMD_DO_REPOSITION: GUIDED, holding at ``target_ned_m`` (flying only)."""
+        if not all(math.isfinite(v) for v in target_ned_m) or -target_ned_m[2] < 1.0:
+            return self._deny(CommandResult.DENIED, f"Reposition: bad target {target_ned_m!r}")
+        if not self._armed or self.landed():
+            return self._deny(CommandResult.FAILED, "Reposition: not flying")
+        self._enter_mode(CopterMode.GUIDED)
+        self._hold_ned_m = target_ned_m
+        return Outcome(CommandResult.ACCEPTED)
+
     def guided_attitude(
         self, sp: AttitudeSetpoint, climb_or_thrust: float, use_thrust: bool
     ) -> SetpointOutcome:
@@ -230,6 +252,23 @@ class ArduCopter(Autopilot):
             self._announce(SEVERITY_INFO, "GCS Failsafe Cleared")
 
     # ------------------------------------------------------------------- tick
+    def _check_battery(self) -> None:
+        """The battery failsafe (module doc): warn, then RTL, then LAND."""
+        state = self.battery.charge_state
+        action = failsafe_action(state, self._charge_state, self._armed and not self.landed())
+        self._charge_state = state
+        share = f"{100.0 * self.battery.remaining_share:.0f} %"
+        if action is BatteryAction.WARN:
+            self._announce(SEVERITY_WARNING, f"Battery 1 is low: {share} remaining")
+        elif action is BatteryAction.RETURN and self._cmode not in _RETURNING:
+            self._count("failsafe_battery_return")
+            self._announce(SEVERITY_WARNING, f"Battery 1 is critical ({share}): RTL")
+            self._enter_mode(CopterMode.RTL)
+        elif action is BatteryAction.LAND and self._cmode is not CopterMode.LAND:
+            self._count("failsafe_battery_land")
+            self._announce(SEVERITY_WARNING, f"Battery 1 is critical ({share}): LAND")
+            self._enter_mode(CopterMode.LAND)
+
     def _check_failsafe(self) -> None:
         c = self.copter
         if (

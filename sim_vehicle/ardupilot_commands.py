@@ -6,7 +6,9 @@ The transport, trust, acknowledgement and stream parts are the PX4 handler's
 * DO_SET_MODE: param1 base_mode with CUSTOM_MODE_ENABLED, param2 the mode *number*
   (SET_MODE: ``custom_mode`` is the number). A flown mode is ACCEPTED, a known ArduCopter
   mode the simulator does not fly UNSUPPORTED, anything else FAILED.
-* NAV_TAKEOFF (COMMAND_LONG): param7 is the altitude above home, not AMSL.
+* NAV_TAKEOFF (COMMAND_LONG): param7 is the altitude above home, not AMSL (as for
+  DO_REPOSITION). NAV_RETURN_TO_LAUNCH and DO_REPOSITION go to the shared handler, which
+  calls :class:`ArduCopter`'s ``command_return`` (RTL) and ``command_reposition`` (GUIDED).
 * COMPONENT_ARM_DISARM: param2 2989 forces arming, 21196 forces disarming.
 * SET_ATTITUDE_TARGET (``GCS_MAVLINK_Copter::handle_message_set_attitude_target``): the
   throttle may not be ignored, the quaternion must be unit length within 1e-3 unless the
@@ -74,10 +76,16 @@ class ArduPilotCommandHandler(CommandHandler):
             return []
         params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6)
         takeoff_rel = None if math.isnan(msg.param7) else float(msg.param7)  # above home
-        return self._command(msg, int(msg.command), (*params, msg.param7), takeoff_rel)
+        where = (msg.param5, msg.param6)  # degrees
+        return self._command(msg, int(msg.command), (*params, msg.param7), takeoff_rel, where)
 
     def _command(
-        self, msg: Any, command: int, params: tuple[float, ...], takeoff_rel_m: float | None
+        self,
+        msg: Any,
+        command: int,
+        params: tuple[float, ...],
+        takeoff_rel_m: float | None,
+        where_deg: tuple[float, float] = (math.nan, math.nan),
     ) -> list[Message]:
         ap = self.copter
         p1, p2 = params[0], params[1]
@@ -94,7 +102,7 @@ class ArduPilotCommandHandler(CommandHandler):
         elif command == CMD_DO_SET_MODE:
             outcome = self._set_copter_mode(p1, p2)
         else:
-            return super()._command(msg, command, params, takeoff_rel_m)
+            return super()._command(msg, command, params, takeoff_rel_m, where_deg)
         return self._ack(msg, command, outcome)
 
     def _set_copter_mode(self, base_mode: float, number: float) -> Outcome:

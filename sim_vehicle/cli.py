@@ -1,12 +1,16 @@
-"""``sim-vehicle``: the simulated hexcopter autopilot as a MAVLink 2 peer over UDP.
+"""``sim-vehicle``: the simulated hexcopter autopilot as a MAVLink 2 peer (UDP, TCP, serial).
 
 Example::
 
-    sim-vehicle --link udpin:127.0.0.1:14550 --speed 10 --log truth.jsonl
+    sim-vehicle --link udpout:127.0.0.1:14540 --speed 10 --log truth.jsonl
 
-``--speed N`` scales the clock: N simulated seconds per wall second; all rates,
-timeouts and ``time_boot_ms`` are simulated time. With ``udpin:HOST:0`` an ephemeral
-port is bound. Once the socket is open one line is printed to stdout::
+``--link`` takes pymavlink's connection strings (``link_spec.py``): by default
+``udpout:127.0.0.1:14540``, as PX4 SITL's offboard link sends to the companion there;
+``udpin:HOST:PORT`` listens, ``tcpin:HOST:PORT`` serves one TCP client, ``tcp:HOST:PORT``
+connects, ``serial:/dev/ttyX:BAUD`` opens a serial port. ``--speed N`` scales the clock:
+N simulated seconds per wall second; all rates, timeouts and ``time_boot_ms`` are
+simulated time. With ``udpin:HOST:0`` or ``tcpin:HOST:0`` an ephemeral port is bound.
+Once the link is open one line is printed to stdout::
 
     sim-vehicle: listening udpin:127.0.0.1:40123 sysid 1 speed 10x
 
@@ -40,12 +44,14 @@ from typing import Any
 import numpy as np
 
 from sim_vehicle.autopilot import AutopilotParams
+from sim_vehicle.battery import BatteryParams
 from sim_vehicle.errors import ParamError, SimVehicleError
 from sim_vehicle.geo import Home
-from sim_vehicle.link_spec import LinkSpec, parse_link
+from sim_vehicle.link_spec import LISTENING, LinkSpec, parse_link
 from sim_vehicle.mavlink_endpoint import SimVehicleEndpoint
 from sim_vehicle.personality import PERSONALITIES
 from sim_vehicle.signing import load_key
+from sim_vehicle.tlog import Tlog
 from sim_vehicle.truth_log import TruthLog
 from sim_vehicle.wind import WindParams
 
@@ -61,10 +67,14 @@ def _triple(text: str, what: str) -> tuple[float, float, float]:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="sim-vehicle", description=__doc__.split("\n\n")[0])
     ap.add_argument(
-        "--link", default="udpin:127.0.0.1:14550", help="udpin:HOST:PORT | udpout:HOST:PORT"
+        "--link",
+        default="udpout:127.0.0.1:14540",
+        help="udpout:HOST:PORT | udpin:HOST:PORT | tcpin:HOST:PORT | tcp:HOST:PORT | "
+        "serial:/dev/ttyX[:BAUD]",
     )
     ap.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second")
     ap.add_argument("--log", help="truth log (JSON lines)")
+    ap.add_argument("--tlog", help="MAVLink telemetry log (.tlog): every message sent and received")
     ap.add_argument(
         "--log-rate", type=float, default=10.0, help="truth log rate, Hz of simulated time"
     )
@@ -107,6 +117,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--param", action="append", default=[], metavar="NAME=VALUE",
         help="ArduCopter parameter at boot (--autopilot ardupilot; repeatable)",
     )  # fmt: skip
+    ap.add_argument(
+        "--battery-mah", type=float, default=10_000.0, help="battery capacity, mAh (6S pack)"
+    )
+    ap.add_argument("--battery-share", type=float, default=1.0, help="battery charge at boot, 0..1")
     return ap
 
 
@@ -171,6 +185,7 @@ def _settings(args: argparse.Namespace) -> tuple[LinkSpec, Home, AutopilotParams
         offboard_loss_timeout_s=args.offboard_timeout,
         failsafe_land_after_s=args.failsafe_land_after,
         wind=wind,
+        battery=BatteryParams(capacity_mah=args.battery_mah, initial_share=args.battery_share),
     )
     return link, home, params
 
@@ -196,18 +211,22 @@ async def _serve(
         return 2
     with contextlib.ExitStack() as stack:
         log = stack.enter_context(TruthLog(args.log, home, args.log_rate)) if args.log else None
+        tlog = stack.enter_context(Tlog(args.tlog)) if args.tlog else None
         endpoint = SimVehicleEndpoint(
             autopilot, link, home, args.speed, args.sysid, args.compid, log, args.clock_anchor,
-            **options,
+            tlog=tlog, **options,
         )  # fmt: skip
         try:
             await endpoint.start()
-        except OSError as exc:
+        except (OSError, SimVehicleError) as exc:
             print(f"sim-vehicle: cannot open {link}: {exc}", file=sys.stderr)
             return 1
         host, port = endpoint.local_address or (link.host, link.port)
-        where = f"{link.kind}:{host}:{port}" if link.kind == "udpin" else str(link)
-        verb = "listening" if link.kind == "udpin" else "sending to"
+        listening = link.kind in LISTENING
+        where = f"{link.kind}:{host}:{port}" if listening else str(link)
+        verb = {"udpout": "sending to", "tcp": "connecting to", "serial": "open on"}.get(
+            link.kind, "listening"
+        )
         print(f"sim-vehicle: {verb} {where} sysid {args.sysid} speed {args.speed:g}x", flush=True)
         await endpoint.run(stop, args.duration)
     counters = dict(sorted({**endpoint.counters, **autopilot.counters}.items()))

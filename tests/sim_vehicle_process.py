@@ -50,9 +50,13 @@ def require_sim_vehicle() -> None:
 
 @contextlib.asynccontextmanager
 async def sim_vehicle(
-    speed: float = SPEED, *extra: str, counters: dict[str, int] | None = None
+    speed: float = SPEED,
+    *extra: str,
+    counters: dict[str, int] | None = None,
+    link: str = "udpin:127.0.0.1:0",
 ) -> AsyncIterator[int]:
-    """Start ``python -m sim_vehicle --link udpin:127.0.0.1:0``; yield the port it bound.
+    """Start ``python -m sim_vehicle --link LINK``; yield the port it bound (listening
+    links; 0 for the others: ``udpout``, ``tcp``, serial).
 
     ``counters``, if given, is filled with the counters sim-vehicle prints on exit.
     """
@@ -62,7 +66,7 @@ async def sim_vehicle(
         "-m",
         "sim_vehicle",
         "--link",
-        "udpin:127.0.0.1:0",
+        link,
         "--speed",
         str(speed),
         *extra,
@@ -74,10 +78,10 @@ async def sim_vehicle(
         line = (await asyncio.wait_for(proc.stdout.readline(), 20.0)).decode()
         # "sim-vehicle: listening udpin:127.0.0.1:40123 sysid 1 speed 10x"
         words = line.split()
-        if len(words) < 3 or words[1] != "listening":
+        if len(words) < 3 or words[1] not in ("listening", "sending", "connecting", "open"):
             _, err = await proc.communicate()
             raise RuntimeError(f"sim-vehicle did not start: {line!r} {err.decode()[-500:]}")
-        yield int(words[2].rsplit(":", 1)[1])
+        yield int(words[2].rsplit(":", 1)[1]) if words[1] == "listening" else 0
     finally:
         if proc.returncode is None:
             proc.terminate()
@@ -109,12 +113,14 @@ async def fly_handshake_east_north(
     assert link.latest_telemetry().mode == sim.control_mode  # type: ignore[union-attr]
 
     async def fly(phi: float, theta: float, sim_s: float) -> tuple[np.ndarray, np.ndarray]:
-        """(ENU displacement, ENU velocity change) over sim_s with this paper attitude."""
+        """(ENU displacement, ENU velocity change) over sim_s of vehicle time with this
+        paper attitude (vehicle time: a loaded host slows the simulation, not the test)."""
         roll, pitch, thrust01 = frames.paper_to_mavlink_attitude(phi, theta, 0.0)
         s0 = link.latest_telemetry()
         assert s0 is not None
-        t_end = asyncio.get_running_loop().time() + sim_s / speed
-        while asyncio.get_running_loop().time() < t_end:
+        guard = asyncio.get_running_loop().time() + 20.0 * sim_s / speed + 10.0
+        while (s := link.latest_telemetry()) is not None and s.t_s < s0.t_s + sim_s:
+            assert asyncio.get_running_loop().time() < guard, "the vehicle's clock stopped"
             await link.send_attitude(roll, pitch, thrust01)
             await asyncio.sleep(0.01)
         s1 = link.latest_telemetry()

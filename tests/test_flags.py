@@ -29,7 +29,7 @@ PARSERS: dict[str, Callable[[], argparse.ArgumentParser]] = {
     "bench --sim": bench.build_sim_parser,
     "embedded-broker": embedded_broker.build_parser,
 }
-UNITS = ("-m", "-s", "-deg", "-hz", "-m-s")
+UNITS = ("-m", "-s", "-ms", "-deg", "-hz", "-m-s")
 DIMENSIONLESS = {"--speed", "--buffer"}  # a clock ratio, a fraction of the half-frame
 
 
@@ -204,7 +204,7 @@ def test_set_wins_over_a_named_flag_and_a_named_flag_over_the_environment(
 ) -> None:
     from gcs_tracker.config.settings import settings_from_args
 
-    monkeypatch.setenv("GCS_TRACKER_MAVLINK__LINK", "udp:10.0.0.1:14550")
+    monkeypatch.setenv("GCS_TRACKER_MAVLINK__LINK", "udpout:10.0.0.1:14550")
     monkeypatch.setenv("GCS_TRACKER_ALTITUDE__Z_MAX_M", "180")
     p = subcommand_parser("run")
     s = settings_from_args(p.parse_args(["--link", "udpin:0.0.0.0:14551", "--fov-h-deg", "80",
@@ -253,5 +253,5 @@ def test_an_out_of_range_origin_is_a_configuration_error(
 ) -> None:
     from gcs_tracker.config import check_config
 
-    assert check_config.main(["--origin", "95,8"]) == 1
+    assert check_config.main(["--origin", "95,8"]) == 2
     assert "origin.lat_deg" in capsys.readouterr().err

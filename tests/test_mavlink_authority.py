@@ -26,7 +26,7 @@ async def flying(
 ) -> AsyncIterator[tuple[TinyAutopilot, MavlinkLink]]:
     """Armed and in OFFBOARD at the link's request: the link has command."""
     pilot, port = await start_pilot()
-    link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}", FAST)
     beating = asyncio.create_task(beat(pilot))
     await link.connect(timeout_s=2.0)
     await link.arm(timeout_s=2.0)
@@ -59,7 +59,7 @@ async def test_an_ack_for_another_ground_station_is_not_ours(ours: tuple[int, in
     cfg = FAST if ours is None else MavlinkLinkConfig(
         source_system=ours[0], source_component=ours[1], command_attempt_s=0.15
     )  # fmt: skip
-    link = MavlinkLink(f"udp:127.0.0.1:{port}", cfg)
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}", cfg)
     beating = asyncio.create_task(beat(pilot))
     try:
         await link.connect(timeout_s=2.0)
@@ -123,7 +123,7 @@ async def test_an_unknown_autopilot_is_refused_before_any_command(
     """Another firmware, or an ArduPilot that is no Copter (Plane numbers its modes
     differently): refused at connect, and nothing is ever sent to it."""
     pilot, port = await start_pilot(autopilot=autopilot, vehicle_type=vehicle_type)
-    link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}", FAST)
     beating = asyncio.create_task(beat(pilot))
     try:
         with pytest.raises(LinkError, match=says):
@@ -142,7 +142,7 @@ async def test_an_ardupilot_that_cannot_read_thrust_as_thrust_is_not_armed() -> 
     """ArduCopter that never confirms GUID_OPTIONS bit 3 (here: no parameter protocol):
     arming is refused with the reason, and no command or setpoint is sent."""
     pilot, port = await start_pilot(autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, custom_mode=0)
-    link = MavlinkLink(f"udp:127.0.0.1:{port}", FAST)
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}", FAST)
     beating = asyncio.create_task(beat(pilot))
     try:
         await link.connect(timeout_s=2.0)

@@ -218,7 +218,7 @@ def _handler() -> tuple[CommandHandler, Autopilot]:
 
 @settings(max_examples=300, deadline=None)
 @given(
-    st.sampled_from([21, 22, 176, 400, 510, 511, 512, 520, 0, 16, 31000, 65535]),
+    st.sampled_from([20, 21, 22, 176, 192, 400, 510, 511, 512, 519, 520, 0, 16, 31000, 65535]),
     st.lists(finite_or_not, min_size=7, max_size=7),
     st.booleans(),
 )
@@ -589,7 +589,7 @@ def test_cli_runs_flies_and_flushes_the_truth_log_on_sigterm(tmp_path) -> None:
 
 
 def test_cli_refuses_bad_options(capsys) -> None:
-    assert cli_main(["--link", "tcp:1.2.3.4:5"]) == 2
+    assert cli_main(["--link", "udpbcast:1.2.3.4:5"]) == 2
     assert "unsupported link type" in capsys.readouterr().err
     assert cli_main(["--home", "1,2"]) == 2
     assert "LAT,LON,ALT" in capsys.readouterr().err

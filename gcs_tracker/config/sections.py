@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 from urllib.parse import urlsplit
 
-from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
+from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator, model_validator
 
 from gcs_tracker.config.addresses import parse_mqtt_url
 from gcs_tracker.core.geodesy import GeoOrigin
@@ -27,8 +27,12 @@ from gcs_tracker.service.domain.fix_plausibility import PlausibilityConfig
 from gcs_tracker.service.domain.fix_schema import (
     FIX_TOPIC_FILTER,
     ID_CHARS_LIMIT,
+    MAX_OWNTRACKS_PAYLOAD_BYTES,
+    MAX_PAYLOAD_BYTES,
     OWNTRACKS_TOPIC_FILTER,
 )
+from gcs_tracker.service.domain.fix_topics import FixTopics
+from gcs_tracker.service.domain.link_address import parse_link_address
 from gcs_tracker.service.domain.target_conflict import ConflictConfig
 
 Pos = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
@@ -128,7 +132,7 @@ class WeightsSection(Section):
 
 
 class MpcSection(Section):
-    mode: Literal["gain", "qp"] = "gain"  # the paper's k_min + saturation, or the box QP
+    mode: Literal["gain", "qp"] = "qp"  # constrained MPC (DAQP), or the paper's k_min + saturation
 
 
 class RejectionSection(Section):
@@ -165,7 +169,10 @@ class MqttSection(Section):
     owntracks_topic: str = OWNTRACKS_TOPIC_FILTER
     status_topic: str = "gcs-tracker/status"
     events_topic: str = "gcs-tracker/events"
-    max_payload_bytes: Annotated[int, Field(ge=64, le=1_048_576)] = 4096
+    max_payload_bytes: Annotated[int, Field(ge=64, le=1_048_576)] = MAX_PAYLOAD_BYTES
+    max_owntracks_payload_bytes: Annotated[int, Field(ge=64, le=1_048_576)] = (
+        MAX_OWNTRACKS_PAYLOAD_BYTES
+    )
     connect_timeout_s: Pos = 5.0
     operation_timeout_s: Pos = 5.0
     keepalive_s: Annotated[int, Field(ge=1, le=3600)] = 10
@@ -184,6 +191,7 @@ class MqttSection(Section):
         if self.password is not None and self.password_file is not None:
             raise ValueError("give the MQTT password or password_file, not both")
         self.security()  # files exist, a password has its username, TLS files need mqtts
+        self.fix_topics()  # each filter has its '+' levels (ConfigError, a ValueError)
         return self
 
     def host_port(self) -> tuple[str, int]:
@@ -207,11 +215,13 @@ class MqttSection(Section):
             key_file=self.key_file,
         )
 
+    def fix_topics(self) -> FixTopics:
+        """The fix topic filters the intake matches topics against."""
+        return FixTopics(self.fix_topic, self.owntracks_topic if self.owntracks_enabled else None)
+
     def topics(self) -> tuple[str, ...]:
         """Topic filters to subscribe to."""
-        return (self.fix_topic, self.owntracks_topic) if self.owntracks_enabled else (
-            self.fix_topic,
-        )  # fmt: skip
+        return self.fix_topics().filters()
 
     def to_mqtt_config(self) -> MqttConfig:
         host, port = self.host_port()
@@ -230,7 +240,13 @@ class MqttSection(Section):
 
 
 class MavlinkSection(Section):
-    """Vehicle link: ``udp:HOST:PORT`` (we send to a listening vehicle) or ``udpin:...``.
+    """Vehicle link: a connection string as pymavlink writes it (``domain.link_address``).
+
+    ``link``: ``udpin:HOST:PORT`` (or ``udp:``) listens, by default on loopback port
+    14540 where PX4's offboard link sends; ``udpout:HOST:PORT`` sends to a vehicle
+    listening there; ``tcp:HOST:PORT`` connects, ``tcpin:HOST:PORT`` listens for TCP;
+    ``/dev/ttyAMA0:921600`` (or ``serial:/dev/ttyAMA0:921600``) opens a serial port.
+    Checked when the settings load (a bad string is a configuration error).
 
     ``system_id`` / ``component_id``: the tracker's MAVLink identity, by default a
     companion of the vehicle (1:191, MAV_COMP_ID_ONBOARD_COMPUTER), never a ground
@@ -240,7 +256,7 @@ class MavlinkSection(Section):
     """
 
     backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
-    link: str = "udp:127.0.0.1:14550"
+    link: str = "udpin:127.0.0.1:14540"
     system_id: Annotated[int, Field(ge=1, le=255)] = 1
     component_id: Annotated[int, Field(ge=1, le=255)] = 191
     signing_key_file: Path | None = None
@@ -252,6 +268,16 @@ class MavlinkSection(Section):
     delay_compensation: bool = True  # predict the state over the measured link delay
     max_delay_ms: Pos = 600.0  # one-way delay (TIMESYNC) beyond which the tracker holds
     max_telemetry_age_ms: Pos = 2000.0  # telemetry older than this: the tracker holds
+    # battery below this share of its charge (0..1) while tracking: stop and command RTL
+    # (exit BATTERY_LOW); 0 turns it off. Above PX4's BAT_LOW_THR (0.15), so the tracker
+    # hands the vehicle back before the autopilot's own failsafe has to take it.
+    return_below_battery_share: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.25
+
+    @field_validator("link")
+    @classmethod
+    def _link_parses(cls, value: str) -> str:
+        parse_link_address(value)  # ConfigError (a ValueError) names what is wrong
+        return value.strip()
 
     @model_validator(mode="after")
     def _signing_needs_pymavlink(self) -> MavlinkSection:
@@ -315,6 +341,11 @@ class TargetsSection(Section):
             raise ValueError(
                 f"drop_after_s ({self.drop_after_s}) must exceed stale_after_s "
                 f"({self.stale_after_s})"
+            )
+        if not self.drop_after_s > self.max_age_s + self.future_tolerance_s:
+            raise ValueError(
+                f"drop_after_s ({self.drop_after_s}) must exceed max_age_s + "
+                f"future_tolerance_s ({self.max_age_s} + {self.future_tolerance_s})"
             )
         return self
 

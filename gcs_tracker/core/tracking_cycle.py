@@ -16,9 +16,10 @@ One :meth:`TrackingCycle.step` per control period ``horizon.dt_s``, for every ru
    at later steps (:mod:`gcs_tracker.core.prediction_store`); the bounding-rectangle
    plan and its altitude (eq. 2.7, Fig. 2.2, :func:`trajectory.plan_trajectory`); the
    stacked reference ``[Y~]`` (eq. 2.8);
-3. the MPC (eq. 2.27 gain, gain-scheduled on the altitude, or the box-constrained QP,
-   by ``params.mpc_mode``) and :func:`gcs_tracker.core.mpc.apply_limits`; the limited
-   command is the controller's memory (eq. 2.12 integrated after the limits: no wind-up);
+3. the MPC (the constrained QP of :mod:`core.constrained_mpc`, or eq. 2.27's gain, both
+   gain-scheduled on the altitude, by ``params.mpc_mode``) and
+   :func:`gcs_tracker.core.mpc.apply_limits`; the limited command is the controller's
+   memory (eq. 2.12 integrated after the limits: no wind-up);
 4. rejection (section 2.5) with the edge flags of the camera model applied to the
    targets' latest positions at the current vehicle pose;
 5. optionally (``keep_particles``) the predicted in-frame share: the fraction of the
@@ -36,19 +37,22 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 import numpy.typing as npt
 
 from gcs_tracker.core.approach import resume_step
 from gcs_tracker.core.camera import edge_or_out, image_coords
+from gcs_tracker.core.constrained_mpc import ConstrainedMpc
+from gcs_tracker.core.control_step import mpc_step, offset_free_state
+from gcs_tracker.core.cycle_output import CycleOutput
 from gcs_tracker.core.delay_compensation import DelayCompensator
+from gcs_tracker.core.disturbance import DisturbanceObserver
 from gcs_tracker.core.mpc import (
     AttitudeCommand,
     apply_limits,
     build_mpc,
-    mpc_gain_step,
     vertical_thrust,
 )
 from gcs_tracker.core.params import TrackerParams
@@ -57,7 +61,6 @@ from gcs_tracker.core.prediction_store import (
     PredictionStore,
     grow_targets,
 )
-from gcs_tracker.core.qp_mpc import QpMpc
 from gcs_tracker.core.rejection import RunRejection, update_rejection_runs
 from gcs_tracker.core.target_estimator import TargetEstimate, new_estimate, update_estimate
 from gcs_tracker.core.trajectory import (
@@ -80,52 +83,6 @@ from gcs_tracker.errors import InputError
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
-
-
-@dataclass(frozen=True)
-class CycleOutput:
-    """What one step produced for the ``B`` runs (paper frame).
-
-    Attributes
-    ----------
-    t_s : float
-    x_k : ndarray, shape (B, 11)
-        The state the MPC used (eq. 2.9).
-    u_raw : ndarray, shape (B, 3)
-        The MPC's unlimited ``[phidot_c, thetadot_c, T_d]``.
-    command : AttitudeCommand
-        The limited command, arrays of shape (B,), thrust with the 1/cos feed-forward.
-    reference : ndarray, shape (B, K*ny)
-        ``[Y~]`` (eq. 2.8).
-    hovering : ndarray of bool, shape (B,)
-        No active target: holding position.
-    plan_xy_m : ndarray, shape (B, S, 2)
-        The plan's centres (eq. 2.7); NaN where hovering.
-    z_plan_m : ndarray, shape (B,)
-        The planned altitude (the hold altitude where hovering).
-    z_unclamped_m : ndarray, shape (B,)
-        The altitude the targets need before the clamp; NaN where hovering.
-    band : ndarray of int, shape (B,)
-        The gain-scheduling band in use.
-    rejections : tuple of RunRejection
-        The rejections made at this step.
-    predicted_in_frame : ndarray, shape (B,)
-        Predicted share of the active targets' particles in frame; NaN where hovering or
-        when the cycle keeps no particles.
-    """
-
-    t_s: float
-    x_k: FloatArray
-    u_raw: FloatArray
-    command: AttitudeCommand
-    reference: FloatArray
-    hovering: BoolArray
-    plan_xy_m: FloatArray
-    z_plan_m: FloatArray
-    z_unclamped_m: FloatArray
-    band: npt.NDArray[np.intp]
-    rejections: tuple[RunRejection, ...]
-    predicted_in_frame: FloatArray
 
 
 def _checked_observation(
@@ -185,7 +142,7 @@ class TrackingCycle:
         n_b = len(self._rngs)
         self.n_runs = n_b
         self.tables = build_mpc(params)
-        self._store = PredictionStore(
+        self.store = PredictionStore(
             n_b,
             n_targets,
             params.horizon,
@@ -193,9 +150,9 @@ class TrackingCycle:
             prediction_cache_s,
             keep_particles,
         )
-        self._qp = (
-            [QpMpc(self.tables, params) for _ in range(n_b)] if params.mpc_mode == "qp" else None
-        )
+        t, qp, fo = self.tables, params.mpc_mode == "qp", params.offset_free
+        self._qp = ConstrainedMpc(t, params.vehicle, params.altitude, n_b) if qp else None
+        self._dist = DisturbanceObserver(n_b, t.ad, t.bd, params.vehicle) if fo else None
         self._est: list[list[TargetEstimate | None]] = [[None] * n_targets for _ in range(n_b)]
         self._known: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
         self._stale: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
@@ -230,7 +187,7 @@ class TrackingCycle:
         self._est_pos = grow_targets(self._est_pos, n_new, 0.0)
         self._est_cog = grow_targets(self._est_cog, n_new, 0.0)
         self._edge_counts = grow_targets(self._edge_counts, n_new, 0)
-        self._store.add_targets(n_new)
+        self.store.add_targets(n_new)
 
     def add_fix(
         self,
@@ -269,7 +226,7 @@ class TrackingCycle:
         self._stale[run, target] = False
         self._est_pos[run, target] = new.pos_m
         self._est_cog[run, target] = new.cog_rad  # 0 rad while unknown
-        self._store.forget(run, target)  # regenerated at the next step (section 2.1)
+        self.store.forget(run, target)  # regenerated at the next step (section 2.1)
 
     def set_stale(self, run: int, target: int) -> None:
         """Stop planning for a slot (no recent fixes) until its next fix."""
@@ -283,7 +240,7 @@ class TrackingCycle:
         self._est_pos[run, target] = 0.0
         self._est_cog[run, target] = 0.0
         self._edge_counts[run, target] = 0
-        self._store.forget(run, target)
+        self.store.forget(run, target)
 
     def estimate(self, run: int, target: int) -> TargetEstimate | None:
         return self._est[run][target]
@@ -379,7 +336,7 @@ class TrackingCycle:
             prev = self._centre[runs]  # NaN unless resuming from a hold: nothing to limit
             self._had_plan[runs] = True
             self._hold[runs] = np.nan
-            means, lo, hi = self._store.summaries(t_s, runs, active, self._est, self._rngs)
+            means, lo, hi = self.store.summaries(t_s, runs, active, self._est, self._rngs)
             plan = plan_trajectory(means, lo, hi, active[runs], p.camera, p.altitude)
             dt_s = hz.dt_s if self._last_t_s is None else max(t_s - self._last_t_s, 1e-3)
             xy_lim, self._centre[runs] = resume_step(plan.xy_m, prev, dt_s, hz.dt_s)
@@ -388,7 +345,7 @@ class TrackingCycle:
             z_plan[runs] = plan.z_m
             z_need[runs] = plan.z_unclamped_m
             xy[runs] = plan.xy_m
-            ends = self._store.particles_at_h(runs)  # (R, T, P, 2), or None
+            ends = self.store.particles_at_h(runs)  # (R, T, P, 2), or None
             if ends is not None:
                 share[runs] = predicted_share(ends, active[runs], plan, p.camera)
         idle: BoolArray = ~has
@@ -400,10 +357,9 @@ class TrackingCycle:
             y_ref[idle] = hold_reference(self._hold[idle], p.camera, hz)
             z_plan[idle] = self._hold[idle, 2]
         z_now = x[:, 5]
-        if self._qp is not None:
-            u = np.stack([self._qp[b].solve(x[b], y_ref[b], float(z_now[b])) for b in range(n_b)])
-        else:
-            u = mpc_gain_step(self.tables, x, y_ref, z_now)  # eq. 2.27, gain-scheduled on z
+        d, g, delayed = self._dist, p.vehicle.g_m_s2, obs_age_s + cmd_delay_s > 0.5 * hz.dt_s
+        x_mpc = offset_free_state(d, x, x_obs[:, 6:9], t_s, self._last_t_s, delayed, hz.dt_s, g)
+        u = mpc_step(self.tables, self._qp, x_mpc, y_ref, z_now, d, g)  # offset-free if d
         lim = apply_limits(u, self._phi_c, self._theta_c, hz.dt_s, p.vehicle)
         cmd = AttitudeCommand(
             np.asarray(lim.phi_rad, dtype=np.float64),
@@ -411,6 +367,8 @@ class TrackingCycle:
             np.asarray(lim.thrust, dtype=np.float64),
         )
         # controller memory (eq. 2.12 integrated, after the limits: no wind-up)
+        if d is not None:
+            d.record(x_mpc, self._phi_c, self._theta_c, cmd, hz.dt_s)
         self._phi_c, self._theta_c = cmd.phi_rad.copy(), cmd.theta_rad.copy()
         self._thrust_est = x[:, THRUST].copy()
         self._thrust_cmd = vertical_thrust(cmd)

@@ -1,14 +1,16 @@
 """The service's ports: what it needs from the vehicle, the fix source and the status sink.
 
 :class:`VehicleLink` (with its value types :class:`VehicleTelemetry`,
-:class:`LinkCounters`, :class:`LinkAddress`) has three adapters:
-``adapters.mavlink.link.MavlinkLink`` (pymavlink over UDP), ``adapters.mavsdk.link.MavsdkLink``
-(the native MAVSDK 4 binding) and ``adapters.fake.link.FakeLink`` (in memory, for unit
-tests). :class:`FixSource` yields :class:`RawMessage` values (MQTT:
+:class:`LinkCounters`; where the vehicle is: ``domain.link_address``) has three adapters:
+``adapters.mavlink.link.MavlinkLink`` (pymavlink over UDP, TCP or serial),
+``adapters.mavsdk.link.MavsdkLink`` (the native MAVSDK 4 binding) and
+``adapters.fake.link.FakeLink`` (in memory, for unit tests).
+:class:`FixSource` yields :class:`RawMessage` values (MQTT:
 ``adapters.mqtt.fix_source.MqttFixSource``; in memory: ``adapters.fake.fix_source``);
 :class:`StatusSink` receives the status document and the service events
 (``adapters.mqtt.status_sink``; in memory: ``adapters.fake.status_sink``) and
 :class:`Publisher` is the bytes-on-a-topic port it publishes through.
+:class:`ViewSink` takes the operator page's snapshots (``adapters.web.server``).
 
 Everything crossing this port is in MAVLink's conventions (NED, aerospace roll/pitch/yaw,
 thrust normalised 0..1). The service converts to and from the paper's frame with
@@ -32,14 +34,13 @@ with a message naming the step and the reason.
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, replace
 from types import TracebackType
-from typing import Any, Literal, Protocol, Self
+from typing import Any, Protocol, Self
 
 from gcs_tracker.core.geodesy import GeoOrigin
-from gcs_tracker.errors import ConfigError, InputError
+from gcs_tracker.errors import InputError
 from gcs_tracker.service.domain.service_event import ServiceEvent
 
 # PX4 flight-mode names as the adapters report them in VehicleTelemetry.mode (another
@@ -48,6 +49,7 @@ MODE_OFFBOARD = "OFFBOARD"
 MODE_HOLD = "AUTO.LOITER"
 MODE_LAND = "AUTO.LAND"
 MODE_TAKEOFF = "AUTO.TAKEOFF"
+MODE_RTL = "AUTO.RTL"
 
 # Default waits (s). A command's timeout covers all its retries and the confirmation
 # (mode seen in HEARTBEAT, armed flag seen), not one attempt.
@@ -212,56 +214,6 @@ class LinkCounters:
         return replace(self, **{k: getattr(self, k) + n for k, n in increments.items()})
 
 
-@dataclass(frozen=True)
-class LinkAddress:
-    """Where the vehicle is, parsed from the string a user types.
-
-    ``udp:HOST:PORT`` and ``udpout:HOST:PORT`` mean the vehicle listens at HOST:PORT and
-    we send to it (from an ephemeral port; the vehicle replies to that). So
-    ``--link udp:127.0.0.1:14550`` talks to a vehicle (or ``sim-vehicle --link
-    udpin:127.0.0.1:14550``) listening on local port 14550. Note that this differs from
-    pymavlink's ``mavutil``, where ``udp:`` listens. ``udpin:HOST:PORT`` means we bind
-    HOST:PORT and wait for the vehicle to send to us; we reply to whoever sent last.
-    """
-
-    direction: Literal["out", "in"]
-    host: str
-    port: int
-
-    def __str__(self) -> str:
-        return f"udp{self.direction}:{self.host}:{self.port}"
-
-
-_ADDRESS_RE = re.compile(r"^(udp|udpout|udpin)(?:://|:)(\[[^\]]+\]|[^:/\s]*):(\d+)$")
-
-
-def parse_link_address(text: str) -> LinkAddress:
-    """Parse ``udp:HOST:PORT`` / ``udpout:HOST:PORT`` / ``udpin:HOST:PORT``.
-
-    ``udp://HOST:PORT`` style (with ``//``) is accepted too. An empty host with
-    ``udpin`` binds every interface.
-
-    Raises
-    ------
-    ConfigError
-        For any other form, an empty ``udpout`` host, or a port outside 1..65535.
-    """
-    m = _ADDRESS_RE.match(text.strip())
-    if m is None:
-        raise ConfigError(
-            f"link address {text!r} is not udp:HOST:PORT, udpout:HOST:PORT or udpin:HOST:PORT"
-        )
-    scheme, host, port_text = m.groups()
-    host = host.strip("[]")
-    port = int(port_text)
-    if not 1 <= port <= 65535:
-        raise ConfigError(f"link address {text!r}: port {port} is outside 1..65535")
-    direction: Literal["out", "in"] = "in" if scheme == "udpin" else "out"
-    if direction == "out" and not host:
-        raise ConfigError(f"link address {text!r}: sending needs a host")
-    return LinkAddress(direction, host or "0.0.0.0", port)
-
-
 class ClosingContext:
     """``async with`` for an adapter: ``__aexit__`` awaits its ``close()``."""
 
@@ -352,6 +304,11 @@ class VehicleLink(Protocol):
         """Command a landing (AUTO.LAND; ArduCopter LAND); returns once it is confirmed."""
         ...
 
+    async def return_to_launch(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        """Hand the vehicle back with a return (AUTO.RTL; ArduCopter RTL: the autopilot
+        flies home and lands); returns once the mode is confirmed, setpoints stopped."""
+        ...
+
     async def close(self) -> None:
         """Stop background tasks and release the connection. Idempotent."""
         ...
@@ -385,7 +342,12 @@ class FixSource(Protocol):
         ...
 
     async def wait_connected(self) -> None:
-        """Return once the broker has accepted the connection (the credentials are good)."""
+        """Return once the broker has accepted the connection (the credentials are good);
+        while the connection is down, once it is back."""
+        ...
+
+    async def wait_disconnected(self) -> None:
+        """Return once an accepted connection is lost (at once while it is down)."""
         ...
 
 
@@ -412,3 +374,16 @@ class StatusSink(Protocol):
     async def publish(self, status: dict[str, Any]) -> None: ...
 
     async def publish_event(self, event: ServiceEvent) -> None: ...
+
+
+class ViewSink(Protocol):
+    """Where the operator's page gets its snapshots (``adapters.web``).
+
+    :meth:`offer` hands over the newest view document (JSON bytes) and never waits: a
+    slow reader loses snapshots or its connection, the service never waits for it.
+    :meth:`serve` runs the page's server until cancelled.
+    """
+
+    def offer(self, document: bytes) -> None: ...
+
+    async def serve(self) -> None: ...

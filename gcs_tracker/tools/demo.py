@@ -3,19 +3,31 @@
 1. an MQTT broker: the one at ``--mqtt``, else Debian's ``mosquitto`` on a free loopback
    port with authentication (fresh passwords for ``tracker`` and ``replay`` and the ACL of
    :mod:`gcs_tracker.tools.broker_auth`, in ``DIR/broker-auth``), else the embedded amqtt
-   broker (:mod:`gcs_tracker.tools.embedded_broker`; anonymous, loopback only);
+   broker (:mod:`gcs_tracker.tools.embedded_broker`; loopback only, the same fresh
+   passwords, no ACL). At ``--mqtt`` the credential and TLS flags (``--mqtt-username``,
+   ``--mqtt-password-file``, ...; or ``$GCS_TRACKER_MQTT__PASSWORD``) are passed to both
+   the tracker and the replay;
 2. ``sim-vehicle`` (the simulated hexcopter autopilot, as PX4 or with ``--autopilot
-   ardupilot`` as ArduCopter) on a free UDP port, writing its truth log ``DIR/vehicle.jsonl``;
-3. the tracker (``gcs-tracker --link udp:... --mqtt ...``), status in ``DIR/status.jsonl``;
-4. once the tracker is tracking, ``gcs-tracker replay`` publishes the scenario's targets
-   for ``--duration-s`` simulated seconds and writes ``DIR/targets.jsonl``.
+   ardupilot`` as ArduCopter) on a free UDP port (or TCP, or a pseudo-terminal serial
+   pair: ``--vehicle-link``, :mod:`gcs_tracker.tools.vehicle_links`), writing its truth
+   log ``DIR/vehicle.jsonl`` and its MAVLink log ``DIR/vehicle.tlog``;
+3. the tracker (``gcs-tracker --link udpout:... --mqtt ...``), status in
+   ``DIR/status.jsonl``, MAVLink log ``DIR/tracker.tlog`` (pymavlink backend), with the
+   operator's page on a free loopback port (``demo: ui at http://...``; ``--no-ui`` leaves
+   it off);
+4. once the tracker runs (it arms and takes off only at the first admitted fix),
+   ``gcs-tracker replay`` publishes the scenario's targets and writes
+   ``DIR/targets.jsonl``; it is stopped ``--duration-s`` simulated seconds after the
+   vehicle is in attitude control (PX4 OFFBOARD, ArduCopter GUIDED: only that is scored).
 
 Every process runs the same scaled clock (``--speed``, one ``--clock-anchor-s``; sim-vehicle
 names it ``--clock-anchor``). Then it shuts down cleanly, tracker first (the vehicle is
 left hovering in its hold mode: PX4 AUTO.LOITER, ArduCopter LOITER), then the vehicle,
 then the broker; scores the truth logs with ``gcs-tracker score``'s code
-(:mod:`gcs_tracker.sim.metrics`), prints the metrics and writes ``DIR/metrics.json`` and
-the plot ``DIR/demo.png``. Each process's output is in ``DIR/<name>.log``.
+(:mod:`gcs_tracker.sim.metrics`), scores the session's ``.tlog`` the same way
+(``from_tlog`` in the metrics), prints the metrics and writes ``DIR/metrics.json``, the
+plot ``DIR/demo.png`` and the session report ``DIR/report.html``
+(:mod:`gcs_tracker.tools.report`). Each process's output is in ``DIR/<name>.log``.
 """
 
 from __future__ import annotations
@@ -29,14 +41,15 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from gcs_tracker.errors import ConfigError, DemoError, GcsTrackerError
-from gcs_tracker.flags import Default, add_flags, parser
+from gcs_tracker.flags import MQTT_SECURITY_FLAGS, Default, add_flags, parser
 from gcs_tracker.tools.broker_auth import broker_conf, write_credentials
+from gcs_tracker.tools.demo_plot import HOME, plot_demo
 from gcs_tracker.tools.processes import (
     ChildProcesses,
     drain,
@@ -45,9 +58,10 @@ from gcs_tracker.tools.processes import (
     read_line,
     wait_tcp,
 )
+from gcs_tracker.tools.vehicle_links import VEHICLE_LINKS, start_vehicle
 
-HOME = "47.397742,8.545594,488.0"  # sim-vehicle's default home; the replay's origin
-TRACKING_TIMEOUT_S = 60.0  # wall seconds for heartbeat, arm, take-off and OFFBOARD
+TLOG_KEYS = ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m", "n_samples")
+TRACKING_TIMEOUT_S = 60.0  # wall seconds for heartbeat, arm, take-off and attitude control
 
 
 @dataclass(frozen=True)
@@ -67,7 +81,11 @@ class DemoOptions:
     backend: str = "pymavlink"
     autopilot: str = "px4"  # sim-vehicle's personality: "px4" or "ardupilot"
     link_delay_ms: float = 0.0  # one-way, each way (sim_vehicle.link_delay relay), scaled ms
+    vehicle_link: str = "udp"  # udp, tcp or serial (tools/vehicle_links.py)
     tracker_settings: tuple[str, ...] = ()  # --set KEY=VALUE for the tracker
+    mqtt_flags: tuple[str, ...] = ()  # credential/TLS flags for tracker and replay at --mqtt
+    ui: bool = True  # the tracker serves the operator's page
+    ui_port: int | None = None  # None: a free loopback port
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.duration_s) and self.duration_s > 0):
@@ -76,56 +94,52 @@ class DemoOptions:
             raise ConfigError(f"--speed must be in (0, 50], got {self.speed!r}")
         if not (math.isfinite(self.link_delay_ms) and self.link_delay_ms >= 0):
             raise ConfigError(f"link_delay_ms must be >= 0, got {self.link_delay_ms!r}")
+        if self.vehicle_link not in VEHICLE_LINKS or (
+            self.link_delay_ms > 0 and self.vehicle_link != "udp"
+        ):
+            raise ConfigError(f"vehicle link must be one of {VEHICLE_LINKS} (udp with a delay)")
 
 
 def start_broker(
-    procs: ChildProcesses, out: Path, url: str | None
+    procs: ChildProcesses, out: Path, url: str | None, mqtt_flags: tuple[str, ...] = ()
 ) -> tuple[str, str, dict[str, list[str]]]:
     """The broker URL, what it is (``external``, ``mosquitto`` or ``amqtt``) and the
-    credential flags of ``tracker`` and ``replay`` (none for an anonymous broker)."""
+    credential flags of ``tracker`` and ``replay``: ``mqtt_flags`` for both at ``url``,
+    else fresh passwords of the broker started here (both kinds refuse anonymous clients)."""
     if url is not None:
-        return url, "external", {}
+        return url, "external", {"tracker": list(mqtt_flags), "replay": list(mqtt_flags)}
     port = free_port()
     binary = mosquitto_binary()
-    flags: dict[str, list[str]] = {}
+    auth = out / "broker-auth"
+    files = write_credentials(auth, mosquitto=binary is not None)
+    flags = {user: [f"--mqtt-username={user}", f"--mqtt-password-file={path}"]
+             for user, path in files.items()}  # fmt: skip
     if binary is not None:
-        auth = out / "broker-auth"
-        files = write_credentials(auth)
-        flags = {user: [f"--mqtt-username={user}", f"--mqtt-password-file={path}"]
-                 for user, path in files.items()}  # fmt: skip
         conf = out / "mosquitto.conf"
         conf.write_text(broker_conf(port, auth))
         proc = procs.start("broker", [binary, "-c", str(conf)], out)
         kind = "mosquitto"
     else:
-        cmd = [sys.executable, "-m", "gcs_tracker.tools.embedded_broker", "--port", str(port)]
+        cmd = [sys.executable, "-m", "gcs_tracker.tools.embedded_broker", "--host=127.0.0.1",
+               f"--port={port}", f"--password-dir={auth}"]  # fmt: skip
         proc = procs.start("broker", cmd, out)
         kind = "amqtt"
     wait_tcp(port, proc, 15.0, f"the {kind} broker")
     return f"mqtt://127.0.0.1:{port}", kind, flags
 
 
-def start_vehicle(procs: ChildProcesses, out: Path, opts: DemoOptions, anchor: float) -> int:
-    """sim-vehicle on a free UDP port (it binds port 0 and says which); the port.
+def vehicle_args(out: Path, opts: DemoOptions, anchor: float) -> list[str]:
+    """sim-vehicle's options besides ``--link``: the clock, its logs, home and seed.
 
     Its MIS_TAKEOFF_ALT is the tracker's start altitude (MAVSDK's take-off uses it).
     """
     from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
 
     start_alt_m = load_settings(opts.config or DEFAULT_CONFIG).altitude.start_alt_m
-    cmd = [sys.executable, "-m", "sim_vehicle", "--link", "udpin:127.0.0.1:0",
-           "--speed", f"{opts.speed:g}", "--log", str(out / "vehicle.jsonl"),
-           "--clock-anchor", repr(anchor), "--home", HOME, "--seed", str(opts.seed),
-           "--takeoff-alt", f"{start_alt_m:g}", "--autopilot", opts.autopilot]  # fmt: skip
-    proc = procs.start("sim-vehicle", cmd, out, stdout_pipe=True)
-    if proc.stdout is None:  # stdout_pipe=True: never
-        raise DemoError("sim-vehicle has no stdout pipe")
-    line = read_line(proc.stdout, 20.0)
-    match = re.search(r"udpin:[^:\s]+:(\d+)", line or "")
-    if match is None:
-        raise DemoError(f"sim-vehicle did not report its port (said {line!r}); see its log")
-    drain(proc.stdout, procs.logs[-1])
-    return int(match.group(1))
+    return ["--speed", f"{opts.speed:g}", "--log", str(out / "vehicle.jsonl"),
+            "--tlog", str(out / "vehicle.tlog"), "--clock-anchor", repr(anchor),
+            "--home", HOME, "--seed", str(opts.seed),
+            "--takeoff-alt", f"{start_alt_m:g}", "--autopilot", opts.autopilot]  # fmt: skip
 
 
 def start_link_delay(procs: ChildProcesses, out: Path, port: int, opts: DemoOptions) -> int:
@@ -155,17 +169,30 @@ def _last_status(path: Path) -> dict[str, Any] | None:
     return None
 
 
-def wait_tracking(proc: subprocess.Popen[bytes], status_path: Path, timeout_s: float) -> None:
-    """Until the tracker's status says it is tracking (vehicle in OFFBOARD)."""
+def wait_status(
+    proc: subprocess.Popen[bytes], status_path: Path, timeout_s: float, what: str,
+    ready: Callable[[dict[str, Any]], bool],
+) -> None:  # fmt: skip
+    """Until the tracker's latest status document is ``ready`` (``what`` names it)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise DemoError(f"the tracker exited with code {proc.returncode}; see tracker.log")
         doc = _last_status(status_path)
-        if doc is not None and doc.get("tracking"):
+        if doc is not None and ready(doc):
             return
         time.sleep(0.1)
-    raise DemoError(f"the tracker was not tracking after {timeout_s} s; see tracker.log")
+    raise DemoError(f"the tracker was not {what} after {timeout_s} s; see tracker.log")
+
+
+def wait_tracking(proc: subprocess.Popen[bytes], status_path: Path, timeout_s: float) -> None:
+    """Until the tracker's status says it is tracking (vehicle in OFFBOARD or GUIDED)."""
+    wait_status(proc, status_path, timeout_s, "tracking", lambda doc: bool(doc.get("tracking")))
+
+
+def wait_running(proc: subprocess.Popen[bytes], status_path: Path, timeout_s: float) -> None:
+    """Until the tracker publishes its status (it then waits for the first fix to arm)."""
+    wait_status(proc, status_path, timeout_s, "running", lambda doc: "holding" in doc)
 
 
 def run_demo(opts: DemoOptions) -> dict[str, Any]:
@@ -195,23 +222,29 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         VEHICLE_KEYS,
         camera_from_args,
         read_jsonl,
+        read_vehicle_log,
         rejection_times,
         score_logs,
     )
 
-    for name in ("vehicle.jsonl", "targets.jsonl", "status.jsonl", "metrics.json", "demo.png"):
+    for name in ("vehicle.jsonl", "targets.jsonl", "status.jsonl", "metrics.json", "demo.png",
+                 "vehicle.tlog", "tracker.tlog", "report.html"):  # fmt: skip
         (out / name).unlink(missing_ok=True)
     procs = ChildProcesses()
+    stack = contextlib.ExitStack()  # the null modem of a serial link
     anchor = time.time()
     scaled = [f"--speed={opts.speed:g}", f"--clock-anchor-s={anchor!r}"]  # gcs-tracker's
     try:
-        url, broker_kind, credentials = start_broker(procs, out, opts.mqtt)
+        url, broker_kind, credentials = start_broker(procs, out, opts.mqtt, opts.mqtt_flags)
         print(f"demo: broker {broker_kind} at {url}", flush=True)
-        port = start_vehicle(procs, out, opts, anchor)
-        print(f"demo: sim-vehicle on udp 127.0.0.1:{port}, speed {opts.speed:g}x", flush=True)
+        args = vehicle_args(out, opts, anchor)
+        link = start_vehicle(procs, out, args, opts.vehicle_link, stack)
+        print(f"demo: sim-vehicle at {link} (tracker's view), speed {opts.speed:g}x", flush=True)
         if opts.link_delay_ms > 0:
-            port = start_link_delay(procs, out, port, opts)
-        tracker_cmd = [sys.executable, "-m", "gcs_tracker.cli", f"--link=udp:127.0.0.1:{port}",
+            port = start_link_delay(procs, out, int(link.rsplit(":", 1)[1]), opts)
+            link = f"udpout:127.0.0.1:{port}"
+        tlog = [f"--tlog={out / 'tracker.tlog'}"] if opts.backend == "pymavlink" else []
+        tracker_cmd = [sys.executable, "-m", "gcs_tracker.cli", f"--link={link}", *tlog,
                        f"--mqtt={url}", *credentials.get("tracker", []), *scaled,
                        f"--camera={opts.camera}",
                        f"--status-log={out / 'status.jsonl'}", "--set=origin.mode=home",
@@ -221,22 +254,34 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
             tracker_cmd.append(f"--particles={opts.particles}")
         if opts.config is not None:
             tracker_cmd.append(f"--config={opts.config}")
+        ui_port = page_port(opts)
+        if ui_port is not None:
+            tracker_cmd += ["--ui", f"--ui-port={ui_port}"]
         tracker = procs.start("tracker", tracker_cmd, out)
-        wait_tracking(tracker, out / "status.jsonl", TRACKING_TIMEOUT_S)
-        print("demo: tracker took off and is tracking; replaying targets", flush=True)
+        if ui_port is not None:
+            wait_tcp(ui_port, tracker, TRACKING_TIMEOUT_S, "the tracker's page")
+            print(f"demo: ui at http://127.0.0.1:{ui_port}/", flush=True)
+        wait_running(tracker, out / "status.jsonl", TRACKING_TIMEOUT_S)
+        # no flight without targets: the tracker arms at the first admitted fix, so the
+        # replay starts first and runs through the take-off (scored: attitude control only)
+        print("demo: tracker waiting for a fix; replaying targets", flush=True)
+        replay_s = opts.duration_s + TRACKING_TIMEOUT_S * opts.speed
         replay_cmd = [sys.executable, "-m", "gcs_tracker.cli", "replay",
                       f"--scenario={opts.scenario}", f"--seed={opts.seed}", *scaled,
                       f"--mqtt={url}", *credentials.get("replay", []), f"--origin={HOME}",
                       f"--targets-log={out / 'targets.jsonl'}",
-                      f"--duration-s={opts.duration_s:g}", f"--source={opts.source}"]  # fmt: skip
+                      f"--duration-s={replay_s:g}", f"--source={opts.source}"]  # fmt: skip
         if opts.rogue:
             replay_cmd.append("--rogue")
         replay = procs.start("replay", replay_cmd, out)
-        try:
-            replay_code = replay.wait(timeout=opts.duration_s / opts.speed + 60.0)
+        wait_tracking(tracker, out / "status.jsonl", TRACKING_TIMEOUT_S)
+        print("demo: tracker took off and is tracking", flush=True)
+        try:  # --duration-s of tracking, then the replay is stopped
+            replay_code: int | None = replay.wait(timeout=opts.duration_s / opts.speed)
         except subprocess.TimeoutExpired:
-            raise DemoError("the replay did not finish in time; see replay.log") from None
-        procs.stop("replay")
+            replay_code = procs.stop("replay")
+        else:
+            procs.stop("replay")
         if replay_code != 0:
             raise DemoError(f"the replay failed with code {replay_code}; see replay.log")
         if tracker.poll() is not None:
@@ -247,11 +292,16 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         procs.stop("broker")
     finally:
         procs.stop_all()
+        stack.close()
     vehicle = read_jsonl(out / "vehicle.jsonl", VEHICLE_KEYS)
     targets = read_jsonl(out / "targets.jsonl", TARGET_KEYS)
     camera = camera_from_args(opts.camera, opts.fov_deg, opts.fov_deg, 0.0)
     rejected = rejection_times(out / "status.jsonl")
     metrics = score_logs(vehicle.rows, targets.rows, camera, rejected_at=rejected)
+    tlog_path = out / ("tracker.tlog" if (out / "tracker.tlog").exists() else "vehicle.tlog")
+    rows = read_vehicle_log(tlog_path).rows
+    from_tlog = score_logs(rows, targets.rows, camera, rejected_at=rejected)
+    metrics["from_tlog"] = {"file": tlog_path.name, **{k: from_tlog[k] for k in TLOG_KEYS}}
     last = vehicle.rows[-1]
     metrics.update(
         scenario=opts.scenario,
@@ -268,7 +318,22 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
     )
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     plot_demo(vehicle.rows, targets.rows, out / "status.jsonl", out / "demo.png", metrics)
+    from gcs_tracker.tools.report import write_report
+
+    write_report(out, out / "report.html")
     return metrics
+
+
+def page_port(opts: DemoOptions) -> int | None:
+    """The port of the tracker's page, or None without one (off, or no web stack)."""
+    if not opts.ui:
+        return None
+    import importlib.util
+
+    if importlib.util.find_spec("starlette") is None or importlib.util.find_spec("uvicorn") is None:
+        print("demo: no ui (install the ui extra: pip install 'gcs-tracker[ui]')", flush=True)
+        return None
+    return free_port() if opts.ui_port is None else opts.ui_port
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -297,12 +362,22 @@ def build_parser() -> argparse.ArgumentParser:
         "--out": Path("out/demo"),
         "--seed": 0,
         "--backend": "pymavlink",
+        "--ui": True,
+        "--ui-port": Default(None, "a free loopback port"),
     }
-    names = ["--duration-s", "--speed", "--scenario", "--camera", "--fov-deg", "--mqtt", "--out",
-             "--seed", "--rogue", "--source", "--config", "--backend", "--autopilot",
-             "--particles"]  # fmt: skip
+    names = ["--duration-s", "--speed", "--scenario", "--camera", "--fov-deg", "--mqtt",
+             *MQTT_SECURITY_FLAGS, "--out", "--seed", "--rogue", "--source", "--config",
+             "--backend", "--autopilot", "--particles", "--vehicle-link", "--link-delay-ms",
+             "--ui", "--ui-port"]  # fmt: skip
     add_flags(p, names, own, configured=_configured)
     return p
+
+
+def mqtt_flags(args: argparse.Namespace) -> tuple[str, ...]:
+    """The credential and TLS flags given, as ``--flag=value`` for the children."""
+    values = vars(args)
+    given = ((f, values[f[2:].replace("-", "_")]) for f in MQTT_SECURITY_FLAGS)
+    return tuple(f"{flag}={value}" for flag, value in given if value is not None)
 
 
 def main(argv: list[str]) -> int:
@@ -324,6 +399,11 @@ def main(argv: list[str]) -> int:
             particles=args.particles,
             backend=args.backend,
             autopilot=args.autopilot,
+            vehicle_link=args.vehicle_link,
+            link_delay_ms=args.link_delay_ms,
+            mqtt_flags=mqtt_flags(args),
+            ui=args.ui,
+            ui_port=args.ui_port,
         )
         t0 = time.monotonic()
         signal.signal(signal.SIGTERM, _interrupt)  # stop the children in order, as Ctrl-C
@@ -338,78 +418,10 @@ def main(argv: list[str]) -> int:
 
     print(format_metrics(metrics))
     print(f"vehicle left    {metrics['final_mode']} at {metrics['final_alt_m']:.1f} m")
-    print(f"wrote           {args.out}/metrics.json, demo.png, vehicle.jsonl, targets.jsonl")
+    tl = metrics["from_tlog"]
+    print(f"from {tl['file']:<10} {tl['out_of_frame_pct']:.2f} % out of frame")
+    tlogs = "vehicle.tlog, tracker.tlog" if args.backend == "pymavlink" else "vehicle.tlog"
+    print(f"wrote           {args.out}/metrics.json, demo.png, report.html, vehicle.jsonl, "
+          f"targets.jsonl, {tlogs}")  # fmt: skip
     print(f"wall time       {time.monotonic() - t0:.0f} s")
     return 0
-
-
-def _iter_status(path: Path) -> Iterator[dict[str, Any]]:
-    with contextlib.suppress(OSError), path.open(encoding="utf-8") as fh:
-        for line in fh:
-            with contextlib.suppress(ValueError):
-                doc = json.loads(line)
-                if isinstance(doc, dict):
-                    yield doc
-
-
-def plot_demo(
-    vehicle_rows: list[dict[str, Any]],
-    target_rows: list[dict[str, Any]],
-    status_path: Path,
-    path: Path,
-    metrics: dict[str, Any],
-) -> Path:
-    """Ground tracks of the targets, the vehicle's path, and altitude (actual, planned)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
-
-    lat, lon, alt = (float(v) for v in HOME.split(","))
-    origin = GeoOrigin(lat, lon, alt)
-    t0 = float(metrics["t_start_s"])
-    fig, (ax_xy, ax_z) = plt.subplots(1, 2, figsize=(12, 5.5), width_ratios=(1.1, 1))
-    by_id: dict[str, list[tuple[float, float, float]]] = {}
-    for r in target_rows:
-        by_id.setdefault(str(r["id"]), []).append((r["t_s"], r["lat_deg"], r["lon_deg"]))
-    for tid, pts in sorted(by_id.items()):
-        arr = np.array(sorted(pts))
-        enu = geodetic_to_enu(origin, arr[:, 1], arr[:, 2])
-        (line,) = ax_xy.plot(enu[:, 0], enu[:, 1], lw=1.2, label=f"target {tid}")
-        ax_xy.plot(enu[-1, 0], enu[-1, 1], "o", color=line.get_color(), ms=4)
-    v_t = np.array([float(r.get("t_unix_s", r["t_s"])) for r in vehicle_rows])
-    v_enu = geodetic_to_enu(
-        origin,
-        np.array([float(r["lat_deg"]) for r in vehicle_rows]),
-        np.array([float(r["lon_deg"]) for r in vehicle_rows]),
-    )
-    v_alt = np.array([float(r["alt_m"]) for r in vehicle_rows])
-    ax_xy.plot(v_enu[:, 0], v_enu[:, 1], "k-", lw=1.8, label="vehicle")
-    ax_xy.plot(v_enu[0, 0], v_enu[0, 1], "k^", ms=7, label="home")
-    ax_xy.set(xlabel="east (m)", ylabel="north (m)", title="ground tracks")
-    ax_xy.set_aspect("equal", adjustable="datalim")
-    ax_xy.legend(fontsize=8, loc="best")
-    ax_z.plot(v_t - t0, v_alt, "k-", label="vehicle altitude")
-    plan = [
-        (float(d["t_s"]) - t0, float(d["desired_alt_m"]))
-        for d in _iter_status(status_path)
-        if d.get("desired_alt_m") is not None
-    ]
-    if plan:
-        pt = np.array(plan)
-        ax_z.plot(pt[:, 0], pt[:, 1], "--", color="tab:orange", label="planned altitude")
-    ax_z.axvspan(0.0, float(metrics["duration_s"]), color="tab:green", alpha=0.08, label="scored")
-    ax_z.set(xlabel="time since the first target fix (s)", ylabel="altitude above home (m)")
-    ax_z.set_title(
-        f"{metrics['camera']} camera: {metrics['out_of_frame_pct']:.1f} % out of frame, "
-        f"flight time {metrics['normalized_flight_time_pct']:.1f} %",
-        fontsize=10,
-    )
-    ax_z.legend(fontsize=8, loc="best")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path

@@ -1,9 +1,11 @@
 """The ``vehicle`` task: the handshake, then the exit that leaves the vehicle safe.
 
 Handshake: HEARTBEAT, telemetry, the geodetic origin (origin mode ``home``), the MQTT
-broker's acceptance of the fix source (``broker_up``: nothing is armed before it), arm, take
-off to the start altitude, stream setpoints, switch to attitude control (PX4 OFFBOARD,
-ArduCopter GUIDED: the link follows the firmware's conventions);
+broker's acceptance of the fix source (``broker_up``: nothing is armed before it), the
+first admitted fix (``fix_admitted``: no flight without targets; a vehicle already airborne
+is left in the autopilot's mode, its hold), arm, take off to the start altitude, stream
+setpoints, switch to attitude control (PX4 OFFBOARD, ArduCopter GUIDED: the link follows
+the firmware's conventions);
 then the control loop flies. The companion HEARTBEAT at 1 Hz is sent by the link itself
 from ``connect`` on (ports.py). Any failure stops the service with
 ``HANDSHAKE_FAILED``. With ``max_duration_s`` the task then requests a clean stop.
@@ -62,6 +64,9 @@ async def run_handshake(state: ServiceState, link: VehicleLink, clock: ScaledClo
         if not state.broker_up.is_set():  # a refusal ends the service (BROKER_REFUSED)
             log.info("waiting for the MQTT broker to accept the connection")
             await state.broker_up.wait()
+        if not state.fix_admitted.is_set():  # no flight without targets (status: holding)
+            log.info("waiting for the first admitted fix: nothing armed or commanded")
+            await state.fix_admitted.wait()
         telem = state.telemetry
         if telem is not None and telem.armed and telem.height_m > 0.9 * c.start_alt_m:
             log.info("vehicle already airborne at %.1f m", telem.height_m)
@@ -93,15 +98,18 @@ async def leave_vehicle_safe(state: ServiceState, link: VehicleLink, clock: Scal
     if state.exit_reason is ExitReason.COMMAND_LOST:
         log.warning("%s: not commanding hold or land", state.tracking_reason)
         return
-    on_exit = state.config.on_exit
+    on_exit = state.exit_action()
     wall_timeout = clock.wall_s(state.config.command_timeout_s)
     try:
-        if on_exit == "land":
+        if on_exit == "rtl":
+            await link.return_to_launch(timeout_s=wall_timeout)
+        elif on_exit == "land":
             await link.land(timeout_s=wall_timeout)
         else:
             await link.hold(timeout_s=wall_timeout)
         conv = _conventions(state)
-        log.info("vehicle left in %s", conv.land_mode if on_exit == "land" else conv.hold_mode)
+        left = {"rtl": conv.rtl_mode, "land": conv.land_mode}.get(on_exit, conv.hold_mode)
+        log.info("vehicle left in %s", left)
     except (LinkError, TimeoutError) as exc:
         log.error(
             "could not %s (%s); the autopilot's setpoint-loss failsafe takes over",

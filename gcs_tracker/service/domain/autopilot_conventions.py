@@ -13,6 +13,7 @@ attitude control mode    OFFBOARD                    GUIDED (GUIDED_NOGPS also o
 setpoints needed first   yes (COM_OF_LOSS_T)         no (the first one enters angle mode)
 hold                     AUTO.LOITER                 LOITER (BRAKE counts as a hold too)
 land                     AUTO.LAND                   LAND
+return to launch         AUTO.RTL                    RTL
 before arming            any armable mode            GUIDED (the take-off is flown there)
 NAV_TAKEOFF param7       AMSL altitude               altitude above home
 SET_ATTITUDE_TARGET      thrust 0..1                 climb rate unless GUID_OPTIONS bit 3;
@@ -45,6 +46,7 @@ class AutopilotConventions:
     hold_mode: str
     hold_modes: frozenset[str]
     land_mode: str
+    rtl_mode: str
     arm_mode: str | None
     takeoff_above_home: bool
     prestream: bool
@@ -92,6 +94,7 @@ PX4 = AutopilotConventions(
     hold_mode="AUTO.LOITER",
     hold_modes=frozenset({"AUTO.LOITER"}),
     land_mode="AUTO.LAND",
+    rtl_mode="AUTO.RTL",
     arm_mode=None,
     takeoff_above_home=False,
     prestream=True,
@@ -107,6 +110,7 @@ ARDUPILOT = AutopilotConventions(
     hold_mode="LOITER",
     hold_modes=frozenset({"LOITER", "BRAKE", "LOITER|BRAKE"}),  # the last: MAVSDK's Hold
     land_mode="LAND",
+    rtl_mode="RTL",
     arm_mode="GUIDED",
     takeoff_above_home=True,
     prestream=False,

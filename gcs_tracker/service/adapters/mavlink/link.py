@@ -1,13 +1,15 @@
-"""The vehicle link over MAVLink 2 and UDP, with pymavlink's codec (PX4 or ArduCopter).
+"""The vehicle link to PX4 or ArduCopter over MAVLink 2 (UDP, TCP or serial), with pymavlink.
 
-The socket is an asyncio datagram endpoint, so nothing blocks the event loop and no
-thread is needed; pymavlink's ``common`` MAVLink 2 dialect packs and parses the bytes
-(CRC, framing). The v20 dialect module is imported directly, which fixes MAVLink 2
-whatever ``MAVLINK20`` says (that variable only steers ``mavutil``, not used here).
+The socket or serial device is an asyncio transport (``transports.py``), so nothing
+blocks the event loop and no thread is needed; pymavlink's ``common`` MAVLink 2 dialect
+packs and parses the bytes (CRC, framing). The v20 dialect module is imported directly,
+which fixes MAVLink 2 whatever ``MAVLINK20`` says (that variable only steers
+``mavutil``, not used here).
 
-Addresses are typed as users type them (``ports.parse_link_address``):
-``--link udp:127.0.0.1:14550`` means the vehicle listens at 127.0.0.1:14550 and we send
-to it; ``udpin:HOST:PORT`` means we listen and the vehicle sends to us.
+Addresses are typed as the MAVLink tools write them (``domain.link_address``):
+``--link udpin:127.0.0.1:14540`` (or ``udp:``) listens where PX4's offboard link sends,
+``udpout:HOST:PORT`` sends to a vehicle listening there, ``tcp:HOST:PORT`` connects,
+``tcpin:HOST:PORT`` listens for TCP, ``/dev/ttyAMA0:921600`` opens a serial port.
 
 Received: HEARTBEAT (armed flag, custom mode, autopilot kind), ATTITUDE,
 LOCAL_POSITION_NED, GLOBAL_POSITION_INT, SYS_STATUS, HOME_POSITION, COMMAND_ACK,
@@ -34,6 +36,9 @@ mode (OFFBOARD; ArduCopter GUIDED or GUIDED_NOGPS) or disarms
 without our asking, the setpoint stream stops in the same datagram callback,
 ``command_lost`` says why, and ``send_attitude`` raises
 :class:`gcs_tracker.errors.CommandLostError`; the link never takes command back.
+
+Flight log: with a :class:`tlog.TlogWriter` every message sent and every good message
+received is appended to a ``.tlog``.
 
 Signing: with ``config.signing_key`` every message sent is signed and every message
 received must be signed with the same key (``signing.py``); refusals are counted.
@@ -80,36 +85,27 @@ from gcs_tracker.service.adapters.mavlink.parameters import ParamExchange
 from gcs_tracker.service.adapters.mavlink.receiver import Receiver
 from gcs_tracker.service.adapters.mavlink.setpoint_stream import SetpointStream
 from gcs_tracker.service.adapters.mavlink.signing import signing_codec
+from gcs_tracker.service.adapters.mavlink.tlog import TlogWriter
+from gcs_tracker.service.adapters.mavlink.transports import open_transport
 from gcs_tracker.service.domain.autopilot_conventions import PX4, AutopilotConventions
 from gcs_tracker.service.domain.command_authority import CommandAuthority
+from gcs_tracker.service.domain.link_address import LinkAddress, parse_link_address
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
     TAKEOFF_TIMEOUT_S,
     TELEMETRY_TIMEOUT_S,
     ClosingContext,
-    LinkAddress,
     LinkCounters,
     VehicleTelemetry,
     check_attitude_setpoint,
     check_takeoff_altitude,
-    parse_link_address,
     takeoff_tolerance_m,
 )
 
 log = logging.getLogger(__name__)
 
-
-class _Datagrams(asyncio.DatagramProtocol):
-    def __init__(self, link: MavlinkLink) -> None:
-        self._link = link
-
-    def datagram_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
-        self._link._on_datagram(data, addr)
-
-    def error_received(self, exc: Exception) -> None:
-        self._link._count(socket_errors=1)
-        log.debug("UDP error on %s: %s", self._link.address, exc)
+_HAND_BACK_PARAMS = (0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan)  # NAV_LAND / _RTL
 
 
 class MavlinkLink(ClosingContext):
@@ -118,19 +114,27 @@ class MavlinkLink(ClosingContext):
     Parameters
     ----------
     address : str or LinkAddress
-        ``udp:HOST:PORT`` (= ``udpout``: send to the vehicle there) or ``udpin:HOST:PORT``.
+        A connection string (``domain.link_address``): ``udpin:HOST:PORT`` listens,
+        ``udpout:HOST:PORT`` sends to the vehicle there, ``tcp:``/``tcpin:``, a serial port.
     config : MavlinkLinkConfig, optional
+    tlog : TlogWriter, optional
+        Records every message sent and received (``tlog.py``); the caller closes it.
     """
 
-    def __init__(self, address: str | LinkAddress, config: MavlinkLinkConfig | None = None):
+    def __init__(
+        self,
+        address: str | LinkAddress,
+        config: MavlinkLinkConfig | None = None,
+        tlog: TlogWriter | None = None,
+    ):
         self.address = address if isinstance(address, LinkAddress) else parse_link_address(address)
         self.config = config or MavlinkLinkConfig()
         cfg = self.config
         ids = (cfg.source_system, cfg.source_component)
         self._signed = signing_codec(*ids, cfg.signing_key, cfg.signing_link_id)
         self._mav: Any = self._signed or mavlink2.MAVLink(None, *ids)
-        self._transport: asyncio.DatagramTransport | None = None
-        self._peer: tuple[Any, ...] | None = None
+        self._io = open_transport(self.address, self._on_bytes, self._count)
+        self._opened = False
         self._tasks: list[asyncio.Task[None]] = []
         self._closed = False
         self._t0 = time.monotonic()
@@ -152,9 +156,11 @@ class MavlinkLink(ClosingContext):
         )  # fmt: skip
         self._setpoint_task: asyncio.Task[None] | None = None
         self._receiver = Receiver(
-            DatagramDecoder(self._mav), self._state, self._commands, self._authority,
-            self._signed, ids, self._count,
+            DatagramDecoder(self._mav, self._io.stream), self._state, self._commands,
+            self._authority, self._signed, ids, self._count,
         )  # fmt: skip
+        self._tlog = tlog
+        self._receiver.tlog = tlog
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -162,19 +168,9 @@ class MavlinkLink(ClosingContext):
         """Open the socket, start the companion HEARTBEAT, wait for an autopilot's."""
         if self._closed:
             raise LinkError("connect: the link is closed")
-        if self._transport is None:
-            loop = asyncio.get_running_loop()
-            a = self.address
-            out = a.direction == "out"
-            try:
-                transport, _ = await loop.create_datagram_endpoint(
-                    lambda: _Datagrams(self),
-                    local_addr=None if out else (a.host, a.port),
-                    remote_addr=(a.host, a.port) if out else None,
-                )
-            except OSError as exc:
-                raise LinkError(f"connect: cannot open UDP socket for {a}: {exc}") from exc
-            self._transport = transport
+        if not self._opened:
+            await self._io.open()  # LinkError if the socket or device cannot be opened
+            self._opened = True
             self._tasks += companion_tasks(
                 self._mav, self._send, self._count, self.config, self._state
             )
@@ -210,8 +206,8 @@ class MavlinkLink(ClosingContext):
         self._tasks.clear()
         self._setpoint_task = None
         self._commands.fail_pending("the link was closed")
-        if self._transport is not None:
-            self._transport.close()
+        if self._opened:
+            await self._io.close()
         self._changes.notify()
 
     # ------------------------------------------------------------------ telemetry
@@ -339,23 +335,27 @@ class MavlinkLink(ClosingContext):
         self._stream.stop()
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        self._authority.release()
-        deadline = deadline_after(timeout_s)
-        nan = math.nan
-        result = await self._commands.run(
-            mavlink2.MAV_CMD_NAV_LAND,
-            (0.0, 0.0, 0.0, nan, nan, nan, nan),
-            deadline,
-            "land",
-            tolerate=(mavlink2.MAV_RESULT_UNSUPPORTED,),
+        await self._hand_back(
+            mavlink2.MAV_CMD_NAV_LAND, self.conventions.land_mode, "land", timeout_s
         )
-        land_mode = self.conventions.land_mode
-        if result == mavlink2.MAV_RESULT_UNSUPPORTED:  # no NAV_LAND: switch to the land mode
-            await self._fw.set_mode(land_mode, deadline)
+
+    async def return_to_launch(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        await self._hand_back(
+            mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH, self.conventions.rtl_mode, "RTL", timeout_s
+        )
+
+    async def _hand_back(self, command: int, mode: str, what: str, timeout_s: float) -> None:
+        """The command, or the mode where it is unsupported; confirmed, then no stream."""
+        self._authority.release()  # the mode change that follows is ours
+        deadline = deadline_after(timeout_s)
+        unsupported = (mavlink2.MAV_RESULT_UNSUPPORTED,)
+        result = await self._commands.run(command, _HAND_BACK_PARAMS, deadline, what, unsupported)
+        if result in unsupported:  # no NAV_LAND / NAV_RETURN_TO_LAUNCH: switch to the mode
+            await self._fw.set_mode(mode, deadline)
         await self._changes.wait_until(
-            lambda: self._state.mode == land_mode,
+            lambda: self._state.mode == mode,
             time_left(deadline),
-            lambda: f"land: accepted but HEARTBEAT shows {self._state.mode}",
+            lambda: f"{what}: accepted but HEARTBEAT shows {self._state.mode}",
         )
         self._stream.stop()
 
@@ -381,18 +381,15 @@ class MavlinkLink(ClosingContext):
     # ------------------------------------------------------------------ internals: sending
 
     def _send(self, msg: Any) -> bool:
-        if self._transport is None or self._transport.is_closing():
-            return False
-        if self.address.direction == "in" and self._peer is None:
-            return False  # the vehicle has not spoken yet: nowhere to send
+        if self._closed or not self._opened or not self._io.can_send():
+            return False  # not open, or (listening) the vehicle has not spoken yet
         if self._signed is not None:
             self._signed.advance_clock()
         buf = msg.pack(self._mav)
         self._mav.seq = (self._mav.seq + 1) % 256
-        if self.address.direction == "in":
-            self._transport.sendto(buf, self._peer)
-        else:
-            self._transport.sendto(buf)
+        self._io.send(buf)
+        if self._tlog is not None:
+            self._tlog.write(buf)
         return True
 
     # ------------------------------------------------------------------ internals: receiving
@@ -400,12 +397,11 @@ class MavlinkLink(ClosingContext):
     def _count(self, **increments: int) -> None:
         self._n = self._n.plus(**increments)
 
-    def _on_datagram(self, data: bytes, addr: tuple[Any, ...]) -> None:
+    def _on_bytes(self, data: bytes) -> bool:
         self._count(packets_received=1)
-        if self.address.direction == "in":
-            self._peer = addr
-        self._receiver.on_datagram(data)
+        used = self._receiver.on_datagram(data)
         self._changes.notify()
+        return used
 
     def _on_command_lost(self, reason: str) -> None:
         self._stream.stop()  # not one more setpoint from the keep-alive

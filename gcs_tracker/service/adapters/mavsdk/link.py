@@ -4,8 +4,8 @@ Same port as :mod:`mavlink_link`, with MAVSDK doing the MAVLink: ``Mavsdk`` with
 identity (``Configuration.create_manual``: by default the companion 1:191, as the
 pymavlink link), ``add_any_connection`` and ``first_autopilot``; then the
 per-system plugins ``TelemetryAsync`` (attitude, position/velocity NED, global position,
-home, armed, flight mode, battery), ``ActionAsync`` (arm, takeoff, hold, land) and
-``OffboardAsync`` (attitude setpoints; MAVSDK re-sends the latest at 20 Hz itself).
+home, armed, flight mode, battery), ``ActionAsync`` (arm, takeoff, hold, land, return to
+launch) and ``OffboardAsync`` (attitude setpoints; MAVSDK re-sends the latest at 20 Hz).
 
 Differences from the pymavlink link, by MAVSDK's design:
 
@@ -20,25 +20,29 @@ Differences from the pymavlink link, by MAVSDK's design:
   PX4's failsafe remain).
 * Garbled packets are dropped inside MAVSDK, unseen: ``bad_packets`` stays 0.
 * ``hold`` leaves offboard with ``Offboard.stop`` (PX4 then holds), else ``Action.hold``
-  (ArduPilot always; MAVSDK 4 commands BRAKE there).
+  (ArduPilot always; MAVSDK 4 commands BRAKE there); ``return_to_launch`` stops PX4's
+  offboard first, then ``Action.return_to_launch`` (AUTO.RTL; ArduCopter RTL).
 * No MAVLink 2 signing: the settings refuse a signing key with this backend.
 * PX4 and ArduPilot are flown (``System.autopilot_type()``; conventions in
   ``domain/autopilot_conventions.py``), anything else fails ``connect``. MAVSDK speaks
-  ArduPilot's modes itself (Offboard = GUIDED, Hold = LOITER); its Param plugin sets
-  GUID_OPTIONS bit 3 and confirms it, and reads ATC_ANGLE_BOOST, before arming or the
-  first setpoint, or the vehicle is not flown (``thrust_convention.py``).
-  MAVSDK does not tell BRAKE from LOITER (both are reported as ``"LOITER|BRAKE"``) and
-  names GUIDED_NOGPS no mode (``"UNKNOWN"``: leaving GUIDED for it counts as a loss of
-  command, the safe side).
+  ArduPilot's modes itself (Offboard = GUIDED, Hold = LOITER); its Param plugin sets and
+  confirms GUID_OPTIONS bit 3, and reads ATC_ANGLE_BOOST, before arming or the first
+  setpoint, or the vehicle is not flown (``thrust_convention.py``). MAVSDK reports BRAKE
+  and LOITER alike (``"LOITER|BRAKE"``) and GUIDED_NOGPS as ``"UNKNOWN"`` (leaving GUIDED
+  for it counts as a loss of command, the safe side).
 * Command authority as in the pymavlink link (``domain/command_authority.py``): when the
   vehicle leaves OFFBOARD or disarms without our asking, ``send_attitude`` raises
   ``CommandLostError`` and nothing more is sent by us. MAVSDK's own 20 Hz re-send of
-  the last setpoint is not stopped with ``Offboard.stop`` (that would command HOLD,
-  taking command back): MAVSDK stops it itself a few HEARTBEATs after the vehicle left
-  OFFBOARD, and after a disarm in OFFBOARD only when it is destroyed (``close``).
+  the last setpoint cannot be stopped with ``Offboard.stop`` (that commands HOLD, taking
+  command back), and MAVSDK would go on with it a few HEARTBEATs after the vehicle left
+  OFFBOARD (after a disarm in OFFBOARD, until it is destroyed); so the link removes its
+  MAVSDK connection at once (``remove_connection``): nothing more leaves, and the service,
+  stopping with COMMAND_LOST, commands nothing anyway.
 
-Addresses: ``udp:H:P``/``udpout:H:P`` become MAVSDK's ``udpout://H:P`` and
-``udpin:H:P`` its ``udpin://H:P``. Timeouts are wall-clock seconds.
+Addresses: one parse (``domain.link_address``) translated to MAVSDK's URLs
+(:func:`mavsdk_url`): ``udpin:``/``udp:`` -> ``udpin://``, ``udpout:`` -> ``udpout://``,
+``tcp:`` -> ``tcpout://``, ``tcpin:`` -> ``tcpin://``, serial -> ``serial://DEV:BAUD``
+(MAVSDK 4 speaks all of them). Timeouts are wall-clock seconds.
 """
 
 from __future__ import annotations
@@ -53,7 +57,6 @@ from typing import Any, TypeVar
 from mavsdk.asyncio import Autopilot, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
-from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
 from gcs_tracker.errors import CommandLostError, ConfigError, InputError, LinkError
@@ -64,14 +67,23 @@ from gcs_tracker.service.adapters.aio.link_signal import (
     time_left,
     until_closed,
 )
-from gcs_tracker.service.adapters.mavsdk.telemetry_state import COPTER_HOLD, MavsdkTelemetry
-from gcs_tracker.service.adapters.mavsdk.thrust_convention import prepare_thrust
+from gcs_tracker.service.adapters.mavsdk.telemetry_state import (
+    COPTER_HOLD,
+    MavsdkTelemetry,
+    consume,
+)
+from gcs_tracker.service.adapters.mavsdk.thrust_convention import NOT_READY, prepare_with_plugin
 from gcs_tracker.service.domain.autopilot_conventions import (
     ARDUPILOT,
     PX4,
     AutopilotConventions,
 )
 from gcs_tracker.service.domain.command_authority import CommandAuthority
+from gcs_tracker.service.domain.link_address import (
+    LinkAddress,
+    SerialAddress,
+    parse_link_address,
+)
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
@@ -80,12 +92,10 @@ from gcs_tracker.service.ports import (
     TAKEOFF_TOLERANCE_M,
     TELEMETRY_TIMEOUT_S,
     ClosingContext,
-    LinkAddress,
     LinkCounters,
     VehicleTelemetry,
     check_attitude_setpoint,
     check_takeoff_altitude,
-    parse_link_address,
     takeoff_tolerance_m,
 )
 
@@ -94,8 +104,20 @@ T = TypeVar("T")
 
 
 def mavsdk_url(address: LinkAddress) -> str:
-    """Our address -> MAVSDK's connection URL (``udpout://H:P`` or ``udpin://H:P``)."""
-    return f"udp{address.direction}://{address.host}:{address.port}"
+    """Our parsed address -> MAVSDK's connection URL (the same meaning, MAVSDK's spelling).
+
+    >>> mavsdk_url(parse_link_address("udpin:127.0.0.1:14540"))
+    'udpin://127.0.0.1:14540'
+    >>> mavsdk_url(parse_link_address("tcp:127.0.0.1:5760"))
+    'tcpout://127.0.0.1:5760'
+    >>> mavsdk_url(parse_link_address("/dev/ttyAMA0:921600"))
+    'serial:///dev/ttyAMA0:921600'
+    """
+    if isinstance(address, SerialAddress):
+        return f"serial://{address.device}:{address.baud}"
+    host = f"[{address.host}]" if ":" in address.host else address.host
+    scheme = {"udpin": "udpin", "udpout": "udpout", "tcp": "tcpout", "tcpin": "tcpin"}
+    return f"{scheme[address.kind]}://{host}:{address.port}"
 
 
 @dataclass(frozen=True)
@@ -141,6 +163,8 @@ class MavsdkLink(ClosingContext):
         self._system: Any = None  # for the Param plugin, made only while it is needed
         self._thrust_ready = False  # the firmware reads our thrust as thrust (ArduCopter)
         self._angle_boost = False  # ... and divides it by cos(tilt) itself
+        self._connection: Any = None  # MAVSDK's handle of the one connection
+        self._cut: asyncio.Task[None] | None = None  # removing it after command was lost
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -152,7 +176,7 @@ class MavsdkLink(ClosingContext):
             cfg = Configuration.create_manual(c.source_system, c.source_component, True)
             self._mavsdk = Mavsdk(cfg)
             try:
-                await self._mavsdk.add_any_connection(mavsdk_url(self.address))
+                self._connection = await self._mavsdk.add_any_connection(mavsdk_url(self.address))
             except Exception as exc:  # MavsdkConnectionError and whatever the C side raises
                 raise LinkError(f"connect: MAVSDK cannot open {self.address}: {exc}") from exc
         system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
@@ -176,7 +200,7 @@ class MavsdkLink(ClosingContext):
         self._telemetry = TelemetryAsync(system)
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
-        t = self._telemetry
+        t, bad = self._telemetry, lambda: self._count(bad_packets=1)
         for name, gen, handler in (
             ("attitude", t.subscribe_attitude_euler, self._tm.on_attitude),
             ("pos-vel", t.subscribe_position_velocity_ned, self._tm.on_position_velocity),
@@ -186,9 +210,8 @@ class MavsdkLink(ClosingContext):
             ("mode", t.subscribe_flight_mode, self._tm.on_mode),
             ("battery", t.subscribe_battery, self._tm.on_battery),
         ):
-            self._tasks.append(
-                asyncio.create_task(self._consume(gen, handler), name=f"mavsdk-{name}")
-            )
+            feed = consume(gen, handler, bad, self._changes.notify)
+            self._tasks.append(asyncio.create_task(feed, name=f"mavsdk-{name}"))
 
     async def close(self) -> None:
         """Stop the subscriptions and destroy MAVSDK. Idempotent.
@@ -200,6 +223,8 @@ class MavsdkLink(ClosingContext):
             return
         if self._in_flight:
             await asyncio.wait(set(self._in_flight), timeout=5.0)
+        if self._cut is not None:
+            await asyncio.wait([self._cut], timeout=5.0)
         self._closed = True
         for task in self._tasks:
             task.cancel()
@@ -296,6 +321,19 @@ class MavsdkLink(ClosingContext):
 
     def _on_command_lost(self, reason: str) -> None:
         log.warning("command lost (%s): no more setpoints; not taking command back", reason)
+        if self._cut is None and self._connection is not None and self._mavsdk is not None:
+            self._cut = asyncio.get_running_loop().create_task(
+                self._cut_connection(), name="mavsdk-cut"
+            )
+
+    async def _cut_connection(self) -> None:
+        """Remove the connection: MAVSDK's own re-send of the last setpoint ends with it."""
+        try:
+            await self._mavsdk.remove_connection(self._connection)
+        except Exception as exc:  # whatever the C side raises: the setpoints are what counts
+            log.error("could not remove the MAVSDK connection: %s", exc)
+        else:
+            log.warning("MAVSDK connection removed: its setpoint re-send has stopped")
 
     async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
         try:
@@ -306,10 +344,7 @@ class MavsdkLink(ClosingContext):
         if self._authority.lost is not None:
             raise CommandLostError(self._authority.lost)
         if not self._thrust_ready:
-            raise LinkError(
-                "send_attitude: the vehicle would read the thrust as a climb rate "
-                "(GUID_OPTIONS bit 3 not confirmed: arm or start_attitude_control first)"
-            )
+            raise LinkError(NOT_READY)
         thrust = self.conventions.sent_thrust(thrust01, roll_rad, pitch_rad, self._angle_boost)
         sp = Attitude(math.degrees(roll_rad), math.degrees(pitch_rad), 0.0, float(thrust))
         await self._call(
@@ -339,20 +374,27 @@ class MavsdkLink(ClosingContext):
         await self._call("land", self._plugin(self._action).land, timeout_s)
         await self._wait_mode(self.conventions.land_mode, deadline)
 
+    async def return_to_launch(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        self._authority.release()
+        deadline = deadline_after(timeout_s)
+        conv = self.conventions
+        if conv.prestream and self._streaming and self._tm.mode == conv.control_mode:
+            what = f"stop {conv.control_mode} (return)"  # ends MAVSDK's setpoint thread
+            await self._call(what, self._plugin(self._offboard).stop, timeout_s)
+            self._streaming = False
+        rtl = self._plugin(self._action).return_to_launch
+        await self._call("return to launch", rtl, time_left(deadline))
+        await self._wait_mode(conv.rtl_mode, deadline)
+
     # ------------------------------------------------------------------ internals
 
     async def _prepare_thrust(self, deadline: float) -> None:
         """ArduCopter: GUID_OPTIONS bit 3 set and confirmed, ATC_ANGLE_BOOST read; else refuse."""
-        if self._thrust_ready:
-            return
-        # MAVSDK's Param plugin only for this exchange (a PX4 vehicle never gets one)
-        param = ParamAsync(self._plugin(self._system))
-        try:
-            self._angle_boost = await prepare_thrust(self._call, param, self.conventions, deadline)
-        finally:
-            if not self._in_flight:  # never destroyed under a request still running
-                param.destroy()
-        self._thrust_ready = True
+        if not self._thrust_ready:  # a Param plugin only for this (a PX4 vehicle never gets one)
+            self._angle_boost = await prepare_with_plugin(
+                self._call, self._plugin(self._system), self._in_flight, self.conventions, deadline
+            )
+            self._thrust_ready = True
 
     def _plugin(self, plugin: Any) -> Any:
         if self._refusal is not None:
@@ -393,20 +435,6 @@ class MavsdkLink(ClosingContext):
             time_left(deadline),
             lambda: f"switch to {mode}: accepted but the vehicle reports {self._tm.mode}",
         )
-
-    async def _consume(
-        self, subscribe: Callable[[], AsyncIterator[Any]], on: Callable[[Any], None]
-    ) -> None:
-        try:
-            async for item in subscribe():
-                try:
-                    on(item)
-                except (InputError, ValueError, TypeError, AttributeError) as exc:
-                    self._count(bad_packets=1)
-                    log.debug("MAVSDK update skipped: %s", exc)
-                self._changes.notify()
-        except MavsdkError as exc:  # a subscription died: say so, the others go on
-            log.error("MAVSDK subscription %s ended: %s", getattr(subscribe, "__name__", "?"), exc)
 
     def _count(self, **increments: int) -> None:
         self._n = self._n.plus(**increments)

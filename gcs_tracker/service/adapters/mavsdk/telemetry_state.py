@@ -8,14 +8,19 @@ called (``published``: a new snapshot was made).
 
 from __future__ import annotations
 
+import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from typing import Any
+
+from mavsdk.asyncio import MavsdkError
 
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import InputError
 from gcs_tracker.service.ports import VehicleTelemetry
+
+log = logging.getLogger(__name__)
 
 # MAVSDK's FlightMode names -> PX4's mode names (as mavlink_link reports them).
 _MODE_NAMES = {
@@ -144,3 +149,24 @@ class MavsdkTelemetry:
         )
         self.seq += 1
         self._on_change(True)
+
+
+async def consume(
+    subscribe: Callable[[], AsyncIterator[Any]],
+    on: Callable[[Any], None],
+    bad: Callable[[], None],
+    changed: Callable[[], None],
+) -> None:
+    """Feed one MAVSDK subscription to ``on``, then ``changed()``; an update ``on`` cannot
+    read is counted with ``bad()`` and skipped. A subscription that dies is logged (the
+    others go on)."""
+    try:
+        async for item in subscribe():
+            try:
+                on(item)
+            except (InputError, ValueError, TypeError, AttributeError) as exc:
+                bad()
+                log.debug("MAVSDK update skipped: %s", exc)
+            changed()
+    except MavsdkError as exc:
+        log.error("MAVSDK subscription %s ended: %s", getattr(subscribe, "__name__", "?"), exc)

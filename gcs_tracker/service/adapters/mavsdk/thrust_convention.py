@@ -11,12 +11,31 @@ from __future__ import annotations
 from collections.abc import Awaitable, Callable
 from typing import Any
 
+from mavsdk.asyncio.plugins.param import ParamAsync
+
 from gcs_tracker.errors import LinkError
 from gcs_tracker.service.adapters.aio.link_signal import time_left
 from gcs_tracker.service.domain.autopilot_conventions import AutopilotConventions
 
 Call = Callable[[str, Callable[[], Awaitable[Any]], float], Awaitable[Any]]
 READ_TIMEOUT_S = 5.0
+NOT_READY = (
+    "send_attitude: the vehicle would read the thrust as a climb rate "
+    "(GUID_OPTIONS bit 3 not confirmed: arm or start_attitude_control first)"
+)
+
+
+async def prepare_with_plugin(
+    call: Call, system: Any, in_flight: set[Any], conv: AutopilotConventions, deadline: float
+) -> bool:
+    """:func:`prepare_thrust` through a Param plugin made for it and destroyed after it
+    (unless a request of the link is still running in MAVSDK's thread)."""
+    param = ParamAsync(system)
+    try:
+        return await prepare_thrust(call, param, conv, deadline)
+    finally:
+        if not in_flight:
+            param.destroy()
 
 
 async def prepare_thrust(
