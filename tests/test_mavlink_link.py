@@ -611,7 +611,9 @@ async def test_arducopter_lands_on_its_gcs_failsafe_when_the_tracker_dies() -> N
                     assert hb is None or hb.base_mode & 128  # armed, flying on until then
                     await asyncio.sleep(0.01)
             t_fs = _last(watch, "ATTITUDE").time_boot_ms * 1e-3
-            assert 4.5 <= t_fs - t_dead <= 7.0, t_fs - t_dead  # FS_GCS_TIMEOUT 5 s
+            # FS_GCS_TIMEOUT 5 s after the last companion HEARTBEAT, which left up to one
+            # heartbeat period (1 s) before the link closed at t_dead
+            assert 3.9 <= t_fs - t_dead <= 7.0, t_fs - t_dead
             async with asyncio.timeout(30.0 / SPEED + 5.0):
                 while _last(watch, "HEARTBEAT").base_mode & 128:
                     await asyncio.sleep(0.01)  # lands and disarms

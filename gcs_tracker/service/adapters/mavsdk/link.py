@@ -50,7 +50,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable, Coroutine
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -161,8 +161,7 @@ class MavsdkLink(ClosingContext):
         self._authority = CommandAuthority(self._on_command_lost, PX4.control_modes)
         self.conventions: AutopilotConventions = PX4
         self._system: Any = None  # for the Param plugin, made only while it is needed
-        self._thrust_ready = False  # the firmware reads our thrust as thrust (ArduCopter)
-        self._angle_boost = False  # ... and divides it by cos(tilt) itself
+        self._thrust_ready = self._angle_boost = False  # ArduCopter: thrust as thrust, boosted
         self._connection: Any = None  # MAVSDK's handle of the one connection
         self._cut: asyncio.Task[None] | None = None  # removing it after command was lost
 
@@ -200,7 +199,7 @@ class MavsdkLink(ClosingContext):
         self._telemetry = TelemetryAsync(system)
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
-        t, bad = self._telemetry, lambda: self._count(bad_packets=1)
+        t = self._telemetry
         for name, gen, handler in (
             ("attitude", t.subscribe_attitude_euler, self._tm.on_attitude),
             ("pos-vel", t.subscribe_position_velocity_ned, self._tm.on_position_velocity),
@@ -210,7 +209,7 @@ class MavsdkLink(ClosingContext):
             ("mode", t.subscribe_flight_mode, self._tm.on_mode),
             ("battery", t.subscribe_battery, self._tm.on_battery),
         ):
-            feed = consume(gen, handler, bad, self._changes.notify)
+            feed = self._consume(gen, handler)
             self._tasks.append(asyncio.create_task(feed, name=f"mavsdk-{name}"))
 
     async def close(self) -> None:
@@ -435,6 +434,9 @@ class MavsdkLink(ClosingContext):
             time_left(deadline),
             lambda: f"switch to {mode}: accepted but the vehicle reports {self._tm.mode}",
         )
+
+    def _consume(self, subscribe: Any, on: Callable[[Any], None]) -> Coroutine[Any, Any, None]:
+        return consume(subscribe, on, lambda: self._count(bad_packets=1), self._changes.notify)
 
     def _count(self, **increments: int) -> None:
         self._n = self._n.plus(**increments)
