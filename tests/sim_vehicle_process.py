@@ -30,6 +30,7 @@ class SimPersonality:
     land_mode: str
     after_takeoff_mode: str  # where a finished take-off leaves it
     pilot_mode: tuple[int, str]  # (custom_mode, name) a stranger switches to: a manual mode
+    rtl_mode: str = "AUTO.RTL"  # where return_to_launch leaves it
 
 
 PX4_SIM = SimPersonality(
@@ -38,7 +39,7 @@ PX4_SIM = SimPersonality(
 ARDUPILOT_SIM = SimPersonality(
     "ardupilot", ("--autopilot", "ardupilot"), "GUIDED", ("LOITER", "BRAKE", "LOITER|BRAKE"),
     "LAND", "GUIDED",
-    (0, "STABILIZE"),
+    (0, "STABILIZE"), "RTL",
 )  # fmt: skip
 PERSONALITIES = (PX4_SIM, ARDUPILOT_SIM)
 

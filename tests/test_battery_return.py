@@ -2,8 +2,9 @@
 
 Over the in-memory vehicle of test_app (the exit path, the event, the switches that turn
 it off), and against the real ``sim-vehicle`` subprocess with a nearly flat battery on
-both backends: the service reports the battery in its status, stops with BATTERY_LOW
-while tracking, and the vehicle is left in AUTO.RTL.
+both backends, as PX4 and as ArduCopter: the service reports the battery in its status,
+stops with BATTERY_LOW while tracking, and the vehicle is left in the firmware's return
+mode (AUTO.RTL; ArduCopter RTL).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from typing import Any
 import numpy as np
 import pytest
 from lead_fix import LeadFixSource
-from sim_vehicle_process import sim_vehicle
+from sim_vehicle_process import PERSONALITIES, SimPersonality, sim_vehicle
 from test_app import HOME, ScriptedVehicle, _run, _service
 
 from gcs_tracker.clock import ScaledClock
@@ -120,10 +121,13 @@ SIM_BATTERY = ("--battery-mah", "3000", "--battery-share", "0.275")
 
 @pytest.mark.integration
 @pytest.mark.slow
+@pytest.mark.parametrize("sim", PERSONALITIES, ids=lambda p: p.name)
 @pytest.mark.parametrize("backend", ["pymavlink", "mavsdk"])
-async def test_sim_vehicle_battery_low_hands_back_with_rtl(backend: str) -> None:
+async def test_sim_vehicle_battery_low_hands_back_with_rtl(
+    backend: str, sim: SimPersonality, caplog: pytest.LogCaptureFixture
+) -> None:
     sink = MemoryStatusSink()
-    async with sim_vehicle(SPEED, *SIM_BATTERY) as port:
+    async with sim_vehicle(SPEED, *SIM_BATTERY, *sim.args) as port:
         if backend == "mavsdk":
             try:
                 from gcs_tracker.service.adapters.mavsdk.link import MavsdkLink, MavsdkLinkConfig
@@ -135,7 +139,9 @@ async def test_sim_vehicle_battery_low_hands_back_with_rtl(backend: str) -> None
         async with link:
             reason, snap = await _fly_until_battery_low(link, sink)
     assert reason is ExitReason.BATTERY_LOW
-    assert snap.mode == MODE_RTL and snap.armed  # the autopilot is flying it home
+    assert snap.mode == sim.rtl_mode and snap.armed  # the autopilot is flying it home
+    # ... and the link saw the return confirmed in that mode (no failed hand-back)
+    assert not [r for r in caplog.records if r.getMessage().startswith("could not rtl")]
     tracked = [d for d in sink.docs if d["tracking"]]
     assert tracked, "the battery ran low before tracking began"
     shares = [d["battery_remaining_share"] for d in sink.docs if d["battery_remaining_share"]]
