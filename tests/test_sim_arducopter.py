@@ -289,3 +289,37 @@ def test_any_attitude_target_is_applied_or_counted_never_raises(mask: int, v: li
     assert sum(st_.handler.counters.values()) + sum(st_.ap.counters.values()) > before
     st_.run(0.1)
     assert np.all(np.isfinite(st_.ap.state.pos_ned_m)) and np.isfinite(st_.ap.state.roll_rad[0])
+
+
+def test_return_to_launch_and_reposition_as_arducopter_reads_them() -> None:
+    """NAV_RETURN_TO_LAUNCH (20) switches to RTL (6), which flies home and lands there;
+    DO_REPOSITION (192) switches to GUIDED (4) and holds at the new point, in the air only."""
+    st_ = Station()
+    assert st_.command(192, -1, 0, 0, math.nan, math.nan, math.nan, 12.0) == FAILED  # on ground
+    st_.fly_up(10.0)
+    assert st_.set_mode(5) == ACCEPTED  # LOITER
+    assert st_.command(192, -1, 0, 0, math.nan, math.nan, math.nan, 15.0) == ACCEPTED
+    assert st_.ap.mode is CopterMode.GUIDED and st_.heartbeat().custom_mode == 4
+    st_.run(15.0)
+    assert st_.ap.alt_m == pytest.approx(15.0, abs=0.5)
+    st_.ap.state.pos_ned_m[0, :2] = (30.0, -20.0)  # away from home
+    assert st_.command(20) == ACCEPTED
+    assert st_.ap.mode is CopterMode.RTL and st_.heartbeat().custom_mode == 6
+    st_.run(120.0)
+    n, e, _ = (float(v) for v in st_.ap.state.pos_ned_m[0])
+    assert math.hypot(n, e) < 2.0 and st_.ap.landed() and not st_.ap.armed
+
+
+@pytest.mark.parametrize(("share", "mode"), [(0.06, CopterMode.RTL), (0.04, CopterMode.LAND)])
+def test_the_battery_failsafe_returns_in_rtl_then_lands(share: float, mode: CopterMode) -> None:
+    """Critical share: RTL (BATT_FS_LOW_ACT 2), emergency share: LAND (BATT_FS_CRT_ACT 1),
+    from GUIDED too; never PX4's AUTO.RTL (a custom_mode ArduCopter has not)."""
+    st_ = Station()
+    st_.fly_up(10.0)
+    assert st_.ap.mode is CopterMode.GUIDED
+    battery = st_.ap.battery
+    battery.consumed_mah = battery.params.capacity_mah * (1.0 - share)
+    st_.run(0.5)
+    assert st_.ap.mode is mode and st_.heartbeat().custom_mode == mode.value
+    key = "failsafe_battery_return" if mode is CopterMode.RTL else "failsafe_battery_land"
+    assert st_.ap.counters.get(key) == 1
