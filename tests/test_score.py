@@ -173,6 +173,20 @@ def test_the_window_option_scores_every_armed_sample(tmp_path: Path) -> None:
     assert np.isfinite(score_logs(early, rows_t, cam)["mean_tilt_deg"])
 
 
+def test_an_arducopter_take_off_in_guided_is_not_scored(tmp_path: Path) -> None:
+    """ArduCopter climbs in GUIDED, the tracker's control mode, before its first setpoint:
+    in a truth log, GUIDED samples with no setpoint received yet are not the tracker's."""
+    vp, tp = _write_logs(tmp_path)
+    rows_v, rows_t = read_jsonl(vp, ["t_s"]).rows, read_jsonl(tp, ["t_s"]).rows
+    cam = camera_from_args("gimbaled", 70.0, 70.0, 0.0)
+    copter = [
+        {**r, "mode": "GUIDED", "setpoints_rx": 0 if r["t_s"] < T0 + 10 else 500} for r in rows_v
+    ]
+    assert score_logs(copter, rows_t, cam)["duration_s"] == pytest.approx(DURATION - 10, abs=0.11)
+    without = [{k: v for k, v in r.items() if k != "setpoints_rx"} for r in copter]
+    assert score_logs(without, rows_t, cam)["duration_s"] == pytest.approx(DURATION)
+
+
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 

@@ -12,8 +12,10 @@ scores with.
 Both logs must share one clock: the replayer writes the scaled clock (Unix seconds at
 ``--speed 1``), and the vehicle log's ``t_unix_s`` is used when present (else its
 ``t_s``). Only the samples in which the tracker flew the vehicle (armed, ``mode`` a
-firmware's attitude-control mode: PX4 OFFBOARD, ArduCopter GUIDED or GUIDED_NOGPS;
-``--window all`` for every armed sample) inside the targets' time span are scored.
+firmware's attitude-control mode: PX4 OFFBOARD, ArduCopter GUIDED or GUIDED_NOGPS, and
+once a setpoint arrived: a truth log's ``setpoints_rx`` > 0, as ArduCopter takes off in
+GUIDED before any; ``--window all`` for every armed sample) inside the targets' time span
+are scored.
 Positions are converted to one local east/north plane around the vehicle's first scored
 sample (the plane's origin does not change a metric). Rejections are not in the truth
 logs: give their times (``--status-log``, the tracker's status JSONL) to count a rejected
@@ -164,6 +166,7 @@ def score_logs(
         flying = bool(r.get("armed", True))
         if window == "tracking":
             flying = flying and str(r.get("mode", "")) in TRACKING_MODES
+            flying = flying and float(r.get("setpoints_rx", 1)) > 0  # .tlog rows: always
         return flying and lo <= _vehicle_time(r) <= hi
 
     rows = sorted((r for r in vehicle_rows if scored(r)), key=_vehicle_time)
