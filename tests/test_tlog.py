@@ -38,14 +38,16 @@ class StepClock:
         return self.t_s
 
 
-def _session(path: Path) -> list[tuple[float, str]]:
+def _session(
+    path: Path, autopilot: int = mavlink2.MAV_AUTOPILOT_PX4, custom_mode: int = OFFBOARD
+) -> list[tuple[float, str]]:
     """A short vehicle session in a tlog: (stamp, type) of every record written."""
     clock = StepClock()
     writer = TlogWriter(path, clock)
     veh = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     gcs = mavlink2.MAVLink(None, srcSystem=1, srcComponent=191)
     msgs = [
-        (veh, veh.heartbeat_encode(13, 12, ARMED_CUSTOM, OFFBOARD, 4, 3)),
+        (veh, veh.heartbeat_encode(13, autopilot, ARMED_CUSTOM, custom_mode, 4, 3)),
         (veh, veh.global_position_int_encode(0, 473977420, 85455940, 500000, 12000, 0, 0, 0, 0)),
         (veh, veh.attitude_encode(10, 0.1, -0.2, 0.0, 0, 0, 0)),
         (gcs, gcs.set_attitude_target_encode(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.6)),
@@ -152,6 +154,14 @@ def test_a_vehicle_trajectory_from_a_tlog(tmp_path: Path) -> None:
     assert (row["roll_rad"], row["pitch_rad"]) == pytest.approx((0.1, -0.2))
     assert row["thrust"] == pytest.approx(0.6)
     assert (row["mode"], row["armed"]) == ("OFFBOARD", True)
+
+
+def test_an_arducopter_tlog_names_its_modes_as_arducopter_does(tmp_path: Path) -> None:
+    """custom_mode 4 of an ArduPilot hexarotor is GUIDED (PX4's table would say UNKNOWN)."""
+    path = tmp_path / "copter.tlog"
+    _session(path, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, 4)
+    (row,) = vehicle_rows_from_tlog(path)[0]
+    assert (row["mode"], row["armed"]) == ("GUIDED", True)
 
 
 def test_a_tlog_without_a_vehicle_is_refused(tmp_path: Path) -> None:
