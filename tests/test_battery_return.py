@@ -25,11 +25,14 @@ from test_app import HOME, ScriptedVehicle, _run, _service
 from gcs_tracker.clock import ScaledClock
 from gcs_tracker.core.params import TrackerParams
 from gcs_tracker.core.tracker import Tracker
+from gcs_tracker.errors import CommandLostError
 from gcs_tracker.service.adapters.fake.status_sink import MemoryStatusSink
 from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
 from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
 from gcs_tracker.service.app.service import TrackerService
 from gcs_tracker.service.app.service_config import ServiceConfig
+from gcs_tracker.service.app.state import ServiceState
+from gcs_tracker.service.app.vehicle import leave_vehicle_safe
 from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_gate import FixGate, GateConfig
 from gcs_tracker.service.domain.service_event import ServiceEventKind
@@ -69,6 +72,43 @@ async def test_a_low_battery_stops_tracking_and_returns() -> None:
     assert shares and shares[0] > 0.25 and all(0.0 < s <= 0.27 for s in shares)
     stopped = [e for e in sink.events if e.kind is ServiceEventKind.TRACKING_STOPPED]
     assert stopped[-1].reason == "BATTERY_LOW" and stopped[-1].details["on_exit"] == "rtl"
+
+
+@dataclasses.dataclass
+class LostAtTheReturn(DrainingVehicle):
+    """A link that saw a pilot take command (POSCTL) after the BATTERY_LOW stop was
+    requested: its return is refused unsent, as MavlinkLink's and MavsdkLink's are."""
+
+    async def return_to_launch(self, timeout_s: float = 5.0) -> None:
+        self.events.append(("refused", "rtl"))
+        raise CommandLostError("mode POSCTL")
+
+
+async def test_a_loss_the_link_saw_after_the_stop_is_no_failed_return(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    clock = ScaledClock(speed=5.0, anchor_s=time.time())
+    veh = LostAtTheReturn(clock, battery=0.26, drain_per_s=0.02)
+    svc, _, _, source = _service(veh, clock, max_duration_s=30.0, return_below_battery_share=0.25)
+    assert await _run(svc, source, []) is ExitReason.BATTERY_LOW
+    assert veh.events[-1] == ("refused", "rtl")  # and no hold or land after it
+    messages = [r.getMessage() for r in caplog.records]
+    assert "command lost: mode POSCTL: not commanding rtl" in messages
+    assert not [m for m in messages if m.startswith("could not")]
+
+
+async def test_after_a_loss_seen_once_the_stop_was_requested_nothing_is_commanded() -> None:
+    """BATTERY_LOW came first (its exit reason stands), then the telemetry showed a
+    pilot's POSCTL before the group ended: no return, no hold, no land."""
+    clock = ScaledClock(speed=5.0, anchor_s=time.time())
+    veh = DrainingVehicle(clock)
+    state = ServiceState(ServiceConfig(return_below_battery_share=0.25))
+    state.airborne = state.tracking = True
+    state.request_stop(ExitReason.BATTERY_LOW)
+    state.lose_command("mode POSCTL")
+    await leave_vehicle_safe(state, veh, clock)  # type: ignore[arg-type]
+    assert state.exit_reason is ExitReason.BATTERY_LOW and state.command_lost == "mode POSCTL"
+    assert not veh.events  # nothing commanded
 
 
 @pytest.mark.parametrize(
@@ -119,18 +159,10 @@ async def _fly_until_battery_low(link: Any, sink: MemoryStatusSink) -> tuple[Exi
 SIM_BATTERY = ("--battery-mah", "3000", "--battery-share", "0.275")
 
 
-# MAVSDK: known intermittent failure, to be fixed (noted in the closing note): once in two
-# full runs the command-authority watch saw AUTO.RTL as a lost command, cut the MAVSDK
-# connection, and the return_to_launch still running then failed on a destroyed Action
-MAVSDK_RTL_RACE = pytest.mark.xfail(
-    reason="MAVSDK battery return races the command-authority cut", strict=False
-)
-
-
 @pytest.mark.integration
 @pytest.mark.slow
 @pytest.mark.parametrize("sim", PERSONALITIES, ids=lambda p: p.name)
-@pytest.mark.parametrize("backend", ["pymavlink", pytest.param("mavsdk", marks=MAVSDK_RTL_RACE)])
+@pytest.mark.parametrize("backend", ["pymavlink", "mavsdk"])
 async def test_sim_vehicle_battery_low_hands_back_with_rtl(
     backend: str, sim: SimPersonality, caplog: pytest.LogCaptureFixture
 ) -> None:

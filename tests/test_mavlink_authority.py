@@ -93,6 +93,9 @@ async def test_command_taken_stops_the_stream_at_once_and_is_never_taken_back(
     assert link.command_lost == ("mode AUTO.LOITER" if change == "mode" else "disarmed")
     with pytest.raises(CommandLostError, match="command lost"):
         await link.send_attitude(0.05, 0.0, 0.5)
+    for hand_back in (link.hold, link.land, link.return_to_launch):  # refused, unsent
+        with pytest.raises(CommandLostError, match="command lost"):
+            await hand_back(timeout_s=1.0)
     await asyncio.sleep(0.1)  # datagrams already in flight
     n = len(pilot.of_type("SET_ATTITUDE_TARGET"))
     await asyncio.sleep(0.5)  # longer than the keep-alive's hold window

@@ -21,7 +21,7 @@ from sim_vehicle_process import (
 )
 from tiny_autopilot import TinyAutopilot, beat, start_pilot
 
-from gcs_tracker.errors import ConfigError, InputError, LinkError
+from gcs_tracker.errors import CommandLostError, ConfigError, InputError, LinkError
 from gcs_tracker.service.adapters.mavlink.messages import px4_custom_mode
 from gcs_tracker.service.ports import VehicleLink
 
@@ -127,6 +127,29 @@ async def test_arm_offboard_hold_land(pair: tuple[TinyAutopilot, Any]) -> None:
     with pytest.raises(InputError):
         await link.send_attitude(0.0, math.nan, 0.5)
     assert link.counters().setpoints_rejected == 1
+
+
+async def test_after_a_loss_no_hand_back_is_sent_and_close_is_bounded(
+    pair: tuple[TinyAutopilot, Any],
+) -> None:
+    """A pilot's POSCTL after our OFFBOARD: the link cuts its connection, refuses hold,
+    land and return unsent (CommandLostError), and closes without a request left."""
+    pilot, link = pair
+    await _until(lambda: link.latest_telemetry() is not None)
+    await link.arm(timeout_s=3.0)
+    await link.start_attitude_control(0.0, 0.0, 0.5, timeout_s=3.0)
+    main, sub = px4_custom_mode("POSCTL")
+    pilot.custom_mode = (main << 16) | (sub << 24)
+    await _until(lambda: link.command_lost is not None, 3.0)
+    assert link.command_lost == "mode POSCTL"
+    sent = link.counters().commands_sent
+    for hand_back in (link.hold, link.land, link.return_to_launch):
+        with pytest.raises(CommandLostError, match="command lost: mode POSCTL"):
+            await hand_back(timeout_s=2.0)
+    assert link.counters().commands_sent == sent  # not one of them tried
+    async with asyncio.timeout(20.0):  # bounded: grace, removal, drain
+        await link.close()
+    assert not link._in_flight and link._cut is not None and link._cut.done()
 
 
 @pytest.mark.parametrize("pair", [{"result": mavlink2.MAV_RESULT_DENIED}], indirect=True)

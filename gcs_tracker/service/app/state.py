@@ -9,7 +9,7 @@ Each task module reads and writes :class:`ServiceState`; who writes what:
 * vehicle (``app/vehicle.py``): ``origin`` (mode ``home``), ``airborne``, ``tracking``,
   ``link_up``, ``command_t`` (when tracking begins);
 * telemetry and setpoints: :meth:`ServiceState.lose_command` (``tracking`` back to
-  False, ``tracking_reason``) when the vehicle leaves our control;
+  False, ``tracking_reason``, ``command_lost``) when the vehicle leaves our control;
 * control (``app/control.py``): ``command``, ``command_t``, ``last_output``,
   ``targets`` (rejections), ``new_command``;
 * setpoints (``app/setpoints.py``): the setpoint counters and latencies;
@@ -136,6 +136,7 @@ class ServiceState:
         self.exit_reason: ExitReason | None = None
         self._tracking = False  # True while the vehicle flies our attitude setpoints
         self.tracking_reason: str | None = None  # why tracking ended, when it did
+        self.command_lost: str | None = None  # set once the vehicle left our control
         self.airborne = False  # True once we armed it (so the exit must hold or land)
         self.stop_requested = asyncio.Event()
         self.link_up = asyncio.Event()
@@ -201,10 +202,12 @@ class ServiceState:
     def lose_command(self, reason: str) -> None:
         """The vehicle left our control: stop tracking and stop with ``COMMAND_LOST``.
 
-        Nothing is commanded on this path (someone else has command).
+        Nothing is commanded on this path (someone else has command), also when a stop
+        was requested already for another reason (``command_lost`` is kept either way).
         """
         if not self.tracking:
             return
+        self.command_lost = reason
         self.tracking_reason = f"command lost: {reason}"
         self.request_stop(ExitReason.COMMAND_LOST)  # its event says it was tracking
         self.tracking = False

@@ -11,8 +11,13 @@ from ``connect`` on (ports.py). Any failure stops the service with
 ``HANDSHAKE_FAILED``. With ``max_duration_s`` the task then requests a clean stop.
 
 :func:`leave_vehicle_safe` runs after every task of the group has ended: hold
-(AUTO.LOITER; ArduCopter LOITER) or land, so the stop command is never sent in the
-middle of a command; after ``COMMAND_LOST`` it commands nothing (whoever took command keeps it).
+(AUTO.LOITER; ArduCopter LOITER), land or, after ``BATTERY_LOW``, return, so the stop
+command is never sent in the middle of a command. Once command was lost it commands
+nothing, whatever the exit reason (a loss seen after a stop was requested for another
+reason counts too, and so does one the link saw first: its hand-back commands raise
+``CommandLostError`` unsent): whoever took command keeps it. The link itself lets go of
+its command authority before it sends its own hand-back, so the mode change that follows
+is never read as a loss.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from collections.abc import Callable
 from typing import TypeVar
 
 from gcs_tracker.clock import ScaledClock
-from gcs_tracker.errors import LinkError
+from gcs_tracker.errors import CommandLostError, LinkError
 from gcs_tracker.service.app.state import ServiceState
 from gcs_tracker.service.domain.autopilot_conventions import AutopilotConventions, conventions
 from gcs_tracker.service.domain.exit_reasons import ExitReason
@@ -95,10 +100,10 @@ async def leave_vehicle_safe(state: ServiceState, link: VehicleLink, clock: Scal
     """After every task has ended: hold or land (best effort if the link is gone)."""
     if not state.airborne:
         return
-    if state.exit_reason is ExitReason.COMMAND_LOST:
-        log.warning("%s: not commanding hold or land", state.tracking_reason)
-        return
     on_exit = state.exit_action()
+    if state.command_lost is not None:  # also when another stop (BATTERY_LOW) came first
+        log.warning("command lost (%s): not commanding %s", state.command_lost, on_exit)
+        return
     wall_timeout = clock.wall_s(state.config.command_timeout_s)
     try:
         if on_exit == "rtl":
@@ -110,6 +115,8 @@ async def leave_vehicle_safe(state: ServiceState, link: VehicleLink, clock: Scal
         conv = _conventions(state)
         left = {"rtl": conv.rtl_mode, "land": conv.land_mode}.get(on_exit, conv.hold_mode)
         log.info("vehicle left in %s", left)
+    except CommandLostError as exc:  # the link saw the loss first: it commanded nothing
+        log.warning("%s: not commanding %s", exc, on_exit)
     except (LinkError, TimeoutError) as exc:
         log.error(
             "could not %s (%s); the autopilot's setpoint-loss failsafe takes over",

@@ -6,12 +6,16 @@ checked: while the vehicle is armed and in one of the control modes (ArduCopter 
 attitude targets in GUIDED and GUIDED_NOGPS) the tracker has command. When it leaves
 them or disarms without our asking (a pilot, another ground station, a failsafe),
 command is lost: the reason is kept and the owner is told once (it stops its
-setpoint stream). The tracker releasing command itself (hold, land) is not a loss.
+setpoint stream). The tracker releasing command itself (hold, land, return:
+:meth:`CommandAuthority.stand_down`, before the command is sent) is not a loss, and after
+a loss the tracker hands nothing back.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
+
+from gcs_tracker.errors import CommandLostError
 
 
 class CommandAuthority:
@@ -46,6 +50,22 @@ class CommandAuthority:
     def release(self) -> None:
         """We let go (hold, land): the mode change that follows is ours."""
         self.in_command = False
+
+    def stand_down(self) -> None:
+        """Before the tracker's own hand-back (hold, land, return): let go, so the mode
+        change it asks for is not read as a loss; once command was lost, refuse instead
+        with :class:`CommandLostError` (a hand-back then would fight whoever took it).
+
+        >>> a = CommandAuthority(lambda reason: None, "OFFBOARD")
+        >>> a.taken(True, "OFFBOARD"); a.stand_down(); a.check(True, "AUTO.RTL"); a.lost
+        >>> a.taken(True, "OFFBOARD"); a.check(True, "POSCTL"); a.stand_down()
+        Traceback (most recent call last):
+        ...
+        gcs_tracker.errors.CommandLostError: command lost: mode POSCTL
+        """
+        if self.lost is not None:
+            raise CommandLostError(self.lost)
+        self.release()
 
     def check(self, armed: bool, mode: str) -> None:
         """A HEARTBEAT's armed flag and mode: still ours, or lost now."""

@@ -34,8 +34,9 @@ sent to it.
 Command authority (``domain/command_authority.py``): when the vehicle leaves the control
 mode (OFFBOARD; ArduCopter GUIDED or GUIDED_NOGPS) or disarms
 without our asking, the setpoint stream stops in the same datagram callback,
-``command_lost`` says why, and ``send_attitude`` raises
-:class:`gcs_tracker.errors.CommandLostError`; the link never takes command back.
+``command_lost`` says why, and ``send_attitude``, ``hold``, ``land`` and
+``return_to_launch`` raise :class:`gcs_tracker.errors.CommandLostError` unsent; the link
+never takes command back. Its own hand-back lets go of command before it is sent.
 
 Flight log: with a :class:`tlog.TlogWriter` every message sent and every good message
 received is appended to a ``.tlog``.
@@ -330,7 +331,7 @@ class MavlinkLink(ClosingContext):
         self._authority.taken(self._state.armed, self._state.mode)
 
     async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        self._authority.release()  # the mode change that follows is ours
+        self._authority.stand_down()  # the mode change that follows is ours (none if lost)
         await self._fw.set_mode(self.conventions.hold_mode, deadline_after(timeout_s))
         self._stream.stop()
 
@@ -346,7 +347,7 @@ class MavlinkLink(ClosingContext):
 
     async def _hand_back(self, command: int, mode: str, what: str, timeout_s: float) -> None:
         """The command, or the mode where it is unsupported; confirmed, then no stream."""
-        self._authority.release()  # the mode change that follows is ours
+        self._authority.stand_down()  # the mode change that follows is ours (none if lost)
         deadline = deadline_after(timeout_s)
         unsupported = (mavlink2.MAV_RESULT_UNSUPPORTED,)
         result = await self._commands.run(command, _HAND_BACK_PARAMS, deadline, what, unsupported)

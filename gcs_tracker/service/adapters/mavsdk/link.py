@@ -102,6 +102,10 @@ from gcs_tracker.service.ports import (
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 
+CLOSE_GRACE_S = 5.0  # wall s the requests still running get to end as they would
+CLOSE_DRAIN_S = 5.0  # wall s for removing the connection, then for what it makes fail
+_UNDESTROYED: list[Any] = []  # MAVSDK instances a request still ran in at close (see close)
+
 
 def mavsdk_url(address: LinkAddress) -> str:
     """Our parsed address -> MAVSDK's connection URL (the same meaning, MAVSDK's spelling).
@@ -174,10 +178,14 @@ class MavsdkLink(ClosingContext):
             c = self.config
             cfg = Configuration.create_manual(c.source_system, c.source_component, True)
             self._mavsdk = Mavsdk(cfg)
-            try:
-                self._connection = await self._mavsdk.add_any_connection(mavsdk_url(self.address))
-            except Exception as exc:  # MavsdkConnectionError and whatever the C side raises
-                raise LinkError(f"connect: MAVSDK cannot open {self.address}: {exc}") from exc
+        if self._connection is None:
+            url = mavsdk_url(self.address)
+            self._connection = await self._call(
+                f"connect: MAVSDK cannot open {self.address}",
+                lambda: self._mavsdk.add_any_connection(url),
+                timeout_s,
+                command=False,
+            )
         system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
         if system is None:
             raise LinkError(
@@ -213,24 +221,42 @@ class MavsdkLink(ClosingContext):
             self._tasks.append(asyncio.create_task(feed, name=f"mavsdk-{name}"))
 
     async def close(self) -> None:
-        """Stop the subscriptions and destroy MAVSDK. Idempotent.
+        """Stop the subscriptions and destroy MAVSDK. Idempotent, and bounded.
 
-        Requests still running (a command MAVSDK is retrying) get up to 5 s to end first:
-        destroying MAVSDK under them is unsafe, and it would leave the vehicle mid-command.
+        MAVSDK must never be destroyed under a request still running in its worker
+        thread: that request would never return, and its thread (so the event loop's
+        shutdown and the process's exit) would block for ever. So requests still running
+        get ``CLOSE_GRACE_S`` to end as they would; then the connection is removed (not
+        one more message reaches the vehicle, and MAVSDK times out what is left itself,
+        in about 2 s) and they get ``CLOSE_DRAIN_S`` more. MAVSDK is destroyed once none
+        is left; one still running after that is logged and its MAVSDK kept, undestroyed
+        and without a connection, until the process ends.
         """
         if self._closed:
             return
         if self._in_flight:
-            await asyncio.wait(set(self._in_flight), timeout=5.0)
-        if self._cut is not None:
-            await asyncio.wait([self._cut], timeout=5.0)
+            await asyncio.wait(set(self._in_flight), timeout=CLOSE_GRACE_S)
+        if self._mavsdk is not None and self._connection is not None:
+            if self._cut is None:
+                self._cut = asyncio.create_task(self._cut_connection(), name="mavsdk-cut")
+            await asyncio.wait([self._cut], timeout=CLOSE_DRAIN_S)
+        if self._in_flight:
+            await asyncio.wait(set(self._in_flight), timeout=CLOSE_DRAIN_S)
         self._closed = True
         for task in self._tasks:
             task.cancel()
         for task in self._tasks:
             await cancel_and_wait(task)
         if self._mavsdk is not None:
-            self._mavsdk.destroy()
+            if self._in_flight or (self._cut is not None and not self._cut.done()):
+                log.error(
+                    "MAVSDK requests still running %.0f s after closing: MAVSDK is kept, "
+                    "undestroyed (destroying it under them would block their threads)",
+                    CLOSE_GRACE_S + 2 * CLOSE_DRAIN_S,
+                )
+                _UNDESTROYED.append(self._mavsdk)
+            else:
+                self._mavsdk.destroy()
         self._changes.notify()
 
     # ------------------------------------------------------------------ telemetry
@@ -326,13 +352,19 @@ class MavsdkLink(ClosingContext):
             )
 
     async def _cut_connection(self) -> None:
-        """Remove the connection: MAVSDK's own re-send of the last setpoint ends with it."""
+        """Remove the connection: MAVSDK's own re-send of the last setpoint ends with it.
+        A request of MAVSDK's worker pool like any other (``_in_flight``), bounded."""
         try:
-            await self._mavsdk.remove_connection(self._connection)
-        except Exception as exc:  # whatever the C side raises: the setpoints are what counts
+            await self._call(
+                "remove the connection",
+                lambda: self._mavsdk.remove_connection(self._connection),
+                CLOSE_DRAIN_S,
+                command=False,
+            )
+        except LinkError as exc:  # whatever the C side raised: the setpoints are what counts
             log.error("could not remove the MAVSDK connection: %s", exc)
         else:
-            log.warning("MAVSDK connection removed: its setpoint re-send has stopped")
+            log.warning("MAVSDK connection removed: nothing more is sent to the vehicle")
 
     async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
         try:
@@ -356,7 +388,7 @@ class MavsdkLink(ClosingContext):
         self._count(setpoints_sent=1)
 
     async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        self._authority.release()
+        self._authority.stand_down()  # ours from here (CommandLostError once lost)
         deadline = deadline_after(timeout_s)
         conv = self.conventions
         if conv.prestream and self._streaming and self._tm.mode == conv.control_mode:
@@ -368,13 +400,13 @@ class MavsdkLink(ClosingContext):
         await self._wait_mode(COPTER_HOLD if conv is ARDUPILOT else conv.hold_mode, deadline)
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        self._authority.release()
+        self._authority.stand_down()  # ours from here (CommandLostError once lost)
         deadline = deadline_after(timeout_s)
         await self._call("land", self._plugin(self._action).land, timeout_s)
         await self._wait_mode(self.conventions.land_mode, deadline)
 
     async def return_to_launch(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        self._authority.release()
+        self._authority.stand_down()  # ours from here (CommandLostError once lost)
         deadline = deadline_after(timeout_s)
         conv = self.conventions
         if conv.prestream and self._streaming and self._tm.mode == conv.control_mode:
@@ -427,6 +459,9 @@ class MavsdkLink(ClosingContext):
         except MavsdkError as exc:
             self._count(commands_failed=1)
             raise LinkError(f"{what}: refused, {exc}") from exc
+        except Exception as exc:  # what the C side raises besides MavsdkError
+            self._count(commands_failed=1)
+            raise LinkError(f"{what}: failed, {type(exc).__name__}: {exc}") from exc
 
     async def _wait_mode(self, mode: str, deadline: float) -> None:
         await self._changes.wait_until(
