@@ -39,6 +39,8 @@ import math
 
 import numpy as np
 
+from sim_vehicle.arducopter_flight import guided_thrust01, rtl_step
+from sim_vehicle.arducopter_gcs_failsafe import GcsFailsafe
 from sim_vehicle.arducopter_modes import CopterMode
 from sim_vehicle.arducopter_params import CopterParams
 from sim_vehicle.autopilot import (
@@ -84,8 +86,7 @@ class ArduCopter(Autopilot):
         self._use_thrust = False
         self._timed_out = False
         self._rtl_stage = ""
-        self._gcs_seen_s: float | None = None  # sim time of the last HEARTBEAT from SYSID_MYGCS
-        self._fs_gcs = False
+        self._gcs = GcsFailsafe()
 
     # ------------------------------------------------------------------ state
     @property
@@ -98,7 +99,7 @@ class ArduCopter(Autopilot):
 
     @property
     def failsafe_active(self) -> bool:
-        return self._fs_gcs
+        return self._gcs.active
 
     @property
     def landed_state(self) -> LandedState:
@@ -244,11 +245,7 @@ class ArduCopter(Autopilot):
 
     def gcs_heartbeat(self, system_id: int) -> None:
         """A HEARTBEAT arrived from ``system_id``; SYSID_MYGCS's keeps the failsafe away."""
-        if system_id != int(self.copter["SYSID_MYGCS"]):
-            return
-        self._gcs_seen_s = self._t_s
-        if self._fs_gcs:
-            self._fs_gcs = False
+        if system_id == int(self.copter["SYSID_MYGCS"]) and self._gcs.heartbeat(self._t_s):
             self._announce(SEVERITY_INFO, "GCS Failsafe Cleared")
 
     # ------------------------------------------------------------------- tick
@@ -281,15 +278,8 @@ class ArduCopter(Autopilot):
             self._timed_out = True
             self._count("guided_attitude_timeout")
         action = int(c["FS_GCS_ENABLE"])
-        if (
-            action
-            and not self._fs_gcs
-            and self._gcs_seen_s is not None
-            and self._armed
-            and not self.landed()
-            and self._t_s - self._gcs_seen_s > c["FS_GCS_TIMEOUT"]
-        ):
-            self._fs_gcs = True
+        flying = self._armed and not self.landed()
+        if self._gcs.due(self._t_s, flying, bool(action), c["FS_GCS_TIMEOUT"]):
             self._count("failsafe_gcs")
             self._announce(SEVERITY_WARNING, "GCS Failsafe")
             self._enter_mode(CopterMode.RTL if action == 1 else CopterMode.LAND)
@@ -312,7 +302,9 @@ class ArduCopter(Autopilot):
             self._sub = SUB_HOLD
             self._announce(SEVERITY_INFO, f"Takeoff complete at {self._takeoff_alt_m:g} m")
         if mode is CopterMode.RTL:
-            self._rtl_step(pos)
+            self._rtl_stage, self._hold_ned_m = rtl_step(
+                self._rtl_stage, self._hold_ned_m, pos, self.copter.rtl_alt_m
+            )
         vn, ve, vd = velocity_setpoint(pos, self._hold_ned_m, p.control)
         if mode is CopterMode.LAND or self._rtl_stage == "land":
             low = self.alt_m < self.copter.land_alt_low_m
@@ -324,40 +316,21 @@ class ArduCopter(Autopilot):
             cmd.roll_rad, cmd.pitch_rad, cmd.yaw_rad, max(cmd.thrust01, p.idle_thrust01)
         )
 
-    def _rtl_step(self, pos: tuple[float, float, float]) -> None:
-        """RTL: climb to RTL_ALT (or stay higher), fly home at that altitude, land there."""
-        if self._rtl_stage == "climb":
-            alt_m = max(self.copter.rtl_alt_m, -pos[2])
-            self._hold_ned_m = (self._hold_ned_m[0], self._hold_ned_m[1], -alt_m)
-            if -pos[2] >= alt_m - 0.5:
-                self._rtl_stage = "return"
-                self._hold_ned_m = (0.0, 0.0, -alt_m)
-        elif self._rtl_stage == "return" and math.hypot(pos[0], pos[1]) < 1.0:
-            self._rtl_stage = "land"
-            self._hold_ned_m = (0.0, 0.0, pos[2])
-
     def _angle_command(self, dt: float) -> AttitudeThrust:
         """Guided's angle submode: the target attitude; thrust, or the climb-rate loop."""
-        p = self.params
         att = self._offboard_command(dt)  # the target attitude, body rates integrated
         climbing = self._thrust > 0.0 if self._use_thrust else self._climb_m_s > 0.0
         if self.landed() and not climbing:
-            return AttitudeThrust(0.0, 0.0, att.yaw_rad, p.idle_thrust01)
-        cos_tilt = math.cos(att.roll_rad) * math.cos(att.pitch_rad)
-        if self._use_thrust:
-            thrust01 = max(self._thrust, 0.0)
-            if self.copter["ATC_ANGLE_BOOST"]:
-                s = self._state
-                actual = math.cos(float(s.roll_rad[0])) * math.cos(float(s.pitch_rad[0]))
-                thrust01 *= min(max(10.0 * actual, 0.0), 1.0) / min(max(cos_tilt, 0.1), 1.0)
-        else:
-            c = self.copter
-            climb = min(max(self._climb_m_s, -c.descent_max_m_s), c.climb_max_m_s)
-            vd = float(self._state.vel_ned_m_s[0, 2])
-            hexp = p.hex
-            up_m_s2 = hexp.g_m_s2 + p.control.kv_z_per_s * (vd + climb) - hexp.c_dz_per_s * vd
-            thrust01 = up_m_s2 / (hexp.thrust_to_weight * hexp.g_m_s2 * max(cos_tilt, 0.1))
-        thrust01 = min(max(thrust01, p.idle_thrust01), p.hex.thrust01_max)
+            return AttitudeThrust(0.0, 0.0, att.yaw_rad, self.params.idle_thrust01)
+        s = self._state
+        thrust01 = guided_thrust01(
+            att,
+            (float(s.roll_rad[0]), float(s.pitch_rad[0])),
+            float(s.vel_ned_m_s[0, 2]),
+            (self._use_thrust, self._thrust if self._use_thrust else self._climb_m_s),
+            self.copter,
+            self.params,
+        )
         return AttitudeThrust(att.roll_rad, att.pitch_rad, att.yaw_rad, thrust01)
 
     def _taking_off(self) -> bool:
