@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 from collections.abc import AsyncIterator
 from typing import Any
@@ -223,6 +224,26 @@ async def test_unanswered_arm_times_out_and_close_waits_for_mavsdk(
     await link.close()  # MAVSDK is still retrying the arm in its thread: wait, then destroy
     assert not link._in_flight
     assert len(pilot.of_type("COMMAND_LONG")) >= 1
+
+
+@pytest.mark.parametrize("pair", [{"ack_after": 1000}], indirect=True)
+async def test_close_removes_the_connection_under_a_request_then_destroys(
+    pair: tuple[TinyAutopilot, Any],
+) -> None:
+    """An arm never answered, still retried by MAVSDK when the grace is over: the
+    connection is removed, MAVSDK fails the request itself, and only then is it
+    destroyed (destroying it under the request would block its thread for ever)."""
+    _, link = pair
+    link.config = dataclasses.replace(link.config, close_grace_s=0.05)
+    with pytest.raises(LinkError, match="arm: timed out"):
+        await link.arm(timeout_s=0.05)
+    assert link._in_flight  # MAVSDK retries it on
+    t0 = asyncio.get_running_loop().time()
+    async with asyncio.timeout(15.0):
+        await link.close()
+    assert not link._in_flight and link._cut is not None and link._cut.done()
+    assert asyncio.get_running_loop().time() - t0 <= 0.05 + 2 * link.config.close_drain_s
+    assert not mavsdk_link._UNDESTROYED
 
 
 def test_it_implements_the_port() -> None:

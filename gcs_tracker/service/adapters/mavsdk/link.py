@@ -102,8 +102,6 @@ from gcs_tracker.service.ports import (
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 
-CLOSE_GRACE_S = 5.0  # wall s the requests still running get to end as they would
-CLOSE_DRAIN_S = 5.0  # wall s for removing the connection, then for what it makes fail
 _UNDESTROYED: list[Any] = []  # MAVSDK instances a request still ran in at close (see close)
 
 
@@ -134,12 +132,17 @@ class MavsdkLinkConfig:
     source_component: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
     takeoff_tolerance_m: float = TAKEOFF_TOLERANCE_M
     takeoff_tolerance_frac: float = TAKEOFF_TOLERANCE_FRAC
+    close_grace_s: float = 5.0  # wall s: requests still running at close end as they would
+    close_drain_s: float = 5.0  # wall s: removing the connection, then what it makes fail
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed) and self.speed > 0.0):
             raise ConfigError(f"link speed must be finite and > 0, got {self.speed!r}")
         if not (math.isfinite(self.prestream_s) and self.prestream_s > 0.0):
             raise ConfigError("MavsdkLinkConfig.prestream_s must be finite and > 0")
+        for name in ("close_grace_s", "close_drain_s"):
+            if not (math.isfinite(value := getattr(self, name)) and value >= 0.0):
+                raise ConfigError(f"MavsdkLinkConfig.{name} must be finite and >= 0")
         if not (1 <= self.source_system <= 255 and 1 <= self.source_component <= 255):
             raise ConfigError("MAVLink source system and component must be 1..255")
 
@@ -226,22 +229,23 @@ class MavsdkLink(ClosingContext):
         MAVSDK must never be destroyed under a request still running in its worker
         thread: that request would never return, and its thread (so the event loop's
         shutdown and the process's exit) would block for ever. So requests still running
-        get ``CLOSE_GRACE_S`` to end as they would; then the connection is removed (not
-        one more message reaches the vehicle, and MAVSDK times out what is left itself,
-        in about 2 s) and they get ``CLOSE_DRAIN_S`` more. MAVSDK is destroyed once none
+        get ``config.close_grace_s`` to end as they would; then the connection is removed
+        (not one more message reaches the vehicle, and MAVSDK fails what is left itself,
+        in about 2 s) and they get ``config.close_drain_s`` more. MAVSDK is destroyed once none
         is left; one still running after that is logged and its MAVSDK kept, undestroyed
         and without a connection, until the process ends.
         """
         if self._closed:
             return
+        grace_s, drain_s = self.config.close_grace_s, self.config.close_drain_s
         if self._in_flight:
-            await asyncio.wait(set(self._in_flight), timeout=CLOSE_GRACE_S)
+            await asyncio.wait(set(self._in_flight), timeout=grace_s)
         if self._mavsdk is not None and self._connection is not None:
             if self._cut is None:
                 self._cut = asyncio.create_task(self._cut_connection(), name="mavsdk-cut")
-            await asyncio.wait([self._cut], timeout=CLOSE_DRAIN_S)
+            await asyncio.wait([self._cut], timeout=drain_s)
         if self._in_flight:
-            await asyncio.wait(set(self._in_flight), timeout=CLOSE_DRAIN_S)
+            await asyncio.wait(set(self._in_flight), timeout=drain_s)
         self._closed = True
         for task in self._tasks:
             task.cancel()
@@ -252,7 +256,7 @@ class MavsdkLink(ClosingContext):
                 log.error(
                     "MAVSDK requests still running %.0f s after closing: MAVSDK is kept, "
                     "undestroyed (destroying it under them would block their threads)",
-                    CLOSE_GRACE_S + 2 * CLOSE_DRAIN_S,
+                    grace_s + 2 * drain_s,
                 )
                 _UNDESTROYED.append(self._mavsdk)
             else:
@@ -358,7 +362,7 @@ class MavsdkLink(ClosingContext):
             await self._call(
                 "remove the connection",
                 lambda: self._mavsdk.remove_connection(self._connection),
-                CLOSE_DRAIN_S,
+                self.config.close_drain_s,
                 command=False,
             )
         except LinkError as exc:  # whatever the C side raised: the setpoints are what counts
