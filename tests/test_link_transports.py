@@ -7,7 +7,9 @@ across reads, a second TCP client, a stranger on the UDP port, devices that do n
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import socket
+import time
 from typing import Any
 
 import pytest
@@ -213,6 +215,34 @@ async def test_a_link_that_cannot_open_says_why(address: str, message: str) -> N
     with pytest.raises(LinkError, match=message):
         await link.connect(timeout_s=1.0)
     await link.close()
+
+
+async def test_a_tcp_dial_that_never_completes_is_bounded_by_the_connect_timeout() -> None:
+    """A server that never accepts, its backlog full: the kernel drops our SYNs and the
+    dial would wait for the OS (minutes); connect gives up at its own timeout instead."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(0)
+    port = server.getsockname()[1]
+    fillers = []
+    for _ in range(3):  # the accept queue (backlog 0 holds one) full, then SYNs dropped
+        c = socket.socket()
+        c.setblocking(False)
+        with contextlib.suppress(BlockingIOError):
+            c.connect(("127.0.0.1", port))
+        fillers.append(c)
+    await asyncio.sleep(0.2)
+    link = MavlinkLink(f"tcp:127.0.0.1:{port}")
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(LinkError, match=r"not open in 0.5 s|cannot connect"):
+            await link.connect(timeout_s=0.5)
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        await link.close()
+        for c in fillers:
+            c.close()
+        server.close()
 
 
 async def test_mavsdk_refuses_a_serial_device_that_does_not_open() -> None:

@@ -32,6 +32,7 @@ mavsdk_link = pytest.importorskip(
 pytest.importorskip("mavsdk.asyncio", reason="needs MAVSDK 4 (native binding with mavsdk.asyncio)")
 from mavsdk.plugins.telemetry import FlightMode  # noqa: E402
 
+from gcs_tracker.service.adapters.mavsdk import requests  # noqa: E402
 from gcs_tracker.service.adapters.mavsdk.telemetry_state import (  # noqa: E402
     px4_mode_from_mavsdk,
 )
@@ -150,7 +151,7 @@ async def test_after_a_loss_no_hand_back_is_sent_and_close_is_bounded(
     assert link.counters().commands_sent == sent  # not one of them tried
     async with asyncio.timeout(20.0):  # bounded: grace, removal, drain
         await link.close()
-    assert not link._in_flight and link._cut is not None and link._cut.done()
+    assert not link._in_flight and link._requests.cut is not None and link._requests.cut.done()
 
 
 @pytest.mark.parametrize("pair", [{"result": mavlink2.MAV_RESULT_DENIED}], indirect=True)
@@ -241,9 +242,9 @@ async def test_close_removes_the_connection_under_a_request_then_destroys(
     t0 = asyncio.get_running_loop().time()
     async with asyncio.timeout(15.0):
         await link.close()
-    assert not link._in_flight and link._cut is not None and link._cut.done()
+    assert not link._in_flight and link._requests.cut is not None and link._requests.cut.done()
     assert asyncio.get_running_loop().time() - t0 <= 0.05 + 2 * link.config.close_drain_s
-    assert not mavsdk_link._UNDESTROYED
+    assert not requests.UNDESTROYED
 
 
 def test_it_implements_the_port() -> None:

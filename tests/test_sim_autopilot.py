@@ -256,6 +256,14 @@ def test_invalid_setpoints_are_rejected_and_counted() -> None:
     assert ap.command_set_mode(FlightMode.OFFBOARD).result is CommandResult.TEMPORARILY_REJECTED
 
 
+def test_a_thrust_ignoring_setpoint_keeps_the_previous_thrust() -> None:
+    ap = _airborne()
+    ap.attitude_target(_level(0.7))
+    ap.command_set_mode(FlightMode.OFFBOARD)
+    _run(ap, 3.0, AttitudeSetpoint(0.0, 0.0, 0.0, None))  # type_mask bit 6: thrust ignored
+    assert float(ap.state.thrust01[0]) == pytest.approx(0.7, abs=0.01)
+
+
 def test_rate_only_setpoints_integrate_into_the_attitude() -> None:
     ap = _airborne()
     sp = AttitudeSetpoint(None, None, None, None, (0.1, 0.0, 0.0))

@@ -87,7 +87,7 @@ from gcs_tracker.service.adapters.mavlink.receiver import Receiver
 from gcs_tracker.service.adapters.mavlink.setpoint_stream import SetpointStream
 from gcs_tracker.service.adapters.mavlink.signing import signing_codec
 from gcs_tracker.service.adapters.mavlink.tlog import TlogWriter
-from gcs_tracker.service.adapters.mavlink.transports import open_transport
+from gcs_tracker.service.adapters.mavlink.transports import open_transport, open_within
 from gcs_tracker.service.domain.autopilot_conventions import PX4, AutopilotConventions
 from gcs_tracker.service.domain.command_authority import CommandAuthority
 from gcs_tracker.service.domain.link_address import LinkAddress, parse_link_address
@@ -166,11 +166,12 @@ class MavlinkLink(ClosingContext):
     # ------------------------------------------------------------------ lifecycle
 
     async def connect(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
-        """Open the socket, start the companion HEARTBEAT, wait for an autopilot's."""
+        """Open the link, start the companion HEARTBEAT, wait for an autopilot's HEARTBEAT;
+        the opening (a TCP dial included) and the wait each within ``timeout_s``."""
         if self._closed:
             raise LinkError("connect: the link is closed")
         if not self._opened:
-            await self._io.open()  # LinkError if the socket or device cannot be opened
+            await open_within(self._io, self.address, timeout_s)  # else a LinkError saying why
             self._opened = True
             self._tasks += companion_tasks(
                 self._mav, self._send, self._count, self.config, self._state

@@ -79,6 +79,16 @@ def open_transport(address: LinkAddress, on_bytes: OnBytes, count: Count) -> Tra
     return SerialTransport(address, on_bytes, count)
 
 
+async def open_within(io: Transport, address: LinkAddress, timeout_s: float) -> None:
+    """``io.open()`` within ``timeout_s``, else a LinkError (a TCP dial to a server that
+    never accepts would wait for the OS: minutes)."""
+    try:
+        async with asyncio.timeout(timeout_s):
+            await io.open()
+    except TimeoutError as exc:
+        raise LinkError(f"connect: {address} not open in {timeout_s} s") from exc
+
+
 class _Datagrams(asyncio.DatagramProtocol):
     def __init__(self, owner: UdpTransport) -> None:
         self._owner = owner

@@ -31,13 +31,19 @@ Differences from the pymavlink link, by MAVSDK's design:
   and LOITER alike (``"LOITER|BRAKE"``) and GUIDED_NOGPS as ``"UNKNOWN"`` (leaving GUIDED
   for it counts as a loss of command, the safe side).
 * Command authority as in the pymavlink link (``domain/command_authority.py``): when the
-  vehicle leaves OFFBOARD or disarms without our asking, ``send_attitude`` raises
-  ``CommandLostError`` and nothing more is sent by us. MAVSDK's own 20 Hz re-send of
-  the last setpoint cannot be stopped with ``Offboard.stop`` (that commands HOLD, taking
-  command back), and MAVSDK would go on with it a few HEARTBEATs after the vehicle left
-  OFFBOARD (after a disarm in OFFBOARD, until it is destroyed); so the link removes its
-  MAVSDK connection at once (``remove_connection``): nothing more leaves, and the service,
-  stopping with COMMAND_LOST, commands nothing anyway.
+  vehicle leaves OFFBOARD or disarms without our asking, ``send_attitude``, ``hold``,
+  ``land`` and ``return_to_launch`` raise ``CommandLostError`` and nothing more is sent
+  by us; our own hand-back lets go of command before it is sent (``stand_down``).
+  MAVSDK's own 20 Hz re-send of the last setpoint cannot be stopped with
+  ``Offboard.stop`` (that commands HOLD, taking command back), and MAVSDK would go on
+  with it a few HEARTBEATs after the vehicle left OFFBOARD (after a disarm in OFFBOARD,
+  until it is destroyed); so the link removes its MAVSDK connection at once
+  (``remove_connection``): nothing more leaves, and the service, stopping with
+  COMMAND_LOST, commands nothing anyway.
+
+Bounded: every MAVSDK request runs with a timeout (a LinkError) and is followed to its
+end (``requests.py``), and ``close`` never destroys MAVSDK under a request still running
+in its worker thread (that request would never return, nor the loop's shutdown).
 
 Addresses: one parse (``domain.link_address``) translated to MAVSDK's URLs
 (:func:`mavsdk_url`): ``udpin:``/``udp:`` -> ``udpin://``, ``udpout:`` -> ``udpout://``,
@@ -50,11 +56,11 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-from collections.abc import AsyncIterator, Awaitable, Callable, Coroutine
+from collections.abc import AsyncIterator, Callable, Coroutine
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from mavsdk.asyncio import Autopilot, Configuration, Mavsdk, MavsdkError
+from mavsdk.asyncio import Autopilot, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -67,6 +73,7 @@ from gcs_tracker.service.adapters.aio.link_signal import (
     time_left,
     until_closed,
 )
+from gcs_tracker.service.adapters.mavsdk.requests import UNDESTROYED, MavsdkRequests
 from gcs_tracker.service.adapters.mavsdk.telemetry_state import (
     COPTER_HOLD,
     MavsdkTelemetry,
@@ -101,8 +108,6 @@ from gcs_tracker.service.ports import (
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
-
-_UNDESTROYED: list[Any] = []  # MAVSDK instances a request still ran in at close (see close)
 
 
 def mavsdk_url(address: LinkAddress) -> str:
@@ -163,14 +168,15 @@ class MavsdkLink(ClosingContext):
         self._tm = MavsdkTelemetry(self._on_vehicle_state)  # the updates folded together
         self._changes = ChangeSignal(lambda: self._closed)  # notified after every update
         self._streaming = False
-        self._in_flight: set[asyncio.Future[Any]] = set()
+        self._requests = MavsdkRequests(self._count)  # every MAVSDK request, to its end
+        self._call = self._requests.call
+        self._in_flight = self._requests.in_flight
         self._refusal: str | None = None  # why this autopilot is not flown
         self._authority = CommandAuthority(self._on_command_lost, PX4.control_modes)
         self.conventions: AutopilotConventions = PX4
         self._system: Any = None  # for the Param plugin, made only while it is needed
         self._thrust_ready = self._angle_boost = False  # ArduCopter: thrust as thrust, boosted
         self._connection: Any = None  # MAVSDK's handle of the one connection
-        self._cut: asyncio.Task[None] | None = None  # removing it after command was lost
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -226,41 +232,26 @@ class MavsdkLink(ClosingContext):
     async def close(self) -> None:
         """Stop the subscriptions and destroy MAVSDK. Idempotent, and bounded.
 
-        MAVSDK must never be destroyed under a request still running in its worker
-        thread: that request would never return, and its thread (so the event loop's
-        shutdown and the process's exit) would block for ever. So requests still running
-        get ``config.close_grace_s`` to end as they would; then the connection is removed
-        (not one more message reaches the vehicle, and MAVSDK fails what is left itself,
-        in about 2 s) and they get ``config.close_drain_s`` more. MAVSDK is destroyed once none
-        is left; one still running after that is logged and its MAVSDK kept, undestroyed
-        and without a connection, until the process ends.
+        MAVSDK is never destroyed under a request still running in its worker thread
+        (``requests.py``: grace, the connection removed, drain); if one still runs after
+        that, it is logged and its MAVSDK kept, undestroyed and without a connection.
         """
         if self._closed:
             return
-        grace_s, drain_s = self.config.close_grace_s, self.config.close_drain_s
-        if self._in_flight:
-            await asyncio.wait(set(self._in_flight), timeout=grace_s)
-        if self._mavsdk is not None and self._connection is not None:
-            if self._cut is None:
-                self._cut = asyncio.create_task(self._cut_connection(), name="mavsdk-cut")
-            await asyncio.wait([self._cut], timeout=drain_s)
-        if self._in_flight:
-            await asyncio.wait(set(self._in_flight), timeout=drain_s)
+        c = self.config
+        drained = await self._requests.drain(
+            self._mavsdk, self._connection, c.close_grace_s, c.close_drain_s
+        )
         self._closed = True
         for task in self._tasks:
             task.cancel()
         for task in self._tasks:
             await cancel_and_wait(task)
-        if self._mavsdk is not None:
-            if self._in_flight or (self._cut is not None and not self._cut.done()):
-                log.error(
-                    "MAVSDK requests still running %.0f s after closing: MAVSDK is kept, "
-                    "undestroyed (destroying it under them would block their threads)",
-                    grace_s + 2 * drain_s,
-                )
-                _UNDESTROYED.append(self._mavsdk)
-            else:
-                self._mavsdk.destroy()
+        if self._mavsdk is not None and drained:
+            self._mavsdk.destroy()
+        elif self._mavsdk is not None:
+            log.error("MAVSDK requests still running at close: MAVSDK kept, undestroyed")
+            UNDESTROYED.append(self._mavsdk)
         self._changes.notify()
 
     # ------------------------------------------------------------------ telemetry
@@ -350,25 +341,8 @@ class MavsdkLink(ClosingContext):
 
     def _on_command_lost(self, reason: str) -> None:
         log.warning("command lost (%s): no more setpoints; not taking command back", reason)
-        if self._cut is None and self._connection is not None and self._mavsdk is not None:
-            self._cut = asyncio.get_running_loop().create_task(
-                self._cut_connection(), name="mavsdk-cut"
-            )
-
-    async def _cut_connection(self) -> None:
-        """Remove the connection: MAVSDK's own re-send of the last setpoint ends with it.
-        A request of MAVSDK's worker pool like any other (``_in_flight``), bounded."""
-        try:
-            await self._call(
-                "remove the connection",
-                lambda: self._mavsdk.remove_connection(self._connection),
-                self.config.close_drain_s,
-                command=False,
-            )
-        except LinkError as exc:  # whatever the C side raised: the setpoints are what counts
-            log.error("could not remove the MAVSDK connection: %s", exc)
-        else:
-            log.warning("MAVSDK connection removed: nothing more is sent to the vehicle")
+        if self._connection is not None and self._mavsdk is not None:
+            self._requests.cut_connection(self._mavsdk, self._connection, self.config.close_drain_s)
 
     async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
         try:
@@ -437,35 +411,6 @@ class MavsdkLink(ClosingContext):
         if plugin is None or self._closed:
             raise LinkError("not connected to an autopilot" if not self._closed else "link closed")
         return plugin
-
-    async def _call(
-        self,
-        what: str,
-        fn: Callable[[], Awaitable[T]],
-        timeout_s: float,
-        *,
-        command: bool = True,
-    ) -> T:
-        """Run one MAVSDK request with a timeout. The request itself runs on in a worker
-        thread after a timeout (it cannot be interrupted), so it is kept in ``_in_flight``
-        for ``close`` to wait for before MAVSDK is destroyed under it. ``command=False``
-        (a setpoint) is not counted in ``commands_sent``."""
-        if command:
-            self._count(commands_sent=1)
-        task: asyncio.Future[T] = asyncio.ensure_future(fn())
-        self._in_flight.add(task)
-        task.add_done_callback(self._in_flight.discard)
-        try:
-            return await asyncio.wait_for(asyncio.shield(task), max(timeout_s, 0.0))
-        except TimeoutError as exc:
-            self._count(commands_failed=1)
-            raise LinkError(f"{what}: timed out after {timeout_s:.1f} s") from exc
-        except MavsdkError as exc:
-            self._count(commands_failed=1)
-            raise LinkError(f"{what}: refused, {exc}") from exc
-        except Exception as exc:  # what the C side raises besides MavsdkError
-            self._count(commands_failed=1)
-            raise LinkError(f"{what}: failed, {type(exc).__name__}: {exc}") from exc
 
     async def _wait_mode(self, mode: str, deadline: float) -> None:
         await self._changes.wait_until(
