@@ -97,6 +97,33 @@ async def test_a_loss_the_link_saw_after_the_stop_is_no_failed_return(
     assert not [m for m in messages if m.startswith("could not")]
 
 
+@dataclasses.dataclass
+class SwallowingVehicle(DrainingVehicle):
+    """A link whose send_attitude loses the first cancel that arrives while it waits, as
+    Python 3.11's ``asyncio.wait_for`` did in the MAVSDK link."""
+
+    swallowed: int = 0
+
+    async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
+        try:
+            await asyncio.sleep(0.02)
+        except asyncio.CancelledError:
+            if self.swallowed:
+                raise
+            self.swallowed += 1
+        await super().send_attitude(roll_rad, pitch_rad, thrust01)
+
+
+async def test_a_link_that_loses_the_stop_cancel_still_returns_at_once() -> None:
+    clock = ScaledClock(speed=5.0, anchor_s=time.time())
+    veh = SwallowingVehicle(clock, battery=0.26, drain_per_s=0.02)
+    svc, _, _, source = _service(veh, clock, max_duration_s=30.0, return_below_battery_share=0.25)
+    assert await _run(svc, source, []) is ExitReason.BATTERY_LOW
+    assert veh.events[-1] == ("mode", MODE_RTL)
+    assert veh.battery > 0.24  # returned at the threshold, not flown on
+    assert veh.swallowed == 1  # the stop's cancel was lost once, and raised again
+
+
 async def test_after_a_loss_seen_once_the_stop_was_requested_nothing_is_commanded() -> None:
     """BATTERY_LOW came first (its exit reason stands), then the telemetry showed a
     pilot's POSCTL before the group ended: no return, no hold, no land."""

@@ -5,7 +5,9 @@ rather than burst); a fresh command is sent at once. A command older than
 ``max_command_age_s`` (scaled) is never sent: the stream stops and the service stops
 with ``TRACKER_STALLED``, so the vehicle is held rather than left flying a stale
 attitude. If the link says command was lost (``CommandLostError``), tracking ends
-(``COMMAND_LOST``) and nothing more is sent.
+(``COMMAND_LOST``) and nothing more is sent. A link that swallows the task's cancel
+(Python 3.11's ``asyncio.wait_for`` can) cannot keep it alive after the service's stop:
+``cancel_safe`` raises it again.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import time
 
 from gcs_tracker.clock import ScaledClock
 from gcs_tracker.errors import CommandLostError, InputError
+from gcs_tracker.service.adapters.aio.cancellation import cancel_safe
 from gcs_tracker.service.app.state import ServiceState
 from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.ports import VehicleLink
@@ -63,7 +66,7 @@ async def run_setpoints(state: ServiceState, link: VehicleLink, clock: ScaledClo
             state.request_stop(ExitReason.TRACKER_STALLED)
             continue
         try:
-            await link.send_attitude(*state.command)
+            await cancel_safe(link.send_attitude(*state.command))  # a lost cancel: re-raised
         except CommandLostError as exc:  # the link saw it first: same path as telemetry
             log.error("%s: setpoints stopped, not taking command back", exc)
             state.lose_command(exc.reason)

@@ -9,6 +9,13 @@ So :class:`MavsdkRequests` keeps every request until it has ended, and
 running get a grace period to end as they would; then the connection is removed (not one
 more message reaches the vehicle, and MAVSDK fails what is left itself, in about 2 s) and
 they get a drain period more. Every wait is bounded.
+
+The caller's own cancellation always propagates: the timeout is ``asyncio.timeout``, not
+``asyncio.wait_for``, which on Python 3.11 returns the request's result instead of raising
+when the cancel arrives as the request completes. That swallowed cancel was the MAVSDK
+battery-return hang: the setpoint task (a request at 20-50 Hz) survived the service's
+stop, its task group waited for it for ever, the vehicle flew on in OFFBOARD until PX4's
+critical battery failsafe returned it, and the return was never commanded.
 """
 
 from __future__ import annotations
@@ -55,8 +62,9 @@ class MavsdkRequests:
         task: asyncio.Future[T] = asyncio.ensure_future(fn())
         self.in_flight.add(task)
         task.add_done_callback(self.in_flight.discard)
-        try:
-            return await asyncio.wait_for(asyncio.shield(task), max(timeout_s, 0.0))
+        try:  # not asyncio.wait_for: on 3.11 it can swallow our own cancel (module doc)
+            async with asyncio.timeout(max(timeout_s, 0.0)):
+                return await asyncio.shield(task)
         except TimeoutError as exc:
             self._count(commands_failed=1)
             raise LinkError(f"{what}: timed out after {timeout_s:.1f} s") from exc
