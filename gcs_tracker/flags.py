@@ -5,20 +5,17 @@ Every command-line option of ``gcs-tracker`` (``run``, ``demo``, ``simulate``, `
 embedded broker is declared once, in :data:`FLAGS`: its name (with the unit in it where
 the value has one, as in the settings keys: ``--z-max-m``, ``--fov-deg``,
 ``--duration-s``), its type, its help line and, for an option that sets a configuration
-value, the dotted settings key. A command picks the flags it takes with :func:`add_flags`
-and may give one a default of its own (the demo runs 120 s, a session 300 s), never
-another name, type or meaning. ``--help`` shows every option's default: a value, what an
-unset option means (``now``, ``no limit``), or, for a settings-backed option, the value
-the configuration gives it (``200.0 from the configuration (altitude.z_max_m)``).
+value, the dotted settings key. A command picks its flags with :func:`add_flags` and may
+give one a default of its own (the demo runs 120 s), never another name, type or meaning.
+``--help`` shows every default: a value, what unset means (``now``), or the value the
+configuration gives (``200.0 from the configuration (altitude.z_max_m)``).
 
 A settings-backed option defaults to ``None`` in the commands that load the settings,
 so that an absent flag leaves the file and the environment in charge;
 :func:`setting_overrides` turns the given ones into ``section.key=value`` overrides,
 which win over both, with ``--set`` last. :data:`SETTINGS_FLAGS` are the options of every
 command that loads the settings (``run`` and ``check-config``).
-
-This module imports nothing of gcs_tracker but its errors: the offline simulator's
-commands use it without loading the configuration or the service.
+It imports nothing of gcs_tracker but its errors (the offline commands use it alone).
 """
 
 from __future__ import annotations
@@ -162,6 +159,8 @@ FLAGS: Mapping[str, Flag] = _table(
              str, "mavlink.link", metavar=URL),
     _setting("--backend", "MAVLink library", str, "mavlink.backend",
              choices=("pymavlink", "mavsdk")),
+    Flag("--autopilot", "firmware the simulated vehicle flies as (sim-vehicle --autopilot)",
+         choices=("px4", "ardupilot"), default="px4"),
     _setting("--on-exit", "what the vehicle is left doing when the service stops", str,
              "mavlink.on_exit", choices=("hold", "land")),
     _setting("--setpoint-rate-hz", "SET_ATTITUDE_TARGET stream rate", float, "rates.setpoint_hz"),

@@ -23,10 +23,9 @@ from gcs_tracker.tools.demo import (
     DemoOptions,
     start_broker,
     vehicle_args,
-    wait_running,
-    wait_tracking,
 )
 from gcs_tracker.tools.processes import ChildProcesses, mosquitto_binary, wait_tcp
+from gcs_tracker.tools.status_log import wait_running, wait_tracking
 from gcs_tracker.tools.vehicle_links import start_vehicle
 
 out = Path(sys.argv[1])

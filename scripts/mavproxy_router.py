@@ -42,7 +42,6 @@ from gcs_tracker.tools.demo import (
     run_demo,
     start_broker,
     vehicle_args,
-    wait_tracking,
 )
 from gcs_tracker.tools.processes import ChildProcesses, free_port
 from gcs_tracker.tools.score import (
@@ -53,6 +52,7 @@ from gcs_tracker.tools.score import (
     rejection_times,
     score_logs,
 )
+from gcs_tracker.tools.status_log import wait_tracking
 from sim_vehicle.telemetry import STREAMS
 
 FOV_DEG = 40.0

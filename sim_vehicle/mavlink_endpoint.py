@@ -29,8 +29,8 @@ accepted (``signing.py``; refusals counted as ``rx_signing_<reason>``).
 
 A HEARTBEAT goes out at once when the flight mode or the armed state changes (besides
 the 1 Hz stream), so a ground station learns of a mode change without waiting a second.
-``autopilot`` is the MAV_AUTOPILOT the HEARTBEAT names (12, PX4; 3 pretends to be
-ArduPilot, for tests of ground stations that must refuse it).
+``autopilot`` is the MAV_AUTOPILOT the HEARTBEAT names and ``handler_class`` reads the
+commands (``personality.py``: PX4's by default, ArduCopter's with an ``ArduCopter``).
 
 With ``gimbal`` the vehicle carries a camera gimbal (``gimbal.py``) and its gimbal
 protocol v2 manager (``gimbal_manager.py``): stepped with the physics, its messages
@@ -118,6 +118,8 @@ class SimVehicleEndpoint:
         simulated s, and at once).
     autopilot : int
         MAV_AUTOPILOT in the HEARTBEAT.
+    handler_class : type of CommandHandler
+        How commands are read (the personality's).
     tlog : Tlog, optional
         Records every frame sent and every good message received (``tlog.py``).
     gimbal : GimbalParams, optional
@@ -140,6 +142,7 @@ class SimVehicleEndpoint:
         peer_rate_hz: float = 200.0,
         peer_burst: float = 100.0,
         autopilot: int = MAV_AUTOPILOT_PX4,
+        handler_class: type[CommandHandler] = CommandHandler,
         tlog: Tlog | None = None,
         gimbal: GimbalParams | None = None,
     ) -> None:
@@ -171,7 +174,7 @@ class SimVehicleEndpoint:
         streams = {msg_id: interval for msg_id, (_, interval) in STREAMS.items()}
         streams.update(STREAM_INTERVALS_S if self.gimbal is not None else {})
         self.schedule = StreamSchedule(streams, ap.params.physics_dt_s)
-        self.handler = CommandHandler(
+        self.handler = handler_class(
             ap, self.home, self._tx, self.schedule, self.counters, component_id, trusted_sysids
         )
         self.handler.gimbal = self.gimbal
@@ -326,7 +329,7 @@ class SimVehicleEndpoint:
     def _emit_due(self) -> None:
         ap = self.ap
         due = self.schedule.due(ap.t_s)
-        now = (ap.mode, ap.armed)
+        now = (ap.heartbeat_mode(), ap.armed)
         if now != self._announced and mavlink.MAVLINK_MSG_ID_HEARTBEAT not in due:
             due.insert(0, mavlink.MAVLINK_MSG_ID_HEARTBEAT)  # a change: say so at once
         for msg_id in due:

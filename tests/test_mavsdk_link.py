@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import math
 from collections.abc import AsyncIterator
 from typing import Any
@@ -11,15 +12,17 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from pymavlink.quaternion import QuaternionBase
 from sim_vehicle_process import (
+    PERSONALITIES,
     SPEED,
     VEHICLE_TAKEOFF_ALT_M,
+    SimPersonality,
     fly_handshake_east_north,
     sim_vehicle,
     take_off_above_the_vehicle_default,
 )
 from tiny_autopilot import TinyAutopilot, beat, start_pilot
 
-from gcs_tracker.errors import ConfigError, InputError, LinkError
+from gcs_tracker.errors import CommandLostError, ConfigError, InputError, LinkError
 from gcs_tracker.service.adapters.mavlink.messages import px4_custom_mode
 from gcs_tracker.service.ports import VehicleLink
 
@@ -29,6 +32,7 @@ mavsdk_link = pytest.importorskip(
 pytest.importorskip("mavsdk.asyncio", reason="needs MAVSDK 4 (native binding with mavsdk.asyncio)")
 from mavsdk.plugins.telemetry import FlightMode  # noqa: E402
 
+from gcs_tracker.service.adapters.mavsdk import requests  # noqa: E402
 from gcs_tracker.service.adapters.mavsdk.telemetry_state import (  # noqa: E402
     px4_mode_from_mavsdk,
 )
@@ -127,6 +131,29 @@ async def test_arm_offboard_hold_land(pair: tuple[TinyAutopilot, Any]) -> None:
     assert link.counters().setpoints_rejected == 1
 
 
+async def test_after_a_loss_no_hand_back_is_sent_and_close_is_bounded(
+    pair: tuple[TinyAutopilot, Any],
+) -> None:
+    """A pilot's POSCTL after our OFFBOARD: the link cuts its connection, refuses hold,
+    land and return unsent (CommandLostError), and closes without a request left."""
+    pilot, link = pair
+    await _until(lambda: link.latest_telemetry() is not None)
+    await link.arm(timeout_s=3.0)
+    await link.start_attitude_control(0.0, 0.0, 0.5, timeout_s=3.0)
+    main, sub = px4_custom_mode("POSCTL")
+    pilot.custom_mode = (main << 16) | (sub << 24)
+    await _until(lambda: link.command_lost is not None, 3.0)
+    assert link.command_lost == "mode POSCTL"
+    sent = link.counters().commands_sent
+    for hand_back in (link.hold, link.land, link.return_to_launch):
+        with pytest.raises(CommandLostError, match="command lost: mode POSCTL"):
+            await hand_back(timeout_s=2.0)
+    assert link.counters().commands_sent == sent  # not one of them tried
+    async with asyncio.timeout(20.0):  # bounded: grace, removal, drain
+        await link.close()
+    assert not link._in_flight and link._requests.cut is not None and link._requests.cut.done()
+
+
 @pytest.mark.parametrize("pair", [{"result": mavlink2.MAV_RESULT_DENIED}], indirect=True)
 async def test_denied_arm_raises(pair: tuple[TinyAutopilot, Any]) -> None:
     _, link = pair
@@ -141,24 +168,50 @@ async def test_offboard_needs_a_stream(pair: tuple[TinyAutopilot, Any]) -> None:
         await link.set_mode_attitude_control(timeout_s=1.0)
 
 
+@pytest.mark.parametrize(
+    "pair", [{"autopilot": mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, "custom_mode": 4}], indirect=True
+)
+async def test_an_ardupilot_that_cannot_read_thrust_as_thrust_is_refused(
+    pair: tuple[TinyAutopilot, Any],
+) -> None:
+    """MAVSDK's Param plugin cannot get GUID_OPTIONS (the vehicle answers no parameter
+    request): arming is refused naming the reason, and nothing is armed or streamed."""
+    pilot, link = pair
+    assert link.conventions.name == "ardupilot"
+    await _until(lambda: (s := link.latest_telemetry()) is not None and s.mode == "GUIDED")
+    with pytest.raises(LinkError, match=r"GUID_OPTIONS bit 3\), so it is not flown"):
+        await link.arm(timeout_s=3.0)
+    with pytest.raises(LinkError, match="read the thrust as a climb rate"):
+        await link.send_attitude(0.0, 0.0, 0.5)
+    assert pilot.of_type("PARAM_REQUEST_READ") or pilot.of_type("PARAM_REQUEST_LIST")
+    assert not [m for m in pilot.of_type("COMMAND_LONG") if m.command == 400]
+    assert not pilot.of_type("SET_ATTITUDE_TARGET") and not pilot.armed
+
+
 @pytest.mark.integration
-async def test_handshake_and_frames_against_sim_vehicle() -> None:
-    async with sim_vehicle() as port:
+@pytest.mark.parametrize("sim", PERSONALITIES, ids=lambda p: p.name)
+async def test_handshake_and_frames_against_sim_vehicle(sim: SimPersonality) -> None:
+    """Take-off, attitude control in the frames, hold, land: as PX4 and as ArduCopter."""
+    async with sim_vehicle(SPEED, *sim.args) as port:
         link = MavsdkLink(f"udpout:127.0.0.1:{port}", MavsdkLinkConfig(speed=SPEED))
         async with link:
-            await fly_handshake_east_north(link)
+            await fly_handshake_east_north(link, SPEED, sim)
             assert link.counters().commands_failed == 0
 
 
 @pytest.mark.integration
-async def test_takeoff_reaches_the_links_altitude_not_the_vehicles_boot_value() -> None:
+@pytest.mark.parametrize("sim", PERSONALITIES, ids=lambda p: p.name)
+async def test_takeoff_reaches_the_links_altitude_not_the_vehicles_boot_value(
+    sim: SimPersonality,
+) -> None:
     """MAVSDK's PX4 take-off is PARAM_SET MIS_TAKEOFF_ALT then NAV_TAKEOFF with NaN
-    altitude: the vehicle must climb to the parameter just set, not its --takeoff-alt."""
+    altitude: the vehicle must climb to the parameter just set, not its --takeoff-alt.
+    On ArduPilot MAVSDK switches to GUIDED and sends the altitude above home in param7."""
     boot_alt = str(VEHICLE_TAKEOFF_ALT_M)
-    async with sim_vehicle(SPEED, "--takeoff-alt", boot_alt) as port:
+    async with sim_vehicle(SPEED, "--takeoff-alt", boot_alt, *sim.args) as port:
         cfg = MavsdkLinkConfig(speed=SPEED)
         async with MavsdkLink(f"udpout:127.0.0.1:{port}", cfg) as link:
-            await take_off_above_the_vehicle_default(link)
+            await take_off_above_the_vehicle_default(link, SPEED, sim)
             assert link.counters().commands_failed == 0
 
 
@@ -172,6 +225,26 @@ async def test_unanswered_arm_times_out_and_close_waits_for_mavsdk(
     await link.close()  # MAVSDK is still retrying the arm in its thread: wait, then destroy
     assert not link._in_flight
     assert len(pilot.of_type("COMMAND_LONG")) >= 1
+
+
+@pytest.mark.parametrize("pair", [{"ack_after": 1000}], indirect=True)
+async def test_close_removes_the_connection_under_a_request_then_destroys(
+    pair: tuple[TinyAutopilot, Any],
+) -> None:
+    """An arm never answered, still retried by MAVSDK when the grace is over: the
+    connection is removed, MAVSDK fails the request itself, and only then is it
+    destroyed (destroying it under the request would block its thread for ever)."""
+    _, link = pair
+    link.config = dataclasses.replace(link.config, close_grace_s=0.05)
+    with pytest.raises(LinkError, match="arm: timed out"):
+        await link.arm(timeout_s=0.05)
+    assert link._in_flight  # MAVSDK retries it on
+    t0 = asyncio.get_running_loop().time()
+    async with asyncio.timeout(15.0):
+        await link.close()
+    assert not link._in_flight and link._requests.cut is not None and link._requests.cut.done()
+    assert asyncio.get_running_loop().time() - t0 <= 0.05 + 2 * link.config.close_drain_s
+    assert not requests.UNDESTROYED
 
 
 def test_it_implements_the_port() -> None:

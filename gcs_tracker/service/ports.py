@@ -19,7 +19,8 @@ Everything crossing this port is in MAVLink's conventions (NED, aerospace roll/p
 thrust normalised 0..1). The service converts to and from the paper's frame with
 ``gcs_tracker.frames``, the one place for such conversions.
 
-The handshake the service runs (PX4 conventions)::
+The handshake the service runs (PX4's mode names; an ArduPilot Copter link follows the
+same steps in its own conventions, ``domain/autopilot_conventions.py``)::
 
     await link.connect(timeout_s)          # HEARTBEAT from an autopilot
     await link.arm()                       # MAV_CMD_COMPONENT_ARM_DISARM, then armed flag seen
@@ -58,7 +59,8 @@ from gcs_tracker.service.domain.setpoint_checks import (
 from gcs_tracker.service.domain.setpoint_checks import takeoff_tolerance_m as takeoff_tolerance_m
 from gcs_tracker.service.domain.target_fix import TargetFix
 
-# PX4 flight-mode names as the adapters report them in VehicleTelemetry.mode.
+# PX4 flight-mode names as the adapters report them in VehicleTelemetry.mode (another
+# firmware's are in its AutopilotConventions).
 MODE_OFFBOARD = "OFFBOARD"
 MODE_HOLD = "AUTO.LOITER"
 MODE_LAND = "AUTO.LAND"
@@ -99,8 +101,9 @@ class VehicleTelemetry:
         Altitude above home (m); NaN until the autopilot has reported one.
     armed : bool
     mode : str
-        PX4 flight mode, e.g. ``"OFFBOARD"``, ``"AUTO.LOITER"``; ``"UNKNOWN"`` before the
-        first HEARTBEAT or for a mode this package does not know.
+        The firmware's flight mode name, e.g. PX4's ``"OFFBOARD"``, ``"AUTO.LOITER"`` or
+        ArduCopter's ``"GUIDED"``, ``"LOITER"``; ``"UNKNOWN"`` before the first HEARTBEAT
+        or for a mode this package does not know.
     received_monotonic_s : float
         ``time.monotonic()`` on this host when the snapshot was made.
     battery_remaining_frac : float
@@ -108,6 +111,9 @@ class VehicleTelemetry:
     home : GeoOrigin or None
         The autopilot's home (HOME_POSITION; its altitude is AMSL as MAVLink gives it),
         or None until reported. The service may use it as the geodetic origin.
+    autopilot : str
+        Whose conventions ``mode`` follows: ``"px4"`` or ``"ardupilot"``
+        (:mod:`gcs_tracker.service.domain.autopilot_conventions`).
 
     Raises
     ------
@@ -130,6 +136,7 @@ class VehicleTelemetry:
     received_monotonic_s: float
     battery_remaining_frac: float = math.nan
     home: GeoOrigin | None = None
+    autopilot: str = "px4"
 
     def __post_init__(self) -> None:
         if len(self.pos_ned_m) != 3 or len(self.vel_ned_m_s) != 3:
@@ -205,7 +212,8 @@ class ClosingContext:
 
 
 class VehicleLink(Protocol):
-    """An asynchronous link to one autopilot (PX4 conventions).
+    """An asynchronous link to one autopilot (PX4 or ArduPilot Copter, each in its own
+    conventions: ``domain/autopilot_conventions.py``).
 
     Commands return only once the vehicle has confirmed them (COMMAND_ACK accepted and
     the resulting state seen in telemetry); they raise ``LinkError`` on refusal or
@@ -255,11 +263,12 @@ class VehicleLink(Protocol):
         thrust01: float = 0.5,
         timeout_s: float = COMMAND_TIMEOUT_S,
     ) -> None:
-        """Start streaming this attitude setpoint, then switch to OFFBOARD."""
+        """Start streaming this attitude setpoint, then switch to attitude control
+        (PX4 OFFBOARD, ArduCopter GUIDED)."""
         ...
 
     async def set_mode_attitude_control(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        """Switch to OFFBOARD; setpoints must already be streaming."""
+        """Switch to attitude control (OFFBOARD, GUIDED); setpoints must be streaming."""
         ...
 
     async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
@@ -267,16 +276,16 @@ class VehicleLink(Protocol):
         ...
 
     async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        """Switch to AUTO.LOITER (position hold), then stop streaming setpoints."""
+        """Switch to position hold (AUTO.LOITER; ArduCopter LOITER), then stop streaming."""
         ...
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        """Command a landing (AUTO.LAND); returns once the mode is confirmed."""
+        """Command a landing (AUTO.LAND; ArduCopter LAND); returns once it is confirmed."""
         ...
 
     async def return_to_launch(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        """Hand the vehicle back with a return (AUTO.RTL: the autopilot flies home and
-        lands); returns once the mode is confirmed, setpoints stopped."""
+        """Hand the vehicle back with a return (AUTO.RTL; ArduCopter RTL: the autopilot
+        flies home and lands); returns once the mode is confirmed, setpoints stopped."""
         ...
 
     async def close(self) -> None:

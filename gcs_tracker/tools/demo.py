@@ -7,9 +7,10 @@
    passwords, no ACL). At ``--mqtt`` the credential and TLS flags (``--mqtt-username``,
    ``--mqtt-password-file``, ...; or ``$GCS_TRACKER_MQTT__PASSWORD``) are passed to both
    the tracker and the replay;
-2. ``sim-vehicle`` (the simulated hexcopter autopilot) on a free UDP port (or TCP, or a
-   pseudo-terminal serial pair: ``--vehicle-link``, :mod:`gcs_tracker.tools.vehicle_links`),
-   writing its truth log ``DIR/vehicle.jsonl`` and its MAVLink log ``DIR/vehicle.tlog``;
+2. ``sim-vehicle`` (the simulated hexcopter autopilot, as PX4 or with ``--autopilot
+   ardupilot`` as ArduCopter) on a free UDP port (or TCP, or a pseudo-terminal serial
+   pair: ``--vehicle-link``, :mod:`gcs_tracker.tools.vehicle_links`), writing its truth
+   log ``DIR/vehicle.jsonl`` and its MAVLink log ``DIR/vehicle.tlog``;
 3. the tracker (``gcs-tracker --link udpout:... --mqtt ...``), status in
    ``DIR/status.jsonl``, MAVLink log ``DIR/tracker.tlog`` (pymavlink backend), with the
    operator's page on a free loopback port (``demo: ui at http://...``; ``--no-ui`` leaves
@@ -17,15 +18,17 @@
 4. once the tracker runs (it arms and takes off only at the first admitted fix),
    ``gcs-tracker replay`` publishes the scenario's targets, writing ``DIR/targets.jsonl``
    (``--targets-over mavlink``: ``gcs-tracker follow-me`` sends them as FOLLOW_TARGET to
-   ``follow_target.link``, each a MAVLink system the tracker trusts); it is stopped ``--duration-s``
-   simulated seconds after the vehicle is in OFFBOARD (only OFFBOARD is scored).
+   ``follow_target.link``, each a MAVLink system the tracker trusts); it is stopped
+   ``--duration-s`` simulated seconds after the vehicle is in attitude control (PX4
+   OFFBOARD, ArduCopter GUIDED: only that is scored).
 
 Every process runs the same scaled clock (``--speed``, one ``--clock-anchor-s``; sim-vehicle
 names it ``--clock-anchor``). Then it shuts down cleanly, tracker first (the vehicle is
-left hovering in AUTO.LOITER), then the vehicle, then the broker; scores the truth logs
-with ``gcs-tracker score``'s code (:mod:`gcs_tracker.sim.metrics`), scores the session's
-``.tlog`` the same way (``from_tlog`` in the metrics), prints the metrics and writes
-``DIR/metrics.json``, the plot ``DIR/demo.png`` and the session report ``DIR/report.html``
+left hovering in its hold mode: PX4 AUTO.LOITER, ArduCopter LOITER), then the vehicle,
+then the broker; scores the truth logs with ``gcs-tracker score``'s code
+(:mod:`gcs_tracker.sim.metrics`), scores the session's ``.tlog`` the same way
+(``from_tlog`` in the metrics), prints the metrics and writes ``DIR/metrics.json``, the
+plot ``DIR/demo.png`` and the session report ``DIR/report.html``
 (:mod:`gcs_tracker.tools.report`). Each process's output is in ``DIR/<name>.log``.
 """
 
@@ -41,7 +44,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -58,10 +61,11 @@ from gcs_tracker.tools.processes import (
     read_line,
     wait_tcp,
 )
+from gcs_tracker.tools.status_log import last_gimbal, wait_running, wait_tracking
 from gcs_tracker.tools.vehicle_links import VEHICLE_LINKS, start_vehicle
 
 TLOG_KEYS = ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m", "n_samples")
-TRACKING_TIMEOUT_S = 60.0  # wall seconds for heartbeat, arm, take-off and OFFBOARD
+TRACKING_TIMEOUT_S = 60.0  # wall seconds for heartbeat, arm, take-off and attitude control
 
 
 @dataclass(frozen=True)
@@ -79,6 +83,7 @@ class DemoOptions:
     config: Path | None = None
     particles: int | None = None  # None: the configuration's (200)
     backend: str = "pymavlink"
+    autopilot: str = "px4"  # sim-vehicle's personality: "px4" or "ardupilot"
     link_delay_ms: float = 0.0  # one-way, each way (sim_vehicle.link_delay relay), scaled ms
     vehicle_link: str = "udp"  # udp, tcp or serial (tools/vehicle_links.py)
     tracker_settings: tuple[str, ...] = ()  # --set KEY=VALUE for the tracker
@@ -139,7 +144,7 @@ def vehicle_args(out: Path, opts: DemoOptions, anchor: float) -> list[str]:
     return ["--speed", f"{opts.speed:g}", "--log", str(out / "vehicle.jsonl"),
             "--tlog", str(out / "vehicle.tlog"), "--clock-anchor", repr(anchor),
             "--home", HOME, "--seed", str(opts.seed),
-            "--takeoff-alt", f"{start_alt_m:g}"]  # fmt: skip
+            "--takeoff-alt", f"{start_alt_m:g}", "--autopilot", opts.autopilot]  # fmt: skip
 
 
 def start_link_delay(procs: ChildProcesses, out: Path, port: int, opts: DemoOptions) -> int:
@@ -154,45 +159,6 @@ def start_link_delay(procs: ChildProcesses, out: Path, port: int, opts: DemoOpti
     drain(proc.stdout, procs.logs[-1])
     print(f"demo: link delayed {opts.link_delay_ms:g} ms each way", flush=True)
     return int(match.group(1))
-
-
-def _last_status(path: Path) -> dict[str, Any] | None:
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except OSError:
-        return None
-    for line in reversed(lines):
-        with contextlib.suppress(ValueError):
-            doc = json.loads(line)
-            if isinstance(doc, dict):
-                return doc
-    return None
-
-
-def wait_status(
-    proc: subprocess.Popen[bytes], status_path: Path, timeout_s: float, what: str,
-    ready: Callable[[dict[str, Any]], bool],
-) -> None:  # fmt: skip
-    """Until the tracker's latest status document is ``ready`` (``what`` names it)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise DemoError(f"the tracker exited with code {proc.returncode}; see tracker.log")
-        doc = _last_status(status_path)
-        if doc is not None and ready(doc):
-            return
-        time.sleep(0.1)
-    raise DemoError(f"the tracker was not {what} after {timeout_s} s; see tracker.log")
-
-
-def wait_tracking(proc: subprocess.Popen[bytes], status_path: Path, timeout_s: float) -> None:
-    """Until the tracker's status says it is tracking (vehicle in OFFBOARD)."""
-    wait_status(proc, status_path, timeout_s, "tracking", lambda doc: bool(doc.get("tracking")))
-
-
-def wait_running(proc: subprocess.Popen[bytes], status_path: Path, timeout_s: float) -> None:
-    """Until the tracker publishes its status (it then waits for the first fix to arm)."""
-    wait_status(proc, status_path, timeout_s, "running", lambda doc: "holding" in doc)
 
 
 def run_demo(opts: DemoOptions) -> dict[str, Any]:
@@ -271,7 +237,7 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
             print(f"demo: ui at http://127.0.0.1:{ui_port}/", flush=True)
         wait_running(tracker, out / "status.jsonl", TRACKING_TIMEOUT_S)
         # no flight without targets: the tracker arms at the first admitted fix, so the
-        # replay starts first and runs through the take-off (scored: OFFBOARD only)
+        # replay starts first and runs through the take-off (scored: attitude control only)
         print("demo: tracker waiting for a fix; replaying targets", flush=True)
         replay_s = opts.duration_s + TRACKING_TIMEOUT_S * opts.speed
         replay_cmd = [sys.executable, "-m", "gcs_tracker.cli", *targets_cmd,
@@ -324,7 +290,7 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         final_armed=last.get("armed"),
         final_alt_m=float(last["alt_m"]),
         rejected_at_s=rejected,
-        gimbal=_last_gimbal(out / "status.jsonl"),
+        gimbal=last_gimbal(out / "status.jsonl"),
     )
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n", encoding="utf-8")
     plot_demo(vehicle.rows, targets.rows, out / "status.jsonl", out / "demo.png", metrics)
@@ -332,16 +298,6 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
 
     write_report(out, out / "report.html")
     return metrics
-
-
-def _last_gimbal(status_log: Path) -> dict[str, Any] | None:
-    """The tracker's last reported gimbal state (status ``gimbal``), None if it had none."""
-    last = None
-    with contextlib.suppress(OSError):
-        for line in status_log.read_text(encoding="utf-8").splitlines():
-            with contextlib.suppress(ValueError, TypeError, AttributeError):
-                last = json.loads(line).get("gimbal", last)
-    return last if isinstance(last, dict) else None
 
 
 def page_port(opts: DemoOptions) -> int | None:
@@ -387,8 +343,8 @@ def build_parser() -> argparse.ArgumentParser:
     }
     names = ["--duration-s", "--speed", "--scenario", "--camera", "--fov-deg", "--mqtt",
              *MQTT_SECURITY_FLAGS, "--out", "--seed", "--rogue", "--source", "--config",
-             "--backend", "--particles", "--vehicle-link", "--link-delay-ms", "--ui",
-             "--ui-port", "--targets-over"]  # fmt: skip
+             "--backend", "--autopilot", "--particles", "--vehicle-link", "--link-delay-ms",
+             "--ui", "--ui-port", "--targets-over"]  # fmt: skip
     add_flags(p, names, own, configured=_configured)
     return p
 
@@ -418,6 +374,7 @@ def main(argv: list[str]) -> int:
             config=args.config,
             particles=args.particles,
             backend=args.backend,
+            autopilot=args.autopilot,
             vehicle_link=args.vehicle_link,
             link_delay_ms=args.link_delay_ms,
             mqtt_flags=mqtt_flags(args),

@@ -11,12 +11,14 @@ scores with.
 
 Both logs must share one clock: the replayer writes the scaled clock (Unix seconds at
 ``--speed 1``), and the vehicle log's ``t_unix_s`` is used when present (else its
-``t_s``). Only the samples in which the tracker flew the vehicle (``mode`` OFFBOARD and
-armed; ``--window all`` for every armed sample) inside the targets' time span are scored.
-For the gimbaled camera the frame check uses the camera's actual attitude where the log
-has it (the truth log's ``gimbal_q``, or a ``.tlog``'s GIMBAL_DEVICE_ATTITUDE_STATUS;
-:mod:`gcs_tracker.core.gimbal_camera`) and assumes nadir elsewhere; the metrics say how
-many samples had which (``camera_attitude``).
+``t_s``). Only the samples in which the tracker flew the vehicle (armed, ``mode`` a
+firmware's attitude-control mode: PX4 OFFBOARD, ArduCopter GUIDED or GUIDED_NOGPS, and
+once a setpoint arrived: a truth log's ``setpoints_rx`` > 0, as ArduCopter takes off in
+GUIDED before any; ``--window all`` for every armed sample) inside the targets' time span
+are scored. For the gimbaled camera the frame check uses the camera's actual attitude
+where the log has it (the truth log's ``gimbal_q``, or a ``.tlog``'s
+GIMBAL_DEVICE_ATTITUDE_STATUS; :mod:`gcs_tracker.core.gimbal_camera`) and assumes nadir
+elsewhere; the metrics say how many samples had which (``camera_attitude``).
 Positions are converted to one local east/north plane around the vehicle's first scored
 sample (the plane's origin does not change a metric). Rejections are not in the truth
 logs: give their times (``--status-log``, the tracker's status JSONL) to count a rejected
@@ -43,13 +45,14 @@ from gcs_tracker.core.gimbal_camera import camera_attitude_from_gimbal
 from gcs_tracker.core.params import CameraParams
 from gcs_tracker.errors import GcsTrackerError, InputError
 from gcs_tracker.flags import Default, add_flags, parser
+from gcs_tracker.service.domain.autopilot_conventions import CONVENTIONS
 from gcs_tracker.tools.tlog_track import vehicle_rows_from_tlog
 
 FloatArray = npt.NDArray[np.float64]
 
 VEHICLE_KEYS = ("t_s", "lat_deg", "lon_deg", "alt_m", "roll_rad", "pitch_rad", "thrust")
 TARGET_KEYS = ("t_s", "id", "lat_deg", "lon_deg")
-TRACKING_MODES = frozenset({"OFFBOARD"})
+TRACKING_MODES = frozenset().union(*(c.control_modes for c in CONVENTIONS.values()))
 
 
 @dataclass(frozen=True)
@@ -167,6 +170,7 @@ def score_logs(
         flying = bool(r.get("armed", True))
         if window == "tracking":
             flying = flying and str(r.get("mode", "")) in TRACKING_MODES
+            flying = flying and float(r.get("setpoints_rx", 1)) > 0  # .tlog rows: always
         return flying and lo <= _vehicle_time(r) <= hi
 
     rows = sorted((r for r in vehicle_rows if scored(r)), key=_vehicle_time)

@@ -7,7 +7,8 @@ station or companion). One row per GLOBAL_POSITION_INT it sent, with:
   sim-vehicle's is the shared scaled clock, so the row lines up with the target log);
 - ``lat_deg``, ``lon_deg``, ``alt_m`` (``relative_alt``: above home) from that message;
 - ``roll_rad``, ``pitch_rad``: the latest ATTITUDE;
-- ``mode``, ``armed``: the latest HEARTBEAT (PX4 custom mode names);
+- ``mode``, ``armed``: the latest HEARTBEAT (the firmware's mode names: PX4's or
+  ArduCopter's, as ``autopilot_modes.identify`` reads its HEARTBEAT);
 - ``thrust``: the latest SET_ATTITUDE_TARGET addressed to it (the commanded thrust: the
   link carries no measured one; the truth log's is the motors' after their lag);
 - ``gimbal_q``: the camera's attitude (w, x, y, z; NED, yaw from north) from the latest
@@ -27,8 +28,8 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_tracker.errors import InputError
+from gcs_tracker.service.adapters.mavlink.autopilot_modes import identify, mode_name
 from gcs_tracker.service.adapters.mavlink.gimbal import decode_attitude_status
-from gcs_tracker.service.adapters.mavlink.messages import px4_mode_name
 from gcs_tracker.service.adapters.mavlink.tlog import TlogRead, read_tlog
 
 _NOT_AUTOPILOTS = frozenset(
@@ -80,7 +81,8 @@ def vehicle_rows_from_tlog(path: Path) -> tuple[list[dict[str, Any]], int, str |
         if kind == "HEARTBEAT":
             custom = msg.base_mode & mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
-            beat = (px4_mode_name(msg.custom_mode) if custom else "UNKNOWN", armed)
+            conv, _ = identify(msg.autopilot, msg.type)  # None: PX4's names (mode_name)
+            beat = (mode_name(conv, msg.custom_mode) if custom else "UNKNOWN", armed)
         elif kind == "ATTITUDE":
             attitude = (float(msg.roll), float(msg.pitch))
             yaw = float(msg.yaw)

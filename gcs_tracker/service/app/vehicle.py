@@ -4,15 +4,21 @@ Handshake: HEARTBEAT, telemetry, the geodetic origin (origin mode ``home``), the
 broker's acceptance of the fix source (``broker_up``: nothing is armed before it), the
 first admitted fix (``fix_admitted``: no flight without targets; a vehicle already airborne
 is left in the autopilot's mode, its hold), with ``camera.gimbal_control = require`` the
-gimbal manager's answer (``gimbal_found``), arm, take
-off to the start altitude, stream setpoints, switch to attitude control (OFFBOARD);
+gimbal manager's answer (``gimbal_found``), arm, take off to the start altitude, stream
+setpoints, switch to attitude control (PX4 OFFBOARD, ArduCopter GUIDED: the link follows
+the firmware's conventions);
 then the control loop flies. The companion HEARTBEAT at 1 Hz is sent by the link itself
 from ``connect`` on (ports.py). Any failure stops the service with
 ``HANDSHAKE_FAILED``. With ``max_duration_s`` the task then requests a clean stop.
 
 :func:`leave_vehicle_safe` runs after every task of the group has ended: hold
-(AUTO.LOITER) or land, so the stop command is never sent in the middle of a command;
-after ``COMMAND_LOST`` it commands nothing (whoever took command keeps it).
+(AUTO.LOITER; ArduCopter LOITER), land or, after ``BATTERY_LOW``, return, so the stop
+command is never sent in the middle of a command. Once command was lost it commands
+nothing, whatever the exit reason (a loss seen after a stop was requested for another
+reason counts too, and so does one the link saw first: its hand-back commands raise
+``CommandLostError`` unsent): whoever took command keeps it. The link itself lets go of
+its command authority before it sends its own hand-back, so the mode change that follows
+is never read as a loss.
 """
 
 from __future__ import annotations
@@ -23,17 +29,11 @@ from collections.abc import Callable
 from typing import TypeVar
 
 from gcs_tracker.clock import ScaledClock
-from gcs_tracker.errors import LinkError
+from gcs_tracker.errors import CommandLostError, LinkError
 from gcs_tracker.service.app.state import ServiceState
+from gcs_tracker.service.domain.autopilot_conventions import AutopilotConventions, conventions
 from gcs_tracker.service.domain.exit_reasons import ExitReason
-from gcs_tracker.service.ports import (
-    MODE_HOLD,
-    MODE_LAND,
-    MODE_OFFBOARD,
-    MODE_RTL,
-    VehicleLink,
-    VehicleTelemetry,
-)
+from gcs_tracker.service.ports import VehicleLink, VehicleTelemetry
 
 log = logging.getLogger(__name__)
 
@@ -91,7 +91,7 @@ async def run_handshake(state: ServiceState, link: VehicleLink, clock: ScaledClo
     if state.origin is not None:  # steps can start now: the level hover command ages
         state.command_t = asyncio.get_running_loop().time()
     state.tracking = True
-    log.info("tracking: attitude control (%s) engaged", MODE_OFFBOARD)
+    log.info("tracking: attitude control (%s) engaged", _conventions(state).control_mode)
     if c.max_duration_s is not None:
         await clock.sleep(c.max_duration_s)
         log.info("tracked for %.1f s: stopping", c.max_duration_s)
@@ -102,10 +102,10 @@ async def leave_vehicle_safe(state: ServiceState, link: VehicleLink, clock: Scal
     """After every task has ended: hold or land (best effort if the link is gone)."""
     if not state.airborne:
         return
-    if state.exit_reason is ExitReason.COMMAND_LOST:
-        log.warning("%s: not commanding hold or land", state.tracking_reason)
-        return
     on_exit = state.exit_action()
+    if state.command_lost is not None:  # also when another stop (BATTERY_LOW) came first
+        log.warning("command lost (%s): not commanding %s", state.command_lost, on_exit)
+        return
     wall_timeout = clock.wall_s(state.config.command_timeout_s)
     try:
         if on_exit == "rtl":
@@ -114,11 +114,19 @@ async def leave_vehicle_safe(state: ServiceState, link: VehicleLink, clock: Scal
             await link.land(timeout_s=wall_timeout)
         else:
             await link.hold(timeout_s=wall_timeout)
-        left = {"rtl": MODE_RTL, "land": MODE_LAND}.get(on_exit, MODE_HOLD)
+        conv = _conventions(state)
+        left = {"rtl": conv.rtl_mode, "land": conv.land_mode}.get(on_exit, conv.hold_mode)
         log.info("vehicle left in %s", left)
+    except CommandLostError as exc:  # the link saw the loss first: it commanded nothing
+        log.warning("%s: not commanding %s", exc, on_exit)
     except (LinkError, TimeoutError) as exc:
         log.error(
             "could not %s (%s); the autopilot's setpoint-loss failsafe takes over",
             on_exit,
             exc or type(exc).__name__,
         )
+
+
+def _conventions(state: ServiceState) -> AutopilotConventions:
+    """The firmware's conventions as the telemetry names them (PX4's before any)."""
+    return conventions("px4" if state.telemetry is None else state.telemetry.autopilot)

@@ -1,4 +1,4 @@
-"""The vehicle link over MAVLink 2 (UDP, TCP or serial), with pymavlink's codec (PX4).
+"""The vehicle link to PX4 or ArduCopter over MAVLink 2 (UDP, TCP or serial), with pymavlink.
 
 The socket or serial device is an asyncio transport (``transports.py``), so nothing
 blocks the event loop and no thread is needed; pymavlink's ``common`` MAVLink 2 dialect
@@ -11,24 +11,34 @@ Addresses are typed as the MAVLink tools write them (``domain.link_address``):
 ``udpout:HOST:PORT`` sends to a vehicle listening there, ``tcp:HOST:PORT`` connects,
 ``tcpin:HOST:PORT`` listens for TCP, ``/dev/ttyAMA0:921600`` opens a serial port.
 
-Received: HEARTBEAT (armed flag, PX4 custom mode, autopilot kind), ATTITUDE, LOCAL_POSITION_NED,
-GLOBAL_POSITION_INT, SYS_STATUS, HOME_POSITION, COMMAND_ACK, STATUSTEXT, and the gimbal
-manager's messages (``gimbal.py``: ``link.gimbal`` is its GimbalControl). A datagram that
-does not decode, fails its CRC or carries impossible values is counted in
-``LinkCounters.bad_packets`` and skipped; it changes no state.
+Received: HEARTBEAT (armed flag, custom mode, autopilot kind), ATTITUDE,
+LOCAL_POSITION_NED, GLOBAL_POSITION_INT, SYS_STATUS, HOME_POSITION, COMMAND_ACK,
+STATUSTEXT, PARAM_VALUE, and the gimbal manager's messages (``gimbal.py``: ``link.gimbal``
+is its GimbalControl). A datagram that does not decode, fails its CRC or carries
+impossible values is counted in ``LinkCounters.bad_packets`` and skipped; it changes no
+state.
 
 Identity (``config.py``): by default a companion, 1:191, HEARTBEAT
 MAV_TYPE_ONBOARD_CONTROLLER. A COMMAND_ACK is ours only if its target system and
 component are ours (or 0, a broadcast) and it comes from our autopilot.
 
-Only PX4 is flown: an autopilot whose HEARTBEAT names another firmware (ArduPilot's
-flight modes and take-off differ) fails ``connect`` with a LinkError saying so, and no
-command or setpoint is ever sent to it.
+Firmware (``autopilot_modes.identify``, ``domain/autopilot_conventions.py``): the first
+HEARTBEAT says whether the vehicle is PX4 or ArduPilot Copter, and every step follows its
+conventions: mode numbers, the mode armed in (ArduCopter: GUIDED), NAV_TAKEOFF's altitude
+(PX4 AMSL, ArduCopter above home), the control, hold and land modes. For ArduCopter the
+link sets GUID_OPTIONS bit 3 (thrust read as thrust, not as a climb rate) by PARAM_SET and
+reads the confirmation before arming or the first setpoint, and refuses to fly if the
+vehicle does not confirm it; with ATC_ANGLE_BOOST = 1 it sends thrust x cos(roll) cos(pitch),
+since ArduCopter divides by that itself. Any other firmware, or an ArduPilot that is no
+Copter, fails ``connect`` with a LinkError saying so, and no command or setpoint is ever
+sent to it.
 
-Command authority (``domain/command_authority.py``): when the vehicle leaves OFFBOARD or disarms
+Command authority (``domain/command_authority.py``): when the vehicle leaves the control
+mode (OFFBOARD; ArduCopter GUIDED or GUIDED_NOGPS) or disarms
 without our asking, the setpoint stream stops in the same datagram callback,
-``command_lost`` says why, and ``send_attitude`` raises
-:class:`gcs_tracker.errors.CommandLostError`; the link never takes command back.
+``command_lost`` says why, and ``send_attitude``, ``hold``, ``land`` and
+``return_to_launch`` raise :class:`gcs_tracker.errors.CommandLostError` unsent; the link
+never takes command back. Its own hand-back lets go of command before it is sent.
 
 Flight log: with a :class:`tlog.TlogWriter` every message sent and every good message
 received is appended to a ``.tlog``.
@@ -72,26 +82,21 @@ from gcs_tracker.service.adapters.aio.link_signal import (
 from gcs_tracker.service.adapters.mavlink.commands import CommandExchange
 from gcs_tracker.service.adapters.mavlink.companion import companion_tasks, height_text
 from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
+from gcs_tracker.service.adapters.mavlink.firmware import Firmware
 from gcs_tracker.service.adapters.mavlink.gimbal import MavlinkGimbal
-from gcs_tracker.service.adapters.mavlink.messages import (
-    DatagramDecoder,
-    VehicleState,
-    px4_custom_mode,
-)
+from gcs_tracker.service.adapters.mavlink.messages import DatagramDecoder, VehicleState
+from gcs_tracker.service.adapters.mavlink.parameters import ParamExchange
 from gcs_tracker.service.adapters.mavlink.receiver import Receiver
 from gcs_tracker.service.adapters.mavlink.setpoint_stream import SetpointStream
 from gcs_tracker.service.adapters.mavlink.signing import signing_codec
 from gcs_tracker.service.adapters.mavlink.tlog import TlogWriter
-from gcs_tracker.service.adapters.mavlink.transports import open_transport
+from gcs_tracker.service.adapters.mavlink.transports import open_transport, open_within
+from gcs_tracker.service.domain.autopilot_conventions import PX4, AutopilotConventions
 from gcs_tracker.service.domain.command_authority import CommandAuthority
 from gcs_tracker.service.domain.link_address import LinkAddress, parse_link_address
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
-    MODE_HOLD,
-    MODE_LAND,
-    MODE_OFFBOARD,
-    MODE_RTL,
     TAKEOFF_TIMEOUT_S,
     TELEMETRY_TIMEOUT_S,
     ClosingContext,
@@ -140,10 +145,15 @@ class MavlinkLink(ClosingContext):
         self._n = LinkCounters()
         self._state = VehicleState()  # telemetry assembled from the messages
         self._changes = ChangeSignal(lambda: self._closed)  # notified after every datagram
-        self._authority = CommandAuthority(self._on_command_lost, MODE_OFFBOARD)
+        self._authority = CommandAuthority(self._on_command_lost, PX4.control_modes)
+        params = ParamExchange(
+            self._mav, self._state, self._send, self._changes, self._count,
+            cfg.wall_s(cfg.command_attempt_s), lambda: self._closed,
+        )  # fmt: skip
         self._commands = CommandExchange(
             self._mav, self._state, self._send, self._count, cfg.wall_s(cfg.command_attempt_s)
         )
+        self._fw = Firmware(self._state, self._commands, params, self._changes)
         self._stream = SetpointStream(
             self._mav, self._state, self._send, self._count, self._t0,
             cfg.wall_s(cfg.setpoint_period_s), cfg.wall_s(cfg.setpoint_hold_s),
@@ -153,19 +163,19 @@ class MavlinkLink(ClosingContext):
             DatagramDecoder(self._mav, self._io.stream), self._state, self._commands,
             self._authority, self._signed, ids, self._count,
         )  # fmt: skip
-        self._tlog = tlog
-        self._receiver.tlog = tlog
+        self._tlog = self._receiver.tlog = tlog
         self.gimbal = MavlinkGimbal(self._commands, self._state, self._changes, ids)
         self._receiver.gimbal = self.gimbal  # ports.GimbalControl (gimbal.py)
 
     # ------------------------------------------------------------------ lifecycle
 
     async def connect(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
-        """Open the socket, start the companion HEARTBEAT, wait for an autopilot's."""
+        """Open the link, start the companion HEARTBEAT, wait for an autopilot's HEARTBEAT;
+        the opening (a TCP dial included) and the wait each within ``timeout_s``."""
         if self._closed:
             raise LinkError("connect: the link is closed")
         if not self._opened:
-            await self._io.open()  # LinkError if the socket or device cannot be opened
+            await open_within(self._io, self.address, timeout_s)  # else a LinkError saying why
             self._opened = True
             self._tasks += companion_tasks(
                 self._mav, self._send, self._count, self.config, self._state
@@ -178,7 +188,10 @@ class MavlinkLink(ClosingContext):
         refusal = self._state.unsupported_autopilot()
         if refusal is not None:
             raise LinkError(f"connect: {refusal}")
-        log.info("autopilot %s found at %s", self._state.target, self.address)
+        conv = self.conventions
+        self._authority.use(conv.control_modes)
+        self._fw.connected()
+        log.info("autopilot %s (%s) found at %s", self._state.target, conv.label, self.address)
 
     async def close(self) -> None:
         """Stop the tasks, fail pending commands, close the socket. Idempotent.
@@ -234,6 +247,11 @@ class MavlinkLink(ClosingContext):
         return self._authority.lost
 
     @property
+    def conventions(self) -> AutopilotConventions:
+        """The firmware's conventions (PX4's until a HEARTBEAT said otherwise)."""
+        return self._fw.conventions
+
+    @property
     def target(self) -> tuple[int, int] | None:
         """(system id, component id) of the autopilot, once its HEARTBEAT was seen."""
         return self._state.target
@@ -241,7 +259,9 @@ class MavlinkLink(ClosingContext):
     # ------------------------------------------------------------------ commands
 
     async def arm(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
+        """Arm; for ArduCopter first the thrust convention, then GUIDED (the take-off mode)."""
         deadline = deadline_after(timeout_s)
+        await self._fw.prepare_arming(deadline)
         await self._commands.run(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), deadline, "arm")
         await self._changes.wait_until(
             lambda: self._state.armed,
@@ -253,20 +273,15 @@ class MavlinkLink(ClosingContext):
         """MAV_CMD_NAV_TAKEOFF to ``alt_m`` above home; returns once it is reached.
 
         PX4 takes param7 as an AMSL altitude, so the home altitude is needed: from
-        HOME_POSITION, else from GLOBAL_POSITION_INT (alt - relative_alt).
+        HOME_POSITION, else from GLOBAL_POSITION_INT (alt - relative_alt). ArduCopter takes
+        it as the altitude above home.
         """
         check_takeoff_altitude(alt_m)
         deadline = deadline_after(timeout_s)
-        home_amsl_m = self._state.home_amsl_m
-        if home_amsl_m is None:
-            raise LinkError("takeoff: no HOME_POSITION or GLOBAL_POSITION_INT yet (home altitude)")
-        nan = math.nan
         await self._commands.run(
-            mavlink2.MAV_CMD_NAV_TAKEOFF,
-            (0.0, 0.0, 0.0, nan, nan, nan, home_amsl_m + alt_m),
-            deadline,
+            mavlink2.MAV_CMD_NAV_TAKEOFF, self._fw.takeoff_params(alt_m), deadline,
             f"takeoff to {alt_m:.1f} m",
-        )
+        )  # fmt: skip
         cfg = self.config
         tol_m = takeoff_tolerance_m(alt_m, cfg.takeoff_tolerance_m, cfg.takeoff_tolerance_frac)
 
@@ -298,6 +313,7 @@ class MavlinkLink(ClosingContext):
         """
         deadline = deadline_after(timeout_s)
         period = self.config.wall_s(self.config.setpoint_period_s)
+        await self._fw.prepare_thrust(deadline)  # before the first setpoint (already airborne)
         await self.send_attitude(roll_rad, pitch_rad, thrust01)  # validates, starts the stream
 
         async def refresh() -> None:
@@ -316,28 +332,32 @@ class MavlinkLink(ClosingContext):
     async def set_mode_attitude_control(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         if not self._stream.streaming:
             raise LinkError("OFFBOARD: no setpoint stream (send_attitude first)")
-        await self._set_mode(MODE_OFFBOARD, deadline_after(timeout_s))
+        await self._fw.set_mode(self.conventions.control_mode, deadline_after(timeout_s))
         self._authority.taken(self._state.armed, self._state.mode)
 
     async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        self._authority.release()  # the mode change that follows is ours
-        await self._set_mode(MODE_HOLD, deadline_after(timeout_s))
+        self._authority.stand_down()  # the mode change that follows is ours (none if lost)
+        await self._fw.set_mode(self.conventions.hold_mode, deadline_after(timeout_s))
         self._stream.stop()
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        await self._hand_back(mavlink2.MAV_CMD_NAV_LAND, MODE_LAND, "land", timeout_s)
+        await self._hand_back(
+            mavlink2.MAV_CMD_NAV_LAND, self.conventions.land_mode, "land", timeout_s
+        )
 
     async def return_to_launch(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        await self._hand_back(mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH, MODE_RTL, "RTL", timeout_s)
+        await self._hand_back(
+            mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH, self.conventions.rtl_mode, "RTL", timeout_s
+        )
 
     async def _hand_back(self, command: int, mode: str, what: str, timeout_s: float) -> None:
         """The command, or the mode where it is unsupported; confirmed, then no stream."""
-        self._authority.release()  # the mode change that follows is ours
+        self._authority.stand_down()  # the mode change that follows is ours (none if lost)
         deadline = deadline_after(timeout_s)
         unsupported = (mavlink2.MAV_RESULT_UNSUPPORTED,)
         result = await self._commands.run(command, _HAND_BACK_PARAMS, deadline, what, unsupported)
-        if result in unsupported:
-            await self._set_mode(mode, deadline)
+        if result in unsupported:  # no NAV_LAND / NAV_RETURN_TO_LAUNCH: switch to the mode
+            await self._fw.set_mode(mode, deadline)
         await self._changes.wait_until(
             lambda: self._state.mode == mode,
             time_left(deadline),
@@ -358,7 +378,8 @@ class MavlinkLink(ClosingContext):
             raise LinkError("send_attitude: not connected to an autopilot")
         if (refusal := self._state.unsupported_autopilot()) is not None:
             raise LinkError(f"send_attitude: {refusal}")
-        self._stream.update(roll_rad, pitch_rad, thrust01)
+        sent = self._fw.sent_thrust(thrust01, roll_rad, pitch_rad)
+        self._stream.update(roll_rad, pitch_rad, sent)
         if self._setpoint_task is None or self._setpoint_task.done():
             self._setpoint_task = asyncio.create_task(self._stream.run(), name="mav-setpoints")
             self._tasks = [t for t in self._tasks if not t.done()] + [self._setpoint_task]
@@ -376,20 +397,6 @@ class MavlinkLink(ClosingContext):
         if self._tlog is not None:
             self._tlog.write(buf)
         return True
-
-    async def _set_mode(self, name: str, deadline: float) -> None:
-        main, sub = px4_custom_mode(name)
-        await self._commands.run(
-            mavlink2.MAV_CMD_DO_SET_MODE,
-            (float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)),
-            deadline,
-            f"switch to {name}",
-        )
-        await self._changes.wait_until(
-            lambda: self._state.mode == name,
-            time_left(deadline),
-            lambda: f"switch to {name}: accepted but HEARTBEAT shows {self._state.mode}",
-        )
 
     # ------------------------------------------------------------------ internals: receiving
 

@@ -4,8 +4,8 @@ Same port as :mod:`mavlink_link`, with MAVSDK doing the MAVLink: ``Mavsdk`` with
 identity (``Configuration.create_manual``: by default the companion 1:191, as the
 pymavlink link), ``add_any_connection`` and ``first_autopilot``; then the
 per-system plugins ``TelemetryAsync`` (attitude, position/velocity NED, global position,
-home, armed, flight mode, battery), ``ActionAsync`` (arm, takeoff, hold, land) and
-``OffboardAsync`` (attitude setpoints; MAVSDK re-sends the latest at 20 Hz itself);
+home, armed, flight mode, battery), ``ActionAsync`` (arm, takeoff, hold, land, return to
+launch) and ``OffboardAsync`` (attitude setpoints; MAVSDK re-sends the latest at 20 Hz);
 ``link.gimbal`` is the camera gimbal through MAVSDK's Gimbal plugin (``gimbal.py``).
 
 Differences from the pymavlink link, by MAVSDK's design:
@@ -14,22 +14,37 @@ Differences from the pymavlink link, by MAVSDK's design:
   as REAL32, confirmed by the PARAM_VALUE echo), then sends MAV_CMD_NAV_TAKEOFF with a NaN
   altitude; so the vehicle must implement the parameter protocol and, as PX4 does, climb
   to the parameter's current value (sim-vehicle does; its ``--takeoff-alt`` is only the
-  value at boot).
+  value at boot). On ArduPilot MAVSDK keeps the altitude itself, switches to GUIDED and
+  sends it in param7 (above home).
 * MAVSDK keeps streaming the last setpoint until offboard is stopped: the setpoint-age
   guard of the pymavlink link does not exist here (the service's own setpoint task and
   PX4's failsafe remain).
 * Garbled packets are dropped inside MAVSDK, unseen: ``bad_packets`` stays 0.
-* ``hold`` leaves offboard with ``Offboard.stop`` (PX4 then holds), else ``Action.hold``.
+* ``hold`` leaves offboard with ``Offboard.stop`` (PX4 then holds), else ``Action.hold``
+  (ArduPilot always; MAVSDK 4 commands BRAKE there); ``return_to_launch`` stops PX4's
+  offboard first, then ``Action.return_to_launch`` (AUTO.RTL; ArduCopter RTL).
 * No MAVLink 2 signing: the settings refuse a signing key with this backend.
-* Only PX4 is flown: ``connect`` fails unless ``System.autopilot_type()`` is PX4.
+* PX4 and ArduPilot are flown (``System.autopilot_type()``; conventions in
+  ``domain/autopilot_conventions.py``), anything else fails ``connect``. MAVSDK speaks
+  ArduPilot's modes itself (Offboard = GUIDED, Hold = LOITER); its Param plugin sets and
+  confirms GUID_OPTIONS bit 3, and reads ATC_ANGLE_BOOST, before arming or the first
+  setpoint, or the vehicle is not flown (``thrust_convention.py``). MAVSDK reports BRAKE
+  and LOITER alike (``"LOITER|BRAKE"``) and GUIDED_NOGPS as ``"UNKNOWN"`` (leaving GUIDED
+  for it counts as a loss of command, the safe side).
 * Command authority as in the pymavlink link (``domain/command_authority.py``): when the
-  vehicle leaves OFFBOARD or disarms without our asking, ``send_attitude`` raises
-  ``CommandLostError`` and nothing more is sent by us. MAVSDK's own 20 Hz re-send of
-  the last setpoint cannot be stopped with ``Offboard.stop`` (that commands HOLD, taking
-  command back), and MAVSDK would go on with it a few HEARTBEATs after the vehicle left
-  OFFBOARD (after a disarm in OFFBOARD, until it is destroyed); so the link removes its
-  MAVSDK connection at once (``remove_connection``): nothing more leaves, and the service,
-  stopping with COMMAND_LOST, commands nothing anyway.
+  vehicle leaves OFFBOARD or disarms without our asking, ``send_attitude``, ``hold``,
+  ``land`` and ``return_to_launch`` raise ``CommandLostError`` and nothing more is sent
+  by us; our own hand-back lets go of command before it is sent (``stand_down``).
+  MAVSDK's own 20 Hz re-send of the last setpoint cannot be stopped with
+  ``Offboard.stop`` (that commands HOLD, taking command back), and MAVSDK would go on
+  with it a few HEARTBEATs after the vehicle left OFFBOARD (after a disarm in OFFBOARD,
+  until it is destroyed); so the link removes its MAVSDK connection at once
+  (``remove_connection``): nothing more leaves, and the service, stopping with
+  COMMAND_LOST, commands nothing anyway.
+
+Bounded: every MAVSDK request runs with a timeout (a LinkError) and is followed to its
+end (``requests.py``), and ``close`` never destroys MAVSDK under a request still running
+in its worker thread (that request would never return, nor the loop's shutdown).
 
 Addresses: one parse (``domain.link_address``) translated to MAVSDK's URLs
 (:func:`mavsdk_url`): ``udpin:``/``udp:`` -> ``udpin://``, ``udpout:`` -> ``udpout://``,
@@ -42,11 +57,11 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Callable, Coroutine
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-from mavsdk.asyncio import Autopilot, Configuration, Mavsdk, MavsdkError
+from mavsdk.asyncio import Autopilot, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -60,7 +75,18 @@ from gcs_tracker.service.adapters.aio.link_signal import (
     until_closed,
 )
 from gcs_tracker.service.adapters.mavsdk.gimbal import MavsdkGimbal
-from gcs_tracker.service.adapters.mavsdk.telemetry_state import MavsdkTelemetry
+from gcs_tracker.service.adapters.mavsdk.requests import UNDESTROYED, MavsdkRequests
+from gcs_tracker.service.adapters.mavsdk.telemetry_state import (
+    COPTER_HOLD,
+    MavsdkTelemetry,
+    consume,
+)
+from gcs_tracker.service.adapters.mavsdk.thrust_convention import NOT_READY, prepare_with_plugin
+from gcs_tracker.service.domain.autopilot_conventions import (
+    ARDUPILOT,
+    PX4,
+    AutopilotConventions,
+)
 from gcs_tracker.service.domain.command_authority import CommandAuthority
 from gcs_tracker.service.domain.link_address import (
     LinkAddress,
@@ -70,10 +96,6 @@ from gcs_tracker.service.domain.link_address import (
 from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
-    MODE_HOLD,
-    MODE_LAND,
-    MODE_OFFBOARD,
-    MODE_RTL,
     TAKEOFF_TIMEOUT_S,
     TAKEOFF_TOLERANCE_FRAC,
     TAKEOFF_TOLERANCE_M,
@@ -117,12 +139,17 @@ class MavsdkLinkConfig:
     source_component: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
     takeoff_tolerance_m: float = TAKEOFF_TOLERANCE_M
     takeoff_tolerance_frac: float = TAKEOFF_TOLERANCE_FRAC
+    close_grace_s: float = 5.0  # wall s: requests still running at close end as they would
+    close_drain_s: float = 5.0  # wall s: removing the connection, then what it makes fail
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed) and self.speed > 0.0):
             raise ConfigError(f"link speed must be finite and > 0, got {self.speed!r}")
         if not (math.isfinite(self.prestream_s) and self.prestream_s > 0.0):
             raise ConfigError("MavsdkLinkConfig.prestream_s must be finite and > 0")
+        for name in ("close_grace_s", "close_drain_s"):
+            if not (math.isfinite(value := getattr(self, name)) and value >= 0.0):
+                raise ConfigError(f"MavsdkLinkConfig.{name} must be finite and >= 0")
         if not (1 <= self.source_system <= 255 and 1 <= self.source_component <= 255):
             raise ConfigError("MAVLink source system and component must be 1..255")
 
@@ -143,11 +170,15 @@ class MavsdkLink(ClosingContext):
         self._tm = MavsdkTelemetry(self._on_vehicle_state)  # the updates folded together
         self._changes = ChangeSignal(lambda: self._closed)  # notified after every update
         self._streaming = False
-        self._in_flight: set[asyncio.Future[Any]] = set()
+        self._requests = MavsdkRequests(self._count)  # every MAVSDK request, to its end
+        self._call = self._requests.call
+        self._in_flight = self._requests.in_flight
         self._refusal: str | None = None  # why this autopilot is not flown
-        self._authority = CommandAuthority(self._on_command_lost, MODE_OFFBOARD)
+        self._authority = CommandAuthority(self._on_command_lost, PX4.control_modes)
+        self.conventions: AutopilotConventions = PX4
+        self._system: Any = None  # for the Param plugin, made only while it is needed
+        self._thrust_ready = self._angle_boost = False  # ArduCopter: thrust as thrust, boosted
         self._connection: Any = None  # MAVSDK's handle of the one connection
-        self._cut: asyncio.Task[None] | None = None  # removing it after command was lost
         ours = (self.config.source_system, self.config.source_component)
         self.gimbal = MavsdkGimbal(self._call, self._changes, ours)  # ports.GimbalControl
 
@@ -160,22 +191,32 @@ class MavsdkLink(ClosingContext):
             c = self.config
             cfg = Configuration.create_manual(c.source_system, c.source_component, True)
             self._mavsdk = Mavsdk(cfg)
-            try:
-                self._connection = await self._mavsdk.add_any_connection(mavsdk_url(self.address))
-            except Exception as exc:  # MavsdkConnectionError and whatever the C side raises
-                raise LinkError(f"connect: MAVSDK cannot open {self.address}: {exc}") from exc
+        if self._connection is None:
+            url = mavsdk_url(self.address)
+            self._connection = await self._call(
+                f"connect: MAVSDK cannot open {self.address}",
+                lambda: self._mavsdk.add_any_connection(url),
+                timeout_s,
+                command=False,
+            )
         system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
         if system is None:
             raise LinkError(
                 f"connect: no HEARTBEAT from an autopilot at {self.address} in {timeout_s} s"
             )
         kind = await system.autopilot_type()
-        if kind != Autopilot.PX4:
+        known = {Autopilot.PX4: PX4, Autopilot.ARDUPILOT: ARDUPILOT}
+        if kind not in known:
             self._refusal = (
-                f"the autopilot is {getattr(kind, 'name', kind)}, not PX4: only PX4's modes "
-                "and commands are implemented, so it is neither armed nor commanded"
+                f"the autopilot is {getattr(kind, 'name', kind)}, not PX4 or ArduPilot: only "
+                "their modes and commands are implemented, so it is neither armed nor commanded"
             )
             raise LinkError(f"connect: {self._refusal}")
+        self.conventions = conv = known[kind]
+        self._tm.autopilot = conv.name
+        self._authority.use(conv.control_modes)
+        self._thrust_ready = conv.thrust_option is None
+        self._system = system
         self._telemetry = TelemetryAsync(system)
         self._action = ActionAsync(system)
         self._offboard = OffboardAsync(system)
@@ -190,30 +231,33 @@ class MavsdkLink(ClosingContext):
             ("mode", t.subscribe_flight_mode, self._tm.on_mode),
             ("battery", t.subscribe_battery, self._tm.on_battery),
         ):
-            self._tasks.append(
-                asyncio.create_task(self._consume(gen, handler), name=f"mavsdk-{name}")
-            )
+            feed = self._consume(gen, handler)
+            self._tasks.append(asyncio.create_task(feed, name=f"mavsdk-{name}"))
 
     async def close(self) -> None:
-        """Stop the subscriptions and destroy MAVSDK. Idempotent.
+        """Stop the subscriptions and destroy MAVSDK. Idempotent, and bounded.
 
-        Requests still running (a command MAVSDK is retrying) get up to 5 s to end first:
-        destroying MAVSDK under them is unsafe, and it would leave the vehicle mid-command.
+        MAVSDK is never destroyed under a request still running in its worker thread
+        (``requests.py``: grace, the connection removed, drain); if one still runs after
+        that, it is logged and its MAVSDK kept, undestroyed and without a connection.
         """
         if self._closed:
             return
-        if self._in_flight:
-            await asyncio.wait(set(self._in_flight), timeout=5.0)
-        if self._cut is not None:
-            await asyncio.wait([self._cut], timeout=5.0)
+        c = self.config
+        drained = await self._requests.drain(
+            self._mavsdk, self._connection, c.close_grace_s, c.close_drain_s
+        )
         self._closed = True
         for task in self._tasks:
             task.cancel()
         for task in self._tasks:
             await cancel_and_wait(task)
         await self.gimbal.detach()
-        if self._mavsdk is not None:
+        if self._mavsdk is not None and drained:
             self._mavsdk.destroy()
+        elif self._mavsdk is not None:
+            log.error("MAVSDK requests still running at close: MAVSDK kept, undestroyed")
+            UNDESTROYED.append(self._mavsdk)
         self._changes.notify()
 
     # ------------------------------------------------------------------ telemetry
@@ -243,6 +287,7 @@ class MavsdkLink(ClosingContext):
 
     async def arm(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         deadline = deadline_after(timeout_s)
+        await self._prepare_thrust(deadline)
         await self._call("arm", self._plugin(self._action).arm, timeout_s)
         await self._changes.wait_until(
             lambda: self._tm.armed, time_left(deadline), lambda: "arm: not armed"
@@ -253,7 +298,7 @@ class MavsdkLink(ClosingContext):
         deadline = deadline_after(timeout_s)
         action = self._plugin(self._action)
         await self._call(
-            "takeoff altitude (MIS_TAKEOFF_ALT)",
+            "takeoff altitude",
             lambda: action.set_takeoff_altitude(float(alt_m)),
             timeout_s,
         )
@@ -274,6 +319,7 @@ class MavsdkLink(ClosingContext):
         timeout_s: float = COMMAND_TIMEOUT_S,
     ) -> None:
         deadline = deadline_after(timeout_s)
+        await self._prepare_thrust(deadline)  # before the first setpoint (already airborne)
         await self.send_attitude(roll_rad, pitch_rad, thrust01)
         await asyncio.sleep(self.config.prestream_s / self.config.speed)  # PX4 wants a stream
         await self.set_mode_attitude_control(time_left(deadline))
@@ -282,8 +328,10 @@ class MavsdkLink(ClosingContext):
         if not self._streaming:
             raise LinkError("OFFBOARD: no setpoint stream (send_attitude first)")
         deadline = deadline_after(timeout_s)
-        await self._call("switch to OFFBOARD", self._plugin(self._offboard).start, timeout_s)
-        await self._wait_mode(MODE_OFFBOARD, deadline)
+        conv = self.conventions
+        what = f"switch to {conv.control_mode}"
+        await self._call(what, self._plugin(self._offboard).start, timeout_s)
+        await self._wait_mode(conv.control_mode, deadline)
         self._authority.taken(self._tm.armed, self._tm.mode)
 
     @property
@@ -299,19 +347,8 @@ class MavsdkLink(ClosingContext):
 
     def _on_command_lost(self, reason: str) -> None:
         log.warning("command lost (%s): no more setpoints; not taking command back", reason)
-        if self._cut is None and self._connection is not None and self._mavsdk is not None:
-            self._cut = asyncio.get_running_loop().create_task(
-                self._cut_connection(), name="mavsdk-cut"
-            )
-
-    async def _cut_connection(self) -> None:
-        """Remove the connection: MAVSDK's own re-send of the last setpoint ends with it."""
-        try:
-            await self._mavsdk.remove_connection(self._connection)
-        except Exception as exc:  # whatever the C side raises: the setpoints are what counts
-            log.error("could not remove the MAVSDK connection: %s", exc)
-        else:
-            log.warning("MAVSDK connection removed: its setpoint re-send has stopped")
+        if self._connection is not None and self._mavsdk is not None:
+            self._requests.cut_connection(self._mavsdk, self._connection, self.config.close_drain_s)
 
     async def send_attitude(self, roll_rad: float, pitch_rad: float, thrust01: float) -> None:
         try:
@@ -321,7 +358,10 @@ class MavsdkLink(ClosingContext):
             raise
         if self._authority.lost is not None:
             raise CommandLostError(self._authority.lost)
-        sp = Attitude(math.degrees(roll_rad), math.degrees(pitch_rad), 0.0, float(thrust01))
+        if not self._thrust_ready:
+            raise LinkError(NOT_READY)
+        thrust = self.conventions.sent_thrust(thrust01, roll_rad, pitch_rad, self._angle_boost)
+        sp = Attitude(math.degrees(roll_rad), math.degrees(pitch_rad), 0.0, float(thrust))
         await self._call(
             "send_attitude",
             lambda: self._plugin(self._offboard).set_attitude(sp),
@@ -332,33 +372,44 @@ class MavsdkLink(ClosingContext):
         self._count(setpoints_sent=1)
 
     async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        self._authority.release()
+        self._authority.stand_down()  # ours from here (CommandLostError once lost)
         deadline = deadline_after(timeout_s)
-        if self._streaming and self._tm.mode == MODE_OFFBOARD:
-            await self._call("stop OFFBOARD (hold)", self._plugin(self._offboard).stop, timeout_s)
+        conv = self.conventions
+        if conv.prestream and self._streaming and self._tm.mode == conv.control_mode:
+            what = f"stop {conv.control_mode} (hold)"
+            await self._call(what, self._plugin(self._offboard).stop, timeout_s)
         else:
             await self._call("hold", self._plugin(self._action).hold, timeout_s)
         self._streaming = False
-        await self._wait_mode(MODE_HOLD, deadline)
+        await self._wait_mode(COPTER_HOLD if conv is ARDUPILOT else conv.hold_mode, deadline)
 
     async def land(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        self._authority.release()
+        self._authority.stand_down()  # ours from here (CommandLostError once lost)
         deadline = deadline_after(timeout_s)
         await self._call("land", self._plugin(self._action).land, timeout_s)
-        await self._wait_mode(MODE_LAND, deadline)
+        await self._wait_mode(self.conventions.land_mode, deadline)
 
     async def return_to_launch(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
-        self._authority.release()
+        self._authority.stand_down()  # ours from here (CommandLostError once lost)
         deadline = deadline_after(timeout_s)
-        if self._streaming and self._tm.mode == MODE_OFFBOARD:  # ends MAVSDK's setpoint thread
-            await self._call("stop OFFBOARD (return)", self._plugin(self._offboard).stop, timeout_s)
+        conv = self.conventions
+        if conv.prestream and self._streaming and self._tm.mode == conv.control_mode:
+            what = f"stop {conv.control_mode} (return)"  # ends MAVSDK's setpoint thread
+            await self._call(what, self._plugin(self._offboard).stop, timeout_s)
             self._streaming = False
-        await self._call(
-            "return to launch", self._plugin(self._action).return_to_launch, time_left(deadline)
-        )
-        await self._wait_mode(MODE_RTL, deadline)
+        rtl = self._plugin(self._action).return_to_launch
+        await self._call("return to launch", rtl, time_left(deadline))
+        await self._wait_mode(conv.rtl_mode, deadline)
 
     # ------------------------------------------------------------------ internals
+
+    async def _prepare_thrust(self, deadline: float) -> None:
+        """ArduCopter: GUID_OPTIONS bit 3 set and confirmed, ATC_ANGLE_BOOST read; else refuse."""
+        if not self._thrust_ready:  # a Param plugin only for this (a PX4 vehicle never gets one)
+            self._angle_boost = await prepare_with_plugin(
+                self._call, self._plugin(self._system), self._in_flight, self.conventions, deadline
+            )
+            self._thrust_ready = True
 
     def _plugin(self, plugin: Any) -> Any:
         if self._refusal is not None:
@@ -367,32 +418,6 @@ class MavsdkLink(ClosingContext):
             raise LinkError("not connected to an autopilot" if not self._closed else "link closed")
         return plugin
 
-    async def _call(
-        self,
-        what: str,
-        fn: Callable[[], Awaitable[T]],
-        timeout_s: float,
-        *,
-        command: bool = True,
-    ) -> T:
-        """Run one MAVSDK request with a timeout. The request itself runs on in a worker
-        thread after a timeout (it cannot be interrupted), so it is kept in ``_in_flight``
-        for ``close`` to wait for before MAVSDK is destroyed under it. ``command=False``
-        (a setpoint) is not counted in ``commands_sent``."""
-        if command:
-            self._count(commands_sent=1)
-        task: asyncio.Future[T] = asyncio.ensure_future(fn())
-        self._in_flight.add(task)
-        task.add_done_callback(self._in_flight.discard)
-        try:
-            return await asyncio.wait_for(asyncio.shield(task), max(timeout_s, 0.0))
-        except TimeoutError as exc:
-            self._count(commands_failed=1)
-            raise LinkError(f"{what}: timed out after {timeout_s:.1f} s") from exc
-        except MavsdkError as exc:
-            self._count(commands_failed=1)
-            raise LinkError(f"{what}: refused, {exc}") from exc
-
     async def _wait_mode(self, mode: str, deadline: float) -> None:
         await self._changes.wait_until(
             lambda: self._tm.mode == mode,
@@ -400,19 +425,8 @@ class MavsdkLink(ClosingContext):
             lambda: f"switch to {mode}: accepted but the vehicle reports {self._tm.mode}",
         )
 
-    async def _consume(
-        self, subscribe: Callable[[], AsyncIterator[Any]], on: Callable[[Any], None]
-    ) -> None:
-        try:
-            async for item in subscribe():
-                try:
-                    on(item)
-                except (InputError, ValueError, TypeError, AttributeError) as exc:
-                    self._count(bad_packets=1)
-                    log.debug("MAVSDK update skipped: %s", exc)
-                self._changes.notify()
-        except MavsdkError as exc:  # a subscription died: say so, the others go on
-            log.error("MAVSDK subscription %s ended: %s", getattr(subscribe, "__name__", "?"), exc)
+    def _consume(self, subscribe: Any, on: Callable[[Any], None]) -> Coroutine[Any, Any, None]:
+        return consume(subscribe, on, lambda: self._count(bad_packets=1), self._changes.notify)
 
     def _count(self, **increments: int) -> None:
         self._n = self._n.plus(**increments)

@@ -8,14 +8,19 @@ called (``published``: a new snapshot was made).
 
 from __future__ import annotations
 
+import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
 from typing import Any
+
+from mavsdk.asyncio import MavsdkError
 
 from gcs_tracker.core.geodesy import GeoOrigin
 from gcs_tracker.errors import InputError
 from gcs_tracker.service.ports import VehicleTelemetry
+
+log = logging.getLogger(__name__)
 
 # MAVSDK's FlightMode names -> PX4's mode names (as mavlink_link reports them).
 _MODE_NAMES = {
@@ -29,9 +34,36 @@ _MODE_NAMES = {
 }
 
 
+#: what MAVSDK's Hold is on ArduCopter: it reports LOITER and BRAKE alike (and its own
+#: Action.hold commands BRAKE), so the name says both
+COPTER_HOLD = "LOITER|BRAKE"
+# ... -> ArduCopter's mode names, as MAVSDK maps them (Offboard is GUIDED; GUIDED_NOGPS and
+# the modes not listed are Unknown to MAVSDK).
+_COPTER_MODE_NAMES = {
+    "OFFBOARD": "GUIDED",
+    "HOLD": COPTER_HOLD,
+    "LAND": "LAND",
+    "RETURN_TO_LAUNCH": "RTL",
+    "MANUAL": "STABILIZE",
+    "STABILIZED": "STABILIZE",
+    "ACRO": "ACRO",
+    "ALTCTL": "ALT_HOLD",
+    "POSCTL": "POSHOLD",
+    "MISSION": "AUTO",
+    "FOLLOW_ME": "FOLLOW",
+}
+
+
 def px4_mode_from_mavsdk(mode_name: str) -> str:
     """``FlightMode.HOLD.name`` -> ``"AUTO.LOITER"``; unchanged for OFFBOARD, POSCTL, ..."""
     return _MODE_NAMES.get(mode_name, mode_name)
+
+
+def mode_from_mavsdk(autopilot: str, mode_name: str) -> str:
+    """MAVSDK's FlightMode name in the firmware's names (``"ardupilot"``: ArduCopter's)."""
+    if autopilot == "ardupilot":
+        return _COPTER_MODE_NAMES.get(mode_name, "UNKNOWN")
+    return px4_mode_from_mavsdk(mode_name)
 
 
 class MavsdkTelemetry:
@@ -45,6 +77,7 @@ class MavsdkTelemetry:
         self._home: GeoOrigin | None = None
         self.armed = False
         self.mode = "UNKNOWN"
+        self.autopilot = "px4"  # whose mode names: set by the link once the firmware is known
         self._battery_frac = math.nan
         self.snapshot: VehicleTelemetry | None = None
         self.seq = 0
@@ -85,7 +118,7 @@ class MavsdkTelemetry:
         self._publish()
 
     def on_mode(self, mode: Any) -> None:
-        self.mode = px4_mode_from_mavsdk(mode.name)
+        self.mode = mode_from_mavsdk(self.autopilot, mode.name)
         self._publish()
 
     def on_battery(self, b: Any) -> None:
@@ -112,6 +145,28 @@ class MavsdkTelemetry:
             received_monotonic_s=time.monotonic(),
             battery_remaining_frac=self._battery_frac,
             home=self._home,
+            autopilot=self.autopilot,
         )
         self.seq += 1
         self._on_change(True)
+
+
+async def consume(
+    subscribe: Callable[[], AsyncIterator[Any]],
+    on: Callable[[Any], None],
+    bad: Callable[[], None],
+    changed: Callable[[], None],
+) -> None:
+    """Feed one MAVSDK subscription to ``on``, then ``changed()``; an update ``on`` cannot
+    read is counted with ``bad()`` and skipped. A subscription that dies is logged (the
+    others go on)."""
+    try:
+        async for item in subscribe():
+            try:
+                on(item)
+            except (InputError, ValueError, TypeError, AttributeError) as exc:
+                bad()
+                log.debug("MAVSDK update skipped: %s", exc)
+            changed()
+    except MavsdkError as exc:
+        log.error("MAVSDK subscription %s ended: %s", getattr(subscribe, "__name__", "?"), exc)
