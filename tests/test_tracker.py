@@ -8,6 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from gcs_tracker.core.altitude_ramp import DESCENT_M_S
+from gcs_tracker.core.camera import frame_centre_m
 from gcs_tracker.core.mpc import vertical_thrust
 from gcs_tracker.core.params import (
     AltitudeParams,
@@ -165,12 +167,18 @@ def test_tracks_the_group_on_the_nonlinear_hexcopter(gimbaled: bool, mode: str) 
     t_end = 40.0 - DT
     centre = np.mean([tg.pos(t_end) for tg in targets], axis=0)
     obs = plant.observe(t_end)
-    assert np.linalg.norm(obs.pos_m[:2] - centre) < 4.0
+    # where the camera looks: the vehicle (gimbaled), or its tilted frame centre (fixed)
+    look = frame_centre_m(obs.pos_m, obs.phi_rad, obs.theta_rad, p.camera)
+    assert np.linalg.norm(look - centre) < 4.0
     assert abs(obs.pos_m[2] - outs[-1].z_plan_m) < 2.0
     # the group is followed, not just reached: the whole last 10 s stay close
     for o in outs[-100:]:
         c = np.mean([tg.pos(o.t_s) for tg in targets], axis=0)
-        assert np.linalg.norm(o.x_k[3:5] - c) < 5.0
+        seen = frame_centre_m(o.x_k[3:6], o.x_k[PHI], o.x_k[THETA], p.camera)
+        assert np.linalg.norm(seen - c) < 5.0
+    if not gimbaled:  # core.lead: the vehicle stands z lean ahead (5 m/s: lean 5/22)
+        ahead = (obs.pos_m[:2] - centre) @ np.array([math.sin(math.radians(45.0))] * 2)
+        assert ahead == pytest.approx(obs.pos_m[2] * 5.0 / 22.0, rel=0.3)
 
 
 def test_hovers_in_place_without_targets() -> None:
@@ -261,9 +269,12 @@ def test_rejects_the_diverging_rogue_once() -> None:
     last = outs[-1]
     assert last.active_ids == ("t0", "t1", "t2", "t3")
     assert [x.target_id for x in last.rejected] == ["t4"]
-    # after the rejection the vehicle descends towards the plan for the four
+    # after the rejection the vehicle descends towards the plan for the four, at the
+    # altitude ramp's descent rate (core.altitude_ramp)
     assert last.z_plan_m < 0.9 * p.altitude.z_max_m
-    assert abs(plant.x[Z] - last.z_plan_m) < 3.0
+    assert plant.x[Z] > last.z_plan_m
+    drop_m = outs[-100].x_k[Z] - outs[-1].x_k[Z]
+    assert drop_m == pytest.approx(DESCENT_M_S * 99 * DT, rel=0.2)
 
 
 def test_edge_counts_come_from_the_camera_at_the_current_pose() -> None:

@@ -176,6 +176,9 @@ class TrackerParams:
     rejection: RejectionParams = field(default_factory=RejectionParams)
     mpc_mode: str = "qp"  # "qp" (constrained, core/constrained_mpc.py) or "gain" (the paper)
     offset_free: bool = True  # estimate a constant disturbance (core/disturbance.py)
+    lean_feed_forward: bool = True  # lean the plan needs as reference, camera lead (core/lead.py)
+    altitude_ramp: bool = True  # altitude ramped over the horizon (core/altitude_ramp.py)
+    plan_blend: bool = True  # plan jumps blended in (core/reference_shaping.py)
 
     def __post_init__(self) -> None:
         if self.mpc_mode not in ("gain", "qp"):

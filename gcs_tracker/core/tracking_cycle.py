@@ -14,8 +14,10 @@ One :meth:`TrackingCycle.step` per control period ``horizon.dt_s``, for every ru
    commanded angles ``phi_c``, ``theta_c`` from the controller's own memory;
 2. the prediction of every active target (eq. 2.1-2.3), stored at its fix and sliced
    at later steps (:mod:`gcs_tracker.core.prediction_store`); the bounding-rectangle
-   plan and its altitude (eq. 2.7, Fig. 2.2, :func:`trajectory.plan_trajectory`); the
-   stacked reference ``[Y~]`` (eq. 2.8);
+   plan and its altitude (eq. 2.7, Fig. 2.2, :func:`trajectory.plan_trajectory`), shaped
+   by :mod:`core.reference_shaping` (jumps blended in, the altitude ramped over the
+   horizon, the lean the plan needs as the attitude reference and, for a body-fixed
+   camera, as a lead); the stacked reference ``[Y~]`` (eq. 2.8);
 3. the MPC (the constrained QP of :mod:`core.constrained_mpc`, or eq. 2.27's gain, both
    gain-scheduled on the altitude, by ``params.mpc_mode``) and
    :func:`gcs_tracker.core.mpc.apply_limits`; the limited command is the controller's
@@ -61,6 +63,7 @@ from gcs_tracker.core.prediction_store import (
     PredictionStore,
     grow_targets,
 )
+from gcs_tracker.core.reference_shaping import ReferenceShaper
 from gcs_tracker.core.rejection import RunRejection, update_rejection_runs
 from gcs_tracker.core.target_estimator import TargetEstimate, new_estimate, update_estimate
 from gcs_tracker.core.trajectory import (
@@ -153,6 +156,7 @@ class TrackingCycle:
         t, qp, fo = self.tables, params.mpc_mode == "qp", params.offset_free
         self._qp = ConstrainedMpc(t, params.vehicle, params.altitude, n_b) if qp else None
         self._dist = DisturbanceObserver(n_b, t.ad, t.bd, params.vehicle) if fo else None
+        self._shaper = ReferenceShaper(params, n_b)
         self._est: list[list[TargetEstimate | None]] = [[None] * n_targets for _ in range(n_b)]
         self._known: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
         self._stale: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
@@ -340,8 +344,9 @@ class TrackingCycle:
             plan = plan_trajectory(means, lo, hi, active[runs], p.camera, p.altitude)
             dt_s = hz.dt_s if self._last_t_s is None else max(t_s - self._last_t_s, 1e-3)
             xy_lim, self._centre[runs] = resume_step(plan.xy_m, prev, dt_s, hz.dt_s)
-            plan = replace(plan, xy_m=xy_lim)
-            y_ref[runs] = reference_vector(plan, p.camera, hz)  # eq. 2.8
+            plan = replace(plan, xy_m=xy_lim)  # then blend, altitude ramp, lean:
+            plan, lean = self._shaper.shape(runs, t_s, plan, x[runs, 5])  # core.reference_shaping
+            y_ref[runs] = reference_vector(plan, p.camera, hz, lean)  # eq. 2.8
             z_plan[runs] = plan.z_m
             z_need[runs] = plan.z_unclamped_m
             xy[runs] = plan.xy_m
@@ -355,17 +360,15 @@ class TrackingCycle:
             had = self._had_plan[idle, None]  # a run that had a plan resumes from its hold point
             self._centre[idle] = np.where(had, self._hold[idle, :2], np.nan)
             y_ref[idle] = hold_reference(self._hold[idle], p.camera, hz)
+            self._shaper.reset(np.flatnonzero(idle))
             z_plan[idle] = self._hold[idle, 2]
         z_now = x[:, 5]
         d, g, delayed = self._dist, p.vehicle.g_m_s2, obs_age_s + cmd_delay_s > 0.5 * hz.dt_s
         x_mpc = offset_free_state(d, x, x_obs[:, 6:9], t_s, self._last_t_s, delayed, hz.dt_s, g)
         u = mpc_step(self.tables, self._qp, x_mpc, y_ref, z_now, d, g)  # offset-free if d
         lim = apply_limits(u, self._phi_c, self._theta_c, hz.dt_s, p.vehicle)
-        cmd = AttitudeCommand(
-            np.asarray(lim.phi_rad, dtype=np.float64),
-            np.asarray(lim.theta_rad, dtype=np.float64),
-            np.asarray(lim.thrust, dtype=np.float64),
-        )
+        limited = (lim.phi_rad, lim.theta_rad, lim.thrust)
+        cmd = AttitudeCommand(*(np.asarray(a, dtype=np.float64) for a in limited))
         # controller memory (eq. 2.12 integrated, after the limits: no wind-up)
         if d is not None:
             d.record(x_mpc, self._phi_c, self._theta_c, cmd, hz.dt_s)

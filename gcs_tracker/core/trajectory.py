@@ -39,11 +39,15 @@ class Plan:
         The constant desired altitude, clamped to the allowed range.
     z_unclamped_m : ndarray, shape (...), or None
         The altitude the targets need before clamping (None when not computed).
+    z_profile_m : ndarray, shape (..., S), or None
+        The altitude to fly at each point (:mod:`core.altitude_ramp`), reaching ``z_m``
+        at ``t + H`` unless above it; None: ``z_m`` over the whole horizon.
     """
 
     xy_m: FloatArray
     z_m: FloatArray
     z_unclamped_m: FloatArray | None = None
+    z_profile_m: FloatArray | None = None
 
 
 def plan_trajectory(
@@ -142,12 +146,30 @@ def predicted_share(
     return out
 
 
-def reference_vector(plan: Plan, camera: CameraParams, horizon: HorizonParams) -> FloatArray:
+def reference_vector(
+    plan: Plan,
+    camera: CameraParams,
+    horizon: HorizonParams,
+    lean: npt.ArrayLike | None = None,
+) -> FloatArray:
     """The stacked reference ``[Y~]`` of eq. 2.8 for horizon steps 1..K. (batch)
 
     Per step ``[x~, y~, z~, 0, 0]`` (gimbaled) or ``[x~, y~, z~, 0, 0, x~, y~]``
     (body-fixed: the camera centre should also sit on ``(x~, y~)``); the zeros are the
-    desired roll and pitch.
+    desired roll and pitch; ``z~`` is the plan's altitude profile where it has one. With
+    a ``lean`` profile (:mod:`core.lead`) the desired roll
+    and pitch are the lean, and a body-fixed camera's vehicle reference stands
+    ``z~ lean`` ahead of ``(x~, y~)``, where its tilted frame centre lands on
+    ``(x~, y~)`` (the camera rows keep ``(x~, y~)``).
+
+    Parameters
+    ----------
+    plan : Plan
+        ``xy_m`` (..., K + 1, 2) and ``z_m`` (...) or ``z_profile_m`` (..., K + 1).
+    camera : CameraParams
+    horizon : HorizonParams
+    lean : array_like, shape (..., K + 1, 2), optional
+        Roll and pitch to hold at each point (tangents of the angles); None: level.
 
     Returns
     -------
@@ -158,11 +180,21 @@ def reference_vector(plan: Plan, camera: CameraParams, horizon: HorizonParams) -
     if xy.shape[-2:] != (n_k + 1, 2):
         raise InputError(f"plan.xy_m must end in ({n_k + 1}, 2), got {xy.shape}")
     steps = xy[..., 1:, :]  # steps 1..K
-    z = np.broadcast_to(
-        np.asarray(plan.z_m, dtype=np.float64)[..., None, None], (*steps.shape[:-1], 1)
-    )
-    zeros = np.zeros((*steps.shape[:-1], 2))
-    parts = [steps, z, zeros] if camera.gimbaled else [steps, z, zeros, steps]
+    if plan.z_profile_m is None:
+        z_pts = np.asarray(plan.z_m, dtype=np.float64)[..., None, None]
+    else:
+        z_pts = np.asarray(plan.z_profile_m, dtype=np.float64)[..., 1:, None]
+    z = np.broadcast_to(z_pts, (*steps.shape[:-1], 1))
+    if lean is None:
+        att = np.zeros((*steps.shape[:-1], 2))
+        veh = steps
+    else:
+        lean_a = np.asarray(lean, dtype=np.float64)
+        if lean_a.shape != xy.shape:
+            raise InputError(f"lean must have the plan's shape {xy.shape}, got {lean_a.shape}")
+        att = lean_a[..., 1:, :]
+        veh = steps if camera.gimbaled else steps + z * att  # frame centre on (x~, y~)
+    parts = [veh, z, att] if camera.gimbaled else [veh, z, att, steps]
     block = np.concatenate(parts, axis=-1)  # (..., K, ny)
     out: FloatArray = block.reshape((*block.shape[:-2], -1))
     return out

@@ -1,0 +1,118 @@
+"""How the tracking cycle shapes a plan into a reference the vehicle can fly. (batch)
+
+Three carried filters, each over ``B`` runs and each a function of the plans alone (never
+of the vehicle's attitude), applied in this order by :class:`ReferenceShaper`:
+
+1. :class:`PlanBlend`: the plan's centre, time-aligned with the previous step's, closes
+   the gap to a new prediction with time constant ``BLEND_TAU_S`` (the plan jumps at
+   every fix, by a metre or so at bike speeds, and would otherwise kick the vehicle at
+   every fix);
+2. :class:`core.altitude_ramp.AltitudeRamp`: the altitude over the horizon;
+3. :class:`core.lead.LeanFeedForward`: the lean the plan needs (attitude reference, and
+   the body-fixed camera's lead).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import numpy.typing as npt
+
+from gcs_tracker.core.altitude_ramp import AltitudeRamp
+from gcs_tracker.core.lead import LeanFeedForward
+from gcs_tracker.core.params import TrackerParams
+from gcs_tracker.core.trajectory import Plan
+
+FloatArray = npt.NDArray[np.float64]
+
+#: time constant (s) with which the reference centre closes a jump of the plan
+BLEND_TAU_S = 1.0
+
+
+class PlanBlend:
+    """The plan centres of ``B`` runs, blended into each new plan (module docstring).
+
+    The emitted plan is ``xy(s) + delta exp(-s / tau)`` over the horizon ``s``, where
+    ``delta`` is the gap between the previous emitted plan (at the current time) and the
+    new one, shrunk by ``exp(-elapsed / tau)``: continuous from step to step, equal to
+    the new plan once the gap has closed.
+
+    Parameters
+    ----------
+    n_runs : int
+    n_points : int
+        ``S``, points per plan.
+    dt_s : float
+        Spacing of the points (s).
+    """
+
+    def __init__(self, n_runs: int, n_points: int, dt_s: float) -> None:
+        self._dt_s = dt_s
+        self._decay = np.exp(-np.arange(n_points) * dt_s / BLEND_TAU_S)  # exp(-s / tau)
+        self._xy = np.full((n_runs, n_points, 2), np.nan)  # NaN: none carried
+        self._t_s = np.full(n_runs, np.nan)
+
+    def update(self, runs: npt.ArrayLike, t_s: float, xy_m: FloatArray) -> FloatArray:
+        """The emitted plans (R, S, 2) of ``runs`` for their new plans ``xy_m`` (R, S, 2)."""
+        idx = np.asarray(runs, dtype=np.intp)
+        prev = self._xy[idx]
+        elapsed_s = np.nan_to_num(t_s - self._t_s[idx], nan=0.0)
+        n_pts = prev.shape[1]
+        at = np.clip(np.rint(elapsed_s / self._dt_s).astype(np.intp), 0, n_pts - 1)
+        now_prev = prev[np.arange(idx.size), at]  # the previous plan at t_s
+        gap = (now_prev - xy_m[:, 0, :]) * np.exp(-elapsed_s / BLEND_TAU_S)[:, None]
+        gap = np.where(np.isnan(gap), 0.0, gap)  # nothing carried: the plan as is
+        out: FloatArray = xy_m + gap[:, None, :] * self._decay[None, :, None]
+        self._xy[idx], self._t_s[idx] = out, t_s
+        return out
+
+    def reset(self, runs: npt.ArrayLike) -> None:
+        """Forget the carried plans of ``runs``."""
+        idx = np.asarray(runs, dtype=np.intp)
+        self._xy[idx] = np.nan
+        self._t_s[idx] = np.nan
+
+
+class ReferenceShaper:
+    """The plan blend, altitude ramp and lean feed-forward of ``B`` runs (module docstring).
+
+    Each is on when its flag in ``params`` is (``plan_blend``, ``altitude_ramp``,
+    ``lean_feed_forward``).
+    """
+
+    def __init__(self, params: TrackerParams, n_runs: int) -> None:
+        hz, p = params.horizon, params
+        self._blend = PlanBlend(n_runs, hz.n_points, hz.dt_s) if p.plan_blend else None
+        self._ramp = AltitudeRamp(n_runs, hz, p.altitude) if p.altitude_ramp else None
+        on = p.lean_feed_forward
+        self._lead = LeanFeedForward(n_runs, hz.n_points, hz.dt_s, p.vehicle) if on else None
+
+    def shape(
+        self, runs: npt.ArrayLike, t_s: float, plan: Plan, z_now_m: FloatArray
+    ) -> tuple[Plan, FloatArray | None]:
+        """The shaped plan of ``runs`` and its lean profile (None without the feed-forward).
+
+        Parameters
+        ----------
+        runs : array_like of int, shape (R,)
+        t_s : float
+        plan : Plan
+            The runs' plans (``xy_m`` (R, S, 2), ``z_m`` (R,)).
+        z_now_m : ndarray, shape (R,)
+            The vehicles' altitudes (where a new altitude ramp starts).
+        """
+        if self._blend is not None:
+            plan = replace(plan, xy_m=self._blend.update(runs, t_s, plan.xy_m))
+        if self._ramp is not None:
+            plan = replace(plan, z_profile_m=self._ramp.profile(runs, t_s, plan.z_m, z_now_m))
+        if self._lead is None:
+            return plan, None
+        z_m = plan.z_m if plan.z_profile_m is None else plan.z_profile_m[:, 0]
+        return plan, self._lead.profile(runs, t_s, plan.xy_m, z_m)
+
+    def reset(self, runs: npt.ArrayLike) -> None:
+        """Forget what is carried for ``runs`` (a hover: the next plan starts afresh)."""
+        for carried in (self._blend, self._ramp, self._lead):
+            if carried is not None:
+                carried.reset(runs)
