@@ -1,0 +1,152 @@
+"""The reference shaping of the tracking cycle: lean feed-forward, altitude ramp, plan blend."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gcs_tracker.core import altitude_ramp, lead, reference_shaping
+from gcs_tracker.core.altitude_ramp import AltitudeRamp
+from gcs_tracker.core.camera import frame_centre_m
+from gcs_tracker.core.lead import LeanFeedForward, steady_lean
+from gcs_tracker.core.params import AltitudeParams, CameraParams, HorizonParams, VehicleParams
+from gcs_tracker.core.reference_shaping import PlanBlend
+from gcs_tracker.core.trajectory import NY_FIXED, NY_GIMBALED, Plan, reference_vector
+
+HZ = HorizonParams()
+VEH = VehicleParams()
+ALT = AltitudeParams(z_min_m=10.0, z_max_m=200.0)
+
+
+def _line(v_m_s: tuple[float, float], n_runs: int = 1) -> np.ndarray:
+    s = np.arange(HZ.n_points) * HZ.dt_s
+    xy = np.stack([v_m_s[0] * s, v_m_s[1] * s], axis=-1)
+    return np.broadcast_to(xy, (n_runs, *xy.shape)).copy()
+
+
+# ---------------------------------------------------------------- steady lean
+def test_steady_lean_is_drag_times_velocity_over_g_per_axis() -> None:
+    lean_v = steady_lean(_line((4.0, -6.0)), HZ.dt_s, VEH.c_d_per_s, VEH.g_m_s2)
+    assert lean_v.shape == (1, HZ.n_points, 2)
+    expected = np.array([4.0, -6.0]) * VEH.c_d_per_s / VEH.g_m_s2  # eq. 2.11 rows 7-8
+    np.testing.assert_allclose(lean_v[0], np.broadcast_to(expected, (HZ.n_points, 2)))
+
+
+def test_steady_lean_takes_the_velocity_at_the_start_of_the_plan() -> None:
+    # a plan that runs at 6 m/s for its first second and slows to 2 m/s after
+    s = np.arange(HZ.n_points) * HZ.dt_s
+    x = np.where(s <= 1.0, 6.0 * s, 6.0 + 2.0 * (s - 1.0))
+    xy = np.stack([x, np.zeros_like(x)], axis=-1)[None]
+    lean_v = steady_lean(xy, HZ.dt_s, VEH.c_d_per_s, VEH.g_m_s2)
+    assert lean_v[0, -1, 0] == pytest.approx(6.0 * VEH.c_d_per_s / VEH.g_m_s2)
+
+
+def test_steady_lean_is_capped() -> None:
+    lean_v = steady_lean(_line((60.0, 60.0)), HZ.dt_s, VEH.c_d_per_s, VEH.g_m_s2)
+    assert np.linalg.norm(lean_v[0, 0]) == pytest.approx(lead.LEAN_MAX)
+    assert lean_v[0, 0, 0] == pytest.approx(lean_v[0, 0, 1])  # direction kept
+
+
+# ------------------------------------------------------------ lean carried
+def test_lean_feed_forward_moves_towards_a_new_lean_at_the_lead_rate() -> None:
+    ff = LeanFeedForward(2, HZ.n_points, HZ.dt_s, VEH)
+    z_m = np.array([100.0, 100.0])
+    first = ff.profile([0, 1], 0.0, np.zeros((2, HZ.n_points, 2)), z_m)
+    np.testing.assert_array_equal(first, 0.0)  # nothing carried: taken as is
+    target = steady_lean(_line((10.0, 0.0), 2), HZ.dt_s, VEH.c_d_per_s, VEH.g_m_s2)[0, 0, 0]
+    out = ff.profile([0, 1], 0.1, _line((10.0, 0.0), 2), z_m)
+    # the step is the smaller of the blend (1 - exp(-dt / tau)) and the rate limit
+    step = min(target * -math.expm1(-0.1 / lead.TAU_S), lead.LEAD_RATE_M_S / 100.0 * 0.1)
+    np.testing.assert_allclose(out[:, :, 0], step)
+    # many steps later it has arrived
+    for k in range(2, 2000):
+        out = ff.profile([0, 1], 0.1 * k, _line((10.0, 0.0), 2), z_m)
+    np.testing.assert_allclose(out[:, :, 0], target, rtol=1e-6)
+
+
+def test_lean_feed_forward_rate_scales_with_altitude_and_reset_restarts() -> None:
+    ff = LeanFeedForward(2, HZ.n_points, HZ.dt_s, VEH)
+    ff.profile([0, 1], 0.0, np.zeros((2, HZ.n_points, 2)), np.array([50.0, 200.0]))
+    out = ff.profile([0, 1], 1.0, _line((20.0, 0.0), 2), np.array([50.0, 200.0]))
+    # the lead z lean moved by at most LEAD_RATE_M_S in 1 s at either altitude
+    assert 50.0 * out[0, 0, 0] <= lead.LEAD_RATE_M_S + 1e-9
+    assert 200.0 * out[1, 0, 0] == pytest.approx(lead.LEAD_RATE_M_S)
+    ff.reset([1])
+    again = ff.profile([1], 2.0, _line((20.0, 0.0)), np.array([200.0]))
+    np.testing.assert_allclose(
+        again, steady_lean(_line((20.0, 0.0)), HZ.dt_s, VEH.c_d_per_s, VEH.g_m_s2)
+    )
+
+
+# ------------------------------------------------------------ reference rows
+def test_reference_with_lean_puts_the_fixed_cameras_frame_on_the_plan() -> None:
+    xy = _line((5.0, 3.0))
+    z = np.array([150.0])
+    lean_v = np.broadcast_to(np.array([0.2, -0.1]), xy.shape)
+    plan = Plan(xy_m=xy, z_m=z)
+    fixed = CameraParams(gimbaled=False)
+    ref = reference_vector(plan, fixed, HZ, lean_v).reshape(HZ.n_steps, NY_FIXED)
+    np.testing.assert_allclose(ref[:, 3:5], lean_v[0, 1:])  # desired roll and pitch
+    np.testing.assert_allclose(ref[:, 5:7], xy[0, 1:])  # camera rows keep the centre
+    np.testing.assert_allclose(ref[:, :2], xy[0, 1:] + 150.0 * lean_v[0, 1:])  # the lead
+    # the exact tilted frame centre at that pose and lean lands on the plan's centre
+    phi, theta = np.arctan(0.2 * np.cos(np.arctan(-0.1))), np.arctan(-0.1)
+    veh = np.concatenate([ref[0, :2], [150.0]])
+    np.testing.assert_allclose(frame_centre_m(veh, phi, theta, fixed), xy[0, 1], atol=1e-9)
+    gimb = reference_vector(plan, CameraParams(), HZ, lean_v).reshape(HZ.n_steps, NY_GIMBALED)
+    np.testing.assert_allclose(gimb[:, :2], xy[0, 1:])  # no lead for a gimbaled camera
+    np.testing.assert_allclose(gimb[:, 3:5], lean_v[0, 1:])
+
+
+def test_reference_takes_the_altitude_profile() -> None:
+    xy = _line((1.0, 0.0))
+    prof = np.linspace(50.0, 60.0, HZ.n_points)[None]
+    plan = Plan(xy_m=xy, z_m=np.array([60.0]), z_profile_m=prof)
+    ref = reference_vector(plan, CameraParams(), HZ).reshape(HZ.n_steps, NY_GIMBALED)
+    np.testing.assert_allclose(ref[:, 2], prof[0, 1:])
+
+
+# ------------------------------------------------------------ altitude ramp
+def test_ramp_starts_at_the_vehicle_and_reaches_the_need_at_h() -> None:
+    ramp = AltitudeRamp(1, HZ, ALT)
+    prof = ramp.profile([0], 0.0, np.array([80.0]), np.array([30.0]))
+    assert prof.shape == (1, HZ.n_points)
+    assert prof[0, 0] == 30.0 and prof[0, -1] == 80.0
+    np.testing.assert_allclose(np.diff(prof[0]), 50.0 / HZ.n_steps)  # a straight line
+
+
+def test_ramp_is_continuous_when_the_need_jumps() -> None:
+    ramp = AltitudeRamp(1, HZ, ALT)
+    ramp.profile([0], 0.0, np.array([80.0]), np.array([30.0]))
+    # a new fix 1 s later says 120 m: the ramp starts where the old one is now
+    prof = ramp.profile([0], 1.0, np.array([120.0]), np.array([0.0]))
+    assert prof[0, 0] == pytest.approx(30.0 + 50.0 / 5.0)
+    assert prof[0, -1] == 120.0
+
+
+def test_ramp_descends_no_faster_than_the_descent_rate_and_respects_the_range() -> None:
+    ramp = AltitudeRamp(2, HZ, ALT)
+    ramp.profile([0, 1], 0.0, np.array([100.0, 150.0]), np.array([100.0, 150.0]))
+    prof = ramp.profile([0, 1], 0.1, np.array([20.0, 500.0]), np.zeros(2))
+    drop = altitude_ramp.DESCENT_M_S * HZ.horizon_s
+    assert prof[0, -1] == pytest.approx(100.0 - drop)  # the need fell: a gentle descent
+    assert prof[1, -1] == ALT.z_max_m  # clamped at the ceiling
+    ramp.reset([0])
+    again = ramp.profile([0], 0.2, np.array([20.0]), np.array([5.0]))
+    assert again[0, 0] == ALT.z_min_m  # restarted from the vehicle, within the range
+
+
+# --------------------------------------------------------------- plan blend
+def test_plan_blend_closes_a_jump_with_the_time_constant() -> None:
+    blend = PlanBlend(1, HZ.n_points, HZ.dt_s)
+    xy = _line((2.0, 0.0))
+    np.testing.assert_array_equal(blend.update([0], 0.0, xy), xy)  # nothing carried
+    jumped = xy + np.array([0.1 * 2.0 + 10.0, 0.0])  # a new plan 10 m further at t = 0.1
+    out = blend.update([0], 0.1, jumped)
+    tau = reference_shaping.BLEND_TAU_S
+    gap = -10.0 * math.exp(-0.1 / tau)  # the old plan at t = 0.1 minus the new, decayed
+    decay = np.exp(-np.arange(HZ.n_points) * HZ.dt_s / tau)
+    np.testing.assert_allclose(out[0, :, 0], jumped[0, :, 0] + gap * decay)
+    np.testing.assert_allclose(out[0, :, 1], 0.0)
