@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from gcs_tracker.sim import study_cli
-from gcs_tracker.sim.hard_report import hard_checks
+from gcs_tracker.sim.hard_report import flight_time_lines, hard_checks
 from gcs_tracker.sim.studies import HARD_KEYS, aggregate, study_configs
 
 
@@ -70,4 +70,15 @@ def test_cli_writes_exactly_the_listed_keys(tmp_path: Path) -> None:
     assert all(list(r) == list(HARD_KEYS) for r in rows)
     assert all(r["runs"] == 1 and r["seed"] == 1 for r in rows)
     md = (tmp_path / "hard.md").read_text()
-    assert md.count("| bike |") == 8 and md.count("| car |") == 8 and "## Checks" in md
+    # 8 rows of each kind in the table, 2 more in the flight-time breakdown
+    assert md.count("| bike |") == 10 and md.count("| car |") == 10 and "## Checks" in md
+    assert "## What the flight time is made of" in md
+
+
+def test_flight_time_breakdown_divides_the_lean_only_figure_by_the_climb() -> None:
+    row = {"target_kind": "bike", "camera": "fixed", "rogue": False, "z_max_m": 1000.0,
+           "normalized_flight_time_pct": 89.0, "lean_only_flight_time_pct": 95.4,
+           "climb_rate_m_s": 1.0}  # fmt: skip
+    lines = flight_time_lines([row, {**row, "rogue": True}, {**row, "z_max_m": 200.0}])
+    assert len(lines) == 3  # header, rule and the one no-rogue z_max 1000 m row
+    assert lines[2] == "| bike | fixed | 89.0 | 95.4 | 1.00 | 90.0 |"  # 95.4 / 1.06

@@ -83,15 +83,55 @@ def hard_checks(rows: Sequence[Row]) -> list[tuple[bool, str]]:
     return out
 
 
+#: the vertical drag of the truth model, in g per m/s of climb (sim_vehicle, Table 3.1)
+C_DZ_G = 0.06
+
+
+def flight_time_lines(rows: Sequence[Row]) -> list[str]:
+    """What the flight time of each no-rogue, z_max 1000 m row is made of.
+
+    With linear drag the thrust is about ``(1 + c_dz' climb) / cos(tilt)`` times hover, so
+    the flight time is close to the lean-only figure divided by ``1 + c_dz' climb``, the
+    net climb rate being fixed by the altitude the group needs at the end.
+    """
+    lines = [
+        "| target | camera | flight time % | lean alone % | net climb m/s | "
+        "lean alone / (1 + 0.06 climb) % |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if r["rogue"] or r["z_max_m"] != 1000.0 or "lean_only_flight_time_pct" not in r:
+            continue
+        lean, climb = float(r["lean_only_flight_time_pct"]), float(r["climb_rate_m_s"])
+        lines.append(
+            f"| {r['target_kind']} | {r['camera']} | "
+            f"{float(r['normalized_flight_time_pct']):.1f} | {lean:.1f} | {climb:.2f} | "
+            f"{lean / (1.0 + C_DZ_G * climb):.1f} |"
+        )
+    return lines
+
+
 def write_hard(rows: Sequence[Row], out: Path, elapsed_s: float) -> list[Path]:
-    """``hard.md``: the table of every configuration and the checks."""
+    """``hard.md``: the table of every configuration, the flight-time breakdown, the checks."""
     r0 = rows[0]
-    mode = TrackerParams().mpc_mode
+    tp = TrackerParams()
+    mode = tp.mpc_mode
+    shaping = [
+        name
+        for name, on in (
+            ("plan jumps blended in", tp.plan_blend),
+            ("altitude ramped over the horizon", tp.altitude_ramp),
+            ("lean feed-forward and fixed-camera lead", tp.lean_feed_forward),
+        )
+        if on
+    ]
+    shaped = "; reference shaping: " + ", ".join(shaping) if shaping else ""
     lines = [
         "# Hard cases: fast targets, a rogue, two ceilings (beyond the paper)",
         "",
         f"Bikes and cars, both cameras, with and without the standard 150-180 deg rogue, "
-        f"buffer 0 %, FOV 70 deg, rejection on, z_max 200 and 1000 m; MPC mode `{mode}`. "
+        f"buffer 0 %, FOV 70 deg, rejection on, z_max 200 and 1000 m; MPC mode `{mode}`"
+        f"{shaped} (core/reference_shaping.py). "
         f"{r0['runs']} runs per configuration, seed {r0['seed']}; {session_text(rows)}. "
         f"Wall time {elapsed_s:.0f} s. Values are means over the runs, except the two "
         "`max` columns (the largest over the runs).",
@@ -111,6 +151,19 @@ def write_hard(rows: Sequence[Row], out: Path, elapsed_s: float) -> list[Path]:
             f"| {r['target_kind']} | {r['camera']} | {'yes' if r['rogue'] else 'no'} | "
             f"{r['z_max_m']:.0f} | " + " | ".join(cells) + " |"
         )
+    lines += [
+        "",
+        "## What the flight time is made of (no rogue, z_max 1000 m)",
+        "",
+        "Normalised flight time is hover thrust over mean thrust. With the truth model's "
+        f"linear vertical drag ({C_DZ_G:g} g per m/s) climbing costs the same whatever its "
+        "profile, so the thrust is close to (1 + 0.06 x net climb rate) / cos(tilt) times "
+        "hover: the flight time is about the lean-only figure divided by 1 + 0.06 x the net "
+        "climb rate, and the net climb is set by the altitude the spreading group needs "
+        "at the end of the session (every particle at t + H in the frame).",
+        "",
+        *flight_time_lines(rows),
+    ]
     lines += ["", "## Checks", ""]
     lines += [_check(ok, text) for ok, text in hard_checks(rows)]
     path = out / "hard.md"
