@@ -13,9 +13,9 @@ lies ``z lean`` behind the vehicle. :func:`steady_lean` takes ``v`` from the pla
 mean of particles whose courses spread) runs slower than the targets (measured on the
 bike runs of the hard study: 1.2 m behind after 1 s, 8.7 m after 5 s), so its later
 slope would under-lead. :class:`LeanFeedForward` carries the lean from one control
-step to the next: the previous profile, shifted by the elapsed steps, moves towards the
-new one by ``1 - exp(-dt / TAU_S)`` of the gap and at most ``LEAD_RATE_M_S / z`` per
-second, so the lead ``z lean`` moves no faster than ``LEAD_RATE_M_S``. The lean depends
+step to the next: the previous lean moves towards the new one by
+``1 - exp(-dt / TAU_S)`` of the gap and at most ``LEAD_RATE_M_S / z`` per second, so
+the lead ``z lean`` moves no faster than ``LEAD_RATE_M_S``. The lean depends
 on the plan alone, never on the vehicle's attitude: a feed-forward, with no loop through
 the attitude (a lead computed from the measured tilt feeds back on itself and swings).
 
@@ -103,7 +103,10 @@ def cap_magnitude(vectors: FloatArray, max_norm: float | FloatArray) -> FloatArr
 
 
 class LeanFeedForward:
-    """The lean profile of ``B`` runs, carried from step to step (module docstring).
+    """The lean of ``B`` runs, carried from step to step (module docstring).
+
+    The lean is the same at every point of a profile (:func:`steady_lean`), so one
+    vector per run is carried.
 
     Parameters
     ----------
@@ -117,9 +120,9 @@ class LeanFeedForward:
     """
 
     def __init__(self, n_runs: int, n_points: int, dt_s: float, vehicle: VehicleParams) -> None:
-        self._dt_s = dt_s
+        self._dt_s, self._n_points = dt_s, n_points
         self._c_d, self._g = vehicle.c_d_per_s, vehicle.g_m_s2
-        self._profile = np.full((n_runs, n_points, 2), np.nan)  # NaN: none carried
+        self._lean = np.full((n_runs, 2), np.nan)  # NaN: none carried
         self._t_s = np.full(n_runs, np.nan)
 
     def profile(
@@ -130,37 +133,34 @@ class LeanFeedForward:
         :func:`steady_lean` of the plans, carried by :meth:`update` with the lean's rate
         limited to ``LEAD_RATE_M_S / z`` (so the lead ``z lean`` moves at most that fast).
         """
-        target = steady_lean(xy_m, self._dt_s, self._c_d, self._g)
+        target = steady_lean(xy_m, self._dt_s, self._c_d, self._g)[:, 0, :]
         rate = LEAD_RATE_M_S / np.maximum(np.asarray(z_m, dtype=np.float64), 1.0)
-        return self.update(runs, t_s, target, rate)
+        lean = self.update(runs, t_s, target, rate)
+        out: FloatArray = np.repeat(lean[:, None, :], self._n_points, axis=1)
+        return out
 
     def update(
         self, runs: npt.ArrayLike, t_s: float, target: FloatArray, rate_per_s: npt.ArrayLike
     ) -> FloatArray:
-        """Move the carried profiles of ``runs`` towards ``target`` (R, S, 2); the result.
+        """Move the carried lean of ``runs`` towards ``target`` (R, 2); the result (R, 2).
 
-        Each point moves by ``1 - exp(-elapsed / TAU_S)`` of its gap, at most
-        ``rate_per_s`` (R,) times the elapsed time. A run with no carried profile (first
-        step, or after :meth:`reset`) takes the target as is.
+        It moves by ``1 - exp(-elapsed / TAU_S)`` of the gap, at most ``rate_per_s`` (R,)
+        times the elapsed time. A run with no carried lean (first step, or after
+        :meth:`reset`) takes the target as is.
         """
         idx = np.asarray(runs, dtype=np.intp)
-        prev = self._profile[idx]
+        prev = self._lean[idx]
         elapsed_s = t_s - self._t_s[idx]
-        n_shift = np.clip(np.rint(np.nan_to_num(elapsed_s) / self._dt_s), 0, prev.shape[1] - 1)
-        pts = np.minimum(np.arange(prev.shape[1])[None, :] + n_shift.astype(np.intp)[:, None],
-                         prev.shape[1] - 1)  # fmt: skip
-        carried = np.take_along_axis(prev, pts[:, :, None], axis=1)  # shifted to now
-        gap = target - carried
-        e_s = np.nan_to_num(elapsed_s, nan=0.0)[:, None, None]
-        rate = np.asarray(rate_per_s, dtype=np.float64)[:, None, None]
-        step = cap_magnitude(gap * -np.expm1(-e_s / TAU_S), rate * e_s)
-        out = np.where(np.isnan(prev[:, :1, :1]), target, carried + step)
-        self._profile[idx] = out
+        e_s = np.where(np.isnan(elapsed_s), 0.0, elapsed_s)[:, None]
+        rate = np.asarray(rate_per_s, dtype=np.float64)[:, None]
+        step = cap_magnitude((target - prev) * -np.expm1(-e_s / TAU_S), rate * e_s)
+        out: FloatArray = np.where(np.isnan(prev[:, :1]), target, prev + step)
+        self._lean[idx] = out
         self._t_s[idx] = t_s
         return out
 
     def reset(self, runs: npt.ArrayLike) -> None:
-        """Forget the carried profile of ``runs`` (a hover: the next plan starts afresh)."""
+        """Forget the carried lean of ``runs`` (a hover: the next plan starts afresh)."""
         idx = np.asarray(runs, dtype=np.intp)
-        self._profile[idx] = np.nan
+        self._lean[idx] = np.nan
         self._t_s[idx] = np.nan

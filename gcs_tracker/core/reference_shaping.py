@@ -57,7 +57,8 @@ class PlanBlend:
         """The emitted plans (R, S, 2) of ``runs`` for their new plans ``xy_m`` (R, S, 2)."""
         idx = np.asarray(runs, dtype=np.intp)
         prev = self._xy[idx]
-        elapsed_s = np.nan_to_num(t_s - self._t_s[idx], nan=0.0)
+        elapsed_s = t_s - self._t_s[idx]
+        elapsed_s = np.where(np.isnan(elapsed_s), 0.0, elapsed_s)
         n_pts = prev.shape[1]
         at = np.clip(np.rint(elapsed_s / self._dt_s).astype(np.intp), 0, n_pts - 1)
         now_prev = prev[np.arange(idx.size), at]  # the previous plan at t_s
