@@ -27,8 +27,10 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Keep the slow tests (real-time flights, the browser demos) on one xdist worker.
 
     ``scripts/test.sh`` runs two workers with ``--dist loadgroup``: one flies the slow
-    tests one after another while the other takes the rest, so two demos never fly at
-    once on a two-core machine. Without xdist the mark is inert.
+    tests one after another while the other takes the rest, so no two of the long flights
+    (the demos, the browser demos, hold, hover, spoofing) run at once on a two-core
+    machine; the short sim-vehicle flights of the other tests may run beside one. Without
+    xdist the mark is inert.
     """
     for item in items:
         if item.get_closest_marker("slow") is not None:

@@ -398,8 +398,12 @@ def main(argv: list[str]) -> int:
     tl = metrics["from_tlog"]
     print(f"from {tl['file']:<10} {tl['out_of_frame_pct']:.2f} % out of frame")
     if (g := metrics.get("gimbal")) is not None and g.get("state") != "off":
-        print(f"gimbal          {g['state']}, ACK {g['ack_ms']} ms, at nadir {g['nadir_after_s']} s"
-              f" after it, pitch {g['pitch_deg']} deg")  # fmt: skip
+        parts = [str(g["state"])] + [
+            text.format(g[key]) for key, text in (("ack_ms", "ACK {} ms"),
+            ("nadir_after_s", "at nadir {} s after it"), ("pitch_deg", "pitch {} deg"))
+            if g.get(key) is not None
+        ]  # fmt: skip
+        print("gimbal          " + ", ".join(parts))
     tlogs = "vehicle.tlog, tracker.tlog" if args.backend == "pymavlink" else "vehicle.tlog"
     print(f"wrote           {args.out}/metrics.json, demo.png, report.html, vehicle.jsonl, "
           f"targets.jsonl, {tlogs}")  # fmt: skip

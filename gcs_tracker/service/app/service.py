@@ -224,7 +224,7 @@ class TrackerService:
         if gimbal is not None:
             await run_gimbal(self.state, gimbal, config, self.state.gimbal, self.clock)
             return
-        text = "this backend does not command the gimbal (pymavlink does)"
+        text = "this link has no gimbal control"
         self.state.gimbal.enter(GimbalState.UNSUPPORTED, text)
         if config.control == "require":
             log.error("gimbal: %s and camera.gimbal_control = require: stopping", text)

@@ -163,7 +163,7 @@ class ServiceState:
 
     @property
     def tracking(self) -> bool:
-        """The vehicle is under the tracker's attitude control (OFFBOARD)."""
+        """The vehicle is under the tracker's attitude control (PX4 OFFBOARD, ArduCopter GUIDED)."""
         return self._tracking
 
     @tracking.setter
