@@ -107,9 +107,48 @@ def test_an_old_stamp_stays_old_and_a_restart_after_silence_anchors_anew() -> No
     clock.fix_time_s(ALICE, 100_000, T0_S)
     assert clock.fix_time_s(ALICE, 40_000, T0_S + 0.5) == _at(T0_S - 60.0)  # replayed
     assert clock.restarts == 0
-    # the sender restarted (its stamps start again near 0) after 5 s of silence
-    assert clock.fix_time_s(ALICE, 1_000, T0_S + 5.5) == _at(T0_S + 5.5)
+    # the sender restarted (its stamps start again near 0) after 5 s of silence: the
+    # first report is a candidate, still timed on the old offset (in the past) ...
+    assert clock.fix_time_s(ALICE, 1_000, T0_S + 5.5) == _at(T0_S - 99.0)
+    assert clock.restarts == 0
+    # ... the next one, 1 s on both clocks, confirms it
+    assert clock.fix_time_s(ALICE, 2_000, T0_S + 6.5) == _at(T0_S + 6.5)
     assert clock.restarts == 1
+    assert clock.fix_time_s(ALICE, 3_000, T0_S + 7.5) == _at(T0_S + 7.5)
+
+
+def test_a_replayed_old_stamp_after_a_silence_is_refused_and_leaves_the_stream_alone() -> None:
+    """A replayed (or router-delayed) packet after 3 s of silence is not a restart."""
+    reader = _reader()
+    gate = FixGate(GateConfig(allow=("alice",)))
+    for k in range(5):  # the genuine stream, 1 Hz, stamps 10..14 s since boot
+        gate.admit(reader.read(_report(10_000 + 1000 * k), T0_S + k), T0_S + k)
+    # silent 3 s, then a replay of the stamp 11 s: refused as from the past
+    with pytest.raises(FixRejectedError) as exc:
+        gate.admit(reader.read(_report(11_000), T0_S + 7.0), T0_S + 7.0)
+    assert exc.value.reason in {"from_past", "out_of_order"}
+    # the next replayed stamp, 1 s on both clocks, is refused too (too large for a boot)
+    with pytest.raises(FixRejectedError):
+        gate.admit(reader.read(_report(12_000), T0_S + 8.0), T0_S + 8.0)
+    # a replayed early stamp (0.5 s since boot, small enough for a fresh boot) is a
+    # candidate only, never admitted
+    with pytest.raises(FixRejectedError):
+        gate.admit(reader.read(_report(500), T0_S + 8.5), T0_S + 8.5)
+    # the genuine stream resumes: its times are its own, not in the future
+    for k in range(9, 12):
+        fix = reader.read(_report(10_000 + 1000 * k), T0_S + k)
+        assert fix.t_s == _at(T0_S + k)
+        gate.admit(fix, T0_S + k)
+    assert reader.clock.restarts == 0
+
+
+def test_a_restart_needs_a_second_consistent_report() -> None:
+    clock = SenderClock(restart_silence_s=2.0, restart_margin_s=1.0)
+    clock.fix_time_s(ALICE, 100_000, T0_S)
+    clock.fix_time_s(ALICE, 1_000, T0_S + 5.0)  # a candidate
+    # the next report disagrees with it (its offset is 3 s off): no restart
+    assert clock.fix_time_s(ALICE, 5_000, T0_S + 6.0) == _at(T0_S - 95.0)
+    assert clock.restarts == 0
 
 
 # ------------------------------------------------------------------ the reader
@@ -144,6 +183,15 @@ def test_bad_reports_are_refused_each_with_its_reason() -> None:
     ]
     for k, (report, reason) in enumerate(cases):  # 1 s apart: never too frequent
         assert _reason(lambda r=report, k=k: reader.read(r, T0_S + k)) == reason, reason
+
+
+def test_a_refused_report_does_not_use_up_the_senders_rate_slot() -> None:
+    reader = _reader(max_rate_hz=10.0)
+    assert _reason(lambda: reader.read(_report(10_000, caps=EST_VEL), T0_S)) == "no_position"
+    bad_vel = _report(10_020, vel=(math.nan, 0.0, 0.0))
+    assert _reason(lambda: reader.read(bad_vel, T0_S + 0.02)) == "nan"
+    # 0.05 s after the refused ones, within 1 / max_rate_hz: still admitted
+    assert reader.read(_report(10_050), T0_S + 0.05).t_s == _at(T0_S + 0.05)
 
 
 def test_a_sender_faster_than_the_limit_is_refused_until_the_gap_has_passed() -> None:

@@ -27,10 +27,20 @@ MQTT one (order, age, plausibility, conflict).
 Time: the sender's boot-relative stamps are put on the receiver's clock by
 :class:`SenderClock`: at a sender's first report its offset is the arrival time minus the
 stamp; a report that arrives sooner than the offset implies (less delay) lowers it, by at
-most ``max_step_s`` a report; a stamp that goes back after the sender was silent for
-``restart_silence_s`` is a restart and anchors the offset anew. So the differences
-between a sender's fix times are its own, and a stamp from the past (a replayed packet)
-stays in the past, where the gate refuses it (``from_past``, ``out_of_order``).
+most ``max_step_s`` a report. A restart (the sender rebooted: its ms since boot start
+again near 0) anchors the offset anew, but only when two reports agree on it: the first
+is a restart candidate if its stamp went back, the sender had been silent (no advancing
+stamp) for ``restart_silence_s``, and the stamp is no larger than that silence plus
+``restart_margin_s`` (a sender that rebooted while silent cannot have been up longer);
+the next report confirms it if its stamp advances from the candidate's, is still below
+the old stream's, and implies the same offset within ``restart_margin_s``. Until then
+the candidate is timed on the old offset, so it lies in the past and is not admitted,
+and it leaves the old offset, the old stamps and the silence untouched. So the
+differences between a sender's fix times are its own, and a stamp from the past (a
+replayed packet) stays in the past, where the gate refuses it (``from_past``,
+``out_of_order``). An attacker who replays two consecutive early packets of a stream
+with their spacing intact after a silence still passes for a restart; MAVLink signing
+(``signing_key_file``) is the defence against replay.
 """
 
 from __future__ import annotations
@@ -107,6 +117,7 @@ class _Stream:
     offset_s: float
     last_stamp_ms: int
     last_arrival_s: float
+    candidate: tuple[int, float] | None = None  # a restart to confirm: (stamp ms, offset s)
 
 
 @dataclass
@@ -115,27 +126,40 @@ class SenderClock:
 
     max_step_s: float = 0.5
     restart_silence_s: float = 2.0
+    restart_margin_s: float = 1.0
     restarts: int = 0
     _streams: dict[Sender, _Stream] = field(default_factory=dict)
 
     def fix_time_s(self, sender: Sender, stamp_ms: int, now_s: float) -> float:
         """The receiver-clock time of a report stamped ``stamp_ms`` arriving at ``now_s``."""
         stamp_s = stamp_ms / 1000.0
+        arrival_offset_s = now_s - stamp_s
         st = self._streams.get(sender)
         if st is None:
-            st = self._streams[sender] = _Stream(now_s - stamp_s, stamp_ms, now_s)
+            st = self._streams[sender] = _Stream(arrival_offset_s, stamp_ms, now_s)
             return stamp_s + st.offset_s
-        silent_s = now_s - st.last_arrival_s
-        if stamp_ms < st.last_stamp_ms and silent_s >= self.restart_silence_s:
-            self.restarts += 1
-            st.offset_s, st.last_stamp_ms = now_s - stamp_s, stamp_ms
-        else:
-            sooner = now_s - stamp_s
-            if sooner < st.offset_s:
-                st.offset_s = max(sooner, st.offset_s - self.max_step_s)
-            st.last_stamp_ms = max(st.last_stamp_ms, stamp_ms)
+        candidate, st.candidate = st.candidate, None
+        if stamp_ms < st.last_stamp_ms:
+            if candidate is not None and self._confirms(candidate, stamp_ms, arrival_offset_s):
+                self.restarts += 1
+                st.offset_s = min(candidate[1], arrival_offset_s)
+                st.last_stamp_ms, st.last_arrival_s = stamp_ms, now_s
+            elif (
+                now_s - st.last_arrival_s >= self.restart_silence_s
+                and stamp_s <= now_s - st.last_arrival_s + self.restart_margin_s
+            ):
+                st.candidate = (stamp_ms, arrival_offset_s)
+            return stamp_s + st.offset_s
+        if arrival_offset_s < st.offset_s:
+            st.offset_s = max(arrival_offset_s, st.offset_s - self.max_step_s)
+        st.last_stamp_ms = stamp_ms
         st.last_arrival_s = max(st.last_arrival_s, now_s)
         return stamp_s + st.offset_s
+
+    def _confirms(self, candidate: tuple[int, float], stamp_ms: int, offset_s: float) -> bool:
+        """Whether a report confirms the restart ``candidate`` (module doc)."""
+        cand_stamp_ms, cand_offset_s = candidate
+        return stamp_ms > cand_stamp_ms and abs(offset_s - cand_offset_s) <= self.restart_margin_s
 
 
 @dataclass(frozen=True)
@@ -195,7 +219,6 @@ class FollowTargetReader:
                 f"FOLLOW_TARGET from {sender_text(sender)} {now_s - last_s:.3f} s after the "
                 f"last one (at most {self.policy.max_rate_hz:g} Hz)",
             )
-        self._last_pass_s[sender] = now_s
         t_s = self.clock.fix_time_s(sender, report.timestamp_ms, now_s)
         if not report.est_capabilities & EST_POS:
             raise FixRejectedError(
@@ -216,7 +239,7 @@ class FollowTargetReader:
             course_rad = math.atan2(east, north) % (2.0 * math.pi)
         alt_m = 0.0 if math.isnan(report.alt_m) else report.alt_m
         eph = report.eph_m
-        return TargetFix(
+        fix = TargetFix(
             target_id=tid,
             t_s=t_s,
             lat_deg=report.lat_e7 * DEGE7,
@@ -227,3 +250,5 @@ class FollowTargetReader:
             accuracy_m=eph if math.isfinite(eph) else None,
             kind=self.policy.kind,
         )
+        self._last_pass_s[sender] = now_s  # only a report that passes takes the rate slot
+        return fix
