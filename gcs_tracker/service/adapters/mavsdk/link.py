@@ -44,7 +44,8 @@ Differences from the pymavlink link, by MAVSDK's design:
 
 Bounded: every MAVSDK request runs with a timeout (a LinkError) and is followed to its
 end (``requests.py``), and ``close`` never destroys MAVSDK under a request still running
-in its worker thread (that request would never return, nor the loop's shutdown).
+in its worker thread (that request would never return, nor the loop's shutdown). An opening
+that outlives ``connect`` is awaited again by a retry, never doubled, and close removes it.
 
 Addresses: one parse (``domain.link_address``) translated to MAVSDK's URLs
 (:func:`mavsdk_url`): ``udpin:``/``udp:`` -> ``udpin://``, ``udpout:`` -> ``udpout://``,
@@ -165,7 +166,7 @@ class MavsdkLink(ClosingContext):
         self._action: Any = None
         self._offboard: Any = None
         self._tasks: list[asyncio.Task[None]] = []
-        self._closed = False
+        self._closed = self._closing = False
         self._n = LinkCounters()
         self._tm = MavsdkTelemetry(self._on_vehicle_state)  # the updates folded together
         self._changes = ChangeSignal(lambda: self._closed)  # notified after every update
@@ -179,6 +180,8 @@ class MavsdkLink(ClosingContext):
         self._system: Any = None  # for the Param plugin, made only while it is needed
         self._thrust_ready = self._angle_boost = False  # ArduCopter: thrust as thrust, boosted
         self._connection: Any = None  # MAVSDK's handle of the one connection
+        self._adding: asyncio.Future[Any] | None = None  # add_any_connection, while it runs
+        self._url = mavsdk_url(self.address)
         ours = (self.config.source_system, self.config.source_component)
         self.gimbal = MavsdkGimbal(self._call, self._changes, ours)  # ports.GimbalControl
 
@@ -191,20 +194,23 @@ class MavsdkLink(ClosingContext):
             c = self.config
             cfg = Configuration.create_manual(c.source_system, c.source_component, True)
             self._mavsdk = Mavsdk(cfg)
+        deadline = deadline_after(timeout_s)
         if self._connection is None:
-            url = mavsdk_url(self.address)
-            self._connection = await self._call(
-                f"connect: MAVSDK cannot open {self.address}",
-                lambda: self._mavsdk.add_any_connection(url),
-                timeout_s,
-                command=False,
-            )
-        system = await self._mavsdk.first_autopilot(timeout_s=timeout_s)
+            if self._adding is None:  # one opening at a time: a retry awaits the pending one
+                adding = asyncio.ensure_future(self._mavsdk.add_any_connection(self._url))
+                adding.add_done_callback(self._on_added)
+                self._adding = adding
+            pending = self._adding
+            what = f"connect: MAVSDK cannot open {self.address}"
+            await self._call(what, lambda: pending, timeout_s, command=False)
+        system = await self._mavsdk.first_autopilot(timeout_s=max(time_left(deadline), 0.0))
         if system is None:
             raise LinkError(
                 f"connect: no HEARTBEAT from an autopilot at {self.address} in {timeout_s} s"
             )
-        kind = await system.autopilot_type()
+        kind = await self._call(
+            "connect: autopilot type", system.autopilot_type, time_left(deadline), command=False
+        )
         known = {Autopilot.PX4: PX4, Autopilot.ARDUPILOT: ARDUPILOT}
         if kind not in known:
             self._refusal = (
@@ -243,9 +249,9 @@ class MavsdkLink(ClosingContext):
         """
         if self._closed:
             return
-        c = self.config
+        c, self._closing = self.config, True
         drained = await self._requests.drain(
-            self._mavsdk, self._connection, c.close_grace_s, c.close_drain_s
+            self._mavsdk, lambda: self._connection, c.close_grace_s, c.close_drain_s
         )
         self._closed = True
         for task in self._tasks:
@@ -344,6 +350,16 @@ class MavsdkLink(ClosingContext):
         if published:
             self._count(telemetry_updates=1)
         self._authority.check(self._tm.armed, self._tm.mode)
+
+    def _on_added(self, adding: asyncio.Future[Any]) -> None:
+        """The connection's opening ended (maybe after connect timed out): keep its handle
+        for close to remove; one that ends once close has begun is removed at once."""
+        self._adding = None
+        if adding.cancelled() or adding.exception() is not None:
+            return
+        self._connection = adding.result()
+        if self._closing:
+            self._requests.cut_connection(self._mavsdk, self._connection, self.config.close_drain_s)
 
     def _on_command_lost(self, reason: str) -> None:
         log.warning("command lost (%s): no more setpoints; not taking command back", reason)

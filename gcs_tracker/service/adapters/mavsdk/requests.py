@@ -91,12 +91,15 @@ class MavsdkRequests:
         else:
             log.warning("MAVSDK connection removed: nothing more is sent to the vehicle")
 
-    async def drain(self, mavsdk: Any, connection: Any, grace_s: float, drain_s: float) -> bool:
+    async def drain(
+        self, mavsdk: Any, connection_of: Callable[[], Any], grace_s: float, drain_s: float
+    ) -> bool:
         """Grace, the connection removed, drain (module doc); True if nothing runs now,
-        so that MAVSDK may be destroyed."""
+        so that MAVSDK may be destroyed. ``connection_of()`` is read after the grace (a
+        connection whose late opening ended in it is removed as well)."""
         if self.in_flight:
             await asyncio.wait(set(self.in_flight), timeout=grace_s)
-        if mavsdk is not None and connection is not None:
+        if mavsdk is not None and (connection := connection_of()) is not None:
             self.cut_connection(mavsdk, connection, drain_s)
             assert self.cut is not None
             await asyncio.wait([self.cut], timeout=drain_s)

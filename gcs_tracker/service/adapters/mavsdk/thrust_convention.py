@@ -3,11 +3,14 @@
 ArduCopter reads SET_ATTITUDE_TARGET.thrust as a climb rate unless GUID_OPTIONS bit 3 is
 set; :func:`prepare_thrust` reads the parameter, sets the bit if needed and reads it back
 (the confirmation), then reads ATC_ANGLE_BOOST. Each request goes through the link's
-``call(what, fn, timeout_s)``, which raises ``LinkError`` on refusal or timeout.
+``call(what, fn, timeout_s)``, which raises ``LinkError`` on refusal or timeout. Every
+request is bounded by the caller's deadline (a read also by ``READ_TIMEOUT_S``), and none
+is started once the deadline has passed (a ``LinkError``).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Awaitable, Callable
 from typing import Any
 
@@ -52,14 +55,23 @@ async def prepare_thrust(
         return False
     name, bit = conv.thrust_option
 
+    def bound(what: str, cap_s: float) -> float:
+        left_s = time_left(deadline)
+        if left_s <= 0.0:
+            raise LinkError(f"{what}: no time left before the deadline")
+        return min(cap_s, left_s)
+
     async def read(key: str) -> int:
-        return int(await call(f"read {key}", lambda: param.get_param_int(key), READ_TIMEOUT_S))
+        what = f"read {key}"
+        timeout_s = bound(what, READ_TIMEOUT_S)
+        return int(await call(what, lambda: param.get_param_int(key), timeout_s))
 
     try:
         value = await read(name)
         if not value & bit:
             new = value | bit
-            await call(f"set {name}", lambda: param.set_param_int(name, new), time_left(deadline))
+            what = f"set {name}"
+            await call(what, lambda: param.set_param_int(name, new), bound(what, math.inf))
             value = await read(name)
         if not value & bit:
             number = bit.bit_length() - 1
