@@ -24,7 +24,6 @@ import asyncio
 import contextlib
 import logging
 import math
-import signal
 import socket
 import sys
 import time
@@ -40,7 +39,14 @@ from gcs_tracker.flags import add_flags, parser
 from gcs_tracker.service.domain.fix_schema import TargetFix
 from gcs_tracker.service.domain.follow_target import EST_POS, EST_VEL
 from gcs_tracker.service.domain.link_address import UdpAddress, parse_link_address
-from gcs_tracker.tools.replay import DEFAULT_ORIGIN, FixSchedule, ReplayPlan, build_plan
+from gcs_tracker.tools.replay import (
+    DEFAULT_ORIGIN,
+    FixSchedule,
+    ReplayPlan,
+    build_plan,
+    stop_on_signals,
+    targets_log,
+)
 
 log = logging.getLogger(__name__)
 
@@ -205,18 +211,7 @@ async def _run(
     args: argparse.Namespace, plan: ReplayPlan, sender_args: tuple[int, str, int],
     origin: GeoOrigin, clock: ScaledClock,
 ) -> int:  # fmt: skip
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        with contextlib.suppress(RuntimeError, ValueError):  # not the main thread
-            loop.add_signal_handler(sig, stop.set)
-    truth = None
-    try:
-        if args.targets_log is not None:
-            args.targets_log.parent.mkdir(parents=True, exist_ok=True)
-            truth = args.targets_log.open("w", encoding="utf-8")
+    stop = stop_on_signals()
+    with targets_log(args.targets_log) as truth:
         await follow_me(plan, sender_args, origin, clock, truth, args.start_delay_s, stop)
-    finally:
-        if truth is not None:
-            truth.close()
     return 0

@@ -37,6 +37,7 @@ import signal
 import sys
 from collections.abc import Awaitable, Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import IO
 
 import aiomqtt
@@ -340,21 +341,32 @@ async def _run(
     clock: ScaledClock,
 ) -> int:
     host, port, security = broker
+    stop = stop_on_signals()
+    try:
+        with targets_log(args.targets_log) as truth:
+            await replay(plan, host, port, origin, clock, truth, args.start_delay_s, stop, security)
+    except (BrokerError, OSError) as exc:
+        print(f"gcs-tracker replay: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def stop_on_signals() -> asyncio.Event:
+    """An event that SIGINT or SIGTERM sets (not handled outside the main thread)."""
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(RuntimeError, ValueError):  # not the main thread
             loop.add_signal_handler(sig, stop.set)
-    truth = None
-    try:
-        if args.targets_log is not None:
-            args.targets_log.parent.mkdir(parents=True, exist_ok=True)
-            truth = args.targets_log.open("w", encoding="utf-8")
-        await replay(plan, host, port, origin, clock, truth, args.start_delay_s, stop, security)
-    except (BrokerError, OSError) as exc:
-        print(f"gcs-tracker replay: {exc}", file=sys.stderr)
-        return 1
-    finally:
-        if truth is not None:
-            truth.close()
-    return 0
+    return stop
+
+
+@contextlib.contextmanager
+def targets_log(path: Path | None) -> Iterator[IO[str] | None]:
+    """The truth log ``path`` opened for writing (its folder made), or None; closed after."""
+    if path is None:
+        yield None
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", encoding="utf-8") as truth:
+        yield truth
