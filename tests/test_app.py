@@ -736,7 +736,8 @@ async def test_real_tracker_flies_the_fake_vehicle_over_the_targets() -> None:
     speed = 4.0  # the 3 s command age (below) is 0.75 wall s: room on a loaded machine
     clock = ScaledClock(speed=speed, anchor_s=time.time())
     home = FakeVehicleParams().home
-    link = FakeLink(speed=speed)
+    # the fake's offboard-loss failsafe no sooner than the 3 s command age below
+    link = FakeLink(FakeVehicleParams(offboard_loss_s=3.0), speed=speed)
     params = TrackerParams(estimator=EstimatorParams(n_particles=30))
     tracker = Tracker(params, np.random.default_rng(1))
     source = MemoryFixSource()

@@ -176,8 +176,10 @@ async def test_the_service_takes_mqtt_and_follow_target_fixes_at_once(free_udp_p
                       np.random.default_rng(1))  # fmt: skip
     gate = FixGate(GateConfig(allow=("a", "b")))
     config = ServiceConfig(start_alt_m=20.0, max_duration_s=25.0, max_command_age_s=3.0)
-    svc = TrackerService(tracker, FakeLink(speed=speed), mqtt, gate, MemoryStatusSink(), config,
-                         clock, more_sources={"follow-target-intake": follow})  # fmt: skip
+    vehicle = FakeVehicleParams(offboard_loss_s=3.0)  # its failsafe no sooner than our limit
+    link = FakeLink(vehicle, speed=speed)
+    svc = TrackerService(tracker, link, mqtt, gate, MemoryStatusSink(), config, clock,
+                         more_sources={"follow-target-intake": follow})  # fmt: skip
     b = mavutil.mavlink_connection(f"udpout:127.0.0.1:{free_udp_port}", source_system=201,
                                    source_component=190)  # fmt: skip
 
