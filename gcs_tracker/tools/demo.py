@@ -64,7 +64,8 @@ from gcs_tracker.tools.processes import (
 from gcs_tracker.tools.status_log import last_gimbal, wait_running, wait_tracking
 from gcs_tracker.tools.vehicle_links import VEHICLE_LINKS, start_vehicle
 
-TLOG_KEYS = ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m", "n_samples")
+TLOG_KEYS = ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m", "n_samples",
+             "p95_tilt_deg", "tilt_over_40_s", "peak_altitude_m")  # fmt: skip
 TRACKING_TIMEOUT_S = 60.0  # wall seconds for heartbeat, arm, take-off and attitude control
 
 
@@ -145,6 +146,14 @@ def vehicle_args(out: Path, opts: DemoOptions, anchor: float) -> list[str]:
             "--tlog", str(out / "vehicle.tlog"), "--clock-anchor", repr(anchor),
             "--home", HOME, "--seed", str(opts.seed),
             "--takeoff-alt", f"{start_alt_m:g}", "--autopilot", opts.autopilot]  # fmt: skip
+
+
+def tracker_z_max_m(opts: DemoOptions) -> float:
+    """The ceiling the demo's tracker flies with: ``altitude.z_max_m`` of its configuration
+    and ``--set`` overrides (the environment included, as the tracker loads them)."""
+    from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
+
+    return load_settings(opts.config or DEFAULT_CONFIG, opts.tracker_settings).altitude.z_max_m
 
 
 def start_link_delay(procs: ChildProcesses, out: Path, port: int, opts: DemoOptions) -> int:
@@ -271,10 +280,11 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
     targets = read_jsonl(out / "targets.jsonl", TARGET_KEYS)
     camera = camera_from_args(opts.camera, opts.fov_deg, opts.fov_deg, 0.0)
     rejected = rejection_times(out / "status.jsonl")
-    metrics = score_logs(vehicle.rows, targets.rows, camera, rejected_at=rejected)
+    z_max_m = tracker_z_max_m(opts)
+    metrics = score_logs(vehicle.rows, targets.rows, camera, rejected_at=rejected, z_max_m=z_max_m)
     tlog_path = out / ("tracker.tlog" if (out / "tracker.tlog").exists() else "vehicle.tlog")
     rows = read_vehicle_log(tlog_path).rows
-    from_tlog = score_logs(rows, targets.rows, camera, rejected_at=rejected)
+    from_tlog = score_logs(rows, targets.rows, camera, rejected_at=rejected, z_max_m=z_max_m)
     metrics["from_tlog"] = {"file": tlog_path.name, **{k: from_tlog[k] for k in TLOG_KEYS}}
     last = vehicle.rows[-1]
     metrics.update(
@@ -396,7 +406,9 @@ def main(argv: list[str]) -> int:
     print(format_metrics(metrics))
     print(f"vehicle left    {metrics['final_mode']} at {metrics['final_alt_m']:.1f} m")
     tl = metrics["from_tlog"]
-    print(f"from {tl['file']:<10} {tl['out_of_frame_pct']:.2f} % out of frame")
+    print(f"from {tl['file']:<10} {tl['out_of_frame_pct']:.2f} % out of frame, "
+          f"{tl['tilt_over_40_s']:.2f} s >= 40 deg, "
+          f"peak {tl['peak_altitude_m']:.1f} m")  # fmt: skip
     if (g := metrics.get("gimbal")) is not None and g.get("state") != "off":
         parts = [str(g["state"])] + [
             text.format(g[key]) for key, text in (("ack_ms", "ACK {} ms"),

@@ -24,6 +24,15 @@ sample (the plane's origin does not change a metric). Rejections are not in the 
 logs: give their times (``--status-log``, the tracker's status JSONL) to count a rejected
 target as out of frame from then on, as the offline simulator does. ``--out DIR`` also
 writes the metrics to ``DIR/metrics.json``.
+
+Beside the paper's metrics it reports the limits the vehicle is held to in every study
+and live (:mod:`gcs_tracker.sim.hard_report`): the 95th-percentile tilt
+(``p95_tilt_deg``) and the seconds at a tilt of 40 deg or more (``tilt_over_40_s``), both
+from :func:`gcs_tracker.sim.metrics.tilt_statistics` as ``gcs-tracker simulate`` computes
+them (the seconds are a sum of the logged samples' own intervals: live samples are
+irregular), and the peak altitude against the ceiling ``--z-max-m`` (the configuration's
+``altitude.z_max_m`` unless given): ``z_max_m``, ``peak_over_z_max_m`` and
+``limits`` (``tilt_over_40_ok``: at most 1 s; ``peak_ok``: at most z_max + 0.5 m).
 """
 
 from __future__ import annotations
@@ -46,6 +55,12 @@ from gcs_tracker.core.params import CameraParams
 from gcs_tracker.errors import GcsTrackerError, InputError
 from gcs_tracker.flags import Default, add_flags, parser
 from gcs_tracker.service.domain.autopilot_conventions import CONVENTIONS
+from gcs_tracker.tools.score_limits import (
+    configured_values,
+    configured_z_max_m,
+    limit_checks,
+    limit_lines,
+)
 from gcs_tracker.tools.tlog_track import vehicle_rows_from_tlog
 
 FloatArray = npt.NDArray[np.float64]
@@ -144,22 +159,26 @@ def score_logs(
     camera: CameraParams,
     window: str = "tracking",
     rejected_at: dict[str, float] | None = None,
+    z_max_m: float | None = None,
 ) -> dict[str, Any]:
     """The metrics of a session from its truth rows (see the module docstring).
 
     ``rejected_at`` maps target ids to the time they were rejected (the tracker's status
     log): from then on they count as out of frame, as in the offline simulator.
+    ``z_max_m``, the ceiling the tracker flew with, adds :func:`limit_checks`.
 
     Returns a JSON-ready dict: the paper's metrics (``out_of_frame_pct``,
     ``normalized_flight_time_pct``, ``mean_altitude_m``), ``mean_tilt_deg``, the rest of
-    :class:`gcs_tracker.sim.metrics.Metrics`, the camera scored with and the window.
+    :class:`gcs_tracker.sim.metrics.Metrics`, ``p95_tilt_deg`` and ``tilt_over_40_s``
+    (:func:`gcs_tracker.sim.metrics.tilt_statistics`), the camera scored with and the
+    window.
 
     Raises
     ------
     InputError
         If fewer than two vehicle samples fall in the scored window.
     """
-    from gcs_tracker.sim.metrics import compute_metrics
+    from gcs_tracker.sim.metrics import compute_metrics, tilt_rad, tilt_statistics
 
     if window not in ("tracking", "all"):
         raise InputError(f"window must be 'tracking' or 'all', got {window!r}")
@@ -194,11 +213,13 @@ def score_logs(
     veh[:, 2] = [float(r["alt_m"]) for r in kept]  # above home = above the (flat) ground
     ids, targets = _targets_at(target_rows, origin, t_s)
     camera_q, logged = _gimbal_attitudes(kept) if camera.gimbaled else (None, 0)
+    roll_rad = np.array([float(r["roll_rad"]) for r in kept])
+    pitch_rad = np.array([float(r["pitch_rad"]) for r in kept])
     m = compute_metrics(
         t_s,
         veh,
-        np.array([float(r["roll_rad"]) for r in kept]),
-        np.array([float(r["pitch_rad"]) for r in kept]),
+        roll_rad,
+        pitch_rad,
         np.array([float(r["thrust"]) for r in kept]),
         targets,
         camera,
@@ -211,6 +232,10 @@ def score_logs(
     result["per_target_in_frame_pct"] = dict(
         zip(ids, m.to_dict()["per_target_in_frame_pct"], strict=True)
     )
+    p95_deg, steep_s = tilt_statistics(tilt_rad(roll_rad, pitch_rad), t_s)
+    result.update(p95_tilt_deg=float(p95_deg), tilt_over_40_s=float(steep_s))
+    if z_max_m is not None:
+        result.update(limit_checks(result, z_max_m))
     result.update(
         camera=camera.name,
         fov_h_deg=math.degrees(camera.fov_h_rad),
@@ -292,8 +317,9 @@ def format_metrics(m: dict[str, Any]) -> str:
         f"out of frame      {m['out_of_frame_pct']:.1f} %",
         f"norm. flight time {m['normalized_flight_time_pct']:.1f} %",
         f"mean altitude     {m['mean_altitude_m']:.1f} m (peak {m['peak_altitude_m']:.1f} m)",
-        f"mean tilt         {m['mean_tilt_deg']:.1f} deg",
+        f"mean tilt         {m['mean_tilt_deg']:.1f} deg (p95 {m['p95_tilt_deg']:.1f} deg)",
     ]
+    lines += limit_lines(m)
     att = m.get("camera_attitude")
     if isinstance(att, dict):
         logged, nadir = att["logged"], att["assumed_nadir"]
@@ -318,8 +344,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--out": Default(None, "none: print only"),
     }
     names = ["--vehicle-log", "--targets-log", "--camera", "--fov-deg", "--fov-h-deg",
-             "--fov-v-deg", "--buffer", "--window", "--status-log", "--json", "--out"]  # fmt: skip
-    add_flags(p, names, own, required=["--vehicle-log", "--targets-log"])
+             "--fov-v-deg", "--buffer", "--z-max-m", "--window", "--status-log", "--json",
+             "--out"]  # fmt: skip
+    add_flags(
+        p, names, own, required=["--vehicle-log", "--targets-log"], configured=configured_values
+    )
     return p
 
 
@@ -333,7 +362,11 @@ def main(argv: list[str]) -> int:
         vehicle = read_vehicle_log(args.vehicle_log)
         targets = read_jsonl(args.targets_log, TARGET_KEYS)
         rejected = None if args.status_log is None else rejection_times(args.status_log)
-        metrics = score_logs(vehicle.rows, targets.rows, camera, args.window, rejected)
+        z_max_m = configured_z_max_m() if args.z_max_m is None else args.z_max_m
+        if z_max_m is None:
+            print("gcs-tracker score: the configuration does not load, so no ceiling is "
+                  "checked; give --z-max-m", file=sys.stderr)  # fmt: skip
+        metrics = score_logs(vehicle.rows, targets.rows, camera, args.window, rejected, z_max_m)
     except GcsTrackerError as exc:
         print(f"gcs-tracker score: {exc}", file=sys.stderr)
         return 2
