@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
 from gcs_tracker.tools.demo import DemoOptions, run_demo
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(300)]
@@ -80,9 +81,15 @@ def test_full_loop_tracks_like_the_offline_simulator(
         assert (out / name).stat().st_size > 0, name
     written = json.loads((out / "metrics.json").read_text())
     for key in ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m",
-                "mean_tilt_deg", "camera", "fov_h_deg", "fov_v_deg"):  # fmt: skip
+                "mean_tilt_deg", "p95_tilt_deg", "tilt_over_40_s", "peak_altitude_m",
+                "z_max_m", "limits", "camera", "fov_h_deg", "fov_v_deg"):  # fmt: skip
         assert key in written
     assert written["camera"] == "gimbaled" and written["fov_h_deg"] == pytest.approx(FOV_DEG)
+    # the limits every study is held to hold live, against the tracker's own ceiling
+    z_max_m = load_settings(DEFAULT_CONFIG).altitude.z_max_m
+    assert written["z_max_m"] == z_max_m
+    assert written["limits"] == {"tilt_over_40_max_s": 1.0, "tilt_over_40_ok": True,
+                                 "peak_max_m": z_max_m + 0.5, "peak_ok": True}  # fmt: skip
 
     # took off, tracked the whole replay, stopped cleanly, left the vehicle hovering
     vehicle = [json.loads(line) for line in (out / "vehicle.jsonl").read_text().splitlines()]
@@ -103,13 +110,15 @@ def test_full_loop_tracks_like_the_offline_simulator(
 
     # the same scenario offline: within a few points, and similar altitude and effort
     offline = _offline_metrics()
-    keys = ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m", "mean_tilt_deg")
+    keys = ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m", "mean_tilt_deg",
+            "p95_tilt_deg", "tilt_over_40_s", "peak_altitude_m")  # fmt: skip
     print("live   ", {k: round(metrics[k], 2) for k in keys})
     print("offline", {k: round(offline[k], 2) for k in keys})
     assert abs(metrics["out_of_frame_pct"] - offline["out_of_frame_pct"]) <= 3.0
     assert metrics["mean_altitude_m"] == pytest.approx(offline["mean_altitude_m"], rel=0.15)
     assert abs(metrics["normalized_flight_time_pct"] - offline["normalized_flight_time_pct"]) <= 2.0
     assert abs(metrics["mean_tilt_deg"] - offline["mean_tilt_deg"]) <= 2.0
+    assert abs(metrics["p95_tilt_deg"] - offline["p95_tilt_deg"]) <= 2.0  # one definition
 
     # the session's .tlog files: readable by mavlogdump.py, and scored as the JSONL is
     for name in ("tracker.tlog", "vehicle.tlog"):
@@ -123,6 +132,10 @@ def test_full_loop_tracks_like_the_offline_simulator(
     assert abs(from_tlog["out_of_frame_pct"] - from_jsonl["out_of_frame_pct"]) <= 0.5
     assert from_tlog["mean_altitude_m"] == pytest.approx(from_jsonl["mean_altitude_m"], abs=0.2)
     assert abs(from_tlog["mean_tilt_deg"] - from_jsonl["mean_tilt_deg"]) <= 0.3
+    assert abs(from_tlog["p95_tilt_deg"] - from_jsonl["p95_tilt_deg"]) <= 0.5
+    assert from_tlog["tilt_over_40_s"] == pytest.approx(from_jsonl["tilt_over_40_s"], abs=0.2)
+    assert from_tlog["peak_altitude_m"] == pytest.approx(from_jsonl["peak_altitude_m"], abs=0.5)
+    assert from_jsonl["z_max_m"] == written["z_max_m"]  # score's default: the configuration's
     # the same flight seen by a fixed camera (tilt moves the footprint): frames are lost,
     # and the tlog must lose the same ones
     fixed_tlog = score_cli(out / "tracker.tlog", out, "fixed")

@@ -37,7 +37,8 @@ from gcs_tracker.tools.score import (
 DEFAULT_Z_MAX_M = 200.0  # the configuration's altitude.z_max_m, when the logs do not say
 DEFAULT_TILT_MAX_DEG = 45.0
 METRIC_KEYS = ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m",
-               "mean_tilt_deg", "camera", "fov_h_deg", "fov_v_deg", "duration_s", "n_targets",
+               "mean_tilt_deg", "p95_tilt_deg", "tilt_over_40_s", "peak_altitude_m", "z_max_m",
+               "camera", "fov_h_deg", "fov_v_deg", "duration_s", "n_targets",
                "scenario", "rogue", "speed", "tracker_exit_code", "final_mode", "final_alt_m",
                "rejected_at_s", "per_target_in_frame_pct")  # fmt: skip
 
