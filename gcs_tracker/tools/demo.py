@@ -26,10 +26,12 @@ Every process runs the same scaled clock (``--speed``, one ``--clock-anchor-s``;
 names it ``--clock-anchor``). Then it shuts down cleanly, tracker first (the vehicle is
 left hovering in its hold mode: PX4 AUTO.LOITER, ArduCopter LOITER), then the vehicle,
 then the broker; scores the truth logs with ``gcs-tracker score``'s code
-(:mod:`gcs_tracker.sim.metrics`), scores the session's ``.tlog`` the same way
-(``from_tlog`` in the metrics), prints the metrics and writes ``DIR/metrics.json``, the
-plot ``DIR/demo.png`` and the session report ``DIR/report.html``
-(:mod:`gcs_tracker.tools.report`). Each process's output is in ``DIR/<name>.log``.
+(:mod:`gcs_tracker.sim.metrics`; the tilt and the peak against the tracker's own
+``altitude.z_max_m``: :mod:`gcs_tracker.tools.score_limits`), scores the session's
+``.tlog`` the same way (``from_tlog`` in the metrics), prints the metrics and writes
+``DIR/metrics.json``, the plot ``DIR/demo.png`` and the session report
+``DIR/report.html`` (:mod:`gcs_tracker.tools.report`). Each process's output is in
+``DIR/<name>.log``.
 """
 
 from __future__ import annotations
