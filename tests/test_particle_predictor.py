@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
-from scipy.integrate import cumulative_trapezoid, solve_ivp
+from scipy.integrate import solve_ivp
 
 from gcs_tracker.core.params import HorizonParams
 from gcs_tracker.core.particle_predictor import (
@@ -16,7 +16,6 @@ from gcs_tracker.core.particle_predictor import (
     expected_positions,
     predict_particles,
     standard_draws,
-    trapezoid_weights,
 )
 from gcs_tracker.core.prediction_summary import predict_summary
 from gcs_tracker.core.target_estimator import ParticleInputs
@@ -78,15 +77,6 @@ def test_course_small_a_lon_limit_and_freeze() -> None:
     assert np.all(psi[np.linspace(0, 10, 101) >= 1.95] == psi[-1])
     # frozen value is the closed form at v = v_floor: (a_lat / a_lon) ln(v_floor / v0)
     assert psi[-1] == pytest.approx(0.5 / -1.0 * math.log(0.05 / 2.0))
-
-
-def test_trapezoid_weights_match_scipy() -> None:
-    rng = np.random.default_rng(1)
-    t = np.concatenate([np.linspace(0, 0.7, 5), 0.7 + 0.1 * np.arange(1, 20)])
-    f = rng.normal(size=(3, t.size))
-    w = trapezoid_weights(t, 12)
-    ref = cumulative_trapezoid(f, t, initial=0.0, axis=-1)[:, -12:]
-    np.testing.assert_allclose(f @ w.T, ref, rtol=1e-12, atol=1e-12)
 
 
 def test_zero_variance_reproduces_deterministic_tracks() -> None:

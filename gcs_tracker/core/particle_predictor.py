@@ -40,12 +40,12 @@ can assemble one call from several generators.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 
 import numpy as np
 import numpy.typing as npt
 
+from gcs_tracker.core.panel_quadrature import horizon_panels, lead_panels, panel_weights
 from gcs_tracker.core.params import HorizonParams
 from gcs_tracker.core.target_estimator import ParticleInputs
 from gcs_tracker.errors import InputError
@@ -208,35 +208,6 @@ def velocity_from_affine(
     np.multiply(trig, speed, out=north)  # eq. 2.2: ydot = v cos psi
 
 
-def trapezoid_weights(t_nodes: FloatArray, n_out: int) -> FloatArray:
-    """Cumulative-trapezoid weights: ``x(t_m) - x(t_0) = sum_i W[m, i] f(t_i)``.
-
-    Parameters
-    ----------
-    t_nodes : ndarray, shape (..., M)
-        Increasing node times.
-    n_out : int
-        Number of trailing nodes whose integrals are wanted.
-
-    Returns
-    -------
-    ndarray, shape (..., n_out, M)
-        Row ``j`` integrates from node 0 to node ``M - n_out + j``.
-    """
-    h = np.diff(t_nodes, axis=-1)  # (..., M-1)
-    zero = np.zeros((*h.shape[:-1], 1))
-    h_left = np.concatenate([zero, h], axis=-1)  # interval ending at node i
-    h_right = np.concatenate([h, zero], axis=-1)  # interval starting at node i
-    n_m = t_nodes.shape[-1]
-    m = np.arange(n_m - n_out, n_m)[:, None]
-    i = np.arange(n_m)[None, :]
-    # node i < m is the right end of interval i-1 and the left end of interval i;
-    # node i = m only the right end of interval m-1
-    w = 0.5 * (h_left[..., None, :] * (i <= m) + h_right[..., None, :] * (i < m))
-    out: FloatArray = w
-    return out
-
-
 def fix_offsets_s(inputs: ParticleInputs, t_now_s: float | npt.ArrayLike) -> FloatArray:
     t_now = np.broadcast_to(np.asarray(t_now_s, dtype=np.float64), (inputs.n_targets,))
     if not np.all(np.isfinite(t_now)):
@@ -301,32 +272,14 @@ def predict_particles(
         *sample_inputs(inputs, n_particles, rng, draws), v_floor=min_speed_m_s
     )
 
-    # nodes from the fix: n_sub (even) sub-steps of h0 = offset / n_sub <= 2 dt up to
-    # t_now, then the horizon t_now + j dt; one set of quadrature weights per target
-    max_off = float(offsets.max()) if n_t else 0.0
-    n_sub = 2 * math.ceil(max_off / (4 * dt) - 1e-9) if max_off > 0 else 0
-    n_sub = min(n_sub, 2 * (horizon.n_steps // 2))
-    n_m = n_sub + n_s
-    t_nodes = np.concatenate(
-        [
-            offsets[:, None] * np.arange(n_sub)[None, :] / max(n_sub, 1),
-            offsets[:, None] + dt * np.arange(n_s)[None, :],
-        ],
-        axis=1,
-    )
-    # (T, M + 1, S): trapezoid weights, and a last row of ones that adds the fix position
+    # nodes from the fix: Lobatto panels up to t_now (as many as the oldest fix needs),
+    # then the horizon's; one set of weights per target (panel_quadrature)
+    n_lead = int(lead_panels(offsets, horizon_panels(n_s, dt)).max()) if n_t else 0
+    t_nodes, w_pos = panel_weights(offsets, n_lead, n_s, dt)
+    n_m = t_nodes.shape[1]
+    # (T, M + 1, S): the weights, and a last row of ones that adds the fix position
     weights = np.ones((n_t, n_m + 1, n_s), np.float32)
-    quad = trapezoid_weights(t_nodes, n_s)  # (T, S, M)
-    if n_sub > 0:
-        # composite Simpson on the sub-steps instead of their trapezoids: h0/3 (1 4 2 ... 4 1)
-        # minus h0/2 (1 2 2 ... 2 1); node n_sub keeps its trapezoid half-weight of the horizon
-        h0 = offsets / n_sub
-        simpson = np.where(np.arange(n_sub + 1) % 2 == 1, 4.0, 2.0)
-        simpson[[0, -1]] = 1.0
-        trap = np.full(n_sub + 1, 2.0)
-        trap[[0, -1]] = 1.0
-        quad[:, :, : n_sub + 1] += (h0[:, None] * (simpson / 3 - trap / 2))[:, None, :]
-    weights[:, :n_m, :] = np.swapaxes(quad, 1, 2)
+    weights[:, :n_m, :] = np.swapaxes(w_pos, 1, 2)
     t32 = t_nodes.astype(np.float32)[:, None, :]
     c_tp = c.reshaped((n_t, n_particles, 1))
 
@@ -341,7 +294,7 @@ def predict_particles(
         fb = f[:nb]
         _velocity_into(fb[:, :, 0, :n_m], fb[:, :, 1, :n_m], work[:, :nb], t32[sl], c_tp.block(sl))
         fb[:, :, :, n_m] = inputs.pos_m[sl, None, :]
-        # cumulative trapezoid (and + fix position) as one matrix product per target
+        # the positions (and + fix position) as one matrix product per target
         np.matmul(
             fb.reshape(nb, n_particles * 2, n_m + 1),
             weights[sl],

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from gcs_tracker.core.panel_quadrature import horizon_panels, lead_panels, panel_weights
 from gcs_tracker.core.params import HorizonParams
 from gcs_tracker.core.particle_predictor import (
     DEFAULT_MIN_SPEED_M_S,
@@ -33,24 +34,6 @@ FloatArray = npt.NDArray[np.float64]
 
 #: elements (nodes x particles) per block of predict_summary: one target's nodes fit in L2
 _SUMMARY_BLOCK_ELEMENTS = 1 << 16
-
-
-def _n_sub_steps(offset_s: FloatArray, dt_s: float, n_steps: int) -> npt.NDArray[np.intp]:
-    """Even number of Simpson sub-steps (each <= 2 dt, at most ``n_steps``) up to ``t_now``."""
-    n = 2 * np.ceil(offset_s / (4 * dt_s) - 1e-9).astype(np.intp)
-    n = np.where(offset_s > 0, np.maximum(n, 2), 0)
-    out: npt.NDArray[np.intp] = np.minimum(n, 2 * (n_steps // 2))
-    return out
-
-
-def _simpson_weights(offset_s: FloatArray, n_sub: int) -> FloatArray:
-    """(T, n_sub + 1): composite Simpson ``h0/3 (1 4 2 ... 4 1)``, ``h0 = offset / n_sub``."""
-    if n_sub == 0:
-        return np.zeros((offset_s.shape[0], 1))
-    simpson = np.where(np.arange(n_sub + 1) % 2 == 1, 4.0, 2.0)
-    simpson[[0, -1]] = 1.0
-    w: FloatArray = (offset_s / n_sub)[:, None] * (simpson / 3.0)[None, :]
-    return w
 
 
 @dataclass(frozen=True)
@@ -141,15 +124,10 @@ def predict_summary(
     )
     mean = np.empty((n_t, n_s, 2))
     ends = np.empty((n_t, 2, n_offsets, n_particles), np.float32)  # planar
-    # cumulative-trapezoid weights of the horizon nodes for the n_offsets endpoints,
-    # (n_s, n_offsets): endpoint m integrates horizon nodes 0 .. K + m
-    r = np.arange(n_s)[:, None]
-    last = (k + np.arange(n_offsets))[None, :]
-    w_hor = 0.5 * dt * (np.where(r <= last, 1.0, 0.0) + np.where((r > 0) & (r < last), 1.0, 0.0))
-    subs = _n_sub_steps(offsets, dt, n_s - 1)
-    for n_sub in np.unique(subs).tolist():
-        sel = np.flatnonzero(subs == n_sub)
-        _summary_group(inputs, offsets, c, sel, n_sub, dt, w_hor, mean, ends, n_particles)
+    leads = lead_panels(offsets, horizon_panels(n_s, dt))
+    for n_lead in np.unique(leads).tolist():
+        sel = np.flatnonzero(leads == n_lead)
+        _summary_group(inputs, offsets, c, sel, n_lead, horizon, n_offsets, mean, ends)
     return PredictionSummary(mean_m=mean, endpoints_m=ends.transpose(0, 3, 2, 1))
 
 
@@ -158,33 +136,20 @@ def _summary_group(
     offsets: FloatArray,
     c: ParticleCoefficients,
     sel: npt.NDArray[np.intp],
-    n_sub: int,
-    dt: float,
-    w_hor: FloatArray,
+    n_lead: int,
+    horizon: HorizonParams,
+    n_off: int,
     mean: FloatArray,
     ends: F32,
-    n_p: int,
 ) -> None:
-    """``predict_summary`` for the targets ``sel``, which share ``n_sub`` sub-steps."""
-    n_s, n_off = w_hor.shape
-    n_m = n_sub + n_s
-    off = offsets[sel]
+    """``predict_summary`` for the targets ``sel``, which share ``n_lead`` lead panels."""
+    n_p = c.v0.shape[-1]
+    k, n_s = horizon.n_steps, horizon.n_steps + n_off
     n_g = sel.size
-    t_nodes = np.concatenate(
-        [
-            off[:, None] * np.arange(n_sub)[None, :] / max(n_sub, 1),
-            off[:, None] + dt * np.arange(n_s),
-        ],
-        axis=1,
-    )
-    pre = _simpson_weights(off, n_sub)  # (G, n_sub + 1) on nodes 0 .. n_sub
-    # (G, 1, n_off, M) float32 endpoint weights: Simpson up to t_now, then the trapezoid
-    w_end = np.zeros((n_g, 1, n_off, n_m))
-    w_end[:, 0, :, n_sub:] = w_hor.T
-    w_end[:, 0, :, : n_sub + 1] += pre[:, None, :]
-    w_end32 = w_end.astype(np.float32)
-    if n_sub == 0:
-        w_end32 = w_end32[:1]  # one set of weights for every target: broadcast
+    t_nodes, w_pos = panel_weights(offsets[sel], n_lead, n_s, horizon.dt_s)  # (G or 1, S, M)
+    n_m = t_nodes.shape[1]
+    # each particle's positions at t_now + H + m dt: rows K .. K + n_off - 1 (float32)
+    w_end32 = w_pos[:, None, k:, :].astype(np.float32)  # (G or 1, 1, n_off, M)
     # particles on the last (contiguous) axis, nodes in rows. The two affine maps of t,
     # k t (eq. 2.3) and the speed a_lon t + v0, are (M, 2) x (2, P) products per
     # target: rows [t, 1] times columns [k, 0] and [a_lon, v0]
@@ -200,6 +165,7 @@ def _summary_group(
     inv_p = np.full(n_p, 1.0 / n_p, np.float32)
     mv = np.empty((n_g, 2, n_m))
     e_g = np.empty((n_g, 2, n_off, n_p), np.float32)
+    shared = w_end32.shape[0] == 1  # no lead: one set of weights for every target
     for lo in range(0, n_g, block):
         sl = slice(lo, min(lo + block, n_g))
         nb = sl.stop - sl.start
@@ -212,13 +178,9 @@ def _summary_group(
         # mean velocity over the particles, per node (one matrix-vector product each)
         mv[sl] = np.matmul(fb.reshape(nb, 2 * n_m, n_p), inv_p).reshape(nb, 2, n_m)
         # each particle's positions at t_now + H + m dt: one weighted sum per offset
-        np.matmul(w_end32[sl] if n_sub else w_end32[0], fb, out=e_g[sl])
+        np.matmul(w_end32[0] if shared else w_end32[sl], fb, out=e_g[sl])
     e_g += inputs.pos_m[sel].astype(np.float32)[:, :, None, None]
     ends[sel] = e_g
-    # mean positions: Simpson up to t_now (eq. 2.1-2.2 integrated), then the cumulative
-    # trapezoid of the mean velocity over the horizon nodes
-    start = inputs.pos_m[sel] + np.einsum("gan,gn->ga", mv[:, :, : n_sub + 1], pre)
-    g = mv[:, :, n_sub:]
-    cum = np.zeros((n_g, 2, n_s))
-    np.cumsum(0.5 * dt * (g[:, :, 1:] + g[:, :, :-1]), axis=-1, out=cum[:, :, 1:])
-    mean[sel] = np.swapaxes(start[:, :, None] + cum, 1, 2)
+    # mean positions: the panel weights applied to the mean velocity (eq. 2.1-2.2
+    # integrated from the fix), float64
+    mean[sel] = inputs.pos_m[sel][:, None, :] + np.matmul(w_pos, np.swapaxes(mv, 1, 2))
