@@ -14,6 +14,7 @@ from gcs_tracker.core.params import HorizonParams
 from gcs_tracker.core.particle_predictor import (
     course_rad,
     expected_positions,
+    log1p_into,
     predict_particles,
     standard_draws,
 )
@@ -77,6 +78,27 @@ def test_course_small_a_lon_limit_and_freeze() -> None:
     assert np.all(psi[np.linspace(0, 10, 101) >= 1.95] == psi[-1])
     # frozen value is the closed form at v = v_floor: (a_lat / a_lon) ln(v_floor / v0)
     assert psi[-1] == pytest.approx(0.5 / -1.0 * math.log(0.05 / 2.0))
+
+
+def test_log1p_from_log_is_float32_accurate() -> None:
+    """The kernel's log1p (eq. 2.3) against float64, from the clamp just above -1 to
+    large k t, and exact below half an ulp of 1 (the a_lon ~ 0 limit)."""
+    rng = np.random.default_rng(7)
+    x = np.concatenate(
+        [
+            rng.uniform(-1.0, 1.0, 20000),
+            10.0 ** rng.uniform(-12.0, 4.0, 20000),
+            -(10.0 ** rng.uniform(-12.0, -1e-7, 20000)),
+            [np.nextafter(np.float32(-1.0), np.float32(0.0)), 0.0, 1e-30],
+        ]
+    ).astype(np.float32)
+    x = x[x > -1.0]
+    got = x.copy()
+    log1p_into(got, np.empty_like(x), np.empty_like(x))
+    ref = np.log1p(x.astype(np.float64))
+    tiny = np.abs(x) < 2.0**-25
+    np.testing.assert_array_equal(got[tiny], x[tiny])
+    np.testing.assert_allclose(got, ref, rtol=8 * 2.0**-24, atol=0.0)
 
 
 def test_zero_variance_reproduces_deterministic_tracks() -> None:

@@ -186,22 +186,41 @@ def _velocity_into(east: F32, north: F32, work: F32, t: F32, c: ParticleCoeffici
     velocity_from_affine(psi, speed, trig, east, north, c)
 
 
+def log1p_into(x: F32, u: F32, err: F32) -> None:
+    """``x = log1p(x)`` in place, float32, from the vectorised ``log`` (``x > -1``).
+
+    numpy's float32 ``log1p`` is several times slower than its ``log``. With
+    ``u = 1 + x`` rounded, ``log1p(x) = log(u) - ((u - 1) - x) / u`` to first order in
+    the rounding error of ``u``: within a few ulps of the float64 ``log1p``, and exactly
+    ``x`` for ``|x|`` below half an ulp of 1 (``u = 1``: the ``a_lon ~ 0`` limit of
+    eq. 2.3). ``u`` and ``err`` are scratch of ``x``'s shape.
+    """
+    np.add(x, np.float32(1.0), out=u)
+    np.subtract(u, np.float32(1.0), out=err)
+    np.subtract(err, x, out=err)  # the rounding error of u
+    np.divide(err, u, out=err)
+    np.log(u, out=x)
+    np.subtract(x, err, out=x)
+
+
 def velocity_from_affine(
     psi: F32, speed: F32, trig: F32, east: F32, north: F32, c: ParticleCoefficients
 ) -> None:
     """Eq. 2.1-2.3 from the two affine maps of ``t``, in place (both kernels' common part).
 
     ``psi`` holds ``k t`` and ``speed`` holds ``a_lon t + v0`` on entry (overwritten by
-    the course and the clamped speed); ``trig`` is scratch of the same shape; the
-    coefficients broadcast against them.
+    the course and the clamped speed); ``trig`` is scratch of the same shape (and so
+    are ``east`` and ``north`` until they are written); the coefficients broadcast
+    against them.
     """
     # eq. 2.3 (guarded): psi = psi0 + (a_lat / a_lon) log1p(max(a_lon t / v0, lo))
     np.maximum(psi, c.lo, out=psi)
-    np.log1p(psi, out=psi)
+    log1p_into(psi, trig, east)  # east and trig: scratch until written below
     np.multiply(psi, c.g, out=psi)
     np.add(psi, c.psi0, out=psi)
     # speed a_lon t + v0, clamped at 0: a stopping target stops, it does not reverse
-    np.maximum(speed, np.float32(0.0), out=speed)
+    # (a zero per particle: numpy's maximum with a stride-0 scalar is 3x slower)
+    np.maximum(speed, np.zeros_like(c.v0), out=speed)
     np.sin(psi, out=trig)
     np.multiply(trig, speed, out=east)  # eq. 2.1: xdot = v sin psi
     np.cos(psi, out=trig)

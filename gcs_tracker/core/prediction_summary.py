@@ -148,8 +148,14 @@ def _summary_group(
     n_g = sel.size
     t_nodes, w_pos = panel_weights(offsets[sel], n_lead, n_s, horizon.dt_s)  # (G or 1, S, M)
     n_m = t_nodes.shape[1]
-    # each particle's positions at t_now + H + m dt: rows K .. K + n_off - 1 (float32)
-    w_end32 = w_pos[:, None, k:, :].astype(np.float32)  # (G or 1, 1, n_off, M)
+    # each particle's positions at t_now + H + m dt are rows K .. K + n_off - 1 of the
+    # weights. Up to node c0 (the panels before t_now + H) the rows are all row K: that
+    # part is one row (head); the rest is one row per offset (tail); float32
+    w_end = w_pos[:, None, k:, :]  # (G or 1, 1, n_off, M)
+    same = np.all(w_end == w_end[:, :, :1], axis=(0, 1, 2))  # (M,)
+    c0 = n_m if bool(same.all()) else int(np.argmin(same))
+    w_head = w_end[:, :, :1, :c0].astype(np.float32)
+    w_tail = w_end[:, :, :, c0:].astype(np.float32)
     # particles on the last (contiguous) axis, nodes in rows. The two affine maps of t,
     # k t (eq. 2.3) and the speed a_lon t + v0, are (M, 2) x (2, P) products per
     # target: rows [t, 1] times columns [k, 0] and [a_lon, v0]
@@ -164,8 +170,10 @@ def _summary_group(
     trig = np.empty((min(block, n_g), n_m, n_p), np.float32)
     inv_p = np.full(n_p, 1.0 / n_p, np.float32)
     mv = np.empty((n_g, 2, n_m))
-    e_g = np.empty((n_g, 2, n_off, n_p), np.float32)
-    shared = w_end32.shape[0] == 1  # no lead: one set of weights for every target
+    head = np.empty((n_g, 2, 1, n_p), np.float32)
+    every = n_g == ends.shape[0]  # one group, sel = 0 .. T - 1: write into ends
+    e_g = ends if every else np.empty((n_g, 2, n_off, n_p), np.float32)
+    shared = w_head.shape[0] == 1  # no lead: one set of weights for every target
     for lo in range(0, n_g, block):
         sl = slice(lo, min(lo + block, n_g))
         nb = sl.stop - sl.start
@@ -177,10 +185,14 @@ def _summary_group(
         velocity_from_affine(psi, speed, trig[:nb], fb[:, 0], fb[:, 1], rb)
         # mean velocity over the particles, per node (one matrix-vector product each)
         mv[sl] = np.matmul(fb.reshape(nb, 2 * n_m, n_p), inv_p).reshape(nb, 2, n_m)
-        # each particle's positions at t_now + H + m dt: one weighted sum per offset
-        np.matmul(w_end32[0] if shared else w_end32[sl], fb, out=e_g[sl])
-    e_g += inputs.pos_m[sel].astype(np.float32)[:, :, None, None]
-    ends[sel] = e_g
+        # each particle's positions at t_now + H + m dt: weighted sums over the nodes
+        wh, wt = (w_head[0], w_tail[0]) if shared else (w_head[sl], w_tail[sl])
+        np.matmul(wh, fb[:, :, :c0], out=head[sl])
+        np.matmul(wt, fb[:, :, c0:], out=e_g[sl])
+    head += inputs.pos_m[sel].astype(np.float32)[:, :, None, None]
+    e_g += head
+    if not every:
+        ends[sel] = e_g
     # mean positions: the panel weights applied to the mean velocity (eq. 2.1-2.2
     # integrated from the fix), float64
     mean[sel] = inputs.pos_m[sel][:, None, :] + np.matmul(w_pos, np.swapaxes(mv, 1, 2))
