@@ -7,7 +7,7 @@ Measures, on one core (BLAS limited to one thread, see below):
   interval as in a 10 Hz planning loop;
 - the plan's summary of a prediction (``predict_summary``: particle means and the
   particles at each later ``t + H``, 11 offsets as between 1 Hz fixes) in ns per
-  particle and integration node, 5 and 50 targets;
+  particle and output point (``t + j dt``, not quadrature node), 5 and 50 targets;
 - one MPC step in microseconds: the paper's precomputed gain (eq. 2.27) and the
   constrained MPC (DAQP, warm-started, as in the loop; ``mpc_qp_step_us``);
 - one full planning cycle in ms: every target's prediction (its summary, as at a fix),

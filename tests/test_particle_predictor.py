@@ -117,7 +117,7 @@ def test_zero_variance_reproduces_deterministic_tracks() -> None:
         t_eval = (t_now - t_fix[i]) + HORIZON.dt_s * np.arange(HORIZON.n_points)
         ref = _ode_track(a_lat, a_lon, v0, psi0, pos[i], t_eval)[:2].T
         np.testing.assert_array_equal(p[i, 0], p[i, 3])  # zero variance: identical
-        # trapezoid at dt = 0.1 s and float32 positions: millimetres over 5 s
+        # Lobatto panels and float32 positions: millimetres over 5 s
         np.testing.assert_allclose(p[i, 0], ref, atol=5e-3)
 
 
@@ -140,7 +140,8 @@ def test_zero_variance_property(a_lat, a_lon, v0, psi0, offset) -> None:
     )
     t_eval = offset + HORIZON.dt_s * np.arange(HORIZON.n_points)
     ref = _ode_track(a_lat, a_lon, v0, psi0, (5.0, -5.0), t_eval)[:2].T
-    # trapezoid error bound ~ H dt^2 / 12 * max|f''|, f'' <= |a_lon| |psidot| * 2 + v psidot^2
+    # the paper's trapezoid error bound at dt, which the panels must meet too:
+    # ~ H dt^2 / 12 * max|f''|, f'' <= |a_lon| |psidot| * 2 + v psidot^2
     psidot = abs(a_lat) / (v0 + min(a_lon, 0.0) * (offset + 5.0))
     bound = (offset + 5.0) * 0.01 / 12 * (2 * abs(a_lon) * psidot + 25 * psidot**2 + 1.0)
     np.testing.assert_allclose(p[0, 0], ref, atol=2e-3 + bound)
@@ -255,7 +256,7 @@ def test_many_targets_block_path_matches_single_target_calls() -> None:
     p = predict_particles(inp, 10.0, HORIZON, 30, np.random.default_rng(0))
     for k in (0, 17, 49):
         single = _inputs([rows[k]], [t_fix[k]])
-        # zero variance: only the sub-step count (shared across targets) differs
+        # zero variance: only the lead's panel count (shared across targets) differs
         q = predict_particles(single, 10.0 + 0.0, HORIZON, 30, np.random.default_rng(0))
         t_eval = (10.0 - t_fix[k]) + HORIZON.dt_s * np.arange(HORIZON.n_points)
         ref = (
@@ -365,7 +366,7 @@ def test_draws_are_what_the_generator_would_draw() -> None:
     c = predict_particles(inp, 1.0, HORIZON, 50, None, draws=both)
     sub = _inputs([(0.1, 0.2, 3.0, 1.0)], [0.9], std=[(0.1, 0.1, 0.3, 0.1)])
     d = predict_particles(sub, 1.0, HORIZON, 50, np.random.default_rng(2))
-    np.testing.assert_allclose(c[2], d[0], atol=1e-4)  # sub-step count differs: float32
+    np.testing.assert_allclose(c[2], d[0], atol=1e-4)  # lead panel count differs: float32
 
 
 def test_summary_bad_arguments_are_input_errors() -> None:

@@ -1,13 +1,21 @@
 """Particle prediction of target motion over the planning horizon (eq. 2.1-2.3).
 
 Each particle draws the four unknowns of eq. 2.1-2.3, ``(a_lat, a_lon, v0, psi0)``,
-from independent Gaussians (``ParticleInputs.mean`` / ``.std``) and is integrated by
-cumulative trapezoid from its target's latest fix to ``t_now + [0, dt, ..., H]``:
+from independent Gaussians (``ParticleInputs.mean`` / ``.std``) and is integrated from
+its target's latest fix to ``t_now + [0, dt, ..., H]``:
 
     xdot = (a_lon t + v0) sin psi(t)                          # eq. 2.1 (east)
     ydot = (a_lon t + v0) cos psi(t)                          # eq. 2.2 (north)
     psi(t) = psi0 + (a_lat / a_lon) ln((v0 + a_lon t) / v0)   # eq. 2.3, a_lon != 0
     psi(t) = psi0 + a_lat t / v0                              # eq. 2.3, a_lon ~ 0
+
+The integration (:mod:`gcs_tracker.core.panel_quadrature`; docs/MODEL.md, departures):
+the velocity is evaluated at Gauss-Lobatto nodes of panels of at most 0.5 s, from the
+fix to ``t_now`` and over the horizon, and each position is the exact integral of its
+piecewise-cubic interpolant: a fixed weighted sum of the node velocities. The paper
+integrates by cumulative trapezoid at ``dt``; the panels need 43 velocity nodes over a
+7 s prediction instead of 71 and are closer to the exact integral except at the kinks
+of the guards below.
 
 Guards (docs/MODEL.md, "Particle predictor", departures):
 
@@ -19,17 +27,18 @@ Guards (docs/MODEL.md, "Particle predictor", departures):
   infinity as ``v -> 0``) and a particle starting below ``v_floor`` turns as if it
   started at ``v_floor``;
 - both branches of eq. 2.3 are one formula: ``|a_lon|`` is raised to at least
-  ``A_LON_EPS`` inside the log term (``log1p`` keeps the small-``a_lon`` case exact to
-  float32 precision), so no per-particle branch and no float64 log is needed.
+  ``A_LON_EPS`` inside the log term (a ``log1p``, :func:`log1p_into`, keeps the
+  small-``a_lon`` case exact to float32 precision), so no per-particle branch and no
+  float64 log is needed.
 
-Formulation for speed (about 10 ns per particle-step on one core, see ``bench.py``):
+Formulation for speed (about 9 ns per particle-node on one core, see ``bench.py``):
 everything per node is float32 and in place in preallocated buffers, in blocks of
-targets small enough for the L2 cache. ``psi`` costs one multiply, clamp, ``log1p``,
+targets small enough for the L2 cache. ``psi`` costs one multiply, clamp, ``log1p``
+(from numpy's vectorised ``log``: its float32 ``log1p`` is several times slower),
 multiply and add; speed one multiply, add and clamp; then ``sin`` and ``cos`` and two
-multiplies. The cumulative trapezoid over all nodes, plus the fix position, is one
-matrix product per target with precomputed weights (BLAS sgemm), which is much cheaper
-than numpy's cumulative sum. The result is stored planar, (T, P, 2, S), and returned as
-a (T, P, S, 2) strided view.
+multiplies. The weighted sums over all nodes, plus the fix position, are one matrix
+product per target with precomputed weights (BLAS sgemm). The result is stored planar,
+(T, P, 2, S), and returned as a (T, P, S, 2) strided view.
 
 What a plan keeps of a prediction (the particle means and the particles at ``t + H``)
 is computed without integrating every particle by
@@ -275,11 +284,11 @@ def predict_particles(
 
     Notes
     -----
-    The horizon itself is integrated by cumulative trapezoid with step ``dt`` (the
-    paper's method). The stretch from the fix to ``t_now`` (no output is needed there)
-    uses composite Simpson on an even number of equal sub-steps of at most ``2 dt``
-    (at most ``K`` sub-steps, i.e. longer ones for fixes older than about ``2 H``):
-    more accurate than the trapezoid and half the nodes.
+    Nodes and weights from :func:`gcs_tracker.core.panel_quadrature.panel_weights`: the
+    horizon ``[t_now, t_now + H]`` in equal Lobatto panels of at most 0.5 s, and the
+    stretch from the fix to ``t_now`` (no output is needed there) in as many equal
+    panels as the oldest fix of the call needs (at most as many as the horizon has:
+    longer ones for fixes older than about ``H``).
     """
     if n_particles < 1:
         raise InputError(f"n_particles must be >= 1, got {n_particles}")

@@ -1,13 +1,14 @@
 """What a plan needs from a particle prediction, computed without integrating every particle.
 
 A plan (eq. 2.7 and its altitude) uses the particle means over the horizon and the
-particles at ``t + H`` only, and the mean of a cumulative trapezoid is the cumulative
-trapezoid of the mean velocity. So :func:`predict_summary` evaluates the velocities of
-eq. 2.1-2.3 (the trigonometry, the irreducible part) with the kernels of
-:mod:`gcs_tracker.core.particle_predictor`, averages them over the particles first (one
-matrix-vector product per target), integrates only the mean (a cumulative sum), and gets
-each particle's position at the ``t + H`` of ``n_offsets`` later steps from one weighted
-sum over the nodes per offset.
+particles at ``t + H`` only. Every position is a fixed weighted sum of the velocities
+at the quadrature nodes (:mod:`gcs_tracker.core.panel_quadrature`), so the mean
+position is the same weighted sum of the mean velocity. :func:`predict_summary`
+evaluates the velocities of eq. 2.1-2.3 (the trigonometry, the irreducible part) with
+the kernels of :mod:`gcs_tracker.core.particle_predictor`, averages them over the
+particles first (one matrix-vector product per target), applies the weights to the
+mean only, and gets each particle's position at the ``t + H`` of ``n_offsets`` later
+steps from a weighted sum over the nodes per offset.
 """
 
 from __future__ import annotations
@@ -69,15 +70,16 @@ def predict_summary(
 
     The same particles as :func:`predict_particles` over the extended horizon
     ``H + (n_offsets - 1) dt`` (same draws, same nodes, eq. 2.1-2.3), reduced before
-    integrating. With ``f_p(t_i)`` particle ``p``'s velocity at node ``i`` and ``w_i``
-    the quadrature weights of the cumulative trapezoid:
+    integrating. With ``f_p(t_i)`` particle ``p``'s velocity at node ``i`` and
+    ``w_ji`` the weights of the position at ``t_now + j dt`` (Lobatto panels,
+    :func:`gcs_tracker.core.panel_quadrature.panel_weights`):
 
-    - mean position: ``(1/P) sum_p sum_i w_i f_p(t_i) = sum_i w_i (1/P) sum_p f_p(t_i)``,
-      so the velocities are averaged over the particles first (float64) and only the
-      mean is integrated (a cumulative sum: P times cheaper than integrating every
-      particle);
-    - positions at ``t_now + H + m dt``: one weighted sum over the nodes per particle
-      and offset (a (2P, M) x (M, n_offsets) matrix product), no cumulative matrix.
+    - mean position: ``(1/P) sum_p sum_i w_ji f_p(t_i) = sum_i w_ji (1/P) sum_p f_p(t_i)``,
+      so the velocities are averaged over the particles first and only the mean is
+      weighted (float64; P times cheaper than integrating every particle);
+    - positions at ``t_now + H + m dt``: weighted sums over the nodes per particle and
+      offset; up to the panel holding ``t_now + H`` every offset has the same weights,
+      so that part is one sum per particle, the rest one per offset.
 
     Parameters
     ----------
@@ -105,10 +107,10 @@ def predict_summary(
 
     Notes
     -----
-    Nodes as in :func:`predict_particles`, except that each target's number of Simpson
-    sub-steps up to ``t_now`` depends on its own fix age only (targets are integrated
-    in groups of equal sub-step counts), so a target's summary is the same, bit for
-    bit, whichever other targets share the call.
+    Nodes as in :func:`predict_particles`, except that each target's number of panels
+    up to ``t_now`` depends on its own fix age only (targets are integrated in groups of
+    equal panel counts), so a target's summary is the same, bit for bit, whichever
+    other targets share the call.
     """
     if n_particles < 1:
         raise InputError(f"n_particles must be >= 1, got {n_particles}")
