@@ -129,7 +129,10 @@ def test_a_run_does_not_depend_on_its_batch() -> None:
 
 def test_sliced_trajectories_equal_a_fresh_integration() -> None:
     """The "fix" mode's slicing: nodes m..m+K of a long integration from the fix are the
-    positions a fresh integration at t_fix + m dt makes from the same draws."""
+    positions a fresh integration at t_fix + m dt makes from the same draws, to the
+    quadrature's accuracy (the two place their Lobatto panels differently: a particle
+    whose speed or course has a kink inside a panel is off by millimetres, see
+    tests/test_panel_quadrature.py; the particle means by far less)."""
     ep = EstimatorParams()
     est = new_estimate(0.0, (3.0, -2.0), 1.8, 0.7, ep)
     for i, (v, c) in enumerate([(1.9, 0.75), (2.1, 0.9), (1.7, 1.1)], start=1):
@@ -140,7 +143,10 @@ def test_sliced_trajectories_equal_a_fresh_integration() -> None:
     long = predict_particles(inputs, 3.0, ext, 64, np.random.default_rng(4))
     for m in (1, 5, 11):
         fresh = predict_particles(inputs, 3.0 + m * hz.dt_s, hz, 64, np.random.default_rng(4))
-        np.testing.assert_allclose(long[:, :, m : m + hz.n_points], fresh, rtol=0, atol=2e-3)
+        sliced = long[:, :, m : m + hz.n_points].astype(np.float64)
+        diff = np.abs(sliced - fresh)
+        assert diff.max() <= 5e-3 and np.percentile(diff, 99) <= 1.5e-3
+        np.testing.assert_allclose(sliced.mean(axis=1), fresh.mean(axis=1), rtol=0, atol=2e-4)
 
 
 def test_refused_fix_is_counted_and_changes_nothing() -> None:
