@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
-from scipy.integrate import cumulative_trapezoid, solve_ivp
+from scipy.integrate import solve_ivp
 
 from gcs_tracker.core.params import HorizonParams
 from gcs_tracker.core.particle_predictor import (
     course_rad,
     expected_positions,
+    log1p_into,
     predict_particles,
     standard_draws,
-    trapezoid_weights,
 )
 from gcs_tracker.core.prediction_summary import predict_summary
 from gcs_tracker.core.target_estimator import ParticleInputs
@@ -80,13 +80,25 @@ def test_course_small_a_lon_limit_and_freeze() -> None:
     assert psi[-1] == pytest.approx(0.5 / -1.0 * math.log(0.05 / 2.0))
 
 
-def test_trapezoid_weights_match_scipy() -> None:
-    rng = np.random.default_rng(1)
-    t = np.concatenate([np.linspace(0, 0.7, 5), 0.7 + 0.1 * np.arange(1, 20)])
-    f = rng.normal(size=(3, t.size))
-    w = trapezoid_weights(t, 12)
-    ref = cumulative_trapezoid(f, t, initial=0.0, axis=-1)[:, -12:]
-    np.testing.assert_allclose(f @ w.T, ref, rtol=1e-12, atol=1e-12)
+def test_log1p_from_log_is_float32_accurate() -> None:
+    """The kernel's log1p (eq. 2.3) against float64, from the clamp just above -1 to
+    large k t, and exact below half an ulp of 1 (the a_lon ~ 0 limit)."""
+    rng = np.random.default_rng(7)
+    x = np.concatenate(
+        [
+            rng.uniform(-1.0, 1.0, 20000),
+            10.0 ** rng.uniform(-12.0, 4.0, 20000),
+            -(10.0 ** rng.uniform(-12.0, -1e-7, 20000)),
+            [np.nextafter(np.float32(-1.0), np.float32(0.0)), 0.0, 1e-30],
+        ]
+    ).astype(np.float32)
+    x = x[x > -1.0]
+    got = x.copy()
+    log1p_into(got, np.empty_like(x), np.empty_like(x))
+    ref = np.log1p(x.astype(np.float64))
+    tiny = np.abs(x) < 2.0**-25
+    np.testing.assert_array_equal(got[tiny], x[tiny])
+    np.testing.assert_allclose(got, ref, rtol=8 * 2.0**-24, atol=0.0)
 
 
 def test_zero_variance_reproduces_deterministic_tracks() -> None:
@@ -105,7 +117,7 @@ def test_zero_variance_reproduces_deterministic_tracks() -> None:
         t_eval = (t_now - t_fix[i]) + HORIZON.dt_s * np.arange(HORIZON.n_points)
         ref = _ode_track(a_lat, a_lon, v0, psi0, pos[i], t_eval)[:2].T
         np.testing.assert_array_equal(p[i, 0], p[i, 3])  # zero variance: identical
-        # trapezoid at dt = 0.1 s and float32 positions: millimetres over 5 s
+        # Lobatto panels and float32 positions: millimetres over 5 s
         np.testing.assert_allclose(p[i, 0], ref, atol=5e-3)
 
 
@@ -128,7 +140,8 @@ def test_zero_variance_property(a_lat, a_lon, v0, psi0, offset) -> None:
     )
     t_eval = offset + HORIZON.dt_s * np.arange(HORIZON.n_points)
     ref = _ode_track(a_lat, a_lon, v0, psi0, (5.0, -5.0), t_eval)[:2].T
-    # trapezoid error bound ~ H dt^2 / 12 * max|f''|, f'' <= |a_lon| |psidot| * 2 + v psidot^2
+    # the paper's trapezoid error bound at dt, which the panels must meet too:
+    # ~ H dt^2 / 12 * max|f''|, f'' <= |a_lon| |psidot| * 2 + v psidot^2
     psidot = abs(a_lat) / (v0 + min(a_lon, 0.0) * (offset + 5.0))
     bound = (offset + 5.0) * 0.01 / 12 * (2 * abs(a_lon) * psidot + 25 * psidot**2 + 1.0)
     np.testing.assert_allclose(p[0, 0], ref, atol=2e-3 + bound)
@@ -243,7 +256,7 @@ def test_many_targets_block_path_matches_single_target_calls() -> None:
     p = predict_particles(inp, 10.0, HORIZON, 30, np.random.default_rng(0))
     for k in (0, 17, 49):
         single = _inputs([rows[k]], [t_fix[k]])
-        # zero variance: only the sub-step count (shared across targets) differs
+        # zero variance: only the lead's panel count (shared across targets) differs
         q = predict_particles(single, 10.0 + 0.0, HORIZON, 30, np.random.default_rng(0))
         t_eval = (10.0 - t_fix[k]) + HORIZON.dt_s * np.arange(HORIZON.n_points)
         ref = (
@@ -353,7 +366,7 @@ def test_draws_are_what_the_generator_would_draw() -> None:
     c = predict_particles(inp, 1.0, HORIZON, 50, None, draws=both)
     sub = _inputs([(0.1, 0.2, 3.0, 1.0)], [0.9], std=[(0.1, 0.1, 0.3, 0.1)])
     d = predict_particles(sub, 1.0, HORIZON, 50, np.random.default_rng(2))
-    np.testing.assert_allclose(c[2], d[0], atol=1e-4)  # sub-step count differs: float32
+    np.testing.assert_allclose(c[2], d[0], atol=1e-4)  # lead panel count differs: float32
 
 
 def test_summary_bad_arguments_are_input_errors() -> None:

@@ -1,13 +1,21 @@
 """Particle prediction of target motion over the planning horizon (eq. 2.1-2.3).
 
 Each particle draws the four unknowns of eq. 2.1-2.3, ``(a_lat, a_lon, v0, psi0)``,
-from independent Gaussians (``ParticleInputs.mean`` / ``.std``) and is integrated by
-cumulative trapezoid from its target's latest fix to ``t_now + [0, dt, ..., H]``:
+from independent Gaussians (``ParticleInputs.mean`` / ``.std``) and is integrated from
+its target's latest fix to ``t_now + [0, dt, ..., H]``:
 
     xdot = (a_lon t + v0) sin psi(t)                          # eq. 2.1 (east)
     ydot = (a_lon t + v0) cos psi(t)                          # eq. 2.2 (north)
     psi(t) = psi0 + (a_lat / a_lon) ln((v0 + a_lon t) / v0)   # eq. 2.3, a_lon != 0
     psi(t) = psi0 + a_lat t / v0                              # eq. 2.3, a_lon ~ 0
+
+The integration (:mod:`gcs_tracker.core.panel_quadrature`; docs/MODEL.md, departures):
+the velocity is evaluated at Gauss-Lobatto nodes of panels of at most 0.5 s, from the
+fix to ``t_now`` and over the horizon, and each position is the exact integral of its
+piecewise-cubic interpolant: a fixed weighted sum of the node velocities. The paper
+integrates by cumulative trapezoid at ``dt``; the panels need 43 velocity nodes over a
+7 s prediction instead of 71 and are closer to the exact integral except at the kinks
+of the guards below.
 
 Guards (docs/MODEL.md, "Particle predictor", departures):
 
@@ -19,17 +27,18 @@ Guards (docs/MODEL.md, "Particle predictor", departures):
   infinity as ``v -> 0``) and a particle starting below ``v_floor`` turns as if it
   started at ``v_floor``;
 - both branches of eq. 2.3 are one formula: ``|a_lon|`` is raised to at least
-  ``A_LON_EPS`` inside the log term (``log1p`` keeps the small-``a_lon`` case exact to
-  float32 precision), so no per-particle branch and no float64 log is needed.
+  ``A_LON_EPS`` inside the log term (a ``log1p``, :func:`log1p_into`, keeps the
+  small-``a_lon`` case exact to float32 precision), so no per-particle branch and no
+  float64 log is needed.
 
-Formulation for speed (about 10 ns per particle-step on one core, see ``bench.py``):
+Formulation for speed (about 9 ns per particle-node on one core, see ``bench.py``):
 everything per node is float32 and in place in preallocated buffers, in blocks of
-targets small enough for the L2 cache. ``psi`` costs one multiply, clamp, ``log1p``,
+targets small enough for the L2 cache. ``psi`` costs one multiply, clamp, ``log1p``
+(from numpy's vectorised ``log``: its float32 ``log1p`` is several times slower),
 multiply and add; speed one multiply, add and clamp; then ``sin`` and ``cos`` and two
-multiplies. The cumulative trapezoid over all nodes, plus the fix position, is one
-matrix product per target with precomputed weights (BLAS sgemm), which is much cheaper
-than numpy's cumulative sum. The result is stored planar, (T, P, 2, S), and returned as
-a (T, P, S, 2) strided view.
+multiplies. The weighted sums over all nodes, plus the fix position, are one matrix
+product per target with precomputed weights (BLAS sgemm). The result is stored planar,
+(T, P, 2, S), and returned as a (T, P, S, 2) strided view.
 
 What a plan keeps of a prediction (the particle means and the particles at ``t + H``)
 is computed without integrating every particle by
@@ -40,12 +49,12 @@ can assemble one call from several generators.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
 
 import numpy as np
 import numpy.typing as npt
 
+from gcs_tracker.core.panel_quadrature import horizon_panels, lead_panels, panel_weights
 from gcs_tracker.core.params import HorizonParams
 from gcs_tracker.core.target_estimator import ParticleInputs
 from gcs_tracker.errors import InputError
@@ -186,55 +195,45 @@ def _velocity_into(east: F32, north: F32, work: F32, t: F32, c: ParticleCoeffici
     velocity_from_affine(psi, speed, trig, east, north, c)
 
 
+def log1p_into(x: F32, u: F32, err: F32) -> None:
+    """``x = log1p(x)`` in place, float32, from the vectorised ``log`` (``x > -1``).
+
+    numpy's float32 ``log1p`` is several times slower than its ``log``. With
+    ``u = 1 + x`` rounded, ``log1p(x) = log(u) - ((u - 1) - x) / u`` to first order in
+    the rounding error of ``u``: within a few ulps of the float64 ``log1p``, and exactly
+    ``x`` for ``|x|`` below half an ulp of 1 (``u = 1``: the ``a_lon ~ 0`` limit of
+    eq. 2.3). ``u`` and ``err`` are scratch of ``x``'s shape.
+    """
+    np.add(x, np.float32(1.0), out=u)
+    np.subtract(u, np.float32(1.0), out=err)
+    np.subtract(err, x, out=err)  # the rounding error of u
+    np.divide(err, u, out=err)
+    np.log(u, out=x)
+    np.subtract(x, err, out=x)
+
+
 def velocity_from_affine(
     psi: F32, speed: F32, trig: F32, east: F32, north: F32, c: ParticleCoefficients
 ) -> None:
     """Eq. 2.1-2.3 from the two affine maps of ``t``, in place (both kernels' common part).
 
     ``psi`` holds ``k t`` and ``speed`` holds ``a_lon t + v0`` on entry (overwritten by
-    the course and the clamped speed); ``trig`` is scratch of the same shape; the
-    coefficients broadcast against them.
+    the course and the clamped speed); ``trig`` is scratch of the same shape (and so
+    are ``east`` and ``north`` until they are written); the coefficients broadcast
+    against them.
     """
     # eq. 2.3 (guarded): psi = psi0 + (a_lat / a_lon) log1p(max(a_lon t / v0, lo))
     np.maximum(psi, c.lo, out=psi)
-    np.log1p(psi, out=psi)
+    log1p_into(psi, trig, east)  # east and trig: scratch until written below
     np.multiply(psi, c.g, out=psi)
     np.add(psi, c.psi0, out=psi)
     # speed a_lon t + v0, clamped at 0: a stopping target stops, it does not reverse
-    np.maximum(speed, np.float32(0.0), out=speed)
+    # (a zero per particle: numpy's maximum with a stride-0 scalar is 3x slower)
+    np.maximum(speed, np.zeros_like(c.v0), out=speed)
     np.sin(psi, out=trig)
     np.multiply(trig, speed, out=east)  # eq. 2.1: xdot = v sin psi
     np.cos(psi, out=trig)
     np.multiply(trig, speed, out=north)  # eq. 2.2: ydot = v cos psi
-
-
-def trapezoid_weights(t_nodes: FloatArray, n_out: int) -> FloatArray:
-    """Cumulative-trapezoid weights: ``x(t_m) - x(t_0) = sum_i W[m, i] f(t_i)``.
-
-    Parameters
-    ----------
-    t_nodes : ndarray, shape (..., M)
-        Increasing node times.
-    n_out : int
-        Number of trailing nodes whose integrals are wanted.
-
-    Returns
-    -------
-    ndarray, shape (..., n_out, M)
-        Row ``j`` integrates from node 0 to node ``M - n_out + j``.
-    """
-    h = np.diff(t_nodes, axis=-1)  # (..., M-1)
-    zero = np.zeros((*h.shape[:-1], 1))
-    h_left = np.concatenate([zero, h], axis=-1)  # interval ending at node i
-    h_right = np.concatenate([h, zero], axis=-1)  # interval starting at node i
-    n_m = t_nodes.shape[-1]
-    m = np.arange(n_m - n_out, n_m)[:, None]
-    i = np.arange(n_m)[None, :]
-    # node i < m is the right end of interval i-1 and the left end of interval i;
-    # node i = m only the right end of interval m-1
-    w = 0.5 * (h_left[..., None, :] * (i <= m) + h_right[..., None, :] * (i < m))
-    out: FloatArray = w
-    return out
 
 
 def fix_offsets_s(inputs: ParticleInputs, t_now_s: float | npt.ArrayLike) -> FloatArray:
@@ -285,11 +284,11 @@ def predict_particles(
 
     Notes
     -----
-    The horizon itself is integrated by cumulative trapezoid with step ``dt`` (the
-    paper's method). The stretch from the fix to ``t_now`` (no output is needed there)
-    uses composite Simpson on an even number of equal sub-steps of at most ``2 dt``
-    (at most ``K`` sub-steps, i.e. longer ones for fixes older than about ``2 H``):
-    more accurate than the trapezoid and half the nodes.
+    Nodes and weights from :func:`gcs_tracker.core.panel_quadrature.panel_weights`: the
+    horizon ``[t_now, t_now + H]`` in equal Lobatto panels of at most 0.5 s, and the
+    stretch from the fix to ``t_now`` (no output is needed there) in as many equal
+    panels as the oldest fix of the call needs (at most as many as the horizon has:
+    longer ones for fixes older than about ``H``).
     """
     if n_particles < 1:
         raise InputError(f"n_particles must be >= 1, got {n_particles}")
@@ -301,32 +300,14 @@ def predict_particles(
         *sample_inputs(inputs, n_particles, rng, draws), v_floor=min_speed_m_s
     )
 
-    # nodes from the fix: n_sub (even) sub-steps of h0 = offset / n_sub <= 2 dt up to
-    # t_now, then the horizon t_now + j dt; one set of quadrature weights per target
-    max_off = float(offsets.max()) if n_t else 0.0
-    n_sub = 2 * math.ceil(max_off / (4 * dt) - 1e-9) if max_off > 0 else 0
-    n_sub = min(n_sub, 2 * (horizon.n_steps // 2))
-    n_m = n_sub + n_s
-    t_nodes = np.concatenate(
-        [
-            offsets[:, None] * np.arange(n_sub)[None, :] / max(n_sub, 1),
-            offsets[:, None] + dt * np.arange(n_s)[None, :],
-        ],
-        axis=1,
-    )
-    # (T, M + 1, S): trapezoid weights, and a last row of ones that adds the fix position
+    # nodes from the fix: Lobatto panels up to t_now (as many as the oldest fix needs),
+    # then the horizon's; one set of weights per target (panel_quadrature)
+    n_lead = int(lead_panels(offsets, horizon_panels(n_s, dt)).max()) if n_t else 0
+    t_nodes, w_pos = panel_weights(offsets, n_lead, n_s, dt)
+    n_m = t_nodes.shape[1]
+    # (T, M + 1, S): the weights, and a last row of ones that adds the fix position
     weights = np.ones((n_t, n_m + 1, n_s), np.float32)
-    quad = trapezoid_weights(t_nodes, n_s)  # (T, S, M)
-    if n_sub > 0:
-        # composite Simpson on the sub-steps instead of their trapezoids: h0/3 (1 4 2 ... 4 1)
-        # minus h0/2 (1 2 2 ... 2 1); node n_sub keeps its trapezoid half-weight of the horizon
-        h0 = offsets / n_sub
-        simpson = np.where(np.arange(n_sub + 1) % 2 == 1, 4.0, 2.0)
-        simpson[[0, -1]] = 1.0
-        trap = np.full(n_sub + 1, 2.0)
-        trap[[0, -1]] = 1.0
-        quad[:, :, : n_sub + 1] += (h0[:, None] * (simpson / 3 - trap / 2))[:, None, :]
-    weights[:, :n_m, :] = np.swapaxes(quad, 1, 2)
+    weights[:, :n_m, :] = np.swapaxes(w_pos, 1, 2)
     t32 = t_nodes.astype(np.float32)[:, None, :]
     c_tp = c.reshaped((n_t, n_particles, 1))
 
@@ -341,7 +322,7 @@ def predict_particles(
         fb = f[:nb]
         _velocity_into(fb[:, :, 0, :n_m], fb[:, :, 1, :n_m], work[:, :nb], t32[sl], c_tp.block(sl))
         fb[:, :, :, n_m] = inputs.pos_m[sl, None, :]
-        # cumulative trapezoid (and + fix position) as one matrix product per target
+        # the positions (and + fix position) as one matrix product per target
         np.matmul(
             fb.reshape(nb, n_particles * 2, n_m + 1),
             weights[sl],

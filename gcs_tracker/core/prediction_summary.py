@@ -1,13 +1,14 @@
 """What a plan needs from a particle prediction, computed without integrating every particle.
 
 A plan (eq. 2.7 and its altitude) uses the particle means over the horizon and the
-particles at ``t + H`` only, and the mean of a cumulative trapezoid is the cumulative
-trapezoid of the mean velocity. So :func:`predict_summary` evaluates the velocities of
-eq. 2.1-2.3 (the trigonometry, the irreducible part) with the kernels of
-:mod:`gcs_tracker.core.particle_predictor`, averages them over the particles first (one
-matrix-vector product per target), integrates only the mean (a cumulative sum), and gets
-each particle's position at the ``t + H`` of ``n_offsets`` later steps from one weighted
-sum over the nodes per offset.
+particles at ``t + H`` only. Every position is a fixed weighted sum of the velocities
+at the quadrature nodes (:mod:`gcs_tracker.core.panel_quadrature`), so the mean
+position is the same weighted sum of the mean velocity. :func:`predict_summary`
+evaluates the velocities of eq. 2.1-2.3 (the trigonometry, the irreducible part) with
+the kernels of :mod:`gcs_tracker.core.particle_predictor`, averages them over the
+particles first (one matrix-vector product per target), applies the weights to the
+mean only, and gets each particle's position at the ``t + H`` of ``n_offsets`` later
+steps from a weighted sum over the nodes per offset.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from gcs_tracker.core.panel_quadrature import horizon_panels, lead_panels, panel_weights
 from gcs_tracker.core.params import HorizonParams
 from gcs_tracker.core.particle_predictor import (
     DEFAULT_MIN_SPEED_M_S,
@@ -33,24 +35,6 @@ FloatArray = npt.NDArray[np.float64]
 
 #: elements (nodes x particles) per block of predict_summary: one target's nodes fit in L2
 _SUMMARY_BLOCK_ELEMENTS = 1 << 16
-
-
-def _n_sub_steps(offset_s: FloatArray, dt_s: float, n_steps: int) -> npt.NDArray[np.intp]:
-    """Even number of Simpson sub-steps (each <= 2 dt, at most ``n_steps``) up to ``t_now``."""
-    n = 2 * np.ceil(offset_s / (4 * dt_s) - 1e-9).astype(np.intp)
-    n = np.where(offset_s > 0, np.maximum(n, 2), 0)
-    out: npt.NDArray[np.intp] = np.minimum(n, 2 * (n_steps // 2))
-    return out
-
-
-def _simpson_weights(offset_s: FloatArray, n_sub: int) -> FloatArray:
-    """(T, n_sub + 1): composite Simpson ``h0/3 (1 4 2 ... 4 1)``, ``h0 = offset / n_sub``."""
-    if n_sub == 0:
-        return np.zeros((offset_s.shape[0], 1))
-    simpson = np.where(np.arange(n_sub + 1) % 2 == 1, 4.0, 2.0)
-    simpson[[0, -1]] = 1.0
-    w: FloatArray = (offset_s / n_sub)[:, None] * (simpson / 3.0)[None, :]
-    return w
 
 
 @dataclass(frozen=True)
@@ -86,15 +70,16 @@ def predict_summary(
 
     The same particles as :func:`predict_particles` over the extended horizon
     ``H + (n_offsets - 1) dt`` (same draws, same nodes, eq. 2.1-2.3), reduced before
-    integrating. With ``f_p(t_i)`` particle ``p``'s velocity at node ``i`` and ``w_i``
-    the quadrature weights of the cumulative trapezoid:
+    integrating. With ``f_p(t_i)`` particle ``p``'s velocity at node ``i`` and
+    ``w_ji`` the weights of the position at ``t_now + j dt`` (Lobatto panels,
+    :func:`gcs_tracker.core.panel_quadrature.panel_weights`):
 
-    - mean position: ``(1/P) sum_p sum_i w_i f_p(t_i) = sum_i w_i (1/P) sum_p f_p(t_i)``,
-      so the velocities are averaged over the particles first (float64) and only the
-      mean is integrated (a cumulative sum: P times cheaper than integrating every
-      particle);
-    - positions at ``t_now + H + m dt``: one weighted sum over the nodes per particle
-      and offset (a (2P, M) x (M, n_offsets) matrix product), no cumulative matrix.
+    - mean position: ``(1/P) sum_p sum_i w_ji f_p(t_i) = sum_i w_ji (1/P) sum_p f_p(t_i)``,
+      so the velocities are averaged over the particles first and only the mean is
+      weighted (float64; P times cheaper than integrating every particle);
+    - positions at ``t_now + H + m dt``: weighted sums over the nodes per particle and
+      offset; up to the panel holding ``t_now + H`` every offset has the same weights,
+      so that part is one sum per particle, the rest one per offset.
 
     Parameters
     ----------
@@ -122,10 +107,10 @@ def predict_summary(
 
     Notes
     -----
-    Nodes as in :func:`predict_particles`, except that each target's number of Simpson
-    sub-steps up to ``t_now`` depends on its own fix age only (targets are integrated
-    in groups of equal sub-step counts), so a target's summary is the same, bit for
-    bit, whichever other targets share the call.
+    Nodes as in :func:`predict_particles`, except that each target's number of panels
+    up to ``t_now`` depends on its own fix age only (targets are integrated in groups of
+    equal panel counts), so a target's summary is the same, bit for bit, whichever
+    other targets share the call.
     """
     if n_particles < 1:
         raise InputError(f"n_particles must be >= 1, got {n_particles}")
@@ -141,15 +126,10 @@ def predict_summary(
     )
     mean = np.empty((n_t, n_s, 2))
     ends = np.empty((n_t, 2, n_offsets, n_particles), np.float32)  # planar
-    # cumulative-trapezoid weights of the horizon nodes for the n_offsets endpoints,
-    # (n_s, n_offsets): endpoint m integrates horizon nodes 0 .. K + m
-    r = np.arange(n_s)[:, None]
-    last = (k + np.arange(n_offsets))[None, :]
-    w_hor = 0.5 * dt * (np.where(r <= last, 1.0, 0.0) + np.where((r > 0) & (r < last), 1.0, 0.0))
-    subs = _n_sub_steps(offsets, dt, n_s - 1)
-    for n_sub in np.unique(subs).tolist():
-        sel = np.flatnonzero(subs == n_sub)
-        _summary_group(inputs, offsets, c, sel, n_sub, dt, w_hor, mean, ends, n_particles)
+    leads = lead_panels(offsets, horizon_panels(n_s, dt))
+    for n_lead in np.unique(leads).tolist():
+        sel = np.flatnonzero(leads == n_lead)
+        _summary_group(inputs, offsets, c, sel, n_lead, horizon, n_offsets, mean, ends)
     return PredictionSummary(mean_m=mean, endpoints_m=ends.transpose(0, 3, 2, 1))
 
 
@@ -158,33 +138,26 @@ def _summary_group(
     offsets: FloatArray,
     c: ParticleCoefficients,
     sel: npt.NDArray[np.intp],
-    n_sub: int,
-    dt: float,
-    w_hor: FloatArray,
+    n_lead: int,
+    horizon: HorizonParams,
+    n_off: int,
     mean: FloatArray,
     ends: F32,
-    n_p: int,
 ) -> None:
-    """``predict_summary`` for the targets ``sel``, which share ``n_sub`` sub-steps."""
-    n_s, n_off = w_hor.shape
-    n_m = n_sub + n_s
-    off = offsets[sel]
+    """``predict_summary`` for the targets ``sel``, which share ``n_lead`` lead panels."""
+    n_p = c.v0.shape[-1]
+    k, n_s = horizon.n_steps, horizon.n_steps + n_off
     n_g = sel.size
-    t_nodes = np.concatenate(
-        [
-            off[:, None] * np.arange(n_sub)[None, :] / max(n_sub, 1),
-            off[:, None] + dt * np.arange(n_s),
-        ],
-        axis=1,
-    )
-    pre = _simpson_weights(off, n_sub)  # (G, n_sub + 1) on nodes 0 .. n_sub
-    # (G, 1, n_off, M) float32 endpoint weights: Simpson up to t_now, then the trapezoid
-    w_end = np.zeros((n_g, 1, n_off, n_m))
-    w_end[:, 0, :, n_sub:] = w_hor.T
-    w_end[:, 0, :, : n_sub + 1] += pre[:, None, :]
-    w_end32 = w_end.astype(np.float32)
-    if n_sub == 0:
-        w_end32 = w_end32[:1]  # one set of weights for every target: broadcast
+    t_nodes, w_pos = panel_weights(offsets[sel], n_lead, n_s, horizon.dt_s)  # (G or 1, S, M)
+    n_m = t_nodes.shape[1]
+    # each particle's positions at t_now + H + m dt are rows K .. K + n_off - 1 of the
+    # weights. Up to node c0 (the panels before t_now + H) the rows are all row K: that
+    # part is one row (head); the rest is one row per offset (tail); float32
+    w_end = w_pos[:, None, k:, :]  # (G or 1, 1, n_off, M)
+    same = np.all(w_end == w_end[:, :, :1], axis=(0, 1, 2))  # (M,)
+    c0 = n_m if bool(same.all()) else int(np.argmin(same))
+    w_head = w_end[:, :, :1, :c0].astype(np.float32)
+    w_tail = w_end[:, :, :, c0:].astype(np.float32)
     # particles on the last (contiguous) axis, nodes in rows. The two affine maps of t,
     # k t (eq. 2.3) and the speed a_lon t + v0, are (M, 2) x (2, P) products per
     # target: rows [t, 1] times columns [k, 0] and [a_lon, v0]
@@ -199,7 +172,10 @@ def _summary_group(
     trig = np.empty((min(block, n_g), n_m, n_p), np.float32)
     inv_p = np.full(n_p, 1.0 / n_p, np.float32)
     mv = np.empty((n_g, 2, n_m))
-    e_g = np.empty((n_g, 2, n_off, n_p), np.float32)
+    head = np.empty((n_g, 2, 1, n_p), np.float32)
+    every = n_g == ends.shape[0]  # one group, sel = 0 .. T - 1: write into ends
+    e_g = ends if every else np.empty((n_g, 2, n_off, n_p), np.float32)
+    shared = w_head.shape[0] == 1  # no lead: one set of weights for every target
     for lo in range(0, n_g, block):
         sl = slice(lo, min(lo + block, n_g))
         nb = sl.stop - sl.start
@@ -211,14 +187,14 @@ def _summary_group(
         velocity_from_affine(psi, speed, trig[:nb], fb[:, 0], fb[:, 1], rb)
         # mean velocity over the particles, per node (one matrix-vector product each)
         mv[sl] = np.matmul(fb.reshape(nb, 2 * n_m, n_p), inv_p).reshape(nb, 2, n_m)
-        # each particle's positions at t_now + H + m dt: one weighted sum per offset
-        np.matmul(w_end32[sl] if n_sub else w_end32[0], fb, out=e_g[sl])
-    e_g += inputs.pos_m[sel].astype(np.float32)[:, :, None, None]
-    ends[sel] = e_g
-    # mean positions: Simpson up to t_now (eq. 2.1-2.2 integrated), then the cumulative
-    # trapezoid of the mean velocity over the horizon nodes
-    start = inputs.pos_m[sel] + np.einsum("gan,gn->ga", mv[:, :, : n_sub + 1], pre)
-    g = mv[:, :, n_sub:]
-    cum = np.zeros((n_g, 2, n_s))
-    np.cumsum(0.5 * dt * (g[:, :, 1:] + g[:, :, :-1]), axis=-1, out=cum[:, :, 1:])
-    mean[sel] = np.swapaxes(start[:, :, None] + cum, 1, 2)
+        # each particle's positions at t_now + H + m dt: weighted sums over the nodes
+        wh, wt = (w_head[0], w_tail[0]) if shared else (w_head[sl], w_tail[sl])
+        np.matmul(wh, fb[:, :, :c0], out=head[sl])
+        np.matmul(wt, fb[:, :, c0:], out=e_g[sl])
+    head += inputs.pos_m[sel].astype(np.float32)[:, :, None, None]
+    e_g += head
+    if not every:
+        ends[sel] = e_g
+    # mean positions: the panel weights applied to the mean velocity (eq. 2.1-2.2
+    # integrated from the fix), float64
+    mean[sel] = inputs.pos_m[sel][:, None, :] + np.matmul(w_pos, np.swapaxes(mv, 1, 2))
