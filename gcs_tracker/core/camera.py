@@ -109,24 +109,22 @@ def image_coords(
     if veh.shape[-1:] != (3,):
         raise InputError(f"vehicle_pos_m must have shape (..., 3), got {veh.shape}")
     phi, theta = _attitude(phi_rad, theta_rad, camera)
-    right, forward, down = camera_axes(phi[..., None], theta[..., None])  # (..., 1, 3)
-    r = np.concatenate(
-        [pts - veh[..., None, :2], np.broadcast_to(-veh[..., None, 2:3], (*pts.shape[:-1], 1))],
-        axis=-1,
-    )
-    depth = np.sum(r * down, axis=-1)
-    u = np.sum(r * right, axis=-1)
-    v = np.sum(r * forward, axis=-1)
+    # the axes of camera_axes, one component at a time (..., 1); r = point - vehicle
+    phi1, theta1 = phi[..., None], theta[..., None]
+    sp, cp, st, ct = np.sin(phi1), np.cos(phi1), np.sin(theta1), np.cos(theta1)
+    r0 = pts[..., 0] - veh[..., None, 0]
+    r1 = pts[..., 1] - veh[..., None, 1]
+    r2 = -veh[..., None, 2]
+    zero = np.zeros(np.broadcast_shapes(phi1.shape, theta1.shape))
+    # the dot products r . axis, summed in numpy's order for a last axis of 3
+    depth = (r0 * -sp + r1 * (-st * cp)) + r2 * (-ct * cp)
+    u = (r0 * cp + r1 * (-st * sp)) + r2 * (-ct * sp)
+    v = (r0 * zero + r1 * ct) + r2 * -st
     front = depth > _MIN_DEPTH_M
     safe_depth = np.where(front, depth, 1.0)
-    coords = np.stack(
-        [
-            u / (safe_depth * math.tan(camera.fov_h_rad / 2)),
-            v / (safe_depth * math.tan(camera.fov_v_rad / 2)),
-        ],
-        axis=-1,
-    )
-    out: FloatArray = np.where(front[..., None], coords, np.inf)
+    out: FloatArray = np.empty((*depth.shape, 2))
+    out[..., 0] = np.where(front, u / (safe_depth * math.tan(camera.fov_h_rad / 2)), np.inf)
+    out[..., 1] = np.where(front, v / (safe_depth * math.tan(camera.fov_v_rad / 2)), np.inf)
     return out
 
 
@@ -160,7 +158,10 @@ def edge_or_out(coords: npt.ArrayLike, edge_fraction: float) -> BoolArray:
     What rejection counts as "at the edge" (section 2.5): :func:`at_edge` or not
     :func:`in_frame` (points behind the camera included).
     """
-    return at_edge(coords, edge_fraction) | ~in_frame(coords)
+    c = np.abs(np.asarray(coords, dtype=np.float64))
+    inside = np.all(c <= 1.0, axis=-1)
+    out: BoolArray = (inside & np.any(c > edge_fraction, axis=-1)) | ~inside
+    return out
 
 
 def footprint_corners(

@@ -245,42 +245,42 @@ class ConstrainedMpc:
         self.n_fallbacks = np.zeros(n_runs, dtype=np.int64)
         self.last_v = np.zeros((n_runs, nv))
 
-    def _solve_one(self, run: int, band: int, f: FloatArray, hi: FloatArray, lo: FloatArray) -> Any:
-        """DAQP on one run's QP: its workspace for the band keeps the last working set."""
-        model = self._models.get((run, band))
-        if model is None:
-            model = daqp.Model()
-            q = self.qp
-            model.setup(q.hess[band], f, q.a_con[band], hi, lo, self._sense)
-            self._models[(run, band)] = model
-        else:
-            model.update(f=f, bupper=hi, blower=lo)
-        return model.solve()
+    def _new_model(self, run: int, band: int, f: FloatArray, hi: FloatArray, lo: FloatArray) -> Any:
+        """A DAQP workspace for one run's QP in one band (``H`` factorised once)."""
+        model = daqp.Model()
+        q = self.qp
+        model.setup(q.hess[band], f, q.a_con[band], hi, lo, self._sense)
+        self._models[(run, band)] = model
+        return model
 
     def _qp_data(
         self, band: list[int], x: FloatArray, y: FloatArray, shift: FloatArray | None
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Every run's ``f`` (B, nv) and bounds (B, nv + m), one stacked product per band.
+        """Every run's ``f`` (B, nv) and bounds (B, nv + m), in stacked products.
 
         The stacked products are the matrix-vector products of each run, as a loop over
-        the runs computes them; the simple bounds get a zero ``x_k`` term.
+        the runs computes them (the ``x_k`` terms with each run's band matrices gathered,
+        the reference term one product per band); the simple bounds get a zero ``x_k`` term.
         """
         q = self.qp
         nv = q.v_hi.size
-        f = np.empty((x.shape[0], nv))
-        x_term = np.zeros((x.shape[0], self._hi0.size))  # the rows' x_k term, moved to the bounds
-        runs_of: dict[int, list[int]] = {}
-        for r, b in enumerate(band):
-            runs_of.setdefault(b, []).append(r)
-        for b, runs in runs_of.items():
-            if len(runs) == 1:  # the live tracker's case: no stacking
-                r = runs[0]
-                f[r] = q.grad_x[b] @ x[r] - q.grad_y[b] @ y[r]
-                x_term[r, nv:] = q.con_x[b] @ x[r]
-                continue
-            xs, gy = x[runs, :, None], np.matmul(q.grad_y[b], y[runs, :, None])
-            f[runs] = (np.matmul(q.grad_x[b], xs) - gy)[..., 0]
-            x_term[runs, nv:] = np.matmul(q.con_x[b], xs)[..., 0]
+        n_b = x.shape[0]
+        x_term = np.zeros((n_b, self._hi0.size))  # the rows' x_k term, moved to the bounds
+        if n_b == 1:  # the live tracker's case: no stacking
+            b = band[0]
+            f = (q.grad_x[b] @ x[0] - q.grad_y[b] @ y[0])[None]
+            x_term[0, nv:] = q.con_x[b] @ x[0]
+        else:  # each run's own band matrices gathered; the reference products per band
+            bands = np.asarray(band)
+            xs = x[:, :, None]
+            gx = np.matmul(q.grad_x[bands], xs)[..., 0]
+            x_term[:, nv:] = np.matmul(q.con_x[bands], xs)[..., 0]
+            gy = np.empty((n_b, nv))
+            for b in set(band):
+                runs = np.flatnonzero(bands == b)
+                ys = y[:, :, None] if runs.size == n_b else y[runs, :, None]
+                gy[runs] = np.matmul(q.grad_y[b], ys)[..., 0]
+            f = gx - gy
         if shift is not None:  # lean rows on the true angles
             lean = np.matmul(q.lean_normals, shift[:, :, None])[..., 0]
             x_term[:, nv : nv + q.n_lean_rows] -= lean
@@ -321,18 +321,27 @@ class ConstrainedMpc:
             )
         band = np.asarray(band_index(np.asarray(z_m, dtype=np.float64), t.edges)).tolist()
         f, hi, lo = self._qp_data(band, x, y, angle_shift_rad)
-        u = np.empty((n_b, NU))
-        for r in range(n_b):
-            bi = band[r]
-            v, _, flag, _ = self._solve_one(r, bi, f[r], hi[r], lo[r])
-            if flag < 1 or not math.isfinite(float(v.sum())):
-                self.n_fallbacks[r] += 1
-                del self._models[(r, bi)]  # set up afresh next time
-                u[r] = mpc_gain_step(t, x[r], y[r], float(t.z_rep[bi]))
-                self.last_v[r] = 0.0
+        # each run's workspace for its band keeps the last working set (warm start)
+        v_all = np.empty((n_b, self.last_v.shape[1]))
+        flags = np.empty(n_b)
+        models = self._models
+        for r, bi in enumerate(band):
+            model = models.get((r, bi))
+            if model is None:
+                model = self._new_model(r, bi, f[r], hi[r], lo[r])
             else:
-                u[r] = v[:NU]
-                self.last_v[r] = v
+                model.update(f=f[r], bupper=hi[r], blower=lo[r])
+            v, _, flags[r], _ = model.solve()
+            v_all[r] = v
+        failed = (flags < 1) | ~np.isfinite(v_all.sum(axis=1))
+        u = v_all[:, :NU].copy()
+        for r in np.flatnonzero(failed).tolist():
+            bi = band[r]
+            self.n_fallbacks[r] += 1
+            del models[(r, bi)]  # set up afresh next time
+            u[r] = mpc_gain_step(t, x[r], y[r], float(t.z_rep[bi]))
+            v_all[r] = 0.0
+        self.last_v = v_all
         return u
 
 
