@@ -26,6 +26,7 @@ import numpy.typing as npt
 
 from gcs_tracker.core.geodesy import GeoOrigin, geodetic_to_enu
 from gcs_tracker.errors import TraceError
+from gcs_tracker.sim.trace_cache import read_raw_cached
 from gcs_tracker.sim.trace_cleaning import (
     KINDS,
     CleaningOptions,
@@ -34,7 +35,7 @@ from gcs_tracker.sim.trace_cleaning import (
     kinematics,
     resample,
 )
-from gcs_tracker.sim.trace_readers import RawTrack, read_raw
+from gcs_tracker.sim.trace_readers import RawTrack
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -184,8 +185,9 @@ def make_traces(
 def read_traces(
     path: str | os.PathLike[str], kind: str, dt_s: float = 1.0, min_duration_s: float = 30.0
 ) -> list[Trace]:
-    """Read, clean and resample a trace file: one Trace per track segment."""
-    return make_traces(read_raw(path), kind, dt_s=dt_s, min_duration_s=min_duration_s)
+    """Read (through :mod:`gcs_tracker.sim.trace_cache`), clean and resample a trace file:
+    one Trace per track segment."""
+    return make_traces(read_raw_cached(path), kind, dt_s=dt_s, min_duration_s=min_duration_s)
 
 
 def apply_windows(
