@@ -22,6 +22,14 @@ def test_process_pool_keeps_order() -> None:
     assert out == EXPECTED
 
 
+def test_the_pool_starts_the_heaviest_tasks_first_and_keeps_the_order() -> None:
+    assert runner.start_order([15, 35, 35, 15, 35]) == [1, 2, 4, 0, 3]
+    assert runner.start_order([1, 1, 1]) == [0, 1, 2]
+    weights = [1, 5, 2, 5, 1, 3, 4]
+    out = runner.run_tasks(math.factorial, ARGS, weights=weights, workers=2, progress=False)
+    assert out == EXPECTED
+
+
 def test_bad_arguments_are_config_errors() -> None:
     with pytest.raises(ConfigError, match="weights"):
         runner.run_tasks(math.factorial, ARGS, weights=[1], workers=1)

@@ -51,15 +51,17 @@ def limit_approach(
     """
     xy = np.asarray(xy_m, dtype=np.float64)
     prev = np.asarray(prev_centre_m, dtype=np.float64)
-    v_plan = (xy[:, 1, :] - xy[:, 0, :]) / horizon_dt_s
-    carried = prev + v_plan * dt_s
-    gap = xy[:, 0, :] - carried
-    dist = np.linalg.norm(gap, axis=1, keepdims=True)
-    step_max = margin_m_s * dt_s
-    scale = np.where(dist > step_max, step_max / np.maximum(dist, 1e-12), 1.0)
-    centre = carried + gap * scale
     fresh = np.isnan(prev).any(axis=1)
-    centre[fresh] = xy[fresh, 0, :]
+    centre = xy[:, 0, :].copy()
+    lim = np.flatnonzero(~fresh)
+    if lim.size:  # the limit, row by row, for the runs with a previous centre
+        v_plan = (xy[lim, 1, :] - xy[lim, 0, :]) / horizon_dt_s
+        carried = prev[lim] + v_plan * dt_s
+        gap = xy[lim, 0, :] - carried
+        dist = np.linalg.norm(gap, axis=1, keepdims=True)
+        step_max = margin_m_s * dt_s
+        scale = np.where(dist > step_max, step_max / np.maximum(dist, 1e-12), 1.0)
+        centre[lim] = carried + gap * scale
     shifted: FloatArray = xy + (centre - xy[:, 0, :])[:, None, :]
     return shifted, centre
 

@@ -10,7 +10,8 @@ Three back ends, one function:
 - ``workers == 1``: in this process, one task after the other (simplest to debug);
 - ``workers > 1`` (default: the cores this process may use): a local process pool
   (``forkserver`` start method: no fork of a threaded parent); BLAS threads in the workers
-  are pinned to one so that N workers use N cores;
+  are pinned to one so that N workers use N cores; the tasks are started heaviest first
+  (by weight, ties in order), so the workers finish together;
 - ``scheduler="tcp://host:port"``: a running ``dask.distributed`` scheduler; the tasks are
   submitted as futures and gathered as they complete.
 """
@@ -45,6 +46,15 @@ def _single_thread_worker() -> None:
     """Process-pool initializer: one BLAS/OpenMP thread per worker process."""
     for name in _SINGLE_THREAD_ENV:
         os.environ[name] = "1"
+
+
+def start_order(weights: Sequence[int]) -> list[int]:
+    """Task indices heaviest first, ties in their given order.
+
+    A pool that starts the long tasks first ends with the short ones (the remainder
+    chunks of a configuration, say), so no worker idles while another runs a long one.
+    """
+    return sorted(range(len(weights)), key=lambda i: -weights[i])
 
 
 def _progress(total: int, desc: str, enabled: bool) -> tqdm[Any]:
@@ -135,7 +145,7 @@ def _run_pool(
     with ProcessPoolExecutor(
         max_workers=n_workers, mp_context=ctx, initializer=_single_thread_worker
     ) as pool:
-        futures: dict[Future[ResT], int] = {pool.submit(fn, a): i for i, a in enumerate(args)}
+        futures: dict[Future[ResT], int] = {pool.submit(fn, args[i]): i for i in start_order(w)}
         with _progress(sum(w), desc, progress) as bar:
             for fut in as_completed(futures):
                 i = futures[fut]
