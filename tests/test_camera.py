@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from gcs_tracker.core.camera import (
     at_edge,
+    camera_axes,
     edge_or_out,
     footprint_corners,
     image_coords,
@@ -127,6 +128,40 @@ def test_batch_dims_equal_loop() -> None:
         np.testing.assert_allclose(batch[r], image_coords(pts[r], veh[r], phi[r], theta[r], FIXED))
         np.testing.assert_allclose(corners[r], footprint_corners(veh[r], phi[r], theta[r], FIXED))
     assert in_frame(batch).shape == (4, 6)
+
+
+def test_image_coords_are_exactly_the_projection_on_camera_axes() -> None:
+    """Bit for bit the dot products with camera_axes (the numbers the sessions are pinned
+    to): the component-wise form must sum in the same order."""
+    rng = np.random.default_rng(11)
+    pts = rng.normal(0, 300, (7, 9, 5, 2))
+    veh = np.concatenate([rng.normal(0, 50, (7, 9, 2)), rng.uniform(-5, 300, (7, 9, 1))], -1)
+    phi, theta = rng.normal(0, 0.5, (7, 9)), rng.normal(0, 0.5, (7, 9))
+    phi[0], theta[0] = 0.0, -0.0
+    pts[1, :, :, 0] = veh[1, :, None, 0]  # zero offsets: signed zeros must match too
+    for cam in (FIXED, CameraParams(gimbaled=True)):
+        a_phi, a_theta = (phi, theta) if not cam.gimbaled else (0.0 * phi, 0.0 * theta)
+        right, forward, down = camera_axes(a_phi[..., None], a_theta[..., None])
+        r = np.concatenate(
+            [pts - veh[..., None, :2], np.broadcast_to(-veh[..., None, 2:3], (7, 9, 5, 1))], -1
+        )
+        depth = np.sum(r * down, axis=-1)
+        front = depth > 1e-9
+        safe = np.where(front, depth, 1.0)
+        want = np.stack(
+            [
+                np.where(
+                    front, np.sum(r * right, -1) / (safe * math.tan(cam.fov_h_rad / 2)), np.inf
+                ),
+                np.where(
+                    front, np.sum(r * forward, -1) / (safe * math.tan(cam.fov_v_rad / 2)), np.inf
+                ),
+            ],
+            axis=-1,
+        )
+        got = image_coords(pts, veh, phi, theta, cam)
+        assert got.shape == want.shape
+        assert np.array_equal(got.view(np.int64), want.view(np.int64))
 
 
 def test_edge_and_buffer_predicates() -> None:

@@ -217,3 +217,26 @@ def test_lean_limit_applies_to_the_true_angles_of_a_shifted_state() -> None:
     theta = np.cumsum(v[:, 1] * dur)
     assert np.all(lean_rad(phi, theta) <= LEAN + 1e-6)
     assert lean_rad(phi, theta).max() > 0.9 * LEAN
+
+
+def test_a_failed_solve_falls_back_to_the_gain_for_that_run_alone() -> None:
+    """A lean far outside the octagon cannot be brought back within a block at the rate
+    limit: DAQP finds the hard lean rows infeasible, that run takes the gain step (counted,
+    ``last_v`` zero, its workspace set up afresh); the other run is solved as alone."""
+    gimbaled = False
+    t = _tables(gimbaled)
+    mpc, solo = _mpc(gimbaled, n_runs=2), _mpc(gimbaled)
+    x = np.zeros((2, NX))
+    x[:, Z] = 60.0
+    x[0, PHI_C] = 1.4  # rad: beyond the 38 deg octagon by far more than a step's rate
+    x[1, X] = 3.0
+    y = np.stack([_ref(t, 3.0, -2.0, 62.0), _ref(t, -1.0, 2.0, 58.0)])
+    for _ in range(2):  # the second solve sets the failed run's workspace up afresh
+        u = mpc.solve(x, y, [60.0, 60.0])
+        u1 = solo.solve(x[1:], y[1:], [60.0])
+        b = int(np.searchsorted(t.edges, 60.0, side="right") - 1)
+        np.testing.assert_array_equal(u[0], mpc_gain_step(t, x[0], y[0], float(t.z_rep[b])))
+        np.testing.assert_array_equal(u[1], u1[0])
+        np.testing.assert_array_equal(mpc.last_v[0], 0.0)
+        np.testing.assert_array_equal(mpc.last_v[1], solo.last_v[0])
+    assert mpc.n_fallbacks.tolist() == [2, 0] and solo.n_fallbacks.tolist() == [0]
