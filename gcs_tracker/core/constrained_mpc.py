@@ -322,8 +322,8 @@ class ConstrainedMpc:
         band = np.asarray(band_index(np.asarray(z_m, dtype=np.float64), t.edges)).tolist()
         f, hi, lo = self._qp_data(band, x, y, angle_shift_rad)
         # each run's workspace for its band keeps the last working set (warm start)
-        v_all = np.empty((n_b, self.last_v.shape[1]))
-        flags = np.empty(n_b)
+        v_all = np.zeros((n_b, self.last_v.shape[1]))
+        flags = np.zeros(n_b)
         models = self._models
         for r, bi in enumerate(band):
             model = models.get((r, bi))
@@ -331,8 +331,10 @@ class ConstrainedMpc:
                 model = self._new_model(r, bi, f[r], hi[r], lo[r])
             else:
                 model.update(f=f[r], bupper=hi[r], blower=lo[r])
-            v, _, flags[r], _ = model.solve()
-            v_all[r] = v
+            v, _, flag, _ = model.solve()
+            flags[r] = flag
+            if flag >= 1:  # a failed solve's v is not used
+                v_all[r] = v
         failed = (flags < 1) | ~np.isfinite(v_all.sum(axis=1))
         u = v_all[:, :NU].copy()
         for r in np.flatnonzero(failed).tolist():
