@@ -1,0 +1,196 @@
+"""The best flight time any framing rule could give: an oracle that frames the truth.
+
+Normalised flight time (:mod:`gcs_tracker.sim.metrics`) is hover thrust over the time
+mean of the truth model's thrust. Along a given vehicle path the truth model
+(:mod:`sim_vehicle.dynamics`) fixes that thrust: its velocity equation
+
+    dv/dt = thrust01 TW g n + g_down - D v
+
+solved for the thrust vector gives ``thrust01 = |a + D v + g e_up| / (TW g)``
+(:func:`path_thrust01`), with ``D = diag(c_d, c_d, c_dz)`` from :class:`HexParams`.
+
+The oracle path (:func:`oracle_path`) is the least one a nadir frame allows: over the
+centre of the true targets' bounding rectangle, at the lowest altitude whose frame holds
+every true target (:func:`core.camera.required_altitude_m`, clamped to the allowed
+range), starting where the sessions start (``start_alt_m``) and climbing at most
+``climb_m_s`` until it meets that altitude. ``lead_s`` frames the truth ``lead_s``
+ahead instead (what a rule that must frame ``t + H`` ahead of time needs); past the last
+sample the truth is extrapolated at its last velocity.
+
+:func:`thrust_budget` splits a flown session's mean thrust into what the physics of its
+own path asks (lean from drag at its speed, the climb) and the rest.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+from scipy.ndimage import uniform_filter1d
+
+from gcs_tracker.core.camera import required_altitude_m
+from gcs_tracker.core.params import AltitudeParams, CameraParams
+from gcs_tracker.errors import InputError
+from gcs_tracker.sim.metrics import time_average
+from sim_vehicle.dynamics import HexParams
+
+FloatArray = npt.NDArray[np.float64]
+
+#: the oracle's largest climb rate (m/s) from the start altitude to the framing altitude
+CLIMB_M_S = 5.0
+#: the window (s) over which the oracle's velocity is averaged before differentiating it
+#: (the truth is piecewise linear between 1 s fixes: its acceleration is a train of kicks)
+SMOOTH_S = 1.0
+
+
+def path_thrust01(
+    t_s: npt.ArrayLike,
+    pos_m: npt.ArrayLike,
+    hex_params: HexParams,
+    smooth_s: float = 0.0,
+    with_acceleration: bool = True,
+) -> FloatArray:
+    """The truth model's normalised thrust that flies the path ``pos_m``. (batch)
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n,)
+        Uniform sample times.
+    pos_m : array_like, shape (..., n, 3)
+        ENU path (z = altitude).
+    hex_params : HexParams
+        Drag, thrust-to-weight and gravity of the truth model.
+    smooth_s : float
+        Moving-average window (s) of the velocity before it is differentiated (0: none).
+    with_acceleration : bool
+        False: the steady thrust of each sample's velocity (``a = 0``).
+
+    Returns
+    -------
+    ndarray, shape (..., n)
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    p = np.asarray(pos_m, dtype=np.float64)
+    if t.ndim != 1 or t.size < 3 or p.shape[-2:] != (t.size, 3):
+        raise InputError(f"need t_s (n >= 3,) and pos_m (..., n, 3); got {t.shape}, {p.shape}")
+    dt = float(t[1] - t[0])
+    if not (dt > 0 and np.allclose(np.diff(t), dt)):
+        raise InputError("t_s must be uniform and increasing")
+    v = np.gradient(p, dt, axis=-2)
+    width = round(smooth_s / dt)
+    if width > 1:
+        v = uniform_filter1d(v, width, axis=-2, mode="nearest")
+    a = np.gradient(v, dt, axis=-2) if with_acceleration else np.zeros_like(v)
+    g = hex_params.g_m_s2
+    drag = np.array([hex_params.c_d_per_s, hex_params.c_d_per_s, hex_params.c_dz_per_s])
+    force = a + drag * v + np.array([0.0, 0.0, g])
+    out: FloatArray = np.linalg.norm(force, axis=-1) / (hex_params.thrust_to_weight * g)
+    return out
+
+
+def flight_time_pct(
+    t_s: npt.ArrayLike, thrust01: npt.ArrayLike, hex_params: HexParams
+) -> FloatArray:
+    """Normalised flight time (%): hover thrust over the time-mean thrust, as the metric."""
+    out: FloatArray = 100.0 * hex_params.hover_thrust01 / time_average(thrust01, t_s)
+    return out
+
+
+def _truth_at(t_s: FloatArray, truth_m: FloatArray, lead_s: float) -> FloatArray:
+    """The truth ``lead_s`` later, (..., n, T, 2); extrapolated at the last velocity."""
+    if lead_s == 0.0:
+        return truth_m
+    tq = t_s + lead_s
+    flat = np.moveaxis(truth_m, -3, -1)  # (..., T, 2, n)
+    idx = np.interp(tq, t_s, np.arange(t_s.size, dtype=np.float64))
+    lo = np.clip(np.floor(idx).astype(np.intp), 0, t_s.size - 2)
+    w = idx - lo
+    inside = flat[..., lo] * (1.0 - w) + flat[..., lo + 1] * w
+    last_v = (flat[..., -1] - flat[..., -2]) / (t_s[-1] - t_s[-2])
+    beyond = np.maximum(tq - t_s[-1], 0.0)
+    out = inside + last_v[..., None] * beyond
+    return np.moveaxis(out, -1, -3)
+
+
+def oracle_path(
+    t_s: npt.ArrayLike,
+    truth_m: npt.ArrayLike,
+    camera: CameraParams,
+    altitude: AltitudeParams,
+    start_alt_m: float,
+    lead_s: float = 0.0,
+    climb_m_s: float = CLIMB_M_S,
+) -> tuple[FloatArray, FloatArray]:
+    """The least path whose nadir frame holds the true targets (module docstring). (batch)
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n,)
+    truth_m : array_like, shape (..., n, T, 2)
+        True target positions.
+    camera, altitude : the frame (FOV, buffer) and the allowed altitude range.
+    start_alt_m : float
+        Where every session starts.
+    lead_s : float
+        Frame the truth this much later (0: now).
+    climb_m_s : float
+        Largest climb rate from the start to the framing altitude.
+
+    Returns
+    -------
+    pos_m : ndarray, shape (..., n, 3)
+        The path (bounding-rectangle centre, altitude).
+    need_m : ndarray, shape (..., n)
+        The framing altitude (clamped) before the climb limit.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    tr = _truth_at(t, np.asarray(truth_m, dtype=np.float64), lead_s)
+    if tr.ndim < 3 or tr.shape[-1] != 2 or tr.shape[-3] != t.size:
+        raise InputError(f"truth_m must have shape (..., {t.size}, T, 2), got {tr.shape}")
+    centre = 0.5 * (tr.min(axis=-2) + tr.max(axis=-2))  # (..., n, 2)
+    need = required_altitude_m(tr - centre[..., None, :], camera)
+    need = np.clip(need, altitude.z_min_m, altitude.z_max_m)
+    z = np.minimum(need, start_alt_m + climb_m_s * (t - t[0]))
+    pos: FloatArray = np.concatenate([centre, z[..., None]], axis=-1)
+    return pos, np.asarray(need, dtype=np.float64)
+
+
+def thrust_budget(
+    t_s: npt.ArrayLike,
+    vel_m_s: npt.ArrayLike,
+    tilt_rad: npt.ArrayLike,
+    thrust01: npt.ArrayLike,
+    hex_params: HexParams,
+) -> dict[str, FloatArray]:
+    """Flight times (%) of a flown session's thrust and of what its physics asks. (batch)
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n,)
+    vel_m_s : array_like, shape (..., n, 3)
+        The vehicle's ENU velocity.
+    tilt_rad, thrust01 : array_like, shape (..., n)
+        Its tilt and its true thrust.
+    hex_params : HexParams
+
+    Returns
+    -------
+    dict of ndarray, shape (...)
+        ``measured`` (the thrust), ``tilt_climb`` (hover x (1 + c_dz vz / g) / cos(tilt),
+        sample by sample), ``steady`` (the steady thrust at the vehicle's velocity:
+        lean from drag at its speed and the climb, no acceleration), ``lean_alone``
+        (hover / cos(tilt)), ``speed_lean`` (the steady thrust of the horizontal
+        velocity alone).
+    """
+    v = np.asarray(vel_m_s, dtype=np.float64)
+    tl = np.asarray(tilt_rad, dtype=np.float64)
+    g = hex_params.g_m_s2
+    hover = hex_params.hover_thrust01
+    climb = 1.0 + hex_params.c_dz_per_s * v[..., 2] / g
+    side = hex_params.c_d_per_s * np.hypot(v[..., 0], v[..., 1]) / g
+    return {
+        "measured": flight_time_pct(t_s, thrust01, hex_params),
+        "tilt_climb": flight_time_pct(t_s, hover * climb / np.cos(tl), hex_params),
+        "steady": flight_time_pct(t_s, hover * np.hypot(climb, side), hex_params),
+        "lean_alone": flight_time_pct(t_s, hover / np.cos(tl), hex_params),
+        "speed_lean": flight_time_pct(t_s, hover * np.hypot(1.0, side), hex_params),
+    }

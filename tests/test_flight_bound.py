@@ -1,0 +1,125 @@
+"""The flight-time bound: the truth model's thrust along a path, and the oracle's frame."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gcs_tracker import frames
+from gcs_tracker.core.camera import image_coords, in_frame
+from gcs_tracker.core.params import AltitudeParams, CameraParams
+from gcs_tracker.errors import InputError
+from gcs_tracker.sim.flight_bound import (
+    flight_time_pct,
+    oracle_path,
+    path_thrust01,
+    thrust_budget,
+)
+from sim_vehicle import dynamics
+from sim_vehicle.dynamics import HexParams
+
+
+def _fly(n: int, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A truth-model flight with smoothly varying lean and thrust: (t, ENU path, thrust01)."""
+    hexp = HexParams()
+    state = dynamics.hover_state(1, 50.0, hexp)
+    t = dt_s * np.arange(n)
+    pos = np.empty((n, 3))
+    thrust = np.empty(n)
+    for k, tk in enumerate(t):
+        pos[k] = frames.ned_to_enu(state.pos_ned_m)[0]
+        thrust[k] = state.thrust01[0]
+        roll = np.array([0.3 * math.sin(0.2 * tk)])
+        pitch = np.array([-0.2 + 0.1 * math.cos(0.15 * tk)])
+        thr = np.array([0.56 + 0.05 * math.sin(0.1 * tk)])
+        state = dynamics.step(state, roll, pitch, thr, dt_s, hexp)
+    return t, pos, thrust
+
+
+def test_path_thrust_is_the_truth_models_thrust_along_its_own_flight() -> None:
+    t, pos, thrust = _fly(400, 0.1)
+    got = path_thrust01(t, pos, HexParams())
+    # central differences of a smooth path: the ends (one-sided) are left out
+    np.testing.assert_allclose(got[5:-5], thrust[5:-5], rtol=5e-3)
+    assert flight_time_pct(t[5:-5], got[5:-5], HexParams()) == pytest.approx(
+        flight_time_pct(t[5:-5], thrust[5:-5], HexParams()), rel=1e-3
+    )
+
+
+def test_steady_climb_and_lean_cost_the_drag_balance() -> None:
+    hexp = HexParams()
+    t = 0.1 * np.arange(100)
+    vel = np.array([6.0, 8.0, 1.5])  # 10 m/s over ground, climbing 1.5 m/s
+    pos = vel * t[:, None]
+    got = path_thrust01(t, pos, hexp, smooth_s=1.0)
+    side = hexp.c_d_per_s * 10.0 / hexp.g_m_s2
+    want = 0.5 * math.hypot(1.0 + 0.06 * 1.5, side)
+    np.testing.assert_allclose(got, want, rtol=1e-9)
+    # the steady form (no acceleration) is the same on a straight line
+    np.testing.assert_allclose(path_thrust01(t, pos, hexp, with_acceleration=False), want)
+
+
+def test_path_thrust_rejects_a_non_uniform_grid() -> None:
+    t = np.array([0.0, 0.1, 0.3, 0.4])
+    with pytest.raises(InputError, match="uniform"):
+        path_thrust01(t, np.zeros((4, 3)), HexParams())
+
+
+@pytest.mark.parametrize("fov_h_deg, fov_v_deg", [(70.0, 70.0), (60.0, 90.0)])
+def test_oracle_altitude_is_the_least_that_frames_every_true_target(
+    fov_h_deg: float, fov_v_deg: float
+) -> None:
+    rng = np.random.default_rng(3)
+    cam = CameraParams(fov_h_rad=math.radians(fov_h_deg), fov_v_rad=math.radians(fov_v_deg))
+    alt = AltitudeParams(z_min_m=1.0, z_max_m=5000.0)
+    t = np.arange(20.0)
+    truth = rng.normal(0.0, 80.0, (2, t.size, 5, 2)) + np.array([300.0, -200.0])
+    pos, need = oracle_path(t, truth, cam, alt, start_alt_m=1000.0)
+    np.testing.assert_allclose(pos[..., 2], need)
+    half_extent = 0.5 * (truth.max(axis=-2) - truth.min(axis=-2))  # (2, n, 2)
+    tan_half = np.tan(np.radians([fov_h_deg, fov_v_deg]) / 2.0)
+    np.testing.assert_allclose(need, (half_extent / tan_half).max(axis=-1))
+    zero = np.zeros(pos.shape[:-1])
+    # the extreme targets sit on the frame's edge: a hair higher holds them all
+    above = pos.copy()
+    above[..., 2] *= 1.0 + 1e-9
+    assert in_frame(image_coords(truth, above, zero, zero, cam)).all()  # the true projection
+    lower = pos.copy()
+    lower[..., 2] *= 0.99
+    assert (~in_frame(image_coords(truth, lower, zero, zero, cam))).any(axis=-1).all()
+
+
+def test_oracle_climbs_from_the_start_and_leads_along_the_truth() -> None:
+    cam = CameraParams()
+    alt = AltitudeParams(z_min_m=10.0, z_max_m=1000.0)
+    t = np.arange(0.0, 30.0, 0.5)
+    # two targets at +-d east of a centre moving north at 4 m/s, d growing 1 m/s
+    d = 50.0 + t
+    truth = np.stack(
+        [np.stack([-d, 4.0 * t], -1), np.stack([d, 4.0 * t], -1)], axis=-2
+    )  # (n, 2, 2)
+    pos, need = oracle_path(t, truth, cam, alt, start_alt_m=20.0, climb_m_s=5.0)
+    np.testing.assert_allclose(need, d / math.tan(math.radians(35.0)))
+    np.testing.assert_allclose(pos[..., 2], np.minimum(need, 20.0 + 5.0 * t))
+    ahead, need_h = oracle_path(t, truth, cam, alt, start_alt_m=20.0, lead_s=5.0)
+    # the truth 5 s later, extrapolated at its last velocity past the end
+    np.testing.assert_allclose(need_h, (d + 5.0) / math.tan(math.radians(35.0)))
+    np.testing.assert_allclose(ahead[..., 1], 4.0 * (t + 5.0))
+
+
+def test_thrust_budget_of_a_steady_leaning_climb() -> None:
+    hexp = HexParams()
+    n = 50
+    t = 0.1 * np.arange(n)
+    vel = np.tile([0.0, 12.0, 1.0], (n, 1))
+    side = hexp.c_d_per_s * 12.0 / hexp.g_m_s2
+    climb = 1.0 + hexp.c_dz_per_s * 1.0 / hexp.g_m_s2
+    tilt = np.full(n, math.atan2(side, climb))  # the tilt that balances drag and climb
+    thrust = np.full(n, 0.5 * math.hypot(climb, side))
+    out = thrust_budget(t, vel, tilt, thrust, hexp)
+    for key in ("measured", "tilt_climb", "steady"):
+        assert float(out[key]) == pytest.approx(100.0 / math.hypot(climb, side), rel=1e-9)
+    assert float(out["speed_lean"]) == pytest.approx(100.0 / math.hypot(1.0, side), rel=1e-9)
+    assert float(out["lean_alone"]) == pytest.approx(100.0 * math.cos(tilt[0]), rel=1e-9)
