@@ -23,14 +23,13 @@ from dataclasses import replace
 
 import numpy as np
 
-from gcs_tracker.core.altitude_ramp import AltitudeRamp
-from gcs_tracker.core.params import TrackerParams
 from gcs_tracker.sim.closed_loop import SimConfig, simulate_batch
 from gcs_tracker.sim.flight_bound import (
     SMOOTH_S,
     flight_time_pct,
     oracle_path,
     path_thrust01,
+    ramped_altitude_m,
     thrust_budget,
 )
 from gcs_tracker.sim.metrics import tilt_rad
@@ -38,17 +37,6 @@ from gcs_tracker.sim.studies import particle_generator, scenario_for_run, study_
 from gcs_tracker.sim.traces import scan_catalogue
 
 SNAP_S = (30.0, 60.0, 120.0, 180.0, 240.0, 299.9)
-
-
-def _ramped(t: np.ndarray, need_m: np.ndarray, params: TrackerParams, start_m: float) -> np.ndarray:
-    """The altitude the tracker's own ramp asks now, step by step, for the plan's needs."""
-    ramp = AltitudeRamp(need_m.shape[0], params.horizon, params.altitude)
-    runs = np.arange(need_m.shape[0])
-    out = np.empty_like(need_m)
-    z_now = np.full(need_m.shape[0], start_m)
-    for k, tk in enumerate(t):
-        out[:, k] = ramp.profile(runs, float(tk), need_m[:, k], z_now)[:, 0]
-    return out
 
 
 def _row(kind: str, camera: str, seed: int, runs: int) -> None:
@@ -74,7 +62,7 @@ def _row(kind: str, camera: str, seed: int, runs: int) -> None:
     h_pos, h_need = oracle_path(t, truth, cam, alt, sim.start_alt_m, lead_s=horizon_s)
     plan_z = np.stack([r.planned_z_m for r in recs])
     rule_pos = h_pos.copy()
-    rule_pos[..., 2] = _ramped(t, plan_z, params, sim.start_alt_m)
+    rule_pos[..., 2] = ramped_altitude_m(t, plan_z, params.horizon, alt, sim.start_alt_m)
 
     def ft(pos: np.ndarray, steady: bool = False) -> float:
         th = path_thrust01(t, pos, hexp, SMOOTH_S, with_acceleration=not steady)

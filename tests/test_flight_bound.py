@@ -8,13 +8,15 @@ import numpy as np
 import pytest
 
 from gcs_tracker import frames
+from gcs_tracker.core.altitude_ramp import DESCENT_M_S
 from gcs_tracker.core.camera import image_coords, in_frame
-from gcs_tracker.core.params import AltitudeParams, CameraParams
+from gcs_tracker.core.params import AltitudeParams, CameraParams, HorizonParams
 from gcs_tracker.errors import InputError
 from gcs_tracker.sim.flight_bound import (
     flight_time_pct,
     oracle_path,
     path_thrust01,
+    ramped_altitude_m,
     thrust_budget,
 )
 from sim_vehicle import dynamics
@@ -123,3 +125,19 @@ def test_thrust_budget_of_a_steady_leaning_climb() -> None:
         assert float(out[key]) == pytest.approx(100.0 / math.hypot(climb, side), rel=1e-9)
     assert float(out["speed_lean"]) == pytest.approx(100.0 / math.hypot(1.0, side), rel=1e-9)
     assert float(out["lean_alone"]) == pytest.approx(100.0 * math.cos(tilt[0]), rel=1e-9)
+
+
+def test_ramp_replay_asks_the_ramps_altitude_now() -> None:
+    hz = HorizonParams()
+    alt = AltitudeParams(z_min_m=10.0, z_max_m=1000.0)
+    t = hz.dt_s * np.arange(200)
+    need = np.where(t < 10.0, 100.0, 40.0)[None, :]  # a step up from 20 m, then a drop
+    got = ramped_altitude_m(t, need, hz, alt, start_alt_m=20.0)[0]
+    assert got[0] == pytest.approx(20.0)  # the first profile starts where the vehicle is
+    # the ramp restarts every step: a first-order approach to the goal with time constant H
+    assert 20.0 < got[10] < got[40] < 100.0
+    assert got[99] == pytest.approx(100.0 - 80.0 * (1.0 - hz.dt_s / hz.horizon_s) ** 99, abs=1e-6)
+    # after the need drops to 40 m the goal comes down at the ramp's descent limit at most
+    fall = -np.diff(got[100:])
+    assert np.all(fall <= DESCENT_M_S * hz.dt_s + 1e-9)
+    assert got[-1] > 40.0

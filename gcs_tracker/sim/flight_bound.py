@@ -17,8 +17,10 @@ range), starting where the sessions start (``start_alt_m``) and climbing at most
 ahead instead (what a rule that must frame ``t + H`` ahead of time needs); past the last
 sample the truth is extrapolated at its last velocity.
 
-:func:`thrust_budget` splits a flown session's mean thrust into what the physics of its
-own path asks (lean from drag at its speed, the climb) and the rest.
+:func:`ramped_altitude_m` replays the tracker's altitude ramp over a recorded plan (the
+altitude today's rule asks). :func:`thrust_budget` splits a flown session's mean thrust
+into what the physics of its own path asks (lean from drag at its speed, the climb) and
+the rest.
 """
 
 from __future__ import annotations
@@ -27,8 +29,9 @@ import numpy as np
 import numpy.typing as npt
 from scipy.ndimage import uniform_filter1d
 
+from gcs_tracker.core.altitude_ramp import AltitudeRamp
 from gcs_tracker.core.camera import required_altitude_m
-from gcs_tracker.core.params import AltitudeParams, CameraParams
+from gcs_tracker.core.params import AltitudeParams, CameraParams, HorizonParams
 from gcs_tracker.errors import InputError
 from gcs_tracker.sim.metrics import time_average
 from sim_vehicle.dynamics import HexParams
@@ -152,6 +155,44 @@ def oracle_path(
     z = np.minimum(need, start_alt_m + climb_m_s * (t - t[0]))
     pos: FloatArray = np.concatenate([centre, z[..., None]], axis=-1)
     return pos, np.asarray(need, dtype=np.float64)
+
+
+def ramped_altitude_m(
+    t_s: npt.ArrayLike,
+    need_m: npt.ArrayLike,
+    horizon: HorizonParams,
+    altitude: AltitudeParams,
+    start_alt_m: float,
+) -> FloatArray:
+    """The altitude the tracker's ramp (:class:`core.altitude_ramp.AltitudeRamp`) asks now.
+
+    Replays the ramp over a recorded plan: at each sample the plan's framing altitude
+    ``need_m`` (the goal at ``t + H``) goes in and the profile's first point comes out.
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n,)
+    need_m : array_like, shape (B, n)
+        The plan's (clamped) framing altitude at each sample.
+    horizon, altitude : the tracker's horizon and altitude range.
+    start_alt_m : float
+        Where the sessions start (the first profile starts there).
+
+    Returns
+    -------
+    ndarray, shape (B, n)
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    need = np.asarray(need_m, dtype=np.float64)
+    if need.ndim != 2 or need.shape[1] != t.size:
+        raise InputError(f"need_m must have shape (B, {t.size}), got {need.shape}")
+    ramp = AltitudeRamp(need.shape[0], horizon, altitude)
+    runs = np.arange(need.shape[0])
+    z_now = np.full(need.shape[0], start_alt_m)
+    out = np.empty_like(need)
+    for k, tk in enumerate(t.tolist()):
+        out[:, k] = ramp.profile(runs, tk, need[:, k], z_now)[:, 0]
+    return out
 
 
 def thrust_budget(
