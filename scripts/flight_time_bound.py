@@ -6,6 +6,9 @@ buffer``) and prints, per configuration, the flight time (%) of:
 - ``oracle now``: the least nadir path framing the true targets at every instant
   (:func:`gcs_tracker.sim.flight_bound.oracle_path`), flown by the truth model;
 - ``oracle t+H``: the same, framing the truth H ahead;
+- ``oracle, tilted frame`` (fixed camera): the body-fixed camera's tilted frame at the
+  steady lean the group's speed needs
+  (:func:`gcs_tracker.sim.flight_bound.fixed_camera_oracle_path`), on the fixes' 1 s grid;
 - ``rule alt``: the group's path at the altitude today's rule asks (every particle at
   t + H framed, through the tracker's altitude ramp);
 - ``measured``: the sessions' own thrust;
@@ -26,6 +29,7 @@ import numpy as np
 from gcs_tracker.sim.closed_loop import SimConfig, simulate_batch
 from gcs_tracker.sim.flight_bound import (
     SMOOTH_S,
+    fixed_camera_oracle_path,
     flight_time_pct,
     oracle_path,
     path_thrust01,
@@ -88,6 +92,20 @@ def _row(kind: str, camera: str, seed: int, runs: int) -> None:
     for name, pos in (("oracle now", now_pos), ("oracle t+H", h_pos), ("rule alt", rule_pos)):
         end = float(np.mean(pos[:, -1, 2]))
         print(f"| {name} | {ft(pos):.1f} | {ft(pos, True):.1f} | {climb[name]:.2f} | {end:.0f} |")
+    if camera == "fixed":  # the tilted frame at the steady lean, on the 1 s grid of the fixes
+        every = round(1.0 / sim.dt_s)
+        t1, truth1 = t[::every], truth[:, ::every]
+        f_pos, _ = fixed_camera_oracle_path(t1, truth1, cam, alt, sim.start_alt_m, hexp)
+        n_pos, _ = oracle_path(t1, truth1, cam, alt, sim.start_alt_m)
+        f_ft, n_ft = (
+            float(np.mean(flight_time_pct(t1, path_thrust01(t1, p, hexp, SMOOTH_S), hexp)))
+            for p in (f_pos, n_pos)
+        )
+        f_end = float(np.mean(f_pos[:, -1, 2]))
+        print(
+            f"| oracle, tilted frame (1 s grid; nadir there {n_ft:.1f}) | {f_ft:.1f} | | "
+            f"{(f_end - sim.start_alt_m) / span:.2f} | {f_end:.0f} |"
+        )
     end_meas = float(np.mean([r.vehicle_pos_m[-1, 2] for r in recs]))
     print(
         f"| measured | {measured:.1f} | {budget['steady']:.1f} | {climb['measured']:.2f} | "

@@ -9,15 +9,18 @@ import pytest
 
 from gcs_tracker import frames
 from gcs_tracker.core.altitude_ramp import DESCENT_M_S
-from gcs_tracker.core.camera import image_coords, in_frame
+from gcs_tracker.core.camera import image_coords, in_frame, required_altitude_m
 from gcs_tracker.core.params import AltitudeParams, CameraParams, HorizonParams
 from gcs_tracker.errors import InputError
 from gcs_tracker.sim.flight_bound import (
+    fixed_camera_oracle_path,
     flight_time_pct,
     oracle_path,
     path_thrust01,
     ramped_altitude_m,
+    steady_attitude_rad,
     thrust_budget,
+    tilted_frame_altitude_m,
 )
 from sim_vehicle import dynamics
 from sim_vehicle.dynamics import HexParams
@@ -141,3 +144,45 @@ def test_ramp_replay_asks_the_ramps_altitude_now() -> None:
     fall = -np.diff(got[100:])
     assert np.all(fall <= DESCENT_M_S * hz.dt_s + 1e-9)
     assert got[-1] > 40.0
+
+
+def test_steady_attitude_leans_into_the_velocity_by_the_drag_balance() -> None:
+    hexp = HexParams()
+    lean = math.atan(hexp.c_d_per_s * 10.0 / hexp.g_m_s2)
+    phi, theta = steady_attitude_rad(np.array([[10.0, 0.0], [0.0, 10.0]]), hexp)
+    np.testing.assert_allclose(phi, [lean, 0.0], atol=1e-12)
+    np.testing.assert_allclose(theta, [0.0, lean], atol=1e-12)
+
+
+def test_tilted_frame_altitude_is_the_nadir_one_when_level_and_frames_when_tilted() -> None:
+    rng = np.random.default_rng(5)
+    cam = CameraParams(gimbaled=False, fov_h_rad=math.radians(60.0), fov_v_rad=math.radians(80.0))
+    pts = rng.normal(0.0, 60.0, (5, 2)) + np.array([100.0, 50.0])
+    z_level, _ = tilted_frame_altitude_m(pts, 0.0, 0.0, cam, z_min_m=1.0)
+    centre = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+    assert z_level == pytest.approx(float(required_altitude_m(pts - centre, cam)), rel=1e-7)
+    for phi, theta in ((0.3, 0.0), (0.0, -0.25), (0.2, 0.15)):
+        z, xy = tilted_frame_altitude_m(pts, phi, theta, cam, z_min_m=1.0)
+        veh = np.array([xy[0], xy[1], z * (1.0 + 1e-9)])
+        coords = image_coords(pts, veh, phi, theta, cam)  # the true tilted projection
+        assert in_frame(coords).all()
+        assert np.max(np.abs(coords)) == pytest.approx(1.0, abs=1e-6)  # a point on the edge
+
+
+def test_fixed_camera_oracle_is_the_nadir_one_for_a_standing_group_and_lower_when_moving() -> None:
+    cam = CameraParams(gimbaled=False)
+    alt = AltitudeParams(z_min_m=10.0, z_max_m=1000.0)
+    t = np.arange(0.0, 10.0, 1.0)
+    # two targets 100 m apart along their track, both moving (or not) north
+    for speed, lower in ((0.0, False), (10.0, True)):
+        north = speed * t
+        truth = np.stack(
+            [np.stack([0 * t, north - 50.0], -1), np.stack([0 * t, north + 50.0], -1)], 1
+        )
+        pos, need = fixed_camera_oracle_path(t, truth[None], cam, alt, 1000.0, HexParams())
+        _, nadir = oracle_path(t, truth[None], cam, alt, 1000.0)
+        np.testing.assert_allclose(pos[0, :, 1], north)  # the group's centre
+        if lower:  # the tilted frame is longer along the lean
+            assert np.all(need < 0.95 * nadir)
+        else:
+            np.testing.assert_allclose(need, nadir, rtol=1e-7)

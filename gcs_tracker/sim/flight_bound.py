@@ -28,9 +28,10 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 from scipy.ndimage import uniform_filter1d
+from scipy.optimize import linprog
 
 from gcs_tracker.core.altitude_ramp import AltitudeRamp
-from gcs_tracker.core.camera import required_altitude_m
+from gcs_tracker.core.camera import camera_axes, required_altitude_m
 from gcs_tracker.core.params import AltitudeParams, CameraParams, HorizonParams
 from gcs_tracker.errors import InputError
 from gcs_tracker.sim.metrics import time_average
@@ -155,6 +156,122 @@ def oracle_path(
     z = np.minimum(need, start_alt_m + climb_m_s * (t - t[0]))
     pos: FloatArray = np.concatenate([centre, z[..., None]], axis=-1)
     return pos, np.asarray(need, dtype=np.float64)
+
+
+def steady_attitude_rad(
+    vel_m_s: npt.ArrayLike, hex_params: HexParams
+) -> tuple[FloatArray, FloatArray]:
+    """The paper-frame ``(phi, theta)`` whose thrust balances drag at level velocity ``vel_m_s``.
+
+    Parameters
+    ----------
+    vel_m_s : array_like, shape (..., 2)
+        East/north velocity.
+    """
+    v = np.asarray(vel_m_s, dtype=np.float64)
+    fx, fy = hex_params.c_d_per_s * v[..., 0], hex_params.c_d_per_s * v[..., 1]
+    fz = np.full(fx.shape, hex_params.g_m_s2)
+    norm = np.sqrt(fx * fx + fy * fy + fz * fz)
+    # thrust direction (sin phi, sin theta cos phi, cos theta cos phi) (core.camera)
+    return np.arcsin(fx / norm), np.arctan2(fy, fz)
+
+
+def tilted_frame_altitude_m(
+    points_m: npt.ArrayLike,
+    phi_rad: float,
+    theta_rad: float,
+    camera: CameraParams,
+    z_min_m: float,
+) -> tuple[float, FloatArray]:
+    """Least altitude (and where) a body-fixed camera at ``(phi, theta)`` frames every point.
+
+    For a held attitude each frame edge is a plane through the camera, so "inside the
+    frame" is linear in the vehicle's position: ``|r . right| <= tan(h / 2) (r . down)``
+    and ``|r . forward| <= tan(v / 2) (r . down)`` with ``r = point - vehicle``
+    (:mod:`core.camera`). The least altitude is a linear programme in ``(x, y, z)``.
+
+    Parameters
+    ----------
+    points_m : array_like, shape (T, 2)
+    phi_rad, theta_rad : float
+        The held attitude (paper frame).
+    camera : CameraParams
+        FOV and buffer.
+    z_min_m : float
+
+    Returns
+    -------
+    z_m : float
+    xy_m : ndarray, shape (2,)
+        One vehicle position at that altitude.
+    """
+    pts = np.asarray(points_m, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 1:
+        raise InputError(f"points_m must have shape (T >= 1, 2), got {pts.shape}")
+    right, fwd, down = (a[0] for a in camera_axes(np.array([phi_rad]), np.array([theta_rad])))
+    usable = 1.0 - camera.buffer
+    th, tv = (usable * np.tan(f / 2.0) for f in (camera.fov_h_rad, camera.fov_v_rad))
+    planes = np.stack([right - th * down, -right - th * down, fwd - tv * down, -fwd - tv * down])
+    p3 = np.column_stack([pts, np.zeros(len(pts))])
+    # (p - veh) . a <= 0 for every point p and plane a:  -a . veh <= -p . a
+    a_ub = -np.repeat(planes, len(p3), axis=0)
+    b_ub = -(p3 @ planes.T).T.ravel()
+    res = linprog(
+        [0.0, 0.0, 1.0], A_ub=a_ub, b_ub=b_ub, bounds=[(None, None)] * 2 + [(z_min_m, None)]
+    )
+    if not res.success:
+        raise InputError(f"no altitude frames the points at this attitude: {res.message}")
+    return float(res.x[2]), np.asarray(res.x[:2], dtype=np.float64)
+
+
+def fixed_camera_oracle_path(
+    t_s: npt.ArrayLike,
+    truth_m: npt.ArrayLike,
+    camera: CameraParams,
+    altitude: AltitudeParams,
+    start_alt_m: float,
+    hex_params: HexParams,
+    climb_m_s: float = CLIMB_M_S,
+) -> tuple[FloatArray, FloatArray]:
+    """The oracle for a body-fixed camera: its tilted frame at the steady lean. (batch)
+
+    At each sample the vehicle holds the lean that drag at the group's velocity needs
+    (the bounding-rectangle centre's, averaged over ``SMOOTH_S``; :func:`steady_attitude_rad`)
+    and flies at the least altitude whose tilted frame holds every true target
+    (:func:`tilted_frame_altitude_m`), from ``start_alt_m`` climbing at most ``climb_m_s``.
+    The returned path keeps the group's centre horizontally (the stand-off moves with the
+    group), so its lean is the group's and only the altitude differs from :func:`oracle_path`.
+
+    Parameters
+    ----------
+    t_s : array_like, shape (n,)
+        Uniform sample times.
+    truth_m : array_like, shape (B, n, T, 2)
+
+    Returns
+    -------
+    pos_m : ndarray, shape (B, n, 3)
+    need_m : ndarray, shape (B, n)
+        The tilted frame's least altitude (clamped) before the climb limit.
+    """
+    t = np.asarray(t_s, dtype=np.float64)
+    tr = np.asarray(truth_m, dtype=np.float64)
+    if tr.ndim != 4 or tr.shape[1] != t.size or tr.shape[-1] != 2:
+        raise InputError(f"truth_m must have shape (B, {t.size}, T, 2), got {tr.shape}")
+    centre = 0.5 * (tr.min(axis=-2) + tr.max(axis=-2))  # (B, n, 2)
+    dt = float(t[1] - t[0])
+    vel = np.gradient(centre, dt, axis=1)
+    vel = uniform_filter1d(vel, max(round(SMOOTH_S / dt), 1), axis=1, mode="nearest")
+    phi, theta = steady_attitude_rad(vel, hex_params)
+    need = np.empty(tr.shape[:2])
+    for b, k in np.ndindex(*need.shape):
+        need[b, k], _ = tilted_frame_altitude_m(
+            tr[b, k], float(phi[b, k]), float(theta[b, k]), camera, altitude.z_min_m
+        )
+    need = np.minimum(need, altitude.z_max_m)
+    z = np.minimum(need, start_alt_m + climb_m_s * (t - t[0]))
+    pos: FloatArray = np.concatenate([centre, z[..., None]], axis=-1)
+    return pos, need
 
 
 def ramped_altitude_m(
