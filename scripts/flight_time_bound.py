@@ -97,14 +97,15 @@ def _row(kind: str, camera: str, seed: int, runs: int) -> None:
         t1, truth1 = t[::every], truth[:, ::every]
         f_pos, _ = fixed_camera_oracle_path(t1, truth1, cam, alt, sim.start_alt_m, hexp)
         n_pos, _ = oracle_path(t1, truth1, cam, alt, sim.start_alt_m)
-        f_ft, n_ft = (
-            float(np.mean(flight_time_pct(t1, path_thrust01(t1, p, hexp, SMOOTH_S), hexp)))
-            for p in (f_pos, n_pos)
+        f_ft, f_st, n_ft, n_st = (
+            float(np.mean(flight_time_pct(t1, path_thrust01(t1, q, hexp, SMOOTH_S, acc), hexp)))
+            for q in (f_pos, n_pos)
+            for acc in (True, False)
         )
         f_end = float(np.mean(f_pos[:, -1, 2]))
         print(
-            f"| oracle, tilted frame (1 s grid; nadir there {n_ft:.1f}) | {f_ft:.1f} | | "
-            f"{(f_end - sim.start_alt_m) / span:.2f} | {f_end:.0f} |"
+            f"| oracle, tilted frame (1 s grid; nadir there {n_ft:.1f} / {n_st:.1f}) | "
+            f"{f_ft:.1f} | {f_st:.1f} | {(f_end - sim.start_alt_m) / span:.2f} | {f_end:.0f} |"
         )
     end_meas = float(np.mean([r.vehicle_pos_m[-1, 2] for r in recs]))
     print(
