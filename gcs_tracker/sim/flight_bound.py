@@ -15,7 +15,10 @@ every true target (:func:`core.camera.required_altitude_m`, clamped to the allow
 range), starting where the sessions start (``start_alt_m``) and climbing at most
 ``climb_m_s`` until it meets that altitude. ``lead_s`` frames the truth ``lead_s``
 ahead instead (what a rule that must frame ``t + H`` ahead of time needs); past the last
-sample the truth is extrapolated at its last velocity.
+sample the truth is extrapolated at its last velocity. A body-fixed camera's oracle
+(:func:`fixed_camera_oracle_path`) holds the lean drag at the group's speed needs
+(:func:`steady_attitude_rad`) and flies at the least altitude whose tilted frame holds
+every true target (:func:`tilted_frame_altitude_m`, a linear programme).
 
 :func:`ramped_altitude_m` replays the tracker's altitude ramp over a recorded plan (the
 altitude today's rule asks). :func:`thrust_budget` splits a flown session's mean thrust
