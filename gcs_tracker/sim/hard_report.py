@@ -163,6 +163,10 @@ def write_hard(rows: Sequence[Row], out: Path, elapsed_s: float) -> list[Path]:
         "at the end of the session (every particle at t + H in the frame).",
         "",
         *flight_time_lines(rows),
+        "",
+        "What the best framing rule could do on the buffer study's runs, against an oracle "
+        "that knows where the targets truly are: `flight_bound.md` "
+        "(`python scripts/flight_time_bound.py --seed 1`).",
     ]
     lines += ["", "## Checks", ""]
     lines += [_check(ok, text) for ok, text in hard_checks(rows)]
