@@ -179,6 +179,7 @@ class TrackerParams:
     lean_feed_forward: bool = True  # lean the plan needs as reference, camera lead (core/lead.py)
     altitude_ramp: bool = True  # altitude ramped over the horizon (core/altitude_ramp.py)
     plan_blend: bool = True  # plan jumps blended in (core/reference_shaping.py)
+    nominal_centre: bool = True  # plan centre on the targets' nominal paths (core/nominal_path.py)
 
     def __post_init__(self) -> None:
         if self.mpc_mode not in ("gain", "qp"):

@@ -14,6 +14,7 @@ of the vehicle's attitude), applied in this order by :class:`ReferenceShaper`:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -21,10 +22,15 @@ import numpy.typing as npt
 
 from gcs_tracker.core.altitude_ramp import AltitudeRamp
 from gcs_tracker.core.lead import LeanFeedForward
+from gcs_tracker.core.nominal_path import NominalPaths
 from gcs_tracker.core.params import TrackerParams
+from gcs_tracker.core.prediction_store import PredictionStore
+from gcs_tracker.core.target_estimator import TargetEstimate
 from gcs_tracker.core.trajectory import Plan
+from gcs_tracker.errors import InputError
 
 FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
 
 #: time constant (s) with which the reference centre closes a jump of the plan
 BLEND_TAU_S = 1.0
@@ -79,15 +85,61 @@ class ReferenceShaper:
     """The plan blend, altitude ramp and lean feed-forward of ``B`` runs (module docstring).
 
     Each is on when its flag in ``params`` is (``plan_blend``, ``altitude_ramp``,
-    ``lean_feed_forward``).
+    ``lean_feed_forward``); with ``nominal_centre`` the plan's centre is drawn over the
+    targets' nominal paths (:mod:`core.nominal_path`, :meth:`summaries`).
+
+    Parameters
+    ----------
+    params : TrackerParams
+    n_runs : int
+    store : PredictionStore, optional
+        The runs' predictions (:meth:`summaries`; required with ``nominal_centre``).
     """
 
-    def __init__(self, params: TrackerParams, n_runs: int) -> None:
+    def __init__(
+        self, params: TrackerParams, n_runs: int, store: PredictionStore | None = None
+    ) -> None:
         hz, p = params.horizon, params
+        self._store = store
+        self.nominal: NominalPaths | None = None
+        if p.nominal_centre and store is not None:
+            speed = p.estimator.min_speed_m_s
+            self.nominal = NominalPaths(n_runs, hz, store.n_offsets, speed)
         self._blend = PlanBlend(n_runs, hz.n_points, hz.dt_s) if p.plan_blend else None
         self._ramp = AltitudeRamp(n_runs, hz, p.altitude) if p.altitude_ramp else None
         on = p.lean_feed_forward
         self._lead = LeanFeedForward(n_runs, hz.n_points, hz.dt_s, p.vehicle) if on else None
+
+    def summaries(
+        self,
+        t_s: float,
+        runs: npt.NDArray[np.intp],
+        active: BoolArray,
+        estimates: Sequence[Sequence[TargetEstimate | None]],
+        rngs: Sequence[np.random.Generator],
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`PredictionStore.summaries`, the means replaced by the nominal paths.
+
+        With ``nominal_centre`` off, the store's summaries as they are.
+        """
+        if self._store is None:
+            raise InputError("the reference shaper has no prediction store")
+        means, lo, hi = self._store.summaries(t_s, runs, active, estimates, rngs)
+        if self.nominal is not None:  # the centre over nominal paths, the altitude over particles
+            means = self.nominal.centres(t_s, runs, active, estimates)
+        return means, lo, hi
+
+    def expected_at_h(self, run: int) -> FloatArray:
+        """(T, 3, 2): :meth:`PredictionStore.at_h` with the mean the last plan used.
+
+        The nominal path's point at ``t + H`` with ``nominal_centre``, else the particle mean.
+        """
+        if self._store is None:
+            raise InputError("the reference shaper has no prediction store")
+        rows = self._store.at_h(run)
+        if self.nominal is not None:
+            rows[:, 0] = self.nominal.at_h(run)
+        return rows
 
     def shape(
         self, runs: npt.ArrayLike, t_s: float, plan: Plan, z_now_m: FloatArray

@@ -83,7 +83,8 @@ class TrackerRejection:
 class TargetPrediction:
     """One active target's prediction at ``t + H`` (east, north in metres).
 
-    ``mean_m`` is the particle mean; ``lo_m`` and ``hi_m`` the per-axis minimum and
+    ``mean_m`` is where the plan's centre expects it (its nominal path, or the particle
+    mean with ``nominal_centre`` off); ``lo_m`` and ``hi_m`` the per-axis minimum and
     maximum of its particles: the box the plan frames.
     """
 
@@ -332,7 +333,7 @@ class Tracker:
 
     def _predictions(self) -> tuple[TargetPrediction, ...]:
         """The predictions at ``t + H`` the step's plan framed, of the targets still active."""
-        rows = self._cycle.store.at_h(0)  # (T, 3, 2)
+        rows = self._cycle.shaper.expected_at_h(0)  # (T, 3, 2)
         out = []
         for tid in self.active_ids():
             mean, lo, hi = ((float(r[0]), float(r[1])) for r in rows[self._slots[tid]])

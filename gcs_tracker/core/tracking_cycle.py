@@ -156,7 +156,7 @@ class TrackingCycle:
         t, qp, fo = self.tables, params.mpc_mode == "qp", params.offset_free
         self._qp = ConstrainedMpc(t, params.vehicle, params.altitude, n_b) if qp else None
         self._dist = DisturbanceObserver(n_b, t.ad, t.bd, params.vehicle) if fo else None
-        self._shaper = ReferenceShaper(params, n_b)
+        self.shaper = ReferenceShaper(params, n_b, self.store)
         self._est: list[list[TargetEstimate | None]] = [[None] * n_targets for _ in range(n_b)]
         self._known: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
         self._stale: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
@@ -340,12 +340,12 @@ class TrackingCycle:
             prev = self._centre[runs]  # NaN unless resuming from a hold: nothing to limit
             self._had_plan[runs] = True
             self._hold[runs] = np.nan
-            means, lo, hi = self.store.summaries(t_s, runs, active, self._est, self._rngs)
+            means, lo, hi = self.shaper.summaries(t_s, runs, active, self._est, self._rngs)
             plan = plan_trajectory(means, lo, hi, active[runs], p.camera, p.altitude)
             dt_s = hz.dt_s if self._last_t_s is None else max(t_s - self._last_t_s, 1e-3)
             xy_lim, self._centre[runs] = resume_step(plan.xy_m, prev, dt_s, hz.dt_s)
             plan = replace(plan, xy_m=xy_lim)  # then blend, altitude ramp, lean:
-            plan, lean = self._shaper.shape(runs, t_s, plan, x[runs, 5])  # core.reference_shaping
+            plan, lean = self.shaper.shape(runs, t_s, plan, x[runs, 5])  # core.reference_shaping
             y_ref[runs] = reference_vector(plan, p.camera, hz, lean)  # eq. 2.8
             z_plan[runs] = plan.z_m
             z_need[runs] = plan.z_unclamped_m
@@ -360,7 +360,7 @@ class TrackingCycle:
             had = self._had_plan[idle, None]  # a run that had a plan resumes from its hold point
             self._centre[idle] = np.where(had, self._hold[idle, :2], np.nan)
             y_ref[idle] = hold_reference(self._hold[idle], p.camera, hz)
-            self._shaper.reset(np.flatnonzero(idle))
+            self.shaper.reset(np.flatnonzero(idle))
             z_plan[idle] = self._hold[idle, 2]
         z_now = x[:, 5]
         d, g, delayed = self._dist, p.vehicle.g_m_s2, obs_age_s + cmd_delay_s > 0.5 * hz.dt_s
