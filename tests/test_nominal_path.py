@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gcs_tracker.core.nominal_path import NominalPaths, nominal_paths
-from gcs_tracker.core.params import EstimatorParams, HorizonParams
+from gcs_tracker.core.params import EstimatorParams, HorizonParams, TrackerParams
 from gcs_tracker.core.particle_predictor import predict_particles
 from gcs_tracker.core.target_estimator import (
     ParticleInputs,
@@ -17,6 +17,7 @@ from gcs_tracker.core.target_estimator import (
     stack_estimates,
     update_estimate,
 )
+from gcs_tracker.core.tracking_cycle import TrackingCycle
 
 HZ = HorizonParams()
 EST = EstimatorParams()
@@ -112,3 +113,30 @@ def test_paths_are_sliced_after_the_fix_and_made_again_at_a_new_fix_or_when_run_
     mean = stack_estimates([moved]).mean[0]
     want = nominal_paths([5.0, 12.0], 3.0, mean, 3.2, HZ, EST.min_speed_m_s)
     np.testing.assert_allclose(both[0, 1], want)
+
+
+@pytest.mark.parametrize("nominal", [True, False])
+def test_the_tracking_cycle_plans_its_centre_over_the_nominal_paths(nominal: bool) -> None:
+    # one target weaving north at 8 m/s (its course spread over the window is 0.3 rad):
+    # the plan's centre is its nominal path; with nominal_centre off, the particle mean,
+    # which falls behind it
+    params = TrackerParams(nominal_centre=nominal)
+    cycle = TrackingCycle(params, 1, [np.random.default_rng(4)])
+    pos = np.zeros(2)
+    for k in range(8):
+        cog = 0.3 * (-1) ** k
+        cycle.add_fix(0, 0, float(k), pos, 8.0, cog % (2 * math.pi))
+        pos = pos + 8.0 * np.array([math.sin(cog), math.cos(cog)])
+    zero = np.zeros(1)
+    out = cycle.step(7.5, np.array([[0.0, 50.0, 30.0]]), np.zeros((1, 3)), zero, zero)
+    est = cycle.estimate(0, 0)
+    assert est is not None
+    inp = stack_estimates([est])
+    path = nominal_paths(inp.pos_m[0], est.t_s, inp.mean[0], 7.5, HZ, EST.min_speed_m_s)
+    gap_m = np.linalg.norm(out.plan_xy_m[0, -1] - path[-1])
+    if nominal:
+        assert gap_m < 1e-9
+        np.testing.assert_allclose(cycle.shaper.expected_at_h(0)[0, 0], path[-1])
+    else:
+        assert gap_m > 1.0  # 5.5 s of spread courses: the mean runs behind
+        np.testing.assert_allclose(cycle.shaper.expected_at_h(0)[0, 0], cycle.store.at_h(0)[0, 0])
