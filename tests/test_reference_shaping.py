@@ -53,8 +53,8 @@ def test_steady_lean_is_capped() -> None:
 def test_lean_feed_forward_moves_towards_a_new_lean_at_the_lead_rate() -> None:
     ff = LeanFeedForward(2, HZ.n_points, HZ.dt_s, VEH)
     z_m = np.array([100.0, 100.0])
-    first = ff.profile([0, 1], 0.0, np.zeros((2, HZ.n_points, 2)), z_m)
-    np.testing.assert_array_equal(first, 0.0)  # nothing carried: taken as is
+    first = ff.profile([0, 1], 0.0, _line((10.0, 0.0), 2), z_m)
+    np.testing.assert_array_equal(first, 0.0)  # nothing carried: level, not the lean
     target = steady_lean(_line((10.0, 0.0), 2), HZ.dt_s, VEH.c_d_per_s, VEH.g_m_s2)[0, 0, 0]
     out = ff.profile([0, 1], 0.1, _line((10.0, 0.0), 2), z_m)
     # the step is the smaller of the blend (1 - exp(-dt / tau)) and the rate limit
@@ -73,11 +73,14 @@ def test_lean_feed_forward_rate_scales_with_altitude_and_reset_restarts() -> Non
     # the lead z lean moved by at most LEAD_RATE_M_S in 1 s at either altitude
     assert 50.0 * out[0, 0, 0] <= lead.LEAD_RATE_M_S + 1e-9
     assert 200.0 * out[1, 0, 0] == pytest.approx(lead.LEAD_RATE_M_S)
-    ff.reset([1])
+    ff.reset([1])  # a hover: the lead starts level again and grows at the lead rate
     again = ff.profile([1], 2.0, _line((20.0, 0.0)), np.array([200.0]))
-    np.testing.assert_allclose(
-        again, steady_lean(_line((20.0, 0.0)), HZ.dt_s, VEH.c_d_per_s, VEH.g_m_s2)
-    )
+    np.testing.assert_array_equal(again, 0.0)
+    again = ff.profile([1], 2.5, _line((20.0, 0.0)), np.array([200.0]))
+    assert 200.0 * again[0, 0, 0] == pytest.approx(0.5 * lead.LEAD_RATE_M_S)
+    np.testing.assert_array_equal(again[0, :, 1], 0.0)
+    kept = ff.profile([0], 2.5, _line((20.0, 0.0)), np.array([50.0]))  # run 0 carried on
+    assert kept[0, 0, 0] > out[0, 0, 0]
 
 
 # ------------------------------------------------------------ reference rows

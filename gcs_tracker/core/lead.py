@@ -9,13 +9,15 @@ and in the nonlinear vehicle at constant altitude the same ratio is the tangent 
 roll (times ``cos theta``) and of the pitch, so the body-fixed camera's frame centre,
 ``x - z tan(phi) / cos(theta), y - z tan(theta)`` (:func:`core.camera.frame_centre_m`),
 lies ``z lean`` behind the vehicle. :func:`steady_lean` takes ``v`` from the plan's first
-``FIRST_S`` seconds and holds it over the horizon: further out, the plan's centre (the
-mean of particles whose courses spread) runs slower than the targets (measured on the
-bike runs of the hard study: 1.2 m behind after 1 s, 8.7 m after 5 s), so its later
-slope would under-lead. :class:`LeanFeedForward` carries the lean from one control
+``FIRST_S`` seconds and holds it over the horizon: further out the plan is less sure
+(the targets' turns its mean inputs do not foresee), and a lean taken from later in
+the plan flies worse (measured, bikes, fixed camera, buffer 0, 35 runs: the plan's
+2-2.5 s gave 10.50 % and 10.39 % out of frame on seeds 1 and 2, against 10.28 % and
+10.19 % for its first 0.5 s). :class:`LeanFeedForward` carries the lean from one control
 step to the next: the previous lean moves towards the new one by
 ``1 - exp(-dt / TAU_S)`` of the gap and at most ``LEAD_RATE_M_S / z`` per second, so
-the lead ``z lean`` moves no faster than ``LEAD_RATE_M_S``. The lean depends
+the lead ``z lean`` moves no faster than ``LEAD_RATE_M_S``; a run with nothing carried
+(its first plan, or after a hover) starts level. The lean depends
 on the plan alone, never on the vehicle's attitude: a feed-forward, with no loop through
 the attitude (a lead computed from the measured tilt feeds back on itself and swings).
 
@@ -146,15 +148,16 @@ class LeanFeedForward:
 
         It moves by ``1 - exp(-elapsed / TAU_S)`` of the gap, at most ``rate_per_s`` (R,)
         times the elapsed time. A run with no carried lean (first step, or after
-        :meth:`reset`) takes the target as is.
+        :meth:`reset`) starts level, the hover it comes from, and leans from there at
+        the same rate: the lead ``z lean`` grows from zero instead of jumping.
         """
         idx = np.asarray(runs, dtype=np.intp)
-        prev = self._lean[idx]
+        prev = np.nan_to_num(self._lean[idx])  # nothing carried: level
         elapsed_s = t_s - self._t_s[idx]
         e_s = np.where(np.isnan(elapsed_s), 0.0, elapsed_s)[:, None]
         rate = np.asarray(rate_per_s, dtype=np.float64)[:, None]
         step = cap_magnitude((target - prev) * -np.expm1(-e_s / TAU_S), rate * e_s)
-        out: FloatArray = np.where(np.isnan(prev[:, :1]), target, prev + step)
+        out: FloatArray = prev + step
         self._lean[idx] = out
         self._t_s[idx] = t_s
         return out
