@@ -83,6 +83,23 @@ def test_lean_feed_forward_rate_scales_with_altitude_and_reset_restarts() -> Non
     assert kept[0, 0, 0] > out[0, 0, 0]
 
 
+def test_lean_out_of_a_hover_is_rate_limited_then_filtered() -> None:
+    # from level, the lean rises at the rate limit alone (no time constant) until it
+    # first reaches the steady lean; a later change of plan is filtered again
+    ff = LeanFeedForward(1, HZ.n_points, HZ.dt_s, VEH)
+    z_m = np.array([100.0])
+    v_m_s = 0.01 * VEH.g_m_s2 / VEH.c_d_per_s  # a steady lean of 0.01
+    rate_step = lead.LEAD_RATE_M_S / 100.0 * 0.1  # 0.003 per step
+    got = [ff.profile([0], 0.1 * k, _line((v_m_s, 0.0)), z_m)[0, 0, 0] for k in range(6)]
+    np.testing.assert_allclose(got, [0.0, rate_step, 2 * rate_step, 3 * rate_step, 0.01, 0.01])
+    out = ff.profile([0], 0.6, _line((2.0 * v_m_s, 0.0)), z_m)  # the plan speeds up
+    assert out[0, 0, 0] == pytest.approx(0.01 + 0.01 * -math.expm1(-0.1 / lead.TAU_S))
+    ff.reset([0])  # a hover: out of it at the rate limit again
+    out = ff.profile([0], 1.0, _line((v_m_s, 0.0)), z_m)
+    out = ff.profile([0], 1.1, _line((v_m_s, 0.0)), z_m)
+    assert out[0, 0, 0] == pytest.approx(rate_step)
+
+
 # ------------------------------------------------------------ reference rows
 def test_reference_with_lean_puts_the_fixed_cameras_frame_on_the_plan() -> None:
     xy = _line((5.0, 3.0))

@@ -17,16 +17,19 @@ the plan flies worse (measured, bikes, fixed camera, buffer 0, 35 runs: the plan
 step to the next: the previous lean moves towards the new one by
 ``1 - exp(-dt / TAU_S)`` of the gap and at most ``LEAD_RATE_M_S / z`` per second, so
 the lead ``z lean`` moves no faster than ``LEAD_RATE_M_S``; a run with nothing carried
-(its first plan, or after a hover) starts level. The lean depends
+(its first plan, or after a hover) starts level and leans out of the hover at the rate
+limit alone until it first reaches the steady lean. The lean depends
 on the plan alone, never on the vehicle's attitude: a feed-forward, with no loop through
 the attitude (a lead computed from the measured tilt feeds back on itself and swings).
 
-Why the lead is slow: the frame centre is a non-minimum-phase output. Speeding up
-points the camera back before the vehicle moves, and keeping the frame on the group
-through a change of lean takes the lead's own acceleration, ``(z / g) d^2 lean / dt^2``,
-on top of the lean; at 250 m its unstable mode has a 13 s time constant, longer than the
-5 s horizon. A lead that follows each new prediction at once makes the vehicle swing
-(on the bike runs: lean-only flight time down 2 points, more frames lost, not fewer).
+Why the lead is slow (``TAU_S`` 8 s: on the bike runs, against 4 s, 0.3-0.4 points
+fewer frames lost and a little more flight time): the frame centre is a
+non-minimum-phase output. Speeding up points the camera back before the vehicle moves,
+and keeping the frame on the group through a change of lean takes the lead's own
+acceleration, ``(z / g) d^2 lean / dt^2``, on top of the lean; at 250 m its unstable
+mode has a 13 s time constant, longer than the 5 s horizon. A lead that follows each
+new prediction at once makes the vehicle swing (on the bike runs: lean-only flight
+time down 2 points, more frames lost, not fewer).
 
 The tracking cycle uses the profile as the reference roll and pitch of eq. 2.8 (instead
 of zero) for both cameras, and for the body-fixed camera it also moves the vehicle's
@@ -48,7 +51,7 @@ FloatArray = npt.NDArray[np.float64]
 #: the span (s) at the start of the plan whose mean velocity sets the lean
 FIRST_S = 0.5
 #: time constant (s) with which the carried profile follows a new one
-TAU_S = 4.0
+TAU_S = 8.0
 #: largest speed (m/s) at which the camera lead ``z lean`` may change
 LEAD_RATE_M_S = 3.0
 #: largest lean the feed-forward asks for (tan of the angle): tan(30 deg)
@@ -126,6 +129,7 @@ class LeanFeedForward:
         self._c_d, self._g = vehicle.c_d_per_s, vehicle.g_m_s2
         self._lean = np.full((n_runs, 2), np.nan)  # NaN: none carried
         self._t_s = np.full(n_runs, np.nan)
+        self._starting = np.ones(n_runs, dtype=np.bool_)  # leaning out of a hover
 
     def profile(
         self, runs: npt.ArrayLike, t_s: float, xy_m: FloatArray, z_m: npt.ArrayLike
@@ -149,15 +153,20 @@ class LeanFeedForward:
         It moves by ``1 - exp(-elapsed / TAU_S)`` of the gap, at most ``rate_per_s`` (R,)
         times the elapsed time. A run with no carried lean (first step, or after
         :meth:`reset`) starts level, the hover it comes from, and leans from there at
-        the same rate: the lead ``z lean`` grows from zero instead of jumping.
+        the rate limit alone until it first reaches the target (the time constant
+        filters successive predictions, not the climb out of a hover): the lead
+        ``z lean`` grows from zero instead of jumping.
         """
         idx = np.asarray(runs, dtype=np.intp)
         prev = np.nan_to_num(self._lean[idx])  # nothing carried: level
         elapsed_s = t_s - self._t_s[idx]
         e_s = np.where(np.isnan(elapsed_s), 0.0, elapsed_s)[:, None]
         rate = np.asarray(rate_per_s, dtype=np.float64)[:, None]
-        step = cap_magnitude((target - prev) * -np.expm1(-e_s / TAU_S), rate * e_s)
+        starting = self._starting[idx, None]
+        blend = np.where(starting, 1.0, -np.expm1(-e_s / TAU_S))
+        step = cap_magnitude((target - prev) * blend, rate * e_s)
         out: FloatArray = prev + step
+        self._starting[idx] &= np.any(out != target, axis=1)  # reached: filtered from now
         self._lean[idx] = out
         self._t_s[idx] = t_s
         return out
@@ -167,3 +176,4 @@ class LeanFeedForward:
         idx = np.asarray(runs, dtype=np.intp)
         self._lean[idx] = np.nan
         self._t_s[idx] = np.nan
+        self._starting[idx] = True
