@@ -64,84 +64,84 @@ def _run(case: str) -> list[dict[str, Any]]:
     return [{k: rec.metrics[k] for k in KEYS} for rec in recs]
 
 
-#: produced by ``python tests/test_seeded_sessions.py`` on the code of commit 4d4c24e
+#: produced by ``python tests/test_seeded_sessions.py`` on the code of commit 8aaa0df
 PINNED: dict[str, list[dict[str, float]]] = {
     "fixed_rejection": [
         {
-            "out_of_frame_pct": 18.373644703919933,
-            "normalized_flight_time_pct": 94.72924313033438,
-            "mean_altitude_m": 111.4399184970775,
-            "mean_tilt_deg": 7.02205336718743,
-            "peak_altitude_m": 186.55130716984996,
-            "p95_tilt_deg": 35.281863098686145,
+            "out_of_frame_pct": 18.006672226855713,
+            "normalized_flight_time_pct": 94.73599428221543,
+            "mean_altitude_m": 111.65630590350263,
+            "mean_tilt_deg": 6.958651073534726,
+            "peak_altitude_m": 186.89771868005136,
+            "p95_tilt_deg": 35.26667876427626,
             "tilt_over_40_s": 0.0,
-            "mean_frame_error_m": 26.586473204579974,
+            "mean_frame_error_m": 26.399945385297425,
             "time_to_frame_all_s": 0.0,
             "n_rejections": 1,
-            "rogue_rejected": 1.0,
+            "rogue_rejected": 1.0
         },
         {
-            "out_of_frame_pct": 14.10341951626355,
-            "normalized_flight_time_pct": 94.43852161463118,
-            "mean_altitude_m": 113.10229136081166,
-            "mean_tilt_deg": 6.402322845051224,
-            "peak_altitude_m": 184.4277025307398,
-            "p95_tilt_deg": 35.75245465683376,
+            "out_of_frame_pct": 14.020016680567135,
+            "normalized_flight_time_pct": 94.46733058251203,
+            "mean_altitude_m": 113.18688947745277,
+            "mean_tilt_deg": 6.224176202370613,
+            "peak_altitude_m": 184.50719671864778,
+            "p95_tilt_deg": 35.6664885516055,
             "tilt_over_40_s": 0.0,
-            "mean_frame_error_m": 23.533377280243407,
+            "mean_frame_error_m": 23.172551759514302,
             "time_to_frame_all_s": 0.0,
             "n_rejections": 1,
-            "rogue_rejected": 1.0,
-        },
+            "rogue_rejected": 1.0
+        }
     ],
     "gimbaled_delay_wind": [
         {
             "out_of_frame_pct": 0.0,
-            "normalized_flight_time_pct": 88.73588399852414,
-            "mean_altitude_m": 95.08959488708625,
-            "mean_tilt_deg": 13.336038647003187,
-            "peak_altitude_m": 148.99974538211944,
-            "p95_tilt_deg": 28.67249016463655,
+            "normalized_flight_time_pct": 88.75379601357552,
+            "mean_altitude_m": 95.23906933229185,
+            "mean_tilt_deg": 13.27168445324186,
+            "peak_altitude_m": 149.09670514034156,
+            "p95_tilt_deg": 28.437428730840367,
             "tilt_over_40_s": 0.0,
-            "mean_frame_error_m": 1.5417982456652493,
-            "time_to_frame_all_s": 0.0,
+            "mean_frame_error_m": 1.5479224757524275,
+            "time_to_frame_all_s": 0.0
         },
         {
             "out_of_frame_pct": 0.0,
-            "normalized_flight_time_pct": 87.78793286575473,
-            "mean_altitude_m": 109.71950514505019,
-            "mean_tilt_deg": 11.543246895037415,
-            "peak_altitude_m": 178.1662249381662,
-            "p95_tilt_deg": 25.35353841848848,
+            "normalized_flight_time_pct": 87.7213311850401,
+            "mean_altitude_m": 109.96110258949612,
+            "mean_tilt_deg": 11.69520109460677,
+            "peak_altitude_m": 178.2217321787465,
+            "p95_tilt_deg": 25.844675726759665,
             "tilt_over_40_s": 0.0,
-            "mean_frame_error_m": 1.3455196231776227,
-            "time_to_frame_all_s": 0.0,
-        },
+            "mean_frame_error_m": 1.3654050660789796,
+            "time_to_frame_all_s": 0.0
+        }
     ],
     "fixed_gain": [
         {
-            "out_of_frame_pct": 18.921023359288096,
-            "normalized_flight_time_pct": 89.19142580055676,
-            "mean_altitude_m": 128.2408803534785,
-            "mean_tilt_deg": 1.7495125931724245,
-            "peak_altitude_m": 199.94834614979027,
-            "p95_tilt_deg": 3.762171267620478,
+            "out_of_frame_pct": 18.898776418242495,
+            "normalized_flight_time_pct": 89.20877393885083,
+            "mean_altitude_m": 128.21572649287515,
+            "mean_tilt_deg": 1.5782715297900438,
+            "peak_altitude_m": 199.94889417385738,
+            "p95_tilt_deg": 3.2309150777550615,
             "tilt_over_40_s": 0.0,
-            "mean_frame_error_m": 3.3957212579718195,
-            "time_to_frame_all_s": 0.0,
+            "mean_frame_error_m": 2.9471954340761592,
+            "time_to_frame_all_s": 0.0
         },
         {
-            "out_of_frame_pct": 0.4894327030033375,
-            "normalized_flight_time_pct": 93.1444279810487,
-            "mean_altitude_m": 77.73865634766597,
-            "mean_tilt_deg": 1.9986181548957083,
-            "peak_altitude_m": 127.21411459947971,
-            "p95_tilt_deg": 5.66548053429073,
+            "out_of_frame_pct": 0.46718576195773104,
+            "normalized_flight_time_pct": 93.16100809134267,
+            "mean_altitude_m": 77.73717450361227,
+            "mean_tilt_deg": 1.7829311564042507,
+            "peak_altitude_m": 127.16908953025919,
+            "p95_tilt_deg": 5.448952140218445,
             "tilt_over_40_s": 0.0,
-            "mean_frame_error_m": 2.9324884222420056,
-            "time_to_frame_all_s": 0.0,
-        },
-    ],
+            "mean_frame_error_m": 2.570061282852491,
+            "time_to_frame_all_s": 0.0
+        }
+    ]
 }
 
 
