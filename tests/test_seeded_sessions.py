@@ -78,7 +78,7 @@ PINNED: dict[str, list[dict[str, float]]] = {
             "mean_frame_error_m": 26.399945385297425,
             "time_to_frame_all_s": 0.0,
             "n_rejections": 1,
-            "rogue_rejected": 1.0
+            "rogue_rejected": 1.0,
         },
         {
             "out_of_frame_pct": 14.020016680567135,
@@ -91,8 +91,8 @@ PINNED: dict[str, list[dict[str, float]]] = {
             "mean_frame_error_m": 23.172551759514302,
             "time_to_frame_all_s": 0.0,
             "n_rejections": 1,
-            "rogue_rejected": 1.0
-        }
+            "rogue_rejected": 1.0,
+        },
     ],
     "gimbaled_delay_wind": [
         {
@@ -104,7 +104,7 @@ PINNED: dict[str, list[dict[str, float]]] = {
             "p95_tilt_deg": 28.437428730840367,
             "tilt_over_40_s": 0.0,
             "mean_frame_error_m": 1.5479224757524275,
-            "time_to_frame_all_s": 0.0
+            "time_to_frame_all_s": 0.0,
         },
         {
             "out_of_frame_pct": 0.0,
@@ -115,8 +115,8 @@ PINNED: dict[str, list[dict[str, float]]] = {
             "p95_tilt_deg": 25.844675726759665,
             "tilt_over_40_s": 0.0,
             "mean_frame_error_m": 1.3654050660789796,
-            "time_to_frame_all_s": 0.0
-        }
+            "time_to_frame_all_s": 0.0,
+        },
     ],
     "fixed_gain": [
         {
@@ -128,7 +128,7 @@ PINNED: dict[str, list[dict[str, float]]] = {
             "p95_tilt_deg": 3.2309150777550615,
             "tilt_over_40_s": 0.0,
             "mean_frame_error_m": 2.9471954340761592,
-            "time_to_frame_all_s": 0.0
+            "time_to_frame_all_s": 0.0,
         },
         {
             "out_of_frame_pct": 0.46718576195773104,
@@ -139,9 +139,9 @@ PINNED: dict[str, list[dict[str, float]]] = {
             "p95_tilt_deg": 5.448952140218445,
             "tilt_over_40_s": 0.0,
             "mean_frame_error_m": 2.570061282852491,
-            "time_to_frame_all_s": 0.0
-        }
-    ]
+            "time_to_frame_all_s": 0.0,
+        },
+    ],
 }
 
 
