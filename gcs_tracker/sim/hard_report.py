@@ -122,6 +122,7 @@ def write_hard(rows: Sequence[Row], out: Path, elapsed_s: float) -> list[Path]:
             ("plan jumps blended in", tp.plan_blend),
             ("altitude ramped over the horizon", tp.altitude_ramp),
             ("lean feed-forward and fixed-camera lead", tp.lean_feed_forward),
+            ("plan centre on the targets' nominal paths", tp.nominal_centre),
         )
         if on
     ]
