@@ -212,6 +212,7 @@ FLAGS: Mapping[str, Flag] = _table(
     Flag("--clock-anchor-s", "Unix time at which every peer's scaled clock agrees", float,
          shown="now"),
     Flag("--start-delay-s", "scaled time before the first fix", float, 0.0),
+    Flag("--tail-s", "the targets go on this long after --duration-s (scaled s)", float, 0.0),
     Flag("--link-delay-ms", "one-way delay of the vehicle link, each way (scaled ms; 0: none)",
          float, 0.0),
     # ------------------------------------------------------------ wind (offline)

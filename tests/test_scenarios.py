@@ -189,3 +189,34 @@ def test_recordings_name_their_files_and_real_never_falls_back(
     with caplog.at_level(logging.WARNING, logger="gcs_tracker.sim.scenarios"):
         assert recordings("bike", "auto") is None  # "auto" only: synthetic, with a warning
     assert "using synthetic bike tracks instead" in caplog.text
+
+
+@pytest.mark.parametrize("kind", ["walk", "bike", "car"])
+def test_a_tail_extends_the_scenario_without_changing_it(kind: str) -> None:
+    for traces in (None, recordings(kind, "real")):
+        for seed in range(2):
+            plain = make_scenario(kind, np.random.default_rng(seed), duration_s=90.0,
+                                  rogue=True, traces=traces)  # fmt: skip
+            long = make_scenario(kind, np.random.default_rng(seed), duration_s=90.0,
+                                 rogue=True, traces=traces, tail_s=150.0)  # fmt: skip
+            n = plain.t_s.size
+            assert long.t_s[-1] == 240.0 and long.source == plain.source
+            np.testing.assert_array_equal(long.pos_m[:, :n], plain.pos_m)
+            np.testing.assert_array_equal(long.speed_m_s[:, :n], plain.speed_m_s)
+            np.testing.assert_array_equal(long.cog_rad[:, :n], plain.cog_rad)
+            # the tail moves on at the recording's pace (no jump, no standstill)
+            step_m = np.linalg.norm(np.diff(long.pos_m[:, n - 1 :], axis=1), axis=-1)
+            assert step_m.max() < 3.0 * max(float(long.speed_m_s.max()), 1.0)
+            assert step_m.sum() > 0.0
+
+
+def test_a_tail_past_the_recording_stands_at_its_end() -> None:
+    short = straight_north(120.0)
+    sc = make_scenario("walk", np.random.default_rng(3), duration_s=100.0, traces=[short],
+                       perturbation=Perturbation(0.0, 0.0, 0.0, 0.0), tail_s=60.0)  # fmt: skip
+    end = np.array([0.0, V_M_S * 120.0])
+    np.testing.assert_allclose(sc.pos_m[:, -1], np.broadcast_to(end, (5, 2)))
+    assert np.all(sc.speed_m_s[:, -1] == 0.0)
+    assert np.all(sc.speed_m_s[:, 0] == V_M_S)
+    with pytest.raises(ValueError, match="tail_s"):
+        make_scenario("walk", np.random.default_rng(3), traces=[STRAIGHT], tail_s=-1.0)

@@ -16,10 +16,17 @@ by ``U(150, 180) deg`` of random sign against the group (our standard case).
 Target ``i`` at scenario time ``tau`` sits where the recording is at
 ``b = a + s_i (tau + d_i)`` (``a`` the random start of the recording window), rotated by
 ``delta_i`` about the recording's position at ``a`` and offset by ``o_i``.
+
+Every draw depends on the session length ``duration_s`` (the window must fit the
+recording), so a scenario of another length is another session. A ``tail_s`` runs the
+grid on beyond ``duration_s`` without changing a draw: the live demo replays
+``duration_s`` plus its take-off allowance and so flies the targets that
+``gcs-tracker simulate`` flies for ``duration_s``.
 """
 
 from __future__ import annotations
 
+import copy
 import logging
 import math
 from collections.abc import Sequence
@@ -183,6 +190,7 @@ def make_scenario(
     n_targets: int = 5,
     dt_s: float = 1.0,
     perturbation: Perturbation | None = None,
+    tail_s: float = 0.0,
 ) -> Scenario:
     """One scenario of ``n_targets`` perturbed copies of a random recording.
 
@@ -203,6 +211,10 @@ def make_scenario(
     dt_s : float
         Scenario grid step.
     perturbation : Perturbation, optional
+    tail_s : float
+        The grid runs to ``duration_s + tail_s``; every draw is that of ``duration_s``
+        alone, so the first ``duration_s`` are the scenario without a tail. Where a
+        recording ends within the tail, its targets stand at its end (speed 0).
 
     Raises
     ------
@@ -213,6 +225,8 @@ def make_scenario(
         raise TraceError(f"unknown target kind {kind!r}; expected one of {KINDS}")
     if n_targets < 1 or not duration_s > 0 or not dt_s > 0:
         raise ValueError("need n_targets >= 1, duration_s > 0 and dt_s > 0")
+    if not (math.isfinite(tail_s) and tail_s >= 0):
+        raise ValueError(f"tail_s must be finite and >= 0, got {tail_s!r}")
     pert = Perturbation() if perturbation is None else perturbation
     heading = rng.normal(0.0, pert.heading_std_rad, n_targets)
     scale = np.maximum(rng.normal(1.0, pert.speed_scale_std, n_targets), 0.5)
@@ -226,7 +240,14 @@ def make_scenario(
     need_s = float(np.max(scale)) * (duration_s + pert.start_shift_max_s) + 2.0
 
     if traces is None:
+        # the tail's track continues the same generator's track, from a copy of it, so
+        # that the draws after it (the window's start) are those without a tail
+        longer = copy.deepcopy(rng) if tail_s > 0 else None
         base = generate_trace(kind, need_s + 5.0, rng, name=f"synthetic:{kind}")
+        window_end_s = float(base.t_s[-1])
+        if longer is not None:
+            track_s = need_s + 5.0 + float(np.max(scale)) * tail_s
+            base = generate_trace(kind, track_s, longer, name=f"synthetic:{kind}")
     else:
         pool = [tr for tr in traces if tr.kind == kind and tr.duration_s >= need_s]
         if not pool:
@@ -234,9 +255,10 @@ def make_scenario(
                 f"no {kind} recording of at least {need_s:.0f} s among {len(traces)} given"
             )
         base = pool[int(rng.integers(len(pool)))]
-    a = float(rng.uniform(base.t_s[0], base.t_s[-1] - need_s))
+        window_end_s = float(base.t_s[-1])
+    a = float(rng.uniform(base.t_s[0], window_end_s - need_s))
 
-    n = math.floor(duration_s / dt_s + 1e-9) + 1
+    n = math.floor((duration_s + tail_s) / dt_s + 1e-9) + 1
     t = dt_s * np.arange(n, dtype=np.float64)
     anchor = np.array([np.interp(a, base.t_s, base.pos_m[:, k]) for k in range(2)])
     cog_unwrapped = np.unwrap(base.cog_rad)
@@ -247,7 +269,9 @@ def make_scenario(
         b = a + scale[i] * (t + shift[i])
         p = np.stack([np.interp(b, base.t_s, base.pos_m[:, k]) for k in range(2)], -1)
         pos[i] = anchor + _rotate_cw(p - anchor, float(heading[i])) + offset[i]
-        speed[i] = scale[i] * np.interp(b, base.t_s, base.speed_m_s)
+        speed[i] = np.where(
+            b <= base.t_s[-1], scale[i] * np.interp(b, base.t_s, base.speed_m_s), 0.0
+        )
         cog[i] = (np.interp(b, base.t_s, cog_unwrapped) + heading[i]) % (2 * np.pi)
     return Scenario(
         kind=kind,
@@ -308,10 +332,12 @@ def make_scenarios(
     n_targets: int = 5,
     dt_s: float = 1.0,
     perturbation: Perturbation | None = None,
+    tail_s: float = 0.0,
 ) -> list[Scenario]:
     """``n_runs`` independent scenarios; run ``r`` depends only on ``(seed, r)``.
 
     ``traces`` overrides ``source``; otherwise :func:`recordings` picks them once.
+    ``tail_s``: see :func:`make_scenario`.
     """
     pool = recordings(kind, source) if traces is None else list(traces)
     children = np.random.SeedSequence(seed).spawn(n_runs)
@@ -325,6 +351,7 @@ def make_scenarios(
             n_targets=n_targets,
             dt_s=dt_s,
             perturbation=perturbation,
+            tail_s=tail_s,
         )
         for child in children
     ]

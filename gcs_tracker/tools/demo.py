@@ -16,7 +16,9 @@
    operator's page on a free loopback port (``demo: ui at http://...``; ``--no-ui`` leaves
    it off);
 4. once the tracker runs (it arms and takes off only at the first admitted fix),
-   ``gcs-tracker replay`` publishes the scenario's targets, writing ``DIR/targets.jsonl``
+   ``gcs-tracker replay`` publishes the scenario's targets (drawn for ``--duration-s``
+   as ``gcs-tracker simulate`` draws them, so both fly the same targets for a seed, and
+   running on through the take-off: :func:`replay_args`), writing ``DIR/targets.jsonl``
    (``--targets-over mavlink``: ``gcs-tracker follow-me`` sends them as FOLLOW_TARGET to
    ``follow_target.link``, each a MAVLink system the tracker trusts); it is stopped
    ``--duration-s`` simulated seconds after the vehicle is in attitude control (PX4
@@ -150,6 +152,20 @@ def vehicle_args(out: Path, opts: DemoOptions, anchor: float) -> list[str]:
             "--takeoff-alt", f"{start_alt_m:g}", "--autopilot", opts.autopilot]  # fmt: skip
 
 
+def replay_args(opts: DemoOptions) -> list[str]:
+    """The targets' scenario options of the replay (or follow-me).
+
+    The scenario is drawn for ``--duration-s`` alone, as ``gcs-tracker simulate`` draws
+    it, and runs on through the take-off allowance (``--tail-s``: the tracking timeout in
+    scaled seconds), so the demo flies the offline session's targets at every ``--speed``
+    (a scenario drawn for the whole replay would start elsewhere on the recording).
+    """
+    tail_s = TRACKING_TIMEOUT_S * opts.speed
+    args = [f"--scenario={opts.scenario}", f"--seed={opts.seed}", f"--source={opts.source}",
+            f"--duration-s={opts.duration_s:g}", f"--tail-s={tail_s:g}"]  # fmt: skip
+    return [*args, "--rogue"] if opts.rogue else args
+
+
 def tracker_z_max_m(opts: DemoOptions) -> float:
     """The ceiling the demo's tracker flies with: ``altitude.z_max_m`` of its configuration
     and ``--set`` overrides (the environment included, as the tracker loads them)."""
@@ -250,14 +266,9 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         # no flight without targets: the tracker arms at the first admitted fix, so the
         # replay starts first and runs through the take-off (scored: attitude control only)
         print("demo: tracker waiting for a fix; replaying targets", flush=True)
-        replay_s = opts.duration_s + TRACKING_TIMEOUT_S * opts.speed
         replay_cmd = [sys.executable, "-m", "gcs_tracker.cli", *targets_cmd,
-                      f"--scenario={opts.scenario}", f"--seed={opts.seed}", *scaled,
-                      f"--origin={HOME}",
-                      f"--targets-log={out / 'targets.jsonl'}",
-                      f"--duration-s={replay_s:g}", f"--source={opts.source}"]  # fmt: skip
-        if opts.rogue:
-            replay_cmd.append("--rogue")
+                      *replay_args(opts), *scaled, f"--origin={HOME}",
+                      f"--targets-log={out / 'targets.jsonl'}"]  # fmt: skip
         replay = procs.start("replay", replay_cmd, out)
         wait_tracking(tracker, out / "status.jsonl", TRACKING_TIMEOUT_S)
         print("demo: tracker took off and is tracking", flush=True)

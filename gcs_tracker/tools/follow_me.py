@@ -170,7 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     home = f"{DEFAULT_ORIGIN.lat_deg},{DEFAULT_ORIGIN.lon_deg},{DEFAULT_ORIGIN.alt_m:g}"
     own = {"--seed": 0, "--origin": home}
     names = ["--scenario", "--seed", "--rogue", "--source", "--duration-s", "--speed",
-             "--clock-anchor-s", "--start-delay-s", "--follow-target-link",
+             "--clock-anchor-s", "--start-delay-s", "--tail-s", "--follow-target-link",
              "--first-system-id", "--origin", "--targets-log", "--gps-rate-hz",
              "--gps-noise-m", "--verbose"]  # fmt: skip
     add_flags(p, names, own)
@@ -197,7 +197,8 @@ def main(argv: list[str]) -> int:
             raise ConfigError("need --duration-s > 0, --gps-rate-hz > 0 and --gps-noise-m >= 0")
         plan = build_plan(args.scenario, args.seed, rogue=args.rogue,
                           duration_s=args.duration_s, source=args.source,
-                          rate_hz=args.gps_rate_hz, noise_m=args.gps_noise_m)  # fmt: skip
+                          rate_hz=args.gps_rate_hz, noise_m=args.gps_noise_m,
+                          tail_s=args.tail_s)  # fmt: skip
         print(f"follow-me: tracker settings follow_target.senders="
               f"{sender_settings(plan, args.first_system_id)}", flush=True)  # fmt: skip
         return asyncio.run(_run(args, plan, (args.first_system_id, address.host, address.port),

@@ -1,11 +1,13 @@
 """``gcs-tracker replay``: publish a scenario's targets as GPS fixes over MQTT.
 
 The scenario is :func:`gcs_tracker.sim.scenarios.make_scenarios` with the given kind,
-seed and rogue flag (real recordings of the trace catalogue, from ``GCS_TRACKER_TRACES``
-and data/traces, or synthetic ones, by ``--source``; perturbed as in the studies), so
-the offline simulator can fly the very same targets. The group is recentred so the
-targets' initial centroid sits on the geodetic origin (the vehicle's home): the vehicle
-starts above the group, as in the offline loop.
+seed, rogue flag and ``--duration-s`` (real recordings of the trace catalogue, from
+``GCS_TRACKER_TRACES`` and data/traces, or synthetic ones, by ``--source``; perturbed as
+in the studies), so the offline simulator flies the very same targets
+(``gcs-tracker simulate`` with that seed and duration); ``--tail-s`` lets them go on
+that long after it (the demo's take-off allowance) without changing them. The group is
+recentred so the targets' initial centroid sits on the geodetic origin (the vehicle's
+home): the vehicle starts above the group, as in the offline loop.
 
 Each target's fix is published at the GPS rate (``--gps-rate-hz``, 1 Hz) on
 ``gcs-tracker/targets/{id}/fix`` as the versioned v1 payload
@@ -95,14 +97,20 @@ def build_plan(
     source: str = "auto",
     rate_hz: float = 1.0,
     noise_m: float = 0.0,
+    tail_s: float = 0.0,
 ) -> ReplayPlan:
     """The replay of scenario run 0 of ``make_scenarios(kind, 1, seed, ...)``, recentred.
 
-    Noise (``noise_m`` per axis) is drawn from a generator seeded by ``seed`` alone.
+    The scenario is drawn for ``duration_s`` and runs on ``tail_s`` beyond it
+    (:func:`~gcs_tracker.sim.scenarios.make_scenario`): its first ``duration_s`` are the
+    targets ``gcs-tracker simulate --seed SEED --duration-s DURATION`` flies. Noise
+    (``noise_m`` per axis) is drawn from a generator seeded by ``seed`` alone.
     """
     from gcs_tracker.sim.scenarios import make_scenarios
 
-    scenario = make_scenarios(kind, 1, seed, rogue=rogue, duration_s=duration_s, source=source)[0]
+    scenario = make_scenarios(
+        kind, 1, seed, rogue=rogue, duration_s=duration_s, source=source, tail_s=tail_s
+    )[0]
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
     fixes = scenario.fixes(rate_hz=rate_hz, noise_m=noise_m, rng=rng)
     centre = scenario.pos_m[:, 0, :].mean(axis=0)  # the targets' initial centroid
@@ -286,8 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
     home = f"{DEFAULT_ORIGIN.lat_deg},{DEFAULT_ORIGIN.lon_deg},{DEFAULT_ORIGIN.alt_m:g}"
     own = {"--seed": 0, "--mqtt": "mqtt://127.0.0.1:1883", "--origin": home}
     names = ["--scenario", "--seed", "--rogue", "--source", "--duration-s", "--speed",
-             "--clock-anchor-s", "--start-delay-s", "--mqtt", *MQTT_SECURITY_FLAGS, "--origin",
-             "--targets-log", "--gps-rate-hz", "--gps-noise-m", "--verbose"]  # fmt: skip
+             "--clock-anchor-s", "--start-delay-s", "--tail-s", "--mqtt", *MQTT_SECURITY_FLAGS,
+             "--origin", "--targets-log", "--gps-rate-hz", "--gps-noise-m",
+             "--verbose"]  # fmt: skip
     add_flags(p, names, own)
     return p
 
@@ -308,6 +317,8 @@ def main(argv: list[str]) -> int:
         clock = ScaledClock(args.speed, _anchor(args.clock_anchor_s, args.speed))
         if not (args.duration_s > 0 and args.gps_rate_hz > 0 and args.gps_noise_m >= 0):
             raise ConfigError("need --duration-s > 0, --gps-rate-hz > 0 and --gps-noise-m >= 0")
+        if not (math.isfinite(args.tail_s) and args.tail_s >= 0):
+            raise ConfigError(f"--tail-s must be >= 0, got {args.tail_s!r}")
         plan = build_plan(
             args.scenario,
             args.seed,
@@ -316,6 +327,7 @@ def main(argv: list[str]) -> int:
             source=args.source,
             rate_hz=args.gps_rate_hz,
             noise_m=args.gps_noise_m,
+            tail_s=args.tail_s,
         )
     except (GcsTrackerError, ValueError) as exc:
         print(f"gcs-tracker replay: {exc}", file=sys.stderr)
