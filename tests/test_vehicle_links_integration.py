@@ -2,7 +2,7 @@
 by a null modem), as over UDP in tests/test_demo_integration.py: ``gcs-tracker demo
 --vehicle-link tcp|serial``, each part its own process, sim-vehicle speaking the
 transport itself. Same scenario, seed, speed and camera as the UDP test, so the
-metrics must agree with the offline simulator's within the same margins."""
+metrics must agree with the demo's offline twin within the same margins."""
 
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ def test_the_loop_tracks_over_tcp_and_serial(
     assert metrics["final_mode"] == "AUTO.LOITER" and metrics["final_alt_m"] > 5.0
     status = [json.loads(line) for line in (out / "status.jsonl").read_text().splitlines()]
     assert status[-1]["service"]["step_errors"] == 0
-    offline = _offline_metrics()
+    offline = _offline_metrics(out, float(metrics["duration_s"]))  # the demo's offline twin
     keys = ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m", "mean_tilt_deg")
     print(vehicle_link, {k: round(metrics[k], 2) for k in keys})
     print("offline", {k: round(offline[k], 2) for k in keys})
