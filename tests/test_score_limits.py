@@ -22,7 +22,7 @@ from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
 from gcs_tracker.core.geodesy import GeoOrigin, enu_to_geodetic
 from gcs_tracker.errors import InputError
 from gcs_tracker.sim.metrics import tilt_rad, tilt_statistics
-from gcs_tracker.tools.demo import DemoOptions, tracker_z_max_m
+from gcs_tracker.tools.demo import DemoOptions, tracker_z_max_m, vehicle_args
 from gcs_tracker.tools.score import camera_from_args, format_metrics, main, score_logs
 from gcs_tracker.tools.score_limits import limit_checks
 
@@ -197,3 +197,10 @@ def test_the_demo_scores_against_the_ceiling_its_tracker_flies_with() -> None:
     high = DEFAULT_CONFIG.parent / "high-ceiling.toml"
     assert tracker_z_max_m(DemoOptions(config=high)) == 1000.0
     assert tracker_z_max_m(DemoOptions(tracker_settings=("altitude.z_max_m=300",))) == 300.0
+
+
+def test_the_vehicle_takes_off_to_the_start_altitude_its_tracker_flies_with(tmp_path: Path) -> None:
+    """sim-vehicle's MIS_TAKEOFF_ALT is the tracker's ``altitude.start_alt_m``, ``--set`` too."""
+    opts = DemoOptions(tracker_settings=("altitude.start_alt_m=42",))
+    args = vehicle_args(tmp_path, opts, 0.0)
+    assert args[args.index("--takeoff-alt") + 1] == "42"

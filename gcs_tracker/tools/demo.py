@@ -51,7 +51,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from gcs_tracker.errors import ConfigError, DemoError, GcsTrackerError
 from gcs_tracker.flags import MQTT_SECURITY_FLAGS, Default, add_flags, parser
@@ -67,6 +67,9 @@ from gcs_tracker.tools.processes import (
 )
 from gcs_tracker.tools.status_log import last_gimbal, wait_running, wait_tracking
 from gcs_tracker.tools.vehicle_links import VEHICLE_LINKS, start_vehicle
+
+if TYPE_CHECKING:
+    from gcs_tracker.config.settings import Settings
 
 TLOG_KEYS = ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m", "n_samples",
              "p95_tilt_deg", "tilt_over_40_s", "peak_altitude_m")  # fmt: skip
@@ -143,9 +146,7 @@ def vehicle_args(out: Path, opts: DemoOptions, anchor: float) -> list[str]:
 
     Its MIS_TAKEOFF_ALT is the tracker's start altitude (MAVSDK's take-off uses it).
     """
-    from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
-
-    start_alt_m = load_settings(opts.config or DEFAULT_CONFIG).altitude.start_alt_m
+    start_alt_m = tracker_settings(opts).altitude.start_alt_m
     return ["--speed", f"{opts.speed:g}", "--log", str(out / "vehicle.jsonl"),
             "--tlog", str(out / "vehicle.tlog"), "--clock-anchor", repr(anchor),
             "--home", HOME, "--seed", str(opts.seed),
@@ -166,12 +167,17 @@ def replay_args(opts: DemoOptions) -> list[str]:
     return [*args, "--rogue"] if opts.rogue else args
 
 
-def tracker_z_max_m(opts: DemoOptions) -> float:
-    """The ceiling the demo's tracker flies with: ``altitude.z_max_m`` of its configuration
-    and ``--set`` overrides (the environment included, as the tracker loads them)."""
+def tracker_settings(opts: DemoOptions) -> Settings:
+    """The settings the demo's tracker flies with: its configuration and ``--set``
+    overrides (the environment included, as the tracker loads them)."""
     from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
 
-    return load_settings(opts.config or DEFAULT_CONFIG, opts.tracker_settings).altitude.z_max_m
+    return load_settings(opts.config or DEFAULT_CONFIG, opts.tracker_settings)
+
+
+def tracker_z_max_m(opts: DemoOptions) -> float:
+    """The ceiling the demo's tracker flies with (``altitude.z_max_m``)."""
+    return tracker_settings(opts).altitude.z_max_m
 
 
 def start_link_delay(procs: ChildProcesses, out: Path, port: int, opts: DemoOptions) -> int:
