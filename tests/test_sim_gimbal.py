@@ -8,10 +8,8 @@ the gimbal reaches nadir no faster than its rate limit allows, and no later than
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import math
-import threading
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -20,6 +18,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mav2
+from test_sim_vehicle_mavlink import running_vehicle
 
 from sim_vehicle.attitude_math import quaternion_to_euler
 from sim_vehicle.autopilot import Autopilot, AutopilotParams
@@ -36,9 +35,7 @@ from sim_vehicle.gimbal import (
     GimbalResult,
 )
 from sim_vehicle.gimbal_manager import GimbalManager
-from sim_vehicle.link_spec import LinkSpec
 from sim_vehicle.mavlink_commands import CommandHandler
-from sim_vehicle.mavlink_endpoint import SimVehicleEndpoint
 from sim_vehicle.stream_schedule import StreamSchedule
 
 NAN = math.nan
@@ -222,31 +219,10 @@ def test_without_a_gimbal_the_commands_are_unsupported() -> None:
 # ------------------------------------------------------------- over real UDP
 @contextlib.contextmanager
 def _vehicle(speed: float, rate: float) -> Iterator[int]:
-    ap = Autopilot(AutopilotParams(), np.random.default_rng(1))
-    ep = SimVehicleEndpoint(
-        ap, LinkSpec("udpin", "127.0.0.1", 0), Home(), speed=speed,
-        gimbal=GimbalParams(rate_max_deg_s=rate),
-    )  # fmt: skip
-    loop = asyncio.new_event_loop()
-    started = threading.Event()
-    box: dict[str, asyncio.Event] = {}
-
-    async def serve() -> None:
-        box["stop"] = asyncio.Event()
-        await ep.start()
-        started.set()
-        await ep.run(box["stop"])
-
-    thread = threading.Thread(target=loop.run_until_complete, args=(serve(),), daemon=True)
-    thread.start()
-    assert started.wait(5.0)
-    try:
+    """sim-vehicle with a gimbal slewing at ``rate`` deg/s; its UDP port."""
+    with running_vehicle(speed, endpoint={"gimbal": GimbalParams(rate_max_deg_s=rate)}) as ep:
         assert ep.local_address is not None
         yield ep.local_address[1]
-    finally:
-        loop.call_soon_threadsafe(box["stop"].set)
-        thread.join(10.0)
-        loop.close()
 
 
 def _ack(conn: Any, command: int, timeout_s: float = 10.0) -> Any:

@@ -81,7 +81,7 @@ def running_vehicle(
         yield ep
     finally:
         loop.call_soon_threadsafe(box["stop"].set)
-        thread.join(5.0)
+        thread.join(10.0)
         loop.close()
 
 
