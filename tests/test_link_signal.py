@@ -11,6 +11,7 @@ import pytest
 from gcs_tracker.errors import LinkError
 from gcs_tracker.service.adapters.aio.link_signal import (
     ChangeSignal,
+    LatestValue,
     deadline_after,
     time_left,
     until_closed,
@@ -119,3 +120,22 @@ async def test_until_closed_yields_then_ends_quietly_on_close_but_raises_otherwi
     with pytest.raises(LinkError, match="socket gone"):
         async for _ in until_closed(failing, lambda: False):
             pass
+
+
+async def test_latest_value_waits_for_a_reading_put_after_the_call() -> None:
+    st = _State()
+    latest: LatestValue[str] = LatestValue(st.signal, "gimbal: no attitude")
+    latest.put("old")
+    assert latest.value == "old"
+
+    async def later() -> None:
+        await asyncio.sleep(0.01)
+        latest.put("new")
+        st.signal.notify()
+
+    task = asyncio.create_task(later())
+    assert await latest.next(2.0) == "new"  # not the reading already there
+    await task
+    with pytest.raises(LinkError, match=r"^gimbal: no attitude in 0\.0 s$"):
+        await latest.next(0.01)
+    assert latest.value == "new"

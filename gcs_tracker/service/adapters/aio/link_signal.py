@@ -15,7 +15,7 @@ import contextlib
 import math
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
-from typing import TypeVar
+from typing import Generic, TypeVar
 
 from gcs_tracker.errors import LinkError
 
@@ -85,6 +85,43 @@ class ChangeSignal:
             with contextlib.suppress(TimeoutError):
                 async with asyncio.timeout(None if math.isinf(left) else left):
                     await event.wait()
+
+
+class LatestValue(Generic[T]):
+    """The latest of a stream of readings, and a wait for the next one.
+
+    The reading is state like any other: the adapter that :meth:`put` s one then calls
+    :meth:`ChangeSignal.notify`, as it does for every change.
+
+    Parameters
+    ----------
+    changes : ChangeSignal
+        The adapter's signal, which :meth:`next` waits on.
+    missing : str
+        The failure message of :meth:`next`, before `` in <timeout> s``.
+    """
+
+    def __init__(self, changes: ChangeSignal, missing: str) -> None:
+        self._changes = changes
+        self._missing = missing
+        self.value: T | None = None
+        self._count = 0  # readings taken (next waits for this to move)
+
+    def put(self, value: T) -> None:
+        """A new reading."""
+        self.value = value
+        self._count += 1
+
+    async def next(self, timeout_s: float) -> T:
+        """The first reading put after this call; a :class:`LinkError` after ``timeout_s``."""
+        n = self._count
+        await self._changes.wait_until(
+            lambda: self._count != n,
+            timeout_s,
+            lambda: f"{self._missing} in {timeout_s:.1f} s",
+        )
+        assert self.value is not None  # the count only moves with a reading
+        return self.value
 
 
 async def until_closed(

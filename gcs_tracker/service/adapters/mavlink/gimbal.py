@@ -37,7 +37,12 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_tracker.errors import InputError, LinkError
-from gcs_tracker.service.adapters.aio.link_signal import ChangeSignal, deadline_after, time_left
+from gcs_tracker.service.adapters.aio.link_signal import (
+    ChangeSignal,
+    LatestValue,
+    deadline_after,
+    time_left,
+)
 from gcs_tracker.service.adapters.mavlink.commands import CommandExchange
 from gcs_tracker.service.adapters.mavlink.messages import VehicleState
 from gcs_tracker.service.domain.gimbal_report import GimbalAttitude, GimbalManagerInfo
@@ -126,8 +131,9 @@ class MavlinkGimbal:
         self._ours = ours
         self._info: GimbalManagerInfo | None = None
         self._primary: tuple[int, int] | None = None
-        self._attitude: GimbalAttitude | None = None
-        self._attitudes = 0  # statuses taken (next_attitude waits for this to move)
+        self._attitude: LatestValue[GimbalAttitude] = LatestValue(
+            changes, "gimbal: no GIMBAL_DEVICE_ATTITUDE_STATUS"
+        )
 
     @property
     def ours(self) -> tuple[int, int]:
@@ -161,25 +167,17 @@ class MavlinkGimbal:
             self._primary = (int(msg.primary_control_sysid), int(msg.primary_control_compid))
             return True
         snap = self._state.snapshot
-        self._attitude = decode_attitude_status(msg, None if snap is None else snap.yaw_rad)
-        self._attitudes += 1
+        self._attitude.put(decode_attitude_status(msg, None if snap is None else snap.yaw_rad))
         return True
 
     def attitude(self) -> GimbalAttitude | None:
-        return self._attitude
+        return self._attitude.value
 
     def primary_control(self) -> tuple[int, int] | None:
         return self._primary
 
     async def next_attitude(self, timeout_s: float) -> GimbalAttitude:
-        n = self._attitudes
-        await self._changes.wait_until(
-            lambda: self._attitudes != n,
-            timeout_s,
-            lambda: f"gimbal: no GIMBAL_DEVICE_ATTITUDE_STATUS in {timeout_s:.1f} s",
-        )
-        assert self._attitude is not None  # the count only moves with an attitude
-        return self._attitude
+        return await self._attitude.next(timeout_s)
 
     # ------------------------------------------------------------------ commands
     async def discover(self, timeout_s: float) -> GimbalManagerInfo | None:

@@ -33,7 +33,7 @@ from typing import Any
 from mavsdk.asyncio.plugins.gimbal import ControlMode, GimbalAsync, GimbalMode, SendMode
 
 from gcs_tracker.errors import LinkError
-from gcs_tracker.service.adapters.aio.link_signal import ChangeSignal
+from gcs_tracker.service.adapters.aio.link_signal import ChangeSignal, LatestValue
 from gcs_tracker.service.domain.gimbal_report import GimbalAttitude, GimbalManagerInfo
 
 log = logging.getLogger(__name__)
@@ -60,8 +60,9 @@ class MavsdkGimbal:
         self._gimbal_id: int | None = None
         self._info: GimbalManagerInfo | None = None
         self._primary: tuple[int, int] | None = None
-        self._attitude: GimbalAttitude | None = None
-        self._attitudes = 0
+        self._attitude: LatestValue[GimbalAttitude] = LatestValue(
+            changes, "gimbal: no attitude from MAVSDK"
+        )
         self._tasks: list[asyncio.Task[None]] = []
 
     @property
@@ -113,13 +114,14 @@ class MavsdkGimbal:
             return
         qn = att.quaternion_north
         q = (float(qn.w), float(qn.x), float(qn.y), float(qn.z))
-        self._attitude = GimbalAttitude(
-            float(att.timestamp_us) * 1e-6,
-            float(att.euler_angle_forward.pitch_deg),
-            float(att.euler_angle_north.yaw_deg),
-            q if all(math.isfinite(v) for v in q) else None,
+        self._attitude.put(
+            GimbalAttitude(
+                float(att.timestamp_us) * 1e-6,
+                float(att.euler_angle_forward.pitch_deg),
+                float(att.euler_angle_north.yaw_deg),
+                q if all(math.isfinite(v) for v in q) else None,
+            )
         )
-        self._attitudes += 1
 
     # ------------------------------------------------------------------ the port
     async def discover(self, timeout_s: float) -> GimbalManagerInfo | None:
@@ -135,17 +137,10 @@ class MavsdkGimbal:
         return self._primary
 
     def attitude(self) -> GimbalAttitude | None:
-        return self._attitude
+        return self._attitude.value
 
     async def next_attitude(self, timeout_s: float) -> GimbalAttitude:
-        n = self._attitudes
-        await self._changes.wait_until(
-            lambda: self._attitudes != n,
-            timeout_s,
-            lambda: f"gimbal: no attitude from MAVSDK in {timeout_s:.1f} s",
-        )
-        assert self._attitude is not None  # the count only moves with an attitude
-        return self._attitude
+        return await self._attitude.next(timeout_s)
 
     def _id(self) -> int:
         if self._gimbal_id is None or self._plugin is None:
