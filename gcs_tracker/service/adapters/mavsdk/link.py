@@ -378,14 +378,16 @@ class MavsdkLink(ClosingContext):
             raise LinkError(NOT_READY)
         thrust = self.conventions.sent_thrust(thrust01, roll_rad, pitch_rad, self._angle_boost)
         sp = Attitude(math.degrees(roll_rad), math.degrees(pitch_rad), 0.0, float(thrust))
-        await self._call(
-            "send_attitude",
-            lambda: self._plugin(self._offboard).set_attitude(sp),
-            1.0,
-            command=False,
-        )
+        self._count(setpoints_sent=1)  # at hand-over; taken back if the call fails or is cancelled
+        try:
+            await self._call(
+                "send_attitude", lambda: self._plugin(self._offboard).set_attitude(sp), 1.0,
+                command=False,
+            )  # fmt: skip
+        except BaseException:
+            self._count(setpoints_sent=-1)
+            raise
         self._streaming = True
-        self._count(setpoints_sent=1)
 
     async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
         self._authority.stand_down()  # ours from here (CommandLostError once lost)
