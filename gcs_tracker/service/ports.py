@@ -168,8 +168,10 @@ class LinkCounters:
     impossible values: each was skipped and changed no state. ``setpoints_stale`` counts
     the times the keep-alive stream stopped because the caller stopped sending;
     ``setpoints_rejected`` the setpoints refused for non-finite or out-of-range values.
-    With signing on, each refused packet is counted by reason (``*_refused``) and also
-    in ``bad_packets``.
+    ``setpoints_sent`` counts the setpoints handed to the link's library or socket, so it
+    never goes down; one whose sending then failed is also in ``commands_failed``. With
+    signing on, each refused packet is counted by reason (``*_refused``) and also in
+    ``bad_packets``.
     """
 
     packets_received: int = 0

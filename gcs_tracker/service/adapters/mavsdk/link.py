@@ -378,15 +378,13 @@ class MavsdkLink(ClosingContext):
             raise LinkError(NOT_READY)
         thrust = self.conventions.sent_thrust(thrust01, roll_rad, pitch_rad, self._angle_boost)
         sp = Attitude(math.degrees(roll_rad), math.degrees(pitch_rad), 0.0, float(thrust))
-        self._count(setpoints_sent=1)  # at hand-over; taken back if the call fails or is cancelled
-        try:
-            await self._call(
-                "send_attitude", lambda: self._plugin(self._offboard).set_attitude(sp), 1.0,
-                command=False,
-            )  # fmt: skip
-        except BaseException:
-            self._count(setpoints_sent=-1)
-            raise
+        # counted at hand-over and never taken back: the shielded call runs on when our
+        # wait is cancelled, and a call that fails is counted again in commands_failed
+        self._count(setpoints_sent=1)
+        await self._call(
+            "send_attitude", lambda: self._plugin(self._offboard).set_attitude(sp), 1.0,
+            command=False,
+        )  # fmt: skip
         self._streaming = True
 
     async def hold(self, timeout_s: float = COMMAND_TIMEOUT_S) -> None:
