@@ -63,3 +63,16 @@ class ToolError(GcsTrackerError):
 
 class DemoError(ToolError):
     """A demo process failed to start, or the session produced nothing to score."""
+
+
+class FailsafeUncoveredError(LinkError):
+    """ArduCopter would not catch the tracker's death (its GCS failsafe is off, or watches
+    another system id): the tracker takes no command of it.
+
+    ``reason`` says which parameter is why (``"FS_GCS_ENABLE = 0: ..."``); the message adds
+    the risk and the ways out (``domain.gcs_failsafe``).
+    """
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason

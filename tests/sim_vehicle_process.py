@@ -36,9 +36,15 @@ class SimPersonality:
 PX4_SIM = SimPersonality(
     "px4", (), "OFFBOARD", ("AUTO.LOITER",), "AUTO.LAND", "AUTO.LOITER", (3 << 16, "POSCTL")
 )
+ARDUPILOT_DEFAULTS = ("--autopilot", "ardupilot")  # ArduCopter's own parameters: refused
+# its GCS failsafe lands it once the tracker's HEARTBEAT (system 1) stops: the links fly it.
+# 30 s, not ArduCopter's 5: MAVSDK heartbeats once a wall second whatever the speed, which
+# at 10x is once every 10 vehicle seconds (the pymavlink link scales its period)
+ARDUPILOT_GCS_FAILSAFE = ("--param", "FS_GCS_ENABLE=5", "--param", "SYSID_MYGCS=1",
+                          "--param", "FS_GCS_TIMEOUT=30")  # fmt: skip
 ARDUPILOT_SIM = SimPersonality(
-    "ardupilot", ("--autopilot", "ardupilot"), "GUIDED", ("LOITER", "BRAKE", "LOITER|BRAKE"),
-    "LAND", "GUIDED",
+    "ardupilot", (*ARDUPILOT_DEFAULTS, *ARDUPILOT_GCS_FAILSAFE), "GUIDED",
+    ("LOITER", "BRAKE", "LOITER|BRAKE"), "LAND", "GUIDED",
     (0, "STABILIZE"), "RTL",
 )  # fmt: skip
 PERSONALITIES = (PX4_SIM, ARDUPILOT_SIM)

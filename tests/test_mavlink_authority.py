@@ -5,18 +5,21 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import AsyncIterator
+from dataclasses import replace
 from typing import Any
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 from tiny_autopilot import TinyAutopilot, beat, start_pilot
 
-from gcs_tracker.errors import CommandLostError, LinkError
+from gcs_tracker.errors import CommandLostError, FailsafeUncoveredError, LinkError
 from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
 from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
 from gcs_tracker.service.adapters.mavlink.messages import px4_custom_mode
+from gcs_tracker.service.domain.gcs_failsafe import GcsFailsafePolicy
 
 FAST = MavlinkLinkConfig(command_attempt_s=0.15, prestream_s=0.2, setpoint_hold_s=0.3)
+RISK_ACCEPTED = replace(FAST, gcs_failsafe=GcsFailsafePolicy(accept_risk=True))
 QGC = (255, mavlink2.MAV_COMP_ID_MISSIONPLANNER)  # QGroundControl's identity
 
 
@@ -141,11 +144,34 @@ async def test_an_unknown_autopilot_is_refused_before_any_command(
         await link.close()
 
 
-async def test_an_ardupilot_that_cannot_read_thrust_as_thrust_is_not_armed() -> None:
-    """ArduCopter that never confirms GUID_OPTIONS bit 3 (here: no parameter protocol):
-    arming is refused with the reason, and no command or setpoint is sent."""
+async def test_an_ardupilot_whose_gcs_failsafe_cannot_be_read_is_not_armed() -> None:
+    """ArduCopter that answers no parameter request: its GCS failsafe is unknown, so
+    arming and attitude control are refused naming it, and nothing is set or commanded."""
     pilot, port = await start_pilot(autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, custom_mode=0)
     link = MavlinkLink(f"udpout:127.0.0.1:{port}", FAST)
+    beating = asyncio.create_task(beat(pilot))
+    try:
+        await link.connect(timeout_s=2.0)
+        with pytest.raises(FailsafeUncoveredError, match=r"could not be read.*FS_GCS_ENABLE"):
+            await link.arm(timeout_s=1.0)
+        with pytest.raises(FailsafeUncoveredError, match="not taking command"):
+            await link.start_attitude_control(0.0, 0.0, 0.5, timeout_s=1.0)
+        asked = {m.param_id for m in pilot.of_type("PARAM_REQUEST_READ")}
+        assert asked == {"FS_GCS_ENABLE"}  # the first read failed: nothing more was tried
+        assert not pilot.of_type("PARAM_SET") and not pilot.of_type("COMMAND_LONG")
+        assert not pilot.of_type("SET_ATTITUDE_TARGET")
+    finally:
+        beating.cancel()
+        await link.close()
+        pilot.transport.close()
+
+
+async def test_an_ardupilot_that_cannot_read_thrust_as_thrust_is_not_armed() -> None:
+    """ArduCopter that never confirms GUID_OPTIONS bit 3 (here: no parameter protocol; the
+    GCS failsafe check waived): arming is refused with the reason, and no command or
+    setpoint is sent."""
+    pilot, port = await start_pilot(autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, custom_mode=0)
+    link = MavlinkLink(f"udpout:127.0.0.1:{port}", RISK_ACCEPTED)
     beating = asyncio.create_task(beat(pilot))
     try:
         await link.connect(timeout_s=2.0)

@@ -593,7 +593,14 @@ async def test_arducopter_lands_on_its_gcs_failsafe_when_the_tracker_dies() -> N
     """FS_GCS_ENABLE 5 (LAND) with SYSID_MYGCS the tracker's system id: the tracker's link
     closed (its companion HEARTBEAT stops) -> after FS_GCS_TIMEOUT (5 s) ArduCopter lands
     where it is and disarms; the same link reconnected sees it."""
-    extra = ("--param", "FS_GCS_ENABLE=5", "--param", "SYSID_MYGCS=1")
+    extra = (
+        "--param",
+        "FS_GCS_ENABLE=5",
+        "--param",
+        "SYSID_MYGCS=1",
+        "--param",
+        "FS_GCS_TIMEOUT=5",
+    )
     async with sim_vehicle(SPEED, *ARDUPILOT_SIM.args, *extra) as port:
         cfg = MavlinkLinkConfig(speed=SPEED)
         async with MavlinkLink(f"udpout:127.0.0.1:{port}", cfg) as link:

@@ -22,8 +22,15 @@ from sim_vehicle_process import (
 )
 from tiny_autopilot import TinyAutopilot, beat, start_pilot
 
-from gcs_tracker.errors import CommandLostError, ConfigError, InputError, LinkError
+from gcs_tracker.errors import (
+    CommandLostError,
+    ConfigError,
+    FailsafeUncoveredError,
+    InputError,
+    LinkError,
+)
 from gcs_tracker.service.adapters.mavlink.messages import px4_custom_mode
+from gcs_tracker.service.domain.gcs_failsafe import GcsFailsafePolicy
 from gcs_tracker.service.ports import VehicleLink
 
 mavsdk_link = pytest.importorskip(
@@ -70,8 +77,10 @@ async def _stream_state(pilot: TinyAutopilot) -> None:
 
 @pytest.fixture
 async def pair(request: pytest.FixtureRequest) -> AsyncIterator[tuple[TinyAutopilot, Any]]:
-    pilot, port = await start_pilot(**getattr(request, "param", {}))
-    link = MavsdkLink(f"udpout:127.0.0.1:{port}", MavsdkLinkConfig(prestream_s=0.2))
+    kw = dict(getattr(request, "param", {}))
+    config = kw.pop("link_config", MavsdkLinkConfig(prestream_s=0.2))
+    pilot, port = await start_pilot(**kw)
+    link = MavsdkLink(f"udpout:127.0.0.1:{port}", config)
     tasks = [asyncio.create_task(beat(pilot)), asyncio.create_task(_stream_state(pilot))]
     await link.connect(timeout_s=5.0)
     yield pilot, link
@@ -168,14 +177,33 @@ async def test_offboard_needs_a_stream(pair: tuple[TinyAutopilot, Any]) -> None:
         await link.set_mode_attitude_control(timeout_s=1.0)
 
 
-@pytest.mark.parametrize(
-    "pair", [{"autopilot": mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, "custom_mode": 4}], indirect=True
-)
+ARDUPILOT_PILOT = {"autopilot": mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, "custom_mode": 4}
+RISK_ACCEPTED = MavsdkLinkConfig(prestream_s=0.2, gcs_failsafe=GcsFailsafePolicy(accept_risk=True))
+
+
+@pytest.mark.parametrize("pair", [ARDUPILOT_PILOT], indirect=True)
+async def test_an_ardupilot_whose_gcs_failsafe_cannot_be_read_is_refused(
+    pair: tuple[TinyAutopilot, Any],
+) -> None:
+    """MAVSDK's Param plugin cannot get FS_GCS_ENABLE (the vehicle answers no parameter
+    request): arming is refused naming the GCS failsafe, nothing is set, armed or streamed."""
+    pilot, link = pair
+    await _until(lambda: (s := link.latest_telemetry()) is not None and s.mode == "GUIDED")
+    with pytest.raises(FailsafeUncoveredError, match=r"GCS failsafe.*could not be read.*FS_GCS"):
+        await link.arm(timeout_s=6.0)
+    assert pilot.of_type("PARAM_REQUEST_READ") or pilot.of_type("PARAM_REQUEST_LIST")
+    assert not pilot.of_type("PARAM_SET")
+    assert not [m for m in pilot.of_type("COMMAND_LONG") if m.command == 400]
+    assert not pilot.of_type("SET_ATTITUDE_TARGET") and not pilot.armed
+
+
+@pytest.mark.parametrize("pair", [{**ARDUPILOT_PILOT, "link_config": RISK_ACCEPTED}], indirect=True)
 async def test_an_ardupilot_that_cannot_read_thrust_as_thrust_is_refused(
     pair: tuple[TinyAutopilot, Any],
 ) -> None:
     """MAVSDK's Param plugin cannot get GUID_OPTIONS (the vehicle answers no parameter
-    request): arming is refused naming the reason, and nothing is armed or streamed."""
+    request; the GCS failsafe check is waived): arming is refused naming the reason, and
+    nothing is armed or streamed."""
     pilot, link = pair
     assert link.conventions.name == "ardupilot"
     await _until(lambda: (s := link.latest_telemetry()) is not None and s.mode == "GUIDED")

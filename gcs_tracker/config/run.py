@@ -143,18 +143,20 @@ def make_link(
     ``tlog`` records the link's messages (pymavlink only: MAVSDK does its own MAVLink,
     so :func:`check_tlog_backend` refuses the combination first).
     """
-    if settings.mavlink.backend == "mavsdk":
+    from gcs_tracker.service.domain.gcs_failsafe import GcsFailsafePolicy
+
+    m = settings.mavlink
+    policy = GcsFailsafePolicy(m.allow_without_gcs_failsafe, m.gcs_failsafe_sysid)
+    if m.backend == "mavsdk":
         require_backend("mavsdk")
         from gcs_tracker.service.adapters.mavsdk.link import MavsdkLink, MavsdkLinkConfig
 
-        m = settings.mavlink
         ids = {"source_system": m.system_id, "source_component": m.component_id}
-        return MavsdkLink(m.link, MavsdkLinkConfig(speed=speed, **ids))
+        return MavsdkLink(m.link, MavsdkLinkConfig(speed=speed, gcs_failsafe=policy, **ids))
     from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
     from gcs_tracker.service.adapters.mavlink.link import MavlinkLink
     from gcs_tracker.service.adapters.mavlink.signing import read_signing_key
 
-    m = settings.mavlink
     key = None if m.signing_key_file is None else read_signing_key(m.signing_key_file)
     # the link's own 20 Hz keep-alive only fills in if the service's stream stalls
     config = MavlinkLinkConfig(
@@ -163,6 +165,7 @@ def make_link(
         signing_key=key,
         speed=speed,
         heartbeat_period_s=1.0 / settings.rates.heartbeat_hz,
+        gcs_failsafe=policy,
     )
     return MavlinkLink(m.link, config, tlog)
 

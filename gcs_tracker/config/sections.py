@@ -268,6 +268,12 @@ class MavlinkSection(Section):
     station's. ``signing_key_file``: a 32-byte key (raw, or 64 hex digits) that turns on
     MAVLink 2 signing (env ``GCS_TRACKER_MAVLINK__SIGNING_KEY_FILE``); pymavlink backend
     only (MAVSDK cannot sign). The key itself is never logged.
+
+    ArduCopter's GCS failsafe (``domain/gcs_failsafe.py``): the tracker takes no command
+    of an ArduCopter whose failsafe would not end a flight if the tracker died, unless
+    ``gcs_failsafe_sysid`` names another system id whose HEARTBEAT stops with the tracker
+    (the failsafe may watch that one), or ``allow_without_gcs_failsafe`` accepts the risk
+    (not checked; a warning at every start).
     """
 
     backend: Literal["pymavlink", "mavsdk"] = "pymavlink"
@@ -287,6 +293,8 @@ class MavlinkSection(Section):
     # (exit BATTERY_LOW); 0 turns it off. Above PX4's BAT_LOW_THR (0.15), so the tracker
     # hands the vehicle back before the autopilot's own failsafe has to take it.
     return_below_battery_share: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.25
+    allow_without_gcs_failsafe: bool = False  # ArduCopter: fly even if its death is uncovered
+    gcs_failsafe_sysid: Annotated[int, Field(ge=1, le=255)] | None = None  # stops with us
 
     @field_validator("link")
     @classmethod

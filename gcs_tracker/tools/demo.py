@@ -66,7 +66,7 @@ from gcs_tracker.tools.processes import (
     wait_tcp,
 )
 from gcs_tracker.tools.status_log import last_gimbal, wait_running, wait_tracking
-from gcs_tracker.tools.vehicle_links import VEHICLE_LINKS, start_vehicle
+from gcs_tracker.tools.vehicle_links import VEHICLE_LINKS, gcs_failsafe_params, start_vehicle
 
 if TYPE_CHECKING:
     from gcs_tracker.config.settings import Settings
@@ -144,13 +144,20 @@ def start_broker(
 def vehicle_args(out: Path, opts: DemoOptions, anchor: float) -> list[str]:
     """sim-vehicle's options besides ``--link``: the clock, its logs, home and seed.
 
-    Its MIS_TAKEOFF_ALT is the tracker's start altitude (MAVSDK's take-off uses it).
+    Its MIS_TAKEOFF_ALT is the tracker's start altitude (MAVSDK's take-off uses it). As
+    ArduCopter, its GCS failsafe watches the tracker (``vehicle_links.gcs_failsafe_params``).
     """
-    start_alt_m = tracker_settings(opts).altitude.start_alt_m
+    settings = tracker_settings(opts)
+    start_alt_m = settings.altitude.start_alt_m
+    failsafe = (
+        gcs_failsafe_params(settings.mavlink.system_id, opts.backend, opts.speed)
+        if opts.autopilot == "ardupilot" else []
+    )  # fmt: skip
     return ["--speed", f"{opts.speed:g}", "--log", str(out / "vehicle.jsonl"),
             "--tlog", str(out / "vehicle.tlog"), "--clock-anchor", repr(anchor),
             "--home", HOME, "--seed", str(opts.seed),
-            "--takeoff-alt", f"{start_alt_m:g}", "--autopilot", opts.autopilot]  # fmt: skip
+            "--takeoff-alt", f"{start_alt_m:g}", "--autopilot", opts.autopilot,
+            *failsafe]  # fmt: skip
 
 
 def replay_args(opts: DemoOptions) -> list[str]:

@@ -27,6 +27,24 @@ VEHICLE_LINKS = ("udp", "tcp", "serial")
 SERIAL_BAUD = 921600  # a companion's usual UART rate (e.g. /dev/ttyAMA0 on a Pi)
 
 
+def gcs_failsafe_params(system_id: int, backend: str, speed: float) -> list[str]:
+    """sim-vehicle's ``--param`` options that make ArduCopter land when the tracker's
+    HEARTBEAT stops (FS_GCS_ENABLE 5, SYSID_MYGCS its system id), so that the tracker's
+    check before command passes (``domain/gcs_failsafe.py``).
+
+    FS_GCS_TIMEOUT is ArduCopter's 5 s; for MAVSDK, which heartbeats once a wall second
+    whatever the speed (once every ``speed`` vehicle seconds), three of its heartbeats.
+
+    >>> gcs_failsafe_params(1, "pymavlink", 4.0)
+    ['--param', 'FS_GCS_ENABLE=5', '--param', 'SYSID_MYGCS=1', '--param', 'FS_GCS_TIMEOUT=5']
+    >>> gcs_failsafe_params(1, "mavsdk", 4.0)[-1]
+    'FS_GCS_TIMEOUT=12'
+    """
+    timeout_s = 5.0 if backend == "pymavlink" else min(120.0, max(5.0, 3.0 * speed))
+    values = ("FS_GCS_ENABLE=5", f"SYSID_MYGCS={system_id}", f"FS_GCS_TIMEOUT={timeout_s:g}")
+    return [arg for value in values for arg in ("--param", value)]
+
+
 def start_vehicle(
     procs: ChildProcesses, out: Path, args: list[str], kind: str, stack: contextlib.ExitStack
 ) -> str:

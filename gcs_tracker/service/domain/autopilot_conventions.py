@@ -20,6 +20,8 @@ SET_ATTITUDE_TARGET      thrust 0..1                 climb rate unless GUID_OPTI
 thrust                                               then thrust x 1/cos(tilt) while
                                                      ATC_ANGLE_BOOST = 1
 setpoints stop           OFFBOARD -> hold (failsafe) levels, holds altitude, stays GUIDED
+the tracker's death      covered (as above)          only by the GCS failsafe: checked
+                                                     before command (``gcs_failsafe.py``)
 =======================  ==========================  ====================================
 """
 
@@ -36,7 +38,9 @@ class AutopilotConventions:
     ``thrust_option``: (parameter, bit) that must be set for SET_ATTITUDE_TARGET.thrust to
     be read as thrust, or None when it always is; ``angle_boost_param``: the parameter that,
     at 1, makes the firmware divide the thrust by cos(tilt) itself (so the link multiplies
-    by it first), or None.
+    by it first), or None. ``gcs_failsafe_check``: whether the setpoints' end leaves the
+    vehicle in its control mode, so that only its GCS failsafe would end a flight whose
+    tracker died (``domain/gcs_failsafe.py``), and the links check it before command.
     """
 
     name: str
@@ -52,6 +56,7 @@ class AutopilotConventions:
     prestream: bool
     thrust_option: tuple[str, int] | None
     angle_boost_param: str | None
+    gcs_failsafe_check: bool = False
 
     def in_control(self, armed: bool, mode: str) -> bool:
         """Armed and in a mode in which our attitude setpoints are flown."""
@@ -116,6 +121,7 @@ ARDUPILOT = AutopilotConventions(
     prestream=False,
     thrust_option=("GUID_OPTIONS", 8),
     angle_boost_param="ATC_ANGLE_BOOST",
+    gcs_failsafe_check=True,
 )
 
 CONVENTIONS: dict[str, AutopilotConventions] = {c.name: c for c in (PX4, ARDUPILOT)}

@@ -4,7 +4,9 @@ Identity: by default the tracker is a companion of the vehicle (system id 1, com
 MAV_COMP_ID_ONBOARD_COMPUTER = 191, HEARTBEAT MAV_TYPE_ONBOARD_CONTROLLER with
 MAV_AUTOPILOT_INVALID), never QGroundControl's 255:190, so that COMMAND_ACKs addressed
 to a ground station on the same link are not taken for ours. ``signing_key`` (32 bytes)
-turns on MAVLink 2 signing (``signing.py``).
+turns on MAVLink 2 signing (``signing.py``). ``gcs_failsafe``: what the operator declared
+about ArduCopter's GCS failsafe (``domain/gcs_failsafe.py``; by default it must cover the
+tracker, or the vehicle is not flown).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from typing import Literal
 from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs_tracker.errors import ConfigError
+from gcs_tracker.service.domain.gcs_failsafe import CHECKED, GcsFailsafePolicy
 from gcs_tracker.service.ports import TAKEOFF_TOLERANCE_FRAC, TAKEOFF_TOLERANCE_M
 
 
@@ -36,6 +39,7 @@ class MavlinkLinkConfig:
     command_attempt_s: float = 1.0
     takeoff_tolerance_m: float = TAKEOFF_TOLERANCE_M
     takeoff_tolerance_frac: float = TAKEOFF_TOLERANCE_FRAC
+    gcs_failsafe: GcsFailsafePolicy = CHECKED
 
     def __post_init__(self) -> None:
         if not (1 <= self.source_system <= 255 and 0 <= self.source_component <= 255):

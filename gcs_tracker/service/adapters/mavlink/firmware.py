@@ -3,9 +3,10 @@ the take-off altitude, in the conventions the target's HEARTBEAT named
 (``autopilot_modes.identify``; PX4's until then).
 
 ``set_mode`` sends MAV_CMD_DO_SET_MODE with the firmware's numbers and waits for the
-HEARTBEAT to show the mode; ``prepare_thrust`` makes ArduCopter read SET_ATTITUDE_TARGET
-thrust as thrust (``parameters.prepare_thrust``) and must have succeeded before
-``sent_thrust`` gives a value to send.
+HEARTBEAT to show the mode; ``prepare_command`` first checks that ArduCopter's GCS failsafe
+covers the tracker's death (``gcs_failsafe.py``, read only), then makes it read
+SET_ATTITUDE_TARGET thrust as thrust (``parameters.prepare_thrust``); it must have
+succeeded before ``sent_thrust`` gives a value to send.
 """
 
 from __future__ import annotations
@@ -18,6 +19,8 @@ from gcs_tracker.errors import LinkError
 from gcs_tracker.service.adapters.aio.link_signal import ChangeSignal, time_left
 from gcs_tracker.service.adapters.mavlink.autopilot_modes import set_mode_params
 from gcs_tracker.service.adapters.mavlink.commands import CommandExchange
+from gcs_tracker.service.adapters.mavlink.config import MavlinkLinkConfig
+from gcs_tracker.service.adapters.mavlink.gcs_failsafe import check_gcs_failsafe
 from gcs_tracker.service.adapters.mavlink.messages import VehicleState
 from gcs_tracker.service.adapters.mavlink.parameters import ParamExchange, prepare_thrust
 from gcs_tracker.service.domain.autopilot_conventions import PX4, AutopilotConventions
@@ -28,12 +31,15 @@ class Firmware:
 
     def __init__(
         self, state: VehicleState, commands: CommandExchange, params: ParamExchange,
-        changes: ChangeSignal,
+        changes: ChangeSignal, config: MavlinkLinkConfig,
     ) -> None:  # fmt: skip
         self._state = state
         self._commands = commands
         self._params = params
         self._changes = changes
+        self._policy = config.gcs_failsafe  # what the operator declared about it
+        self._own_sysid = config.source_system
+        self.failsafe_checked = False  # a tracker's death would not leave it flying on
         self.thrust_ready = False  # the firmware reads our thrust as thrust
         self._angle_boost = False  # ... and divides it by cos(tilt) itself
 
@@ -42,18 +48,24 @@ class Firmware:
         return self._state.conventions or PX4
 
     def connected(self) -> None:
-        """The target is known: PX4 needs no thrust set-up."""
+        """The target is known: PX4 needs no failsafe check and no thrust set-up."""
+        self.failsafe_checked = not self.conventions.gcs_failsafe_check
         self.thrust_ready = self.conventions.thrust_option is None
 
-    async def prepare_thrust(self, deadline: float) -> None:
-        """ArduCopter: GUID_OPTIONS bit 3 set and confirmed, ATC_ANGLE_BOOST read; else refuse."""
+    async def prepare_command(self, deadline: float) -> None:
+        """ArduCopter: its GCS failsafe checked (read only), then GUID_OPTIONS bit 3 set and
+        confirmed and ATC_ANGLE_BOOST read; else refuse (a LinkError, nothing commanded)."""
+        if not self.failsafe_checked:
+            conv, policy = self.conventions, self._policy
+            await check_gcs_failsafe(self._params, conv, policy, self._own_sysid, deadline)
+            self.failsafe_checked = True
         if not self.thrust_ready:
             self._angle_boost = await prepare_thrust(self._params, self.conventions, deadline)
             self.thrust_ready = True
 
     async def prepare_arming(self, deadline: float) -> None:
-        """The thrust convention, then the mode the firmware takes off in (ArduCopter GUIDED)."""
-        await self.prepare_thrust(deadline)
+        """``prepare_command``, then the mode the firmware takes off in (ArduCopter GUIDED)."""
+        await self.prepare_command(deadline)
         arm_mode = self.conventions.arm_mode
         if arm_mode is not None and self._state.mode != arm_mode:
             await self.set_mode(arm_mode, deadline)
@@ -70,7 +82,7 @@ class Firmware:
         return (0.0, 0.0, 0.0, nan, nan, nan, param7)
 
     def sent_thrust(self, thrust01: float, roll_rad: float, pitch_rad: float) -> float:
-        """What to put in SET_ATTITUDE_TARGET.thrust (LinkError before ``prepare_thrust``)."""
+        """What to put in SET_ATTITUDE_TARGET.thrust (LinkError before ``prepare_command``)."""
         if not self.thrust_ready:
             raise LinkError(
                 "send_attitude: the vehicle would read the thrust as a climb rate "

@@ -26,9 +26,11 @@ Firmware (``autopilot_modes.identify``, ``domain/autopilot_conventions.py``): th
 HEARTBEAT says whether the vehicle is PX4 or ArduPilot Copter, and every step follows its
 conventions: mode numbers, the mode armed in (ArduCopter: GUIDED), NAV_TAKEOFF's altitude
 (PX4 AMSL, ArduCopter above home), the control, hold and land modes. For ArduCopter the
-link sets GUID_OPTIONS bit 3 (thrust read as thrust, not as a climb rate) by PARAM_SET and
-reads the confirmation before arming or the first setpoint, and refuses to fly if the
-vehicle does not confirm it; with ATC_ANGLE_BOOST = 1 it sends thrust x cos(roll) cos(pitch),
+link first reads its GCS failsafe parameters and takes no command unless that failsafe
+would end a flight whose tracker died (``gcs_failsafe.py``); then it sets GUID_OPTIONS
+bit 3 (thrust read as thrust, not as a climb rate) by PARAM_SET and reads the
+confirmation before arming or the first setpoint, and refuses to fly if the vehicle does
+not confirm it; with ATC_ANGLE_BOOST = 1 it sends thrust x cos(roll) cos(pitch),
 since ArduCopter divides by that itself. Any other firmware, or an ArduPilot that is no
 Copter, fails ``connect`` with a LinkError saying so, and no command or setpoint is ever
 sent to it.
@@ -153,7 +155,7 @@ class MavlinkLink(ClosingContext):
         self._commands = CommandExchange(
             self._mav, self._state, self._send, self._count, cfg.wall_s(cfg.command_attempt_s)
         )
-        self._fw = Firmware(self._state, self._commands, params, self._changes)
+        self._fw = Firmware(self._state, self._commands, params, self._changes, cfg)
         self._stream = SetpointStream(
             self._mav, self._state, self._send, self._count, self._t0,
             cfg.wall_s(cfg.setpoint_period_s), cfg.wall_s(cfg.setpoint_hold_s),
@@ -313,7 +315,7 @@ class MavlinkLink(ClosingContext):
         """
         deadline = deadline_after(timeout_s)
         period = self.config.wall_s(self.config.setpoint_period_s)
-        await self._fw.prepare_thrust(deadline)  # before the first setpoint (already airborne)
+        await self._fw.prepare_command(deadline)  # before the first setpoint (airborne)
         await self.send_attitude(roll_rad, pitch_rad, thrust01)  # validates, starts the stream
 
         async def refresh() -> None:

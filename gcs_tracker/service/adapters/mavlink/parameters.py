@@ -38,24 +38,27 @@ class ParamExchange:
         self._closed = closed
 
     async def _exchange(
-        self, name: str, make: Callable[[], Any], deadline: float, what: str
-    ) -> float:
+        self, names: tuple[str, ...], make: Callable[[str], Any], deadline: float, what: str
+    ) -> tuple[str, float]:
+        """Send ``make(name)`` for each name every attempt until one of them is answered."""
         target = self._state.target
         if target is None:
             raise LinkError(f"{what}: not connected to an autopilot")
-        self._state.params.pop(name, None)
+        for name in names:
+            self._state.params.pop(name, None)
         attempt = 0
         while True:
             left = time_left(deadline)
             if left <= 0.0:
                 self._count(commands_failed=1)
-                raise LinkError(f"{what}: no PARAM_VALUE for {name} ({attempt} sent)")
-            self._send(make())
+                raise LinkError(f"{what}: no PARAM_VALUE for {' or '.join(names)} ({attempt} sent)")
+            for name in names:
+                self._send(make(name))
             self._count(commands_sent=1, command_retries=int(attempt > 0))
             attempt += 1
             try:
                 await self._changes.wait_until(
-                    lambda: name in self._state.params,
+                    lambda: any(name in self._state.params for name in names),
                     min(self._attempt_wall_s, left),
                     lambda: f"{what}: no answer",
                 )
@@ -63,29 +66,40 @@ class ParamExchange:
                 if self._closed():
                     raise
                 continue
-            return self._state.params[name]
+            name = next(name for name in names if name in self._state.params)
+            return name, self._state.params[name]
 
     async def read(self, name: str, deadline: float) -> float:
         """The value of parameter ``name``."""
+        return (await self.read_first((name,), deadline))[1]
+
+    async def read_first(self, names: tuple[str, ...], deadline: float) -> tuple[str, float]:
+        """(name, value) of whichever of ``names`` the vehicle answers first.
+
+        For a parameter renamed between firmware versions: a vehicle answers no
+        PARAM_REQUEST_READ for a name it does not have, so all are asked at once.
+        """
         target = self._state.target or (0, 0)
         return await self._exchange(
-            name,
-            lambda: self._mav.param_request_read_encode(*target, name.encode("ascii"), -1),
+            names,
+            lambda name: self._mav.param_request_read_encode(*target, name.encode("ascii"), -1),
             deadline,
-            f"read parameter {name}",
+            f"read parameter {' or '.join(names)}",
         )
 
     async def set(self, name: str, value: float, param_type: int, deadline: float) -> float:
         """Set ``name`` to ``value``; returns the value the vehicle confirmed holding."""
         target = self._state.target or (0, 0)
-        return await self._exchange(
-            name,
-            lambda: self._mav.param_set_encode(
-                *target, name.encode("ascii"), float(value), param_type
-            ),
-            deadline,
-            f"set parameter {name}",
-        )
+        return (
+            await self._exchange(
+                (name,),
+                lambda _: self._mav.param_set_encode(
+                    *target, name.encode("ascii"), float(value), param_type
+                ),
+                deadline,
+                f"set parameter {name}",
+            )
+        )[1]
 
 
 async def ensure_bit(params: ParamExchange, name: str, bit: int, deadline: float) -> None:

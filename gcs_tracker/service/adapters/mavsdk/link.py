@@ -14,8 +14,7 @@ Differences from the pymavlink link, by MAVSDK's design:
   as REAL32, confirmed by the PARAM_VALUE echo), then sends MAV_CMD_NAV_TAKEOFF with a NaN
   altitude; so the vehicle must implement the parameter protocol and, as PX4 does, climb
   to the parameter's current value (sim-vehicle does; its ``--takeoff-alt`` is only the
-  value at boot). On ArduPilot MAVSDK keeps the altitude itself, switches to GUIDED and
-  sends it in param7 (above home).
+  value at boot). On ArduPilot MAVSDK switches to GUIDED, sends the altitude in param7 (above home).
 * MAVSDK keeps streaming the last setpoint until offboard is stopped: the setpoint-age
   guard of the pymavlink link does not exist here (the service's own setpoint task and
   PX4's failsafe remain).
@@ -26,11 +25,11 @@ Differences from the pymavlink link, by MAVSDK's design:
 * No MAVLink 2 signing: the settings refuse a signing key with this backend.
 * PX4 and ArduPilot are flown (``System.autopilot_type()``; conventions in
   ``domain/autopilot_conventions.py``), anything else fails ``connect``. MAVSDK speaks
-  ArduPilot's modes itself (Offboard = GUIDED, Hold = LOITER); its Param plugin sets and
-  confirms GUID_OPTIONS bit 3, and reads ATC_ANGLE_BOOST, before arming or the first
-  setpoint, or the vehicle is not flown (``thrust_convention.py``). MAVSDK reports BRAKE
-  and LOITER alike (``"LOITER|BRAKE"``) and GUIDED_NOGPS as ``"UNKNOWN"`` (leaving GUIDED
-  for it counts as a loss of command, the safe side).
+  ArduPilot's modes itself (Offboard = GUIDED, Hold = LOITER); before arming or the first
+  setpoint its Param plugin checks the GCS failsafe (``gcs_failsafe.py``), then sets and
+  confirms GUID_OPTIONS bit 3 and reads ATC_ANGLE_BOOST (``thrust_convention.py``), or the
+  vehicle is not flown. MAVSDK reports BRAKE and LOITER alike (``"LOITER|BRAKE"``) and
+  GUIDED_NOGPS as ``"UNKNOWN"`` (leaving GUIDED for it counts as a loss of command).
 * Command authority as in the pymavlink link (``domain/command_authority.py``): when the
   vehicle leaves OFFBOARD or disarms without our asking, ``send_attitude``, ``hold``,
   ``land`` and ``return_to_launch`` raise ``CommandLostError`` and nothing more is sent
@@ -89,6 +88,7 @@ from gcs_tracker.service.domain.autopilot_conventions import (
     AutopilotConventions,
 )
 from gcs_tracker.service.domain.command_authority import CommandAuthority
+from gcs_tracker.service.domain.gcs_failsafe import CHECKED, GcsFailsafePolicy
 from gcs_tracker.service.domain.link_address import (
     LinkAddress,
     SerialAddress,
@@ -142,6 +142,7 @@ class MavsdkLinkConfig:
     takeoff_tolerance_frac: float = TAKEOFF_TOLERANCE_FRAC
     close_grace_s: float = 5.0  # wall s: requests still running at close end as they would
     close_drain_s: float = 5.0  # wall s: removing the connection, then what it makes fail
+    gcs_failsafe: GcsFailsafePolicy = CHECKED  # ArduCopter: gcs_failsafe.py
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed) and self.speed > 0.0):
@@ -420,11 +421,12 @@ class MavsdkLink(ClosingContext):
     # ------------------------------------------------------------------ internals
 
     async def _prepare_thrust(self, deadline: float) -> None:
-        """ArduCopter: GUID_OPTIONS bit 3 set and confirmed, ATC_ANGLE_BOOST read; else refuse."""
+        """ArduCopter: GCS failsafe, GUID_OPTIONS bit 3 confirmed, ATC_ANGLE_BOOST; or refuse."""
         if not self._thrust_ready:  # a Param plugin only for this (a PX4 vehicle never gets one)
             self._angle_boost = await prepare_with_plugin(
-                self._call, self._plugin(self._system), self._in_flight, self.conventions, deadline
-            )
+                self._call, self._plugin(self._system), self._in_flight, self.conventions,
+                deadline, self.config.gcs_failsafe, self.config.source_system,
+            )  # fmt: skip
             self._thrust_ready = True
 
     def _plugin(self, plugin: Any) -> Any:
