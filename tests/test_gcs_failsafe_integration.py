@@ -39,9 +39,7 @@ def _link(port: int, backend: str, sysid: int = 1, policy: GcsFailsafePolicy | N
     policy = policy or GcsFailsafePolicy()
     if backend == "mavsdk":
         mavsdk_link = pytest.importorskip("gcs_tracker.service.adapters.mavsdk.link")
-        config = mavsdk_link.MavsdkLinkConfig(
-            speed=SPEED, source_system=sysid, gcs_failsafe=policy
-        )
+        config = mavsdk_link.MavsdkLinkConfig(speed=SPEED, source_system=sysid, gcs_failsafe=policy)
         return mavsdk_link.MavsdkLink(address, config)
     return MavlinkLink(address, MavlinkLinkConfig(speed=SPEED, source_system=sysid,
                                                   gcs_failsafe=policy))  # fmt: skip
@@ -67,18 +65,18 @@ async def test_arducopter_defaults_are_refused_before_anything_is_commanded(back
     the vehicle stays disarmed, receives no PARAM_SET (GUID_OPTIONS untouched), no arming
     command and no setpoint."""
     counters: dict[str, int] = {}
-    async with sim_vehicle(SPEED, *ARDUPILOT_DEFAULTS, counters=counters) as port:
-        async with _link(port, backend) as link:
-            await link.connect(timeout_s=10.0)
-            await link.next_telemetry(5.0)
-            with pytest.raises(FailsafeUncoveredError) as caught:
-                await link.arm(timeout_s=8.0)
-            assert caught.value.reason == "FS_GCS_ENABLE = 0: the GCS failsafe is off"
-            assert "not taking command" in str(caught.value)
-            assert "SYSID_MYGCS = 1" in str(caught.value)  # what to set, for system 1
-            with pytest.raises(FailsafeUncoveredError):
-                await link.start_attitude_control(0.0, 0.0, 0.5, timeout_s=8.0)
-            assert not (await link.next_telemetry(2.0)).armed
+    vehicle = sim_vehicle(SPEED, *ARDUPILOT_DEFAULTS, counters=counters)
+    async with vehicle as port, _link(port, backend) as link:
+        await link.connect(timeout_s=10.0)
+        await link.next_telemetry(5.0)
+        with pytest.raises(FailsafeUncoveredError) as caught:
+            await link.arm(timeout_s=8.0)
+        assert caught.value.reason == "FS_GCS_ENABLE = 0: the GCS failsafe is off"
+        assert "not taking command" in str(caught.value)
+        assert "SYSID_MYGCS = 1" in str(caught.value)  # what to set, for system 1
+        with pytest.raises(FailsafeUncoveredError):
+            await link.start_attitude_control(0.0, 0.0, 0.5, timeout_s=8.0)
+        assert not (await link.next_telemetry(2.0)).armed
     assert "param_set" not in counters, counters
     assert not any(k.startswith("cmd_400_") for k in counters), counters  # no arming
     assert counters.get("rx_setpoints", 0) == 0, counters
@@ -109,9 +107,9 @@ async def test_a_failsafe_watching_the_tracker_is_flown(
     caplog.set_level(logging.INFO)
     params = ("--param", "FS_GCS_ENABLE=5", "--param", "SYSID_MYGCS=7",
               "--param", "FS_GCS_TIMEOUT=30")  # fmt: skip
-    async with sim_vehicle(SPEED, *ARDUPILOT_DEFAULTS, *params) as port:
-        async with _link(port, backend, sysid=7) as link:
-            await _fly(link)
+    vehicle = sim_vehicle(SPEED, *ARDUPILOT_DEFAULTS, *params)
+    async with vehicle as port, _link(port, backend, sysid=7) as link:
+        await _fly(link)
     assert any("GCS failsafe Land" in r.getMessage() for r in caplog.records)
 
 
@@ -121,9 +119,9 @@ async def test_the_opt_out_flies_an_uncovered_vehicle_with_a_warning(
 ) -> None:
     """(c) ArduCopter's defaults and ``allow_without_gcs_failsafe``: tracked, warned."""
     caplog.set_level(logging.WARNING)
-    async with sim_vehicle(SPEED, *ARDUPILOT_DEFAULTS) as port:
-        async with _link(port, backend, policy=ACCEPT_RISK) as link:
-            await _fly(link)
+    vehicle = sim_vehicle(SPEED, *ARDUPILOT_DEFAULTS)
+    async with vehicle as port, _link(port, backend, policy=ACCEPT_RISK) as link:
+        await _fly(link)
     warned = [r for r in caplog.records if "allow_without_gcs_failsafe" in r.getMessage()]
     assert warned and warned[0].levelno == logging.WARNING
 

@@ -222,7 +222,7 @@ class MavsdkLink(ClosingContext):
         self.conventions = conv = known[kind]
         self._tm.autopilot = conv.name
         self._authority.use(conv.control_modes)
-        self._thrust_ready = conv.thrust_option is None
+        self._thrust_ready = conv.thrust_option is None and not conv.gcs_failsafe_check
         self._system = system
         self._telemetry = TelemetryAsync(system)
         self._action = ActionAsync(system)
