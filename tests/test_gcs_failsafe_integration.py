@@ -61,19 +61,19 @@ async def _fly(link: Any) -> None:
 
 @pytest.mark.parametrize("backend", BACKENDS)
 async def test_arducopter_defaults_are_refused_before_anything_is_commanded(backend: str) -> None:
-    """(a) FS_GCS_ENABLE 0: arming and attitude control are refused with the reason;
-    the vehicle stays disarmed, receives no PARAM_SET (GUID_OPTIONS untouched), no arming
-    command and no setpoint."""
+    """(a) FS_GCS_ENABLE 0: ``connect`` fails with the reason, and arming and attitude
+    control tried anyway are refused; the vehicle stays disarmed, receives no PARAM_SET
+    (GUID_OPTIONS untouched), no arming command and no setpoint."""
     counters: dict[str, int] = {}
     vehicle = sim_vehicle(SPEED, *ARDUPILOT_DEFAULTS, counters=counters)
     async with vehicle as port, _link(port, backend) as link:
-        await link.connect(timeout_s=10.0)
-        await link.next_telemetry(5.0)
         with pytest.raises(FailsafeUncoveredError) as caught:
-            await link.arm(timeout_s=8.0)
+            await link.connect(timeout_s=10.0)
         assert caught.value.reason == "FS_GCS_ENABLE = 0: the GCS failsafe is off"
         assert "not taking command" in str(caught.value)
         assert "SYSID_MYGCS = 1" in str(caught.value)  # what to set, for system 1
+        with pytest.raises(FailsafeUncoveredError):
+            await link.arm(timeout_s=8.0)
         with pytest.raises(FailsafeUncoveredError):
             await link.start_attitude_control(0.0, 0.0, 0.5, timeout_s=8.0)
         assert not (await link.next_telemetry(2.0)).armed
@@ -90,9 +90,8 @@ async def test_a_failsafe_watching_another_ground_station_is_refused(backend: st
     params = ("--param", "FS_GCS_ENABLE=5", "--param", "FS_GCS_TIMEOUT=30")
     async with sim_vehicle(SPEED, *ARDUPILOT_DEFAULTS, *params) as port:
         async with _link(port, backend) as link:
-            await link.connect(timeout_s=10.0)
             with pytest.raises(FailsafeUncoveredError, match=r"SYSID_MYGCS = 255: .* id 1"):
-                await link.arm(timeout_s=8.0)
+                await link.connect(timeout_s=10.0)
             assert not (await link.next_telemetry(2.0)).armed
         async with _link(port, backend, policy=GcsFailsafePolicy(covering_sysid=255)) as link:
             await _fly(link)
@@ -140,9 +139,9 @@ class _Sink:
 async def test_the_service_exits_handshake_failed_and_arms_nothing(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
-    """The whole service against ArduCopter's defaults: the first fix arrives, the link
-    refuses to arm, the service stops with HANDSHAKE_FAILED (exit code 3) having logged
-    the reason, and the vehicle never armed; the same with the failsafe set tracks."""
+    """The whole service against ArduCopter's defaults: the link refuses at ``connect``,
+    the service stops with HANDSHAKE_FAILED (exit code 3) having logged the reason, and
+    the vehicle never armed; the same with the failsafe set tracks."""
     anchor = time.time()
     clock = ScaledClock(speed=SPEED, anchor_s=anchor)
     counters: dict[str, int] = {}

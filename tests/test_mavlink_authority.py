@@ -146,13 +146,16 @@ async def test_an_unknown_autopilot_is_refused_before_any_command(
 
 async def test_an_ardupilot_whose_gcs_failsafe_cannot_be_read_is_not_armed() -> None:
     """ArduCopter that answers no parameter request: its GCS failsafe is unknown, so
-    arming and attitude control are refused naming it, and nothing is set or commanded."""
+    ``connect`` fails naming it, and so do arming and attitude control if tried anyway;
+    nothing is set or commanded."""
     pilot, port = await start_pilot(autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, custom_mode=0)
     link = MavlinkLink(f"udpout:127.0.0.1:{port}", FAST)
     beating = asyncio.create_task(beat(pilot))
     try:
-        await link.connect(timeout_s=2.0)
         with pytest.raises(FailsafeUncoveredError, match=r"could not be read.*FS_GCS_ENABLE"):
+            await link.connect(timeout_s=1.0)
+        assert link.conventions.name == "ardupilot"
+        with pytest.raises(FailsafeUncoveredError, match="not taking command"):
             await link.arm(timeout_s=1.0)
         with pytest.raises(FailsafeUncoveredError, match="not taking command"):
             await link.start_attitude_control(0.0, 0.0, 0.5, timeout_s=1.0)

@@ -181,20 +181,27 @@ ARDUPILOT_PILOT = {"autopilot": mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA, "custom_mo
 RISK_ACCEPTED = MavsdkLinkConfig(prestream_s=0.2, gcs_failsafe=GcsFailsafePolicy(accept_risk=True))
 
 
-@pytest.mark.parametrize("pair", [ARDUPILOT_PILOT], indirect=True)
-async def test_an_ardupilot_whose_gcs_failsafe_cannot_be_read_is_refused(
-    pair: tuple[TinyAutopilot, Any],
-) -> None:
+async def test_an_ardupilot_whose_gcs_failsafe_cannot_be_read_is_refused() -> None:
     """MAVSDK's Param plugin cannot get FS_GCS_ENABLE (the vehicle answers no parameter
-    request): arming is refused naming the GCS failsafe, nothing is set, armed or streamed."""
-    pilot, link = pair
-    await _until(lambda: (s := link.latest_telemetry()) is not None and s.mode == "GUIDED")
-    with pytest.raises(FailsafeUncoveredError, match=r"GCS failsafe.*could not be read.*FS_GCS"):
-        await link.arm(timeout_s=6.0)
-    assert pilot.of_type("PARAM_REQUEST_READ") or pilot.of_type("PARAM_REQUEST_LIST")
-    assert not pilot.of_type("PARAM_SET")
-    assert not [m for m in pilot.of_type("COMMAND_LONG") if m.command == 400]
-    assert not pilot.of_type("SET_ATTITUDE_TARGET") and not pilot.armed
+    request): ``connect`` fails naming the GCS failsafe, and so does arming; nothing is
+    set, armed or streamed."""
+    pilot, port = await start_pilot(**ARDUPILOT_PILOT)
+    link = MavsdkLink(f"udpout:127.0.0.1:{port}", MavsdkLinkConfig(prestream_s=0.2))
+    tasks = [asyncio.create_task(beat(pilot)), asyncio.create_task(_stream_state(pilot))]
+    try:
+        with pytest.raises(FailsafeUncoveredError, match=r"could not be read.*FS_GCS_ENABLE"):
+            await link.connect(timeout_s=6.0)
+        with pytest.raises(FailsafeUncoveredError, match="not taking command"):
+            await link.arm(timeout_s=6.0)
+        assert pilot.of_type("PARAM_REQUEST_READ") or pilot.of_type("PARAM_REQUEST_LIST")
+        assert not pilot.of_type("PARAM_SET")
+        assert not [m for m in pilot.of_type("COMMAND_LONG") if m.command == 400]
+        assert not pilot.of_type("SET_ATTITUDE_TARGET") and not pilot.armed
+    finally:
+        for t in tasks:
+            t.cancel()
+        await link.close()
+        pilot.transport.close()
 
 
 @pytest.mark.parametrize("pair", [{**ARDUPILOT_PILOT, "link_config": RISK_ACCEPTED}], indirect=True)

@@ -3,8 +3,9 @@ the take-off altitude, in the conventions the target's HEARTBEAT named
 (``autopilot_modes.identify``; PX4's until then).
 
 ``set_mode`` sends MAV_CMD_DO_SET_MODE with the firmware's numbers and waits for the
-HEARTBEAT to show the mode; ``prepare_command`` first checks that ArduCopter's GCS failsafe
-covers the tracker's death (``gcs_failsafe.py``, read only), then makes it read
+HEARTBEAT to show the mode; ``check_failsafe`` (at ``connect``) refuses an ArduCopter whose
+GCS failsafe would not catch the tracker's death (``gcs_failsafe.py``, read only);
+``prepare_command`` checks that again if it has not passed, then makes it read
 SET_ATTITUDE_TARGET thrust as thrust (``parameters.prepare_thrust``); it must have
 succeeded before ``sent_thrust`` gives a value to send.
 """
@@ -52,13 +53,19 @@ class Firmware:
         self.failsafe_checked = not self.conventions.gcs_failsafe_check
         self.thrust_ready = self.conventions.thrust_option is None
 
-    async def prepare_command(self, deadline: float) -> None:
-        """ArduCopter: its GCS failsafe checked (read only), then GUID_OPTIONS bit 3 set and
-        confirmed and ATC_ANGLE_BOOST read; else refuse (a LinkError, nothing commanded)."""
+    async def check_failsafe(self, deadline: float) -> None:
+        """ArduCopter: refuse (FailsafeUncoveredError) unless its GCS failsafe covers the
+        tracker's death (``gcs_failsafe.py``, read only); once it has, nothing more."""
         if not self.failsafe_checked:
             conv, policy = self.conventions, self._policy
             await check_gcs_failsafe(self._params, conv, policy, self._own_sysid, deadline)
             self.failsafe_checked = True
+
+    async def prepare_command(self, deadline: float) -> None:
+        """ArduCopter: its GCS failsafe checked (at ``connect``; again if that refused),
+        then GUID_OPTIONS bit 3 set and confirmed and ATC_ANGLE_BOOST read; else refuse (a
+        LinkError, nothing commanded)."""
+        await self.check_failsafe(deadline)
         if not self.thrust_ready:
             self._angle_boost = await prepare_thrust(self._params, self.conventions, deadline)
             self.thrust_ready = True

@@ -3,9 +3,11 @@
 For a firmware whose GUIDED outlives the setpoints (ArduCopter: ``gcs_failsafe_check``)
 FS_GCS_ENABLE, FS_GCS_TIMEOUT and the ground station's system id (SYSID_MYGCS, or
 MAV_GCS_SYSID and MAV_GCS_SYSID_HI from ArduPilot 4.7 on: both names are asked at once)
-are read by PARAM_REQUEST_READ; nothing is set. The link takes no command (no arming, no
-setpoint, no PARAM_SET) unless they cover the tracker's death, or the operator accepted
-the risk (``GcsFailsafePolicy.accept_risk``: then nothing is read and a warning is logged).
+are read by PARAM_REQUEST_READ; nothing is set. The link checks at ``connect`` (it fails
+there, before any command) and again before command if that refused: it takes no command
+(no arming, no setpoint, no PARAM_SET) unless they cover the tracker's death, or the
+operator accepted the risk (``GcsFailsafePolicy.accept_risk``: then nothing is read and a
+warning is logged).
 """
 
 from __future__ import annotations

@@ -26,8 +26,8 @@ Firmware (``autopilot_modes.identify``, ``domain/autopilot_conventions.py``): th
 HEARTBEAT says whether the vehicle is PX4 or ArduPilot Copter, and every step follows its
 conventions: mode numbers, the mode armed in (ArduCopter: GUIDED), NAV_TAKEOFF's altitude
 (PX4 AMSL, ArduCopter above home), the control, hold and land modes. For ArduCopter the
-link first reads its GCS failsafe parameters and takes no command unless that failsafe
-would end a flight whose tracker died (``gcs_failsafe.py``); then it sets GUID_OPTIONS
+link reads its GCS failsafe parameters at ``connect`` and takes no command unless that
+failsafe would end a flight whose tracker died (``gcs_failsafe.py``); it sets GUID_OPTIONS
 bit 3 (thrust read as thrust, not as a climb rate) by PARAM_SET and reads the
 confirmation before arming or the first setpoint, and refuses to fly if the vehicle does
 not confirm it; with ATC_ANGLE_BOOST = 1 it sends thrust x cos(roll) cos(pitch),
@@ -172,8 +172,8 @@ class MavlinkLink(ClosingContext):
     # ------------------------------------------------------------------ lifecycle
 
     async def connect(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
-        """Open the link, start the companion HEARTBEAT, wait for an autopilot's HEARTBEAT;
-        the opening (a TCP dial included) and the wait each within ``timeout_s``."""
+        """Open the link, start the companion HEARTBEAT, wait for an autopilot's HEARTBEAT,
+        check an ArduCopter's GCS failsafe (``gcs_failsafe.py``): each within ``timeout_s``."""
         if self._closed:
             raise LinkError("connect: the link is closed")
         if not self._opened:
@@ -187,13 +187,13 @@ class MavlinkLink(ClosingContext):
             timeout_s,
             lambda: f"connect: no HEARTBEAT from an autopilot at {self.address} in {timeout_s} s",
         )
-        refusal = self._state.unsupported_autopilot()
-        if refusal is not None:
+        if (refusal := self._state.unsupported_autopilot()) is not None:
             raise LinkError(f"connect: {refusal}")
         conv = self.conventions
         self._authority.use(conv.control_modes)
         self._fw.connected()
         log.info("autopilot %s (%s) found at %s", self._state.target, conv.label, self.address)
+        await self._fw.check_failsafe(deadline_after(timeout_s))  # ArduCopter: refuse now
 
     async def close(self) -> None:
         """Stop the tasks, fail pending commands, close the socket. Idempotent.

@@ -14,7 +14,8 @@ Differences from the pymavlink link, by MAVSDK's design:
   as REAL32, confirmed by the PARAM_VALUE echo), then sends MAV_CMD_NAV_TAKEOFF with a NaN
   altitude; so the vehicle must implement the parameter protocol and, as PX4 does, climb
   to the parameter's current value (sim-vehicle does; its ``--takeoff-alt`` is only the
-  value at boot). On ArduPilot MAVSDK switches to GUIDED, sends the altitude in param7 (above home).
+  value at boot). On ArduPilot MAVSDK keeps the altitude itself, switches to GUIDED and
+  sends it in param7 (above home).
 * MAVSDK keeps streaming the last setpoint until offboard is stopped: the setpoint-age
   guard of the pymavlink link does not exist here (the service's own setpoint task and
   PX4's failsafe remain).
@@ -25,11 +26,13 @@ Differences from the pymavlink link, by MAVSDK's design:
 * No MAVLink 2 signing: the settings refuse a signing key with this backend.
 * PX4 and ArduPilot are flown (``System.autopilot_type()``; conventions in
   ``domain/autopilot_conventions.py``), anything else fails ``connect``. MAVSDK speaks
-  ArduPilot's modes itself (Offboard = GUIDED, Hold = LOITER); before arming or the first
-  setpoint its Param plugin checks the GCS failsafe (``gcs_failsafe.py``), then sets and
-  confirms GUID_OPTIONS bit 3 and reads ATC_ANGLE_BOOST (``thrust_convention.py``), or the
-  vehicle is not flown. MAVSDK reports BRAKE and LOITER alike (``"LOITER|BRAKE"``) and
-  GUIDED_NOGPS as ``"UNKNOWN"`` (leaving GUIDED for it counts as a loss of command).
+  ArduPilot's modes itself (Offboard = GUIDED, Hold = LOITER); at ``connect`` its Param
+  plugin checks the GCS failsafe (``gcs_failsafe.py``: ``connect`` fails if it would not
+  catch the tracker's death), and before arming or the first setpoint it sets and
+  confirms GUID_OPTIONS bit 3, and reads ATC_ANGLE_BOOST, or the vehicle is not flown
+  (``thrust_convention.py``). MAVSDK reports BRAKE
+  and LOITER alike (``"LOITER|BRAKE"``) and GUIDED_NOGPS as ``"UNKNOWN"`` (leaving GUIDED
+  for it counts as a loss of command, the safe side).
 * Command authority as in the pymavlink link (``domain/command_authority.py``): when the
   vehicle leaves OFFBOARD or disarms without our asking, ``send_attitude``, ``hold``,
   ``land`` and ``return_to_launch`` raise ``CommandLostError`` and nothing more is sent
@@ -58,7 +61,6 @@ import asyncio
 import logging
 import math
 from collections.abc import AsyncIterator, Callable, Coroutine
-from dataclasses import dataclass
 from typing import Any, TypeVar
 
 from mavsdk.asyncio import Autopilot, Configuration, Mavsdk
@@ -66,7 +68,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-from gcs_tracker.errors import CommandLostError, ConfigError, InputError, LinkError
+from gcs_tracker.errors import CommandLostError, InputError, LinkError
 from gcs_tracker.service.adapters.aio.cancellation import cancel_and_wait
 from gcs_tracker.service.adapters.aio.link_signal import (
     ChangeSignal,
@@ -74,6 +76,8 @@ from gcs_tracker.service.adapters.aio.link_signal import (
     time_left,
     until_closed,
 )
+from gcs_tracker.service.adapters.mavsdk.config import MavsdkLinkConfig
+from gcs_tracker.service.adapters.mavsdk.gcs_failsafe import FailsafeGate
 from gcs_tracker.service.adapters.mavsdk.gimbal import MavsdkGimbal
 from gcs_tracker.service.adapters.mavsdk.requests import UNDESTROYED, MavsdkRequests
 from gcs_tracker.service.adapters.mavsdk.telemetry_state import (
@@ -88,7 +92,6 @@ from gcs_tracker.service.domain.autopilot_conventions import (
     AutopilotConventions,
 )
 from gcs_tracker.service.domain.command_authority import CommandAuthority
-from gcs_tracker.service.domain.gcs_failsafe import CHECKED, GcsFailsafePolicy
 from gcs_tracker.service.domain.link_address import (
     LinkAddress,
     SerialAddress,
@@ -98,8 +101,6 @@ from gcs_tracker.service.ports import (
     COMMAND_TIMEOUT_S,
     CONNECT_TIMEOUT_S,
     TAKEOFF_TIMEOUT_S,
-    TAKEOFF_TOLERANCE_FRAC,
-    TAKEOFF_TOLERANCE_M,
     TELEMETRY_TIMEOUT_S,
     ClosingContext,
     LinkCounters,
@@ -111,6 +112,7 @@ from gcs_tracker.service.ports import (
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
+__all__ = ["MavsdkLink", "MavsdkLinkConfig", "mavsdk_url"]
 
 
 def mavsdk_url(address: LinkAddress) -> str:
@@ -128,32 +130,6 @@ def mavsdk_url(address: LinkAddress) -> str:
     host = f"[{address.host}]" if ":" in address.host else address.host
     scheme = {"udpin": "udpin", "udpout": "udpout", "tcp": "tcpout", "tcpin": "tcpin"}
     return f"{scheme[address.kind]}://{host}:{address.port}"
-
-
-@dataclass(frozen=True)
-class MavsdkLinkConfig:
-    """Timing in vehicle seconds, divided by ``speed`` for a faster-than-real-time vehicle."""
-
-    speed: float = 1.0
-    prestream_s: float = 1.0
-    source_system: int = 1
-    source_component: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
-    takeoff_tolerance_m: float = TAKEOFF_TOLERANCE_M
-    takeoff_tolerance_frac: float = TAKEOFF_TOLERANCE_FRAC
-    close_grace_s: float = 5.0  # wall s: requests still running at close end as they would
-    close_drain_s: float = 5.0  # wall s: removing the connection, then what it makes fail
-    gcs_failsafe: GcsFailsafePolicy = CHECKED  # ArduCopter: gcs_failsafe.py
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.speed) and self.speed > 0.0):
-            raise ConfigError(f"link speed must be finite and > 0, got {self.speed!r}")
-        if not (math.isfinite(self.prestream_s) and self.prestream_s > 0.0):
-            raise ConfigError("MavsdkLinkConfig.prestream_s must be finite and > 0")
-        for name in ("close_grace_s", "close_drain_s"):
-            if not (math.isfinite(value := getattr(self, name)) and value >= 0.0):
-                raise ConfigError(f"MavsdkLinkConfig.{name} must be finite and >= 0")
-        if not (1 <= self.source_system <= 255 and 1 <= self.source_component <= 255):
-            raise ConfigError("MAVLink source system and component must be 1..255")
 
 
 class MavsdkLink(ClosingContext):
@@ -180,6 +156,7 @@ class MavsdkLink(ClosingContext):
         self.conventions: AutopilotConventions = PX4
         self._system: Any = None  # for the Param plugin, made only while it is needed
         self._thrust_ready = self._angle_boost = False  # ArduCopter: thrust as thrust, boosted
+        self._failsafe = FailsafeGate(self._call, self._in_flight, self.config)  # ArduCopter
         self._connection: Any = None  # MAVSDK's handle of the one connection
         self._adding: asyncio.Future[Any] | None = None  # add_any_connection, while it runs
         self._url = mavsdk_url(self.address)
@@ -222,7 +199,8 @@ class MavsdkLink(ClosingContext):
         self.conventions = conv = known[kind]
         self._tm.autopilot = conv.name
         self._authority.use(conv.control_modes)
-        self._thrust_ready = conv.thrust_option is None and not conv.gcs_failsafe_check
+        self._thrust_ready = conv.thrust_option is None
+        self._failsafe.ok = not conv.gcs_failsafe_check  # PX4: its own failsafe covers us
         self._system = system
         self._telemetry = TelemetryAsync(system)
         self._action = ActionAsync(system)
@@ -240,6 +218,7 @@ class MavsdkLink(ClosingContext):
         ):
             feed = self._consume(gen, handler)
             self._tasks.append(asyncio.create_task(feed, name=f"mavsdk-{name}"))
+        await self._failsafe.check(self._plugin(system), conv, deadline_after(timeout_s))
 
     async def close(self) -> None:
         """Stop the subscriptions and destroy MAVSDK. Idempotent, and bounded.
@@ -422,11 +401,11 @@ class MavsdkLink(ClosingContext):
 
     async def _prepare_thrust(self, deadline: float) -> None:
         """ArduCopter: GCS failsafe, GUID_OPTIONS bit 3 confirmed, ATC_ANGLE_BOOST; or refuse."""
+        await self._failsafe.check(self._plugin(self._system), self.conventions, deadline)
         if not self._thrust_ready:  # a Param plugin only for this (a PX4 vehicle never gets one)
             self._angle_boost = await prepare_with_plugin(
-                self._call, self._plugin(self._system), self._in_flight, self.conventions,
-                deadline, self.config.gcs_failsafe, self.config.source_system,
-            )  # fmt: skip
+                self._call, self._plugin(self._system), self._in_flight, self.conventions, deadline
+            )
             self._thrust_ready = True
 
     def _plugin(self, plugin: Any) -> Any:

@@ -18,9 +18,7 @@ from mavsdk.asyncio.plugins.param import ParamAsync
 
 from gcs_tracker.errors import LinkError
 from gcs_tracker.service.adapters.aio.link_signal import time_left
-from gcs_tracker.service.adapters.mavsdk.gcs_failsafe import check_gcs_failsafe
 from gcs_tracker.service.domain.autopilot_conventions import AutopilotConventions
-from gcs_tracker.service.domain.gcs_failsafe import GcsFailsafePolicy
 
 Call = Callable[[str, Callable[[], Awaitable[Any]], float], Awaitable[Any]]
 READ_TIMEOUT_S = 5.0
@@ -31,15 +29,12 @@ NOT_READY = (
 
 
 async def prepare_with_plugin(
-    call: Call, system: Any, in_flight: set[Any], conv: AutopilotConventions, deadline: float,
-    policy: GcsFailsafePolicy, own_sysid: int,
-) -> bool:  # fmt: skip
-    """The GCS failsafe check (``gcs_failsafe.py``: it refuses first, having set nothing),
-    then :func:`prepare_thrust`, through a Param plugin made for them and destroyed after
-    them (unless a request of the link is still running in MAVSDK's thread)."""
+    call: Call, system: Any, in_flight: set[Any], conv: AutopilotConventions, deadline: float
+) -> bool:
+    """:func:`prepare_thrust` through a Param plugin made for it and destroyed after it
+    (unless a request of the link is still running in MAVSDK's thread)."""
     param = ParamAsync(system)
     try:
-        await check_gcs_failsafe(call, param, conv, policy, own_sysid, deadline)
         return await prepare_thrust(call, param, conv, deadline)
     finally:
         if not in_flight:
