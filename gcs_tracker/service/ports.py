@@ -223,7 +223,9 @@ class VehicleLink(Protocol):
     """
 
     async def connect(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
-        """Open the link and wait for an autopilot's HEARTBEAT."""
+        """Open the link and wait for an autopilot's HEARTBEAT; for a firmware that keeps
+        flying its control mode when the setpoints stop (ArduCopter), fail
+        (``FailsafeUncoveredError``) unless its GCS failsafe covers the tracker's death."""
         ...
 
     def latest_telemetry(self) -> VehicleTelemetry | None:

@@ -1,14 +1,15 @@
 """The ``vehicle`` task: the handshake, then the exit that leaves the vehicle safe.
 
-Handshake: HEARTBEAT, telemetry, the geodetic origin (origin mode ``home``), the MQTT
-broker's acceptance of the fix source (``broker_up``: nothing is armed before it), the
-first admitted fix (``fix_admitted``: no flight without targets; a vehicle already airborne
-is left in the autopilot's mode, its hold), with ``camera.gimbal_control = require`` the
-gimbal manager's answer (``gimbal_found``), arm, take off to the start altitude, stream
-setpoints, switch to attitude control (PX4 OFFBOARD, ArduCopter GUIDED: the link follows
-the firmware's conventions);
-then the control loop flies. The companion HEARTBEAT at 1 Hz is sent by the link itself
-from ``connect`` on (ports.py). Any failure stops the service with
+Handshake: HEARTBEAT (for ArduCopter with its GCS failsafe checked: the link's
+``connect`` refuses one that would not catch the tracker's death), telemetry, the
+geodetic origin (origin mode ``home``), the MQTT broker's acceptance of the fix source
+(``broker_up``: nothing is armed before it), the first admitted fix (``fix_admitted``: no
+flight without targets; a vehicle already airborne is left in the autopilot's mode, its
+hold), with ``camera.gimbal_control = require`` the gimbal manager's answer
+(``gimbal_found``), arm, take off to the start altitude, stream setpoints, switch to
+attitude control (PX4 OFFBOARD, ArduCopter GUIDED: the link follows the firmware's
+conventions); then the control loop flies. The companion HEARTBEAT at 1 Hz is sent by the
+link itself from ``connect`` on (ports.py). Any failure stops the service with
 ``HANDSHAKE_FAILED``. With ``max_duration_s`` the task then requests a clean stop.
 
 :func:`leave_vehicle_safe` runs after every task of the group has ended: hold

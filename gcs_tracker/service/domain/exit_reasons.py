@@ -13,7 +13,7 @@ class ExitReason(enum.IntEnum):
     """
 
     STOPPED = 0  # signal or requested stop: vehicle left hovering or landing
-    HANDSHAKE_FAILED = 3  # no heartbeat, or arm / take-off / mode switch refused
+    HANDSHAKE_FAILED = 3  # no heartbeat, arm / take-off / mode switch refused, GCS failsafe unset
     TELEMETRY_LOST = 4  # no telemetry for telemetry_timeout_s
     LINK_FAILED = 5  # the vehicle link raised while flying
     INTAKE_FAILED = 6  # the fix source ended or failed
