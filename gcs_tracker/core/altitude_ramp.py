@@ -58,6 +58,17 @@ class AltitudeRamp:
         out: FloatArray = self._start_m[idx] + (self._goal_m[idx] - self._start_m[idx]) * s
         return out
 
+    def start_m(self, runs: npt.ArrayLike, t_s: float, z_now_m: npt.ArrayLike) -> FloatArray:
+        """``z_0`` of the profile :meth:`profile` would start at ``t_s`` (R,); nothing changes.
+
+        The carried profile now, or the vehicle's altitude where none is carried; within
+        the allowed range. It does not depend on the goal.
+        """
+        carried = self.now_m(runs, t_s)
+        start = np.where(np.isnan(carried), np.asarray(z_now_m, dtype=np.float64), carried)
+        out: FloatArray = np.clip(start, self._lo, self._hi)
+        return out
+
     def profile(
         self, runs: npt.ArrayLike, t_s: float, z_need_m: npt.ArrayLike, z_now_m: npt.ArrayLike
     ) -> FloatArray:
@@ -74,9 +85,7 @@ class AltitudeRamp:
         """
         idx = np.asarray(runs, dtype=np.intp)
         need = np.asarray(z_need_m, dtype=np.float64)
-        carried = self.now_m(idx, t_s)
-        start = np.where(np.isnan(carried), np.asarray(z_now_m, dtype=np.float64), carried)
-        start = np.clip(start, self._lo, self._hi)
+        start = self.start_m(idx, t_s, z_now_m)
         goal = np.clip(np.maximum(need, start - DESCENT_M_S * self._horizon_s), self._lo, self._hi)
         self._start_m[idx], self._goal_m[idx], self._t_s[idx] = start, goal, t_s
         out: FloatArray = start[:, None] + (goal - start)[:, None] * self._frac[None, :]

@@ -130,6 +130,8 @@ class LeanFeedForward:
         self._lean = np.full((n_runs, 2), np.nan)  # NaN: none carried
         self._t_s = np.full(n_runs, np.nan)
         self._starting = np.ones(n_runs, dtype=np.bool_)  # leaning out of a hover
+        self._target = np.zeros((n_runs, 2))  # the steady lean of the last plan
+        self._rate = np.zeros(n_runs)  # and its rate limit (1/s)
 
     def profile(
         self, runs: npt.ArrayLike, t_s: float, xy_m: FloatArray, z_m: npt.ArrayLike
@@ -169,6 +171,25 @@ class LeanFeedForward:
         self._starting[idx] &= np.any(out != target, axis=1)  # reached: filtered from now
         self._lean[idx] = out
         self._t_s[idx] = t_s
+        self._target[idx], self._rate[idx] = target, rate[:, 0]
+        return out
+
+    def ahead(self, runs: npt.ArrayLike, lead_s: float) -> FloatArray:
+        """The lean (R, 2) that :meth:`update` would carry ``lead_s`` after the last one.
+
+        The prediction of the lean held at ``t + lead_s`` if the plans keep asking for
+        the last target: the same law (time constant, rate limit, the climb out of a
+        hover at the rate limit alone), nothing carried changed. Runs never updated
+        (or reset) are level.
+        """
+        idx = np.asarray(runs, dtype=np.intp)
+        prev = self._lean[idx]
+        known = ~np.isnan(prev[:, :1])
+        prev = np.nan_to_num(prev)
+        target = np.where(known, self._target[idx], 0.0)
+        blend = np.where(self._starting[idx, None], 1.0, -math.expm1(-lead_s / TAU_S))
+        step = cap_magnitude((target - prev) * blend, self._rate[idx, None] * lead_s)
+        out: FloatArray = prev + step
         return out
 
     def reset(self, runs: npt.ArrayLike) -> None:

@@ -180,6 +180,9 @@ class TrackerParams:
     altitude_ramp: bool = True  # altitude ramped over the horizon (core/altitude_ramp.py)
     plan_blend: bool = True  # plan jumps blended in (core/reference_shaping.py)
     nominal_centre: bool = True  # plan centre on the targets' nominal paths (core/nominal_path.py)
+    # body-fixed camera: altitude and aim planned in the tilted frame (core/tilted_frame.py);
+    # off: measured worse in the closed loop (docs/studies/flight_bound.md)
+    tilted_frame_plan: bool = False
 
     def __post_init__(self) -> None:
         if self.mpc_mode not in ("gain", "qp"):

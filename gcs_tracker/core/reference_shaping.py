@@ -10,6 +10,11 @@ of the vehicle's attitude), applied in this order by :class:`ReferenceShaper`:
 2. :class:`core.altitude_ramp.AltitudeRamp`: the altitude over the horizon;
 3. :class:`core.lead.LeanFeedForward`: the lean the plan needs (attitude reference, and
    the body-fixed camera's lead).
+
+For a body-fixed camera with the feed-forward on, the altitude (the ramp's goal) and the
+centre are then those of the tilted frame at the lean the feed-forward will hold at
+``t + H`` (:mod:`core.tilted_frame`) instead of the nadir frame's; a gimbaled camera's
+plan is the nadir one.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from gcs_tracker.core.nominal_path import NominalPaths
 from gcs_tracker.core.params import TrackerParams
 from gcs_tracker.core.prediction_store import PredictionStore
 from gcs_tracker.core.target_estimator import TargetEstimate
+from gcs_tracker.core.tilted_frame import tilted_altitude_m, tilted_framing
 from gcs_tracker.core.trajectory import Plan
 from gcs_tracker.errors import InputError
 
@@ -34,6 +40,8 @@ BoolArray = npt.NDArray[np.bool_]
 
 #: time constant (s) with which the reference centre closes a jump of the plan
 BLEND_TAU_S = 1.0
+#: time constant (s) with which a body-fixed camera's aim follows the tilted frame's
+AIM_TAU_S = 24.0
 
 
 class PlanBlend:
@@ -81,6 +89,38 @@ class PlanBlend:
         self._t_s[idx] = np.nan
 
 
+class AimOffset:
+    """The aim offsets (R, 2) of ``B`` runs, carried from step to step.
+
+    Where the tilted frame should be aimed, relative to the plan's centre at ``t + H``
+    (:func:`core.tilted_frame.tilted_framing`), moves with every new set of particle
+    boxes; the carried offset closes the gap to each new one by
+    ``1 - exp(-elapsed / AIM_TAU_S)``. The altitude is then planned for the carried aim
+    (:func:`core.tilted_frame.tilted_altitude_m`), so the framing guarantee holds for
+    the aim actually flown.
+    """
+
+    def __init__(self, n_runs: int) -> None:
+        self._offset = np.full((n_runs, 2), np.nan)  # NaN: none carried
+        self._t_s = np.full(n_runs, np.nan)
+
+    def update(self, runs: npt.ArrayLike, t_s: float, target_m: FloatArray) -> FloatArray:
+        """The carried offsets (R, 2) of ``runs`` moved towards ``target_m`` (R, 2)."""
+        idx = np.asarray(runs, dtype=np.intp)
+        prev = self._offset[idx]
+        elapsed_s = t_s - self._t_s[idx]
+        blend = -np.expm1(-np.nan_to_num(elapsed_s) / AIM_TAU_S)[:, None]
+        out: FloatArray = np.where(np.isnan(prev), target_m, prev + (target_m - prev) * blend)
+        self._offset[idx], self._t_s[idx] = out, t_s
+        return out
+
+    def reset(self, runs: npt.ArrayLike) -> None:
+        """Forget the carried offsets of ``runs``."""
+        idx = np.asarray(runs, dtype=np.intp)
+        self._offset[idx] = np.nan
+        self._t_s[idx] = np.nan
+
+
 class ReferenceShaper:
     """The plan blend, altitude ramp and lean feed-forward of ``B`` runs (module docstring).
 
@@ -100,6 +140,8 @@ class ReferenceShaper:
         self, params: TrackerParams, n_runs: int, store: PredictionStore | None = None
     ) -> None:
         hz, p = params.horizon, params
+        self._camera, self._altitude, self._horizon_s = p.camera, p.altitude, hz.horizon_s
+        self._tilted = p.tilted_frame_plan and not p.camera.gimbaled
         self._store = store
         self.nominal: NominalPaths | None = None
         if p.nominal_centre and store is not None:
@@ -109,6 +151,7 @@ class ReferenceShaper:
         self._ramp = AltitudeRamp(n_runs, hz, p.altitude) if p.altitude_ramp else None
         on = p.lean_feed_forward
         self._lead = LeanFeedForward(n_runs, hz.n_points, hz.dt_s, p.vehicle) if on else None
+        self._aim = AimOffset(n_runs)
 
     def summaries(
         self,
@@ -142,9 +185,18 @@ class ReferenceShaper:
         return rows
 
     def shape(
-        self, runs: npt.ArrayLike, t_s: float, plan: Plan, z_now_m: FloatArray
+        self,
+        runs: npt.ArrayLike,
+        t_s: float,
+        plan: Plan,
+        z_now_m: FloatArray,
+        boxes: tuple[FloatArray, FloatArray, BoolArray] | None = None,
     ) -> tuple[Plan, FloatArray | None]:
         """The shaped plan of ``runs`` and its lean profile (None without the feed-forward).
+
+        With the feed-forward on, a body-fixed camera and ``boxes``, the altitude and the
+        centre are planned in the tilted frame (:meth:`_shape_tilted`); otherwise the
+        plan's altitude and centre are kept (the nadir frame).
 
         Parameters
         ----------
@@ -154,9 +206,14 @@ class ReferenceShaper:
             The runs' plans (``xy_m`` (R, S, 2), ``z_m`` (R,)).
         z_now_m : ndarray, shape (R,)
             The vehicles' altitudes (where a new altitude ramp starts).
+        boxes : (lo_m, hi_m, active), optional
+            Per-axis extremes of each target's particles at ``t + H`` (R, T, 2) and the
+            targets planned for (R, T).
         """
         if self._blend is not None:
             plan = replace(plan, xy_m=self._blend.update(runs, t_s, plan.xy_m))
+        if self._tilted and self._lead is not None and boxes is not None:
+            return self._shape_tilted(runs, t_s, plan, z_now_m, boxes, self._lead)
         if self._ramp is not None:
             plan = replace(plan, z_profile_m=self._ramp.profile(runs, t_s, plan.z_m, z_now_m))
         if self._lead is None:
@@ -164,8 +221,45 @@ class ReferenceShaper:
         z_m = plan.z_m if plan.z_profile_m is None else plan.z_profile_m[:, 0]
         return plan, self._lead.profile(runs, t_s, plan.xy_m, z_m)
 
+    def _shape_tilted(
+        self,
+        runs: npt.ArrayLike,
+        t_s: float,
+        plan: Plan,
+        z_now_m: FloatArray,
+        boxes: tuple[FloatArray, FloatArray, BoolArray],
+        lead: LeanFeedForward,
+    ) -> tuple[Plan, FloatArray]:
+        """A body-fixed camera's plan framed in its tilted frame at the lean held at ``t + H``.
+
+        The lean profile as for any camera (its rate limit from the altitude asked now, the
+        ramp's start, which does not depend on the goal); then the lean the feed-forward
+        will carry at ``t + H`` (:meth:`LeanFeedForward.ahead`) sets the tilted frame in
+        which every box at ``t + H`` is framed (:func:`core.tilted_frame.tilted_framing`):
+        its least altitude replaces the nadir one (clamped, the ramp's goal) and its aim,
+        where the optical axis meets the ground at ``t + H``, moves the plan's centre by a
+        constant over the horizon (the camera rows track it, the vehicle stands ``z lean``
+        ahead of it: :func:`core.trajectory.reference_vector`).
+        """
+        alt = self._altitude
+        ramp = self._ramp
+        z_start = plan.z_m if ramp is None else ramp.start_m(runs, t_s, z_now_m)
+        lean = lead.profile(runs, t_s, plan.xy_m, z_start)
+        lean_h = lead.ahead(runs, self._horizon_s)
+        lo, hi, active = boxes
+        aim, _ = tilted_framing(lo, hi, active, lean_h, self._camera)  # eq. (3)
+        centre_h = plan.xy_m[:, -1, :]
+        offset = self._aim.update(runs, t_s, aim - centre_h)
+        z_need = tilted_altitude_m(lo, hi, active, lean_h, centre_h + offset, self._camera)
+        z = np.clip(z_need, alt.z_min_m, alt.z_max_m)
+        xy = plan.xy_m + offset[:, None, :]
+        plan = Plan(xy_m=xy, z_m=z, z_unclamped_m=z_need, frame_lean=lean_h)
+        if self._ramp is not None:
+            plan = replace(plan, z_profile_m=self._ramp.profile(runs, t_s, z, z_now_m))
+        return plan, lean
+
     def reset(self, runs: npt.ArrayLike) -> None:
         """Forget what is carried for ``runs`` (a hover: the next plan starts afresh)."""
-        for carried in (self._blend, self._ramp, self._lead):
+        for carried in (self._blend, self._ramp, self._lead, self._aim):
             if carried is not None:
                 carried.reset(runs)

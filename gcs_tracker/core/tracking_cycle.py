@@ -25,8 +25,10 @@ One :meth:`TrackingCycle.step` per control period ``horizon.dt_s``, for every ru
 4. rejection (section 2.5) with the edge flags of the camera model applied to the
    targets' latest positions at the current vehicle pose;
 5. optionally (``keep_particles``) the predicted in-frame share: the fraction of the
-   active targets' particles at ``t + H`` inside a level camera frame at the planned
-   centre and altitude there (below 1 when the altitude is clamped at the ceiling).
+   active targets' particles at ``t + H`` inside the frame the plan was made for (a
+   level camera at the planned centre and altitude there, or a body-fixed camera's
+   tilted frame aimed there: :func:`trajectory.predicted_share`), below 1 when the
+   altitude is clamped at the ceiling.
 
 A slot is *active* when it has an estimate and is neither stale nor rejected. A run with
 no active target holds the position and altitude it had when its last target went away
@@ -345,7 +347,7 @@ class TrackingCycle:
             dt_s = hz.dt_s if self._last_t_s is None else max(t_s - self._last_t_s, 1e-3)
             xy_lim, self._centre[runs] = resume_step(plan.xy_m, prev, dt_s, hz.dt_s)
             plan = replace(plan, xy_m=xy_lim)  # then blend, altitude ramp, lean:
-            plan, lean = self.shaper.shape(runs, t_s, plan, x[runs, 5])  # core.reference_shaping
+            plan, lean = self.shaper.shape(runs, t_s, plan, x[runs, 5], (lo, hi, active[runs]))
             y_ref[runs] = reference_vector(plan, p.camera, hz, lean)  # eq. 2.8
             z_plan[runs] = plan.z_m
             z_need[runs] = plan.z_unclamped_m

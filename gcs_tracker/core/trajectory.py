@@ -5,8 +5,10 @@ of the bounding rectangle of the active targets' expected positions (particle me
 Fig. 2.2). The desired altitude ``z~`` is one constant over the horizon: the lowest
 altitude at which a nadir footprint centred on ``(x~, y~)(H)`` holds every particle of
 every active target at ``t = H`` inside the frame shrunk by the buffer, clamped to
-``[z_min, z_max]`` (section 2.2; docs/MODEL.md, "Trajectory and camera geometry"). The planned
-altitude depends only on the targets, so it is the same for both camera kinds.
+``[z_min, z_max]`` (section 2.2; docs/MODEL.md, "Trajectory and camera geometry"). This is
+the plan of a gimbaled (nadir) camera; a body-fixed camera's altitude and centre are
+re-planned in its tilted frame at the lean it will hold (:mod:`core.reference_shaping`,
+:mod:`core.tilted_frame`), with the same guarantee in that frame.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import numpy.typing as npt
 
 from gcs_tracker.core.camera import image_coords, in_frame, required_altitude_m
 from gcs_tracker.core.params import AltitudeParams, CameraParams, HorizonParams
+from gcs_tracker.core.tilted_frame import lean_attitude_rad
 from gcs_tracker.errors import InputError
 
 FloatArray = npt.NDArray[np.float64]
@@ -42,12 +45,17 @@ class Plan:
     z_profile_m : ndarray, shape (..., S), or None
         The altitude to fly at each point (:mod:`core.altitude_ramp`), reaching ``z_m``
         at ``t + H`` unless above it; None: ``z_m`` over the whole horizon.
+    frame_lean : ndarray, shape (..., 2), or None
+        The lean (tangents) of the tilted frame the altitude and centre were planned in
+        (a body-fixed camera, :mod:`core.tilted_frame`): the optical axis meets the
+        ground at ``xy_m`` at ``t + H``; None: a nadir frame centred there.
     """
 
     xy_m: FloatArray
     z_m: FloatArray
     z_unclamped_m: FloatArray | None = None
     z_profile_m: FloatArray | None = None
+    frame_lean: FloatArray | None = None
 
 
 def plan_trajectory(
@@ -120,7 +128,9 @@ def predicted_share(
     """Share of the active targets' particles at ``t + H`` that the plan frames. (batch)
 
     The frame is that of a level camera at the plan's centre and altitude at ``t + H``
-    (below 1 when the altitude is clamped at the ceiling).
+    or, for a plan with a ``frame_lean``, the body-fixed camera's tilted frame at that
+    lean aimed at the centre (the vehicle ``z_m frame_lean`` ahead of it); below 1 when
+    the altitude is clamped at the ceiling.
 
     Parameters
     ----------
@@ -138,9 +148,14 @@ def predicted_share(
     """
     pts = np.asarray(particles_h_m, dtype=np.float64)
     n_r, n_t, n_p = pts.shape[:3]
-    veh = np.column_stack([np.asarray(plan.xy_m)[:, -1], np.asarray(plan.z_m)])
-    zero = np.zeros(n_r)
-    inside = in_frame(image_coords(pts.reshape(n_r, n_t * n_p, 2), veh, zero, zero, camera))
+    z = np.asarray(plan.z_m, dtype=np.float64)
+    veh = np.column_stack([np.asarray(plan.xy_m)[:, -1], z])
+    phi = theta = np.zeros(n_r)
+    if plan.frame_lean is not None:
+        lean = np.asarray(plan.frame_lean, dtype=np.float64)
+        veh[:, :2] += z[:, None] * lean  # the optical axis meets the ground at the centre
+        phi, theta = lean_attitude_rad(lean)
+    inside = in_frame(image_coords(pts.reshape(n_r, n_t * n_p, 2), veh, phi, theta, camera))
     mask = np.repeat(np.asarray(active, dtype=np.bool_), n_p, axis=1)  # (R, T*P)
     out: FloatArray = (inside & mask).sum(axis=1) / mask.sum(axis=1)
     return out
