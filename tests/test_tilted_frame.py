@@ -15,6 +15,7 @@ from gcs_tracker.core.lead import LeanFeedForward
 from gcs_tracker.core.params import CameraParams, HorizonParams, TrackerParams, VehicleParams
 from gcs_tracker.core.reference_shaping import AimOffset, ReferenceShaper
 from gcs_tracker.core.tilted_frame import lean_attitude_rad, tilted_altitude_m, tilted_framing
+from gcs_tracker.core.tracking_cycle import TrackingCycle
 from gcs_tracker.core.trajectory import Plan, predicted_share
 from gcs_tracker.errors import InputError
 from gcs_tracker.sim.flight_bound import tilted_frame_altitude_m
@@ -230,3 +231,33 @@ def test_the_predicted_share_looks_through_the_tilted_frame() -> None:
     assert predicted_share(pts, np.ones((1, 5), dtype=bool), tilted, CAM)[0] == 1.0
     level = Plan(xy_m=xy, z_m=np.array([z]))
     assert predicted_share(pts, np.ones((1, 5), dtype=bool), level, CAM)[0] < 1.0
+
+
+# ----------------------------------------------------------- in the cycle
+def test_the_cycle_frames_every_particle_at_h_in_the_tilted_frame_below_the_nadir_altitude() -> (
+    None
+):
+    """Five targets strung out along east, moving east at 10 m/s; open loop, the vehicle
+    at the lean its speed needs. With the flag on, the fixed camera's plan frames
+    every particle at t + H in its tilted frame (predicted share 1, below the ceiling) at
+    an altitude below the nadir plan's; off, the plan is the nadir one."""
+    z_plans, shares = {}, {}
+    for tilted in (False, True):
+        params = replace(
+            _params(False, tilted), altitude=replace(TrackerParams().altitude, z_max_m=1000.0)
+        )
+        cyc = TrackingCycle(params, 5, [np.random.default_rng(7)], keep_particles=True)
+        pos, vel = np.array([[40.0, 0.0, 120.0]]), np.array([[10.0, 0.0, 0.0]])
+        for k in range(200):
+            t = 0.1 * k
+            if k % 10 == 0:
+                for j in range(5):
+                    cyc.add_fix(
+                        0, j, t, np.array([10.0 * t + 40.0 * j, 3.0 * j]), 10.0, 0.5 * math.pi
+                    )
+            phi = math.atan(VehicleParams().c_d_per_s * 10.0 / VehicleParams().g_m_s2)
+            out = cyc.step(t, pos, vel, np.array([phi]), np.array([0.0]))
+            pos = pos + 0.1 * vel
+        z_plans[tilted], shares[tilted] = float(out.z_plan_m[0]), float(out.predicted_in_frame[0])
+    assert shares[True] == 1.0  # every particle at t + H in the tilted frame
+    assert z_plans[True] < 0.95 * z_plans[False]
