@@ -235,11 +235,12 @@ class ReferenceShaper:
         The lean profile as for any camera (its rate limit from the altitude asked now, the
         ramp's start, which does not depend on the goal); then the lean the feed-forward
         will carry at ``t + H`` (:meth:`LeanFeedForward.ahead`) sets the tilted frame in
-        which every box at ``t + H`` is framed (:func:`core.tilted_frame.tilted_framing`):
-        its least altitude replaces the nadir one (clamped, the ramp's goal) and its aim,
-        where the optical axis meets the ground at ``t + H``, moves the plan's centre by a
+        which every box at ``t + H`` is framed: its aim (eq. 3 of :mod:`core.tilted_frame`),
+        where the optical axis should meet the ground, is carried relative to the plan's
+        centre at ``t + H`` (:class:`AimOffset`) and moves the plan's centre by that
         constant over the horizon (the camera rows track it, the vehicle stands ``z lean``
-        ahead of it: :func:`core.trajectory.reference_vector`).
+        ahead of it: :func:`core.trajectory.reference_vector`); the least altitude about
+        the carried aim (eq. 4) replaces the nadir one (clamped: the ramp's goal).
         """
         alt = self._altitude
         ramp = self._ramp
