@@ -6,9 +6,11 @@ Fig. 2.2). The desired altitude ``z~`` is one constant over the horizon: the low
 altitude at which a nadir footprint centred on ``(x~, y~)(H)`` holds every particle of
 every active target at ``t = H`` inside the frame shrunk by the buffer, clamped to
 ``[z_min, z_max]`` (section 2.2; docs/MODEL.md, "Trajectory and camera geometry"). This is
-the plan of a gimbaled (nadir) camera; a body-fixed camera's altitude and centre are
-re-planned in its tilted frame at the lean it will hold (:mod:`core.reference_shaping`,
-:mod:`core.tilted_frame`), with the same guarantee in that frame.
+the plan of a gimbaled (nadir) camera, and by default of a body-fixed one too. With
+``TrackerParams.tilted_frame_plan`` (off by default) a body-fixed camera's altitude and
+centre are re-planned in its tilted frame at the lean it will hold
+(:mod:`core.reference_shaping`, :mod:`core.tilted_frame`), with the same guarantee in that
+frame.
 """
 
 from __future__ import annotations
