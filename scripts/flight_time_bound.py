@@ -66,7 +66,9 @@ def _row(kind: str, camera: str, seed: int, runs: int) -> None:
     h_pos, h_need = oracle_path(t, truth, cam, alt, sim.start_alt_m, lead_s=horizon_s)
     plan_z = np.stack([r.planned_z_m for r in recs])
     rule_pos = h_pos.copy()
-    rule_pos[..., 2] = ramped_altitude_m(t, plan_z, params.horizon, alt, sim.start_alt_m)
+    rule_pos[..., 2] = ramped_altitude_m(
+        t, plan_z, params.horizon, alt, sim.start_alt_m, cam.gimbaled
+    )
 
     def ft(pos: np.ndarray, steady: bool = False) -> float:
         th = path_thrust01(t, pos, hexp, SMOOTH_S, with_acceleration=not steady)

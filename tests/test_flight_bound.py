@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gcs_tracker import frames
-from gcs_tracker.core.altitude_ramp import DESCENT_M_S
+from gcs_tracker.core.altitude_ramp import descent_rate_m_s
 from gcs_tracker.core.camera import image_coords, in_frame, required_altitude_m
 from gcs_tracker.core.params import AltitudeParams, CameraParams, HorizonParams
 from gcs_tracker.errors import InputError
@@ -140,9 +140,11 @@ def test_ramp_replay_asks_the_ramps_altitude_now() -> None:
     # the ramp restarts every step: a first-order approach to the goal with time constant H
     assert 20.0 < got[10] < got[40] < 100.0
     assert got[99] == pytest.approx(100.0 - 80.0 * (1.0 - hz.dt_s / hz.horizon_s) ** 99, abs=1e-6)
-    # after the need drops to 40 m the goal comes down at the ramp's descent limit at most
+    # after the need drops to 40 m the goal comes down at the ramp's descent limit at most,
+    # scheduled on the gap to the need
     fall = -np.diff(got[100:])
-    assert np.all(fall <= DESCENT_M_S * hz.dt_s + 1e-9)
+    assert np.all(fall > 0.0)
+    assert np.all(fall <= descent_rate_m_s(got[100:-1] - 40.0) * hz.dt_s + 1e-9)
     assert got[-1] > 40.0
 
 

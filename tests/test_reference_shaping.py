@@ -11,7 +11,13 @@ from gcs_tracker.core import altitude_ramp, lead, reference_shaping
 from gcs_tracker.core.altitude_ramp import AltitudeRamp
 from gcs_tracker.core.camera import frame_centre_m
 from gcs_tracker.core.lead import LeanFeedForward, steady_lean
-from gcs_tracker.core.params import AltitudeParams, CameraParams, HorizonParams, VehicleParams
+from gcs_tracker.core.params import (
+    AltitudeParams,
+    CameraParams,
+    HorizonParams,
+    TrackerParams,
+    VehicleParams,
+)
 from gcs_tracker.core.reference_shaping import PlanBlend
 from gcs_tracker.core.trajectory import NY_FIXED, NY_GIMBALED, Plan, reference_vector
 
@@ -146,16 +152,110 @@ def test_ramp_is_continuous_when_the_need_jumps() -> None:
     assert prof[0, -1] == 120.0
 
 
-def test_ramp_descends_no_faster_than_the_descent_rate_and_respects_the_range() -> None:
-    ramp = AltitudeRamp(2, HZ, ALT)
-    ramp.profile([0, 1], 0.0, np.array([100.0, 150.0]), np.array([100.0, 150.0]))
-    prof = ramp.profile([0, 1], 0.1, np.array([20.0, 500.0]), np.zeros(2))
-    drop = altitude_ramp.DESCENT_M_S * HZ.horizon_s
-    assert prof[0, -1] == pytest.approx(100.0 - drop)  # the need fell: a gentle descent
+def test_descent_rate_is_slow_for_a_small_gap_and_fast_for_a_large_one() -> None:
+    lo, hi = altitude_ramp.DESCENT_MIN_M_S, altitude_ramp.DESCENT_MAX_M_S
+    g_m = altitude_ramp.DESCENT_GAP_M
+    assert 0.0 < lo < hi
+    gaps = np.array([-50.0, 0.0, 10.0, 0.5 * g_m, 0.8 * g_m, g_m, 3.0 * g_m])
+    want = [lo, lo, lo, max(lo, hi / 4.0), max(lo, 0.64 * hi), hi, hi]
+    np.testing.assert_allclose(altitude_ramp.descent_rate_m_s(gaps), want)
+
+
+def test_ramp_descends_at_the_scheduled_rate_and_respects_the_range() -> None:
+    ramp = AltitudeRamp(4, HZ, ALT)
+    start = np.array([100.0, 150.0, 190.0, 150.0])
+    ramp.profile(range(4), 0.0, start, start)
+    z0 = ramp.now_m(range(4), 0.1)
+    # the need falls a little (run 0), far (run 2), rises past the ceiling (run 1),
+    # and falls by less than the scheduled drop (run 3)
+    need = np.array([z0[0] - 20.0, 500.0, 40.0, z0[3] - 3.0])
+    prof = ramp.profile(range(4), 0.1, need, np.zeros(4))
+    np.testing.assert_allclose(prof[:, 0], z0)  # the vehicle is asked to stay where it is
+    slow = altitude_ramp.DESCENT_MIN_M_S * HZ.horizon_s
+    fast = altitude_ramp.DESCENT_MAX_M_S * HZ.horizon_s
+    assert prof[0, -1] == pytest.approx(z0[0] - slow)  # a small dip: a gentle descent
     assert prof[1, -1] == ALT.z_max_m  # clamped at the ceiling
+    assert prof[2, -1] == pytest.approx(z0[2] - fast)  # far above the need: quickly down
+    assert prof[3, -1] == pytest.approx(need[3])  # never below the need
+    assert np.all(np.diff(prof[[0, 2, 3]], axis=1) < 0.0)  # every descent goes down
     ramp.reset([0])
     again = ramp.profile([0], 0.2, np.array([20.0]), np.array([5.0]))
     assert again[0, 0] == ALT.z_min_m  # restarted from the vehicle, within the range
+
+
+def test_a_body_fixed_camera_descends_at_its_constant_limit() -> None:
+    rate = altitude_ramp.DESCENT_FIXED_M_S
+    gaps = np.array([-5.0, 0.0, 30.0, 150.0, 400.0])
+    np.testing.assert_allclose(altitude_ramp.descent_rate_m_s(gaps, gimbaled=False), rate)
+    # the shaper gives each camera its ramp: the same large drop, two descents
+    drops = {}
+    for gimbaled in (True, False):
+        params = TrackerParams(camera=CameraParams(gimbaled=gimbaled), altitude=ALT)
+        shaper = reference_shaping.ReferenceShaper(params, 1)
+        for t_s, need in ((0.0, 190.0), (0.1, 30.0)):
+            plan = Plan(xy_m=_line((0.0, 0.0)), z_m=np.array([need]))
+            shaped, _ = shaper.shape([0], t_s, plan, np.array([190.0]), np.array([[0.0, 0.0]]))
+        assert shaped.z_profile_m is not None
+        drops[gimbaled] = shaped.z_profile_m[0, 0] - shaped.z_profile_m[0, -1]
+        if not gimbaled:  # no hold for the fixed camera: far off the plan it still descends
+            far = reference_shaping.ReferenceShaper(params, 1)
+            for t_s, need in ((0.0, 190.0), (0.1, 30.0)):
+                plan = Plan(xy_m=_line((0.0, 0.0)), z_m=np.array([need]))
+                off, _ = far.shape([0], t_s, plan, np.array([190.0]), np.array([[150.0, 0.0]]))
+            assert off.z_profile_m is not None
+            np.testing.assert_allclose(off.z_profile_m, shaped.z_profile_m)
+    assert drops[False] == pytest.approx(rate * HZ.horizon_s)
+    assert drops[True] == pytest.approx(altitude_ramp.DESCENT_MAX_M_S * HZ.horizon_s)
+
+
+def test_ramp_descends_no_lower_than_the_hold_and_never_climbs_for_it() -> None:
+    ramp = AltitudeRamp(4, HZ, ALT)
+    start = np.full(4, 190.0)
+    ramp.profile(range(4), 0.0, start, start)
+    need = np.array([30.0, 30.0, 30.0, 195.0])
+    hold = np.array([150.0, 189.0, 250.0, 100.0])
+    prof = ramp.profile(range(4), 0.1, need, np.zeros(4), hold)
+    rate = altitude_ramp.descent_rate_m_s(190.0 - 150.0)  # scheduled on the gap to the hold
+    assert prof[0, -1] == pytest.approx(max(150.0, 190.0 - float(rate) * HZ.horizon_s))
+    assert prof[1, -1] == pytest.approx(189.0)  # the hold is reached at t + H, not passed
+    assert prof[2, -1] == pytest.approx(190.0)  # a hold above the vehicle: it stays
+    assert prof[3, -1] == pytest.approx(195.0)  # the need above the hold: it climbs to it
+
+
+def test_gimbaled_shaper_holds_the_height_while_the_vehicle_is_off_the_plan() -> None:
+    params = TrackerParams(camera=CameraParams(), altitude=ALT)
+    half = math.tan(params.camera.fov_v_rad / 2.0)
+    ends = {}
+    for offset_m in (0.0, 70.0, -70.0):
+        shaper = reference_shaping.ReferenceShaper(params, 1)
+        for t_s, need in ((0.0, 190.0), (0.1, 30.0)):  # a plan moving north at 8 m/s
+            north_m = 8.0 * t_s  # where the plan's centre is now (40 m further at t + H)
+            plan = Plan(xy_m=_line((0.0, 8.0)) + np.array([0.0, north_m]), z_m=np.array([need]))
+            now_m = np.array([[0.0, north_m + offset_m]])  # off the plan's centre now
+            shaped, _ = shaper.shape([0], t_s, plan, np.array([190.0]), now_m)
+        assert shaped.z_profile_m is not None
+        ends[offset_m] = shaped.z_profile_m[0, -1]
+    fast = altitude_ramp.DESCENT_MAX_M_S * HZ.horizon_s
+    assert ends[0.0] == pytest.approx(190.0 - fast)  # over the plan: down at the schedule
+    hold_m = 30.0 + 70.0 / half  # the frame from 70 m off holds what the plan's frame holds
+    rate = float(altitude_ramp.descent_rate_m_s(190.0 - hold_m))
+    for off in (70.0, -70.0):
+        assert ends[off] == pytest.approx(190.0 - rate * HZ.horizon_s)
+        assert ends[off] > hold_m
+
+
+def test_ramp_keeps_the_framing_guarantee_whatever_the_need_does() -> None:
+    # the framing guarantee: at t + H the ramp is at or above the need (below the ceiling)
+    rng = np.random.default_rng(3)
+    ramp = AltitudeRamp(8, HZ, ALT)
+    z_now = np.full(8, 30.0)
+    for k in range(300):
+        need = np.clip(rng.uniform(0.0, 260.0, 8), ALT.z_min_m, ALT.z_max_m)
+        prof = ramp.profile(range(8), 0.1 * k, need, z_now)
+        assert np.all(prof[:, -1] >= need - 1e-9)
+        assert np.all((prof >= ALT.z_min_m - 1e-9) & (prof <= ALT.z_max_m + 1e-9))
+        rate = altitude_ramp.descent_rate_m_s(prof[:, 0] - need)
+        assert np.all(prof[:, -1] >= prof[:, 0] - rate * HZ.horizon_s - 1e-9)
 
 
 # --------------------------------------------------------------- plan blend

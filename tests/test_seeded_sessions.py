@@ -64,7 +64,7 @@ def _run(case: str) -> list[dict[str, Any]]:
     return [{k: rec.metrics[k] for k in KEYS} for rec in recs]
 
 
-#: produced by ``python tests/test_seeded_sessions.py`` on the merge of the nominal centre
+#: produced by ``python tests/test_seeded_sessions.py`` with the ramp's gap-scheduled descent
 PINNED: dict[str, list[dict[str, float]]] = {
     "fixed_rejection": [
         {
@@ -97,24 +97,24 @@ PINNED: dict[str, list[dict[str, float]]] = {
     "gimbaled_delay_wind": [
         {
             "out_of_frame_pct": 0.0,
-            "normalized_flight_time_pct": 88.75379883145845,
-            "mean_altitude_m": 95.23917799170749,
-            "mean_tilt_deg": 13.271680155530152,
-            "peak_altitude_m": 149.09667203719368,
-            "p95_tilt_deg": 28.437474043222714,
+            "normalized_flight_time_pct": 88.75068545329036,
+            "mean_altitude_m": 95.62098153638561,
+            "mean_tilt_deg": 13.267757141442688,
+            "peak_altitude_m": 149.31174783742125,
+            "p95_tilt_deg": 28.229681574421257,
             "tilt_over_40_s": 0.0,
-            "mean_frame_error_m": 1.547922083996661,
+            "mean_frame_error_m": 1.5486213358751804,
             "time_to_frame_all_s": 0.0,
         },
         {
             "out_of_frame_pct": 0.0,
-            "normalized_flight_time_pct": 87.72132911499102,
-            "mean_altitude_m": 109.96116025498335,
-            "mean_tilt_deg": 11.695200247741644,
-            "peak_altitude_m": 178.2217652107497,
-            "p95_tilt_deg": 25.844732233882844,
+            "normalized_flight_time_pct": 87.74059452777094,
+            "mean_altitude_m": 110.5953004685881,
+            "mean_tilt_deg": 11.699365412016297,
+            "peak_altitude_m": 178.24844422514175,
+            "p95_tilt_deg": 25.880606685830532,
             "tilt_over_40_s": 0.0,
-            "mean_frame_error_m": 1.365404954889251,
+            "mean_frame_error_m": 1.3610567843786052,
             "time_to_frame_all_s": 0.0,
         },
     ],

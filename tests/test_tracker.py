@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from gcs_tracker.core.altitude_ramp import DESCENT_M_S
+from gcs_tracker.core.altitude_ramp import descent_rate_m_s
 from gcs_tracker.core.camera import frame_centre_m
 from gcs_tracker.core.mpc import vertical_thrust
 from gcs_tracker.core.params import (
@@ -270,11 +270,13 @@ def test_rejects_the_diverging_rogue_once() -> None:
     assert last.active_ids == ("t0", "t1", "t2", "t3")
     assert [x.target_id for x in last.rejected] == ["t4"]
     # after the rejection the vehicle descends towards the plan for the four, at the
-    # altitude ramp's descent rate (core.altitude_ramp)
+    # altitude ramp's descent rate
     assert last.z_plan_m < 0.9 * p.altitude.z_max_m
     assert plant.x[Z] > last.z_plan_m
+    # scheduled on the gap between the vehicle and the plan (core.altitude_ramp)
     drop_m = outs[-100].x_k[Z] - outs[-1].x_k[Z]
-    assert drop_m == pytest.approx(DESCENT_M_S * 99 * DT, rel=0.2)
+    gaps_m = np.array([o.x_k[Z] - o.z_plan_m for o in outs[-100:-1]])
+    assert drop_m == pytest.approx(float(np.sum(descent_rate_m_s(gaps_m))) * DT, rel=0.2)
 
 
 def test_edge_counts_come_from_the_camera_at_the_current_pose() -> None:

@@ -21,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gcs_tracker.core.altitude_ramp import AltitudeRamp
+from gcs_tracker.core.camera import required_altitude_m
 from gcs_tracker.core.lead import LeanFeedForward
 from gcs_tracker.core.nominal_path import NominalPaths
 from gcs_tracker.core.params import TrackerParams
@@ -106,7 +107,9 @@ class ReferenceShaper:
             speed = p.estimator.min_speed_m_s
             self.nominal = NominalPaths(n_runs, hz, store.n_offsets, speed)
         self._blend = PlanBlend(n_runs, hz.n_points, hz.dt_s) if p.plan_blend else None
-        self._ramp = AltitudeRamp(n_runs, hz, p.altitude) if p.altitude_ramp else None
+        gimbaled = self._gimbaled = p.camera.gimbaled
+        self._camera = p.camera
+        self._ramp = AltitudeRamp(n_runs, hz, p.altitude, gimbaled) if p.altitude_ramp else None
         on = p.lean_feed_forward
         self._lead = LeanFeedForward(n_runs, hz.n_points, hz.dt_s, p.vehicle) if on else None
 
@@ -142,7 +145,12 @@ class ReferenceShaper:
         return rows
 
     def shape(
-        self, runs: npt.ArrayLike, t_s: float, plan: Plan, z_now_m: FloatArray
+        self,
+        runs: npt.ArrayLike,
+        t_s: float,
+        plan: Plan,
+        z_now_m: FloatArray,
+        xy_now_m: FloatArray | None = None,
     ) -> tuple[Plan, FloatArray | None]:
         """The shaped plan of ``runs`` and its lean profile (None without the feed-forward).
 
@@ -154,11 +162,23 @@ class ReferenceShaper:
             The runs' plans (``xy_m`` (R, S, 2), ``z_m`` (R,)).
         z_now_m : ndarray, shape (R,)
             The vehicles' altitudes (where a new altitude ramp starts).
+        xy_now_m : ndarray, shape (R, 2), optional
+            The vehicles' horizontal positions. With a gimbaled camera the ramp then
+            descends no lower than the altitude whose nadir frame, centred on the vehicle
+            rather than on the plan's centre, holds what the plan's frame holds: ``z~``
+            plus the offset over the half-frame's slope (:func:`core.camera.required_altitude_m`
+            of the offset), so the vehicle does not come down before it is over a plan
+            that jumped (a rejection).
         """
         if self._blend is not None:
             plan = replace(plan, xy_m=self._blend.update(runs, t_s, plan.xy_m))
         if self._ramp is not None:
-            plan = replace(plan, z_profile_m=self._ramp.profile(runs, t_s, plan.z_m, z_now_m))
+            hold_m = None
+            if xy_now_m is not None and self._gimbaled:
+                offset_m = np.asarray(xy_now_m, dtype=np.float64) - plan.xy_m[:, 0, :]
+                hold_m = plan.z_m + required_altitude_m(offset_m[:, None, :], self._camera)
+            profile = self._ramp.profile(runs, t_s, plan.z_m, z_now_m, hold_m)
+            plan = replace(plan, z_profile_m=profile)
         if self._lead is None:
             return plan, None
         z_m = plan.z_m if plan.z_profile_m is None else plan.z_profile_m[:, 0]

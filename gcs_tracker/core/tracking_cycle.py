@@ -345,7 +345,7 @@ class TrackingCycle:
             dt_s = hz.dt_s if self._last_t_s is None else max(t_s - self._last_t_s, 1e-3)
             xy_lim, self._centre[runs] = resume_step(plan.xy_m, prev, dt_s, hz.dt_s)
             plan = replace(plan, xy_m=xy_lim)  # then blend, altitude ramp, lean:
-            plan, lean = self.shaper.shape(runs, t_s, plan, x[runs, 5])  # core.reference_shaping
+            plan, lean = self.shaper.shape(runs, t_s, plan, x[runs, 5], x[runs, 3:5])
             y_ref[runs] = reference_vector(plan, p.camera, hz, lean)  # eq. 2.8
             z_plan[runs] = plan.z_m
             z_need[runs] = plan.z_unclamped_m

@@ -283,6 +283,7 @@ def ramped_altitude_m(
     horizon: HorizonParams,
     altitude: AltitudeParams,
     start_alt_m: float,
+    gimbaled: bool = True,
 ) -> FloatArray:
     """The altitude the tracker's ramp (:class:`core.altitude_ramp.AltitudeRamp`) asks now.
 
@@ -297,6 +298,8 @@ def ramped_altitude_m(
     horizon, altitude : the tracker's horizon and altitude range.
     start_alt_m : float
         Where the sessions start (the first profile starts there).
+    gimbaled : bool
+        The camera (the ramp's descent limit depends on it).
 
     Returns
     -------
@@ -306,7 +309,7 @@ def ramped_altitude_m(
     need = np.asarray(need_m, dtype=np.float64)
     if need.ndim != 2 or need.shape[1] != t.size:
         raise InputError(f"need_m must have shape (B, {t.size}), got {need.shape}")
-    ramp = AltitudeRamp(need.shape[0], horizon, altitude)
+    ramp = AltitudeRamp(need.shape[0], horizon, altitude, gimbaled)
     runs = np.arange(need.shape[0])
     z_now = np.full(need.shape[0], start_alt_m)
     out = np.empty_like(need)
