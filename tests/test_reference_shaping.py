@@ -194,7 +194,9 @@ def test_a_body_fixed_camera_descends_at_its_constant_limit() -> None:
         shaper = reference_shaping.ReferenceShaper(params, 1)
         for t_s, need in ((0.0, 190.0), (0.1, 30.0)):
             plan = Plan(xy_m=_line((0.0, 0.0)), z_m=np.array([need]))
-            shaped, _ = shaper.shape([0], t_s, plan, np.array([190.0]), np.array([[0.0, 0.0]]))
+            shaped, _ = shaper.shape(
+                [0], t_s, plan, np.array([190.0]), xy_now_m=np.array([[0.0, 0.0]])
+            )
         assert shaped.z_profile_m is not None
         drops[gimbaled] = shaped.z_profile_m[0, 0] - shaped.z_profile_m[0, -1]
         if not gimbaled:  # no hold for the fixed camera: far off the plan it still descends
