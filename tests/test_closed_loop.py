@@ -158,7 +158,10 @@ def test_refused_fix_is_counted_and_changes_nothing() -> None:
     with pytest.raises(InputError):
         cyc.add_fix(0, 1, 2.0, np.array([math.nan, 0.0]), 1.0, 0.0)
     assert cyc.n_bad_fixes.tolist() == [2]
-    assert cyc.estimate(0, 0) is before and cyc.estimate(0, 1) is None
+    after = cyc.estimate(0, 0)  # the same numbers (a fresh copy each time)
+    assert after is not None and before is not None and cyc.estimate(0, 1) is None
+    assert after.pos_m.tolist() == before.pos_m.tolist()
+    assert replace(after, pos_m=None) == replace(before, pos_m=None)
     assert cyc.known.tolist() == [[True, False]]
 
 

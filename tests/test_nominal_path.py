@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from gcs_tracker.core.estimate_bank import EstimateBank
 from gcs_tracker.core.nominal_path import NominalPaths, nominal_paths
 from gcs_tracker.core.params import EstimatorParams, HorizonParams, TrackerParams
 from gcs_tracker.core.particle_predictor import predict_particles
@@ -64,6 +65,16 @@ def test_the_particle_mean_runs_behind_the_nominal_path_when_courses_spread() ->
     assert path[0, -1, 1] == pytest.approx(40.0, abs=1e-9)
 
 
+def _bank(rows: list[list[TargetEstimate | None]]) -> EstimateBank:
+    """The tracking cycle's estimates holding these (None: an empty slot)."""
+    bank = EstimateBank(len(rows), len(rows[0]), EST)
+    for b, row in enumerate(rows):
+        for j, est in enumerate(row):
+            if est is not None:
+                bank.set_estimate(b, j, est)
+    return bank
+
+
 def _estimate(fixes: list[tuple[float, float, float, float, float | None]]) -> TargetEstimate:
     est = new_estimate(fixes[0][0], fixes[0][1:3], fixes[0][3], fixes[0][4], EST)
     for t, x, y, v, c in fixes[1:]:
@@ -78,7 +89,7 @@ def test_paths_take_each_runs_estimates_and_hold_a_target_of_unknown_course() ->
     estimates = [[None, None], [unknown, moving], [moving, moving]]
     active = np.array([[False, False], [True, True], [True, False]])
     store = NominalPaths(3, HZ, 21, EST.min_speed_m_s)
-    out = store.centres(1.5, np.array([1, 2]), active, estimates)
+    out = store.centres(1.5, np.array([1, 2]), active, _bank(estimates))
     assert out.shape == (2, 2, HZ.n_points, 2)
     np.testing.assert_allclose(out[0, 0], np.broadcast_to([20.0, 30.0], (HZ.n_points, 2)))
     inp = stack_estimates([moving])
@@ -96,19 +107,19 @@ def test_paths_are_sliced_after_the_fix_and_made_again_at_a_new_fix_or_when_run_
     active, runs = np.array([[True]]), np.array([0])
     inp = stack_estimates([turning])
     for t_s in (1.0, 1.3, 2.0, 2.7):  # sliced within E = 1 s; made again at 2.7 s
-        out = store.centres(t_s, runs, active, [[turning]])
+        out = store.centres(t_s, runs, active, _bank([[turning]]))
         want = nominal_paths(inp.pos_m[0], 1.0, inp.mean[0], t_s, HZ, EST.min_speed_m_s)
         np.testing.assert_allclose(out[0, 0], want, atol=1e-6)
         np.testing.assert_allclose(store.at_h(0)[0], want[-1], atol=1e-6)
     moved = update_estimate(turning, 3.0, (5.0, 12.0), 6.0, 0.4, EST)
-    out = store.centres(3.0, runs, active, [[moved]])  # a new fix: made from it
+    out = store.centres(3.0, runs, active, _bank([[moved]]))  # a new fix: made from it
     np.testing.assert_allclose(out[0, 0, 0], [5.0, 12.0])
     # a slot given to another target whose fix has the same time: made again too
     other = new_estimate(3.0, (-40.0, 2.0), 0.0, None, EST)
-    out = store.centres(3.1, runs, active, [[other]])
+    out = store.centres(3.1, runs, active, _bank([[other]]))
     np.testing.assert_allclose(out[0, 0, 0], [-40.0, 2.0])
     # slots added later get room on first use
-    both = store.centres(3.2, runs, np.array([[True, True]]), [[other, moved]])
+    both = store.centres(3.2, runs, np.array([[True, True]]), _bank([[other, moved]]))
     assert both.shape == (1, 2, HZ.n_points, 2)
     mean = stack_estimates([moved]).mean[0]
     want = nominal_paths([5.0, 12.0], 3.0, mean, 3.2, HZ, EST.min_speed_m_s)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
@@ -229,7 +229,9 @@ def test_bad_inputs_are_refused_counted_and_change_nothing() -> None:
         with pytest.raises(InputError):
             bad()
     assert tracker.n_bad_fixes == 5
-    assert tracker.estimates["a"] is before and set(tracker.estimates) == {"a"}
+    after = tracker.estimates["a"]  # the same numbers (a fresh copy each time)
+    assert after.pos_m.tolist() == before.pos_m.tolist() and set(tracker.estimates) == {"a"}
+    assert replace(after, pos_m=None) == replace(before, pos_m=None)
     with pytest.raises(InputError, match="unknown target"):
         tracker.mark_stale("nope")
     with pytest.raises(InputError, match="unknown target"):

@@ -16,6 +16,12 @@ the samples.  For ``n > N`` we follow the paper literally:
 
 ``n`` counts every sample pushed (it is not capped at ``N``); ``n > N`` selects the
 forgetting branch.
+
+The array forms (:func:`push_arrays`, :func:`push_circular_arrays`, :func:`std_arrays`)
+apply the same updates element by element to arrays of accumulators (the tracking
+cycle's :class:`gcs_tracker.core.estimate_bank.EstimateBank`); they give the scalar
+classes' numbers bit for bit (the forgetting branch squares with ``float_power``, the
+``pow`` that Python's ``**`` calls, not ``x * x``).
 """
 
 from __future__ import annotations
@@ -23,9 +29,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+import numpy.typing as npt
+
 from gcs_tracker.errors import ConfigError, InputError
 
 TWO_PI = 2.0 * math.pi
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
 
 
 def wrap_pi(angle_rad: float) -> float:
@@ -169,3 +180,64 @@ class CircularAccumulator:
     def std(self) -> float:
         """Standard deviation of eq. 2.6 in radians (0.0 while fewer than two samples)."""
         return _std(self.window_n, self.n, self.m)
+
+
+def wrap_pi_array(angle_rad: FloatArray) -> FloatArray:
+    """:func:`wrap_pi` of every element."""
+    out: FloatArray = np.remainder(angle_rad + math.pi, TWO_PI) - math.pi
+    return out
+
+
+def wrap_2pi_array(angle_rad: FloatArray) -> FloatArray:
+    """:func:`wrap_2pi` of every element."""
+    w = np.remainder(angle_rad, TWO_PI)
+    out: FloatArray = np.where(w >= TWO_PI, 0.0, w)
+    return out
+
+
+def push_arrays(
+    window_n: int, n: IntArray, mean: FloatArray, m: FloatArray, x: FloatArray
+) -> tuple[IntArray, FloatArray, FloatArray]:
+    """:meth:`Accumulator.push` of sample ``x[i]`` into accumulator ``i`` (all of window ``N``).
+
+    Returns the new ``(n, mean, m)``; the samples must be finite (not checked here).
+    """
+    n_new = n + 1
+    short = n_new <= window_n  # eq. 2.4-2.5, n <= N: Welford; else the forgetting form
+    d = x - mean
+    mean_new = mean + d / np.where(short, n_new, window_n)
+    m_short = m + d * (x - mean_new)
+    m_long = (1.0 - 1.0 / (window_n + 1)) * (m + np.float_power(x - mean_new, 2.0))
+    first = n_new == 1
+    m_out: FloatArray = np.where(first, 0.0, np.where(short, m_short, m_long))
+    mean_out: FloatArray = np.where(first, x, mean_new)
+    return n_new, mean_out, m_out
+
+
+def push_circular_arrays(
+    window_n: int,
+    n: IntArray,
+    mean: FloatArray,
+    m: FloatArray,
+    last_offset_rad: FloatArray,
+    x: FloatArray,
+) -> tuple[IntArray, FloatArray, FloatArray, FloatArray]:
+    """:meth:`CircularAccumulator.push` of angle ``x[i]`` into accumulator ``i``.
+
+    Returns the new ``(n, mean, m, last_offset_rad)``; the angles must be finite.
+    """
+    first = n == 0
+    last = mean + last_offset_rad
+    x_unwrapped = last + wrap_pi_array(x - last)
+    n_new, mean_w, m_new = push_arrays(window_n, n, mean, m, x_unwrapped)
+    mean_out: FloatArray = np.where(first, wrap_2pi_array(x), wrap_2pi_array(mean_w))
+    m_out: FloatArray = np.where(first, 0.0, m_new)
+    offset: FloatArray = np.where(first, 0.0, x_unwrapped - mean_w)
+    return n_new, mean_out, m_out, offset
+
+
+def std_arrays(window_n: int, n: IntArray, m: FloatArray) -> FloatArray:
+    """The ``std`` (eq. 2.6) of every accumulator of window ``N``."""
+    denom = np.maximum(np.where(n <= window_n, n - 1, window_n - 1), 1)
+    out: FloatArray = np.where(n < 2, 0.0, np.sqrt(np.maximum(m, 0.0) / denom))
+    return out

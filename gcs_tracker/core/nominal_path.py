@@ -22,18 +22,18 @@ the particles (``TrackerParams.nominal_centre``).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import numpy as np
 import numpy.typing as npt
 
+from gcs_tracker.core.estimate_bank import EstimateBank
 from gcs_tracker.core.params import HorizonParams
 from gcs_tracker.core.particle_predictor import course_rad
 from gcs_tracker.core.prediction_store import grow_targets
-from gcs_tracker.core.target_estimator import TargetEstimate
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
+IntpArray = npt.NDArray[np.intp]
 
 
 def nominal_paths(
@@ -95,15 +95,15 @@ def nominal_paths(
     return out
 
 
-def _mean_inputs(est: TargetEstimate) -> tuple[float, float, float, float]:
-    """``(a_lat, a_lon, v0, psi0)`` of the nominal path; all zero (stay) if the course is unknown.
+def _mean_inputs(estimates: EstimateBank, rows: IntpArray, cols: IntpArray) -> FloatArray:
+    """``(a_lat, a_lon, v0, psi0)`` of the nominal paths; all zero (stay) if the course is unknown.
 
     A target whose course is not known yet has particles whose courses span the circle:
     their mean stays at the fix.
     """
-    if not est.course_known:
-        return (0.0, 0.0, 0.0, 0.0)
-    return (est.a_lat_acc.mean, est.a_lon_acc.mean, est.speed_m_s, est.cog_rad)
+    mean = estimates.mean_inputs(rows, cols)
+    mean[~estimates.course_known[rows, cols]] = 0.0
+    return mean
 
 
 class NominalPaths:
@@ -153,7 +153,7 @@ class NominalPaths:
         t_s: float,
         runs: npt.NDArray[np.intp],
         active: BoolArray,
-        estimates: Sequence[Sequence[TargetEstimate | None]],
+        estimates: EstimateBank,
     ) -> FloatArray:
         """The paths (R, T, S, 2) of ``runs`` over ``t_s + [0, H]`` (zero where not active).
 
@@ -163,24 +163,23 @@ class NominalPaths:
         runs : ndarray of int, shape (R,)
         active : ndarray of bool, shape (B, T)
             The targets planned for (each has an estimate).
-        estimates : per run, per target
+        estimates : EstimateBank
         """
         self._grow(active.shape[1])
         dt, n_k = self._horizon.dt_s, self._horizon.n_steps
         act = active[runs]
         rows, cols = np.nonzero(act)
         rows = runs[rows]
-        ests = [estimates[int(r)][int(j)] for r, j in zip(rows, cols, strict=True)]
-        t_fix = np.array([np.nan if e is None else e.t_s for e in ests])
-        pos_fix = np.array([(np.nan, np.nan) if e is None else e.pos_m for e in ests])
+        t_fix = estimates.t_s[rows, cols]  # NaN where a slot has no estimate
+        pos_fix = np.where(estimates.known[rows, cols, None], estimates.pos_m[rows, cols], np.nan)
         same = (t_fix == self._t_fix[rows, cols]) & np.all(pos_fix == self._pos[rows, cols], -1)
         offs = np.rint((t_s - self._t0[rows, cols]) / dt)  # NaN: nothing stored
         with np.errstate(invalid="ignore"):
             reach = (offs >= 0) & (offs < self.n_offsets) & same
         need = np.flatnonzero(~reach & np.isfinite(t_fix))
         if need.size:
-            mean = np.array([_mean_inputs(ests[i]) for i in need])  # type: ignore[arg-type]
             r_n, c_n, pos = rows[need], cols[need], pos_fix[need]
+            mean = _mean_inputs(estimates, r_n, c_n)
             paths = nominal_paths(pos, t_fix[need], mean, t_s, self._long, self._min_speed)
             self._path[r_n, c_n], self._t0[r_n, c_n] = paths, t_s
             self._t_fix[r_n, c_n], self._pos[r_n, c_n] = t_fix[need], pos

@@ -27,10 +27,10 @@ from typing import TypeVar
 import numpy as np
 import numpy.typing as npt
 
+from gcs_tracker.core.estimate_bank import EstimateBank
 from gcs_tracker.core.params import HorizonParams
 from gcs_tracker.core.particle_predictor import standard_draws
 from gcs_tracker.core.prediction_summary import predict_summary
-from gcs_tracker.core.target_estimator import TargetEstimate, stack_estimates
 from gcs_tracker.errors import ConfigError
 
 FloatArray = npt.NDArray[np.float64]
@@ -103,8 +103,11 @@ class PredictionStore:
         if self._ends is not None:
             self._ends = grow_targets(self._ends, n_new, 0.0)
 
-    def forget(self, run: int, target: int) -> None:
-        """Drop a target's prediction: a new fix (section 2.1) or a dropped target."""
+    def forget(self, run: int | npt.NDArray[np.intp], target: int | npt.NDArray[np.intp]) -> None:
+        """Drop targets' predictions: a new fix (section 2.1) or a dropped target.
+
+        ``run`` and ``target`` are indices (or index arrays) into the (B, T) slots.
+        """
         self._t_pred[run, target] = np.nan
 
     def summaries(
@@ -112,7 +115,7 @@ class PredictionStore:
         t_s: float,
         runs: npt.NDArray[np.intp],
         active: BoolArray,
-        estimates: Sequence[Sequence[TargetEstimate | None]],
+        estimates: EstimateBank,
         rngs: Sequence[np.random.Generator],
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """What the plans of ``runs`` at ``t_s`` need, predicting where the store has nothing.
@@ -124,8 +127,8 @@ class PredictionStore:
             The runs that plan (each with an active target), increasing.
         active : ndarray of bool, shape (B, T)
             The targets planned for.
-        estimates : per run, per target
-            The latest estimates (None where a target has none).
+        estimates : EstimateBank
+            The latest estimates.
         rngs : one Generator per run
 
         Returns
@@ -190,7 +193,7 @@ class PredictionStore:
         self,
         t_s: float,
         need: BoolArray,
-        estimates: Sequence[Sequence[TargetEstimate | None]],
+        estimates: EstimateBank,
         rngs: Sequence[np.random.Generator],
     ) -> None:
         """Predict the (run, target) pairs ``need`` (B, T) over ``H + E`` from ``t_s``.
@@ -198,18 +201,15 @@ class PredictionStore:
         Row-major order (runs, then targets); each run's normals come from its own
         generator, one draw per run and step.
         """
-        ests: list[TargetEstimate] = []
-        parts = []
-        for b in np.flatnonzero(need.any(axis=1)).tolist():
-            ii = np.flatnonzero(need[b])
-            for j in ii.tolist():
-                est = estimates[b][j]
-                if est is None:
-                    raise ConfigError(f"run {b} target {j} is active without an estimate")
-                ests.append(est)
-            parts.append(standard_draws(ii.size, self._n_p, rngs[b]))
+        bi, ji = np.nonzero(need)  # row-major: the order of the draws
+        if not np.all(estimates.known[bi, ji]):
+            b, j = np.argwhere(need & ~estimates.known)[0].tolist()
+            raise ConfigError(f"run {b} target {j} is active without an estimate")
+        per_run = np.bincount(bi, minlength=need.shape[0])
+        runs = np.flatnonzero(per_run).tolist()
+        parts = [standard_draws(int(per_run[b]), self._n_p, rngs[b]) for b in runs]
         summary = predict_summary(
-            stack_estimates(ests),
+            estimates.particle_inputs(bi, ji),
             t_s,
             self._horizon,
             self._n_p,
@@ -217,7 +217,6 @@ class PredictionStore:
             n_offsets=self.n_offsets,
             draws=np.concatenate(parts, axis=1),
         )
-        bi, ji = np.nonzero(need)  # row-major: the order of the draws
         ends = summary.endpoints_m  # (N, P, n_off, 2)
         self._mean[bi, ji] = summary.mean_m
         self._lo[bi, ji] = ends.min(axis=1)

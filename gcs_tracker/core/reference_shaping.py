@@ -21,11 +21,11 @@ import numpy as np
 import numpy.typing as npt
 
 from gcs_tracker.core.altitude_ramp import AltitudeRamp
+from gcs_tracker.core.estimate_bank import EstimateBank
 from gcs_tracker.core.lead import LeanFeedForward
 from gcs_tracker.core.nominal_path import NominalPaths
 from gcs_tracker.core.params import TrackerParams
 from gcs_tracker.core.prediction_store import PredictionStore
-from gcs_tracker.core.target_estimator import TargetEstimate
 from gcs_tracker.core.trajectory import Plan
 from gcs_tracker.errors import InputError
 
@@ -115,7 +115,7 @@ class ReferenceShaper:
         t_s: float,
         runs: npt.NDArray[np.intp],
         active: BoolArray,
-        estimates: Sequence[Sequence[TargetEstimate | None]],
+        estimates: EstimateBank,
         rngs: Sequence[np.random.Generator],
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """:meth:`PredictionStore.summaries`, the means replaced by the nominal paths.

@@ -51,6 +51,7 @@ from gcs_tracker.core.control_step import mpc_step, offset_free_state
 from gcs_tracker.core.cycle_output import CycleOutput
 from gcs_tracker.core.delay_compensation import DelayCompensator
 from gcs_tracker.core.disturbance import DisturbanceObserver
+from gcs_tracker.core.estimate_bank import ACCEPTED, BAD_POSITION, REFUSALS, EstimateBank
 from gcs_tracker.core.mpc import (
     AttitudeCommand,
     apply_limits,
@@ -65,7 +66,7 @@ from gcs_tracker.core.prediction_store import (
 )
 from gcs_tracker.core.reference_shaping import ReferenceShaper
 from gcs_tracker.core.rejection import RunRejection, update_rejection_runs
-from gcs_tracker.core.target_estimator import TargetEstimate, new_estimate, update_estimate
+from gcs_tracker.core.target_estimator import TargetEstimate
 from gcs_tracker.core.trajectory import (
     hold_reference,
     plan_trajectory,
@@ -145,24 +146,17 @@ class TrackingCycle:
         n_b = len(self._rngs)
         self.n_runs = n_b
         self.tables = build_mpc(params)
+        n_p = params.estimator.n_particles
         self.store = PredictionStore(
-            n_b,
-            n_targets,
-            params.horizon,
-            params.estimator.n_particles,
-            prediction_cache_s,
-            keep_particles,
+            n_b, n_targets, params.horizon, n_p, prediction_cache_s, keep_particles
         )
         t, qp, fo = self.tables, params.mpc_mode == "qp", params.offset_free
         self._qp = ConstrainedMpc(t, params.vehicle, params.altitude, n_b) if qp else None
         self._dist = DisturbanceObserver(n_b, t.ad, t.bd, params.vehicle) if fo else None
         self.shaper = ReferenceShaper(params, n_b, self.store)
-        self._est: list[list[TargetEstimate | None]] = [[None] * n_targets for _ in range(n_b)]
-        self._known: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
+        self.estimates = EstimateBank(n_b, n_targets, params.estimator)
         self._stale: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
         self._rejected: BoolArray = np.zeros((n_b, n_targets), dtype=np.bool_)
-        self._est_pos: FloatArray = np.zeros((n_b, n_targets, 2))  # latest fix positions
-        self._est_cog: FloatArray = np.zeros((n_b, n_targets))  # latest courses (0 rad: unknown)
         self._edge_counts: npt.NDArray[np.int64] = np.zeros((n_b, n_targets), dtype=np.int64)
         self._near_ceiling_s = np.zeros(n_b)
         self._phi_c = np.zeros(n_b)
@@ -179,17 +173,13 @@ class TrackingCycle:
     # ------------------------------------------------------------------ slots
     @property
     def n_targets(self) -> int:
-        return int(self._known.shape[1])
+        return int(self.estimates.known.shape[1])
 
     def add_slots(self, n_new: int) -> None:
         """``n_new`` more target slots in every run (empty: no estimate)."""
-        for row in self._est:
-            row.extend([None] * n_new)
-        self._known = grow_targets(self._known, n_new, False)
+        self.estimates.add_slots(n_new)
         self._stale = grow_targets(self._stale, n_new, False)
         self._rejected = grow_targets(self._rejected, n_new, False)
-        self._est_pos = grow_targets(self._est_pos, n_new, 0.0)
-        self._est_cog = grow_targets(self._est_cog, n_new, 0.0)
         self._edge_counts = grow_targets(self._edge_counts, n_new, 0)
         self.store.add_targets(n_new)
 
@@ -202,7 +192,7 @@ class TrackingCycle:
         speed_m_s: float | None = None,
         cog_rad: float | None = None,
     ) -> None:
-        """One GPS fix (ENU metres) for a slot; a stale slot becomes active again.
+        """One GPS fix (ENU metres) for a slot: :meth:`add_fixes` of one fix.
 
         Raises
         ------
@@ -210,27 +200,37 @@ class TrackingCycle:
             For a malformed fix or one not newer than the slot's last; counted in
             ``n_bad_fixes[run]``; the state is unchanged.
         """
-        est_p = self.params.estimator
-        est = self._est[run][target]
-        try:
-            p = np.asarray(pos_m, dtype=np.float64)
-            if p.shape != (2,) or not (math.isfinite(p[0]) and math.isfinite(p[1])):
-                raise InputError(f"a fix position must be 2 finite numbers, got {pos_m!r}")
-            if est is None:
-                if not math.isfinite(t_s):
-                    raise InputError(f"a fix time must be finite, got {t_s!r}")
-                new = new_estimate(t_s, p, speed_m_s, cog_rad, est_p)
-            else:
-                new = update_estimate(est, t_s, p, speed_m_s, cog_rad, est_p)
-        except InputError:
-            self.n_bad_fixes[run] += 1
-            raise
-        self._est[run][target] = new
-        self._known[run, target] = True
-        self._stale[run, target] = False
-        self._est_pos[run, target] = new.pos_m
-        self._est_cog[run, target] = new.cog_rad  # 0 rad while unknown
-        self.store.forget(run, target)  # regenerated at the next step (section 2.1)
+        p = np.asarray(pos_m, dtype=np.float64)
+        if p.shape == (2,):
+            v, c = (None if a is None else [a] for a in (speed_m_s, cog_rad))
+            code = int(self.add_fixes([run], [target], [t_s], p[None], v, c)[0])
+        else:
+            code, self.n_bad_fixes[run] = BAD_POSITION, self.n_bad_fixes[run] + 1
+        if code:  # unchanged: the slot's previous fix time is its t_s
+            fix = f"t={t_s!r} s, pos_m={pos_m!r}, speed_m_s={speed_m_s!r}, cog_rad={cog_rad!r}"
+            prev = f"the slot's previous fix: t={self.estimates.t_s[run, target]!r} s"
+            raise InputError(f"{REFUSALS[code]}: fix at {fix} ({prev})")
+
+    def add_fixes(
+        self,
+        runs: npt.ArrayLike,
+        targets: npt.ArrayLike,
+        t_s: npt.ArrayLike,
+        pos_m: npt.ArrayLike,
+        speed_m_s: npt.ArrayLike | None = None,
+        cog_rad: npt.ArrayLike | None = None,
+    ) -> npt.NDArray[np.int8]:
+        """Fixes ``i`` for slots ``(runs[i], targets[i])`` (:meth:`EstimateBank.update`'s codes).
+
+        A slot given a fix becomes active again; a refused fix is counted in its run's
+        ``n_bad_fixes`` and changes nothing."""
+        rows, cols = np.asarray(runs, np.intp).ravel(), np.asarray(targets, np.intp).ravel()
+        codes = self.estimates.update(rows, cols, t_s, pos_m, speed_m_s, cog_rad)
+        bad = codes != ACCEPTED
+        np.add.at(self.n_bad_fixes, rows[bad], 1)
+        self._stale[rows[~bad], cols[~bad]] = False
+        self.store.forget(rows[~bad], cols[~bad])  # regenerated at the next step (section 2.1)
+        return codes
 
     def set_stale(self, run: int, target: int) -> None:
         """Stop planning for a slot (no recent fixes) until its next fix."""
@@ -238,21 +238,18 @@ class TrackingCycle:
 
     def clear(self, run: int, target: int) -> None:
         """Forget a slot's target (estimate, prediction, edge count); rejection stays."""
-        self._est[run][target] = None
-        self._known[run, target] = False
+        self.estimates.clear(run, target)
         self._stale[run, target] = False
-        self._est_pos[run, target] = 0.0
-        self._est_cog[run, target] = 0.0
         self._edge_counts[run, target] = 0
         self.store.forget(run, target)
 
     def estimate(self, run: int, target: int) -> TargetEstimate | None:
-        return self._est[run][target]
+        return self.estimates.estimate(run, target)
 
     @property
     def known(self) -> BoolArray:
         """(B, T): slots with an estimate."""
-        return self._known.copy()
+        return self.estimates.known.copy()
 
     @property
     def stale(self) -> BoolArray:
@@ -270,7 +267,7 @@ class TrackingCycle:
 
     def active(self) -> BoolArray:
         """(B, T): has an estimate, not stale, not rejected."""
-        return self._known & ~self._stale & ~self._rejected
+        return self.estimates.known & ~self._stale & ~self._rejected
 
     # ------------------------------------------------------------------- step
     def _state(
@@ -340,7 +337,7 @@ class TrackingCycle:
             prev = self._centre[runs]  # NaN unless resuming from a hold: nothing to limit
             self._had_plan[runs] = True
             self._hold[runs] = np.nan
-            means, lo, hi = self.shaper.summaries(t_s, runs, active, self._est, self._rngs)
+            means, lo, hi = self.shaper.summaries(t_s, runs, active, self.estimates, self._rngs)
             plan = plan_trajectory(means, lo, hi, active[runs], p.camera, p.altitude)
             dt_s = hz.dt_s if self._last_t_s is None else max(t_s - self._last_t_s, 1e-3)
             xy_lim, self._centre[runs] = resume_step(plan.xy_m, prev, dt_s, hz.dt_s)
@@ -398,13 +395,14 @@ class TrackingCycle:
     ) -> tuple[RunRejection, ...]:
         """Section 2.5 for the runs with a plan; the others restart their dwell."""
         p = self.params
-        coords = image_coords(self._est_pos, x[:, 3:6], x[:, PHI], x[:, THETA], p.camera)
+        est = self.estimates
+        coords = image_coords(est.pos_m, x[:, 3:6], x[:, PHI], x[:, THETA], p.camera)
         edge = edge_or_out(coords, p.rejection.edge_fraction)
-        cand = self._known & ~self._rejected & planned[:, None]
+        cand = est.known & ~self._rejected & planned[:, None]
         self._near_ceiling_s, self._edge_counts, decisions = update_rejection_runs(
             self._near_ceiling_s, self._edge_counts, cand, cand & ~self._stale, t_s,
-            p.horizon.dt_s, x[:, 5], z_plan, p.altitude.z_max_m, edge, self._est_pos,
-            self._est_cog, p.rejection,
+            p.horizon.dt_s, x[:, 5], z_plan, p.altitude.z_max_m, edge, est.pos_m,
+            est.cog_rad, p.rejection,
         )  # fmt: skip
         for d in decisions:
             self._rejected[d.run, d.target] = True

@@ -6,8 +6,8 @@ the MPC's step). Per step, for a batch of ``B`` Monte-Carlo runs at once:
 1. **GPS fixes.** Every ``1 / gps_rate_hz`` seconds each target's true position (and
    its true speed and course, as a receiver reports them) is sampled, optionally with
    Gaussian noise, and *delivered* ``gps_latency_s`` later, at the first control step at
-   or after the arrival time. A fix the estimator refuses (``InputError``) is counted in
-   ``SessionRecord.bad_fixes`` and changes nothing.
+   or after the arrival time, all of a step's fixes in one ``TrackingCycle.add_fixes``. A
+   fix the estimator refuses is counted in ``SessionRecord.bad_fixes`` and changes nothing.
 2. **Controller.** The controller sees what a real one sees: the delivered fixes and the
    vehicle's observed position, velocity and attitude (truth, converted from the truth
    model's NED/aerospace frame to the paper's frame by :mod:`gcs_tracker.frames`). It
@@ -42,7 +42,7 @@ from gcs_tracker import frames
 from gcs_tracker.core.camera import frame_centre_m, image_coords, in_frame
 from gcs_tracker.core.params import CameraParams, TrackerParams
 from gcs_tracker.core.tracking_cycle import TrackingCycle
-from gcs_tracker.errors import ConfigError, InputError
+from gcs_tracker.errors import ConfigError
 from gcs_tracker.sim.metrics import mean_frame_error_m, summarize, tilt_rad, tilt_statistics
 from gcs_tracker.sim.scenarios import Scenario
 from sim_vehicle import dynamics
@@ -203,21 +203,29 @@ class SessionRecord:
 
 
 @dataclass(frozen=True)
-class _Deliveries:
-    """Fixes grouped by the control step at which they arrive."""
+class _Delivery:
+    """The fixes that arrive at one control step, every target's, as the cycle takes them.
 
-    by_step: dict[int, list[tuple[int, int]]]  # step -> [(run, fix index)]
-    t_fix_s: list[FloatArray]  # per run, (m,)
-    pos_m: list[FloatArray]  # per run, (T, m, 2)
-    speed_m_s: list[FloatArray]  # per run, (T, m)
-    cog_rad: list[FloatArray]  # per run, (T, m)
+    Fix ``i`` is run ``run[i]``'s for target ``target[i]``, in the order of arrival (run,
+    fix, then target).
+    """
+
+    run: npt.NDArray[np.intp]
+    target: npt.NDArray[np.intp]
+    t_fix_s: FloatArray
+    pos_m: FloatArray  # (K, 2)
+    speed_m_s: FloatArray | None  # None: not reported
+    cog_rad: FloatArray | None
 
 
-def _draw_fixes(
+def _deliveries(
     scenarios: Sequence[Scenario], sim: SimConfig, rngs: Sequence[np.random.Generator]
-) -> _Deliveries:
-    """Every run's fixes (noise from the run's own generator, drawn before the loop)."""
-    by_step: dict[int, list[tuple[int, int]]] = {}
+) -> dict[int, _Delivery]:
+    """Every run's fixes grouped by the control step at which they arrive.
+
+    The noise comes from each run's own generator, drawn before the loop.
+    """
+    by_step: dict[int, list[tuple[int, int]]] = {}  # step -> [(run, fix index)]
     t_fix, pos, speed, cog = [], [], [], []
     dt = sim.dt_s
     for b, sc in enumerate(scenarios):
@@ -238,7 +246,24 @@ def _draw_fixes(
         for m, k in enumerate(steps.tolist()):
             if k < sim.n_steps:
                 by_step.setdefault(k, []).append((b, m))
-    return _Deliveries(by_step, t_fix, pos, speed, cog)
+    n_t = scenarios[0].n_targets
+    first = np.cumsum([0] + [t.size for t in t_fix])  # each run's first fix, all runs flat
+    flat_t = np.concatenate(t_fix)
+    flat_pos = np.concatenate([p.transpose(1, 0, 2) for p in pos])  # (fixes, T, 2)
+    flat_v, flat_c = (np.concatenate([a.T for a in arrs]) for arrs in (speed, cog))  # (fixes, T)
+    out = {}
+    for k, arrivals in by_step.items():
+        bm = np.array(arrivals, dtype=np.intp)
+        i = first[bm[:, 0]] + bm[:, 1]
+        out[k] = _Delivery(
+            run=np.repeat(bm[:, 0], n_t),
+            target=np.tile(np.arange(n_t, dtype=np.intp), bm.shape[0]),
+            t_fix_s=np.repeat(flat_t[i], n_t),
+            pos_m=flat_pos[i].reshape(-1, 2),
+            speed_m_s=flat_v[i].ravel() if sim.report_speed_course else None,
+            cog_rad=flat_c[i].ravel() if sim.report_speed_course else None,
+        )
+    return out
 
 
 def simulate_batch(
@@ -286,7 +311,7 @@ def _simulate_batch(
     n_b = len(scenarios)
     t_grid: FloatArray = dt * np.arange(n, dtype=np.float64)
     truth = np.stack([sc.sample(t_grid).transpose(1, 0, 2) for sc in scenarios])  # (B, N, T, 2)
-    fixes = _draw_fixes(scenarios, sim, rngs)
+    fixes = _deliveries(scenarios, sim, rngs)
     gusts: list[tuple[np.random.Generator, WindState]] = []
     if sim.wind is not None:
         for rng in rngs:  # a gust stream per run, seeded from the run's generator
@@ -319,19 +344,11 @@ def _simulate_batch(
 
     for k in range(n):
         t = float(t_grid[k])
-        for b, m in fixes.by_step.get(k, ()):
-            for j in range(n_t):
-                try:
-                    ctrl.add_fix(
-                        b,
-                        j,
-                        float(fixes.t_fix_s[b][m]),
-                        fixes.pos_m[b][j, m],
-                        float(fixes.speed_m_s[b][j, m]) if sim.report_speed_course else None,
-                        float(fixes.cog_rad[b][j, m]) if sim.report_speed_course else None,
-                    )
-                except InputError:
-                    bad_fixes[b] += 1
+        fx = fixes.get(k)
+        if fx is not None:  # a refused fix (code != 0) is counted and changes nothing
+            v, c = fx.speed_m_s, fx.cog_rad
+            codes = ctrl.add_fixes(fx.run, fx.target, fx.t_fix_s, fx.pos_m, v, c)
+            np.add.at(bad_fixes, fx.run[codes != 0], 1)
         pos = frames.ned_to_enu(state.pos_ned_m)
         vel = frames.ned_to_enu(state.vel_ned_m_s)
         phi, theta, _ = frames.mavlink_to_paper_attitude_array(
