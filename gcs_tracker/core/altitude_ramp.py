@@ -54,7 +54,7 @@ class AltitudeRamp:
     def now_m(self, runs: npt.ArrayLike, t_s: float) -> FloatArray:
         """The carried profiles of ``runs`` at ``t_s`` (NaN where none is carried)."""
         idx = np.asarray(runs, dtype=np.intp)
-        s = np.clip((t_s - self._t_s[idx]) / self._horizon_s, 0.0, 1.0)
+        s = np.minimum(np.maximum((t_s - self._t_s[idx]) / self._horizon_s, 0.0), 1.0)
         out: FloatArray = self._start_m[idx] + (self._goal_m[idx] - self._start_m[idx]) * s
         return out
 
@@ -76,8 +76,9 @@ class AltitudeRamp:
         need = np.asarray(z_need_m, dtype=np.float64)
         carried = self.now_m(idx, t_s)
         start = np.where(np.isnan(carried), np.asarray(z_now_m, dtype=np.float64), carried)
-        start = np.clip(start, self._lo, self._hi)
-        goal = np.clip(np.maximum(need, start - DESCENT_M_S * self._horizon_s), self._lo, self._hi)
+        start = np.minimum(np.maximum(start, self._lo), self._hi)  # np.clip, at half the cost
+        goal = np.maximum(need, start - DESCENT_M_S * self._horizon_s)
+        goal = np.minimum(np.maximum(goal, self._lo), self._hi)
         self._start_m[idx], self._goal_m[idx], self._t_s[idx] = start, goal, t_s
         out: FloatArray = start[:, None] + (goal - start)[:, None] * self._frac[None, :]
         return out

@@ -120,7 +120,7 @@ class DisturbanceObserver:
         )
         err = np.asarray(vel_m_s, dtype=np.float64) - pred[:, VX : VZ + 1]
         # the velocity error over one step is (d - d_hat) dt: follow it with tau_s
-        self.d_m_s2 = np.clip(self.d_m_s2 + err / self._tau_s, -self._max, self._max)
+        self.d_m_s2 = np.minimum(np.maximum(self.d_m_s2 + err / self._tau_s, -self._max), self._max)
 
     def record(
         self,

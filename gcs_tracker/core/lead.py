@@ -86,14 +86,20 @@ def steady_lean(xy_m: npt.ArrayLike, dt_s: float, c_d_per_s: float, g_m_s2: floa
     [0.5774, 0.0]
     """
     xy = np.asarray(xy_m, dtype=np.float64)
+    out: FloatArray = np.broadcast_to(
+        _steady_lean(xy, dt_s, c_d_per_s, g_m_s2)[..., None, :], xy.shape
+    ).copy()
+    return out
+
+
+def _steady_lean(xy: FloatArray, dt_s: float, c_d_per_s: float, g_m_s2: float) -> FloatArray:
+    """:func:`steady_lean`'s one vector per plan, (..., 2)."""
     if xy.ndim < 2 or xy.shape[-1] != 2 or xy.shape[-2] < 2:
         raise ValueError(f"xy_m must have shape (..., S >= 2, 2), got {xy.shape}")
-    n_pts = int(np.clip(round(FIRST_S / dt_s), 1, xy.shape[-2] - 1))
+    n_pts = min(max(round(FIRST_S / dt_s), 1), xy.shape[-2] - 1)
     vel = (xy[..., n_pts, :] - xy[..., 0, :]) / (n_pts * dt_s)
     lean = c_d_per_s * vel / g_m_s2  # eq. 2.11 rows 7-8 at steady velocity
-    capped = cap_magnitude(lean, LEAN_MAX)
-    out: FloatArray = np.broadcast_to(capped[..., None, :], xy.shape).copy()
-    return out
+    return cap_magnitude(lean, LEAN_MAX)
 
 
 def cap_magnitude(vectors: FloatArray, max_norm: float | FloatArray) -> FloatArray:
@@ -139,7 +145,7 @@ class LeanFeedForward:
         :func:`steady_lean` of the plans, carried by :meth:`update` with the lean's rate
         limited to ``LEAD_RATE_M_S / z`` (so the lead ``z lean`` moves at most that fast).
         """
-        target = steady_lean(xy_m, self._dt_s, self._c_d, self._g)[:, 0, :]
+        target = _steady_lean(np.asarray(xy_m, np.float64), self._dt_s, self._c_d, self._g)
         rate = LEAD_RATE_M_S / np.maximum(np.asarray(z_m, dtype=np.float64), 1.0)
         lean = self.update(runs, t_s, target, rate)
         out: FloatArray = np.repeat(lean[:, None, :], self._n_points, axis=1)
@@ -158,7 +164,8 @@ class LeanFeedForward:
         ``z lean`` grows from zero instead of jumping.
         """
         idx = np.asarray(runs, dtype=np.intp)
-        prev = np.nan_to_num(self._lean[idx])  # nothing carried: level
+        carried = self._lean[idx]
+        prev = np.where(np.isnan(carried), 0.0, carried)  # nothing carried: level
         elapsed_s = t_s - self._t_s[idx]
         e_s = np.where(np.isnan(elapsed_s), 0.0, elapsed_s)[:, None]
         rate = np.asarray(rate_per_s, dtype=np.float64)[:, None]

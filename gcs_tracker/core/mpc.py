@@ -289,6 +289,12 @@ def _limit_lean(
     return phi * s, theta * s
 
 
+def _clip(x: FloatArray, lo: float, hi: float) -> FloatArray:
+    """``np.clip(x, lo, hi)``, the same numbers at half the cost on these small arrays."""
+    out: FloatArray = np.minimum(np.maximum(x, lo), hi)
+    return out
+
+
 def apply_limits(
     u: npt.ArrayLike,
     phi_c: npt.ArrayLike,
@@ -327,16 +333,15 @@ def apply_limits(
         raise ValueError(f"dt_s must be finite and > 0, got {dt_s!r}")
     rmax = vehicle.rate_max_rad_s
     amax = vehicle.tilt_max_rad
-    rates = np.clip(uu[..., :2], -rmax, rmax)
-    phi = np.clip(np.asarray(phi_c, dtype=np.float64) + dt_s * rates[..., U_PHI_RATE], -amax, amax)
-    theta = np.clip(
+    t_lo, t_hi = vehicle.thrust_min, vehicle.thrust_max
+    rates = _clip(uu[..., :2], -rmax, rmax)
+    phi = _clip(np.asarray(phi_c, dtype=np.float64) + dt_s * rates[..., U_PHI_RATE], -amax, amax)
+    theta = _clip(
         np.asarray(theta_c, dtype=np.float64) + dt_s * rates[..., U_THETA_RATE], -amax, amax
     )
     phi, theta = _limit_lean(phi, theta, amax)
-    t_d = np.clip(uu[..., U_THRUST], vehicle.thrust_min, vehicle.thrust_max)
-    thrust = np.clip(
-        (1.0 + t_d) / (np.cos(phi) * np.cos(theta)) - 1.0, vehicle.thrust_min, vehicle.thrust_max
-    )
+    t_d = _clip(uu[..., U_THRUST], t_lo, t_hi)
+    thrust = _clip((1.0 + t_d) / (np.cos(phi) * np.cos(theta)) - 1.0, t_lo, t_hi)
     return AttitudeCommand(phi_rad=phi, theta_rad=theta, thrust=thrust)
 
 

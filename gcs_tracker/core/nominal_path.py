@@ -184,12 +184,16 @@ class NominalPaths:
             self._path[r_n, c_n], self._t0[r_n, c_n] = paths, t_s
             self._t_fix[r_n, c_n], self._pos[r_n, c_n] = t_fix[need], pos
             offs[need] = 0.0
+        m_act = np.where(np.isnan(offs), 0.0, offs).astype(np.intp)  # NaN: no estimate
         self._m[runs] = 0
-        self._m[rows, cols] = np.nan_to_num(offs).astype(np.intp)
-        m = self._m[runs]
-        sel = m[:, :, None] + np.arange(n_k + 1)
-        tj = np.arange(act.shape[1])[None, :, None]
-        out: FloatArray = self._path[runs[:, None, None], tj, sel]
+        self._m[rows, cols] = m_act
+        m0 = int(m_act[0]) if m_act.size else 0
+        if np.all(m_act == m0):  # the common case: every path made at the same step
+            out: FloatArray = self._path[runs, :, m0 : m0 + n_k + 1]
+        else:
+            sel = self._m[runs][:, :, None] + np.arange(n_k + 1)
+            tj = np.arange(act.shape[1])[None, :, None]
+            out = self._path[runs[:, None, None], tj, sel]
         out[~act] = 0.0
         return out
 

@@ -66,7 +66,7 @@ class PlanBlend:
         elapsed_s = t_s - self._t_s[idx]
         elapsed_s = np.where(np.isnan(elapsed_s), 0.0, elapsed_s)
         n_pts = prev.shape[1]
-        at = np.clip(np.rint(elapsed_s / self._dt_s).astype(np.intp), 0, n_pts - 1)
+        at = np.minimum(np.maximum(np.rint(elapsed_s / self._dt_s).astype(np.intp), 0), n_pts - 1)
         now_prev = prev[np.arange(idx.size), at]  # the previous plan at t_s
         gap = (now_prev - xy_m[:, 0, :]) * np.exp(-elapsed_s / BLEND_TAU_S)[:, None]
         gap = np.where(np.isnan(gap), 0.0, gap)  # nothing carried: the plan as is

@@ -110,7 +110,7 @@ def plan_trajectory(
     ext = np.concatenate([lo_h - centre_h, hi_h - centre_h], axis=-2)  # (..., 2T, 2)
     ext = np.where(np.concatenate([act, act], axis=-1)[..., None], ext, 0.0)
     z_need = np.asarray(required_altitude_m(ext, camera), dtype=np.float64)
-    z = np.clip(z_need, altitude.z_min_m, altitude.z_max_m)
+    z = np.minimum(np.maximum(z_need, altitude.z_min_m), altitude.z_max_m)  # np.clip, faster
     return Plan(xy_m=xy, z_m=z, z_unclamped_m=z_need)
 
 
