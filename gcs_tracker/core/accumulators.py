@@ -226,14 +226,23 @@ def push_circular_arrays(
 
     Returns the new ``(n, mean, m, last_offset_rad)``; the angles must be finite.
     """
-    first = n == 0
-    last = mean + last_offset_rad
-    x_unwrapped = last + wrap_pi_array(x - last)
+    x_unwrapped = unwrap_arrays(n, mean, last_offset_rad, x)
     n_new, mean_w, m_new = push_arrays(window_n, n, mean, m, x_unwrapped)
-    mean_out: FloatArray = np.where(first, wrap_2pi_array(x), wrap_2pi_array(mean_w))
-    m_out: FloatArray = np.where(first, 0.0, m_new)
-    offset: FloatArray = np.where(first, 0.0, x_unwrapped - mean_w)
-    return n_new, mean_out, m_out, offset
+    return n_new, wrap_2pi_array(mean_w), m_new, x_unwrapped - mean_w
+
+
+def unwrap_arrays(
+    n: IntArray, mean: FloatArray, last_offset_rad: FloatArray, x: FloatArray
+) -> FloatArray:
+    """Angles ``x`` unwrapped against each circular accumulator's previous sample.
+
+    What :meth:`CircularAccumulator.push` accumulates: :func:`push_arrays` of these, the
+    mean then wrapped to ``[0, 2 pi)`` and ``last_offset_rad = x_unwrapped - mean``
+    (before the wrap). An empty accumulator (``n == 0``) takes ``x`` as it is.
+    """
+    last = mean + last_offset_rad
+    out: FloatArray = np.where(n == 0, x, last + wrap_pi_array(x - last))
+    return out
 
 
 def std_arrays(window_n: int, n: IntArray, m: FloatArray) -> FloatArray:

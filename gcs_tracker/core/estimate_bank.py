@@ -28,8 +28,8 @@ from gcs_tracker.core.accumulators import (
     Accumulator,
     CircularAccumulator,
     push_arrays,
-    push_circular_arrays,
     std_arrays,
+    unwrap_arrays,
     wrap_2pi_array,
     wrap_pi_array,
 )
@@ -171,10 +171,10 @@ class EstimateBank:
         """
         rows, cols = np.asarray(runs, np.intp).ravel(), np.asarray(targets, np.intp).ravel()
         k = rows.size
-        t = np.broadcast_to(np.asarray(t_s, np.float64), (k,))
+        t = _per_fix(t_s, k)
         pos = np.asarray(pos_m, np.float64)
-        speed = None if speed_m_s is None else np.broadcast_to(np.asarray(speed_m_s, float), (k,))
-        cog = None if cog_rad is None else np.broadcast_to(np.asarray(cog_rad, float), (k,))
+        speed = None if speed_m_s is None else _per_fix(speed_m_s, k)
+        cog = None if cog_rad is None else _per_fix(cog_rad, k)
         if pos.shape != (k, 2) or cols.size != k:
             raise InputError(f"{k} fixes need targets (K,) and pos_m (K, 2), got {pos.shape}")
         rank = _occurrence(rows * self.known.shape[1] + cols) if k > 1 else np.zeros(k, np.intp)
@@ -223,21 +223,23 @@ class EstimateBank:
                 code[later[~ok]] = BAD_SAMPLE
         return code
 
-    def _push(self, acc: int, rows: IntpArray, cols: IntpArray, x: FloatArray) -> None:
-        i = (acc, rows, cols)
-        n = self.acc_n[i]
-        self.acc_n[i], self.acc_mean[i], self.acc_m[i] = push_arrays(
-            self.params.window_n, n, self.acc_mean[i], self.acc_m[i], x
-        )
+    def _push(self, rows: IntpArray, cols: IntpArray, x: FloatArray, push: BoolArray) -> None:
+        """Push ``x[a, k]`` into accumulator ``a`` of slot ``k`` where ``push[a, k]``.
 
-    def _push_course(self, rows: IntpArray, cols: IntpArray, x: FloatArray) -> None:
-        i = (COURSE, rows, cols)
-        n, mean, m, off = push_circular_arrays(
-            self.params.window_n, self.acc_n[i], self.acc_mean[i], self.acc_m[i],
-            self.course_offset_rad[rows, cols], x,
-        )  # fmt: skip
-        self.acc_n[i], self.acc_mean[i], self.acc_m[i] = n, mean, m
-        self.course_offset_rad[rows, cols] = off
+        One :func:`~core.accumulators.push_arrays` for the four accumulators (the course
+        sample unwrapped first, :func:`~core.accumulators.unwrap_arrays`).
+        """
+        at = (slice(None), rows, cols)
+        n, mean, m = self.acc_n[at], self.acc_mean[at], self.acc_m[at]
+        offset = self.course_offset_rad[rows, cols]
+        x[COURSE] = unwrap_arrays(n[COURSE], mean[COURSE], offset, x[COURSE])
+        n_new, mean_new, m_new = push_arrays(self.params.window_n, n, mean, m, x)
+        offset_new = x[COURSE] - mean_new[COURSE]
+        mean_new[COURSE] = wrap_2pi_array(mean_new[COURSE])
+        self.acc_n[at] = np.where(push, n_new, n)
+        self.acc_mean[at] = np.where(push, mean_new, mean)
+        self.acc_m[at] = np.where(push, m_new, m)
+        self.course_offset_rad[rows, cols] = np.where(push[COURSE], offset_new, offset)
 
     def _first_fixes(
         self,
@@ -253,13 +255,12 @@ class EstimateBank:
         self.acc_m[:, rows, cols], self.course_offset_rad[rows, cols] = 0.0, 0.0
         has_speed = speed is not None
         v = np.zeros(rows.size) if speed is None else speed
-        if has_speed:
-            self._push(SPEED, rows, cols, v)
+        psi = np.zeros(rows.size) if cog is None else cog
         # a course measured while (nearly) stationary is noise: leave it unknown
         course = (v >= self.params.min_speed_m_s) & (has_speed and cog is not None)
-        psi = np.zeros(rows.size) if cog is None else cog
-        if np.any(course):
-            self._push_course(rows[course], cols[course], psi[course])
+        push = np.zeros((4, rows.size), np.bool_)
+        push[SPEED], push[COURSE] = has_speed, course
+        self._push(rows, cols, np.array([v, psi, v, v]), push)
         self.t_s[rows, cols], self.pos_m[rows, cols], self.speed_m_s[rows, cols] = t, pos, v
         self.cog_rad[rows, cols] = np.where(course, wrap_2pi_array(psi), 0.0)
         self.n_fixes[rows, cols], self.known[rows, cols] = 1, True
@@ -295,13 +296,9 @@ class EstimateBank:
         bad = ~np.isfinite(speed) | (with_lon & ~np.isfinite(a_lon))
         bad |= with_lat & ~np.isfinite(a_lat)
         ok = ~bad
-        for acc, mask, x in ((A_LON, with_lon, a_lon), (A_LAT, with_lat, a_lat)):
-            sel = ok & mask
-            self._push(acc, rows[sel], cols[sel], x[sel])
-        sel = ok & moving
-        self._push_course(rows[sel], cols[sel], new_cog[sel])
+        push = np.array([ok, ok & moving, ok & with_lon, ok & with_lat])
+        self._push(rows, cols, np.array([speed, new_cog, a_lon, a_lat]), push)
         r, c = rows[ok], cols[ok]
-        self._push(SPEED, r, c, speed[ok])
         self.t_s[r, c], self.pos_m[r, c], self.speed_m_s[r, c] = t[ok], pos[ok], speed[ok]
         self.cog_rad[r, c], self.n_fixes[r, c] = new_cog[ok], self.n_fixes[r, c] + 1
         self.speed_known[r, c] = True
@@ -367,6 +364,13 @@ class EstimateBank:
             self.acc_n[(i, *at)], self.acc_mean[(i, *at)] = acc.n, acc.mean
             self.acc_m[(i, *at)] = acc.m
         self.course_offset_rad[at] = est.course_acc.last_offset_rad
+
+
+def _per_fix(values: npt.ArrayLike, k: int) -> FloatArray:
+    """One float per fix (a single value is every fix's)."""
+    a = np.asarray(values, np.float64)
+    out: FloatArray = a if a.shape == (k,) else np.broadcast_to(a, (k,))
+    return out
 
 
 def _sub(a: FloatArray | None, idx: IntpArray) -> FloatArray | None:
