@@ -271,6 +271,7 @@ def _wrap_pi(a: FloatArray) -> FloatArray:
     return np.asarray((a + np.pi) % (2.0 * np.pi) - np.pi, dtype=np.float64)
 
 
+@functools.lru_cache(maxsize=16)  # a session steps with one h and one drag
 def _phi_functions(z: float) -> tuple[float, float, float, float, float]:
     """exp(-z) and phi_1..phi_4 at -z (ETD weights), accurate for every z >= 0."""
     x = -z
@@ -291,20 +292,6 @@ def _phi_functions(z: float) -> tuple[float, float, float, float, float]:
     p3 = (p2 - 0.5) / x
     p4 = (p3 - 1.0 / 6.0) / x
     return e, p1, p2, p3, p4
-
-
-@functools.lru_cache(maxsize=16)
-def _etd_weights(z_horizontal: float, z_vertical: float) -> tuple[FloatArray, ...]:
-    """:func:`_phi_functions` per axis (east, north: ``c_d h``; down: ``c_dz h``), (3, 1) each.
-
-    Read-only and cached: a session steps with one ``h`` and one drag.
-    """
-    out = []
-    for a, c in zip(_phi_functions(z_horizontal), _phi_functions(z_vertical), strict=True):
-        w = np.array([[a], [a], [c]])
-        w.flags.writeable = False
-        out.append(w)
-    return tuple(out)
 
 
 _COMMAND_NAMES = ("roll_cmd_rad", "pitch_cmd_rad", "thrust01_cmd")
@@ -441,7 +428,8 @@ def step(
 
     # du/ds = -c u + f(s), u = v - wind (eq. 3.1 with air-relative drag), c per axis:
     # u(h) = e^{-ch} u0 + h phi1 f0 + h^2 phi2 k1 + 2 h^3 phi3 k2, and its integral for p.
-    e, p1, p2, p3, p4 = _etd_weights(p.c_d_per_s * h, p.c_dz_per_s * h)
+    wh, wz = _phi_functions(p.c_d_per_s * h), _phi_functions(p.c_dz_per_s * h)
+    e, p1, p2, p3, p4 = (np.array([[a], [a], [c]]) for a, c in zip(wh, wz, strict=True))
     w = wind.reshape(-1, 3).T  # (3, 1) or (3, B)
     u0 = state.vel_ned_m_s.T - w
     vel1 = w + e * u0 + (h * p1) * f0 + (h * h * p2) * k1 + (2.0 * h**3 * p3) * k2
