@@ -37,6 +37,7 @@ that would sink below the ground is stopped on it (downward velocity removed).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -270,6 +271,7 @@ def _wrap_pi(a: FloatArray) -> FloatArray:
     return np.asarray((a + np.pi) % (2.0 * np.pi) - np.pi, dtype=np.float64)
 
 
+@functools.lru_cache(maxsize=16)  # a session steps with one h and one drag
 def _phi_functions(z: float) -> tuple[float, float, float, float, float]:
     """exp(-z) and phi_1..phi_4 at -z (ETD weights), accurate for every z >= 0."""
     x = -z
@@ -426,8 +428,7 @@ def step(
 
     # du/ds = -c u + f(s), u = v - wind (eq. 3.1 with air-relative drag), c per axis:
     # u(h) = e^{-ch} u0 + h phi1 f0 + h^2 phi2 k1 + 2 h^3 phi3 k2, and its integral for p.
-    wh = _phi_functions(p.c_d_per_s * h)
-    wz = _phi_functions(p.c_dz_per_s * h)
+    wh, wz = _phi_functions(p.c_d_per_s * h), _phi_functions(p.c_dz_per_s * h)
     e, p1, p2, p3, p4 = (np.array([[a], [a], [c]]) for a, c in zip(wh, wz, strict=True))
     w = wind.reshape(-1, 3).T  # (3, 1) or (3, B)
     u0 = state.vel_ned_m_s.T - w

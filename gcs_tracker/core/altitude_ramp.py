@@ -99,7 +99,7 @@ class AltitudeRamp:
     def now_m(self, runs: npt.ArrayLike, t_s: float) -> FloatArray:
         """The carried profiles of ``runs`` at ``t_s`` (NaN where none is carried)."""
         idx = np.asarray(runs, dtype=np.intp)
-        s = np.clip((t_s - self._t_s[idx]) / self._horizon_s, 0.0, 1.0)
+        s = np.minimum(np.maximum((t_s - self._t_s[idx]) / self._horizon_s, 0.0), 1.0)
         out: FloatArray = self._start_m[idx] + (self._goal_m[idx] - self._start_m[idx]) * s
         return out
 

@@ -27,11 +27,11 @@ import numpy.typing as npt
 
 from gcs_tracker.core.altitude_ramp import AltitudeRamp
 from gcs_tracker.core.camera import required_altitude_m
+from gcs_tracker.core.estimate_bank import EstimateBank
 from gcs_tracker.core.lead import LeanFeedForward
 from gcs_tracker.core.nominal_path import NominalPaths
 from gcs_tracker.core.params import TrackerParams
 from gcs_tracker.core.prediction_store import PredictionStore
-from gcs_tracker.core.target_estimator import TargetEstimate
 from gcs_tracker.core.tilted_frame import tilted_altitude_m, tilted_framing
 from gcs_tracker.core.trajectory import Plan
 from gcs_tracker.errors import InputError
@@ -75,7 +75,7 @@ class PlanBlend:
         elapsed_s = t_s - self._t_s[idx]
         elapsed_s = np.where(np.isnan(elapsed_s), 0.0, elapsed_s)
         n_pts = prev.shape[1]
-        at = np.clip(np.rint(elapsed_s / self._dt_s).astype(np.intp), 0, n_pts - 1)
+        at = np.minimum(np.maximum(np.rint(elapsed_s / self._dt_s).astype(np.intp), 0), n_pts - 1)
         now_prev = prev[np.arange(idx.size), at]  # the previous plan at t_s
         gap = (now_prev - xy_m[:, 0, :]) * np.exp(-elapsed_s / BLEND_TAU_S)[:, None]
         gap = np.where(np.isnan(gap), 0.0, gap)  # nothing carried: the plan as is
@@ -161,7 +161,7 @@ class ReferenceShaper:
         t_s: float,
         runs: npt.NDArray[np.intp],
         active: BoolArray,
-        estimates: Sequence[Sequence[TargetEstimate | None]],
+        estimates: EstimateBank,
         rngs: Sequence[np.random.Generator],
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """:meth:`PredictionStore.summaries`, the means replaced by the nominal paths.
