@@ -100,7 +100,7 @@ def test_the_live_page_during_a_demo(
     host, port = mosquitto_broker
     ui_port = find_free_tcp_port()
     out = tmp_path / "demo"
-    opts = DemoOptions(duration_s=60.0, speed=2.0, scenario=scenario, camera=camera, rogue=rogue,
+    opts = DemoOptions(duration_s=120.0, speed=2.0, scenario=scenario, camera=camera, rogue=rogue,
                        mqtt=f"mqtt://{host}:{port}", out=out, seed=0, ui_port=ui_port)  # fmt: skip
     result: dict[str, Any] = {}
 
