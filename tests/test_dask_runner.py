@@ -63,6 +63,7 @@ def test_unreachable_scheduler_is_config_error() -> None:
 
 
 @pytest.mark.integration
+@pytest.mark.slow  # a two-process cluster: kept off the real-time flights' time (conftest.py)
 def test_a_study_on_dask_equals_the_local_study() -> None:
     distributed = pytest.importorskip("dask.distributed")
     from gcs_tracker.sim.closed_loop import SimConfig
