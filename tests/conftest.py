@@ -30,10 +30,10 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     tests one after another while the other takes the rest, so no two of the long flights
     (the demos, the browser demos, hold, hover, spoofing) run at once on a two-core
     machine; the short sim-vehicle flights of the other tests may run beside one. The tests
-    that start a pool of one process per core (a study, a Dask cluster) are marked slow too:
-    beside a flight at 2x they starved its tracker for more than the vehicle's 1 s
-    setpoint-loss failsafe (a fresh-clone CI run, the PX4 demo). Without xdist the mark is
-    inert.
+    that start a pool of one process per core (a study, a Dask cluster) are marked slow too,
+    so they never load both cores beside a flight at 2x, whose tracker must not pause for
+    the vehicle's 1 s setpoint-loss failsafe (0.5 s of wall time; in one fresh-clone CI run
+    the PX4 demo's tracker paused 0.62 s). Without xdist the mark is inert.
     """
     for item in items:
         if item.get_closest_marker("slow") is not None:
