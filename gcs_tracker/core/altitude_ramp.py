@@ -25,7 +25,7 @@ a particle cloud that collapses and spreads again): the vehicle drifts down slow
 does not sink and climb again. A large gap is a group that has come together, or a
 rejected target: the vehicle comes down quickly instead of flying far above the need for
 minutes (100 m at 1 m/s is 100 s). A hold (``z_hold_m``: the need seen from where the
-vehicle, :meth:`core.reference_shaping.ReferenceShaper.shape`) raises the floor, and so
+vehicle is, :meth:`core.reference_shaping.ReferenceShaper.shape`) raises the floor, and so
 shrinks the gap, never above ``z_0``: after a rejection the plan's centre jumps and the
 vehicle, still far from it, comes down only as its distance to the plan allows (with
 the schedule alone, bikes with a rogue at z_max 1000 m, seed 1, 10 runs: 35 -> 59 % out
