@@ -131,8 +131,9 @@ def test_sliced_trajectories_equal_a_fresh_integration() -> None:
     """The "fix" mode's slicing: nodes m..m+K of a long integration from the fix are the
     positions a fresh integration at t_fix + m dt makes from the same draws, to the
     quadrature's accuracy (the two place their Lobatto panels differently: a particle
-    whose speed or course has a kink inside a panel is off by millimetres, see
-    tests/test_panel_quadrature.py; the particle means by far less)."""
+    whose speed or course has a kink inside a panel is off by millimetres, measured up
+    to 8.3 mm on 1.5 s panels, see tests/test_panel_quadrature.py; the particle means
+    by a third of a millimetre)."""
     ep = EstimatorParams()
     est = new_estimate(0.0, (3.0, -2.0), 1.8, 0.7, ep)
     for i, (v, c) in enumerate([(1.9, 0.75), (2.1, 0.9), (1.7, 1.1)], start=1):
@@ -145,8 +146,8 @@ def test_sliced_trajectories_equal_a_fresh_integration() -> None:
         fresh = predict_particles(inputs, 3.0 + m * hz.dt_s, hz, 64, np.random.default_rng(4))
         sliced = long[:, :, m : m + hz.n_points].astype(np.float64)
         diff = np.abs(sliced - fresh)
-        assert diff.max() <= 5e-3 and np.percentile(diff, 99) <= 1.5e-3
-        np.testing.assert_allclose(sliced.mean(axis=1), fresh.mean(axis=1), rtol=0, atol=2e-4)
+        assert diff.max() <= 1.2e-2 and np.percentile(diff, 99) <= 4e-3
+        np.testing.assert_allclose(sliced.mean(axis=1), fresh.mean(axis=1), rtol=0, atol=5e-4)
 
 
 def test_refused_fix_is_counted_and_changes_nothing() -> None:

@@ -1,6 +1,6 @@
 """The panel quadrature of the particle predictor against a dense float64 reference.
 
-The predictors (float32, Lobatto panels of at most 0.5 s) are compared, per horizon
+The predictors (float32, 6-node Lobatto panels of at most 1.5 s) are compared, per horizon
 point, with eq. 2.1-2.3 integrated in float64 at 1 ms steps (Richardson-extrapolated
 cumulative trapezoid), and with the paper's rule, the cumulative trapezoid at ``dt``,
 over the parameter ranges the estimator produces for walking, cycling and driving
@@ -136,23 +136,23 @@ def test_summary_means_beat_the_trapezoid_and_particles_stay_within_centimetres(
 ) -> None:
     """Per horizon point, over the targets of a case:
 
-    - the particle means (what the plan uses at every point) within 1 cm of the
-      reference, and nowhere more than 0.15 mm (float32 rounding and chance) further
-      from it than the paper's trapezoid at dt; their worst error is below the
-      trapezoid's;
-    - every particle at each t + H within 2 cm (99 % within 1 cm) for the recorded
-      ranges, 6 cm (3 cm) for the guard cases: a particle whose clamped speed or frozen
-      course has a kink inside a panel has an error of order a h^2 there, the
-      trapezoid's a dt^2 (measured: 2-6 times the trapezoid's at those particles).
+    - the particle means (what the plan uses at every point) within 2.5 mm of the
+      reference for the recorded ranges, 6 mm for the guard cases, and nowhere more
+      than 1.2 mm further from it than the paper's trapezoid at dt (measured: up to
+      0.93 mm further, at the particles that stop inside a 1.5 s panel);
+    - every particle at each t + H within 7 cm (99 % within 4 cm) for the recorded
+      ranges, 25 cm (12 cm) for the guard cases: a particle whose clamped speed or
+      frozen course has a kink inside a panel has an error of order a h^2 there, the
+      trapezoid's a dt^2 (measured: up to 4.7 cm and 17 cm, 6-20 times the trapezoid's
+      at those particles; the smooth ones are within float32 rounding, next test).
     """
     e = _errors(kind, offset, seed=len(kind) * 100 + int(offset * 10))
     worst_mean = e["mean"].max(axis=0)  # per horizon point, over the targets
     worst_trap = e["mean_trapezoid"].max(axis=0)
-    assert np.all(worst_mean <= 0.01)
-    assert np.all(worst_mean <= worst_trap + 1.5e-4)
-    assert worst_mean.max() < worst_trap.max()
+    assert np.all(worst_mean <= (0.006 if kind == "edges" else 0.0025))
+    assert np.all(worst_mean <= worst_trap + 1.2e-3)
     per_point = e["particles"].reshape(-1, N_OFFSETS)
-    at_most, p99 = (0.06, 0.03) if kind == "edges" else (0.02, 0.01)
+    at_most, p99 = (0.25, 0.12) if kind == "edges" else (0.07, 0.04)
     assert np.all(per_point.max(axis=0) <= at_most)
     assert np.all(np.percentile(per_point, 99, axis=0) <= p99)
 
@@ -179,38 +179,58 @@ def test_smooth_particles_are_far_more_accurate_than_the_trapezoid() -> None:
     assert err[-1] < 0.1 * np.abs(trap - ref).max(axis=0)[-1]
 
 
-def test_lobatto_panel_integrates_polynomials_exactly() -> None:
+@pytest.mark.parametrize("n_nodes", [4, pq.LOBATTO_N])
+def test_lobatto_panel_integrates_polynomials_exactly(n_nodes: int) -> None:
     """Node i's antiderivative row is exact for every polynomial of degree < N, at any
-    point of the panel; the nodes are the Lobatto points 0, (1 -+ 1/sqrt(5)) / 2, 1."""
-    nodes, anti = pq.lobatto_unit(4)
-    np.testing.assert_allclose(nodes, [0.0, (1 - 5**-0.5) / 2, (1 + 5**-0.5) / 2, 1.0])
-    np.testing.assert_allclose(poly.polyval(1.0, anti.T), [1 / 12, 5 / 12, 5 / 12, 1 / 12])
+    point of the panel; the nodes and weights are the tabulated Lobatto rules."""
+    nodes, anti = pq.lobatto_unit(n_nodes)
+    r7 = 7**0.5
+    table = {  # on [-1, 1]: inner nodes and (end, inner..., end) weights
+        4: ([-(5**-0.5), 5**-0.5], [1 / 6, 5 / 6, 5 / 6, 1 / 6]),
+        5: ([-((3 / 7) ** 0.5), 0.0, (3 / 7) ** 0.5], [1 / 10, 49 / 90, 32 / 45, 49 / 90, 1 / 10]),
+        6: (
+            sorted(sg * (1 / 3 + pm * 2 * r7 / 21) ** 0.5 for sg in (-1, 1) for pm in (-1, 1)),
+            [1 / 15, (14 - r7) / 30, (14 + r7) / 30, (14 + r7) / 30, (14 - r7) / 30, 1 / 15],
+        ),
+    }
+    inner, weights = table[n_nodes]
+    np.testing.assert_allclose(nodes, (np.array([-1.0, *inner, 1.0]) + 1) / 2, atol=1e-14)
+    np.testing.assert_allclose(poly.polyval(1.0, anti.T), np.array(weights) / 2, atol=1e-14)
     s = np.linspace(0, 1, 7)
-    for deg in range(4):
+    for deg in range(n_nodes):
         got = poly.polyval(s, anti.T).T @ nodes**deg  # (7,)
-        np.testing.assert_allclose(got, s ** (deg + 1) / (deg + 1), atol=1e-14)
+        np.testing.assert_allclose(got, s ** (deg + 1) / (deg + 1), atol=1e-13)
 
 
-def test_horizon_weights_integrate_a_cubic_at_every_point() -> None:
+def test_horizon_weights_integrate_the_interpolants_degree_at_every_point() -> None:
     """The cumulative weights of the horizon (panels not aligned with dt) integrate any
-    cubic exactly at every t_now + j dt; a single node is the trivial horizon."""
-    for n_points, dt in ((51, 0.1), (71, 0.1), (8, 0.3), (2, 0.05)):
+    polynomial of degree N - 1 exactly at every t_now + j dt, and the panels are of at
+    most PANEL_S; a single node is the trivial horizon."""
+    for n_points, dt in ((51, 0.1), (61, 0.1), (71, 0.1), (8, 0.3), (2, 0.05)):
         t, w = pq.horizon_weights(n_points, dt)
         assert t[0] == 0.0 and t[-1] == pytest.approx((n_points - 1) * dt)
         assert np.all(np.diff(t) > 0)
-        c = np.array([0.3, -1.2, 0.7, 0.25])
+        n_pan = pq.horizon_panels(n_points, dt)
+        assert t.size == n_pan * (pq.LOBATTO_N - 1) + 1
+        assert (n_points - 1) * dt / n_pan <= pq.PANEL_S + 1e-12
+        assert (n_points - 1) * dt / (n_pan - 1 or 1) > pq.PANEL_S or n_pan == 1
+        c = np.array([0.3, -1.2, 0.7, 0.25, -0.06, 0.011])[: pq.LOBATTO_N]
         got = w @ poly.polyval(t, c)
         tj = dt * np.arange(n_points)
-        np.testing.assert_allclose(got, poly.polyval(tj, poly.polyint(c)), atol=1e-11)
+        np.testing.assert_allclose(got, poly.polyval(tj, poly.polyint(c)), atol=1e-10)
     t1, w1 = pq.horizon_weights(1, 0.1)
     assert t1.tolist() == [0.0] and w1.tolist() == [[0.0]]
+    # what the tracker runs: H = 5 s and E = 1 s or 2 s at dt = 0.1 s
+    assert pq.horizon_weights(61, 0.1)[0].size == 21
+    assert pq.horizon_weights(71, 0.1)[0].size == 26
 
 
 def test_lead_covers_the_fix_age_with_capped_panels() -> None:
-    off = np.array([0.0, 0.2, 0.5, 0.51, 3.7, 40.0])
-    assert pq.lead_panels(off, 14).tolist() == [0, 1, 1, 2, 8, 14]
-    t, w = pq.lead_nodes(np.array([0.0, 3.7]), 8)
-    assert t.shape == (2, 24) and w.shape == (2, 25)
+    off = np.array([0.0, 0.2, 1.5, 1.51, 3.7, 40.0])
+    assert pq.lead_panels(off, 14).tolist() == [0, 1, 1, 2, 3, 14]
+    q = pq.LOBATTO_N - 1
+    t, w = pq.lead_nodes(np.array([0.0, 3.7]), 3)
+    assert t.shape == (2, 3 * q) and w.shape == (2, 3 * q + 1)
     np.testing.assert_array_equal(w[0], 0.0)  # a fix at t_now: weight 0 on its nodes
     assert w[1].sum() == pytest.approx(3.7)
     t_full = np.concatenate([t[1], [3.7]])

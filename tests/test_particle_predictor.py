@@ -10,6 +10,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
+from gcs_tracker.core.panel_quadrature import horizon_panels
 from gcs_tracker.core.params import HorizonParams
 from gcs_tracker.core.particle_predictor import (
     course_rad,
@@ -117,7 +118,7 @@ def test_zero_variance_reproduces_deterministic_tracks() -> None:
         t_eval = (t_now - t_fix[i]) + HORIZON.dt_s * np.arange(HORIZON.n_points)
         ref = _ode_track(a_lat, a_lon, v0, psi0, pos[i], t_eval)[:2].T
         np.testing.assert_array_equal(p[i, 0], p[i, 3])  # zero variance: identical
-        # Lobatto panels and float32 positions: millimetres over 5 s
+        # Lobatto panels (no kink here) and float32 positions: millimetres over 5 s
         np.testing.assert_allclose(p[i, 0], ref, atol=5e-3)
 
 
@@ -151,12 +152,22 @@ def test_stopping_target_stops_and_never_reverses() -> None:
     # 4 m/s decelerating at 2 m/s^2 (stops at t = 2 s after 4 m), straight north
     rows = [(0.0, -2.0, 4.0, 0.0), (0.7, -2.0, 4.0, 0.0)]  # second one also turning
     p = predict_particles(_inputs(rows, [0.0, 0.0]), 0.0, HORIZON, 2, np.random.default_rng(0))
-    north = p[0, 0, :, 1].astype(float)
-    assert np.all(np.diff(north) >= -1e-5)  # float32 rounding of the weighted sums only
-    assert north[-1] == pytest.approx(4.0, abs=0.02)
+    # the speed stops at 0 wherever the stop falls in a panel (2 s, 1.82 s, 2.35 s, 1.29 s);
+    # the position's only step back is the interpolant's overshoot at the kink (a panel
+    # without a node at the stop: measured up to 4.7 mm, 2.8 mm on 0.5 s panels)
+    for a_lon in (-2.0, -2.2, -1.7, -3.1):
+        one = predict_particles(
+            _inputs([(0.0, a_lon, 4.0, 0.0)], [0.0]), 0.0, HORIZON, 1, np.random.default_rng(0)
+        )
+        north = one[0, 0, :, 1].astype(float)
+        assert np.all(np.diff(north) >= -0.01)
+        assert north[-1] == pytest.approx(8.0 / -a_lon, abs=0.02)
+    # at rest from the end of the panel holding the stop at 2 s (up to there the
+    # interpolant through the kink moves by millimetres)
     t = HORIZON.dt_s * np.arange(HORIZON.n_points)
+    h = HORIZON.horizon_s / horizon_panels(HORIZON.n_points, HORIZON.dt_s)
     for i in range(2):
-        after = p[i, 0, t >= 2.1]
+        after = p[i, 0, t >= math.ceil(2.0 / h - 1e-9) * h - 1e-9]
         assert np.all(np.isfinite(after))
         np.testing.assert_allclose(after, np.broadcast_to(after[0], after.shape), atol=1e-5)
     # the turning one covers the same path length, 4 m, but ends closer to the start

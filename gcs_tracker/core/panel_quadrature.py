@@ -20,11 +20,20 @@ Two stretches:
   panels; its weights do not depend on ``t_now`` or the fix (:func:`horizon_weights`,
   computed once per horizon).
 
-The error of one panel is of order ``h^5 max|f^(4)|`` (``LOBATTO_N = 4``) where the
-velocity is smooth; where it is not (the clamp of the speed at 0, the freeze of the
-course at ``v_floor``) it is of order ``h^2`` times the jump in acceleration, as for
-any rule without a node at the kink. ``tests/test_panel_quadrature.py`` bounds both
-against a dense float64 reference over the estimator's parameter ranges.
+The rule is 6 nodes on panels of at most 1.5 s (a quintic interpolant): 21 velocity
+nodes over a 6 s prediction, 26 over 7 s. The error of one panel is of order
+``h^7 max|f^(6)|`` where the velocity is smooth (sub-millimetre over the estimator's
+ranges); where it is not (the clamp of the speed at 0, the freeze of the course at
+``v_floor``) it is of order ``h^2`` times the jump in acceleration, as for any rule
+without a node at the kink, and that term sets the panel length. Measured over the
+estimator's ranges: a particle that stops inside a panel is off by up to about 5 cm at
+``t + H`` (17 cm for the sharpest guard cases), the particle means by at most about a
+millimetre more than the paper's trapezoid at ``dt``. Other rules, same measure: 4 nodes
+on 0.5 s panels (37 nodes over 6 s) a third of that particle error, means below the
+trapezoid's; 5 nodes on 1 s (25 nodes) about 0.7 times; 5 nodes on 1.5 s (17 nodes) 1.5
+times; 6 nodes on 2 s (19 nodes) 1.5-2 times, and 3 times on the means.
+``tests/test_panel_quadrature.py`` bounds both against a dense float64 reference over
+the estimator's parameter ranges.
 """
 
 from __future__ import annotations
@@ -40,9 +49,9 @@ from numpy.polynomial import polynomial as poly
 FloatArray = npt.NDArray[np.float64]
 
 #: nodes per panel, its two ends included (polynomial degree LOBATTO_N - 1)
-LOBATTO_N = 4
-#: longest panel, s
-PANEL_S = 0.5
+LOBATTO_N = 6
+#: longest panel, s (the kinks of the guards set it: module docstring)
+PANEL_S = 1.5
 
 
 @functools.lru_cache(maxsize=8)

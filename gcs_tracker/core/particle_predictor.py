@@ -10,12 +10,13 @@ its target's latest fix to ``t_now + [0, dt, ..., H]``:
     psi(t) = psi0 + a_lat t / v0                              # eq. 2.3, a_lon ~ 0
 
 The integration (:mod:`gcs_tracker.core.panel_quadrature`; docs/MODEL.md, departures):
-the velocity is evaluated at Gauss-Lobatto nodes of panels of at most 0.5 s, from the
+the velocity is evaluated at 6 Gauss-Lobatto nodes on panels of at most 1.5 s, from the
 fix to ``t_now`` and over the horizon, and each position is the exact integral of its
-piecewise-cubic interpolant: a fixed weighted sum of the node velocities. The paper
-integrates by cumulative trapezoid at ``dt``; the panels need 43 velocity nodes over a
+piecewise-quintic interpolant: a fixed weighted sum of the node velocities. The paper
+integrates by cumulative trapezoid at ``dt``; the panels need 26 velocity nodes over a
 7 s prediction instead of 71 and are closer to the exact integral except at the kinks
-of the guards below.
+of the guards below (there a particle is off by centimetres, the means by about a
+millimetre more than the trapezoid's; :mod:`gcs_tracker.core.panel_quadrature`).
 
 Guards (docs/MODEL.md, "Particle predictor", departures):
 
@@ -285,7 +286,7 @@ def predict_particles(
     Notes
     -----
     Nodes and weights from :func:`gcs_tracker.core.panel_quadrature.panel_weights`: the
-    horizon ``[t_now, t_now + H]`` in equal Lobatto panels of at most 0.5 s, and the
+    horizon ``[t_now, t_now + H]`` in equal Lobatto panels of at most 1.5 s, and the
     stretch from the fix to ``t_now`` (no output is needed there) in as many equal
     panels as the oldest fix of the call needs (at most as many as the horizon has:
     longer ones for fixes older than about ``H``).
