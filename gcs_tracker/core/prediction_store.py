@@ -218,9 +218,10 @@ class PredictionStore:
             draws=np.concatenate(parts, axis=1),
         )
         ends = summary.endpoints_m  # (N, P, n_off, 2)
+        planar = ends.transpose(0, 3, 2, 1)  # (N, 2, n_off, P): the particles contiguous
         self._mean[bi, ji] = summary.mean_m
-        self._lo[bi, ji] = ends.min(axis=1)
-        self._hi[bi, ji] = ends.max(axis=1)
+        self._lo[bi, ji] = planar.min(axis=-1).transpose(0, 2, 1)
+        self._hi[bi, ji] = planar.max(axis=-1).transpose(0, 2, 1)
         self._t_pred[bi, ji] = t_s
         if self._ends is not None:
             self._ends[bi, ji] = ends.swapaxes(1, 2)
