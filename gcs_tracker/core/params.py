@@ -183,6 +183,9 @@ class TrackerParams:
     # body-fixed camera: altitude and aim planned in the tilted frame (core/tilted_frame.py);
     # off: measured worse in the closed loop (docs/studies/flight_bound.md)
     tilted_frame_plan: bool = False
+    # body-fixed camera: the lead of bounded speed and acceleration (core/bounded_lead.py)
+    # instead of the rate-limited lean; off: measured in docs/studies/flight_bound.md
+    bounded_lead: bool = False
 
     def __post_init__(self) -> None:
         if self.mpc_mode not in ("gain", "qp"):

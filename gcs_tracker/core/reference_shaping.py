@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from gcs_tracker.core.altitude_ramp import AltitudeRamp
+from gcs_tracker.core.bounded_lead import BoundedLead
 from gcs_tracker.core.camera import required_altitude_m
 from gcs_tracker.core.estimate_bank import EstimateBank
 from gcs_tracker.core.lead import LeanFeedForward
@@ -152,8 +153,11 @@ class ReferenceShaper:
         gimbaled = self._gimbaled = p.camera.gimbaled
         self._camera = p.camera
         self._ramp = AltitudeRamp(n_runs, hz, p.altitude, gimbaled) if p.altitude_ramp else None
+        lead_type = BoundedLead if p.bounded_lead and not gimbaled else LeanFeedForward
         on = p.lean_feed_forward
-        self._lead = LeanFeedForward(n_runs, hz.n_points, hz.dt_s, p.vehicle) if on else None
+        self._lead: LeanFeedForward | BoundedLead | None = None
+        if on:
+            self._lead = lead_type(n_runs, hz.n_points, hz.dt_s, p.vehicle)
         self._aim = AimOffset(n_runs)
 
     def summaries(
@@ -244,7 +248,7 @@ class ReferenceShaper:
         plan: Plan,
         z_now_m: FloatArray,
         boxes: tuple[FloatArray, FloatArray, BoolArray],
-        lead: LeanFeedForward,
+        lead: LeanFeedForward | BoundedLead,
     ) -> tuple[Plan, FloatArray]:
         """A body-fixed camera's plan framed in its tilted frame at the lean held at ``t + H``.
 
