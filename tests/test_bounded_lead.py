@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -16,6 +18,12 @@ HZ = HorizonParams()
 VEH = VehicleParams()
 A_MAX = bounded_lead.ACCEL_MAX_M_S2
 V_MAX = bounded_lead.SPEED_MAX_M_S
+
+
+@pytest.fixture
+def bounds_alone(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The law without its time constant: the bounds' own shape (accelerate, cruise, brake)."""
+    monkeypatch.setattr(bounded_lead, "FILTER_TAU_S", math.inf)
 
 
 def _line(v_m_s: tuple[float, float], n_runs: int = 1) -> np.ndarray:
@@ -34,10 +42,11 @@ def _fly(v_m_s: tuple[float, float], z_m: float, n_steps: int) -> tuple[np.ndarr
     return np.array(leads), b
 
 
+@pytest.mark.usefixtures("bounds_alone")
 def test_the_lead_accelerates_cruises_and_brakes_within_its_bounds_onto_the_goal() -> None:
     v_m_s, z_m = (12.0, 0.0), 250.0  # a steady lean of 0.55: a lead of 136 m
     goal_m = steady_lean(_line(v_m_s), HZ.dt_s, VEH.c_d_per_s, VEH.g_m_s2)[0, 0, 0] * z_m
-    leads, _ = _fly(v_m_s, z_m, 1200)
+    leads, _ = _fly(v_m_s, z_m, 1500)
     np.testing.assert_array_equal(leads[:, 1], 0.0)  # along the velocity only
     rate = np.diff(leads[:, 0]) / HZ.dt_s
     accel = np.diff(rate) / HZ.dt_s
@@ -54,22 +63,32 @@ def test_the_lead_accelerates_cruises_and_brakes_within_its_bounds_onto_the_goal
     assert leads[-1, 0] == pytest.approx(goal_m)
 
 
-def test_the_lead_arrives_sooner_than_the_rate_limited_lean_on_a_large_gap() -> None:
-    # a car at 12 m/s at 250 m: the rate-limited lean needs its lead rate all the way
+def test_the_leads_speed_changes_continuously_where_the_rate_limited_leans_jumps() -> None:
+    # a car at 12 m/s at 250 m, out of a hover: the rate-limited lean's lead speed jumps to
+    # its limit at once, the bounded lead's changes by the acceleration bound per step
     v_m_s, z_m = (12.0, 0.0), 250.0
-    leads, _ = _fly(v_m_s, z_m, 300)
+    leads, _ = _fly(v_m_s, z_m, 600)
     ff = LeanFeedForward(1, HZ.n_points, HZ.dt_s, VEH)
-    old = (
-        np.array(
-            [
-                ff.profile([0], k * HZ.dt_s, _line(v_m_s), np.array([z_m]))[0, 0, 0]
-                for k in range(300)
-            ]
-        )
-        * z_m
-    )
-    assert leads[-1, 0] > old[-1] + 20.0  # 30 s on, further towards the goal
-    assert np.all(np.diff(old[:100]) / HZ.dt_s <= 3.0 + 1e-9)
+    xy, z = _line(v_m_s), np.array([z_m])
+    old = np.array([ff.profile([0], k * HZ.dt_s, xy, z)[0, 0, 0] for k in range(600)]) * z_m
+    old_speed, new_speed = np.diff(old) / HZ.dt_s, np.diff(leads[:, 0]) / HZ.dt_s
+    assert old_speed[0] == pytest.approx(3.0)  # LEAD_RATE_M_S from the first step
+    assert np.abs(np.diff(new_speed)).max() <= A_MAX * HZ.dt_s + 1e-9
+    assert new_speed.max() == pytest.approx(V_MAX)  # the same top speed, reached in 30 s
+    first_top = int(np.argmax(new_speed >= V_MAX - 1e-9))
+    assert first_top == pytest.approx(V_MAX / A_MAX / HZ.dt_s, abs=2)
+
+
+def test_a_small_gap_closes_with_the_time_constant() -> None:
+    # 0.8 m short of a goal that holds still, at rest: the lead's speed never exceeds
+    # gap / FILTER_TAU_S, so it closes the gap no faster than the first-order law
+    lead, rate = np.zeros((1, 2)), np.zeros((1, 2))
+    goal = np.array([[0.8, 0.0]])
+    for _ in range(300):
+        gap_m = goal[0, 0] - lead[0, 0]
+        lead, rate = advance(lead, rate, goal, HZ.dt_s)
+        assert rate[0, 0] <= gap_m / bounded_lead.FILTER_TAU_S + 1e-12
+    assert lead[0, 0] == pytest.approx(0.8 * (1.0 - math.exp(-30.0 / 8.0)), abs=0.05)
 
 
 def test_the_profile_is_the_law_flown_on_and_ahead_agrees() -> None:
@@ -97,23 +116,26 @@ def test_reset_starts_level_at_rest_and_leans_are_capped() -> None:
     z = np.array([100.0, 100.0])
     first = b.profile([0, 1], 0.0, _line((40.0, 0.0), 2), z)
     np.testing.assert_array_equal(first[:, 0], 0.0)  # nothing carried: level
-    for k in range(1, 3000):
+    for k in range(1, 50):  # 5 s on, the lead still accelerating
+        b.profile([0, 1], k * HZ.dt_s, _line((40.0, 0.0), 2), z)
+    b.reset([1])  # a hover: level again, and at rest
+    again = b.profile([0, 1], 5.0, _line((40.0, 0.0), 2), z)
+    np.testing.assert_array_equal(again[1, 0], 0.0)
+    np.testing.assert_allclose(again[1, 1, 0] * 100.0, A_MAX * HZ.dt_s**2, atol=1e-12)
+    assert again[0, 1, 0] > again[0, 0, 0] + 0.1 * A_MAX * 4.9 * HZ.dt_s / 100.0  # run 0 moves on
+    for k in range(51, 3000):
         out = b.profile([0, 1], k * HZ.dt_s, _line((40.0, 0.0), 2), z)
     np.testing.assert_allclose(out[:, :, 0], LEAN_MAX)  # 40 m/s asks more than the cap
-    b.reset([1])
-    again = b.profile([0, 1], 300.0, _line((40.0, 0.0), 2), z)
-    np.testing.assert_array_equal(again[1, 0], 0.0)  # level again, and at rest:
-    np.testing.assert_allclose(again[1, 1, 0] * 100.0, A_MAX * HZ.dt_s**2, atol=1e-12)
-    np.testing.assert_allclose(again[0, :, 0], LEAN_MAX)  # the other run carried on
 
 
+@pytest.mark.usefixtures("bounds_alone")
 def test_a_goal_that_jumps_back_is_met_by_braking_at_the_bound() -> None:
     # the lead runs at 5 m/s towards a goal that jumps back behind it: its speed changes
     # by the acceleration bound per step, never at once
     lead, rate = np.array([[9.9, 0.0]]), np.array([[5.0, 0.0]])
     goal = np.array([[0.0, 0.0]])
     speeds = []
-    for _ in range(800):
+    for _ in range(2500):
         lead, rate = advance(lead, rate, goal, 0.1)
         speeds.append(rate[0, 0])
     assert np.abs(np.diff([5.0, *speeds])).max() <= A_MAX * 0.1 + 1e-12

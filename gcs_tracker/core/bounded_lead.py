@@ -2,20 +2,21 @@
 
 :class:`core.lead.LeanFeedForward` carries the lean itself, first-order: the lead
 ``L = z lean`` (the vehicle's stand-off ahead of the plan's centre, :mod:`core.lead`)
-moves towards its goal ``z c_d' v / g`` at a speed that jumps between 0 and
-``LEAD_RATE_M_S``. The vehicle flies the plan's centre plus the lead, so a jump of the
-lead's speed ``W`` is a jump of the vehicle's speed relative to the group, that is a step
-of the lean it holds (``c_d' W / g``) and an impulse of acceleration.
+closes its gap to the goal ``z c_d' v / g`` with time constant ``TAU_S`` at a speed of at
+most ``LEAD_RATE_M_S``, a speed that jumps as the gap opens and closes. The vehicle flies
+the plan's centre plus the lead, so a jump of the lead's speed ``W`` is a jump of the
+vehicle's speed relative to the group: a step of the lean it holds (``c_d' W / g``) and
+an impulse of acceleration.
 
 :class:`BoundedLead` carries the lead in metres, with its own velocity, as a second-order
-motion: every step the lead's velocity moves towards the velocity of the time-optimal
-approach to the goal, ``min(SPEED_MAX_M_S, sqrt(2 ACCEL_MAX_M_S2 |e|))`` (its discrete-time
-form) along the gap
-``e`` (so it brakes into the goal instead of overshooting), by at most
-``ACCEL_MAX_M_S2`` times the step. The lean the vehicle holds for the lead is then
-continuous (the lead's acceleration is bounded, its jerk enters the lean only through
-``W'/g``), and the lead may move faster than the first-order one's limit where the gap
-is large (a car that turns or speeds up) while starting and stopping gently.
+motion: every step the lead's velocity moves towards the wanted velocity along the gap
+``e``, of speed ``min(SPEED_MAX_M_S, |e| / FILTER_TAU_S, brake(|e|))``, by at most
+``ACCEL_MAX_M_S2`` times the step. ``brake`` is the speed from which braking at the bound
+stops on the goal (``sqrt(2 ACCEL_MAX_M_S2 |e|)`` in continuous time; its discrete-time
+form), so the lead does not overshoot a goal that holds still. Its speed and time
+constant are the first-order law's; what changes is that the lead's speed, and so the
+lean the vehicle holds for it, changes continuously: a lead that starts moving
+accelerates into it (from 0 to ``SPEED_MAX_M_S`` in 30 s) instead of jumping.
 
 The profile over the horizon is the same law flown forward from the carried lead and
 velocity towards the goal of the latest plan, ``lean_k = L_k / z`` at every point, so
@@ -32,15 +33,18 @@ import math
 import numpy as np
 import numpy.typing as npt
 
-from gcs_tracker.core.lead import LEAN_MAX, cap_magnitude, steady_lean
+from gcs_tracker.core.lead import LEAD_RATE_M_S, LEAN_MAX, TAU_S, cap_magnitude, steady_lean
 from gcs_tracker.core.params import VehicleParams
 
 FloatArray = npt.NDArray[np.float64]
 
 #: largest speed (m/s) of the lead ``z lean`` relative to the plan's centre
-SPEED_MAX_M_S = 6.0
+SPEED_MAX_M_S = LEAD_RATE_M_S
 #: largest acceleration (m/s^2) of the lead
-ACCEL_MAX_M_S2 = 0.3
+ACCEL_MAX_M_S2 = 0.1
+#: time constant (s) of the approach to a small gap: the lead's speed is at most the gap
+#: over it (``inf``: the bounds alone)
+FILTER_TAU_S = TAU_S
 
 
 def advance(
@@ -56,7 +60,7 @@ def advance(
 
     >>> lead, rate = advance(np.zeros((1, 2)), np.zeros((1, 2)), np.array([[100.0, 0.0]]), 1.0)
     >>> rate.round(3).tolist(), lead.round(3).tolist()
-    ([[0.3, 0.0]], [[0.3, 0.0]])
+    ([[0.1, 0.0]], [[0.1, 0.0]])
     """
     gap = goal_m - lead_m
     dist = np.linalg.norm(gap, axis=-1, keepdims=True)
@@ -65,6 +69,8 @@ def advance(
     # d = h (s + (s - a_h) + ...) = s (s + a_h) / (2 a)
     brake = 0.5 * (np.sqrt(a_h * a_h + 8.0 * ACCEL_MAX_M_S2 * dist) - a_h)
     speed = np.minimum(SPEED_MAX_M_S, brake)
+    if math.isfinite(FILTER_TAU_S):
+        speed = np.minimum(speed, dist / FILTER_TAU_S)
     speed = np.minimum(speed, dist / np.maximum(h_s, 1e-9))  # never past the goal in a step
     wanted = gap * np.where(dist > 0.0, speed / np.maximum(dist, 1e-12), 0.0)
     rate = rate_m_s + cap_magnitude(wanted - rate_m_s, ACCEL_MAX_M_S2 * h_s)
