@@ -9,7 +9,9 @@ of the vehicle's attitude), applied in this order by :class:`ReferenceShaper`:
    every fix);
 2. :class:`core.altitude_ramp.AltitudeRamp`: the altitude over the horizon;
 3. :class:`core.lead.LeanFeedForward`: the lean the plan needs (attitude reference, and
-   the body-fixed camera's lead).
+   the body-fixed camera's lead); for a body-fixed camera with ``bounded_lead``,
+   :class:`core.bounded_lead.BoundedLead`, the same goal reached by a lead of bounded
+   speed and acceleration.
 
 For a body-fixed camera with the feed-forward on, the altitude (the ramp's goal) and the
 centre are then those of the tilted frame at the lean the feed-forward will hold at
