@@ -1,5 +1,6 @@
-"""ArduCopter's GCS failsafe check (``domain/gcs_failsafe.py``) and the links' reads of it
-(``adapters/mavlink/gcs_failsafe.py``, ``adapters/mavsdk/gcs_failsafe.py``), with fakes of
+"""ArduCopter's GCS failsafe check and the decision before command (``domain/
+gcs_failsafe.py``), and the links' reads for it (``adapters/mavlink/gcs_failsafe.py``,
+``adapters/mavsdk/gcs_failsafe.py``), with fakes of
 the parameter exchange and of MAVSDK's Param plugin: which parameters cover the tracker's
 death, what is read (never set), the refusal's reason, the opt-out's warning, and PX4 left
 alone."""
@@ -103,6 +104,46 @@ def test_a_refusal_says_why_and_the_ways_out() -> None:
         assert part in text, part
     fs = check(COVERED, 1, GcsFailsafePolicy())
     assert (fs.enable, fs.timeout_s, fs.gcs_sysid, fs.gcs_sysid_hi) == (5, 5.0, 1, None)
+
+
+# ---------------------------------------------------------------- the decision before command
+
+
+class Reader:
+    """A link's read of the parameters: counts its calls, answers ``values`` or raises."""
+
+    def __init__(self, values: dict[str, float] | None) -> None:
+        self.values = values
+        self.calls = 0
+
+    async def __call__(self) -> dict[str, float]:
+        self.calls += 1
+        if self.values is None:
+            raise LinkError("read FS_GCS_TIMEOUT: no PARAM_VALUE")
+        return self.values
+
+
+async def test_the_decision_reads_only_for_a_firmware_that_needs_it(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """One place decides for both links: PX4 and the opt-out read nothing, ArduCopter reads
+    once and is refused on its defaults or on a failed read."""
+    caplog.set_level(logging.INFO)
+    decide = gcs_failsafe.check_gcs_failsafe
+    for conv, policy in ((PX4, CHECKED), (PX4, GcsFailsafePolicy(accept_risk=True)),
+                         (ARDUPILOT, GcsFailsafePolicy(accept_risk=True))):  # fmt: skip
+        reader = Reader(DEFAULTS)
+        assert await decide(reader, conv, policy, 1) is None
+        assert reader.calls == 0
+    warned = [r for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warned) == 1 and "ArduPilot Copter" in warned[0].getMessage()
+    reader = Reader(COVERED)
+    fs = await decide(reader, ARDUPILOT, CHECKED, 1)
+    assert fs is not None and fs.action == "Land" and reader.calls == 1
+    with pytest.raises(FailsafeUncoveredError, match="FS_GCS_ENABLE = 0"):
+        await decide(Reader(DEFAULTS), ARDUPILOT, CHECKED, 1)
+    with pytest.raises(FailsafeUncoveredError, match="could not be read: read FS_GCS_TIMEOUT"):
+        await decide(Reader(None), ARDUPILOT, CHECKED, 1)
 
 
 # ---------------------------------------------------------------- the pymavlink link's reads

@@ -14,15 +14,19 @@ cannot make it carry on (its "continue" bits are for AUTO and pilot-controlled m
 
 So the failsafe covers the tracker when it is on and watches the tracker's own system id,
 or a system id the operator says stops with the tracker
-(``GcsFailsafePolicy.covering_sysid``). :func:`uncovered` says why not, or None.
+(``GcsFailsafePolicy.covering_sysid``). :func:`uncovered` says why not, or None;
+:func:`check_gcs_failsafe` is the whole decision before command (which firmware is checked,
+the operator's opt-out, the refusal), with the parameters read by the link's own reader.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+import logging
+from collections.abc import Awaitable, Callable, Mapping
 from dataclasses import dataclass
 
-from gcs_tracker.errors import FailsafeUncoveredError
+from gcs_tracker.errors import FailsafeUncoveredError, LinkError
+from gcs_tracker.service.domain.autopilot_conventions import AutopilotConventions
 
 ENABLE = "FS_GCS_ENABLE"
 TIMEOUT = "FS_GCS_TIMEOUT"
@@ -39,6 +43,9 @@ FS_GCS_ACTIONS = {
     7: "Brake or Land",
 }
 FS_GCS_FALLBACK = "RTL"  # what ArduCopter does for a value it does not know
+log = logging.getLogger(__name__)
+
+ReadValues = Callable[[], Awaitable[Mapping[str, float]]]  # a link's read of the parameters
 RISK_ACCEPTED = (  # logged (a warning) at each start that accepts the risk; %s: the firmware
     "%s: mavlink.allow_without_gcs_failsafe = true: its GCS failsafe is not checked; if the "
     "tracker dies in GUIDED the vehicle levels, holds its altitude and drifts with the wind"
@@ -171,3 +178,38 @@ def check(
     if why is not None:
         raise FailsafeUncoveredError(why, refusal(why, own_sysid))
     return params
+
+
+async def check_gcs_failsafe(
+    read_values: ReadValues, conv: AutopilotConventions, policy: GcsFailsafePolicy,
+    own_sysid: int,
+) -> GcsFailsafeParams | None:  # fmt: skip
+    """The vehicle's GCS failsafe, if it covers the tracker (None: not checked).
+
+    A firmware that leaves attitude control on its own when the setpoints stop (PX4:
+    ``conv.gcs_failsafe_check`` false) is not checked and nothing is read; with the
+    operator's opt-out (``policy.accept_risk``) nothing is read either and
+    :data:`RISK_ACCEPTED` is logged as a warning, each call. Otherwise ``read_values``
+    (the link's reads: ``ENABLE``, ``TIMEOUT``, one of ``SYSID_NAMES`` and, with
+    ``MAV_GCS_SYSID``, ``SYSID_HI``) is awaited once and its values checked (:func:`check`).
+
+    Raises
+    ------
+    FailsafeUncoveredError
+        When the failsafe does not cover the tracker, or ``read_values`` raised
+        :class:`~gcs_tracker.errors.LinkError`: the vehicle is not flown.
+    """
+    if not conv.gcs_failsafe_check:
+        return None
+    if policy.accept_risk:
+        log.warning(RISK_ACCEPTED, conv.label)
+        return None
+    try:
+        values = await read_values()
+    except LinkError as exc:
+        why = f"its parameters could not be read: {exc}"
+        raise FailsafeUncoveredError(why, refusal(why, own_sysid)) from exc
+    fs = check(values, own_sysid, policy)
+    log.info("%s: GCS failsafe %s (FS_GCS_ENABLE %d) %g s after the last HEARTBEAT of %s",
+             conv.label, fs.action, fs.enable, fs.timeout_s, fs.watched_text())  # fmt: skip
+    return fs

@@ -1,6 +1,7 @@
-"""The GCS failsafe check of the MAVSDK link (``domain/gcs_failsafe.py``), before command.
+"""The GCS failsafe parameters as the MAVSDK link reads them, for the check before command.
 
-The same check as the pymavlink link's, through MAVSDK's Param plugin (read only):
+The decision is ``domain/gcs_failsafe.py``'s, as for the pymavlink link; this module reads
+through MAVSDK's Param plugin (read only):
 FS_GCS_ENABLE and SYSID_MYGCS with ``get_param_int``, FS_GCS_TIMEOUT (a REAL32, which
 ``get_param_int`` refuses as WRONG_TYPE) with ``get_param_float``. MAVSDK asks one name at
 a time, so on ArduPilot 4.7, which has no SYSID_MYGCS, MAV_GCS_SYSID and MAV_GCS_SYSID_HI
@@ -11,29 +12,17 @@ through the link's ``call`` and is bounded by the caller's deadline. The link ch
 
 from __future__ import annotations
 
-import logging
 from collections.abc import Awaitable, Callable
 from typing import Any
 
 from mavsdk.asyncio.plugins.param import ParamAsync
 
-from gcs_tracker.errors import FailsafeUncoveredError, LinkError
+from gcs_tracker.errors import LinkError
 from gcs_tracker.service.adapters.aio.link_signal import time_left
 from gcs_tracker.service.adapters.mavsdk.config import MavsdkLinkConfig
+from gcs_tracker.service.domain import gcs_failsafe
 from gcs_tracker.service.domain.autopilot_conventions import AutopilotConventions
-from gcs_tracker.service.domain.gcs_failsafe import (
-    ENABLE,
-    RISK_ACCEPTED,
-    SYSID_HI,
-    SYSID_NAMES,
-    TIMEOUT,
-    GcsFailsafeParams,
-    GcsFailsafePolicy,
-    check,
-    refusal,
-)
-
-log = logging.getLogger(__name__)
+from gcs_tracker.service.domain.gcs_failsafe import GcsFailsafeParams, GcsFailsafePolicy
 
 Call = Callable[[str, Callable[[], Awaitable[Any]], float], Awaitable[Any]]
 READ_TIMEOUT_S = 5.0
@@ -43,18 +32,11 @@ async def check_gcs_failsafe(
     call: Call, param: Any, conv: AutopilotConventions, policy: GcsFailsafePolicy,
     own_sysid: int, deadline: float,
 ) -> GcsFailsafeParams | None:  # fmt: skip
-    """The vehicle's GCS failsafe, if it covers the tracker (None: not checked).
-
-    Raises
-    ------
-    FailsafeUncoveredError
-        When it does not, or its parameters cannot be read: the vehicle is not flown.
+    """:func:`gcs_failsafe.check_gcs_failsafe` with the parameters read by MAVSDK's Param
+    plugin ``param`` through the link's ``call`` (each bounded by ``READ_TIMEOUT_S`` and
+    ``deadline``): the parameters if they cover the tracker, None if not checked;
+    FailsafeUncoveredError if they do not or cannot be read.
     """
-    if not conv.gcs_failsafe_check:
-        return None
-    if policy.accept_risk:
-        log.warning(RISK_ACCEPTED, conv.label)
-        return None
 
     async def read(key: str, as_float: bool = False) -> float:
         what = f"read {key}"
@@ -64,23 +46,22 @@ async def check_gcs_failsafe(
         get = param.get_param_float if as_float else param.get_param_int
         return float(await call(what, lambda: get(key), min(READ_TIMEOUT_S, left_s)))
 
-    try:
-        values = {ENABLE: await read(ENABLE), TIMEOUT: await read(TIMEOUT, as_float=True)}
+    async def read_values() -> dict[str, float]:
+        values = {
+            gcs_failsafe.ENABLE: await read(gcs_failsafe.ENABLE),
+            gcs_failsafe.TIMEOUT: await read(gcs_failsafe.TIMEOUT, as_float=True),
+        }
         try:
-            values[SYSID_NAMES[0]] = await read(SYSID_NAMES[0])
+            values[gcs_failsafe.SYSID_NAMES[0]] = await read(gcs_failsafe.SYSID_NAMES[0])
         except LinkError as first:
             try:
-                values[SYSID_NAMES[1]] = await read(SYSID_NAMES[1])
+                values[gcs_failsafe.SYSID_NAMES[1]] = await read(gcs_failsafe.SYSID_NAMES[1])
             except LinkError:
                 raise first from None
-            values[SYSID_HI] = await read(SYSID_HI)
-    except LinkError as exc:
-        why = f"its parameters could not be read: {exc}"
-        raise FailsafeUncoveredError(why, refusal(why, own_sysid)) from exc
-    fs = check(values, own_sysid, policy)
-    log.info("%s: GCS failsafe %s (FS_GCS_ENABLE %d) %g s after the last HEARTBEAT of %s",
-             conv.label, fs.action, fs.enable, fs.timeout_s, fs.watched_text())  # fmt: skip
-    return fs
+            values[gcs_failsafe.SYSID_HI] = await read(gcs_failsafe.SYSID_HI)
+        return values
+
+    return await gcs_failsafe.check_gcs_failsafe(read_values, conv, policy, own_sysid)
 
 
 class FailsafeGate:
