@@ -23,21 +23,46 @@ MOSQUITTO_CANDIDATES = ("/usr/sbin/mosquitto", "/usr/local/sbin/mosquitto")
 BROKER_START_TIMEOUT_S = 10.0
 
 
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Keep the slow tests (real-time flights, the browser demos) on one xdist worker.
+BATCH_NICENESS = 10  # CPU weight 110 against a flight's 1024 (Linux CFS)
 
-    ``scripts/test.sh`` runs two workers with ``--dist loadgroup``: one flies the slow
-    tests one after another while the other takes the rest, so no two of the long flights
-    (the demos, the browser demos, hold, hover, spoofing) run at once on a two-core
-    machine; the short sim-vehicle flights of the other tests may run beside one. The tests
-    that start a pool of one process per core (a study, a Dask cluster) are marked slow too,
-    so they never load both cores beside a flight at 2x, whose tracker must not pause for
-    the vehicle's 1 s setpoint-loss failsafe (0.5 s of wall time; in one fresh-clone CI run
-    the PX4 demo's tracker paused 0.62 s). Without xdist the mark is inert.
+
+def _in_flight_group(item: pytest.Item) -> bool:
+    return item.get_closest_marker("slow") is not None and item.get_closest_marker("batch") is None
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Keep the slow tests (real-time flights, the browser demos) on one xdist worker,
+    first; the batch tests last.
+
+    ``scripts/test.sh`` runs two workers with ``--dist loadgroup``: the slow tests are one
+    unit of work, first in the queue, so one worker flies them one after another from the
+    start while the other takes the rest; no two of the long flights (the demos, the
+    browser demos, hold, hover, spoofing) run at once on a two-core machine; the short
+    sim-vehicle flights of the other tests may run beside one. The tests that keep the
+    cores busy without a schedule of their own (marked ``batch``: a study's pool of one
+    process per core, a Dask cluster) come last and run at a lower CPU priority
+    (:func:`pytest_runtest_setup`), so beside a flight at 2x, whose tracker must not pause
+    for the vehicle's 1 s setpoint-loss failsafe (0.5 s of wall time; in one fresh-clone
+    CI run the PX4 demo's tracker paused 0.62 s beside a study's pool at equal priority),
+    they take only what the flight leaves. Without xdist the group mark is inert and the
+    order the same.
     """
     for item in items:
-        if item.get_closest_marker("slow") is not None:
+        if _in_flight_group(item):
             item.add_marker(pytest.mark.xdist_group("slow"))
+    rank = {True: 0, False: 1}
+    items.sort(key=lambda it: 2 if it.get_closest_marker("batch") else rank[_in_flight_group(it)])
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    """A batch test lowers its xdist worker's CPU priority (``os.nice``; its child
+    processes inherit it) for the rest of the run: a lowered priority cannot be raised
+    back, so the batch tests come last. Without xdist nothing flies beside it: no change.
+    """
+    if item.get_closest_marker("batch") is not None and "PYTEST_XDIST_WORKER" in os.environ:
+        current = os.nice(0)
+        if current < BATCH_NICENESS:
+            os.nice(BATCH_NICENESS - current)
 
 
 def _free_port(kind: int) -> int:

@@ -63,7 +63,8 @@ def test_unreachable_scheduler_is_config_error() -> None:
 
 
 @pytest.mark.integration
-@pytest.mark.slow  # a two-process cluster: kept off the real-time flights' time (conftest.py)
+@pytest.mark.slow
+@pytest.mark.batch  # a two-process cluster: below the real-time flights' CPU priority (conftest.py)
 def test_a_study_on_dask_equals_the_local_study() -> None:
     distributed = pytest.importorskip("dask.distributed")
     from gcs_tracker.sim.closed_loop import SimConfig

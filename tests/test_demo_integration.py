@@ -36,7 +36,7 @@ PARTICLES = 200  # the configuration's
 
 def _offline_metrics(out: Path, scored_s: float) -> dict[str, float]:
     """The demo's offline twin: its scenario over its scored stretch, from its start state
-    (:mod:`gcs_tracker.tools.demo_twin`)."""
+    (:mod:`gcs_tracker.tools.demo_twin`; only that twin is flown)."""
     from threadpoolctl import threadpool_limits
 
     from gcs_tracker.tools.demo_twin import live_start, offline_twins
@@ -46,7 +46,8 @@ def _offline_metrics(out: Path, scored_s: float) -> dict[str, float]:
     params = load_settings(DEFAULT_CONFIG, settings).to_tracker_params()
     assert params.camera.gimbaled
     with threadpool_limits(limits=1, user_api="blas"):
-        twins = offline_twins(params, "walk", SEED, False, DURATION_S, live_start(out), scored_s)
+        twins = offline_twins(params, "walk", SEED, False, DURATION_S, live_start(out), scored_s,
+                              names=("live_start",))  # fmt: skip
     return twins["live_start"].metrics
 
 
@@ -103,6 +104,13 @@ def test_full_loop_tracks_like_the_offline_simulator(
     assert status[-1]["fix_rejections"] == {"unconfirmed": 5}
     assert status[-1]["service"]["step_errors"] == 0
 
+    # the command-line checks below, each its own process, run while the twin flies here
+    dumps = {name: Command(mavlogdump_cmd(out / name), out / f"dump-{name}")
+             for name in ("tracker.tlog", "vehicle.tlog")}  # fmt: skip
+    scores = {(log, camera): Command(score_cmd(out / log, out, camera), out / f"{log}-{camera}")
+              for log in ("tracker.tlog", "vehicle.jsonl")
+              for camera in ("gimbaled", "fixed")}  # fmt: skip
+
     # the same targets offline, over the scored stretch from the same start: within a few
     # points, and similar altitude and effort
     offline = _offline_metrics(out, float(metrics["duration_s"]))
@@ -119,12 +127,12 @@ def test_full_loop_tracks_like_the_offline_simulator(
     assert abs(metrics["p95_tilt_deg"] - offline["p95_tilt_deg"]) <= 3.0
 
     # the session's .tlog files: readable by mavlogdump.py, and scored as the JSONL is
-    for name in ("tracker.tlog", "vehicle.tlog"):
-        kinds = mavlogdump_types(out / name)
+    for name, dump in dumps.items():
+        kinds = message_counts(dump.output())
         assert kinds["HEARTBEAT"] > 50, (name, kinds)
         assert kinds["ATTITUDE"] > 1000 and kinds["SET_ATTITUDE_TARGET"] > 1000, (name, kinds)
-    from_tlog = score_cli(out / "tracker.tlog", out)
-    from_jsonl = score_cli(out / "vehicle.jsonl", out)
+    from_tlog = json.loads(scores["tracker.tlog", "gimbaled"].output())
+    from_jsonl = json.loads(scores["vehicle.jsonl", "gimbaled"].output())
     print("score from tracker.tlog", from_tlog["out_of_frame_pct"], "from JSONL",
           from_jsonl["out_of_frame_pct"])  # fmt: skip
     assert abs(from_tlog["out_of_frame_pct"] - from_jsonl["out_of_frame_pct"]) <= 0.5
@@ -136,44 +144,63 @@ def test_full_loop_tracks_like_the_offline_simulator(
     assert from_jsonl["z_max_m"] == written["z_max_m"]  # score's default: the configuration's
     # the same flight seen by a fixed camera (tilt moves the footprint): frames are lost,
     # and the tlog must lose the same ones
-    fixed_tlog = score_cli(out / "tracker.tlog", out, "fixed")
-    fixed_jsonl = score_cli(out / "vehicle.jsonl", out, "fixed")
+    fixed_tlog = json.loads(scores["tracker.tlog", "fixed"].output())
+    fixed_jsonl = json.loads(scores["vehicle.jsonl", "fixed"].output())
     print("fixed camera: tlog", fixed_tlog["out_of_frame_pct"], "JSONL",
           fixed_jsonl["out_of_frame_pct"])  # fmt: skip
     assert abs(fixed_tlog["out_of_frame_pct"] - fixed_jsonl["out_of_frame_pct"]) <= 0.5
+    assert fixed_jsonl["out_of_frame_pct"] > from_jsonl["out_of_frame_pct"]  # frames are lost
     assert from_jsonl["out_of_frame_pct"] == pytest.approx(metrics["out_of_frame_pct"])
     assert metrics["from_tlog"]["out_of_frame_pct"] == pytest.approx(from_tlog["out_of_frame_pct"])
 
 
-def mavlogdump_types(path: Path) -> dict[str, int]:
-    """How many of each message pymavlink's ``mavlogdump.py`` lists in a tlog."""
+class Command:
+    """A command line started now, its output in the files ``stem``.out and ``stem``.err
+    (no pipe to fill while the test computes something else); :meth:`output` waits."""
+
+    def __init__(self, cmd: list[str], stem: Path) -> None:
+        import subprocess
+
+        self.cmd = cmd
+        self._out, self._err = (stem.with_name(f"{stem.name}.{end}") for end in ("out", "err"))
+        with self._out.open("wb") as out, self._err.open("wb") as err:
+            self._proc = subprocess.Popen(cmd, stdout=out, stderr=err)
+
+    def output(self, timeout_s: float = 120.0) -> str:
+        """Its standard output; AssertionError if it failed."""
+        code = self._proc.wait(timeout=timeout_s)
+        assert code == 0, (self.cmd, self._err.read_text(errors="replace"))
+        return self._out.read_text()
+
+
+def mavlogdump_cmd(path: Path) -> list[str]:
+    """pymavlink's ``mavlogdump.py`` listing a tlog's HEARTBEAT, ATTITUDE and
+    SET_ATTITUDE_TARGET messages."""
     import shutil
-    import subprocess
     import sys
 
     script = shutil.which("mavlogdump.py", path=str(Path(sys.executable).parent))
     assert script is not None, "pymavlink's mavlogdump.py is not installed"
-    types = "HEARTBEAT,ATTITUDE,SET_ATTITUDE_TARGET"
-    cmd = [sys.executable, script, "--types", types, str(path)]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=True)
+    return [sys.executable, script, "--types", "HEARTBEAT,ATTITUDE,SET_ATTITUDE_TARGET", str(path)]
+
+
+def message_counts(listing: str) -> dict[str, int]:
+    """How many of each message a ``mavlogdump.py`` listing has."""
     counts: dict[str, int] = {}
-    for line in out.stdout.splitlines():
+    for line in listing.splitlines():
         words = line.split()
         if len(words) > 2:
             counts[words[2]] = counts.get(words[2], 0) + 1
     return counts
 
 
-def score_cli(vehicle_log: Path, out: Path, camera: str = "gimbaled") -> dict[str, float]:
+def score_cmd(vehicle_log: Path, out: Path, camera: str) -> list[str]:
     """``gcs-tracker score --json`` on a vehicle log, as a user runs it."""
-    import subprocess
     import sys
 
-    cmd = [sys.executable, "-m", "gcs_tracker.cli", "score", f"--vehicle-log={vehicle_log}",
-           f"--targets-log={out / 'targets.jsonl'}", f"--status-log={out / 'status.jsonl'}",
-           f"--camera={camera}", f"--fov-deg={FOV_DEG}", "--json"]  # fmt: skip
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=True)
-    return json.loads(done.stdout)  # type: ignore[no-any-return]
+    return [sys.executable, "-m", "gcs_tracker.cli", "score", f"--vehicle-log={vehicle_log}",
+            f"--targets-log={out / 'targets.jsonl'}", f"--status-log={out / 'status.jsonl'}",
+            f"--camera={camera}", f"--fov-deg={FOV_DEG}", "--json"]  # fmt: skip
 
 
 def test_two_demos_cannot_share_an_output_directory(tmp_path: Path) -> None:

@@ -45,3 +45,19 @@ def test_from_tau_restarts_the_scenario_time_there() -> None:
     assert part.t_s[0] == 0.0 and part.duration_s == pytest.approx(30.0 - 12.8)
     np.testing.assert_allclose(part.sample(5.0), sc.sample(17.8), atol=1e-9)
     np.testing.assert_array_equal(part.speed_m_s[:, 0], sc.speed_m_s[:, 128])
+
+
+def test_a_twin_flown_alone_is_the_one_flown_with_the_others() -> None:
+    """Each twin's particles are seeded afresh: picking one changes nothing of it."""
+    from gcs_tracker.config.settings import DEFAULT_CONFIG, load_settings
+    from gcs_tracker.tools.demo_twin import TWINS, LiveStart, offline_twins
+
+    params = load_settings(DEFAULT_CONFIG, ["estimator.n_particles=30"]).to_tracker_params()
+    start = LiveStart(tau0_s=6.0, east_m=3.0, north_m=-2.0, alt_m=25.0)
+    every = offline_twins(params, "walk", 3, False, 20.0, start, 12.0)
+    alone = offline_twins(params, "walk", 3, False, 20.0, start, 12.0, names=("live_start",))
+    assert sorted(every) == sorted(TWINS) and list(alone) == ["live_start"]
+    assert alone["live_start"].metrics == every["live_start"].metrics
+    assert every["live_start"].metrics != every["stretch"].metrics  # the start state counts
+    with pytest.raises(InputError, match="unknown offline twin"):
+        offline_twins(params, "walk", 3, False, 20.0, start, 12.0, names=("live",))

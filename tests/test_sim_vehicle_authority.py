@@ -1,8 +1,9 @@
 """Command authority and signing against the real sim-vehicle over UDP: a stranger (a
 pymavlink station with another system id) takes command with SET_MODE or a forced
-disarm; the tracker notices within 0.5 s on the scaled clock, stops streaming (counted
-at the vehicle: the truth log's ``setpoints_rx``), exits COMMAND_LOST and commands
-nothing. With signing on, the stranger's SET_MODE, disarm and setpoints are refused."""
+disarm; the tracker notices at the first telemetry that shows it (a schedule, not a
+latency: no second such report reaches a tracker still tracking), stops streaming
+(counted at the vehicle: the truth log's ``setpoints_rx``), exits COMMAND_LOST and
+commands nothing. With signing on, the stranger's SET_MODE, disarm and setpoints are refused."""
 
 from __future__ import annotations
 
@@ -27,10 +28,11 @@ from gcs_tracker.service.adapters.mavlink.messages import euler_to_quaternion
 from gcs_tracker.service.adapters.mavlink.signing import SignedMavlink
 from gcs_tracker.service.app.service import TrackerService
 from gcs_tracker.service.app.service_config import ServiceConfig
+from gcs_tracker.service.domain.autopilot_conventions import conventions
 from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_gate import FixGate, GateConfig
 
-SPEED = 2.0  # the 0.5 scaled s to notice is 250 ms of wall time: room on a loaded machine
+SPEED = 2.0
 POSCTL = 3 << 16  # PX4 custom_mode main mode 3
 FORCE_DISARM = 21196.0
 KEY = bytes(range(32))
@@ -76,13 +78,27 @@ class _Sink:
         pass
 
 
+def _watch_telemetry(link: Any, svc: TrackerService, seen: list[tuple[bool, bool]]) -> None:
+    """Wrap ``link.telemetry`` so each report the service reads is listed in ``seen`` as
+    (the vehicle in our control, the service tracking just before it reads the report)."""
+    reports = link.telemetry
+
+    async def telemetry() -> Any:
+        async for snap in reports():
+            in_control = conventions(snap.autopilot).in_control(snap.armed, snap.mode)
+            seen.append((in_control, svc.state.tracking))
+            yield snap
+
+    link.telemetry = telemetry
+
+
 def _truth(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
 async def _fly(
     port: int, clock: ScaledClock, key: bytes | None, backend: str = "pymavlink",
-    max_duration_s: float = 40.0,
+    max_duration_s: float = 40.0, seen: list[tuple[bool, bool]] | None = None,
 ) -> tuple[TrackerService, Any]:  # fmt: skip
     address = f"udpout:127.0.0.1:{port}"
     link: Any
@@ -96,6 +112,8 @@ async def _fly(
     gate = FixGate(GateConfig(allow=("lead",)))
     svc = TrackerService(HoverTracker(), link, source, gate, _Sink(), config, clock)
     source.admitted = svc.state.fix_admitted.is_set
+    if seen is not None:
+        _watch_telemetry(link, svc, seen)
     run = asyncio.create_task(svc.run())
     async with asyncio.timeout(60.0):
         while not svc.tracking:
@@ -129,7 +147,8 @@ async def test_a_stranger_takes_command_and_the_tracker_stops_at_once(
     extra = ("--log", str(log), "--log-rate", "50", "--clock-anchor", str(anchor), *sim.args)
     pilot_mode, pilot_name = sim.pilot_mode
     async with sim_vehicle(SPEED, *extra) as port:
-        svc, run = await _fly(port, clock, None, backend)
+        seen: list[tuple[bool, bool]] = []
+        svc, run = await _fly(port, clock, None, backend, seen=seen)
         stranger, beating = await station(port, 77)  # not us, not trusted by anyone
         try:
             if how == "set_mode":
@@ -164,7 +183,14 @@ async def test_a_stranger_takes_command_and_the_tracker_stops_at_once(
         f"command lost: mode {pilot_name}" if how == "set_mode" else "command lost: disarmed"
     )
     print(f"{how}: noticed {t_noticed - t_sent:.3f} scaled s after the stranger's command")
-    assert t_noticed - t_sent <= 0.5
+    # noticed by the first report of the stranger's mode or disarm, however long the machine
+    # took to deliver it: a report after it (if the service reads one before it stops)
+    # finds the service no longer tracking; the link may have seen it first, before any
+    last_tracked = max(i for i, (in_control, tracking) in enumerate(seen) if in_control)
+    lost = seen[last_tracked + 1 :]
+    assert seen[last_tracked][1], seen[last_tracked - 3 :]  # tracking until then
+    assert not any(in_control for in_control, _ in lost)  # the stranger's state stands
+    assert [tracking for _, tracking in lost].count(True) <= 1, lost[:5]
     rows = _truth(log)
     assert sent_at_exit == sent_at_notice  # not one more from the service
     # counted at the vehicle: no setpoint arrived once the tracker had noticed (0.25

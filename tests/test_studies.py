@@ -32,8 +32,9 @@ def walk_traces() -> list:  # type: ignore[type-arg]
     return load_catalogue("walk")  # the shipped data/traces at least: never skipped
 
 
-# a pool of one process per core: kept off the real-time flights' time (tests/conftest.py)
+# a pool of one process per core: below the real-time flights' CPU priority (conftest.py)
 @pytest.mark.slow
+@pytest.mark.batch
 def test_reduced_rejection_study_shows_the_effects(walk_traces: list) -> None:  # type: ignore[type-arg]
     rows = run_study(
         "rejection",

@@ -2,7 +2,9 @@
 
 The service runs as it does in the field except for the vehicle: the real MQTT intake
 (:class:`MqttFixSource`) and status sink on a real Mosquitto, the real parser, gate and
-core :class:`Tracker`, and the in-memory PX4-like :class:`FakeLink` on the scaled
+core :class:`Tracker` in a process of its own (:class:`ProcessStepper`, as the service
+runs it: the flood's 100,000 refusals on the event loop do not share the GIL with the
+tracker's steps), and the in-memory PX4-like :class:`FakeLink` on the scaled
 clock. Four listed walkers publish from one client; other clients, as anyone on the
 broker could, (1) re-publish two of the listed ids 1.9 s ahead with a fake group 300 m
 east, (2) send a fix 5,000 km away and a 60 m jump, (3) publish 100,000 unknown ids.
@@ -18,6 +20,7 @@ import math
 import sys
 import time
 from collections.abc import Iterator
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +38,7 @@ from gcs_tracker.service.adapters.mqtt.fix_source import MqttConfig, MqttFixSour
 from gcs_tracker.service.adapters.mqtt.status_sink import MqttStatusSink
 from gcs_tracker.service.app.service import TrackerService
 from gcs_tracker.service.app.service_config import ServiceConfig
+from gcs_tracker.service.app.tracker_worker import ProcessStepper
 from gcs_tracker.service.domain.exit_reasons import ExitReason
 from gcs_tracker.service.domain.fix_gate import FixGate, GateConfig, TargetState
 from gcs_tracker.service.domain.fix_schema import TargetFix, TargetKind, encode_fix
@@ -122,12 +126,11 @@ async def test_spoofing_implausible_fixes_and_a_flood_against_mosquitto(
     link = FakeLink(speed=SPEED)
     source = MqttFixSource(MqttConfig(hostname=host, port=port, backoff_min_s=0.05))
     gate = FixGate(GateConfig(allow=("walker-*",)))
-    tracker = Tracker(
-        TrackerParams(estimator=EstimatorParams(n_particles=30)), np.random.default_rng(1)
-    )
+    params = TrackerParams(estimator=EstimatorParams(n_particles=30))
+    stepper = ProcessStepper(partial(Tracker, params, np.random.default_rng(1)))
     config = ServiceConfig(start_alt_m=20.0, status_rate_hz=2.0, max_duration_s=None)
-    svc = TrackerService(tracker, link, source, gate, MqttStatusSink(source, topic=STATUS_TOPIC),
-                         config, clock)  # fmt: skip
+    svc = TrackerService(None, link, source, gate, MqttStatusSink(source, topic=STATUS_TOPIC),
+                         config, clock, stepper=stepper)  # fmt: skip
     status_sizes: list[int] = []
     figures: dict[str, Any] = {}
 

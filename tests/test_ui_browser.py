@@ -2,7 +2,9 @@
 
 * during a demo (every part its own process, over real sockets) the page loads, shows the
   five targets and the vehicle, and updates: two screenshots differ and the vehicle
-  marker moves; the demo's report opens with the network off and weighs under 5 MB;
+  marker moves; then the demo is told to end its tracking (it runs up to 120 s, so a
+  slow browser start still finds it flying), and its report opens with the network off
+  and weighs under 5 MB;
 * a target whose fixes stop is marked stale (an in-process service: the real service,
   intake, gate, Tracker and page server; the vehicle is the in-memory FakeLink);
 * bound beyond loopback, the page refuses a browser without the token, and serves one
@@ -103,10 +105,11 @@ def test_the_live_page_during_a_demo(
     opts = DemoOptions(duration_s=120.0, speed=2.0, scenario=scenario, camera=camera, rogue=rogue,
                        mqtt=f"mqtt://{host}:{port}", out=out, seed=0, ui_port=ui_port)  # fmt: skip
     result: dict[str, Any] = {}
+    seen = threading.Event()  # the page checks are done: the demo may end its tracking
 
     def demo() -> None:
         try:
-            result["metrics"] = run_demo(opts)
+            result["metrics"] = run_demo(opts, stop=seen)
         except Exception as exc:  # reported by the main thread
             result["error"] = exc
 
@@ -141,6 +144,7 @@ def test_the_live_page_during_a_demo(
         _keep(second, f"{name}.png")
         _measure_note(name, stats)
     finally:
+        seen.set()
         page.close()
     thread.join(300.0)
     assert "error" not in result, result.get("error")

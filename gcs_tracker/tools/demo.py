@@ -45,8 +45,8 @@ import math
 import re
 import signal
 import socket
-import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -63,6 +63,7 @@ from gcs_tracker.tools.processes import (
     free_port,
     mosquitto_binary,
     read_line,
+    wait_or_stop,
     wait_tcp,
 )
 from gcs_tracker.tools.status_log import last_gimbal, wait_running, wait_tracking
@@ -201,12 +202,12 @@ def start_link_delay(procs: ChildProcesses, out: Path, port: int, opts: DemoOpti
     return int(match.group(1))
 
 
-def run_demo(opts: DemoOptions) -> dict[str, Any]:
-    """Run the demo (see the module docstring); the metrics dict (also in metrics.json)."""
-    out = opts.out
-    out.mkdir(parents=True, exist_ok=True)
-    with _exclusive(out):
-        return _run_demo(opts, out)
+def run_demo(opts: DemoOptions, stop: threading.Event | None = None) -> dict[str, Any]:
+    """Run the demo (see the module docstring); the metrics dict (also in metrics.json).
+    Setting ``stop`` ends the tracking before ``--duration-s``, then all goes on as after it."""
+    opts.out.mkdir(parents=True, exist_ok=True)
+    with _exclusive(opts.out):
+        return _run_demo(opts, opts.out, stop)
 
 
 @contextlib.contextmanager
@@ -222,7 +223,7 @@ def _exclusive(out: Path) -> Iterator[None]:
         yield
 
 
-def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
+def _run_demo(opts: DemoOptions, out: Path, stop: threading.Event | None) -> dict[str, Any]:
     from gcs_tracker.tools.score import (
         TARGET_KEYS,
         VEHICLE_KEYS,
@@ -285,12 +286,9 @@ def _run_demo(opts: DemoOptions, out: Path) -> dict[str, Any]:
         replay = procs.start("replay", replay_cmd, out)
         wait_tracking(tracker, out / "status.jsonl", TRACKING_TIMEOUT_S)
         print("demo: tracker took off and is tracking", flush=True)
-        try:  # --duration-s of tracking, then the replay is stopped
-            replay_code: int | None = replay.wait(timeout=opts.duration_s / opts.speed)
-        except subprocess.TimeoutExpired:
-            replay_code = procs.stop("replay")
-        else:
-            procs.stop("replay")
+        # --duration-s of tracking (or until ``stop``), then the replay is stopped
+        wait_or_stop(replay, opts.duration_s / opts.speed, stop)
+        replay_code = procs.stop("replay")  # its exit code, or it is stopped now
         if replay_code != 0:
             raise DemoError(f"the replay failed with code {replay_code}; see replay.log")
         if tracker.poll() is not None:

@@ -25,6 +25,8 @@ from gcs_tracker.sim.closed_loop import SessionRecord, SimConfig, simulate
 from gcs_tracker.sim.scenarios import Scenario, make_scenarios
 from gcs_tracker.tools.score import TRACKING_MODES
 
+TWINS = ("simulate", "stretch", "live_start")  # the sessions offline_twins can fly
+
 
 @dataclass(frozen=True)
 class LiveStart:
@@ -68,14 +70,23 @@ def from_tau(sc: Scenario, tau0_s: float) -> Scenario:
 def offline_twins(
     params: TrackerParams, kind: str, seed: int, rogue: bool, duration_s: float,
     start: LiveStart, scored_s: float, source: str = "auto",
+    names: tuple[str, ...] = TWINS,
 ) -> dict[str, SessionRecord]:  # fmt: skip
-    """Three offline sessions of a demo's scenario (``kind``, ``seed``, ``rogue``, its
-    ``--duration-s``), particles seeded as ``simulate`` seeds them:
+    """Offline sessions of a demo's scenario (``kind``, ``seed``, ``rogue``, its
+    ``--duration-s``), particles seeded as ``simulate`` seeds them; ``names`` picks which
+    of the three are flown (each is a whole closed-loop session), by default all:
 
     - ``"simulate"``: scenario time 0 to ``duration_s``, 20 m above the group;
     - ``"stretch"``: ``scored_s`` from ``start.tau0_s``, 20 m above the group then;
     - ``"live_start"``: that stretch from the vehicle's position and altitude at ``start``.
+
+    Raises
+    ------
+    InputError
+        For a name that is not one of :data:`TWINS`.
     """
+    if unknown := sorted(set(names) - set(TWINS)):
+        raise InputError(f"unknown offline twin {unknown}: the twins are {', '.join(TWINS)}")
     sc = make_scenarios(kind, 1, seed, rogue=rogue, duration_s=duration_s, source=source,
                         dt_s=params.horizon.dt_s, tail_s=start.tau0_s + scored_s)[0]  # fmt: skip
     stretch = from_tau(sc, start.tau0_s)
@@ -90,4 +101,4 @@ def offline_twins(
     }  # fmt: skip
     particles = np.random.SeedSequence(seed).spawn(2)[1]  # simulate's (its first: targets)
     return {name: simulate(s, cfg, np.random.default_rng(particles))
-            for name, (s, cfg) in sims.items()}  # fmt: skip
+            for name, (s, cfg) in sims.items() if name in names}  # fmt: skip

@@ -35,6 +35,18 @@ def terminate(proc: subprocess.Popen[bytes], timeout_s: float) -> int:
     return int(proc.returncode)
 
 
+def wait_or_stop(
+    proc: subprocess.Popen[bytes], timeout_s: float, stop: threading.Event | None
+) -> int | None:
+    """``proc``'s exit code if it exits within ``timeout_s``; None if it still runs then, or
+    when ``stop`` is set first (looked at every 0.2 s)."""
+    deadline = time.monotonic() + timeout_s
+    while (left_s := deadline - time.monotonic()) > 0.0 and not (stop and stop.is_set()):
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            return proc.wait(timeout=min(left_s, 0.2))
+    return None
+
+
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
     """A loopback port free now (TCP by default; ``socket.SOCK_DGRAM`` for UDP)."""
     with socket.socket(socket.AF_INET, kind) as sock:
