@@ -181,7 +181,8 @@ def test_a_batch_equals_its_runs_alone() -> None:
 
 
 def test_runs_sharing_a_band_solve_as_they_would_alone() -> None:
-    """The stacked products of runs in one band are each run's own: bit for bit."""
+    """The stacked products of runs in one band are each run's own: bit for bit, for runs
+    that DAQP solves and for those whose unconstrained optimum is the answer."""
     t = _tables(False, 1000.0)
     rng = np.random.default_rng(11)
     z = np.array([95.0, 96.0, 300.0, 97.0, 310.0, 98.0])  # two bands shared, in any order
@@ -191,14 +192,20 @@ def test_runs_sharing_a_band_solve_as_they_would_alone() -> None:
     x[:, PHI_C], x[:, THETA_C] = rng.normal(scale=0.1, size=(2, z.size))
     y = np.stack([_ref(t, *rng.normal(scale=40.0, size=2), zz) for zz in z])
     shift = rng.normal(scale=0.05, size=(z.size, 2))
+    for r in (1, 4):  # near their references: no limit reached, no solver
+        x[r, X:Z], x[r, PHI_C], x[r, THETA_C] = 0.0, shift[r, 0], shift[r, 1]
+        y[r] = _ref(t, 0.5, -0.5, z[r])
     batch_mpc = _mpc(False, 1000.0, n_runs=z.size)
     alone_mpcs = [_mpc(False, 1000.0) for _ in z]
     for k in range(3):  # warm starts too: each run keeps its own workspace
         yk = y + 5.0 * k
         batch = batch_mpc.solve(x, yk, z, shift)
+        if k == 0:
+            solves = batch_mpc.n_solves.copy()
         for r, alone_mpc in enumerate(alone_mpcs):
             alone = alone_mpc.solve(x[r : r + 1], yk[r : r + 1], z[r : r + 1], shift[r : r + 1])
             np.testing.assert_array_equal(batch[r], alone[0])
+    assert solves[[1, 4]].tolist() == [0, 0] and np.all(np.delete(solves, [1, 4]) > 0), solves
 
 
 def test_lean_limit_applies_to_the_true_angles_of_a_shifted_state() -> None:
@@ -240,3 +247,69 @@ def test_a_failed_solve_falls_back_to_the_gain_for_that_run_alone() -> None:
         np.testing.assert_array_equal(mpc.last_v[0], 0.0)
         np.testing.assert_array_equal(mpc.last_v[1], solo.last_v[0])
     assert mpc.n_fallbacks.tolist() == [2, 0] and solo.n_fallbacks.tolist() == [0]
+
+
+def _broken_limits(t: MpcTables, x: np.ndarray, v: np.ndarray, z_max_m: float) -> set[str]:
+    """The limits a block sequence ``v`` breaks, from the plant simulated over the horizon."""
+    vb = v.reshape(-1, NU)
+    lengths = block_lengths(t.n_steps)
+    out = set()
+    if np.any(np.abs(vb[:, :2]) > VEH.rate_max_rad_s):
+        out.add("rate")
+    top = (1 + VEH.thrust_max) * math.cos(LEAN) - 1
+    if np.any(vb[:, 2] < VEH.thrust_min) or np.any(vb[:, 2] > top):
+        out.add("thrust")
+    dur = np.asarray(lengths) * t.dt_s
+    angles = x[[PHI_C, THETA_C], None] + np.cumsum(vb[:, :2] * dur[:, None], axis=0).T
+    normals, h = lean_octagon(LEAN)
+    if np.any(np.abs(normals @ angles) > h):
+        out.add("lean")
+    u = (expansion_matrix(lengths) @ v).reshape(-1, NU)
+    xs, z_m = x.copy(), []
+    for u_k in u:
+        xs = t.ad @ xs + t.bd @ u_k
+        z_m.append(xs[Z])
+    z_ends = np.asarray(z_m)[np.cumsum(lengths) - 1]
+    if np.any(z_ends > z_max_m) or np.any(z_ends < AltitudeParams().z_min_m):
+        out.add("altitude")
+    return out
+
+
+def test_the_solver_runs_exactly_when_the_unconstrained_optimum_breaks_a_limit() -> None:
+    """Where the blocked least squares keeps every limit it is the answer and DAQP is not
+    called; where it breaks any one limit (each family alone at least once), DAQP solves."""
+    t = _tables(True)
+    mpc = _mpc(True)
+    rng = np.random.default_rng(1)
+    cases = []
+    for _ in range(200):
+        x = np.zeros(NX)
+        x[Z], x[VZ] = rng.uniform(20.0, 199.0), rng.normal(scale=2.0)
+        x[PHI_C], x[THETA_C] = rng.uniform(-0.55, 0.55, size=2)
+        x[6:8] = rng.normal(scale=3.0, size=2)
+        dx, dy = rng.normal(scale=rng.choice([1.0, 5.0, 20.0]), size=2)
+        cases.append((x, _ref(t, dx, dy, x[Z] + rng.normal(scale=rng.choice([1.0, 10.0])))))
+    for z, vz in [(195.0, 1.0), (198.0, 3.0)]:  # climbing into the ceiling
+        x = np.zeros(NX)
+        x[Z], x[VZ] = z, vz
+        cases.append((x, _ref(t, 0.0, 0.0, 200.0)))
+    t_exp = expansion_matrix(block_lengths(t.n_steps))
+    sq, sr = np.sqrt(t.q_diag), np.sqrt(t.r_diag)
+    alone: set[str] = set()
+    n_free = 0
+    for x, y in cases:
+        b = int(np.searchsorted(t.edges, x[Z], side="right") - 1)
+        lhs = np.vstack([sq[:, None] * (t.kcab[b] @ t_exp), sr[:, None] * t_exp])
+        rhs = np.concatenate([sq * (y - t.kca[b] @ x), np.zeros(len(sr))])
+        v_star, *_ = np.linalg.lstsq(lhs, rhs, rcond=None)
+        broken = _broken_limits(t, x, v_star, 200.0)
+        n_before = int(mpc.n_solves[0])
+        mpc.solve(x[None], y[None], x[None, Z])
+        assert mpc.n_solves[0] - n_before == (1 if broken else 0), broken
+        if not broken:
+            n_free += 1
+            np.testing.assert_allclose(mpc.last_v[0], v_star, rtol=1e-7, atol=1e-9)
+        elif len(broken) == 1:
+            alone |= broken
+    assert alone == {"rate", "thrust", "lean", "altitude"} and n_free >= 10
+    assert mpc.n_fallbacks[0] == 0

@@ -30,10 +30,15 @@ QP (``0.5 v' H v + f' v`` with ``H = T' (kcab' Q kcab + R) T`` and
   constraints, soft: DAQP relaxes them only when no input can meet them, e.g. a vehicle
   already above the ceiling).
 
-DAQP (dual active set for small dense QPs) solves each run's QP. Each run keeps one DAQP
-workspace per band it has flown in (``H`` factorised once); a step updates ``f`` and the
-bounds and starts from the working set of the previous solve (warm start). A solve
-that fails falls back to the gain step for that run and is counted in ``n_fallbacks``.
+Each step first computes every run's unconstrained optimum ``v* = -H^-1 f`` (the
+precomputed ``H^-1 T' kcab' Q``, in stacked products) and checks it against every bound
+and constraint row: a strictly convex QP whose unconstrained optimum is feasible has it
+as its solution, so such a run needs no solver (in tracking, about 99 % of the runs'
+steps). The other runs are solved by DAQP (dual active set for small dense QPs): each
+keeps one DAQP workspace per band it has needed one in (``H`` factorised once); a solve
+updates ``f`` and the bounds and starts from the working set of that workspace's last
+solve (warm start). A solve that fails falls back to the gain step for that run and is
+counted in ``n_fallbacks``; ``n_solver_calls`` counts the solves.
 Measured against OSQP, proxsuite and piqp on the same QP: docs/MODEL.md ("Constraints").
 """
 
@@ -135,6 +140,9 @@ class ConstrainedTables:
         Bounds before the ``x_k`` term.
     v_lo, v_hi : ndarray, shape (nv,)
         Simple bounds (rates, thrust).
+    gain_y, gain_x : ndarray, shape (nb, nv, K*ny) and (nb, nv, 11)
+        The unconstrained optimum ``v* = gain_y [Y~] - gain_x x_k`` (``H^-1`` times
+        ``grad_y`` and ``grad_x``).
     first_gain : ndarray, shape (nb, 3, K*ny)
         The unconstrained law's ``[u]_0 = first_gain [Y~] - first_gain_x x_k``.
     first_gain_x : ndarray, shape (nb, 3, 11)
@@ -152,6 +160,8 @@ class ConstrainedTables:
     con_hi: FloatArray
     v_lo: FloatArray
     v_hi: FloatArray
+    gain_y: FloatArray
+    gain_x: FloatArray
     first_gain: FloatArray
     first_gain_x: FloatArray
     lean_normals: FloatArray
@@ -192,7 +202,9 @@ def build_constrained(
         a_con[b] = np.vstack([a_lean, kcab_t[z_rows]])
         con_x[b] = np.vstack([x_lean, tables.kca[b][z_rows]])
     grad_x = np.einsum("bij,bjk->bik", grad_y, tables.kca)
-    first = np.asarray(np.linalg.solve(hess, grad_y)[:, :NU], dtype=np.float64)
+    gain_y = np.asarray(np.linalg.solve(hess, grad_y), dtype=np.float64)
+    gain_x = np.einsum("bij,bjk->bik", gain_y, tables.kca)
+    first = np.ascontiguousarray(gain_y[:, :NU])
     v = vehicle
     t_top = (1.0 + v.thrust_max) * math.cos(v.lean_qp_rad) - 1.0
     return ConstrainedTables(
@@ -206,14 +218,31 @@ def build_constrained(
         con_hi=np.concatenate([np.full(4 * n_blk, h), np.full(n_blk, altitude.z_max_m)]),
         v_lo=np.tile([-v.rate_max_rad_s, -v.rate_max_rad_s, v.thrust_min], n_blk),
         v_hi=np.tile([v.rate_max_rad_s, v.rate_max_rad_s, t_top], n_blk),
+        gain_y=gain_y,
+        gain_x=gain_x,
         first_gain=first,
-        first_gain_x=np.einsum("bij,bjk->bik", first, tables.kca),
+        first_gain_x=np.ascontiguousarray(gain_x[:, :NU]),
         lean_normals=np.repeat(normals, n_blk, axis=0),
     )
 
 
+def _stacked(mats: FloatArray, band: list[int], vecs: FloatArray) -> FloatArray:
+    """Each run's ``mats[band[r]] @ vecs[r]``, shape (B, rows): one stacked product per band.
+
+    A run's product is computed as it is for that run alone, whichever runs share its band.
+    """
+    bands = np.asarray(band)
+    out = np.empty((len(band), mats.shape[1]))
+    for b in set(band):
+        runs = np.flatnonzero(bands == b)
+        vs = vecs[:, :, None] if runs.size == len(band) else vecs[runs, :, None]
+        out[runs] = np.matmul(mats[b], vs)[..., 0]
+    return out
+
+
 class ConstrainedMpc:
-    """The constrained MPC of ``B`` runs, one DAQP solve per run and step (module docstring).
+    """The constrained MPC of ``B`` runs: the unconstrained optimum where it is feasible,
+    else one DAQP solve (module docstring).
 
     Parameters
     ----------
@@ -226,6 +255,8 @@ class ConstrainedMpc:
     ----------
     n_fallbacks : ndarray of int, shape (B,)
         Steps at which DAQP returned no solution and the gain step was used.
+    n_solves : ndarray of int, shape (B,)
+        Steps at which the unconstrained optimum was infeasible and DAQP solved the QP.
     last_v : ndarray, shape (B, 3 x blocks)
         Each run's last optimal block sequence ``v`` (``[u] = T v``; zeros after a fallback).
     """
@@ -240,9 +271,12 @@ class ConstrainedMpc:
         self._sense[nv + self.qp.n_lean_rows :] = _SOFT
         self._hi0 = np.concatenate([self.qp.v_hi, self.qp.con_hi])  # bounds before x_k
         self._lo0 = np.concatenate([self.qp.v_lo, self.qp.con_lo])
+        # the x_k terms of v* and of the rows, one product
+        self._x_mats = np.concatenate([self.qp.gain_x, self.qp.con_x], axis=1)
         self._n_runs = n_runs
         self._models: dict[tuple[int, int], Any] = {}  # (run, band) -> daqp.Model
         self.n_fallbacks = np.zeros(n_runs, dtype=np.int64)
+        self.n_solves = np.zeros(n_runs, dtype=np.int64)
         self.last_v = np.zeros((n_runs, nv))
 
     def _new_model(self, run: int, band: int, f: FloatArray, hi: FloatArray, lo: FloatArray) -> Any:
@@ -253,38 +287,35 @@ class ConstrainedMpc:
         self._models[(run, band)] = model
         return model
 
-    def _qp_data(
+    def _unconstrained(
         self, band: list[int], x: FloatArray, y: FloatArray, shift: FloatArray | None
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Every run's ``f`` (B, nv) and bounds (B, nv + m), in stacked products.
+        """Every run's unconstrained optimum ``v*`` (B, nv) and bounds (B, nv + m).
 
-        The stacked products are the matrix-vector products of each run, as a loop over
-        the runs computes them (the ``x_k`` terms with each run's band matrices gathered,
-        the reference term one product per band); the simple bounds get a zero ``x_k`` term.
+        The bounds are those of ``[v; A v]``: the rows' ``x_k`` term (and the shift of the
+        lean rows to the true angles) moved to them; the simple bounds have none.
         """
         q = self.qp
         nv = q.v_hi.size
-        n_b = x.shape[0]
-        x_term = np.zeros((n_b, self._hi0.size))  # the rows' x_k term, moved to the bounds
-        if n_b == 1:  # the live tracker's case: no stacking
-            b = band[0]
-            f = (q.grad_x[b] @ x[0] - q.grad_y[b] @ y[0])[None]
-            x_term[0, nv:] = q.con_x[b] @ x[0]
-        else:  # each run's own band matrices gathered; the reference products per band
-            bands = np.asarray(band)
-            xs = x[:, :, None]
-            gx = np.matmul(q.grad_x[bands], xs)[..., 0]
-            x_term[:, nv:] = np.matmul(q.con_x[bands], xs)[..., 0]
-            gy = np.empty((n_b, nv))
-            for b in set(band):
-                runs = np.flatnonzero(bands == b)
-                ys = y[:, :, None] if runs.size == n_b else y[runs, :, None]
-                gy[runs] = np.matmul(q.grad_y[b], ys)[..., 0]
-            f = gx - gy
+        xv = _stacked(self._x_mats, band, x)  # gain_x x_k, then con_x x_k
+        v_star = _stacked(q.gain_y, band, y) - xv[:, :nv]
+        x_term = np.zeros((x.shape[0], self._hi0.size))
+        x_term[:, nv:] = xv[:, nv:]
         if shift is not None:  # lean rows on the true angles
             lean = np.matmul(q.lean_normals, shift[:, :, None])[..., 0]
             x_term[:, nv : nv + q.n_lean_rows] -= lean
-        return f, self._hi0 - x_term, self._lo0 - x_term
+        return v_star, self._hi0 - x_term, self._lo0 - x_term
+
+    def _solve_qp(self, run: int, bi: int, f: FloatArray, hi: FloatArray, lo: FloatArray) -> Any:
+        """DAQP's ``(v, exitflag)`` for one run's QP, from its band's workspace (warm)."""
+        model = self._models.get((run, bi))
+        if model is None:
+            model = self._new_model(run, bi, f, hi, lo)
+        else:
+            model.update(f=f, bupper=hi, blower=lo)
+        self.n_solves[run] += 1
+        v, _, flag, _ = model.solve()
+        return v, flag
 
     def solve(
         self,
@@ -320,27 +351,23 @@ class ConstrainedMpc:
                 f"{t.n_steps * t.ny}), got {x.shape} and {y.shape}"
             )
         band = np.asarray(band_index(np.asarray(z_m, dtype=np.float64), t.edges)).tolist()
-        f, hi, lo = self._qp_data(band, x, y, angle_shift_rad)
-        # each run's workspace for its band keeps the last working set (warm start)
-        v_all = np.zeros((n_b, self.last_v.shape[1]))
-        flags = np.zeros(n_b)
-        models = self._models
-        for r, bi in enumerate(band):
-            model = models.get((r, bi))
-            if model is None:
-                model = self._new_model(r, bi, f[r], hi[r], lo[r])
-            else:
-                model.update(f=f[r], bupper=hi[r], blower=lo[r])
-            v, _, flag, _ = model.solve()
-            flags[r] = flag
-            if flag >= 1:  # a failed solve's v is not used
-                v_all[r] = v
+        v_all, hi, lo = self._unconstrained(band, x, y, angle_shift_rad)
+        rows = np.concatenate([v_all, _stacked(self.qp.a_con, band, v_all)], axis=1)
+        feasible = ((rows <= hi) & (rows >= lo)).all(axis=1)  # False for a NaN
+        need = np.flatnonzero(~feasible).tolist()
+        flags = np.ones(n_b)
+        if need:  # each run's gradient f = grad_x x_k - grad_y [Y~], as for that run alone
+            q, sub = self.qp, [band[r] for r in need]
+            f = _stacked(q.grad_x, sub, x[need]) - _stacked(q.grad_y, sub, y[need])
+            for i, r in enumerate(need):
+                v, flags[r] = self._solve_qp(r, band[r], f[i], hi[r], lo[r])
+                v_all[r] = v if flags[r] >= 1 else 0.0  # a failed solve's v is not used
         failed = (flags < 1) | ~np.isfinite(v_all.sum(axis=1))
         u = v_all[:, :NU].copy()
         for r in np.flatnonzero(failed).tolist():
             bi = band[r]
             self.n_fallbacks[r] += 1
-            del models[(r, bi)]  # set up afresh next time
+            self._models.pop((r, bi), None)  # set up afresh next time
             u[r] = mpc_gain_step(t, x[r], y[r], float(t.z_rep[bi]))
             v_all[r] = 0.0
         self.last_v = v_all
