@@ -36,9 +36,11 @@ and constraint row: a strictly convex QP whose unconstrained optimum is feasible
 as its solution, so such a run needs no solver (in tracking, about 99 % of the runs'
 steps). The other runs are solved by DAQP (dual active set for small dense QPs): each
 keeps one DAQP workspace per band it has needed one in (``H`` factorised once); a solve
-updates ``f`` and the bounds and starts from the working set of that workspace's last
-solve (warm start). A solve that fails falls back to the gain step for that run and is
-counted in ``n_fallbacks``; ``n_solver_calls`` counts the solves.
+updates ``f`` (as ``-H v*``) and the bounds and starts from the working set of that
+workspace's last solve (warm start). A solve that fails falls back to the gain step for
+that run and is counted in ``n_fallbacks``; ``n_solves`` counts the solves. A run whose
+limits are active at every step costs more than a DAQP solve alone (the check comes
+first); ``gcs-tracker bench``'s ``mpc_qp_step_us`` is such a case.
 Measured against OSQP, proxsuite and piqp on the same QP: docs/MODEL.md ("Constraints").
 """
 
@@ -231,9 +233,12 @@ def _stacked(mats: FloatArray, band: list[int], vecs: FloatArray) -> FloatArray:
 
     A run's product is computed as it is for that run alone, whichever runs share its band.
     """
+    distinct = set(band)
+    if len(distinct) == 1:  # every run in one band (the live tracker's single run)
+        return np.asarray(np.matmul(mats[band[0]], vecs[:, :, None])[..., 0], dtype=np.float64)
     bands = np.asarray(band)
     out = np.empty((len(band), mats.shape[1]))
-    for b in set(band):
+    for b in distinct:
         runs = np.flatnonzero(bands == b)
         vs = vecs[:, :, None] if runs.size == len(band) else vecs[runs, :, None]
         out[runs] = np.matmul(mats[b], vs)[..., 0]
@@ -271,8 +276,9 @@ class ConstrainedMpc:
         self._sense[nv + self.qp.n_lean_rows :] = _SOFT
         self._hi0 = np.concatenate([self.qp.v_hi, self.qp.con_hi])  # bounds before x_k
         self._lo0 = np.concatenate([self.qp.v_lo, self.qp.con_lo])
-        # the x_k terms of v* and of the rows, one product
-        self._x_mats = np.concatenate([self.qp.gain_x, self.qp.con_x], axis=1)
+        # one product: v*'s x_k term, then the bounds' (zero for the simple bounds)
+        zeros = np.zeros((self.qp.hess.shape[0], nv, NX))
+        self._x_mats = np.concatenate([self.qp.gain_x, zeros, self.qp.con_x], axis=1)
         self._n_runs = n_runs
         self._models: dict[tuple[int, int], Any] = {}  # (run, band) -> daqp.Model
         self.n_fallbacks = np.zeros(n_runs, dtype=np.int64)
@@ -297,10 +303,9 @@ class ConstrainedMpc:
         """
         q = self.qp
         nv = q.v_hi.size
-        xv = _stacked(self._x_mats, band, x)  # gain_x x_k, then con_x x_k
+        xv = _stacked(self._x_mats, band, x)  # gain_x x_k, then 0 and con_x x_k
         v_star = _stacked(q.gain_y, band, y) - xv[:, :nv]
-        x_term = np.zeros((x.shape[0], self._hi0.size))
-        x_term[:, nv:] = xv[:, nv:]
+        x_term = xv[:, nv:]
         if shift is not None:  # lean rows on the true angles
             lean = np.matmul(q.lean_normals, shift[:, :, None])[..., 0]
             x_term[:, nv : nv + q.n_lean_rows] -= lean
@@ -355,16 +360,17 @@ class ConstrainedMpc:
         rows = np.concatenate([v_all, _stacked(self.qp.a_con, band, v_all)], axis=1)
         feasible = ((rows <= hi) & (rows >= lo)).all(axis=1)  # False for a NaN
         need = np.flatnonzero(~feasible).tolist()
-        flags = np.ones(n_b)
-        if need:  # each run's gradient f = grad_x x_k - grad_y [Y~], as for that run alone
-            q, sub = self.qp, [band[r] for r in need]
-            f = _stacked(q.grad_x, sub, x[need]) - _stacked(q.grad_y, sub, y[need])
+        failed = []  # a feasible v* is finite: only a solved run can fail
+        if need:  # each run's gradient f = -H v*, as for that run alone
+            f = -_stacked(self.qp.hess, [band[r] for r in need], v_all[need])
             for i, r in enumerate(need):
-                v, flags[r] = self._solve_qp(r, band[r], f[i], hi[r], lo[r])
-                v_all[r] = v if flags[r] >= 1 else 0.0  # a failed solve's v is not used
-        failed = (flags < 1) | ~np.isfinite(v_all.sum(axis=1))
+                v, flag = self._solve_qp(r, band[r], f[i], hi[r], lo[r])
+                if flag >= 1 and np.isfinite(v).all():
+                    v_all[r] = v
+                else:  # a failed solve's v is not used
+                    failed.append(r)
         u = v_all[:, :NU].copy()
-        for r in np.flatnonzero(failed).tolist():
+        for r in failed:
             bi = band[r]
             self.n_fallbacks[r] += 1
             self._models.pop((r, bi), None)  # set up afresh next time
