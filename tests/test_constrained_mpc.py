@@ -313,3 +313,27 @@ def test_the_solver_runs_exactly_when_the_unconstrained_optimum_breaks_a_limit()
             alone |= broken
     assert alone == {"rate", "thrust", "lean", "altitude"} and n_free >= 10
     assert mpc.n_fallbacks[0] == 0
+
+
+def test_every_row_takes_part_in_the_check() -> None:
+    """Any one bound or constraint row narrowed to a sliver at its upper or its lower end
+    sends the run to DAQP; untouched, the case needs no solve."""
+    t = _tables(True)
+    x = np.zeros(NX)
+    x[Z], x[X] = 60.0, 1.0
+    y = _ref(t, 1.5, -0.5, 60.5)
+    mpc = _mpc(True)
+    mpc.solve(x[None], y[None], [60.0])
+    assert mpc.n_solves[0] == 0
+    n_rows = mpc.qp.v_hi.size + mpc.qp.a_con.shape[1]
+    hi0, lo0 = mpc._hi0, mpc._lo0
+    for j in range(n_rows):
+        for upper in (True, False):
+            n_before = int(mpc.n_solves[0])
+            mpc._hi0, mpc._lo0 = hi0.copy(), lo0.copy()
+            if upper:
+                mpc._hi0[j] = lo0[j] + 1e-9
+            else:
+                mpc._lo0[j] = hi0[j] - 1e-9
+            mpc.solve(x[None], y[None], [60.0])
+            assert mpc.n_solves[0] == n_before + 1, (j, upper)
