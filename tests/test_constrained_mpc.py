@@ -277,9 +277,9 @@ def _broken_limits(t: MpcTables, x: np.ndarray, v: np.ndarray, z_max_m: float) -
 
 def test_the_solver_runs_exactly_when_the_unconstrained_optimum_breaks_a_limit() -> None:
     """Where the blocked least squares keeps every limit it is the answer and DAQP is not
-    called; where it breaks any one limit (each family alone at least once), DAQP solves."""
+    called; where it breaks any one limit (each family alone at least once), DAQP solves.
+    Every case is a run of one batch at its first step (no limit active before)."""
     t = _tables(True)
-    mpc = _mpc(True)
     rng = np.random.default_rng(1)
     cases = []
     for _ in range(200):
@@ -295,29 +295,32 @@ def test_the_solver_runs_exactly_when_the_unconstrained_optimum_breaks_a_limit()
         cases.append((x, _ref(t, 0.0, 0.0, 200.0)))
     t_exp = expansion_matrix(block_lengths(t.n_steps))
     sq, sr = np.sqrt(t.q_diag), np.sqrt(t.r_diag)
+    xs, ys = np.stack([c[0] for c in cases]), np.stack([c[1] for c in cases])
+    mpc = _mpc(True, n_runs=len(cases))
+    mpc.solve(xs, ys, xs[:, Z])
     alone: set[str] = set()
     n_free = 0
-    for x, y in cases:
+    for r, (x, y) in enumerate(cases):
         b = int(np.searchsorted(t.edges, x[Z], side="right") - 1)
         lhs = np.vstack([sq[:, None] * (t.kcab[b] @ t_exp), sr[:, None] * t_exp])
         rhs = np.concatenate([sq * (y - t.kca[b] @ x), np.zeros(len(sr))])
         v_star, *_ = np.linalg.lstsq(lhs, rhs, rcond=None)
         broken = _broken_limits(t, x, v_star, 200.0)
-        n_before = int(mpc.n_solves[0])
-        mpc.solve(x[None], y[None], x[None, Z])
-        assert mpc.n_solves[0] - n_before == (1 if broken else 0), broken
+        assert mpc.n_solves[r] == (1 if broken else 0), (r, broken)
         if not broken:
             n_free += 1
-            np.testing.assert_allclose(mpc.last_v[0], v_star, rtol=1e-7, atol=1e-9)
+            np.testing.assert_allclose(mpc.last_v[r], v_star, rtol=1e-7, atol=1e-9)
         elif len(broken) == 1:
             alone |= broken
     assert alone == {"rate", "thrust", "lean", "altitude"} and n_free >= 10
-    assert mpc.n_fallbacks[0] == 0
+    assert not mpc.n_fallbacks.any()
 
 
 def test_every_row_takes_part_in_the_check() -> None:
     """Any one bound or constraint row narrowed to a sliver at its upper or its lower end
-    sends the run to DAQP; untouched, the case needs no solve."""
+    sends the run to DAQP; untouched, the case needs no solve. After a solve with an active
+    limit the next step goes to DAQP unchecked, and once DAQP's answer has no active limit
+    the check applies again."""
     t = _tables(True)
     x = np.zeros(NX)
     x[Z], x[X] = 60.0, 1.0
@@ -329,7 +332,7 @@ def test_every_row_takes_part_in_the_check() -> None:
     hi0, lo0 = mpc._hi0, mpc._lo0
     for j in range(n_rows):
         for upper in (True, False):
-            n_before = int(mpc.n_solves[0])
+            n_before, fb_before = int(mpc.n_solves[0]), int(mpc.n_fallbacks[0])
             mpc._hi0, mpc._lo0 = hi0.copy(), lo0.copy()
             if upper:
                 mpc._hi0[j] = lo0[j] + 1e-9
@@ -337,3 +340,9 @@ def test_every_row_takes_part_in_the_check() -> None:
                 mpc._lo0[j] = hi0[j] - 1e-9
             mpc.solve(x[None], y[None], [60.0])
             assert mpc.n_solves[0] == n_before + 1, (j, upper)
+            mpc._hi0, mpc._lo0 = hi0, lo0
+            active = int(mpc.n_fallbacks[0] == fb_before)  # solved: the sliver is active
+            mpc.solve(x[None], y[None], [60.0])  # unchecked if so; no limit active after
+            assert mpc.n_solves[0] == n_before + 1 + active, (j, upper)
+            mpc.solve(x[None], y[None], [60.0])  # checked again: no solve
+            assert mpc.n_solves[0] == n_before + 1 + active, (j, upper)

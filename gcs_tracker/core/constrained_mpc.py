@@ -36,11 +36,11 @@ and constraint row: a strictly convex QP whose unconstrained optimum is feasible
 as its solution, so such a run needs no solver (in tracking, about 99 % of the runs'
 steps). The other runs are solved by DAQP (dual active set for small dense QPs): each
 keeps one DAQP workspace per band it has needed one in (``H`` factorised once); a solve
-updates ``f`` (as ``-H v*``) and the bounds and starts from the working set of that
-workspace's last solve (warm start). A solve that fails falls back to the gain step for
-that run and is counted in ``n_fallbacks``; ``n_solves`` counts the solves. A run whose
-limits are active at every step costs more than a DAQP solve alone (the check comes
-first); ``gcs-tracker bench``'s ``mpc_qp_step_us`` is such a case.
+updates ``f`` and the bounds and starts from the working set of that workspace's last
+solve (warm start). A run whose last solve had an active limit goes to DAQP again
+without the check (limits stay active for many steps in a row); once DAQP's answer has
+no active limit, the check applies again. A solve that fails falls back to the gain
+step for that run and is counted in ``n_fallbacks``; ``n_solves`` counts the solves.
 Measured against OSQP, proxsuite and piqp on the same QP: docs/MODEL.md ("Constraints").
 """
 
@@ -276,13 +276,16 @@ class ConstrainedMpc:
         self._sense[nv + self.qp.n_lean_rows :] = _SOFT
         self._hi0 = np.concatenate([self.qp.v_hi, self.qp.con_hi])  # bounds before x_k
         self._lo0 = np.concatenate([self.qp.v_lo, self.qp.con_lo])
-        # one product: v*'s x_k term, then the bounds' (zero for the simple bounds)
-        zeros = np.zeros((self.qp.hess.shape[0], nv, NX))
-        self._x_mats = np.concatenate([self.qp.gain_x, zeros, self.qp.con_x], axis=1)
+        # one product: the x_k terms of v* and of f, then the bounds' (zero for the simple
+        # bounds)
+        q, zeros = self.qp, np.zeros((self.qp.hess.shape[0], nv, NX))
+        self._x_mats = np.concatenate([q.gain_x, q.grad_x, zeros, q.con_x], axis=1)
         self._n_runs = n_runs
         self._models: dict[tuple[int, int], Any] = {}  # (run, band) -> daqp.Model
         self.n_fallbacks = np.zeros(n_runs, dtype=np.int64)
         self.n_solves = np.zeros(n_runs, dtype=np.int64)
+        self._active = np.zeros(n_runs, dtype=np.bool_)  # a limit active at the last solve
+        self._n_active = 0
         self.last_v = np.zeros((n_runs, nv))
 
     def _new_model(self, run: int, band: int, f: FloatArray, hi: FloatArray, lo: FloatArray) -> Any:
@@ -293,23 +296,27 @@ class ConstrainedMpc:
         self._models[(run, band)] = model
         return model
 
-    def _unconstrained(
-        self, band: list[int], x: FloatArray, y: FloatArray, shift: FloatArray | None
+    def _x_terms(
+        self, band: list[int], x: FloatArray, shift: FloatArray | None
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Every run's unconstrained optimum ``v*`` (B, nv) and bounds (B, nv + m).
+        """Every run's ``x_k`` products (B, 2 nv) (``gain_x x_k``, ``grad_x x_k``) and bounds.
 
-        The bounds are those of ``[v; A v]``: the rows' ``x_k`` term (and the shift of the
-        lean rows to the true angles) moved to them; the simple bounds have none.
+        The bounds (B, nv + m) are those of ``[v; A v]``: the rows' ``x_k`` term (and the
+        shift of the lean rows to the true angles) moved to them; the simple bounds have none.
         """
         q = self.qp
         nv = q.v_hi.size
-        xv = _stacked(self._x_mats, band, x)  # gain_x x_k, then 0 and con_x x_k
-        v_star = _stacked(q.gain_y, band, y) - xv[:, :nv]
-        x_term = xv[:, nv:]
+        xv = _stacked(self._x_mats, band, x)
+        x_term = xv[:, 2 * nv :]
         if shift is not None:  # lean rows on the true angles
             lean = np.matmul(q.lean_normals, shift[:, :, None])[..., 0]
             x_term[:, nv : nv + q.n_lean_rows] -= lean
-        return v_star, self._hi0 - x_term, self._lo0 - x_term
+        return xv[:, : 2 * nv], self._hi0 - x_term, self._lo0 - x_term
+
+    def _set_active(self, run: int, active: bool) -> None:
+        if bool(self._active[run]) != active:
+            self._active[run] = active
+            self._n_active += 1 if active else -1
 
     def _solve_qp(self, run: int, bi: int, f: FloatArray, hi: FloatArray, lo: FloatArray) -> Any:
         """DAQP's ``(v, exitflag)`` for one run's QP, from its band's workspace (warm)."""
@@ -319,7 +326,8 @@ class ConstrainedMpc:
         else:
             model.update(f=f, bupper=hi, blower=lo)
         self.n_solves[run] += 1
-        v, _, flag, _ = model.solve()
+        v, _, flag, info = model.solve()
+        self._set_active(run, flag >= 1 and bool(info["lam"].any()))
         return v, flag
 
     def solve(
@@ -356,19 +364,30 @@ class ConstrainedMpc:
                 f"{t.n_steps * t.ny}), got {x.shape} and {y.shape}"
             )
         band = np.asarray(band_index(np.asarray(z_m, dtype=np.float64), t.edges)).tolist()
-        v_all, hi, lo = self._unconstrained(band, x, y, angle_shift_rad)
-        rows = np.concatenate([v_all, _stacked(self.qp.a_con, band, v_all)], axis=1)
-        feasible = ((rows <= hi) & (rows >= lo)).all(axis=1)  # False for a NaN
-        need = np.flatnonzero(~feasible).tolist()
+        q = self.qp
+        nv = q.v_hi.size
+        xv, hi, lo = self._x_terms(band, x, angle_shift_rad)
+        if self._n_active == n_b:  # a limit active in every run's last solve: DAQP again
+            need = list(range(n_b))
+            v_all = np.zeros((n_b, nv))
+        else:  # v*, and the runs where it breaks a limit or a limit was active last time
+            v_all = _stacked(q.gain_y, band, y) - xv[:, :nv]
+            rows = np.concatenate([v_all, _stacked(q.a_con, band, v_all)], axis=1)
+            solver = ~((rows <= hi) & (rows >= lo)).all(axis=1)  # True for a NaN
+            if self._n_active:
+                solver |= self._active
+            need = np.flatnonzero(solver).tolist()
         failed = []  # a feasible v* is finite: only a solved run can fail
-        if need:  # each run's gradient f = -H v*, as for that run alone
-            f = -_stacked(self.qp.hess, [band[r] for r in need], v_all[need])
+        if need:  # each run's gradient f = grad_x x_k - grad_y [Y~], as for that run alone
+            ys = y if len(need) == n_b else y[need]
+            f = xv[need, nv:] - _stacked(q.grad_y, [band[r] for r in need], ys)
             for i, r in enumerate(need):
                 v, flag = self._solve_qp(r, band[r], f[i], hi[r], lo[r])
                 if flag >= 1 and np.isfinite(v).all():
                     v_all[r] = v
                 else:  # a failed solve's v is not used
                     failed.append(r)
+                    self._set_active(r, False)
         u = v_all[:, :NU].copy()
         for r in failed:
             bi = band[r]
