@@ -175,6 +175,25 @@ class Gcs:
             out.extend(self.drain(0.01))
         return out
 
+    def stream_sim(
+        self, roll: float, pitch: float, thrust: float, sim_s: float, wall_limit_s: float = 60.0
+    ) -> list[Any]:
+        """As ``stream``, until the telemetry's ``time_boot_ms`` spans ``sim_s`` simulated
+        seconds: what the vehicle did in that time, however slowly a loaded machine runs it
+        (the wall limit only guards against a vehicle that stopped)."""
+        out: list[Any] = []
+        first_ms: int | None = None
+        deadline = time.monotonic() + wall_limit_s
+        while time.monotonic() < deadline:
+            self.attitude(roll, pitch, thrust)
+            for msg in self.drain(0.01):
+                out.append(msg)
+                if hasattr(msg, "time_boot_ms"):
+                    first_ms = msg.time_boot_ms if first_ms is None else first_ms
+                    if msg.time_boot_ms - first_ms >= sim_s * 1000.0:
+                        return out
+        raise AssertionError(f"{sim_s} simulated s did not pass within {wall_limit_s} wall s")
+
     def mode(self) -> tuple[int, bool]:
         return self.hb.custom_mode, bool(self.hb.base_mode & 128)
 
@@ -382,11 +401,11 @@ def test_offboard_positive_roll_moves_east_positive_pitch_south(tolerant_gcs_and
     gcs.stream(0.2, 0.0, thrust, 0.1)
     assert gcs.command(176, 1, 6, 0).result == ACCEPTED
     gcs.wait("HEARTBEAT", 2.0, lambda m: m.custom_mode == OFFBOARD)
-    msgs = gcs.stream(0.2, 0.0, thrust, 0.5)
+    msgs = gcs.stream_sim(0.2, 0.0, thrust, 5.0)  # 5 s of the vehicle's time (0.5 s at 10x)
     lp = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"][-1]
     assert lp.y > 2.0 and lp.vy > 1.0 and abs(lp.x) < 0.05
     east = lp.y
-    msgs = gcs.stream(0.0, 0.2, thrust, 0.5)
+    msgs = gcs.stream_sim(0.0, 0.2, thrust, 5.0)
     lp = [m for m in msgs if m.get_type() == "LOCAL_POSITION_NED"][-1]
     assert lp.vx < -1.0 and lp.x < -1.0 and lp.y > east
     att = [m for m in msgs if m.get_type() == "ATTITUDE"][-1]
