@@ -1,4 +1,4 @@
-"""The body-fixed camera's lead as a motion of bounded speed and acceleration. (batch)
+"""The body-fixed camera's lead as a motion of bounded speed and acceleration.
 
 :class:`core.lead.LeanFeedForward` carries the lean itself, first-order: the lead
 ``L = z lean`` (the vehicle's stand-off ahead of the plan's centre, :mod:`core.lead`)
