@@ -19,7 +19,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import replace
 from typing import Any
 
@@ -128,18 +128,28 @@ class Gcs:
     def drain_sim(self, sim_s: float, wall_limit_s: float = 60.0) -> list[Any]:
         """Messages until their ``time_boot_ms`` span ``sim_s`` simulated seconds (the
         generous wall limit only guards against a vehicle that stopped)."""
+
+        def read() -> list[Any]:
+            msg = self.recv(0.05)
+            return [] if msg is None else [msg]
+
+        return self._for_sim_s(sim_s, wall_limit_s, read)
+
+    def _for_sim_s(
+        self, sim_s: float, wall_limit_s: float, read: Callable[[], list[Any]]
+    ) -> list[Any]:
+        """The messages of repeated ``read()`` calls until their ``time_boot_ms`` span
+        ``sim_s`` simulated seconds; AssertionError after ``wall_limit_s`` of wall time."""
         out: list[Any] = []
         first_ms: int | None = None
         deadline = time.monotonic() + wall_limit_s
         while time.monotonic() < deadline:
-            msg = self.recv(0.05)
-            if msg is None:
-                continue
-            out.append(msg)
-            if hasattr(msg, "time_boot_ms"):
-                first_ms = msg.time_boot_ms if first_ms is None else first_ms
-                if msg.time_boot_ms - first_ms >= sim_s * 1000.0:
-                    return out
+            for msg in read():
+                out.append(msg)
+                if hasattr(msg, "time_boot_ms"):
+                    first_ms = msg.time_boot_ms if first_ms is None else first_ms
+                    if msg.time_boot_ms - first_ms >= sim_s * 1000.0:
+                        return out
         raise AssertionError(f"{sim_s} simulated s did not pass within {wall_limit_s} wall s")
 
     def drain(self, wall_s: float) -> list[Any]:
@@ -181,18 +191,12 @@ class Gcs:
         """As ``stream``, until the telemetry's ``time_boot_ms`` spans ``sim_s`` simulated
         seconds: what the vehicle did in that time, however slowly a loaded machine runs it
         (the wall limit only guards against a vehicle that stopped)."""
-        out: list[Any] = []
-        first_ms: int | None = None
-        deadline = time.monotonic() + wall_limit_s
-        while time.monotonic() < deadline:
+
+        def read() -> list[Any]:
             self.attitude(roll, pitch, thrust)
-            for msg in self.drain(0.01):
-                out.append(msg)
-                if hasattr(msg, "time_boot_ms"):
-                    first_ms = msg.time_boot_ms if first_ms is None else first_ms
-                    if msg.time_boot_ms - first_ms >= sim_s * 1000.0:
-                        return out
-        raise AssertionError(f"{sim_s} simulated s did not pass within {wall_limit_s} wall s")
+            return self.drain(0.01)
+
+        return self._for_sim_s(sim_s, wall_limit_s, read)
 
     def mode(self) -> tuple[int, bool]:
         return self.hb.custom_mode, bool(self.hb.base_mode & 128)
