@@ -20,13 +20,12 @@ import math
 from dataclasses import replace
 
 import numpy as np
+from tilted_frame_pairs import Metrics, paired_rows, print_pairs  # beside this script
 
 from gcs_tracker.core.camera import frame_centre_m
-from gcs_tracker.sim.closed_loop import SessionRecord, SimConfig, simulate_batch
-from gcs_tracker.sim.studies import particle_generator, scenario_for_run, study_configs
-from gcs_tracker.sim.traces import scan_catalogue
+from gcs_tracker.core.params import TrackerParams
+from gcs_tracker.sim.closed_loop import SessionRecord
 
-METRICS = ("out_of_frame_pct", "normalized_flight_time_pct", "mean_altitude_m", "mean_tilt_deg")
 MOVING_M_S = 3.0
 
 
@@ -43,8 +42,9 @@ def frame_lag(rec: SessionRecord) -> tuple[float, float]:
     return float(np.mean(along[moving])), float(np.mean(along[moving] / z))
 
 
-def _mean_se(values: np.ndarray) -> str:
-    return f"{values.mean():7.2f} +- {values.std(ddof=1) / math.sqrt(values.size):.2f}"
+def frame_lags(recs: list[SessionRecord]) -> Metrics:
+    lags = np.array([frame_lag(rec) for rec in recs])
+    return {"frame_lag_m": lags[:, 0], "frame_lag_z": lags[:, 1]}
 
 
 def main() -> None:
@@ -54,30 +54,12 @@ def main() -> None:
     ap.add_argument("--kinds", nargs="+", default=["bike", "car"])
     ap.add_argument("--tilted", action="store_true", help="tilted-frame plan on in both")
     args = ap.parse_args()
-    for index, cfg in enumerate(study_configs("buffer")):
-        if cfg.camera != "fixed" or cfg.buffer != 0.0 or cfg.target_kind not in args.kinds:
-            continue
-        traces = tuple(scan_catalogue(cfg.target_kind).require().traces)
-        runs = range(args.runs)
-        scenarios = [scenario_for_run(cfg, args.seed, r, traces, 300.0) for r in runs]
-        metrics = {}
-        for bounded in (False, True):
-            params = replace(
-                cfg.tracker_params(200), bounded_lead=bounded, tilted_frame_plan=args.tilted
-            )
-            rngs = [particle_generator(args.seed, index, r) for r in runs]
-            recs = simulate_batch(scenarios, SimConfig(params=params), rngs)
-            got = {m: np.array([rec.metrics[m] for rec in recs]) for m in METRICS}
-            lags = np.array([frame_lag(rec) for rec in recs])
-            got["frame_lag_m"], got["frame_lag_z"] = lags[:, 0], lags[:, 1]
-            metrics[bounded] = got
-        for m in metrics[False]:
-            off, on = metrics[False][m], metrics[True][m]
-            print(
-                f"{cfg.target_kind} seed {args.seed} {m:27s} rate-limited {_mean_se(off)}  "
-                f"bounded {_mean_se(on)}  difference {_mean_se(on - off)}",
-                flush=True,
-            )
+
+    def params_for(params: TrackerParams, on: bool) -> TrackerParams:
+        return replace(params, bounded_lead=on, tilted_frame_plan=args.tilted)
+
+    for cfg, metrics in paired_rows(args.seed, args.runs, args.kinds, params_for, frame_lags):
+        print_pairs(cfg, args.seed, metrics, "rate-limited", "bounded")
 
 
 if __name__ == "__main__":
